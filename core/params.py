@@ -1,0 +1,460 @@
+"""Manipulator description: typed, validated, loadable from TOML.
+
+Units: mm, N, N·mm, rad internally; angles are stored in degrees only where a field name says
+``_deg`` (the cross-section angles of tendons and fibres, as a lab writes them down).
+
+The built-in :func:`testbed` preset is the paper's Table I and Section V: two 80 mm segments, a
+PEEK tube ϕ1.07/ϕ1.8 mm (E = 3.8 GPa) around a ϕ1.0 mm nitinol wire (E = 75 GPa), tendon offsets
+7.5 and 6.0 mm, tendon stiffnesses 5.37/4.15 and 5.12/3.92 N/mm, one antagonistic pair per
+segment, tendon guides every 16 mm, 12 FBGs as 3 fibres × 4 stations, and an insertion stage.
+
+Values the paper does not give are marked *assumed* in :func:`testbed` (fibre radius, station arc
+lengths, insertion range); a lab overrides them in its TOML file.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from core.errors import ParameterError
+
+__all__ = [
+    "FBGLayout",
+    "Fibre",
+    "InsertionStage",
+    "Manipulator",
+    "RigidLinkSettings",
+    "Segment",
+    "Tendon",
+    "TubeLayer",
+    "load_manipulator",
+    "manipulator_from_dict",
+    "testbed",
+]
+
+
+def _finite(path: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ParameterError(path, f"must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ParameterError(path, f"must be finite, got {value!r}")
+    return v
+
+
+def _positive(path: str, value: Any) -> float:
+    v = _finite(path, value)
+    if v <= 0.0:
+        raise ParameterError(path, f"must be > 0, got {value!r}")
+    return v
+
+
+def _non_negative(path: str, value: Any) -> float:
+    v = _finite(path, value)
+    if v < 0.0:
+        raise ParameterError(path, f"must be >= 0, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class TubeLayer:
+    """One concentric layer of the backbone: a tube (or a wire when ``inner_diameter_mm`` = 0)."""
+
+    outer_diameter_mm: float
+    inner_diameter_mm: float
+    youngs_modulus_MPa: float
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        _positive("outer_diameter_mm", self.outer_diameter_mm)
+        _non_negative("inner_diameter_mm", self.inner_diameter_mm)
+        _positive("youngs_modulus_MPa", self.youngs_modulus_MPa)
+        if self.inner_diameter_mm >= self.outer_diameter_mm:
+            raise ParameterError(
+                "inner_diameter_mm",
+                f"must be smaller than outer_diameter_mm ({self.outer_diameter_mm}), "
+                f"got {self.inner_diameter_mm}",
+            )
+
+    @property
+    def second_moment_mm4(self) -> float:
+        """Area moment of inertia I = π/64 (D⁴ − d⁴)."""
+        return math.pi / 64.0 * (self.outer_diameter_mm**4 - self.inner_diameter_mm**4)
+
+    @property
+    def area_mm2(self) -> float:
+        """Cross-section area π/4 (D² − d²)."""
+        return math.pi / 4.0 * (self.outer_diameter_mm**2 - self.inner_diameter_mm**2)
+
+    @property
+    def bending_stiffness_Nmm2(self) -> float:
+        """E·I of this layer (MPa = N/mm², so N·mm²)."""
+        return self.youngs_modulus_MPa * self.second_moment_mm4
+
+
+@dataclass(frozen=True)
+class Tendon:
+    """A tendon routed at ``offset_mm`` from the backbone, at ``angle_deg`` from body x.
+
+    Its body-frame cross-section position is (d_x, d_y) = offset (cos α, sin α) (paper Fig. 6).
+    """
+
+    offset_mm: float
+    angle_deg: float
+    stiffness_N_per_mm: float
+
+    def __post_init__(self) -> None:
+        _positive("offset_mm", self.offset_mm)
+        _finite("angle_deg", self.angle_deg)
+        _positive("stiffness_N_per_mm", self.stiffness_N_per_mm)
+
+    @property
+    def position_mm(self) -> tuple[float, float]:
+        """(d_x, d_y) in the body frame, mm."""
+        a = math.radians(self.angle_deg)
+        return (self.offset_mm * math.cos(a), self.offset_mm * math.sin(a))
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A bending segment: its length, its tendons (terminated at its distal end), its stiffness.
+
+    ``bending_stiffness_Nmm2`` overrides the backbone's E·I for this segment when given.
+    """
+
+    length_mm: float
+    tendons: tuple[Tendon, ...]
+    guide_spacing_mm: float = 16.0
+    bending_stiffness_Nmm2: float | None = None
+
+    def __post_init__(self) -> None:
+        _positive("length_mm", self.length_mm)
+        _positive("guide_spacing_mm", self.guide_spacing_mm)
+        if self.bending_stiffness_Nmm2 is not None:
+            _positive("bending_stiffness_Nmm2", self.bending_stiffness_Nmm2)
+
+
+@dataclass(frozen=True)
+class Fibre:
+    """An optical fibre at ``radius_mm`` from the centre, ``angle_deg`` from body x (α of eq. 37)."""
+
+    name: str
+    radius_mm: float
+    angle_deg: float
+
+    def __post_init__(self) -> None:
+        if not self.name:
+            raise ParameterError("name", "must be a non-empty string")
+        _positive("radius_mm", self.radius_mm)
+        _finite("angle_deg", self.angle_deg)
+
+
+@dataclass(frozen=True)
+class FBGLayout:
+    """FBG array: every fibre carries one grating at each station (co-located sets, Fig. 7).
+
+    Strain vectors are ordered station-major: station 1 fibres a, b, c, then station 2, …
+    """
+
+    stations_mm: tuple[float, ...]
+    fibres: tuple[Fibre, ...]
+    photoelastic_coefficient: float = 0.22
+    reference_wavelengths_nm: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        if len(self.stations_mm) < 1:
+            raise ParameterError("stations_mm", "needs at least one station")
+        for i, s in enumerate(self.stations_mm):
+            _positive(f"stations_mm[{i}]", s)
+        if list(self.stations_mm) != sorted(set(self.stations_mm)):
+            raise ParameterError("stations_mm", "must be strictly increasing")
+        if len(self.fibres) < 3:
+            raise ParameterError("fibres", f"need at least 3 fibres, got {len(self.fibres)}")
+        names = [f.name for f in self.fibres]
+        if len(set(names)) != len(names):
+            raise ParameterError("fibres", f"names must be unique, got {names}")
+        p_e = _finite("photoelastic_coefficient", self.photoelastic_coefficient)
+        if not 0.0 <= p_e < 1.0:
+            raise ParameterError("photoelastic_coefficient", f"must be in [0, 1), got {p_e}")
+        if self.reference_wavelengths_nm:
+            if len(self.reference_wavelengths_nm) != self.grating_count:
+                raise ParameterError(
+                    "reference_wavelengths_nm",
+                    f"needs {self.grating_count} values (stations × fibres), "
+                    f"got {len(self.reference_wavelengths_nm)}",
+                )
+            for i, w in enumerate(self.reference_wavelengths_nm):
+                _positive(f"reference_wavelengths_nm[{i}]", w)
+
+    @property
+    def grating_count(self) -> int:
+        return len(self.stations_mm) * len(self.fibres)
+
+
+@dataclass(frozen=True)
+class InsertionStage:
+    """Linear stage moving the manipulator base along z (joint q1 of §VI-C)."""
+
+    min_mm: float = 0.0
+    max_mm: float = 100.0
+    max_speed_mm_per_s: float = 20.0
+
+    def __post_init__(self) -> None:
+        _finite("min_mm", self.min_mm)
+        _finite("max_mm", self.max_mm)
+        _positive("max_speed_mm_per_s", self.max_speed_mm_per_s)
+        if self.max_mm <= self.min_mm:
+            raise ParameterError("max_mm", f"must exceed min_mm ({self.min_mm})")
+
+
+@dataclass(frozen=True)
+class RigidLinkSettings:
+    """Discretisation and solver settings of the rigid-link model (§II)."""
+
+    links_per_segment: int = 10
+    tolerance_rad: float = 1e-10
+    max_iterations: int = 50
+
+    def __post_init__(self) -> None:
+        if isinstance(self.links_per_segment, bool) or not isinstance(self.links_per_segment, int):
+            raise ParameterError("links_per_segment", "must be an integer")
+        if self.links_per_segment < 1:
+            raise ParameterError("links_per_segment", f"must be >= 1, got {self.links_per_segment}")
+        _positive("tolerance_rad", self.tolerance_rad)
+        if self.max_iterations < 1:
+            raise ParameterError("max_iterations", "must be >= 1")
+
+
+@dataclass(frozen=True)
+class Manipulator:
+    """The whole manipulator: segments from base to tip, backbone layers, FBG array, stage."""
+
+    name: str
+    segments: tuple[Segment, ...]
+    backbone: tuple[TubeLayer, ...]
+    fbg: FBGLayout
+    insertion: InsertionStage = field(default_factory=InsertionStage)
+    rigid_link: RigidLinkSettings = field(default_factory=RigidLinkSettings)
+    poisson_ratio: float = 0.35
+
+    def __post_init__(self) -> None:
+        if not self.segments:
+            raise ParameterError("segments", "needs at least one segment")
+        if not self.backbone and any(s.bending_stiffness_Nmm2 is None for s in self.segments):
+            raise ParameterError(
+                "backbone", "needs at least one layer unless every segment gives its stiffness"
+            )
+        nu = _finite("poisson_ratio", self.poisson_ratio)
+        if not 0.0 <= nu < 0.5:
+            raise ParameterError("poisson_ratio", f"must be in [0, 0.5), got {nu}")
+        if self.fbg.stations_mm[-1] > self.length_mm:
+            raise ParameterError(
+                "fbg.stations_mm",
+                f"station at {self.fbg.stations_mm[-1]} mm lies beyond the tip "
+                f"({self.length_mm} mm)",
+            )
+
+    @property
+    def length_mm(self) -> float:
+        """Total backbone length L."""
+        return float(sum(s.length_mm for s in self.segments))
+
+    @property
+    def segment_ends_mm(self) -> tuple[float, ...]:
+        """Arc length of each segment's distal end (where its tendons terminate)."""
+        ends: list[float] = []
+        acc = 0.0
+        for s in self.segments:
+            acc += s.length_mm
+            ends.append(acc)
+        return tuple(ends)
+
+    @property
+    def backbone_bending_stiffness_Nmm2(self) -> float:
+        """E·I of the composite backbone: layers bend together, so their E·I add."""
+        return float(sum(layer.bending_stiffness_Nmm2 for layer in self.backbone))
+
+    @property
+    def backbone_axial_stiffness_N(self) -> float:
+        """E·A of the composite backbone (used for axial force from ε₀, §VI-D)."""
+        return float(sum(layer.youngs_modulus_MPa * layer.area_mm2 for layer in self.backbone))
+
+    def segment_bending_stiffness_Nmm2(self) -> tuple[float, ...]:
+        """E·I per segment (the segment's own value or the backbone's)."""
+        ei = self.backbone_bending_stiffness_Nmm2 if self.backbone else 0.0
+        return tuple(
+            s.bending_stiffness_Nmm2 if s.bending_stiffness_Nmm2 is not None else ei
+            for s in self.segments
+        )
+
+    @property
+    def default_links(self) -> int:
+        return self.rigid_link.links_per_segment * len(self.segments)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able description (the shape ``tendril config show --json`` prints)."""
+        d = asdict(self)
+        d["length_mm"] = self.length_mm
+        d["bending_stiffness_Nmm2"] = self.backbone_bending_stiffness_Nmm2
+        d["axial_stiffness_N"] = self.backbone_axial_stiffness_N
+        d["fbg"]["strain_order"] = [
+            f"s{i + 1}{f.name}" for i in range(len(self.fbg.stations_mm)) for f in self.fbg.fibres
+        ]
+        return d
+
+    def with_links_per_segment(self, n: int) -> Manipulator:
+        return replace(self, rigid_link=replace(self.rigid_link, links_per_segment=n))
+
+
+def testbed() -> Manipulator:
+    """The paper's testbed (Table I, Section V); *assumed* values are marked below."""
+    peek = TubeLayer(1.8, 1.07, 3800.0, "PEEK tube")
+    nitinol = TubeLayer(1.0, 0.0, 75000.0, "nitinol wire")
+    seg1 = Segment(
+        80.0,
+        (Tendon(7.5, 0.0, 5.37), Tendon(7.5, 180.0, 4.15)),
+        guide_spacing_mm=16.0,
+    )
+    seg2 = Segment(
+        80.0,
+        (Tendon(6.0, 0.0, 5.12), Tendon(6.0, 180.0, 3.92)),
+        guide_spacing_mm=16.0,
+    )
+    fbg = FBGLayout(
+        # assumed: two stations per segment, centred in each half of the segment
+        stations_mm=(20.0, 60.0, 100.0, 140.0),
+        # assumed: fibres glued in grooves of the ϕ1.0 mm wire, cores 0.45 mm off-centre, 120° apart
+        fibres=(Fibre("a", 0.45, 0.0), Fibre("b", 0.45, 120.0), Fibre("c", 0.45, 240.0)),
+        photoelastic_coefficient=0.22,
+    )
+    return Manipulator(
+        name="testbed (Roesthuis & Misra 2016, Table I)",
+        segments=(seg1, seg2),
+        backbone=(peek, nitinol),
+        fbg=fbg,
+        insertion=InsertionStage(0.0, 100.0, 20.0),  # assumed range
+        rigid_link=RigidLinkSettings(links_per_segment=10),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading from plain data (TOML / JSON): every unknown key and bad value is named by its path.
+
+
+def _take(path: str, data: Any, cls: type, converters: Mapping[str, Any] | None = None) -> Any:
+    if not isinstance(data, Mapping):
+        raise ParameterError(path, f"must be a table, got {type(data).__name__}")
+    names = {f.name for f in fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ParameterError(
+            f"{path}.{sorted(unknown)[0]}" if path else sorted(unknown)[0],
+            f"unknown field (known: {', '.join(sorted(names))})",
+        )
+    kwargs: dict[str, Any] = {}
+    for k, v in data.items():
+        sub = f"{path}.{k}" if path else k
+        conv = (converters or {}).get(k)
+        kwargs[k] = conv(sub, v) if conv else v
+    try:
+        return cls(**kwargs)
+    except ParameterError as e:
+        raise ParameterError(f"{path}.{e.field}" if path else e.field, str(e).split(": ", 1)[1]) from e
+    except TypeError as e:
+        raise ParameterError(path or cls.__name__, str(e)) from e
+
+
+def _seq(path: str, value: Any, item: Any) -> tuple[Any, ...]:
+    if isinstance(value, str | bytes) or not isinstance(value, Sequence):
+        raise ParameterError(path, f"must be a list, got {type(value).__name__}")
+    return tuple(item(f"{path}[{i}]", v) for i, v in enumerate(value))
+
+
+def _num(path: str, v: Any) -> float:
+    return _finite(path, v)
+
+
+def manipulator_from_dict(data: Mapping[str, Any], base: Manipulator | None = None) -> Manipulator:
+    """Build a :class:`Manipulator` from plain data; keys left out keep ``base``'s values.
+
+    Tables merge key by key; lists (segments, tendons, fibres, stations) replace whole.
+    """
+    merged = _merge(base.to_dict() if base is not None else {}, dict(data))
+    for derived in ("length_mm", "bending_stiffness_Nmm2", "axial_stiffness_N"):
+        merged.pop(derived, None)
+    if isinstance(merged.get("fbg"), dict):
+        merged["fbg"] = dict(merged["fbg"])
+        merged["fbg"].pop("strain_order", None)
+
+    def tendon(p: str, v: Any) -> Tendon:
+        return _take(p, v, Tendon)  # type: ignore[no-any-return]
+
+    def segment(p: str, v: Any) -> Segment:
+        return _take(p, v, Segment, {"tendons": lambda q, t: _seq(q, t, tendon)})  # type: ignore[no-any-return]
+
+    def layer(p: str, v: Any) -> TubeLayer:
+        return _take(p, v, TubeLayer)  # type: ignore[no-any-return]
+
+    def fibre(p: str, v: Any) -> Fibre:
+        return _take(p, v, Fibre)  # type: ignore[no-any-return]
+
+    def fbg(p: str, v: Any) -> FBGLayout:
+        return _take(  # type: ignore[no-any-return]
+            p,
+            v,
+            FBGLayout,
+            {
+                "stations_mm": lambda q, s: _seq(q, s, _num),
+                "fibres": lambda q, f: _seq(q, f, fibre),
+                "reference_wavelengths_nm": lambda q, w: _seq(q, w, _num),
+            },
+        )
+
+    return _take(  # type: ignore[no-any-return]
+        "",
+        merged,
+        Manipulator,
+        {
+            "segments": lambda q, s: _seq(q, s, segment),
+            "backbone": lambda q, b: _seq(q, b, layer),
+            "fbg": fbg,
+            "insertion": lambda q, v: _take(q, v, InsertionStage),
+            "rigid_link": lambda q, v: _take(q, v, RigidLinkSettings),
+        },
+    )
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def load_manipulator(path: str | Path) -> Manipulator:
+    """Load a TOML file. ``preset = "testbed"`` (the default) supplies every field not given."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as e:
+        raise ParameterError(str(p), f"cannot read: {e.strerror}") from e
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ParameterError(str(p), f"invalid TOML: {e}") from e
+    preset = data.pop("preset", "testbed")
+    if preset == "testbed":
+        base: Manipulator | None = testbed()
+    elif preset == "none":
+        base = None
+    else:
+        raise ParameterError("preset", f"unknown preset {preset!r} (known: testbed, none)")
+    return manipulator_from_dict(data, base)
