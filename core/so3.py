@@ -14,17 +14,14 @@ Array = NDArray[np.float64]
 _SMALL = 1e-3
 
 
+_HAT = np.zeros((3, 9))
+_HAT[2, 1], _HAT[1, 2], _HAT[2, 3], _HAT[0, 5], _HAT[1, 6], _HAT[0, 7] = -1, 1, 1, -1, -1, 1
+
+
 def hat(v: Array) -> Array:
-    """Skew matrix ``[v]x`` of a vector (shape (..., 3) → (..., 3, 3))."""
+    """Skew matrix ``[v]x`` of a vector (shape (..., 3) → (..., 3, 3)); ``[v]x w = v × w``."""
     v = np.asarray(v, dtype=float)
-    out = np.zeros((*v.shape[:-1], 3, 3))
-    out[..., 0, 1] = -v[..., 2]
-    out[..., 0, 2] = v[..., 1]
-    out[..., 1, 0] = v[..., 2]
-    out[..., 1, 2] = -v[..., 0]
-    out[..., 2, 0] = -v[..., 1]
-    out[..., 2, 1] = v[..., 0]
-    return out
+    return (v @ _HAT).reshape(*v.shape[:-1], 3, 3)
 
 
 def _coefficients(theta: Array) -> tuple[Array, Array, Array]:

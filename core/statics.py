@@ -28,11 +28,12 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import lu_factor, lu_solve
 
 from core.errors import ConvergenceError
 from core.loads import Loads
 from core.rigid_link import Chain, ChainState, forward_kinematics, rotation_jacobians
-from core.so3 import Array, cross, hat
+from core.so3 import Array, hat
 
 __all__ = ["RigidLinkStatics", "StaticsSolution"]
 
@@ -49,6 +50,16 @@ class StaticsSolution:
     used_fallback: bool
 
 
+@dataclass(frozen=True)
+class _Evaluation:
+    state: ChainState
+    p_load: Array
+    M_world: Array
+    m: Array
+    r: Array
+    norm: float
+
+
 class RigidLinkStatics:
     """Solver for one chain and one *placement* of loads (arc lengths fixed, values vary).
 
@@ -56,7 +67,7 @@ class RigidLinkStatics:
     previous solution as the warm start.
     """
 
-    def __init__(self, chain: Chain, loads: Loads, tolerance_rad: float = 1e-10,
+    def __init__(self, chain: Chain, loads: Loads, tolerance_rad: float = 1e-9,
                  max_iterations: int = 50) -> None:
         loads.validated(chain.length_mm)
         self.chain = chain
@@ -99,6 +110,8 @@ class RigidLinkStatics:
         self._any_on_joint = bool(self._on_joint.any())
         self._lower2 = np.kron(np.tril(np.ones((n, n)), -1), np.ones((2, 2)))  # blocks j < i
         self._eye2 = np.eye(2 * n)
+        self._arange = np.arange(n)
+        self._lu: tuple[Array, Array] | None = None
 
     # -- loads --------------------------------------------------------------------------------
 
@@ -150,7 +163,8 @@ class RigidLinkStatics:
         return (st.a - rhs).ravel()
 
     def _residual_and_jacobian(self, a: Array) -> tuple[Array, Array, ChainState]:
-        """r(a) and its analytic Jacobian.
+        """r(a), its analytic Jacobian and the chain state (see :meth:`_jacobian`)."""
+        """Analytic ∂r/∂a at an evaluated point.
 
         Turning the chain distal of joint j by δω = A_j δa_j (and joint j's own mid frame by
         B_j δa_j) changes joint i's weighted moment m_i (about p_i) and its frame Qm_i. Every
@@ -166,53 +180,50 @@ class RigidLinkStatics:
 
         with U_i = (first two columns of Qm_i)ᵀ, f_ℓj = 1 when load ℓ is distal of joint j.
         """
+        ev = self._evaluate(a)
+        return ev.r, self._jacobian(ev), ev.state
+
+    def _evaluate(self, a: Array) -> _Evaluation:
         st = forward_kinematics(self.chain, a)
         p_l, Mw = self._load_geometry(st)
         m = self._moments(st, p_l, Mw)
-        U = st.Qm[:, :, :2].transpose(0, 2, 1)  # (n, 2, 3)
         r = self._residual_from(st, m)
+        return _Evaluation(st, p_l, Mw, m, r, float(np.max(np.abs(r))))
 
+    def _jacobian(self, ev: _Evaluation) -> Array:
+        st, p_l, Mw, m = ev.state, ev.p_load, ev.M_world, ev.m
+        U = st.Qm[:, :, :2].transpose(0, 2, 1)  # (n, 2, 3)
         A, B = rotation_jacobians(st)
-        c, F, f = self._c, self._F, self._full
+        c, F = self._c, self._F
         n = st.p.shape[0]
         K = F.shape[0]
         hat_p = hat(st.p)
-        pA = hat_p @ A  # (n, 3, 2)
-        hat_F = self._hat_F
+        V = np.concatenate([A, hat_p @ A], axis=1)  # (n, 6, 2): [A_j; [p_j]x A_j]
         hat_Mw = hat(Mw)
-        Y = -hat_Mw + hat_F @ hat(p_l)  # (K, 3, 3)
-        # Unmasked terms: left (n, 2, T, 3), right (T, 3, n, 2).
-        lefts = [
-            (c.T[:, :, None, None] * (U[None] @ Y[:, None])),  # (K, n, 2, 3)
-            (-c.T[:, :, None, None] * (U[None] @ hat_F[:, None])),
-        ]
-        rights = [
-            f[:, :, None, None] * A[None],  # (K, n, 3, 2)
-            f[:, :, None, None] * pA[None],
-        ]
-        if self._any_on_joint:
-            sel = self._on_joint
-            lefts.append(c.T[sel][:, :, None, None] * U[None])
-            rights.append(-self._half[sel][:, :, None, None] * (hat_Mw[sel][:, None] @ B[None]))
-        left = np.concatenate(lefts, axis=0)  # (T, n, 2, 3)
-        right = np.concatenate(rights, axis=0)  # (T, n, 3, 2)
-        T = left.shape[0]
-        L2 = left.transpose(1, 2, 0, 3).reshape(2 * n, 3 * T)
-        R2 = right.transpose(0, 2, 1, 3).reshape(3 * T, 2 * n)
-        D = L2 @ R2
-        # Terms for j < i.
+        # Z_ℓ = [−[Mw]x + [F]x[p_ℓ]x | −[F]x]  (K, 3, 6)
+        Z = np.concatenate([self._hat_F @ hat(p_l) - hat_Mw, -self._hat_F], axis=2)
+        UZ = U[:, None] @ Z[None]  # (n, K, 2, 6)
+        left = (UZ * c[:, :, None, None]).transpose(0, 2, 1, 3).reshape(2 * n, 6 * K)
+        right = (self._full[:, :, None, None] * V[None]).transpose(0, 2, 1, 3).reshape(6 * K, 2 * n)
+        D = left @ right
+        # Terms for j < i: p_i and Qm_i turn with joint j.
         hat_m = hat(m)
         hat_Fc = self._hat_cF
         low_left = np.concatenate([U @ (hat_m - hat_Fc @ hat_p), U @ hat_Fc], axis=2)  # (n,2,6)
-        low_right = np.concatenate([A, pA], axis=1)  # (n, 6, 2)
-        D += (low_left.reshape(2 * n, 6) @ low_right.transpose(1, 0, 2).reshape(6, 2 * n)) * self._lower2
-        # Block diagonal: own half rotation of the mid frame.
-        diag = U @ hat_m @ B  # (n, 2, 2)
-        idx = np.arange(n)
+        D += (low_left.reshape(2 * n, 6) @ V.transpose(1, 0, 2).reshape(6, 2 * n)) * self._lower2
+        # Block diagonal: the mid frame's own half rotation.
         D4 = D.reshape(n, 2, n, 2)
-        D4[idx, :, idx, :] += diag
-        del K
-        return r, self._eye2 - D, st
+        D4[self._arange, :, self._arange, :] += U @ hat_m @ B
+        # Moments applied at a joint turn with that joint's half rotation.
+        if self._any_on_joint:
+            sel = self._on_joint
+            ci = c[:, sel]  # (n, Kj)
+            hj = self._host_index[sel]
+            blocks = -(hat_Mw[sel] @ B[hj])  # (Kj, 3, 2)
+            contrib = (U[:, None] @ blocks[None]) * ci[:, :, None, None]  # (n, Kj, 2, 2)
+            for kk, j in enumerate(hj):
+                D4[:, :, j, :] += contrib[:, kk]
+        return self._eye2 - D
 
     def jacobian(self, a: Array) -> Array:
         """Analytic ∂r/∂a (2·n_joints square)."""
@@ -220,30 +231,46 @@ class RigidLinkStatics:
 
     # -- solve ---------------------------------------------------------------------------------
 
-    def _newton(self, a0: Array, max_iterations: int) -> tuple[Array, ChainState, int, float, bool]:
+    def _newton(
+        self, a0: Array, max_iterations: int, lu: tuple[Array, Array] | None
+    ) -> tuple[_Evaluation, int, bool, tuple[Array, Array] | None]:
+        """Newton with backtracking. ``lu``: a factorised Jacobian from an earlier solve, used
+        for chord steps while they contract the residual fast (warm starts); a fresh analytic
+        Jacobian is factorised whenever they do not."""
         a = np.asarray(a0, dtype=float).reshape(-1, 2).copy()
-        r, Jac, st = self._residual_and_jacobian(a)
-        norm = float(np.max(np.abs(r)))
-        for k in range(max_iterations):
-            if norm < self.tolerance_rad:
-                return a, st, k, norm, True
-            try:
-                step = np.linalg.solve(Jac, -r).reshape(-1, 2)
-            except np.linalg.LinAlgError:
-                return a, st, k, norm, False
+        ev = self._evaluate(a)
+        stale = lu is not None
+        it = 0
+        while ev.norm >= self.tolerance_rad:
+            if it >= max_iterations or not np.isfinite(ev.norm):
+                return ev, it, False, lu
+            if lu is None:
+                try:
+                    lu = lu_factor(self._jacobian(ev), check_finite=False)
+                except (np.linalg.LinAlgError, ValueError):
+                    return ev, it, False, None
+                stale = False
+            step = lu_solve(lu, -ev.r, check_finite=False).reshape(-1, 2)
             t = 1.0
-            base = float(r @ r)
             while True:
-                trial = a + t * step
-                r_t, Jac_t, st_t = self._residual_and_jacobian(trial)
-                if float(r_t @ r_t) < (1.0 - 1e-4 * t) * base or t < 1.0 / 64:
+                trial = self._evaluate(ev.state.a + t * step)
+                if trial.norm < (1.0 - 1e-4 * t) * ev.norm:
+                    break
+                if stale or t < 1.0 / 64:
+                    trial = None
                     break
                 t *= 0.5
-            if not np.all(np.isfinite(r_t)):
-                return a, st, k + 1, norm, False
-            a, r, Jac, st = trial, r_t, Jac_t, st_t
-            norm = float(np.max(np.abs(r)))
-        return a, st, max_iterations, norm, norm < self.tolerance_rad
+            it += 1
+            if trial is None:
+                if stale:
+                    lu = None  # the old Jacobian does not help here: take a fresh one
+                    continue
+                return ev, it, False, lu
+            if stale and trial.norm > 0.1 * ev.norm:
+                lu = None  # contracting too slowly for chord steps
+            stale = True  # the factorisation now belongs to an earlier point
+            ev = trial
+        return ev, it, True, lu
 
     def solve(self, loads: Loads | None = None, a0: Array | None = None) -> StaticsSolution:
         """Joint rotation vectors in equilibrium with ``loads`` (default: the current ones).
@@ -255,36 +282,41 @@ class RigidLinkStatics:
             self.set_loads(loads)
         n = self.chain.n_joints
         start = np.zeros((n, 2)) if a0 is None else np.asarray(a0, dtype=float).reshape(n, 2)
-        a, st, it, res, ok = self._newton(start, self.max_iterations)
+        lu = self._lu if a0 is not None else None
+        ev, it, ok, lu = self._newton(start, self.max_iterations, lu)
         used_fallback = False
         if not ok:
-            a, st, it2, res, ok = self._continuation()
+            ev, it2, ok, lu = self._continuation()
             it += it2
             used_fallback = True
         if not ok:
-            raise ConvergenceError("rigid-link statics (Newton with load continuation)", it, res)
-        return StaticsSolution(a, st, it, res, time.perf_counter() - t0, used_fallback)
+            raise ConvergenceError("rigid-link statics (Newton with load continuation)", it, ev.norm)
+        self._lu = lu
+        return StaticsSolution(ev.state.a, ev.state, it, ev.norm, time.perf_counter() - t0,
+                               used_fallback)
 
-    def _continuation(self) -> tuple[Array, ChainState, int, float, bool]:
+    def _continuation(self) -> tuple[_Evaluation, int, bool, tuple[Array, Array] | None]:
         """Fallback: raise the load from 0 to 1 in steps, halving a step whenever Newton fails."""
         target = self.loads
         a = np.zeros((self.chain.n_joints, 2))
         lam, step, total = 0.0, 0.25, 0
-        st = forward_kinematics(self.chain, a)
-        res = float("inf")
+        ev = self._evaluate(a)
+        lu: tuple[Array, Array] | None = None
         try:
             while lam < 1.0:
                 nxt = min(1.0, lam + step)
                 self.set_loads(target.scaled(nxt))
-                a_new, st_new, it, res, ok = self._newton(a, self.max_iterations)
+                ev_new, it, ok, lu_new = self._newton(ev.state.a, self.max_iterations, None)
                 total += it
                 if ok:
-                    a, st, lam = a_new, st_new, nxt
+                    ev, lu, lam = ev_new, lu_new, nxt
                     step = min(2.0 * step, 0.5)
                 else:
                     step *= 0.5
                     if step < 1e-4:
-                        return a, st, total, res, False
+                        return ev_new, total, False, None
         finally:
             self.set_loads(target)
-        return a, st, total, res, True
+        if lam >= 1.0 and ev.norm >= self.tolerance_rad:
+            ev = self._evaluate(ev.state.a)
+        return ev, total, ev.norm < self.tolerance_rad, lu
