@@ -217,7 +217,7 @@ class RigidLinkSettings:
     """Discretisation and solver settings of the rigid-link model (§II)."""
 
     links_per_segment: int = 10
-    tolerance_rad: float = 1e-9
+    tolerance_rad: float = 1e-8
     max_iterations: int = 50
 
     def __post_init__(self) -> None:

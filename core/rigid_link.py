@@ -174,15 +174,15 @@ def forward_kinematics(chain: Chain, a: Array, base_z_mm: float = 0.0) -> ChainS
     a = np.asarray(a, dtype=float).reshape(chain.n_joints, 2)
     n = chain.n_joints
     R = inplane_exp(np.concatenate([a, 0.5 * a]))
-    Q = cumulative_product(R[:n])
-    Qm = np.empty_like(Q)
+    Qm = np.empty((n, 3, 3))
     Qm[0] = R[n]
+    Q = cumulative_product(R[:n], copy=False)
     Qm[1:] = Q[:-1] @ R[n + 1 :]
     p = np.empty((n, 3))
     p[0] = (0.0, 0.0, base_z_mm)
-    np.cumsum(Q[:-1, :, 2], axis=0, out=p[1:])
-    p[1:] *= chain.link_length_mm
-    p[1:, 2] += base_z_mm
+    p[1:] = np.cumsum(Q[:-1, :, 2] * chain.link_length_mm, axis=0)
+    if base_z_mm:
+        p[1:, 2] += base_z_mm
     return ChainState(a, Q, Qm, p, chain.link_length_mm)
 
 

@@ -92,7 +92,7 @@ def inplane_exp(a: Array) -> Array:
     """
     x = a[:, 0]
     y = a[:, 1]
-    t = np.sqrt(x * x + y * y) + 1e-300
+    t = np.hypot(x, y) + 1e-300
     A = np.sin(t) / t
     h = 0.5 * t
     sh = np.sin(h) / h
@@ -142,9 +142,10 @@ def inplane_right_jacobian(a: Array) -> Array:
     return J
 
 
-def cumulative_product(R: Array) -> Array:
-    """Prefix products ``P[i] = R[0] @ R[1] @ … @ R[i]`` by a doubling scan (log₂ n batches)."""
-    P = np.array(R, dtype=float, copy=True)
+def cumulative_product(R: Array, copy: bool = True) -> Array:
+    """Prefix products ``P[i] = R[0] @ R[1] @ … @ R[i]`` by a doubling scan (log₂ n batches);
+    ``copy=False`` scans in place."""
+    P = np.array(R, dtype=float, copy=copy)
     k = 1
     n = P.shape[0]
     while k < n:

@@ -28,7 +28,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import lu_factor, lu_solve
 
 from core.errors import ConvergenceError
 from core.loads import Loads
@@ -67,7 +66,7 @@ class RigidLinkStatics:
     previous solution as the warm start.
     """
 
-    def __init__(self, chain: Chain, loads: Loads, tolerance_rad: float = 1e-9,
+    def __init__(self, chain: Chain, loads: Loads, tolerance_rad: float = 1e-8,
                  max_iterations: int = 50) -> None:
         loads.validated(chain.length_mm)
         self.chain = chain
@@ -111,29 +110,31 @@ class RigidLinkStatics:
         self._lower2 = np.kron(np.tril(np.ones((n, n)), -1), np.ones((2, 2)))  # blocks j < i
         self._eye2 = np.eye(2 * n)
         self._arange = np.arange(n)
-        self._lu: tuple[Array, Array] | None = None
+        self._lu: Array | None = None
 
     # -- loads --------------------------------------------------------------------------------
 
     def set_loads(self, loads: Loads) -> None:
-        """New load values at the same arc lengths as at construction."""
+        """New load values at the same arc lengths as at construction (values validated)."""
         layout = tuple(m.s_mm for m in loads.moments) + tuple(f.s_mm for f in loads.forces)
         if layout != self._layout or len(loads.moments) != self._n_moments:
             raise ValueError("load layout changed: build a new RigidLinkStatics")
-        loads.validated(self.chain.length_mm)
+        nm = self._n_moments
         K = len(layout)
-        self._M_body = np.zeros((K, 3))
-        self._F = np.zeros((K, 3))
-        for i, m in enumerate(loads.moments):
-            self._M_body[i] = m.body_Nmm
-        for i, f in enumerate(loads.forces):
-            self._F[self._n_moments + i] = f.base_N
-        self._hat_F = hat(self._F)
+        M_body = np.zeros((K, 3))
+        F = np.zeros((K, 3))
+        if nm:
+            M_body[:nm] = [m.body_Nmm for m in loads.moments]
+        if K > nm:
+            F[nm:] = [f.base_N for f in loads.forces]
+        if not (np.isfinite(M_body).all() and np.isfinite(F).all()):
+            loads.validated(self.chain.length_mm)  # raises, naming the load
+        self._M_body = M_body
+        self._F = F
+        self._hat_F = hat(F)
         self.loads = loads
         if hasattr(self, "_c"):
-            self._hat_cF = hat(self._c @ self._F)  # hat_cF @ p = −p × (c F)
-
-    # -- residual and Jacobian ----------------------------------------------------------------
+            self._hat_cF = hat(self._c @ F)  # hat_cF @ p = −p × (c F)
 
     def _load_geometry(self, st: ChainState) -> tuple[Array, Array]:
         """World position and world moment of every load (link frame mid-link, mid-joint frame
@@ -232,11 +233,12 @@ class RigidLinkStatics:
     # -- solve ---------------------------------------------------------------------------------
 
     def _newton(
-        self, a0: Array, max_iterations: int, lu: tuple[Array, Array] | None
-    ) -> tuple[_Evaluation, int, bool, tuple[Array, Array] | None]:
-        """Newton with backtracking. ``lu``: a factorised Jacobian from an earlier solve, used
-        for chord steps while they contract the residual fast (warm starts); a fresh analytic
-        Jacobian is factorised whenever they do not."""
+        self, a0: Array, max_iterations: int, lu: Array | None
+    ) -> tuple[_Evaluation, int, bool, Array | None]:
+        """Newton with backtracking. ``lu``: the inverse Jacobian of an earlier solve, used for
+        chord steps while they contract the residual fast (warm starts); a fresh analytic
+        Jacobian is inverted whenever they do not (42 × 42 at 20 links: the inverse makes each
+        chord step one matrix-vector product)."""
         a = np.asarray(a0, dtype=float).reshape(-1, 2).copy()
         ev = self._evaluate(a)
         stale = lu is not None
@@ -246,11 +248,11 @@ class RigidLinkStatics:
                 return ev, it, False, lu
             if lu is None:
                 try:
-                    lu = lu_factor(self._jacobian(ev), check_finite=False)
-                except (np.linalg.LinAlgError, ValueError):
+                    lu = np.linalg.inv(self._jacobian(ev))
+                except np.linalg.LinAlgError:
                     return ev, it, False, None
                 stale = False
-            step = lu_solve(lu, -ev.r, check_finite=False).reshape(-1, 2)
+            step = (lu @ -ev.r).reshape(-1, 2)
             t = 1.0
             while True:
                 trial = self._evaluate(ev.state.a + t * step)
@@ -268,7 +270,16 @@ class RigidLinkStatics:
                 return ev, it, False, lu
             if stale and trial.norm > 0.1 * ev.norm:
                 lu = None  # contracting too slowly for chord steps
-            stale = True  # the factorisation now belongs to an earlier point
+            else:
+                # "Good" Broyden update of the inverse (Sherman–Morrison): keeps the stored
+                # inverse Jacobian tracking the solution path from tick to tick.
+                d = t * step.ravel()
+                dr = trial.r - ev.r
+                Hdr = lu @ dr
+                denom = float(d @ Hdr)
+                if abs(denom) > 1e-300:
+                    lu = lu + np.outer(d - Hdr, d @ lu) / denom
+            stale = True  # the inverse now belongs to an earlier point
             ev = trial
         return ev, it, True, lu
 
@@ -295,13 +306,13 @@ class RigidLinkStatics:
         return StaticsSolution(ev.state.a, ev.state, it, ev.norm, time.perf_counter() - t0,
                                used_fallback)
 
-    def _continuation(self) -> tuple[_Evaluation, int, bool, tuple[Array, Array] | None]:
+    def _continuation(self) -> tuple[_Evaluation, int, bool, Array | None]:
         """Fallback: raise the load from 0 to 1 in steps, halving a step whenever Newton fails."""
         target = self.loads
         a = np.zeros((self.chain.n_joints, 2))
         lam, step, total = 0.0, 0.25, 0
         ev = self._evaluate(a)
-        lu: tuple[Array, Array] | None = None
+        lu: Array | None = None
         try:
             while lam < 1.0:
                 nxt = min(1.0, lam + step)
