@@ -8,6 +8,7 @@ circular arc. Forces are outside this model: pass them to the rigid-link or Coss
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,7 +29,7 @@ class ConstantCurvatureShape:
 
     @property
     def p_tip_mm(self) -> Array:
-        return self.points_mm[-1]
+        return np.asarray(self.points_mm[-1], dtype=float)
 
 
 def _arc(R0: Array, p0: Array, u: Array, s: Array) -> tuple[Array, Array]:
@@ -59,11 +60,13 @@ def constant_curvature_shape(
     p = np.zeros(3)
     all_s = [np.array([0.0])]
     all_p = [p[None, :]]
-    for s0, s1 in zip(breaks[:-1], breaks[1:], strict=True):
+    for s0, s1 in itertools.pairwise(breaks):
         mid = 0.5 * (s0 + s1)
-        m_body = np.sum(
-            [np.asarray(m.body_Nmm, float) for m in loads.moments if m.s_mm > mid], axis=0
-        ) if any(m.s_mm > mid for m in loads.moments) else np.zeros(3)
+        m_body = (
+            np.sum([np.asarray(m.body_Nmm, float) for m in loads.moments if m.s_mm > mid], axis=0)
+            if any(m.s_mm > mid for m in loads.moments)
+            else np.zeros(3)
+        )
         k = min(int(np.searchsorted(ends, mid)), len(ei) - 1)
         u = np.array([m_body[0], m_body[1], 0.0]) / ei[k]
         n = max(1, int(np.ceil((s1 - s0) * samples_per_mm)))

@@ -43,7 +43,7 @@ class CosseratSolution:
 
     @property
     def p_tip_mm(self) -> Array:
-        return self.points_mm[-1]
+        return np.asarray(self.points_mm[-1], dtype=float)
 
 
 class CosseratRod:
@@ -77,7 +77,8 @@ class CosseratRod:
     def _shoot(self, m0: Array, loads: Loads, dense: bool = False) -> tuple[Array, list[Array]]:
         """Integrate base → tip from m(0) = m0; return m(L⁺) and, if dense, the samples."""
         events = sorted(
-            {float(x.s_mm) for x in (*loads.moments, *loads.forces)}
+            {float(x.s_mm) for x in loads.moments}
+            | {float(x.s_mm) for x in loads.forces}
             | {float(e) for e in self.segment_ends_mm}
         )
         n = np.sum([f.base_N for f in loads.forces], axis=0) if loads.forces else np.zeros(3)
@@ -156,7 +157,9 @@ class CosseratRod:
             self.length_mm / 40,
             self.EI[
                 np.minimum(
-                    np.searchsorted(self.segment_ends_mm, (np.arange(40) + 0.5) * self.length_mm / 40),
+                    np.searchsorted(
+                        self.segment_ends_mm, (np.arange(40) + 0.5) * self.length_mm / 40
+                    ),
                     len(self.EI) - 1,
                 )
             ].astype(float),

@@ -59,7 +59,11 @@ class Loads:
         Raises :class:`~core.errors.ParameterError` naming e.g. ``moments[1].s_mm``.
         """
         tol = 1e-9 * length_mm
-        for kind, items in (("moments", self.moments), ("forces", self.forces)):
+        groups: tuple[tuple[str, tuple[PointMoment | PointForce, ...]], ...] = (
+            ("moments", self.moments),
+            ("forces", self.forces),
+        )
+        for kind, items in groups:
             for i, load in enumerate(items):
                 s = load.s_mm
                 name = f"{kind}[{i}].s_mm"

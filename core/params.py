@@ -141,7 +141,7 @@ class Segment:
 
 @dataclass(frozen=True)
 class Fibre:
-    """An optical fibre at ``radius_mm`` from the centre, ``angle_deg`` from body x (α of eq. 37)."""
+    """An optical fibre at ``radius_mm`` from the centre, ``angle_deg`` from body x (eq. 37 α)."""
 
     name: str
     radius_mm: float
@@ -364,7 +364,9 @@ def _take(path: str, data: Any, cls: type, converters: Mapping[str, Any] | None 
     try:
         return cls(**kwargs)
     except ParameterError as e:
-        raise ParameterError(f"{path}.{e.field}" if path else e.field, str(e).split(": ", 1)[1]) from e
+        raise ParameterError(
+            f"{path}.{e.field}" if path else e.field, str(e).split(": ", 1)[1]
+        ) from e
     except TypeError as e:
         raise ParameterError(path or cls.__name__, str(e)) from e
 

@@ -48,7 +48,6 @@ __all__ = [
 ]
 
 
-
 @dataclass(frozen=True)
 class Chain:
     """Geometry and stiffness of the rigid-link discretisation.
@@ -88,7 +87,7 @@ class Chain:
 
     @property
     def joint_s_mm(self) -> Array:
-        return np.arange(self.n_joints) * self.link_length_mm
+        return np.arange(self.n_joints, dtype=float) * self.link_length_mm
 
     @property
     def compliance_minus(self) -> Array:
@@ -139,11 +138,11 @@ class ChainState:
 
     @property
     def p_tip_mm(self) -> Array:
-        return self.p[-1]
+        return np.asarray(self.p[-1], dtype=float)
 
     @property
     def R_tip(self) -> Array:
-        return self.Q[-1]
+        return np.asarray(self.Q[-1], dtype=float)
 
     @property
     def T_base_tip(self) -> Array:
@@ -158,8 +157,8 @@ class ChainState:
         ls = self.link_length_mm
         if s_mm >= n_links * ls * (1 - 1e-12):
             return self.p[-1].copy(), self.Q[-1].copy()
-        k = min(max(int(np.floor(s_mm / ls)), 0), n_links - 1)
-        t = s_mm - k * ls
+        k = min(max(int(np.floor(s_mm / ls + 1e-9)), 0), n_links - 1)
+        t = max(s_mm - k * ls, 0.0)
         return self.p[k] + t * self.Q[k][:, 2], self.Q[k].copy()
 
     def points(self, count: int) -> Array:
@@ -218,9 +217,8 @@ def point_jacobian(state: ChainState, s_mm: float) -> Array:
     p, _ = state.point(s_mm)
     xi = joint_twists(state)
     s_j = np.arange(n) * state.link_length_mm
-    active = s_j < s_mm - 1e-12 * L
-    if s_mm >= L * (1 - 1e-12):
-        active[:] = True
+    # Joints proximal of the point move it; the joint at the point itself turns its frame.
+    active = s_j <= s_mm + 1e-9 * L
     J = np.zeros((6, 2 * n))
     # Shift the twist's reference point from the base origin to p: ṗ = v + ω × p.
     omega = xi[:, :3, :]
@@ -276,7 +274,7 @@ def reduced_to_joints(chain: Chain, bends: Array, planar: bool) -> Array:
         a = np.zeros((chain.n_joints, 2))
         a[:, 1] = W @ b
         return a
-    return W @ b.reshape(n_seg, 2)
+    return np.asarray(W @ b.reshape(n_seg, 2), dtype=float)
 
 
 def reduced_state(chain: Chain, q: Array, planar: bool = True) -> ChainState:

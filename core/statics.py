@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.errors import ConvergenceError
-from core.loads import Loads
+from core.errors import ConvergenceError, SolverError
+from core.loads import Loads, PointMoment
 from core.rigid_link import Chain, ChainState, forward_kinematics, rotation_jacobians
 from core.so3 import Array, hat
 
@@ -66,9 +66,12 @@ class RigidLinkStatics:
     previous solution as the warm start.
     """
 
-    def __init__(self, chain: Chain, loads: Loads, tolerance_rad: float = 1e-8,
-                 max_iterations: int = 50) -> None:
+    def __init__(
+        self, chain: Chain, loads: Loads, tolerance_rad: float = 1e-8, max_iterations: int = 50
+    ) -> None:
         loads.validated(chain.length_mm)
+        if not loads.moments and not loads.forces:  # keep the arrays non-empty
+            loads = Loads((PointMoment(chain.length_mm, (0.0, 0.0, 0.0)),))
         self.chain = chain
         self.tolerance_rad = tolerance_rad
         self.max_iterations = max_iterations
@@ -100,7 +103,9 @@ class RigidLinkStatics:
                 in_minus[:, ell] = j <= idx
                 in_plus[:, ell] = j <= idx
                 full[ell] = j <= idx
-        self._c = chain.compliance_minus[:, None] * in_minus + chain.compliance_plus[:, None] * in_plus
+        self._c = (
+            chain.compliance_minus[:, None] * in_minus + chain.compliance_plus[:, None] * in_plus
+        )
         self._full = full
         self._half = half
         self._on_joint = np.array([k == "joint" for k in self._host_kind])
@@ -125,7 +130,7 @@ class RigidLinkStatics:
         F = np.zeros((K, 3))
         if nm:
             M_body[:nm] = [m.body_Nmm for m in loads.moments]
-        if K > nm:
+        if nm < K:
             F[nm:] = [f.base_N for f in loads.forces]
         if not (np.isfinite(M_body).all() and np.isfinite(F).all()):
             loads.validated(self.chain.length_mm)  # raises, naming the load
@@ -224,7 +229,7 @@ class RigidLinkStatics:
             contrib = (U[:, None] @ blocks[None]) * ci[:, :, None, None]  # (n, Kj, 2, 2)
             for kk, j in enumerate(hj):
                 D4[:, :, j, :] += contrib[:, kk]
-        return self._eye2 - D
+        return np.asarray(self._eye2 - D, dtype=float)
 
     def jacobian(self, a: Array) -> Array:
         """Analytic ∂r/∂a (2·n_joints square)."""
@@ -241,19 +246,21 @@ class RigidLinkStatics:
         chord step one matrix-vector product)."""
         a = np.asarray(a0, dtype=float).reshape(-1, 2).copy()
         ev = self._evaluate(a)
-        stale = lu is not None
+        H: Array | None = lu  # inverse Jacobian in use
+        stale = H is not None
         it = 0
         while ev.norm >= self.tolerance_rad:
             if it >= max_iterations or not np.isfinite(ev.norm):
-                return ev, it, False, lu
-            if lu is None:
+                return ev, it, False, H
+            if H is None:
                 try:
-                    lu = np.linalg.inv(self._jacobian(ev))
+                    H = np.asarray(np.linalg.inv(self._jacobian(ev)), dtype=float)
                 except np.linalg.LinAlgError:
                     return ev, it, False, None
                 stale = False
-            step = (lu @ -ev.r).reshape(-1, 2)
+            step = (H @ -ev.r).reshape(-1, 2)
             t = 1.0
+            trial: _Evaluation | None
             while True:
                 trial = self._evaluate(ev.state.a + t * step)
                 if trial.norm < (1.0 - 1e-4 * t) * ev.norm:
@@ -265,23 +272,23 @@ class RigidLinkStatics:
             it += 1
             if trial is None:
                 if stale:
-                    lu = None  # the old Jacobian does not help here: take a fresh one
+                    H = None  # the old Jacobian does not help here: take a fresh one
                     continue
-                return ev, it, False, lu
+                return ev, it, False, H
             if stale and trial.norm > 0.1 * ev.norm:
-                lu = None  # contracting too slowly for chord steps
+                H = None  # contracting too slowly for chord steps
             else:
                 # "Good" Broyden update of the inverse (Sherman–Morrison): keeps the stored
                 # inverse Jacobian tracking the solution path from tick to tick.
                 d = t * step.ravel()
                 dr = trial.r - ev.r
-                Hdr = lu @ dr
+                Hdr = H @ dr
                 denom = float(d @ Hdr)
                 if abs(denom) > 1e-300:
-                    lu = lu + np.outer(d - Hdr, d @ lu) / denom
+                    H = H + np.outer(d - Hdr, d @ H) / denom
             stale = True  # the inverse now belongs to an earlier point
             ev = trial
-        return ev, it, True, lu
+        return ev, it, True, H
 
     def solve(self, loads: Loads | None = None, a0: Array | None = None) -> StaticsSolution:
         """Joint rotation vectors in equilibrium with ``loads`` (default: the current ones).
@@ -301,10 +308,19 @@ class RigidLinkStatics:
             it += it2
             used_fallback = True
         if not ok:
-            raise ConvergenceError("rigid-link statics (Newton with load continuation)", it, ev.norm)
+            raise ConvergenceError(
+                "rigid-link statics (Newton with load continuation)", it, ev.norm
+            )
+        worst = float(np.max(np.hypot(ev.state.a[:, 0], ev.state.a[:, 1])))
+        if worst > np.pi / 2:
+            raise SolverError(
+                f"a joint turns {worst:.3g} rad (> π/2): the load bends the backbone more than "
+                f"{self.chain.n_links} links can represent; use more links or a smaller load"
+            )
         self._lu = lu
-        return StaticsSolution(ev.state.a, ev.state, it, ev.norm, time.perf_counter() - t0,
-                               used_fallback)
+        return StaticsSolution(
+            ev.state.a, ev.state, it, ev.norm, time.perf_counter() - t0, used_fallback
+        )
 
     def _continuation(self) -> tuple[_Evaluation, int, bool, Array | None]:
         """Fallback: raise the load from 0 to 1 in steps, halving a step whenever Newton fails."""

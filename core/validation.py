@@ -65,7 +65,9 @@ def fig9_cases(manip: Manipulator) -> tuple[Fig9Case, ...]:
         for ang in FIG9_FORCE_DIRECTIONS_DEG:
             r = np.radians(ang)
             f = (mag * float(np.cos(r)), 0.0, mag * float(np.sin(r)))
-            cases.append(Fig9Case(f"F={mag:g} N at {ang:g}°", Loads(moments, (PointForce(L, f),)), f))
+            cases.append(
+                Fig9Case(f"F={mag:g} N at {ang:g}°", Loads(moments, (PointForce(L, f),)), f)
+            )
     return tuple(cases)
 
 

@@ -83,15 +83,21 @@ def cmd_config_show(args: argparse.Namespace) -> int:
         print(json.dumps(d, indent=2))
         return 0
     print(f"{manip.name}")
-    print(f"  length {manip.length_mm:g} mm in {len(manip.segments)} segments "
-          f"({', '.join(f'{s.length_mm:g}' for s in manip.segments)} mm)")
+    print(
+        f"  length {manip.length_mm:g} mm in {len(manip.segments)} segments "
+        f"({', '.join(f'{s.length_mm:g}' for s in manip.segments)} mm)"
+    )
     print(f"  bending stiffness EI = {manip.backbone_bending_stiffness_Nmm2:.1f} N·mm²")
     for i, seg in enumerate(manip.segments):
         for t in seg.tendons:
-            print(f"  segment {i + 1} tendon at {t.offset_mm:g} mm, {t.angle_deg:g}°, "
-                  f"{t.stiffness_N_per_mm:g} N/mm")
-    print(f"  FBG stations {', '.join(f'{s:g}' for s in manip.fbg.stations_mm)} mm; fibres "
-          + ", ".join(f"{f.name} ({f.radius_mm:g} mm, {f.angle_deg:g}°)" for f in manip.fbg.fibres))
+            print(
+                f"  segment {i + 1} tendon at {t.offset_mm:g} mm, {t.angle_deg:g}°, "
+                f"{t.stiffness_N_per_mm:g} N/mm"
+            )
+    print(
+        f"  FBG stations {', '.join(f'{s:g}' for s in manip.fbg.stations_mm)} mm; fibres "
+        + ", ".join(f"{f.name} ({f.radius_mm:g} mm, {f.angle_deg:g}°)" for f in manip.fbg.fibres)
+    )
     print(f"  rigid-link model: {manip.default_links} links")
     return 0
 
@@ -118,31 +124,46 @@ def cmd_shape(args: argparse.Namespace) -> int:
     out: dict[str, Any]
     if args.model == "rigid":
         chain = Chain.from_manipulator(manip, _links(args, manip))
-        sol = RigidLinkStatics(chain, loads, manip.rigid_link.tolerance_rad,
-                               manip.rigid_link.max_iterations).solve()
+        sol = RigidLinkStatics(
+            chain, loads, manip.rigid_link.tolerance_rad, manip.rigid_link.max_iterations
+        ).solve()
         st = sol.state
-        out = {"points_mm": st.p.tolist(), "tip_mm": st.p_tip_mm.tolist(),
-               "R_tip": st.R_tip.tolist(), "iterations": sol.iterations,
-               "solve_ms": sol.solve_s * 1e3}
+        out = {
+            "points_mm": st.p.tolist(),
+            "tip_mm": st.p_tip_mm.tolist(),
+            "R_tip": st.R_tip.tolist(),
+            "iterations": sol.iterations,
+            "solve_ms": sol.solve_s * 1e3,
+        }
     elif args.model == "cosserat":
         cs = CosseratRod(manip).solve(loads)
-        out = {"points_mm": cs.points_mm.tolist(), "tip_mm": cs.p_tip_mm.tolist(),
-               "R_tip": cs.R_tip.tolist(), "iterations": cs.iterations,
-               "solve_ms": cs.solve_s * 1e3}
+        out = {
+            "points_mm": cs.points_mm.tolist(),
+            "tip_mm": cs.p_tip_mm.tolist(),
+            "R_tip": cs.R_tip.tolist(),
+            "iterations": cs.iterations,
+            "solve_ms": cs.solve_s * 1e3,
+        }
     else:
         import time
 
         t0 = time.perf_counter()
         cc = constant_curvature_shape(manip, loads)
-        out = {"points_mm": cc.points_mm.tolist(), "tip_mm": cc.p_tip_mm.tolist(),
-               "R_tip": cc.R_tip.tolist(), "iterations": 0,
-               "solve_ms": (time.perf_counter() - t0) * 1e3}
+        out = {
+            "points_mm": cc.points_mm.tolist(),
+            "tip_mm": cc.p_tip_mm.tolist(),
+            "R_tip": cc.R_tip.tolist(),
+            "iterations": 0,
+            "solve_ms": (time.perf_counter() - t0) * 1e3,
+        }
     if args.json:
         print(json.dumps(out))
     else:
         tip = np.array(out["tip_mm"])
-        print(f"model {args.model}: tip at x={tip[0]:.3f} y={tip[1]:.3f} z={tip[2]:.3f} mm "
-              f"({out['iterations']} iterations, {out['solve_ms']:.2f} ms)")
+        print(
+            f"model {args.model}: tip at x={tip[0]:.3f} y={tip[1]:.3f} z={tip[2]:.3f} mm "
+            f"({out['iterations']} iterations, {out['solve_ms']:.2f} ms)"
+        )
     return 0
 
 
@@ -174,17 +195,28 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
         plot_fig9b(res, Path(args.plot))
     if args.json:
-        print(json.dumps({
-            "cases": [{"name": c.name, "tip_force_N": list(c.tip_force_N),
-                       "cosserat_tip_mm": res.cosserat_tip_mm[i].tolist()}
-                      for i, c in enumerate(res.cases)],
-            "table": table,
-            "order": res.order_of_convergence(),
-        }))
+        print(
+            json.dumps(
+                {
+                    "cases": [
+                        {
+                            "name": c.name,
+                            "tip_force_N": list(c.tip_force_N),
+                            "cosserat_tip_mm": res.cosserat_tip_mm[i].tolist(),
+                        }
+                        for i, c in enumerate(res.cases)
+                    ],
+                    "table": table,
+                    "order": res.order_of_convergence(),
+                }
+            )
+        )
         return 0
-    print("Rigid-link vs Cosserat tip difference (Fig. 9b), "
-          f"{len(res.cases)} loadings: M1 = 150 N·mm at 80 mm, M2 = -125 N·mm at the tip, "
-          "tip force 0-0.2 N in the x-z plane")
+    print(
+        "Rigid-link vs Cosserat tip difference (Fig. 9b), "
+        f"{len(res.cases)} loadings: M1 = 150 N·mm at 80 mm, M2 = -125 N·mm at the tip, "
+        "tip force 0-0.2 N in the x-z plane"
+    )
     print(f"{'links':>5} {'mean mm':>9} {'std mm':>9} {'max mm':>9}")
     for row in table:
         print(f"{row['links']:>5} {row['mean_mm']:9.4f} {row['std_mm']:9.4f} {row['max_mm']:9.4f}")
@@ -202,8 +234,10 @@ def cmd_bench_statics(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(res))
     else:
-        print(f"rigid-link statics, {res['links']} links, 3-D with a tip load "
-              f"(medians over {res['samples']} solves)")
+        print(
+            f"rigid-link statics, {res['links']} links, 3-D with a tip load "
+            f"(medians over {res['samples']} solves)"
+        )
         print(f"  warm start (previous tick, 1 kHz)  {res['warm_ms']:8.3f} ms")
         print(f"  cold start (straight)              {res['cold_ms']:8.3f} ms")
         print(f"  fsolve, FD Jacobian, same warm start {res['fsolve_ms']:8.3f} ms")
@@ -227,8 +261,12 @@ def build_parser() -> argparse.ArgumentParser:
     sh = sub.add_parser("shape", help="shape of the backbone under load")
     sh.add_argument("--model", choices=("rigid", "cosserat", "cc"), default="rigid")
     sh.add_argument("--links", type=int, default=None, help="rigid-link count (default 20)")
-    sh.add_argument("--moment", action="append", metavar="S:MX,MY,MZ",
-                    help="body-frame moment in N·mm at arc length S mm (repeatable)")
+    sh.add_argument(
+        "--moment",
+        action="append",
+        metavar="S:MX,MY,MZ",
+        help="body-frame moment in N·mm at arc length S mm (repeatable)",
+    )
     sh.add_argument("--tip-force", metavar="FX,FY,FZ", help="base-frame tip force in N")
     sh.add_argument("--json", action="store_true")
     sh.add_argument("--config", metavar="FILE")

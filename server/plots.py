@@ -26,6 +26,10 @@ def plot_fig9b(res: Fig9Result, path: Path) -> None:
     ax.plot(n, ref, ":", color="gray", label="∝ 1/n²")
     ax.set_xscale("log")
     ax.set_yscale("log")
+    ticks = [t for t in (2, 5, 10, 20, 50, 100) if n.min() <= t <= n.max()]
+    ax.set_xticks(ticks)
+    ax.set_xticklabels([str(t) for t in ticks])
+    ax.minorticks_off()
     ax.set_xlabel("number of rigid links n")
     ax.set_ylabel("tip difference to Cosserat rod (mm)")
     ax.set_title(f"Rigid-link vs Cosserat, {len(res.cases)} loadings (Fig. 9b)")

@@ -1,0 +1,88 @@
+import math
+from pathlib import Path
+
+import pytest
+
+from core.errors import ParameterError
+from core.params import load_manipulator, manipulator_from_dict, testbed
+
+
+def test_testbed_matches_table_1():
+    m = testbed()
+    assert m.length_mm == 160.0
+    assert [s.length_mm for s in m.segments] == [80.0, 80.0]
+    assert [t.offset_mm for t in m.segments[0].tendons] == [7.5, 7.5]
+    assert [t.offset_mm for t in m.segments[1].tendons] == [6.0, 6.0]
+    assert [t.stiffness_N_per_mm for s in m.segments for t in s.tendons] == [5.37, 4.15, 5.12, 3.92]
+    assert all(s.guide_spacing_mm == 16.0 for s in m.segments)
+    assert m.fbg.grating_count == 12
+    # EI = E_p π/64 (1.8⁴ − 1.07⁴) + E_n π/64 · 1.0⁴
+    ei = 3800 * math.pi / 64 * (1.8**4 - 1.07**4) + 75000 * math.pi / 64
+    assert m.backbone_bending_stiffness_Nmm2 == pytest.approx(ei, rel=1e-12)
+    assert m.default_links == 20
+
+
+def test_toml_overrides_preset(tmp_path: Path):
+    f = tmp_path / "lab.toml"
+    f.write_text(
+        'name = "lab"\n[rigid_link]\nlinks_per_segment = 15\n'
+        "[fbg]\nstations_mm = [10.0, 50.0, 90.0, 130.0]\n"
+    )
+    m = load_manipulator(f)
+    assert m.name == "lab"
+    assert m.default_links == 30
+    assert m.fbg.stations_mm == (10.0, 50.0, 90.0, 130.0)
+    assert m.segments == testbed().segments
+
+
+@pytest.mark.parametrize(
+    ("data", "field"),
+    [
+        ({"segments": [{"length_mm": -3.0, "tendons": []}]}, "segments[0].length_mm"),
+        ({"segments": [{"length_mm": 0.0, "tendons": []}]}, "segments[0].length_mm"),
+        (
+            {
+                "segments": [
+                    {
+                        "length_mm": 80.0,
+                        "tendons": [{"offset_mm": "x", "angle_deg": 0, "stiffness_N_per_mm": 1}],
+                    }
+                ]
+            },
+            "segments[0].tendons[0].offset_mm",
+        ),
+        ({"fbg": {"stations_mm": [20.0, 10.0]}}, "fbg.stations_mm"),
+        ({"fbg": {"stations_mm": [20.0, 200.0]}}, "fbg.stations_mm"),
+        (
+            {
+                "backbone": [
+                    {"outer_diameter_mm": 1.0, "inner_diameter_mm": 2.0, "youngs_modulus_MPa": 1.0}
+                ]
+            },
+            "backbone[0].inner_diameter_mm",
+        ),
+        ({"rigid_link": {"links_per_segment": 0}}, "rigid_link.links_per_segment"),
+        ({"colour": "red"}, "colour"),
+        ({"insertion": {"min_mm": 10.0, "max_mm": 5.0}}, "insertion.max_mm"),
+        ({"fbg": {"photoelastic_coefficient": float("nan")}}, "fbg.photoelastic_coefficient"),
+    ],
+)
+def test_bad_values_name_their_field(data, field):
+    with pytest.raises(ParameterError) as e:
+        manipulator_from_dict(data, testbed())
+    assert e.value.field == field
+    assert str(e.value).startswith(field + ":")
+
+
+def test_bad_toml_is_reported(tmp_path: Path):
+    f = tmp_path / "bad.toml"
+    f.write_text("name = \n")
+    with pytest.raises(ParameterError, match="invalid TOML"):
+        load_manipulator(f)
+    with pytest.raises(ParameterError, match="cannot read"):
+        load_manipulator(tmp_path / "missing.toml")
+
+
+def test_round_trip_through_dict():
+    m = testbed()
+    assert manipulator_from_dict(m.to_dict()) == m
