@@ -115,7 +115,8 @@ class RigidLinkStatics:
         self._lower2 = np.kron(np.tril(np.ones((n, n)), -1), np.ones((2, 2)))  # blocks j < i
         self._eye2 = np.eye(2 * n)
         self._arange = np.arange(n)
-        self._lu: Array | None = None
+        self._lu: Array | None = None  # inverse Jacobian of the last solve
+        self._last_state: ChainState | None = None  # kinematics of the last solution
 
     # -- loads --------------------------------------------------------------------------------
 
@@ -190,7 +191,11 @@ class RigidLinkStatics:
         return ev.r, self._jacobian(ev), ev.state
 
     def _evaluate(self, a: Array) -> _Evaluation:
-        st = forward_kinematics(self.chain, a)
+        last = self._last_state
+        if last is not None and np.array_equal(a, last.a):
+            st = last  # same joints as the last solution (a warm start): reuse its kinematics
+        else:
+            st = forward_kinematics(self.chain, a)
         p_l, Mw = self._load_geometry(st)
         m = self._moments(st, p_l, Mw)
         r = self._residual_from(st, m)
@@ -318,6 +323,7 @@ class RigidLinkStatics:
                 f"{self.chain.n_links} links can represent; use more links or a smaller load"
             )
         self._lu = lu
+        self._last_state = ev.state
         return StaticsSolution(
             ev.state.a, ev.state, it, ev.norm, time.perf_counter() - t0, used_fallback
         )
