@@ -53,6 +53,7 @@ class CosseratRod:
     def __init__(self, manip: Manipulator, torsion: str = "elastic", rtol: float = 1e-11) -> None:
         if torsion not in ("elastic", "rigid"):
             raise ValueError(f"torsion must be 'elastic' or 'rigid', got {torsion!r}")
+        self._manip = manip
         self.length_mm = manip.length_mm
         self.segment_ends_mm = np.array(manip.segment_ends_mm)
         self.EI = np.array(manip.segment_bending_stiffness_Nmm2())
@@ -148,25 +149,11 @@ class CosseratRod:
         )
 
     def _rigid_link_guess(self, loads: Loads) -> Array:
-        # Imported here: the rigid-link solver is a sibling model, used only for a start value.
+        """Base moment of the rigid-link solution at 40 links: a start value within about 1 %."""
         from core.rigid_link import Chain
         from core.statics import RigidLinkStatics
 
-        chain = Chain(
-            40,
-            self.length_mm / 40,
-            self.EI[
-                np.minimum(
-                    np.searchsorted(
-                        self.segment_ends_mm, (np.arange(40) + 0.5) * self.length_mm / 40
-                    ),
-                    len(self.EI) - 1,
-                )
-            ].astype(float),
-            tuple(float(e) for e in self.segment_ends_mm),
-        )
-        sol = RigidLinkStatics(chain, loads).solve()
-        st = sol.state
+        st = RigidLinkStatics(Chain.from_manipulator(self._manip, 40), loads).solve().state
         m = np.zeros(3)
         for mo in loads.moments:
             _, R = st.point(mo.s_mm)

@@ -38,6 +38,7 @@ from core.so3 import Array, cumulative_product, inplane_exp, inplane_right_jacob
 __all__ = [
     "Chain",
     "ChainState",
+    "angular_difference",
     "forward_kinematics",
     "from_paper_angles",
     "joint_twists",
@@ -45,6 +46,9 @@ __all__ = [
     "paper_jacobian",
     "point_jacobian",
     "reduced_jacobian",
+    "reduced_state",
+    "reduced_to_joints",
+    "rotation_jacobians",
 ]
 
 
@@ -304,6 +308,3 @@ def reduced_jacobian(state: ChainState, chain: Chain, s_mm: float, planar: bool 
 def angular_difference(R_plus: Array, R_minus: Array) -> Array:
     """World-frame rotation vector taking R_minus to R_plus (for finite differences)."""
     return log_so3(R_plus @ R_minus.T)
-
-
-__all__ += ["angular_difference", "reduced_state", "reduced_to_joints", "rotation_jacobians"]

@@ -29,33 +29,29 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
+def _number(arg: str, what: str, text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise CliError(f"{arg}: {what} is not a number: {text!r}") from None
+    if not math.isfinite(v):
+        raise CliError(f"{arg}: {what} must be finite, got {text!r}")
+    return v
+
+
 def _vector(arg: str, text: str) -> tuple[float, float, float]:
     parts = text.split(",")
     if len(parts) != 3:
         raise CliError(f"{arg}: expected three comma-separated numbers, got {text!r}")
-    out = []
-    for name, p in zip("xyz", parts, strict=True):
-        try:
-            v = float(p)
-        except ValueError:
-            raise CliError(f"{arg}: component {name} is not a number: {p!r}") from None
-        if not math.isfinite(v):
-            raise CliError(f"{arg}: component {name} must be finite, got {p!r}")
-        out.append(v)
-    return (out[0], out[1], out[2])
+    x, y, z = (_number(arg, f"component {n}", p) for n, p in zip("xyz", parts, strict=True))
+    return (x, y, z)
 
 
 def _moment(text: str) -> tuple[float, tuple[float, float, float]]:
     if ":" not in text:
         raise CliError(f"--moment: expected S:MX,MY,MZ (arc length in mm, N·mm), got {text!r}")
     s_text, vec = text.split(":", 1)
-    try:
-        s = float(s_text)
-    except ValueError:
-        raise CliError(f"--moment: arc length S is not a number: {s_text!r}") from None
-    if not math.isfinite(s):
-        raise CliError(f"--moment: arc length S must be finite, got {s_text!r}")
-    return s, _vector("--moment", vec)
+    return _number("--moment", "arc length S", s_text), _vector("--moment", vec)
 
 
 def _manipulator(args: argparse.Namespace) -> Manipulator:
@@ -168,8 +164,6 @@ def cmd_shape(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from core.validation import fig9_sweep
 
     manip = _manipulator(args)
@@ -223,7 +217,6 @@ def cmd_validate(args: argparse.Namespace) -> int:
     print(f"order of convergence (upper half of the sweep): {res.order_of_convergence():.2f}")
     if args.plot:
         print(f"plot written to {args.plot}")
-    _ = np
     return 0
 
 
