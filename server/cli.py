@@ -10,6 +10,7 @@ import argparse
 import json
 import math
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -117,41 +118,26 @@ def cmd_shape(args: argparse.Namespace) -> int:
                 f"--moment[{i + 1}]: arc length {s:g} mm is outside the backbone "
                 f"(0 < S <= {manip.length_mm:g} mm)"
             )
-    out: dict[str, Any]
+    t0 = time.perf_counter()
     if args.model == "rigid":
         chain = Chain.from_manipulator(manip, _links(args, manip))
         sol = RigidLinkStatics(
             chain, loads, manip.rigid_link.tolerance_rad, manip.rigid_link.max_iterations
         ).solve()
-        st = sol.state
-        out = {
-            "points_mm": st.p.tolist(),
-            "tip_mm": st.p_tip_mm.tolist(),
-            "R_tip": st.R_tip.tolist(),
-            "iterations": sol.iterations,
-            "solve_ms": sol.solve_s * 1e3,
-        }
+        points, R_tip, iterations = sol.state.p, sol.state.R_tip, sol.iterations
     elif args.model == "cosserat":
         cs = CosseratRod(manip).solve(loads)
-        out = {
-            "points_mm": cs.points_mm.tolist(),
-            "tip_mm": cs.p_tip_mm.tolist(),
-            "R_tip": cs.R_tip.tolist(),
-            "iterations": cs.iterations,
-            "solve_ms": cs.solve_s * 1e3,
-        }
+        points, R_tip, iterations = cs.points_mm, cs.R_tip, cs.iterations
     else:
-        import time
-
-        t0 = time.perf_counter()
         cc = constant_curvature_shape(manip, loads)
-        out = {
-            "points_mm": cc.points_mm.tolist(),
-            "tip_mm": cc.p_tip_mm.tolist(),
-            "R_tip": cc.R_tip.tolist(),
-            "iterations": 0,
-            "solve_ms": (time.perf_counter() - t0) * 1e3,
-        }
+        points, R_tip, iterations = cc.points_mm, cc.R_tip, 0
+    out: dict[str, Any] = {
+        "points_mm": points.tolist(),
+        "tip_mm": points[-1].tolist(),
+        "R_tip": R_tip.tolist(),
+        "iterations": iterations,
+        "solve_ms": (time.perf_counter() - t0) * 1e3,
+    }
     if args.json:
         print(json.dumps(out))
     else:
