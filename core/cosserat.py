@@ -40,10 +40,23 @@ class CosseratSolution:
     m_base_Nmm: Array  # (3,)
     iterations: int
     solve_s: float
+    #: arc lengths of the curvature samples; a segment end or load point appears twice
+    #: (just before and just after the jump)
+    curvature_s_mm: Array  # (k',)
+    curvature_body_per_mm: Array  # (k', 3) body-frame u = K⁻¹ Rᵀ m (κ_x, κ_y, twist)
 
     @property
     def p_tip_mm(self) -> Array:
         return np.asarray(self.points_mm[-1], dtype=float)
+
+    def curvature_at(self, s_mm: Array) -> Array:
+        """Body curvature (len(s), 3) by linear interpolation of the dense samples (1 mm
+        apart); on either side of a jump it uses that side's samples."""
+        s = np.atleast_1d(np.asarray(s_mm, dtype=float))
+        return np.stack(
+            [np.interp(s, self.curvature_s_mm, self.curvature_body_per_mm[:, i]) for i in range(3)],
+            axis=1,
+        )
 
 
 class CosseratRod:
@@ -137,6 +150,14 @@ class CosseratRod:
             raise ConvergenceError("Cosserat shooting", int(sol.nfev), res)
         data = np.hstack(samples)
         s = data[0]
+        R_all = data[4:13].T.reshape(-1, 3, 3)
+        m_all = data[13:16].T
+        k_inv = np.array([self._stiffness_inv(x) for x in s])
+        # The first sample of each interval lies just after a jump: stiffness of that side.
+        starts = np.concatenate([[True], np.diff(s) <= 1e-12])
+        for i in np.flatnonzero(starts):
+            k_inv[i] = self._stiffness_inv(s[i] + 1e-9)
+        u = k_inv * np.einsum("kji,kj->ki", R_all, m_all)
         keep = np.concatenate([[True], np.diff(s) > 1e-12])
         data = data[:, keep]
         return CosseratSolution(
@@ -146,6 +167,8 @@ class CosseratRod:
             m_base_Nmm=m0,
             iterations=int(sol.nfev),
             solve_s=time.perf_counter() - t0,
+            curvature_s_mm=s.copy(),
+            curvature_body_per_mm=u,
         )
 
     def _rigid_link_guess(self, loads: Loads) -> Array:

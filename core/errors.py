@@ -4,6 +4,7 @@ Tree::
 
     TendrilError
     ├── ParameterError        a manipulator description or load is invalid (names the field)
+    │   └── StrainInputError  a strain / wavelength sample is malformed (names row, station, fibre)
     └── SolverError           a numerical solve failed
         └── ConvergenceError  Newton / shooting did not reach its tolerance
 
@@ -43,3 +44,26 @@ class ConvergenceError(SolverError):
             f"{what} did not converge after {iterations} iterations "
             f"(residual {residual:.3g}); the load may be too large for the model"
         )
+
+
+class StrainInputError(ParameterError):
+    """A strain or wavelength sample is unusable: wrong count, NaN or ±inf.
+
+    ``row`` (0-based sample index within the batch, or None), ``station`` (1-based) and
+    ``fibre`` (its name) say where; the message says it too.
+    """
+
+    def __init__(
+        self, message: str, row: int | None = None, station: int | None = None, fibre: str = ""
+    ) -> None:
+        self.row = row
+        self.station = station
+        self.fibre = fibre
+        where = []
+        if row is not None:
+            where.append(f"row {row + 1}")
+        if station is not None:
+            where.append(f"station {station}")
+        if fibre:
+            where.append(f"fibre {fibre}")
+        super().__init__(", ".join(where) or "strains", message)

@@ -30,6 +30,7 @@ __all__ = [
     "Manipulator",
     "RigidLinkSettings",
     "Segment",
+    "ShapeSensing",
     "Tendon",
     "TubeLayer",
     "load_manipulator",
@@ -164,7 +165,23 @@ class FBGLayout:
     stations_mm: tuple[float, ...]
     fibres: tuple[Fibre, ...]
     photoelastic_coefficient: float = 0.22
+    #: λ₀ per grating (station-major); empty until tared or configured
     reference_wavelengths_nm: tuple[float, ...] = ()
+    #: λ₀ of a strain-free temperature-reference grating, sent after the array's gratings
+    temperature_reference_nm: float | None = None
+    #: "reference" (needs ``temperature_reference_nm``), "common_mode" (subtract each station's
+    #: mean strain: removes temperature *and* the axial-force signal ε₀) or "none"
+    temperature_compensation: str = "none"
+    #: (1/λ) dλ/dT of a bare grating, 1/K (≈ 10 pm/K at 1550 nm)
+    thermal_sensitivity_per_K: float = 6.45e-6
+    #: |strain| beyond which a grating counts as saturated or broken, µε
+    max_strain_ue: float = 20000.0
+    #: rms misfit of a station's strain fit (needs ≥ 4 fibres) beyond which it is dropped, µε
+    max_residual_ue: float = 100.0
+    #: |ε₀ − median ε₀ of the other stations| beyond which a station is dropped, µε
+    max_axial_deviation_ue: float = 1000.0
+    #: strain noise rms assumed for weights and covariances, µε
+    noise_ue: float = 10.0
 
     def __post_init__(self) -> None:
         if len(self.stations_mm) < 1:
@@ -190,10 +207,72 @@ class FBGLayout:
                 )
             for i, w in enumerate(self.reference_wavelengths_nm):
                 _positive(f"reference_wavelengths_nm[{i}]", w)
+        if self.temperature_reference_nm is not None:
+            _positive("temperature_reference_nm", self.temperature_reference_nm)
+        modes = ("reference", "common_mode", "none")
+        if self.temperature_compensation not in modes:
+            raise ParameterError(
+                "temperature_compensation",
+                f"must be one of {', '.join(modes)}, got {self.temperature_compensation!r}",
+            )
+        if self.temperature_compensation == "reference" and self.temperature_reference_nm is None:
+            raise ParameterError(
+                "temperature_compensation",
+                '"reference" needs temperature_reference_nm (the strain-free grating\'s λ₀)',
+            )
+        _finite("thermal_sensitivity_per_K", self.thermal_sensitivity_per_K)
+        for name in ("max_strain_ue", "max_residual_ue", "max_axial_deviation_ue", "noise_ue"):
+            _positive(name, getattr(self, name))
 
     @property
     def grating_count(self) -> int:
+        """Gratings of the shape-sensing array (stations × fibres)."""
         return len(self.stations_mm) * len(self.fibres)
+
+    @property
+    def wavelength_count(self) -> int:
+        """Wavelengths per interrogator sample: the array, plus the temperature reference."""
+        return self.grating_count + (self.temperature_reference_nm is not None)
+
+    @property
+    def strain_order(self) -> tuple[str, ...]:
+        """Labels of the strain vector, station-major: ``s1a, s1b, s1c, s2a, …``."""
+        return tuple(f"s{i + 1}{f.name}" for i in range(len(self.stations_mm)) for f in self.fibres)
+
+
+@dataclass(frozen=True)
+class ShapeSensing:
+    """How FBG strains become a shape and a tip force (§IV and beyond)."""
+
+    #: curvature interpolation of the interp method: "segment", "linear" or "cubic"
+    interpolation: str = "segment"
+    #: integration step along the backbone, mm (segment ends are always nodes)
+    step_mm: float = 2.0
+    #: links per segment of the rigid-link chain the model method fits
+    model_links_per_segment: int = 20
+    #: prior σ of the fitted segment-end moments (regularisation), N·mm
+    moment_prior_Nmm: float = 1000.0
+    #: prior σ of the fitted tip force, N
+    force_prior_N: float = 1.0
+    #: fit only in-plane (x–z) loads: one moment per segment, tip force (x, z)
+    model_planar: bool = False
+
+    def __post_init__(self) -> None:
+        kinds = ("segment", "linear", "cubic")
+        if self.interpolation not in kinds:
+            raise ParameterError(
+                "interpolation", f"must be one of {', '.join(kinds)}, got {self.interpolation!r}"
+            )
+        _positive("step_mm", self.step_mm)
+        n = self.model_links_per_segment
+        if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+            raise ParameterError("model_links_per_segment", f"must be an integer >= 2, got {n!r}")
+        _positive("moment_prior_Nmm", self.moment_prior_Nmm)
+        _positive("force_prior_N", self.force_prior_N)
+        if not isinstance(self.model_planar, bool):
+            raise ParameterError(
+                "model_planar", f"must be true or false, got {self.model_planar!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -241,6 +320,7 @@ class Manipulator:
     insertion: InsertionStage = field(default_factory=InsertionStage)
     rigid_link: RigidLinkSettings = field(default_factory=RigidLinkSettings)
     poisson_ratio: float = 0.35
+    sensing: ShapeSensing = field(default_factory=ShapeSensing)
 
     def __post_init__(self) -> None:
         if not self.segments:
@@ -302,9 +382,7 @@ class Manipulator:
         d["length_mm"] = self.length_mm
         d["bending_stiffness_Nmm2"] = self.backbone_bending_stiffness_Nmm2
         d["axial_stiffness_N"] = self.backbone_axial_stiffness_N
-        d["fbg"]["strain_order"] = [
-            f"s{i + 1}{f.name}" for i in range(len(self.fbg.stations_mm)) for f in self.fbg.fibres
-        ]
+        d["fbg"]["strain_order"] = list(self.fbg.strain_order)
         return d
 
     def with_links_per_segment(self, n: int) -> Manipulator:
@@ -331,6 +409,10 @@ def testbed() -> Manipulator:
         # assumed: fibres glued in grooves of the ϕ1.0 mm wire, cores 0.45 mm off-centre, 120° apart
         fibres=(Fibre("a", 0.45, 0.0), Fibre("b", 0.45, 120.0), Fibre("c", 0.45, 240.0)),
         photoelastic_coefficient=0.22,
+        # assumed: a 10 nm band per station; fibres on separate channels, 0.5 nm apart
+        reference_wavelengths_nm=tuple(
+            1530.0 + 10.0 * station + 0.5 * fibre for station in range(4) for fibre in range(3)
+        ),
     )
     return Manipulator(
         name="testbed (Roesthuis & Misra 2016, Table I)",
@@ -390,8 +472,19 @@ def manipulator_from_dict(data: Mapping[str, Any], base: Manipulator | None = No
     for derived in ("length_mm", "bending_stiffness_Nmm2", "axial_stiffness_N"):
         merged.pop(derived, None)
     if isinstance(merged.get("fbg"), dict):
-        merged["fbg"] = dict(merged["fbg"])
-        merged["fbg"].pop("strain_order", None)
+        fbg_data = merged["fbg"] = dict(merged["fbg"])
+        fbg_data.pop("strain_order", None)
+        given = data.get("fbg")
+        if (
+            isinstance(given, Mapping)
+            and "reference_wavelengths_nm" not in given
+            and isinstance(fbg_data.get("stations_mm"), Sequence)
+            and isinstance(fbg_data.get("fibres"), Sequence)
+        ):
+            # A new array layout invalidates the base's λ₀ (they were for other gratings).
+            count = len(fbg_data["stations_mm"]) * len(fbg_data["fibres"])
+            if len(fbg_data.get("reference_wavelengths_nm", ())) not in (0, count):
+                fbg_data["reference_wavelengths_nm"] = []
 
     def tendon(p: str, v: Any) -> Tendon:
         return _take(p, v, Tendon)  # type: ignore[no-any-return]
@@ -427,6 +520,7 @@ def manipulator_from_dict(data: Mapping[str, Any], base: Manipulator | None = No
             "fbg": fbg,
             "insertion": lambda q, v: _take(q, v, InsertionStage),
             "rigid_link": lambda q, v: _take(q, v, RigidLinkSettings),
+            "sensing": lambda q, v: _take(q, v, ShapeSensing),
         },
     )
 

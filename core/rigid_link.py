@@ -115,6 +115,44 @@ class Chain:
         k = min(max(int(np.floor(x)), 0), self.n_links - 1)
         return ("link", k, float(s_mm - k * ls))
 
+    def curvature_weights(self, s_mm: Array) -> Array:
+        """H (len(s) × n_joints): body curvature (κ_x, κ_y) at arc lengths ``s_mm`` = H @ a.
+
+        In equilibrium each joint's rotation is its compliance times the internal moment
+        (eq. 8), so ``κ(s_j) = a_j / l_s`` at an interior joint and ``2 a_j / l_s`` at the base
+        and tip joints (one spring). Between joints the curvature is interpolated linearly from
+        the two nearest joints *of the same segment*; a joint at an interior segment end is
+        skipped (its rotation averages the two sides of the moment jump there), so the
+        curvature can jump at segment ends as the tendon moments make it.
+        """
+        s = np.atleast_1d(np.asarray(s_mm, dtype=float))
+        sj = self.joint_s_mm
+        L = self.length_mm
+        w = np.ones(self.n_joints)
+        w[0] = w[-1] = 2.0
+        w /= self.link_length_mm
+        tol = 1e-9 * L
+        starts = (0.0, *self.segment_ends_mm[:-1])
+        H = np.zeros((s.shape[0], self.n_joints))
+        for row, x in enumerate(s):
+            k = min(int(np.searchsorted(self.segment_ends_mm, x - tol)), len(starts) - 1)
+            lo, hi = starts[k], self.segment_ends_mm[k]
+            ok = (sj >= lo - tol) & (sj <= hi + tol)
+            if lo > tol:
+                ok &= np.abs(sj - lo) > tol
+            if hi < L - tol:
+                ok &= np.abs(sj - hi) > tol
+            cand = np.flatnonzero(ok)
+            if cand.size == 1:
+                H[row, cand[0]] = w[cand[0]]
+                continue
+            i = int(np.clip(np.searchsorted(sj[cand], x) - 1, 0, cand.size - 2))
+            j0, j1 = cand[i], cand[i + 1]
+            t = (x - sj[j0]) / (sj[j1] - sj[j0])
+            H[row, j0] += (1.0 - t) * w[j0]
+            H[row, j1] += t * w[j1]
+        return H
+
     def segment_weights(self) -> Array:
         """W (n_joints × n_segments): joint rotation = Σ_seg W[j, seg] · bend_seg under constant
         curvature per segment (half of each adjacent link's share of the segment's arc)."""

@@ -142,6 +142,47 @@ class RigidLinkStatics:
         if hasattr(self, "_c"):
             self._hat_cF = hat(self._c @ F)  # hat_cF @ p = −p × (c F)
 
+    def set_load_arrays(self, M_body_Nmm: Array, F_base_N: Array) -> None:
+        """Fast path of :meth:`set_loads` for estimators: (K, 3) body moments and (K, 3) base
+        forces in the construction layout (moments first, then forces; a moment slot's force
+        and a force slot's moment must be zero)."""
+        M = np.asarray(M_body_Nmm, dtype=float).reshape(-1, 3)
+        F = np.asarray(F_base_N, dtype=float).reshape(-1, 3)
+        if M.shape != self._M_body.shape or F.shape != self._F.shape:
+            raise ValueError("load arrays do not match the layout")
+        if not (np.isfinite(M).all() and np.isfinite(F).all()):
+            raise ValueError("load arrays must be finite")
+        self._M_body = M
+        self._F = F
+        self._hat_F = hat(F)
+        self._hat_cF = hat(self._c @ F)
+
+    def evaluate(self, a: Array) -> _Evaluation:
+        """Kinematics, internal moments and residual at joint rotations ``a`` (n_joints, 2)."""
+        return self._evaluate(np.asarray(a, dtype=float).reshape(-1, 2))
+
+    def jacobian_at(self, ev: _Evaluation) -> Array:
+        """Analytic ∂r/∂a at an evaluation (see :meth:`_residual_and_jacobian`)."""
+        return self._jacobian(ev)
+
+    def load_jacobian(self, ev: _Evaluation) -> Array:
+        """∂r/∂(loads) at an evaluation, (2·n_joints, 6K): for each load ℓ in layout order, three
+        columns for its body moment M_ℓ then three for its base force F_ℓ.
+
+        r is affine in the loads at fixed joints: ``∂r_i/∂M_ℓ = −c_iℓ U_i R_ℓ`` and
+        ``∂r_i/∂F_ℓ = −c_iℓ U_i [p_ℓ − p_i]×`` (from m_i of eq. 9).
+        """
+        st = ev.state
+        n = st.Q.shape[0]
+        frames = np.concatenate([st.Q, st.Qm])
+        R_l = frames[self._host_index + n * self._on_joint]  # (K, 3, 3)
+        U = st.Qm[:, :, :2].transpose(0, 2, 1)  # (n, 2, 3)
+        c = self._c[:, :, None, None]
+        GM = -c * (U[:, None] @ R_l[None])
+        GF = -c * (U[:, None] @ hat(ev.p_load[None] - st.p[:, None]))
+        G = np.concatenate([GM, GF], axis=3)  # (n, K, 2, 6)
+        return np.asarray(G.transpose(0, 2, 1, 3).reshape(2 * n, -1), dtype=float)
+
     def _load_geometry(self, st: ChainState) -> tuple[Array, Array]:
         """World position and world moment of every load (link frame mid-link, mid-joint frame
         at a joint)."""
