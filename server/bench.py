@@ -90,3 +90,118 @@ def bench_statics(repeats: int = 200, rate_hz: float = 1000.0, links: int = 20) 
         "ratio_cold_fsolve": fsc / warm,
         "max_solution_difference_rad": worst,
     }
+
+
+def _fbg_stream(samples: int, rate_hz: float, noise_ue: float, seed: int) -> tuple[Any, Any]:
+    """Strains of a manipulator moving as in :func:`bench_statics` (true shape: a 60-link
+    chain, finer than the model method's), sampled at ``rate_hz`` with white noise."""
+    from core.fbg import station_curvature_chain, synthetic_strains_ue
+
+    manip = testbed()
+    L, s1 = manip.length_mm, manip.segment_ends_mm[0]
+    chain = Chain.from_manipulator(manip, 60)
+    solver = RigidLinkStatics(chain, _loads(0.0, L, s1))
+    a = None
+    kappa = []
+    for k in range(samples):
+        a = solver.solve(_loads(k / rate_hz, L, s1), a0=a).a
+        kappa.append(station_curvature_chain(chain, a, manip.fbg))
+    rng = np.random.default_rng(seed)
+    return manip, synthetic_strains_ue(manip.fbg, np.array(kappa), noise_ue=noise_ue, rng=rng)
+
+
+def _model_baseline(manip: Any, strains: Any) -> float:
+    """Samples/s of the textbook model fit: scipy ``least_squares`` (finite-difference
+    Jacobian) on the loads, each residual a warm-started rigid-link statics solve."""
+    from scipy.optimize import least_squares
+
+    from core.fbg import ModelReconstructor, StationFit
+
+    est = StationFit(manip.fbg).fit(strains)
+    model = ModelReconstructor(manip)
+    chain, statics = model.chain, model.statics
+    H2, E, P = model._H2, model._E, model._P
+    W = np.linalg.inv(np.linalg.cholesky(est.covariance[:2, :2]))
+    Lw = np.kron(np.eye(len(manip.fbg.stations_mm)), W)
+    prior = np.sqrt(np.diag(P))
+    theta = np.zeros(model.n_params)
+    a = np.zeros((chain.n_joints, 2))
+
+    def residual(th: Any, y: Any) -> Any:
+        nonlocal a
+        x = (E @ th).reshape(-1, 6)
+        statics.set_load_arrays(x[:, :3], x[:, 3:])
+        sol = statics.solve(a0=a)
+        a = sol.a
+        return np.concatenate([Lw @ (y - H2 @ sol.a.ravel()), prior * th])
+
+    t0 = time.perf_counter()
+    for i in range(est.count):
+        y = est.kappa_body_per_mm[i].ravel()
+        theta = least_squares(residual, theta, args=(y,), xtol=1e-10).x
+    return est.count / (time.perf_counter() - t0)
+
+
+def bench_fbg(
+    samples: int = 1000, batch: int = 20000, repeats: int = 3, noise_ue: float = 10.0
+) -> dict[str, Any]:
+    """FBG reconstruction throughput per method, on one core (the process is pinned to one
+    CPU while it runs), medians over ``repeats``.
+
+    * interp, paper: ``batch`` samples in one call (vectorised over samples);
+    * model: a stream of ``samples`` at 1 kHz, each warm-started from the one before;
+    * baselines: interp and paper called once per sample in a plain Python loop; model: scipy
+      ``least_squares`` with a finite-difference Jacobian around a statics solve.
+    """
+    import os
+
+    from core.fbg import Reconstructor
+
+    if samples < 50 or batch < samples or repeats < 1:
+        raise ValueError("need samples >= 50, batch >= samples, repeats >= 1")
+    affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    if affinity:
+        os.sched_setaffinity(0, {min(affinity)})
+    try:
+        manip, stream = _fbg_stream(samples, 1000.0, noise_ue, seed=1)
+        big = np.tile(stream, (batch // samples + 1, 1))[:batch]
+        out: dict[str, Any] = {"samples": samples, "batch": batch, "noise_ue": noise_ue}
+        base: dict[str, float] = {}
+        for method in ("interp", "paper"):
+            rec = Reconstructor(manip, method)
+            rec.reconstruct(stream[:10])
+            runs = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                rec.reconstruct(big)
+                runs.append(batch / (time.perf_counter() - t0))
+            out[f"{method}_per_s"] = float(np.median(runs))
+            n_loop = min(samples, 500)
+            loop = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                for row in stream[:n_loop]:
+                    rec.reconstruct(row)
+                loop.append(n_loop / (time.perf_counter() - t0))
+            base[method] = float(np.median(loop))
+        rec = Reconstructor(manip, "model")
+        rec.reconstruct(stream[:10])
+        runs = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            rec.reconstruct(stream)
+            runs.append(samples / (time.perf_counter() - t0))
+        out["model_per_s"] = float(np.median(runs))
+        base["model"] = _model_baseline(manip, stream[:30])
+        out["baseline_per_s"] = base
+        out["ratio"] = {m: out[f"{m}_per_s"] / base[m] for m in ("interp", "paper", "model")}
+        out["baseline_names"] = {
+            "interp": "interp, one sample per call in a Python loop",
+            "paper": "paper, one sample per call in a Python loop",
+            "model": "scipy least_squares (FD Jacobian) around a warm rigid-link statics solve",
+        }
+        out["cpus"] = 1 if affinity else os.cpu_count()
+        return out
+    finally:
+        if affinity:
+            os.sched_setaffinity(0, affinity)

@@ -226,6 +226,182 @@ def cmd_bench_statics(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_strain_csv(path: Path, count: int) -> tuple[list[int], list[list[float]]]:
+    """Rows of a strain CSV (µε): blank lines and ``#`` comments skipped, an optional header of
+    labels (``s1a,s1b,…``). Returns file line numbers and values; the first bad row raises
+    :class:`CliError` naming its line."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise CliError(f"--strains: cannot read {path}: {e.strerror}") from None
+    lines: list[int] = []
+    rows: list[list[float]] = []
+    for number, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        cells = [c.strip() for c in line.split(",")]
+        if (
+            not rows
+            and not lines
+            and all(
+                c and c[0].isalpha() and c.lower() not in ("nan", "inf", "infinity") for c in cells
+            )
+        ):
+            continue  # header
+        if len(cells) != count:
+            raise CliError(f"--strains: row {number}: expected {count} values, got {len(cells)}")
+        values = []
+        for k, c in enumerate(cells):
+            try:
+                values.append(float(c))
+            except ValueError:
+                raise CliError(
+                    f"--strains: row {number}, value {k + 1}: not a number: {c!r}"
+                ) from None
+        lines.append(number)
+        rows.append(values)
+    if not rows:
+        raise CliError(f"--strains: {path} holds no samples")
+    return lines, rows
+
+
+def _finite_or_none(x: Any) -> Any:
+    if isinstance(x, list):
+        return [_finite_or_none(v) for v in x]
+    return float(x) if math.isfinite(x) else None
+
+
+def cmd_reconstruct(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from core.errors import StrainInputError
+    from core.fbg import Reconstructor
+
+    manip = _manipulator(args)
+    lay = manip.fbg
+    lines, rows = _read_strain_csv(Path(args.strains), lay.grating_count)
+    rec = Reconstructor(manip, args.method, interpolation=args.interp, polish=True)
+    try:
+        out = rec.reconstruct(np.array(rows))
+    except StrainInputError as e:
+        row = lines[e.row] if e.row is not None else None
+        where = f"row {row}" + (f", station {e.station}, fibre {e.fibre}" if e.station else "")
+        raise CliError(f"--strains: {where}: {str(e).split(': ', 1)[1]}") from None
+    for w in out.warnings:
+        print(f"tendril: warning: {w}", file=sys.stderr)
+    records = []
+    for i, line in enumerate(lines):
+        r: dict[str, Any] = {
+            "row": line,
+            "tip_mm": _finite_or_none(out.p_tip_mm[i].tolist()),
+            "points_mm": _finite_or_none(out.points_mm[i].tolist()),
+            "axial_force_N": _finite_or_none(float(out.axial_force_N[i])),
+            "dropped_stations": [int(k) + 1 for k in np.flatnonzero(~out.stations.valid[i])],
+        }
+        if out.tip_force_N is not None and out.tip_force_sigma_N is not None:
+            r["tip_force_N"] = out.tip_force_N[i].tolist()
+            r["tip_force_sigma_N"] = out.tip_force_sigma_N[i].tolist()
+        records.append(r)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "method": args.method,
+                    "interpolation": rec.grid.kind,
+                    "strain_order": list(lay.strain_order),
+                    "s_mm": out.s_mm.tolist(),
+                    "rows": records,
+                    "warnings": list(out.warnings),
+                }
+            )
+        )
+        return 0
+
+    def fmt(v: Any) -> str:
+        return " ".join("nan" if x is None else f"{x:.3f}" for x in v)
+
+    for r in records:
+        text = f"row {r['row']}: tip_mm {fmt(r['tip_mm'])}"
+        if "tip_force_N" in r:
+            text += f"  tip_force_N {fmt(r['tip_force_N'])} ± {fmt(r['tip_force_sigma_N'])}"
+        if r["dropped_stations"]:
+            text += f"  dropped stations {r['dropped_stations']}"
+        print(text)
+        pts = "; ".join(fmt(p) for p in r["points_mm"])
+        print(f"  points_mm (s = 0 … {manip.length_mm:g} mm, {len(r['points_mm'])} points): {pts}")
+    return 0
+
+
+def cmd_fbg_table(args: argparse.Namespace) -> int:
+    from core.fbg.validation import accuracy_table
+
+    manip = _manipulator(args)
+    if args.draws < 2:
+        raise CliError(f"--draws: must be >= 2, got {args.draws}")
+    if not (args.noise_ue >= 0.0 and math.isfinite(args.noise_ue)):
+        raise CliError(f"--noise-ue: must be a finite number >= 0, got {args.noise_ue}")
+
+    def progress(stage: str, k: int, total: int) -> None:
+        width = 30
+        done = int(width * k / total)
+        sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {k}/{total} {stage[:34]:<34}")
+        if k == total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+    rows = accuracy_table(
+        manip, draws=args.draws, noise_ue=args.noise_ue, seed=args.seed, progress=progress
+    )
+    if args.json:
+        print(json.dumps([r.__dict__ for r in rows]))
+        return 0
+    print(
+        f"Tip error (mm) and tip-force error (N, model only): noise-free, then with "
+        f"{args.noise_ue:g} µε rms noise over {args.draws} draws"
+    )
+    head = (
+        f"{'case':<32} {'method':<7} {'tip':>7} {'force':>8} | {'mean':>7} {'max':>7} "
+        f"{'jitter':>7} {'F mean':>8} {'F max':>8}"
+    )
+    print(head)
+    print("-" * len(head))
+
+    def f(x: float | None, w: int, d: int) -> str:
+        return f"{'—':>{w}}" if x is None else f"{x:{w}.{d}f}"
+
+    for r in rows:
+        print(
+            f"{r.case:<32} {r.method:<7} {f(r.tip_error_mm, 7, 4)} {f(r.force_error_N, 8, 5)} | "
+            f"{f(r.noisy_tip_mean_mm, 7, 4)} {f(r.noisy_tip_max_mm, 7, 4)} "
+            f"{f(r.noisy_tip_rms_jitter_mm, 7, 4)} {f(r.noisy_force_mean_N, 8, 5)} "
+            f"{f(r.noisy_force_max_N, 8, 5)}"
+        )
+    return 0
+
+
+def cmd_bench_fbg(args: argparse.Namespace) -> int:
+    from server.bench import bench_fbg
+
+    if args.repeats < 1:
+        raise CliError(f"--repeats: must be >= 1, got {args.repeats}")
+    res = bench_fbg(repeats=args.repeats)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(
+        f"FBG reconstruction on {res['cpus']} core, {res['noise_ue']:g} µε noise "
+        f"(medians of {args.repeats} runs)"
+    )
+    for m in ("interp", "paper", "model"):
+        print(
+            f"  {m:<7} {res[f'{m}_per_s']:10.0f} samples/s   baseline "
+            f"{res['baseline_per_s'][m]:9.0f}/s ({res['baseline_names'][m]})  "
+            f"ratio {res['ratio'][m]:.1f}x"
+        )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="tendril", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -258,12 +434,42 @@ def build_parser() -> argparse.ArgumentParser:
     va.add_argument("--config", metavar="FILE")
     va.set_defaults(func=cmd_validate)
 
+    rc = sub.add_parser("reconstruct", help="shape (and tip force) from FBG strains")
+    rc.add_argument(
+        "--strains",
+        required=True,
+        metavar="FILE",
+        help="CSV, one sample per row, station-major µε (see `config show --json` strain_order)",
+    )
+    rc.add_argument("--method", choices=("interp", "model", "paper"), default="interp")
+    rc.add_argument(
+        "--interp",
+        choices=("segment", "linear", "cubic"),
+        default=None,
+        help="curvature interpolation (default: the config's, segment)",
+    )
+    rc.add_argument("--json", action="store_true")
+    rc.add_argument("--config", metavar="FILE")
+    rc.set_defaults(func=cmd_reconstruct)
+
+    ft = sub.add_parser("fbg-table", help="tip and force errors of the FBG methods vs references")
+    ft.add_argument("--draws", type=int, default=1000, help="noisy draws per case")
+    ft.add_argument("--noise-ue", type=float, default=10.0, help="strain noise rms, µε")
+    ft.add_argument("--seed", type=int, default=0)
+    ft.add_argument("--json", action="store_true")
+    ft.add_argument("--config", metavar="FILE")
+    ft.set_defaults(func=cmd_fbg_table)
+
     be = sub.add_parser("bench", help="benchmarks against named baselines")
     be_sub = be.add_subparsers(dest="what", required=True, parser_class=_Parser)
     bs = be_sub.add_parser("statics", help="rigid-link statics vs scipy fsolve")
     bs.add_argument("--json", action="store_true")
     bs.add_argument("--repeats", type=int, default=200)
     bs.set_defaults(func=cmd_bench_statics)
+    bf = be_sub.add_parser("fbg", help="FBG reconstruction samples/s vs per-sample loops")
+    bf.add_argument("--json", action="store_true")
+    bf.add_argument("--repeats", type=int, default=3)
+    bf.set_defaults(func=cmd_bench_fbg)
     return p
 
 

@@ -218,15 +218,20 @@ def integrate_paper(grid: BackboneGrid, kappa_mid: Array, base_z_mm: float = 0.0
     """
     kappa_mid = np.asarray(kappa_mid, dtype=float)
     N, G = kappa_mid.shape[:2]
-    bend = np.stack([kappa_mid[..., 1], -kappa_mid[..., 0]], axis=-1) * grid.h[None, :, None]
-    psi = np.concatenate([np.zeros((N, 1, 2)), np.cumsum(bend, axis=1)], axis=1)
-    theta = np.hypot(psi[..., 0], psi[..., 1])
-    sinc = np.sin(theta) / np.where(theta > 0, theta, 1.0)
-    sinc = np.where(theta > 0, sinc, 1.0)
-    t = np.stack([sinc * psi[..., 0], sinc * psi[..., 1], np.cos(theta)], axis=-1)
-    inc = 0.5 * (t[:, 1:] + t[:, :-1]) * grid.h[None, :, None]
     points = np.empty((N, G + 1, 3))
-    points[:, 0] = (0.0, 0.0, base_z_mm)
-    points[:, 1:] = points[:, :1] + np.cumsum(inc, axis=1)
-    rotvec = np.stack([-psi[:, -1, 1], psi[:, -1, 0], np.zeros(N)], axis=-1)
-    return ShapeEstimate(grid.s_nodes, points, exp_so3(rotvec))
+    R_tip = np.empty((N, 3, 3))
+    for lo in range(0, N, _CHUNK):
+        k = kappa_mid[lo : lo + _CHUNK]
+        n = k.shape[0]
+        bend = np.stack([k[..., 1], -k[..., 0]], axis=-1) * grid.h[None, :, None]
+        psi = np.concatenate([np.zeros((n, 1, 2)), np.cumsum(bend, axis=1)], axis=1)
+        theta = np.hypot(psi[..., 0], psi[..., 1])
+        sinc = np.where(theta > 0, np.sin(theta) / np.where(theta > 0, theta, 1.0), 1.0)
+        t = np.stack([sinc * psi[..., 0], sinc * psi[..., 1], np.cos(theta)], axis=-1)
+        inc = 0.5 * (t[:, 1:] + t[:, :-1]) * grid.h[None, :, None]
+        pts = points[lo : lo + n]
+        pts[:, 0] = (0.0, 0.0, base_z_mm)
+        pts[:, 1:] = pts[:, :1] + np.cumsum(inc, axis=1)
+        rotvec = np.stack([-psi[:, -1, 1], psi[:, -1, 0], np.zeros(n)], axis=-1)
+        R_tip[lo : lo + n] = exp_so3(rotvec)
+    return ShapeEstimate(grid.s_nodes, points, R_tip)

@@ -68,7 +68,9 @@ class ModelReconstructor:
         tolerance_rad: float = 1e-6,
         max_iterations: int = 30,
         refresh_every: int = 200,
-        jacobian_reuse_rad: float = 2e-3,
+        jacobian_reuse_rad: float = 1e-3,
+        polish: bool = False,
+        fallback: bool = True,
     ) -> None:
         sensing = manip.sensing
         lps = links_per_segment or sensing.model_links_per_segment
@@ -85,6 +87,9 @@ class ModelReconstructor:
         self.max_iterations = max_iterations
         self.refresh_every = refresh_every
         self.jacobian_reuse_rad = jacobian_reuse_rad
+        self.polish = polish
+        self.fallback = fallback  # a real-time caller may prefer the error to a slow fit
+        self.polish_rad = 1e-5
         n_seg = len(ends)
         K = n_seg + 1
         m_axes = (1,) if self.planar else (0, 1)
@@ -132,7 +137,74 @@ class ModelReconstructor:
         rows = np.repeat(np.asarray(valid, dtype=bool), 2)
         Hv = self._H2[rows]
         y = np.asarray(kappa_body_per_mm, dtype=float).reshape(-1)[rows]
-        Lw = np.kron(np.eye(int(rows.sum()) // 2), whitening)
+        Lw = np.asarray(np.kron(np.eye(int(rows.sum()) // 2), whitening), dtype=float)
+        try:
+            state, theta, N, it = self._gauss_newton(y, Hv, Lw)
+        except ConvergenceError:
+            if not self.fallback:
+                raise
+            # Far from the last solution, or so strongly nonlinear (a backbone curled past
+            # 90°) that the joint Gauss–Newton steps cycle: a trust-region fit over θ with a
+            # full statics solve per evaluation (slow, robust).
+            state, theta, N, it = self._trust_region(y, Hv, Lw)
+        a = self._a
+        resid = Lw @ (y - Hv @ a.ravel())
+        dof = max(1, resid.size - self.n_params)
+        cov = np.asarray(np.linalg.inv(N), dtype=float)
+        return state, theta, cov, float(resid @ resid / dof), it
+
+    def _trust_region(self, y: Array, Hv: Array, Lw: Array) -> tuple[ChainState, Array, Array, int]:
+        """Fallback: scipy's trust-region least squares on θ, each residual an equilibrium
+        solve (warm-started), its Jacobian −Lw Hv J_a⁻¹ J_θ analytic."""
+        from scipy.optimize import least_squares
+
+        from core.errors import SolverError
+
+        self.reset()
+        sqrt_p = np.sqrt(np.diag(self._P))
+        big = np.full(y.size + self.n_params, 1e6)
+        cache: dict[bytes, ChainState] = {}
+
+        def solve(theta: Array) -> ChainState | None:
+            key = theta.tobytes()
+            if key not in cache:
+                self._set_theta(theta)
+                try:
+                    cache[key] = self.statics.solve(a0=self._a).state
+                except SolverError:
+                    return None
+                self._a = cache[key].a
+            return cache[key]
+
+        def fun(theta: Array) -> Array:
+            st = solve(theta)
+            if st is None:
+                return big
+            return np.concatenate([Lw @ (y - Hv @ st.a.ravel()), sqrt_p * theta])
+
+        def jac(theta: Array) -> Array:
+            st = solve(theta)
+            if st is None:
+                return np.vstack([np.zeros((y.size, self.n_params)), np.diag(sqrt_p)])
+            self._set_theta(theta)
+            ev = self.statics.evaluate(st.a)
+            Sa = -np.linalg.solve(
+                self.statics.jacobian_at(ev), self.statics.load_jacobian(ev) @ self._E
+            )
+            return np.vstack([-(Lw @ (Hv @ Sa)), np.diag(sqrt_p)])
+
+        res = least_squares(fun, np.zeros(self.n_params), jac=jac, method="trf", xtol=1e-12)
+        state = solve(res.x)
+        if not res.success or state is None:
+            self.reset()
+            raise ConvergenceError("model-based FBG fit (trust region)", int(res.nfev), res.cost)
+        J = jac(res.x)
+        self._a, self._theta, self._state = state.a.copy(), res.x.copy(), state
+        self._Jinv = None
+        return state, res.x.copy(), J.T @ J, int(res.nfev)
+
+    def _gauss_newton(self, y: Array, Hv: Array, Lw: Array) -> tuple[ChainState, Array, Array, int]:
+        """Gauss–Newton on (a, θ) from the stored warm start; stores the solution."""
         a, theta = self._a.copy(), self._theta.copy()
         P = self._P
         previous = np.inf
@@ -171,7 +243,9 @@ class ModelReconstructor:
             a = a + da
             theta = theta + dtheta
             if biggest < self.tolerance_rad and it > 1:
-                break
+                if not self.polish or float(np.max(np.abs(a - self._a_J))) < self.polish_rad:
+                    break
+                self._Jinv = None  # converged on old Jacobians: one more step on fresh ones
             if biggest > 0.25 * previous and self._age > 0:
                 self._Jinv = None  # chord steps contract too slowly: fresh Jacobians next step
             previous = biggest
@@ -184,10 +258,7 @@ class ModelReconstructor:
         self._a, self._theta, self._state = a, theta, state
         # The last evaluation is within one (sub-tolerance) step of the solution: report its
         # kinematics rather than paying for another evaluation.
-        resid = Lw @ (y - Hv @ a.ravel())
-        dof = max(1, resid.size - self.n_params)
-        cov = np.linalg.inv(N)
-        return state, theta, cov, float(resid @ resid / dof), it
+        return state, theta, N, it
 
     def fit(self, stations: StationEstimates) -> ModelEstimates:
         """Every sample of ``stations`` in order, each warm-started from the one before."""

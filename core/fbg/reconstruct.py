@@ -66,15 +66,23 @@ class Reconstructor:
     """One method for one manipulator; keeps its grids, weights and warm start across calls."""
 
     def __init__(
-        self, manip: Manipulator, method: str = "interp", interpolation: str | None = None
+        self,
+        manip: Manipulator,
+        method: str = "interp",
+        interpolation: str | None = None,
+        polish: bool = False,
     ) -> None:
+        """``polish`` (model method): finish every sample on fresh Jacobians, so the result
+        does not depend on the samples before it (offline use); the default reuses them within
+        ``jacobian_reuse_rad`` (the loop's setting: about 2× faster, the difference a small
+        fraction of the estimate's σ)."""
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
         self.manip = manip
         self.method = method
         self.stations = StationFit(manip.fbg)
         self.grid = BackboneGrid(manip, kind=interpolation)
-        self.model = ModelReconstructor(manip) if method == "model" else None
+        self.model = ModelReconstructor(manip, polish=polish) if method == "model" else None
 
     def reconstruct(self, strain_ue: Array, base_z_mm: float = 0.0) -> Reconstruction:
         """(N, gratings) or (gratings,) strains in µε, station-major → shapes of N samples."""

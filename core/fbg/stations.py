@@ -65,7 +65,7 @@ class StationEstimates:
                     first = int(np.argmax(self.reason[:, k] == code)) + 1
                     out.append(
                         f"station {k + 1} ({s:g} mm) dropped in {n} of {self.count} samples "
-                        f"(first: row {first}): {text}"
+                        f"(first: sample {first}): {text}"
                     )
         return tuple(out)
 
