@@ -114,3 +114,110 @@ def test_bench_statics_json_keys():
     assert d["links"] == 20
     assert d["ratio"] == pytest.approx(d["fsolve_ms"] / d["warm_ms"])
     assert d["max_solution_difference_rad"] < 1e-6  # both solved the same equations
+
+
+# -- FBG ----------------------------------------------------------------------------------------
+
+
+def strain_rows(*kappas: tuple[float, float]) -> list[str]:
+    """CSV rows for per-station curvature (κx, κy) in 1/mm, fibres of the testbed preset."""
+    import math
+
+    rows = []
+    for kx, ky in kappas:
+        vals = []
+        for _station in range(4):
+            for ang in (0.0, 120.0, 240.0):
+                a = math.radians(ang)
+                dx, dy = 0.45 * math.cos(a), 0.45 * math.sin(a)
+                vals.append(f"{1e6 * (dy * kx - dx * ky):.6f}")
+        rows.append(",".join(vals))
+    return rows
+
+
+def test_reconstruct_reads_csv_with_header_and_comments(tmp_path):
+    f = tmp_path / "s.csv"
+    header = "s1a,s1b,s1c,s2a,s2b,s2c,s3a,s3b,s3c,s4a,s4b,s4c"
+    f.write_text("# two samples\n" + header + "\n" + "\n".join(strain_rows((0, 0), (0, 0.005))))
+    out = json.loads(run("reconstruct", "--strains", str(f), "--json").stdout)
+    assert [r["row"] for r in out["rows"]] == [3, 4]
+    assert out["rows"][0]["tip_mm"] == pytest.approx([0, 0, 160], abs=1e-9)
+    # κy = 1/200 mm bends toward +x: a 0.8 rad arc of radius 200 mm
+    import math
+
+    tip = out["rows"][1]["tip_mm"]
+    assert tip[0] == pytest.approx(200 * (1 - math.cos(0.8)), abs=1e-6)
+    assert tip[2] == pytest.approx(200 * math.sin(0.8), abs=1e-6)
+    assert len(out["rows"][1]["points_mm"]) == len(out["s_mm"]) == 81
+    text = run("reconstruct", "--strains", str(f), "--method", "paper").stdout
+    assert text.startswith("row 3: tip_mm 0.000 0.000 160.000")
+    assert "points_mm" in text
+
+
+def test_reconstruct_model_prints_tip_force_and_sigma(tmp_path):
+    f = tmp_path / "s.csv"
+    f.write_text("\n".join(strain_rows((0.001, 0.004))))
+    out = json.loads(run("reconstruct", "--strains", str(f), "--method", "model", "--json").stdout)
+    row = out["rows"][0]
+    assert len(row["tip_force_N"]) == 3 and len(row["tip_force_sigma_N"]) == 3
+    assert all(s > 0 for s in row["tip_force_sigma_N"])
+    text = run("reconstruct", "--strains", str(f), "--method", "model").stdout
+    assert "tip_force_N" in text and "±" in text
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("0,0,0\n", "row 1: expected 12 values, got 3"),
+        ("0,0,0,0,0,0,0,0,0,0,0,0\n\n0,0,0,0,0,0,0,0,inf,0,0,0\n", "row 3, station 3, fibre c"),
+        ("0,0,0,0,0,0,0,0,0,0,0,0\n0,0,0,0,nan,0,0,0,0,0,0,0\n", "row 2, station 2, fibre b"),
+        ("0,0,0,0,0,0,0,0,0,0,0,x\n", "row 1, value 12: not a number"),
+        ("# nothing\n", "holds no samples"),
+    ],
+)
+def test_reconstruct_rejects_bad_rows_naming_them(tmp_path, content, message):
+    f = tmp_path / "bad.csv"
+    f.write_text(content)
+    p = run("reconstruct", "--strains", str(f), check=False)
+    assert p.returncode == 2
+    assert message in p.stderr and "Traceback" not in p.stderr
+
+
+def test_reconstruct_drops_a_dead_grating_with_a_warning(tmp_path):
+    f = tmp_path / "s.csv"
+    rows = strain_rows((0, 0.004), (0, 0.004))
+    cells = rows[1].split(",")
+    cells[4] = "30000"
+    f.write_text(rows[0] + "\n" + ",".join(cells) + "\n")
+    p = run("reconstruct", "--strains", str(f), "--json")
+    out = json.loads(p.stdout)
+    assert out["rows"][0]["dropped_stations"] == [] and out["rows"][1]["dropped_stations"] == [2]
+    assert out["rows"][1]["tip_mm"] == pytest.approx(out["rows"][0]["tip_mm"], abs=1e-9)
+    assert "warning: station 2 (60 mm) dropped in 1 of 2 samples" in p.stderr
+
+
+def test_reconstruct_missing_file_is_a_clear_error(tmp_path):
+    p = run("reconstruct", "--strains", str(tmp_path / "none.csv"), check=False)
+    assert p.returncode == 2 and "cannot read" in p.stderr
+
+
+def test_bench_fbg_json_reports_methods_and_baselines():
+    out = json.loads(run("bench", "fbg", "--json", "--repeats", "1").stdout)
+    for key in ("interp_per_s", "model_per_s", "paper_per_s"):
+        assert out[key] > 0
+    assert set(out["baseline_per_s"]) == {"interp", "paper", "model"}
+    # vectorising over samples must beat calling once per sample by a wide margin
+    assert out["ratio"]["interp"] > 3 and out["ratio"]["paper"] > 3
+
+
+def test_fbg_table_model_meets_its_bounds_on_representable_shapes():
+    rows = json.loads(run("fbg-table", "--draws", "20", "--json").stdout)
+    model = [r for r in rows if r["method"] == "model"]
+    assert {r["case"] for r in model} >= {"helix κ=1/200 mm, half a turn", "Fig. 9 unloaded"}
+    for r in model:
+        if r["force_error_N"] is None:
+            continue  # the helix: not representable by segment-end moments and a tip force
+        assert r["tip_error_mm"] <= 0.1, r["case"]
+        assert r["force_error_N"] <= 0.002, r["case"]  # every force here is ≤ 0.2 N
+    interp = {r["case"]: r for r in rows if r["method"] == "interp"}
+    assert interp["arc κ=1/200 mm at 45°"]["tip_error_mm"] < 1e-9

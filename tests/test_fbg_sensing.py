@@ -282,3 +282,14 @@ def test_axial_force_is_EA_times_distal_axial_strain(manip):
     assert out.axial_force_N[0] == pytest.approx(-50e-6 * manip.backbone_axial_stiffness_N)
     eps[0, 9] = 40000.0  # distal station dead → no axial force
     assert np.isnan(Reconstructor(manip, "interp").reconstruct(eps).axial_force_N[0])
+
+
+def test_natural_cubic_weights_match_scipy():
+    from scipy.interpolate import CubicSpline
+
+    from core.fbg.integrate import _natural_cubic
+
+    knots = np.array([20.0, 60.0, 100.0, 140.0, 150.0])
+    s = np.linspace(-5.0, 165.0, 57)
+    ref = CubicSpline(knots, np.eye(5), bc_type="natural")(s)
+    assert np.allclose(_natural_cubic(s, knots), ref, atol=1e-12)

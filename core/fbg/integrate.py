@@ -32,7 +32,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.interpolate import CubicSpline
 
 from core.params import Manipulator
 from core.so3 import Array, cumulative_product, exp_so3, inplane_exp
@@ -115,8 +114,7 @@ class BackboneGrid:
         elif self.kind == "linear" or idx.size < 3:
             W[:, idx] = _linear(self.s_mid, self.stations_mm[idx])
         else:
-            spline = CubicSpline(self.stations_mm[idx], np.eye(idx.size), bc_type="natural")
-            W[:, idx] = spline(self.s_mid)
+            W[:, idx] = _natural_cubic(self.s_mid, self.stations_mm[idx])
         return W
 
     def midpoint_curvature(self, kappa: Array, valid: NDArray[np.bool_]) -> Array:
@@ -130,6 +128,30 @@ class BackboneGrid:
             rows = np.flatnonzero(inverse.ravel() == k)
             out[rows] = self.weights(pattern) @ np.where(pattern[:, None], kappa[rows], 0.0)
         return out
+
+
+def _natural_cubic(s: Array, knots: Array) -> Array:
+    """Weights of the natural cubic spline through ``knots`` (S'' = 0 at both ends), its end
+    cubics extended beyond the knots. From the tridiagonal system for the knot second
+    derivatives, M = A⁻¹ B y; on interval i with t = (s − x_i)/h_i:
+    S = (1 − t) y_i + t y_{i+1} + h_i²/6 [((1 − t)³ − (1 − t)) M_i + (t³ − t) M_{i+1}]."""
+    K = knots.shape[0]
+    h = np.diff(knots)
+    A = np.zeros((K, K))
+    B = np.zeros((K, K))
+    A[0, 0] = A[-1, -1] = 1.0
+    for k in range(1, K - 1):
+        A[k, k - 1], A[k, k], A[k, k + 1] = h[k - 1], 2.0 * (h[k - 1] + h[k]), h[k]
+        B[k, k - 1], B[k, k], B[k, k + 1] = 6.0 / h[k - 1], -6.0 / h[k - 1] - 6.0 / h[k], 6.0 / h[k]
+    M = np.linalg.solve(A, B)  # (K, K): second derivatives per unit knot value
+    i = np.clip(np.searchsorted(knots, s) - 1, 0, K - 2)
+    t = (s - knots[i]) / h[i]
+    u = 1.0 - t
+    W = (h[i] ** 2 / 6.0)[:, None] * ((u**3 - u)[:, None] * M[i] + (t**3 - t)[:, None] * M[i + 1])
+    rows = np.arange(s.shape[0])
+    W[rows, i] += u
+    W[rows, i + 1] += t
+    return np.asarray(W, dtype=float)
 
 
 def _linear(s: Array, knots: Array) -> Array:

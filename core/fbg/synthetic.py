@@ -8,13 +8,17 @@ tests. The backbone is given by its body curvature at the stations, from any mod
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from core.cosserat import CosseratSolution
 from core.fbg.stations import StationFit
 from core.params import FBGLayout
 from core.rigid_link import Chain
 from core.so3 import Array
+
+if TYPE_CHECKING:  # keeps scipy's integrators out of the sensing import path
+    from core.cosserat import CosseratSolution
 
 __all__ = [
     "station_curvature_chain",
