@@ -65,6 +65,13 @@ def test_toml_overrides_preset(tmp_path: Path):
         ({"colour": "red"}, "colour"),
         ({"insertion": {"min_mm": 10.0, "max_mm": 5.0}}, "insertion.max_mm"),
         ({"fbg": {"photoelastic_coefficient": float("nan")}}, "fbg.photoelastic_coefficient"),
+        ({"fbg": {"temperature_compensation": "auto"}}, "fbg.temperature_compensation"),
+        ({"fbg": {"temperature_compensation": "reference"}}, "fbg.temperature_compensation"),
+        ({"fbg": {"reference_wavelengths_nm": [1550.0] * 11}}, "fbg.reference_wavelengths_nm"),
+        ({"fbg": {"max_strain_ue": 0}}, "fbg.max_strain_ue"),
+        ({"sensing": {"interpolation": "spline"}}, "sensing.interpolation"),
+        ({"sensing": {"model_links_per_segment": 1}}, "sensing.model_links_per_segment"),
+        ({"sensing": {"force_prior_N": -1.0}}, "sensing.force_prior_N"),
     ],
 )
 def test_bad_values_name_their_field(data, field):
@@ -86,3 +93,20 @@ def test_bad_toml_is_reported(tmp_path: Path):
 def test_round_trip_through_dict():
     m = testbed()
     assert manipulator_from_dict(m.to_dict()) == m
+
+
+def test_sensing_and_temperature_settings_load_from_toml(tmp_path: Path):
+    f = tmp_path / "lab.toml"
+    f.write_text(
+        '[fbg]\ntemperature_reference_nm = 1585.0\ntemperature_compensation = "reference"\n'
+        '[sensing]\ninterpolation = "cubic"\nmodel_planar = true\n'
+    )
+    m = load_manipulator(f)
+    assert m.fbg.wavelength_count == 13
+    assert m.sensing.interpolation == "cubic" and m.sensing.model_planar
+
+
+def test_a_new_array_layout_drops_the_presets_reference_wavelengths():
+    m = manipulator_from_dict({"fbg": {"stations_mm": [30.0, 90.0, 150.0]}}, testbed())
+    assert m.fbg.reference_wavelengths_nm == ()  # to be tared, not silently mismatched
+    assert m.fbg.strain_order[:4] == ("s1a", "s1b", "s1c", "s2a")
