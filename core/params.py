@@ -24,6 +24,7 @@ from typing import Any
 from core.errors import ParameterError
 
 __all__ = [
+    "ControlSettings",
     "FBGLayout",
     "Fibre",
     "InsertionStage",
@@ -31,6 +32,7 @@ __all__ = [
     "RigidLinkSettings",
     "Segment",
     "ShapeSensing",
+    "SimSettings",
     "Tendon",
     "TubeLayer",
     "load_manipulator",
@@ -241,6 +243,96 @@ class FBGLayout:
 
 
 @dataclass(frozen=True)
+class ControlSettings:
+    """Steering controller (§III-A, eqs. 15–20, 41) and tendon actuation (§III-B)."""
+
+    #: loop rate of the controller, Hz
+    rate_hz: float = 100.0
+    #: tracking gain K of eq. (16), 1/s (unit gains in §VI-C)
+    gain_per_s: float = 1.0
+    #: largest DLS damping λ, reached as the smallest singular value → 0 (the Jacobian's units:
+    #: mm/mm for insertion, mm/rad for bends; the insertion column alone has σ = 1)
+    damping_max: float = 0.5
+    #: singular value below which the damping starts to rise
+    singular_threshold: float = 0.5
+    #: obstacle avoidance of eq. (41): maximum critical-point speed v_m, mm/s
+    avoidance_speed_mm_per_s: float = 500.0
+    #: obstacle avoidance of eq. (41): threshold distance ε, mm
+    avoidance_distance_mm: float = 5.0
+    #: range of each segment's bend angle, ±deg
+    max_bend_deg: float = 90.0
+    #: rate limit of each bend angle, deg/s
+    max_bend_rate_deg_per_s: float = 60.0
+    #: antagonistic pretension of every tendon, N
+    pretension_N: float = 3.0
+    #: largest tendon tension allowed, N
+    max_tension_N: float = 30.0
+    #: fastest reference speed a scenario may ask for, mm/s
+    max_reference_speed_mm_per_s: float = 20.0
+    #: links of the controller's rigid-link model (paper: 20)
+    links: int = 20
+
+    def __post_init__(self) -> None:
+        for name in (
+            "rate_hz",
+            "gain_per_s",
+            "damping_max",
+            "singular_threshold",
+            "avoidance_speed_mm_per_s",
+            "avoidance_distance_mm",
+            "max_bend_deg",
+            "max_bend_rate_deg_per_s",
+            "max_tension_N",
+            "max_reference_speed_mm_per_s",
+        ):
+            _positive(name, getattr(self, name))
+        _non_negative("pretension_N", self.pretension_N)
+        if self.pretension_N >= self.max_tension_N:
+            raise ParameterError("pretension_N", "must be below max_tension_N")
+        if self.gain_per_s > self.rate_hz:
+            raise ParameterError(
+                "gain_per_s",
+                f"{self.gain_per_s:g}/s exceeds rate_hz ({self.rate_hz:g}): K·Δt above 1 "
+                "overshoots every tick (and is unstable above 2)",
+            )
+        if isinstance(self.links, bool) or not isinstance(self.links, int) or self.links < 2:
+            raise ParameterError("links", f"must be an integer >= 2, got {self.links!r}")
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """The simulated testbed's physics (drivers/sim): what differs from the controller's model.
+
+    Calibrated (see README) so that the §VI-B validation run shows the paper's open-loop
+    errors and a manipulator at rest shows the paper's FBG jitter.
+    """
+
+    #: tendon–guide friction coefficient µ of the capstan law T₂ = T₁ e^(−µβ)
+    friction_coefficient: float = 0.56
+    #: wrap angle of each tendon's routing from its motor into the base (pulleys, sheath), deg
+    entry_wrap_deg: float = 110.0
+    #: free tendon length from the motor to the base (its stretch carries the motor tension), mm
+    routing_length_mm: float = 300.0
+    #: motor travel over which the friction reverses (Dahl model), mm
+    friction_reversal_mm: float = 6.0
+    #: true tendon stiffness relative to the configured one
+    tendon_stiffness_scale: float = 1.0
+    #: FBG strain noise rms, µε
+    fbg_noise_ue: float = 2.6
+    #: FBG strain bias per grating, rms over gratings (fixed per run), µε
+    fbg_bias_ue: float = 0.0
+
+    def __post_init__(self) -> None:
+        _non_negative("friction_coefficient", self.friction_coefficient)
+        _non_negative("entry_wrap_deg", self.entry_wrap_deg)
+        _non_negative("routing_length_mm", self.routing_length_mm)
+        _positive("friction_reversal_mm", self.friction_reversal_mm)
+        _positive("tendon_stiffness_scale", self.tendon_stiffness_scale)
+        _non_negative("fbg_noise_ue", self.fbg_noise_ue)
+        _non_negative("fbg_bias_ue", self.fbg_bias_ue)
+
+
+@dataclass(frozen=True)
 class ShapeSensing:
     """How FBG strains become a shape and a tip force (§IV and beyond)."""
 
@@ -321,6 +413,8 @@ class Manipulator:
     rigid_link: RigidLinkSettings = field(default_factory=RigidLinkSettings)
     poisson_ratio: float = 0.35
     sensing: ShapeSensing = field(default_factory=ShapeSensing)
+    control: ControlSettings = field(default_factory=ControlSettings)
+    sim: SimSettings = field(default_factory=SimSettings)
 
     def __post_init__(self) -> None:
         if not self.segments:
@@ -521,6 +615,8 @@ def manipulator_from_dict(data: Mapping[str, Any], base: Manipulator | None = No
             "insertion": lambda q, v: _take(q, v, InsertionStage),
             "rigid_link": lambda q, v: _take(q, v, RigidLinkSettings),
             "sensing": lambda q, v: _take(q, v, ShapeSensing),
+            "control": lambda q, v: _take(q, v, ControlSettings),
+            "sim": lambda q, v: _take(q, v, SimSettings),
         },
     )
 

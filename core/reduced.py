@@ -1,0 +1,85 @@
+"""The controller's joint space (§VI-C): insertion q1 plus bend angles, on the rigid-link chain.
+
+q = (q1 [mm], θ_1, …, θ_k [rad]) for the planar testbed (bending about body y, in the x–z plane),
+or q = (q1, θ_1x, θ_1y, …) spatially. Each segment's bend is spread over its joints as constant
+curvature (:meth:`Chain.segment_weights`), so the model is the paper's 20-link chain driven by
+the controller's few joints.
+
+The planar case has a fast path: every joint turns about body y, so the link directions are a
+cumulative sum of angles and the Jacobian of a backbone point is a sum of in-plane levers. The
+spatial case uses :func:`core.rigid_link.reduced_state` / :func:`reduced_jacobian` (the same
+numbers in the plane; tested).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.params import Manipulator
+from core.rigid_link import Chain, reduced_jacobian, reduced_state
+from core.so3 import Array
+
+__all__ = ["ReducedModel", "ReducedShape"]
+
+
+@dataclass(frozen=True)
+class ReducedShape:
+    """Backbone of the model at joints q: joint points (n_joints, 3), link directions."""
+
+    q: Array
+    p: Array  # (n_joints, 3), p[-1] the tip
+    direction: Array  # (n_links, 3) unit tangent of each link
+
+    @property
+    def p_tip_mm(self) -> Array:
+        return np.asarray(self.p[-1], dtype=float)
+
+
+class ReducedModel:
+    """Forward kinematics and Jacobians in the controller's joints."""
+
+    def __init__(self, manip: Manipulator, links: int | None = None, planar: bool = True):
+        self.manip = manip
+        self.planar = planar
+        self.chain = Chain.from_manipulator(manip, links or manip.control.links)
+        self.W = self.chain.segment_weights()  # (n_joints, n_seg)
+        self.n_seg = self.W.shape[1]
+        self.n_q = 1 + self.n_seg * (1 if planar else 2)
+        self.link_mm = self.chain.link_length_mm
+        self.s_joints = self.chain.joint_s_mm
+
+    def shape(self, q: Array) -> ReducedShape:
+        q = np.asarray(q, dtype=float)
+        if not self.planar:
+            st = reduced_state(self.chain, q, planar=False)
+            return ReducedShape(q, st.p, st.Q[:-1, :, 2])
+        a = self.W @ q[1:]  # joint angles about body y
+        phi = np.cumsum(a)[:-1]  # direction of each link
+        d = np.stack([np.sin(phi), np.zeros_like(phi), np.cos(phi)], axis=1)
+        p = np.empty((self.chain.n_joints, 3))
+        p[0] = (0.0, 0.0, q[0])
+        p[1:] = p[0] + np.cumsum(d * self.link_mm, axis=0)
+        return ReducedShape(q, p, d)
+
+    def point(self, shape: ReducedShape, s_mm: float) -> Array:
+        """Backbone point at arc length ``s_mm`` (0 … L)."""
+        k = min(max(int(s_mm // self.link_mm), 0), self.chain.n_links - 1)
+        return np.asarray(shape.p[k] + (s_mm - k * self.link_mm) * shape.direction[k], float)
+
+    def jacobian(self, shape: ReducedShape, s_mm: float) -> Array:
+        """∂p(s)/∂q, (3 × n_q): insertion moves every point along base z; bend k turns the
+        joints it spreads over, each about its own body axis through its point (eq. 10)."""
+        if not self.planar:
+            st = reduced_state(self.chain, shape.q, planar=False)
+            return np.asarray(reduced_jacobian(st, self.chain, s_mm, planar=False)[3:], float)
+        p = self.point(shape, s_mm)
+        active = self.s_joints <= s_mm + 1e-9
+        r = p - shape.p[active]  # lever from each active joint
+        # rotation about +y of r: e_y × r = (r_z, 0, −r_x)
+        dp_da = np.stack([r[:, 2], np.zeros(r.shape[0]), -r[:, 0]], axis=1)  # (n_active, 3)
+        J = np.zeros((3, self.n_q))
+        J[2, 0] = 1.0
+        J[:, 1:] = dp_da.T @ self.W[active]
+        return J

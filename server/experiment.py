@@ -1,0 +1,168 @@
+"""Run a scenario on the simulated testbed, faster than real time (§VI-B, §VI-C).
+
+Each tick: the simulated manipulator's strains (with noise) → FBG reconstruction (interp, the
+loop's method) → controller (eq. 20) → tendon set-points → the simulated manipulator moves.
+Tracking error is measured as in the paper, from the FBG-reconstructed tip; the obstacle
+distance from the simulation's true backbone (the ground truth a simulation has).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from core.controller import Controller
+from core.fbg import Reconstructor
+from core.obstacles import critical_point
+from core.params import Manipulator
+from core.reduced import ReducedModel
+from core.scenario import Scenario
+from core.so3 import Array
+from drivers.sim import SimTestbed
+
+__all__ = ["RunResult", "run_scenario", "summarize"]
+
+
+@dataclass
+class RunResult:
+    scenario: str
+    mode: str
+    seed: int
+    t_s: list[float] = field(default_factory=list)
+    reference_mm: list[Array] = field(default_factory=list)
+    measured_tip_mm: list[Array] = field(default_factory=list)
+    true_tip_mm: list[Array] = field(default_factory=list)
+    model_tip_mm: list[Array] = field(default_factory=list)
+    q: list[Array] = field(default_factory=list)
+    obstacle_distance_mm: list[float] = field(default_factory=list)
+    shapes: dict[float, Array] = field(default_factory=dict)  # t → true backbone snapshots
+    model_shapes: dict[float, Array] = field(default_factory=dict)
+
+    def arrays(self) -> dict[str, Array]:
+        return {
+            "t_s": np.array(self.t_s),
+            "reference_mm": np.array(self.reference_mm),
+            "measured_tip_mm": np.array(self.measured_tip_mm),
+            "true_tip_mm": np.array(self.true_tip_mm),
+            "model_tip_mm": np.array(self.model_tip_mm),
+            "q": np.array(self.q),
+            "obstacle_distance_mm": np.array(self.obstacle_distance_mm),
+        }
+
+    def metrics(self) -> dict[str, Any]:
+        a = self.arrays()
+        rows = [0, 2]
+        if self.mode == "validation":
+            err = np.linalg.norm((a["model_tip_mm"] - a["measured_tip_mm"])[:, rows], axis=1)
+        else:
+            err = np.linalg.norm((a["reference_mm"] - a["measured_tip_mm"])[:, rows], axis=1)
+        out: dict[str, Any] = {"mean_error_mm": float(err.mean()), "max_error_mm": float(err.max())}
+        d = a["obstacle_distance_mm"]
+        if d.size and np.isfinite(d).any():
+            out["min_obstacle_distance_mm"] = float(np.nanmin(d))
+            out["collided"] = bool(np.nanmin(d) < 0.0)
+        else:
+            out["min_obstacle_distance_mm"] = None
+            out["collided"] = False
+        return out
+
+
+def run_scenario(
+    manip: Manipulator,
+    scenario: Scenario,
+    mode: str,
+    seed: int = 0,
+    progress: Callable[[float], None] | None = None,
+    snapshot_every_s: float = 1.0,
+) -> RunResult:
+    """One run. ``mode``: ol / cl / cl-noa for tracking scenarios; validation scenarios are
+    open loop by definition (``mode`` is then recorded as ``validation``)."""
+    manip = scenario.manipulator(manip)
+    dt = 1.0 / manip.control.rate_hz
+    sim = SimTestbed(manip, seed=seed)
+    rec = Reconstructor(manip, "interp")
+    n = round(scenario.duration_s / dt) + 1
+    result = RunResult(scenario.name, "validation" if scenario.validation else mode, seed)
+    next_snap = 0.0
+    if scenario.validation is not None:
+        model = ReducedModel(manip, manip.control.links)
+        tendon = Controller(manip, "ol").tendons
+        n_seg = len(manip.segments)
+        for k in range(n):
+            t = k * dt
+            bends = scenario.validation.bends_rad(t, n_seg)
+            q = np.concatenate([[scenario.insertion_mm], bends])
+            shape = sim.apply(tendon.for_bends(bends).pull_in_mm, scenario.insertion_mm)
+            meas = rec.reconstruct(sim.strains_ue()).points_mm[0] + [0.0, 0.0, shape.q1_mm]
+            mshape = model.shape(q)
+            result.t_s.append(t)
+            result.reference_mm.append(mshape.p_tip_mm)
+            result.model_tip_mm.append(mshape.p_tip_mm)
+            result.measured_tip_mm.append(meas[-1])
+            result.true_tip_mm.append(shape.p_tip_mm)
+            result.q.append(q)
+            if t >= next_snap - 1e-9:
+                result.shapes[t] = meas
+                result.model_shapes[t] = mshape.p
+                next_snap += snapshot_every_s
+            if progress and k % 50 == 0:
+                progress(k / n)
+        return result
+    ctl = Controller(manip, mode, scenario.obstacles)
+    q0 = np.zeros(ctl.model.n_q)
+    q0[0] = scenario.insertion_mm
+    ctl.reset(q0)
+    assert scenario.path is not None
+    shape = sim.apply(np.zeros(sim.p), scenario.insertion_mm)
+    for k in range(n):
+        t = k * dt
+        x_ref, v_ref = scenario.path.at(t)
+        meas = rec.reconstruct(sim.strains_ue()).points_mm[0] + [0.0, 0.0, shape.q1_mm]
+        step = ctl.step(t, x_ref, v_ref, meas)
+        cp = critical_point(shape.points_mm, scenario.obstacles, t)
+        result.t_s.append(t)
+        result.reference_mm.append(x_ref)
+        result.measured_tip_mm.append(meas[-1])
+        result.true_tip_mm.append(shape.p_tip_mm)
+        result.model_tip_mm.append(ctl.model.shape(ctl.q).p_tip_mm)
+        result.q.append(step.q)
+        result.obstacle_distance_mm.append(cp.distance_mm if cp is not None else float("nan"))
+        if t >= next_snap - 1e-9:
+            result.shapes[t] = shape.points_mm
+            next_snap += snapshot_every_s
+        shape = sim.apply(step.tendons.pull_in_mm, float(step.q[0]))
+        if progress and k % 50 == 0:
+            progress(k / n)
+    result.shapes[result.t_s[-1]] = shape.points_mm
+    return result
+
+
+def summarize(runs: list[RunResult]) -> dict[str, Any]:
+    """Mean (and standard deviation over repeats) of each metric."""
+    ms = [r.metrics() for r in runs]
+    out: dict[str, Any] = {}
+    for key in ("mean_error_mm", "max_error_mm", "min_obstacle_distance_mm"):
+        vals = [m[key] for m in ms if m[key] is not None]
+        if not vals:
+            out[key] = None
+            continue
+        out[key] = float(np.mean(vals))
+        if len(runs) > 1:
+            out[f"{key}_std"] = float(np.std(vals, ddof=1))
+    out["collided"] = any(m["collided"] for m in ms)
+    if len(runs) > 1:
+        out["collided_runs"] = sum(m["collided"] for m in ms)
+    out["repeats"] = len(runs)
+    return out
+
+
+def rest_jitter_mm(manip: Manipulator, samples: int = 2000, seed: int = 0) -> float:
+    """RMS scatter of the FBG-reconstructed tip (interp) of the simulated manipulator at rest,
+    straight: the closed-loop error floor the paper attributes to FBG noise."""
+    sim = SimTestbed(manip, seed=seed)
+    strains = np.array([sim.strains_ue() for _ in range(samples)])
+    tips = Reconstructor(manip, "interp").reconstruct(strains).p_tip_mm
+    return float(np.sqrt(np.mean(np.sum((tips - tips.mean(axis=0)) ** 2, axis=1))))
