@@ -205,3 +205,107 @@ def bench_fbg(
     finally:
         if affinity:
             os.sched_setaffinity(0, affinity)
+
+
+def _control_setup(links: int) -> tuple[Any, Any, Any, Any, Any]:
+    """A mid-trajectory state of Case I: bent, an obstacle within ε, a noisy strain sample."""
+    import dataclasses
+
+    from core.controller import Controller
+    from core.fbg import Reconstructor
+    from core.scenario import load_scenario
+    from drivers.sim import SimTestbed
+
+    manip = testbed()
+    manip = dataclasses.replace(manip, control=dataclasses.replace(manip.control, links=links))
+    sc = load_scenario("case1", manip)
+    manip = sc.manipulator(manip)
+    ctl = Controller(manip, "cl", sc.obstacles)
+    ctl.reset(np.array([10.0, -0.25, 0.05]))
+    sim = SimTestbed(manip, seed=3)
+    sim.apply(ctl.tendons.for_bends(ctl.q[1:]).pull_in_mm, 10.0)
+    strains = np.array([sim.strains_ue() for _ in range(64)])
+    return manip, sc, ctl, Reconstructor(manip, "interp"), strains
+
+
+def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
+    """Per-tick time of sense (strains → shape, interp) + control (eq. 20 with the critical
+    point) + tendon model (eqs. 26–36), on one core, against the same tick written with
+    scipy's generic routines: SVD-based damped pseudo-inverse (``scipy.linalg.svd``), the
+    general 3-D rigid-link Jacobian, and ``scipy.optimize.nnls`` for the tensions."""
+    import os
+
+    from scipy.linalg import svd
+    from scipy.optimize import nnls
+
+    from core.obstacles import critical_point
+    from core.rigid_link import reduced_jacobian, reduced_state
+
+    affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    if affinity:
+        os.sched_setaffinity(0, {min(affinity)})
+    try:
+        manip, sc, ctl, rec, strains = _control_setup(links)
+        q0 = ctl.q.copy()
+        ref, vel = sc.path.at(8.0)
+        base_z = np.array([0.0, 0.0, q0[0]])
+        times = []
+        for k in range(ticks + 50):
+            ctl.reset(q0)
+            t0 = time.perf_counter()
+            meas = rec.reconstruct(strains[k % len(strains)]).points_mm[0] + base_z
+            ctl.step(8.0, ref, vel, meas)
+            if k >= 50:
+                times.append((time.perf_counter() - t0) * 1e3)
+        chain = ctl.model.chain
+        tm = ctl.tendons
+        ctlset = manip.control
+
+        def dls_svd(J: Any) -> Any:
+            U, s, Vt = svd(J, full_matrices=False)
+            smin = s.min()
+            lam2 = 0.0
+            if smin < ctlset.singular_threshold:
+                lam2 = ctlset.damping_max**2 * (1 - (smin / ctlset.singular_threshold) ** 2)
+            return Vt.T @ np.diag(s / (s**2 + lam2)) @ U.T
+
+        base = []
+        for k in range(max(200, ticks // 5) + 20):
+            t0 = time.perf_counter()
+            meas = rec.reconstruct(strains[k % len(strains)]).points_mm[0] + base_z
+            st = reduced_state(chain, q0, planar=True)
+            J = reduced_jacobian(st, chain, chain.length_mm, planar=True)[[3, 5]]
+            Jinv = dls_svd(J)
+            e = (ref - meas[-1])[[0, 2]]
+            qd = Jinv @ (vel[[0, 2]] + ctl.gain * e)
+            cp = critical_point(meas, sc.obstacles, 8.0)
+            if cp is not None and cp.distance_mm <= ctlset.avoidance_distance_mm:
+                Jc = reduced_jacobian(st, chain, cp.s_mm, planar=True)[[3, 5]]
+                n = cp.d0_mm / max(abs(cp.distance_mm), 1e-9)
+                xc = ctlset.avoidance_speed_mm_per_s * (1 - cp.distance_mm / 5.0) * n[[0, 2]]
+                qd = qd + (np.eye(3) - Jinv @ J) @ (dls_svd(Jc) @ xc)
+            q = q0 + qd / ctlset.rate_hz
+            M = tm.segment_end_moments(tm.internal_moments_for_bends(q[1:]))
+            T = np.full(tm.arm.shape[0], tm.pretension_N)
+            for seg in range(tm.n_seg):
+                idx = np.flatnonzero(tm.seg_of_tendon == seg)
+                A = tm.arm[idx].T
+                T[idx] += nnls(A, M[seg] - A @ T[idx])[0]
+            tm.pull_in_mm(T)
+            if k >= 20:
+                base.append((time.perf_counter() - t0) * 1e3)
+        p50 = float(np.percentile(times, 50))
+        b50 = float(np.percentile(base, 50))
+        return {
+            "links": links,
+            "ticks": ticks,
+            "tick_p50_ms": p50,
+            "tick_p99_ms": float(np.percentile(times, 99)),
+            "baseline_p50_ms": b50,
+            "baseline_p99_ms": float(np.percentile(base, 99)),
+            "ratio": b50 / p50,
+            "baseline_name": "scipy svd DLS + general 3-D Jacobian + scipy nnls tensions",
+        }
+    finally:
+        if affinity:
+            os.sched_setaffinity(0, affinity)

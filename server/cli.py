@@ -402,6 +402,111 @@ def cmd_bench_fbg(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bar(stage: str, frac: float) -> None:
+    width = 30
+    done = int(width * min(max(frac, 0.0), 1.0))
+    sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {100 * frac:5.1f}% {stage[:30]:<30}")
+    sys.stderr.flush()
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from core.scenario import check_feasible, list_scenarios, load_scenario
+    from server.experiment import run_scenario, summarize
+
+    if args.list:
+        from core.scenario import load_scenario as _load
+
+        for name in list_scenarios():
+            sc = _load(name, _manipulator(args))
+            print(f"{name:<20} {sc.kind:<10} {sc.description}")
+        return 0
+    if not args.scenario:
+        raise CliError("SCENARIO: give a shipped scenario's name or a file (see --list)")
+    if args.repeat < 1:
+        raise CliError(f"--repeat: must be >= 1, got {args.repeat}")
+    manip = _manipulator(args)
+    sc = load_scenario(args.scenario, manip)
+    check_feasible(sc, sc.manipulator(manip))
+    if sc.kind == "validation":
+        modes = ["ol"]
+    else:
+        modes = ["ol", "cl", "cl-noa"] if args.mode == "all" else [args.mode]
+    runs: dict[str, list[Any]] = {}
+    total = len(modes) * args.repeat
+    k = 0
+    for mode in modes:
+        runs[mode] = []
+        for seed in range(args.repeat):
+            label = f"{mode} run {seed + 1}/{args.repeat}"
+            runs[mode].append(
+                run_scenario(
+                    manip,
+                    sc,
+                    mode,
+                    seed,
+                    progress=lambda f, k=k, label=label: _bar(label, (k + f) / total),
+                )
+            )
+            k += 1
+    _bar("done", 1.0)
+    sys.stderr.write("\n")
+    key = "validation" if sc.kind == "validation" else None
+    table = {(key or m): summarize(r) for m, r in runs.items()}
+    if args.plot:
+        from server.plots import plot_tracking, plot_validation
+
+        folder = Path(args.plot)
+        if sc.kind == "validation":
+            paths = plot_validation(runs["ol"][0], folder)
+        else:
+            paths = plot_tracking(
+                {m: r[0] for m, r in runs.items()}, sc, sc.control.avoidance_distance_mm, folder
+            )
+        for p in paths:
+            print(f"figure written to {p}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"scenario": sc.name, "modes": table}))
+        return 0
+    what = "model vs FBG tip (open loop)" if sc.kind == "validation" else "tracking error ‖e_t‖"
+    print(f"{sc.name}: {what}, {args.repeat} run(s) per mode (mean, std in brackets), mm")
+    print(f"{'mode':<11} {'mean':>14} {'max':>14} {'min distance':>16} {'collided':>9}")
+
+    def cell(row: dict[str, Any], key: str) -> str:
+        v = row.get(key)
+        if v is None:
+            return "—"
+        s = row.get(f"{key}_std")
+        return f"{v:.2f}" + (f" ({s:.2f})" if s is not None else "")
+
+    for mode, row in table.items():
+        collided = "yes" if row["collided"] else "no"
+        if "collided_runs" in row:
+            collided = f"{row['collided_runs']}/{row['repeats']}"
+        print(
+            f"{mode.upper():<11} {cell(row, 'mean_error_mm'):>14} {cell(row, 'max_error_mm'):>14} "
+            f"{cell(row, 'min_obstacle_distance_mm'):>16} {collided:>9}"
+        )
+    return 0
+
+
+def cmd_bench_control(args: argparse.Namespace) -> int:
+    from server.bench import bench_control
+
+    if args.ticks < 100:
+        raise CliError(f"--ticks: must be >= 100, got {args.ticks}")
+    res = bench_control(ticks=args.ticks)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(
+        f"control tick (sense + control + tendon model), {res['links']} links, {res['ticks']} ticks"
+    )
+    print(f"  Tendril   p50 {res['tick_p50_ms']:.3f} ms   p99 {res['tick_p99_ms']:.3f} ms")
+    print(f"  baseline  p50 {res['baseline_p50_ms']:.3f} ms   ({res['baseline_name']})")
+    print(f"  ratio     {res['ratio']:.1f}x")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="tendril", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -460,6 +565,16 @@ def build_parser() -> argparse.ArgumentParser:
     ft.add_argument("--config", metavar="FILE")
     ft.set_defaults(func=cmd_fbg_table)
 
+    ex = sub.add_parser("experiment", help="run a scenario on the simulated testbed (Table II)")
+    ex.add_argument("scenario", nargs="?", metavar="SCENARIO", help="shipped name or JSON file")
+    ex.add_argument("--mode", choices=("ol", "cl", "cl-noa", "all"), default="all")
+    ex.add_argument("--repeat", type=int, default=1, help="runs per mode, each a new noise seed")
+    ex.add_argument("--json", action="store_true")
+    ex.add_argument("--plot", metavar="DIR", help="write figures like Figs. 10, 12, 13 here")
+    ex.add_argument("--list", action="store_true", help="list the shipped scenarios")
+    ex.add_argument("--config", metavar="FILE")
+    ex.set_defaults(func=cmd_experiment)
+
     be = sub.add_parser("bench", help="benchmarks against named baselines")
     be_sub = be.add_subparsers(dest="what", required=True, parser_class=_Parser)
     bs = be_sub.add_parser("statics", help="rigid-link statics vs scipy fsolve")
@@ -470,6 +585,10 @@ def build_parser() -> argparse.ArgumentParser:
     bf.add_argument("--json", action="store_true")
     bf.add_argument("--repeats", type=int, default=3)
     bf.set_defaults(func=cmd_bench_fbg)
+    bc = be_sub.add_parser("control", help="per-tick sense + control + tendon model")
+    bc.add_argument("--json", action="store_true")
+    bc.add_argument("--ticks", type=int, default=3000)
+    bc.set_defaults(func=cmd_bench_control)
     return p
 
 

@@ -221,3 +221,61 @@ def test_fbg_table_model_meets_its_bounds_on_representable_shapes():
         assert r["force_error_N"] <= 0.002, r["case"]  # every force here is ≤ 0.2 N
     interp = {r["case"]: r for r in rows if r["method"] == "interp"}
     assert interp["arc κ=1/200 mm at 45°"]["tip_error_mm"] < 1e-9
+
+
+# -- experiments (§VI-B, §VI-C) on the simulated testbed ----------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("case", "mean_mm", "max_mm"), [("case1", 0.24, 1.37), ("case2", 0.09, 0.52)]
+)
+def test_experiment_meets_table_ii(case, mean_mm, max_mm, tmp_path):
+    p = run("experiment", case, "--json", "--plot", str(tmp_path))
+    modes = json.loads(p.stdout)["modes"]
+    cl, ol, noa = modes["cl"], modes["ol"], modes["cl-noa"]
+    assert cl["mean_error_mm"] <= mean_mm and cl["max_error_mm"] <= max_mm  # the paper's CL
+    assert ol["mean_error_mm"] > 3 * cl["mean_error_mm"]  # open loop clearly worse
+    assert not cl["collided"] and cl["min_obstacle_distance_mm"] > 0.0
+    assert noa["collided"] and noa["min_obstacle_distance_mm"] < 0.0
+    assert (tmp_path / f"{case}.png").stat().st_size > 20_000
+    assert "%" in p.stderr  # the progress bar
+
+
+@pytest.mark.parametrize(
+    ("case", "paper_mm"), [("validation-single", 6.51), ("validation-double", 6.34)]
+)
+def test_validation_runs_show_the_papers_open_loop_error(case, paper_mm):
+    modes = json.loads(run("experiment", case, "--json").stdout)["modes"]
+    err = modes["validation"]["max_error_mm"]
+    assert 0.85 * paper_mm <= err <= 1.15 * paper_mm
+
+
+def test_experiment_list_and_bad_input(tmp_path):
+    listed = run("experiment", "--list").stdout
+    for name in ("case1", "case2", "validation-single", "validation-double"):
+        assert name in listed
+    bad = tmp_path / "far.json"
+    bad.write_text(
+        json.dumps(
+            {
+                "name": "far",
+                "trajectory": {"waypoints_mm": [[0, 160], [0, 400]]},
+            }
+        )
+    )
+    p = run("experiment", str(bad), check=False)
+    assert p.returncode == 2 and "trajectory.waypoints_mm[1]" in p.stderr and "%" not in p.stderr
+    bad.write_text(
+        '{"name": "x", "trajectory": {"waypoints_mm": [[0, 160], [-10, 170]], "speed_mm_per_s": 90}}'
+    )
+    p = run("experiment", str(bad), check=False)
+    assert p.returncode == 2 and "trajectory.speed_mm_per_s: 90 mm/s exceeds the limit" in p.stderr
+    p = run("experiment", "nope", check=False)
+    assert p.returncode == 2 and "neither a shipped scenario" in p.stderr
+
+
+def test_bench_control_json():
+    out = json.loads(run("bench", "control", "--json", "--ticks", "300").stdout)
+    assert out["links"] == 20
+    assert 0 < out["tick_p50_ms"] <= out["tick_p99_ms"]
+    assert out["baseline_p50_ms"] > 0
