@@ -438,15 +438,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         runs[mode] = []
         for seed in range(args.repeat):
             label = f"{mode} run {seed + 1}/{args.repeat}"
-            runs[mode].append(
-                run_scenario(
-                    manip,
-                    sc,
-                    mode,
-                    seed,
-                    progress=lambda f, k=k, label=label: _bar(label, (k + f) / total),
-                )
-            )
+
+            def progress(f: float, k: int = k, label: str = label) -> None:
+                _bar(label, (k + f) / total)
+
+            runs[mode].append(run_scenario(manip, sc, mode, seed, progress=progress))
             k += 1
     _bar("done", 1.0)
     sys.stderr.write("\n")

@@ -265,9 +265,8 @@ def test_experiment_list_and_bad_input(tmp_path):
     )
     p = run("experiment", str(bad), check=False)
     assert p.returncode == 2 and "trajectory.waypoints_mm[1]" in p.stderr and "%" not in p.stderr
-    bad.write_text(
-        '{"name": "x", "trajectory": {"waypoints_mm": [[0, 160], [-10, 170]], "speed_mm_per_s": 90}}'
-    )
+    fast = {"waypoints_mm": [[0, 160], [-10, 170]], "speed_mm_per_s": 90}
+    bad.write_text(json.dumps({"name": "x", "trajectory": fast}))
     p = run("experiment", str(bad), check=False)
     assert p.returncode == 2 and "trajectory.speed_mm_per_s: 90 mm/s exceeds the limit" in p.stderr
     p = run("experiment", "nope", check=False)

@@ -58,7 +58,7 @@ def test_pair_closed_form_matches_nnls_for_a_general_layout(manip):
     tm = TendonModel(m3)
     M = np.array([[30.0, -40.0], [-10.0, 25.0]])
     T, sat = tm.tensions_for_moments(M)
-    assert not sat and (T >= tm.pretension_N - 1e-9).all()
+    assert not sat and (tm.pretension_N - 1e-9 <= T).all()
     for k in range(2):
         assert np.allclose(tm.arm[3 * k : 3 * k + 3].T @ T[3 * k : 3 * k + 3], M[k], atol=1e-9)
 

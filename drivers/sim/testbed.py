@@ -236,10 +236,11 @@ class SimTestbed:
 
     def strains_ue(self) -> Array:
         """What the interrogator would report now (µε, station-major), with noise and bias."""
-        return synthetic_strains_ue(
+        eps = synthetic_strains_ue(
             self.manip.fbg,
             self.station_curvature(),
             noise_ue=self.noise_ue,
             bias_ue=self.bias_ue,
             rng=self.rng,
-        )[0]
+        )
+        return np.asarray(eps[0], dtype=float)
