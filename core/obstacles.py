@@ -12,15 +12,16 @@ velocity, or follows a timed path of centres (linear between knots, held after t
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from core.errors import ParameterError
-from core.so3 import Array
+from core.so3 import Array, CArray
 
-__all__ = ["CriticalPoint", "Obstacle", "critical_point"]
+__all__ = ["CriticalPoint", "Obstacle", "critical_point", "critical_point_xz"]
 
 SHAPES = ("circle", "sphere", "capsule")
 
@@ -118,18 +119,124 @@ def _segment_segment(P0: Array, P1: Array, Q0: Array, Q1: Array) -> tuple[Array,
     return t, u
 
 
+def _point_core(
+    P: Array, seg: Array, s_nodes: Array, ob: Obstacle, k: int, t_s: float
+) -> CriticalPoint:
+    """Closest point of the polyline to a circle's (x–z) or a sphere's centre."""
+    c = ob.center_at(t_s)
+    if ob.shape == "circle":  # x–z points as complex numbers x + i z: a handful of array ops
+        Z = P[:, 0] + 1j * P[:, 2]
+        Dc = Z[1:] - Z[:-1]
+        Rc = (c[0] + 1j * c[2]) - Z[:-1]
+        dd2 = Dc.real**2 + Dc.imag**2
+        tc = np.clip((Dc.conjugate() * Rc).real / np.maximum(dd2, 1e-300), 0.0, 1.0)
+        gc = tc * Dc - Rc
+        d2 = gc.real**2 + gc.imag**2
+        i = int(np.argmin(d2))
+        dist = math.sqrt(float(d2[i]))
+        g = gc[i]
+        n3 = (
+            np.array([g.real / dist, 0.0, g.imag / dist]) if dist > 1e-12 else np.array([1.0, 0, 0])
+        )
+        surface = dist - ob.radius_mm
+        point = P[i] + tc[i] * (P[i + 1] - P[i])
+        return CriticalPoint(k, surface, surface * n3, float(s_nodes[i] + tc[i] * seg[i]), point)
+    A = P[:-1]
+    D = P[1:] - A
+    R = c - A
+    dd = (D * D).sum(axis=1)
+    t = np.clip((R * D).sum(axis=1) / np.maximum(dd, 1e-300), 0.0, 1.0)
+    gap = t[:, None] * D - R  # closest point minus centre
+    dist2 = (gap * gap).sum(axis=1)
+    i = int(np.argmin(dist2))
+    dist = math.sqrt(float(dist2[i]))
+    g = gap[i]
+    n3 = g / dist if dist > 1e-12 else np.array([1.0, 0.0, 0.0])
+    surface = dist - ob.radius_mm
+    point = P[i] + t[i] * (P[i + 1] - P[i])
+    return CriticalPoint(k, surface, surface * n3, float(s_nodes[i] + t[i] * seg[i]), point)
+
+
+def critical_point_xz(
+    Z: CArray, s_nodes_mm: Array, obstacles: Sequence[Obstacle], t_s: float
+) -> CriticalPoint | None:
+    """:func:`critical_point` for a planar backbone given as complex x + i z points (the loop's
+    fast path): nearest node by one vectorised distance, then the exact closest point on its
+    two adjacent segments in plain complex arithmetic. Capsules take the general path."""
+    if not obstacles:
+        return None
+    best: CriticalPoint | None = None
+    m = Z.shape[0]
+    for k, ob in enumerate(obstacles):
+        if ob.shape == "capsule":
+            P = np.zeros((m, 3))
+            P[:, 0] = Z.real
+            P[:, 2] = Z.imag
+            cp = critical_point(P, [ob], t_s, s_nodes_mm=s_nodes_mm)
+            assert cp is not None
+            cp = CriticalPoint(k, cp.distance_mm, cp.d0_mm, cp.s_mm, cp.point_mm)
+        else:
+            c3 = ob.center_at(t_s)
+            c = complex(c3[0], c3[2])
+            cy = 0.0 if ob.shape == "circle" else float(c3[1])
+            i = int(np.argmin(np.abs(Z - c)))
+            best_d2, best_p, best_s = np.inf, 0j, 0.0
+            for j in (i - 1, i):
+                if j < 0 or j + 1 >= m:
+                    continue
+                a, b = complex(Z[j]), complex(Z[j + 1])
+                D = b - a
+                dd = D.real * D.real + D.imag * D.imag
+                t = 0.0 if dd <= 0 else ((c - a) * D.conjugate()).real / dd
+                t = min(max(t, 0.0), 1.0)
+                p = a + t * D
+                g = p - c
+                d2 = g.real * g.real + g.imag * g.imag
+                if d2 < best_d2:
+                    best_d2, best_p = d2, p
+                    best_s = float(s_nodes_mm[j] + t * (s_nodes_mm[j + 1] - s_nodes_mm[j]))
+            g = best_p - c
+            dist = math.sqrt(best_d2 + cy * cy)
+            n3 = (
+                np.array([g.real / dist, -cy / dist, g.imag / dist])
+                if dist > 1e-12
+                else np.array([1.0, 0.0, 0.0])
+            )
+            surface = dist - ob.radius_mm
+            cp = CriticalPoint(
+                k, surface, surface * n3, best_s, np.array([best_p.real, 0.0, best_p.imag])
+            )
+        if best is None or cp.distance_mm < best.distance_mm:
+            best = cp
+    return best
+
+
 def critical_point(
-    points_mm: Array, obstacles: Sequence[Obstacle], t_s: float, s_start_mm: float = 0.0
+    points_mm: Array,
+    obstacles: Sequence[Obstacle],
+    t_s: float,
+    s_start_mm: float = 0.0,
+    s_nodes_mm: Array | None = None,
 ) -> CriticalPoint | None:
     """Closest backbone point to any obstacle. ``points_mm`` (m, 3): the backbone polyline
-    from base to tip; ``s_start_mm``: arc length of its first point."""
+    from base to tip; ``s_start_mm``: arc length of its first point; ``s_nodes_mm``: the arc
+    length of every point when known (saves computing it from the chords)."""
     if not obstacles:
         return None
     P = np.asarray(points_mm, dtype=float)
-    seg = np.linalg.norm(P[1:] - P[:-1], axis=1)
-    s_nodes = s_start_mm + np.concatenate([[0.0], np.cumsum(seg)])
+    if s_nodes_mm is None:
+        seg = np.linalg.norm(P[1:] - P[:-1], axis=1)
+        s_nodes = s_start_mm + np.concatenate([[0.0], np.cumsum(seg)])
+    else:
+        s_nodes = np.asarray(s_nodes_mm, dtype=float)
+        seg = np.diff(s_nodes)
     best: CriticalPoint | None = None
     for k, ob in enumerate(obstacles):
+        if ob.shape != "capsule":  # a point core: point-to-polyline, the loop's fast path
+            cp = _point_core(P, seg, s_nodes, ob, k, t_s)
+            if best is None or cp.distance_mm < best.distance_mm:
+                best = cp
+            continue
         Q0, Q1 = ob.axis_at(t_s)
         A, B = P[:-1], P[1:]
         if ob.shape == "circle":  # distance in the x–z plane

@@ -19,7 +19,7 @@ import numpy as np
 
 from core.params import Manipulator
 from core.rigid_link import Chain, reduced_jacobian, reduced_state
-from core.so3 import Array
+from core.so3 import Array, CArray
 
 __all__ = ["ReducedModel", "ReducedShape"]
 
@@ -49,6 +49,9 @@ class ReducedModel:
         self.n_q = 1 + self.n_seg * (1 if planar else 2)
         self.link_mm = self.chain.link_length_mm
         self.s_joints = self.chain.joint_s_mm
+        self._W_cols = self.W.T.tolist()
+        self._W_links = np.ascontiguousarray(self.W[:-1])
+        self._i_link = 1j * self.link_mm
 
     def shape(self, q: Array) -> ReducedShape:
         q = np.asarray(q, dtype=float)
@@ -56,17 +59,63 @@ class ReducedModel:
             st = reduced_state(self.chain, q, planar=False)
             return ReducedShape(q, st.p, st.Q[:-1, :, 2])
         a = self.W @ q[1:]  # joint angles about body y
-        phi = np.cumsum(a)[:-1]  # direction of each link
-        d = np.stack([np.sin(phi), np.zeros_like(phi), np.cos(phi)], axis=1)
-        p = np.empty((self.chain.n_joints, 3))
-        p[0] = (0.0, 0.0, q[0])
-        p[1:] = p[0] + np.cumsum(d * self.link_mm, axis=0)
+        phi = np.cumsum(a[:-1])  # direction of each link
+        d = np.zeros((phi.size, 3))
+        d[:, 0] = np.sin(phi)
+        d[:, 2] = np.cos(phi)
+        p = np.zeros((self.chain.n_joints, 3))
+        p[0, 2] = q[0]
+        p[1:, 0] = np.cumsum(d[:, 0]) * self.link_mm
+        p[1:, 2] = q[0] + np.cumsum(d[:, 2]) * self.link_mm
         return ReducedShape(q, p, d)
+
+    def planar_xz(self, q: Array) -> CArray:
+        """Joint positions as complex numbers x + i z (planar; the loop's fast path):
+        link k heads φ_k = Σ_{j≤k} a_j from +z toward +x, so it adds l e^{i(π/2 − φ_k)}."""
+        phi = np.cumsum(self._W_links @ q[1:])
+        Z = np.empty(self.chain.n_joints, dtype=complex)
+        z0 = 1j * float(q[0])
+        Z[0] = z0
+        np.cumsum(self._i_link * np.exp(-1j * phi), out=Z[1:])  # l (sin φ + i cos φ)
+        Z[1:] += z0
+        return Z
+
+    def jacobian_xz_complex(self, q: Array, Z: CArray, s_mm: float) -> list[list[float]]:
+        """x, z rows of ∂p(s)/∂q from the complex joint positions: turning joint j about +y
+        moves p by e_y × (p − p_j), which is −i (Z_p − Z_j) in x + i z. Plain Python over
+        the joints (they are few; numpy's per-call cost would dominate)."""
+        Zl = Z.tolist() if isinstance(Z, np.ndarray) else Z
+        k = min(max(int(s_mm // self.link_mm), 0), self.chain.n_links - 1)
+        Zp = Zl[k] + (s_mm - k * self.link_mm) / self.link_mm * (Zl[k + 1] - Zl[k])
+        n_act = min(int((s_mm + 1e-9) // self.link_mm) + 1, len(Zl))
+        cols = []
+        for w_col in self._W_cols:
+            acc = 0j
+            for j in range(n_act):
+                wj = w_col[j]
+                if wj:
+                    acc += wj * (Zp - Zl[j])
+            cols.append(-1j * acc)
+        return [[0.0, *(c.real for c in cols)], [1.0, *(c.imag for c in cols)]]
 
     def point(self, shape: ReducedShape, s_mm: float) -> Array:
         """Backbone point at arc length ``s_mm`` (0 … L)."""
         k = min(max(int(s_mm // self.link_mm), 0), self.chain.n_links - 1)
         return np.asarray(shape.p[k] + (s_mm - k * self.link_mm) * shape.direction[k], float)
+
+    def jacobian_xz(self, shape: ReducedShape, s_mm: float) -> Array:
+        """The x and z rows of :meth:`jacobian` (planar task), (2 × n_q), computed directly."""
+        if not self.planar:
+            return self.jacobian(shape, s_mm)[[0, 2]]
+        k = min(max(int(s_mm // self.link_mm), 0), self.chain.n_links - 1)
+        p = shape.p[k] + (s_mm - k * self.link_mm) * shape.direction[k]
+        n_act = int(np.searchsorted(self.s_joints, s_mm + 1e-9, side="right"))
+        Wa = self.W[:n_act]
+        J = np.zeros((2, self.n_q))
+        J[0, 1:] = (p[2] - shape.p[:n_act, 2]) @ Wa
+        J[1, 1:] = (shape.p[:n_act, 0] - p[0]) @ Wa
+        J[1, 0] = 1.0
+        return J
 
     def jacobian(self, shape: ReducedShape, s_mm: float) -> Array:
         """∂p(s)/∂q, (3 × n_q): insertion moves every point along base z; bend k turns the

@@ -10,6 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+CArray = NDArray[np.complex128]  # planar points as x + i z
 
 _SMALL = 1e-3
 

@@ -79,6 +79,14 @@ class TendonModel:
         # eq. 36: pull-in = C_m T
         self.C_m = D.T @ Km_inv_L @ D + np.diag(1.0 / self.stiffness_N_per_mm)
         self._pair = [self._antagonistic(k) for k in range(self.n_seg)]
+        self._ei_over_l = EI / L
+        self._C_rows = self.C_m.tolist()
+        self._pre_offset = (self.pretension_N / self.stiffness_N_per_mm).tolist()
+        self._pair_y = [
+            (p[0], p[1], float(p[2][1]), float(np.linalg.norm(self.arm[p[0]])))
+            for p in self._pair
+            if p is not None
+        ]
 
     def _antagonistic(self, k: int) -> tuple[int, int, Array] | None:
         """(i, j, unit arm) when segment k has exactly two tendons with opposite arms."""
@@ -146,9 +154,36 @@ class TendonModel:
 
     def for_bends(self, bends_rad: Array) -> TendonSolution:
         """Bends → moments (eqs. 25, 28, 34) → tensions → motor set-points (eq. 36)."""
+        b = np.asarray(bends_rad, dtype=float)
+        if b.ndim == 1 and all(p is not None for p in self._pair):
+            return self._planar_pairs(b)
         M = self.segment_end_moments(self.internal_moments_for_bends(bends_rad))
         T, sat = self.tensions_for_moments(M)
         return TendonSolution(T, self.pull_in_mm(T), M, sat)
+
+    def _planar_pairs(self, bends: Array) -> TendonSolution:
+        """The loop's fast path of :meth:`for_bends`: planar bends, antagonistic pairs."""
+        m = (self._ei_over_l * bends).tolist()
+        n = self.n_seg
+        T = [self.pretension_N] * self.arm.shape[0]
+        M = np.zeros((n, 2))
+        for k in range(n):
+            Mk = m[k] - (m[k + 1] if k + 1 < n else 0.0)
+            M[k, 1] = Mk
+            i, j, uy, d = self._pair_y[k]
+            mk = uy * Mk
+            if mk >= 0.0:
+                T[i] += mk / d
+            else:
+                T[j] -= mk / d
+        tmax = self.max_tension_N
+        saturated = max(T) > tmax
+        T = [min(x, tmax) for x in T]
+        u = [
+            sum(c * x for c, x in zip(row, T, strict=True)) - off
+            for row, off in zip(self._C_rows, self._pre_offset, strict=True)
+        ]
+        return TendonSolution(np.array(T), np.array(u), M, saturated)
 
     def curvature_for_tensions(self, tension_N: Array) -> Array:
         """Constant curvature per segment (n_seg, 2) from tensions (eqs. 29, 35)."""

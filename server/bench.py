@@ -212,7 +212,7 @@ def _control_setup(links: int) -> tuple[Any, Any, Any, Any, Any]:
     import dataclasses
 
     from core.controller import Controller
-    from core.fbg import Reconstructor
+    from core.fbg import LoopSensor
     from core.scenario import load_scenario
     from drivers.sim import SimTestbed
 
@@ -225,7 +225,7 @@ def _control_setup(links: int) -> tuple[Any, Any, Any, Any, Any]:
     sim = SimTestbed(manip, seed=3)
     sim.apply(ctl.tendons.for_bends(ctl.q[1:]).pull_in_mm, 10.0)
     strains = np.array([sim.strains_ue() for _ in range(64)])
-    return manip, sc, ctl, Reconstructor(manip, "interp"), strains
+    return manip, sc, ctl, LoopSensor(manip, planar=True), strains
 
 
 def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
@@ -253,10 +253,13 @@ def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
         for k in range(ticks + 50):
             ctl.reset(q0)
             t0 = time.perf_counter()
-            meas = rec.reconstruct(strains[k % len(strains)]).points_mm[0] + base_z
-            ctl.step(8.0, ref, vel, meas)
+            meas = rec.points_xz(strains[k % len(strains)], q0[0])
+            ctl.step_xz(8.0, ref, vel, meas, rec.s_nodes_mm)
             if k >= 50:
                 times.append((time.perf_counter() - t0) * 1e3)
+        from core.fbg import Reconstructor
+
+        full = Reconstructor(manip, "interp")
         chain = ctl.model.chain
         tm = ctl.tendons
         ctlset = manip.control
@@ -272,7 +275,7 @@ def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
         base = []
         for k in range(max(200, ticks // 5) + 20):
             t0 = time.perf_counter()
-            meas = rec.reconstruct(strains[k % len(strains)]).points_mm[0] + base_z
+            meas = full.reconstruct(strains[k % len(strains)]).points_mm[0] + base_z
             st = reduced_state(chain, q0, planar=True)
             J = reduced_jacobian(st, chain, chain.length_mm, planar=True)[[3, 5]]
             Jinv = dls_svd(J)
@@ -304,7 +307,8 @@ def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
             "baseline_p50_ms": b50,
             "baseline_p99_ms": float(np.percentile(base, 99)),
             "ratio": b50 / p50,
-            "baseline_name": "scipy svd DLS + general 3-D Jacobian + scipy nnls tensions",
+            "baseline_name": "full 3-D FBG reconstruction (2 mm), scipy svd DLS, general 3-D "
+            "Jacobian, scipy nnls tensions",
         }
     finally:
         if affinity:

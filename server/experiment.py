@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from core.controller import Controller
-from core.fbg import Reconstructor
+from core.fbg import LoopSensor, Reconstructor
 from core.obstacles import critical_point
 from core.params import Manipulator
 from core.reduced import ReducedModel
@@ -83,7 +83,7 @@ def run_scenario(
     manip = scenario.manipulator(manip)
     dt = 1.0 / manip.control.rate_hz
     sim = SimTestbed(manip, seed=seed)
-    rec = Reconstructor(manip, "interp")
+    sensor = LoopSensor(manip, planar=True)  # the loop's sense phase
     n = round(scenario.duration_s / dt) + 1
     result = RunResult(scenario.name, "validation" if scenario.validation else mode, seed)
     next_snap = 0.0
@@ -96,7 +96,7 @@ def run_scenario(
             bends = scenario.validation.bends_rad(t, n_seg)
             q = np.concatenate([[scenario.insertion_mm], bends])
             shape = sim.apply(tendon.for_bends(bends).pull_in_mm, scenario.insertion_mm)
-            meas = rec.reconstruct(sim.strains_ue()).points_mm[0] + [0.0, 0.0, shape.q1_mm]
+            meas = sensor.points_mm(sim.strains_ue(), shape.q1_mm)
             mshape = model.shape(q)
             result.t_s.append(t)
             result.reference_mm.append(mshape.p_tip_mm)
@@ -120,12 +120,12 @@ def run_scenario(
     for k in range(n):
         t = k * dt
         x_ref, v_ref = scenario.path.at(t)
-        meas = rec.reconstruct(sim.strains_ue()).points_mm[0] + [0.0, 0.0, shape.q1_mm]
-        step = ctl.step(t, x_ref, v_ref, meas)
+        meas_xz = sensor.points_xz(sim.strains_ue(), shape.q1_mm)
+        step = ctl.step_xz(t, x_ref, v_ref, meas_xz, sensor.s_nodes_mm)
         cp = critical_point(shape.points_mm, scenario.obstacles, t)
         result.t_s.append(t)
         result.reference_mm.append(x_ref)
-        result.measured_tip_mm.append(meas[-1])
+        result.measured_tip_mm.append(np.array([meas_xz[-1].real, 0.0, meas_xz[-1].imag]))
         result.true_tip_mm.append(shape.p_tip_mm)
         result.model_tip_mm.append(ctl.model.shape(ctl.q).p_tip_mm)
         result.q.append(step.q)

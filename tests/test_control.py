@@ -218,3 +218,31 @@ def test_catmull_rom_passes_through_every_waypoint():
     curve = catmull_rom(wp)
     for p in wp:
         assert np.min(np.linalg.norm(curve - p, axis=1)) < 1e-9
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    q=st.tuples(st.floats(0.0, 90.0), st.floats(-1.2, 1.2), st.floats(-1.2, 1.2)),
+    ref=st.tuples(st.floats(-60.0, 60.0), st.floats(120.0, 200.0)),
+    mode=st.sampled_from(["ol", "cl", "cl-noa"]),
+    ob_x=st.floats(-60.0, 60.0),
+)
+def test_fast_planar_tick_equals_the_array_path(manip, q, ref, mode, ob_x):
+    """The loop's plain-float path and the array path compute the same tick."""
+    ob = Obstacle("circle", (ob_x, 0.0, 100.0), 12.0, velocity_mm_per_s=(0.5, 0.0, 0.0))
+    fast = Controller(manip, mode, [ob], fast=True)
+    slow = Controller(manip, mode, [ob], fast=False)
+    q0 = np.array(q)
+    meas = fast.model.shape(q0 + np.array([0.0, 0.01, -0.02])).p  # a "measured" backbone
+    for c in (fast, slow):
+        c.reset(q0)
+    x_ref = np.array([ref[0], 0.0, ref[1]])
+    v_ref = np.array([1.0, 0.0, -2.0])
+    a = fast.step(1.5, x_ref, v_ref, meas, fast.model.s_joints)
+    b = slow.step(1.5, x_ref, v_ref, meas, slow.model.s_joints)
+    assert a.avoidance_active == b.avoidance_active
+    assert a.limited == b.limited
+    assert np.allclose(a.q_dot, b.q_dot, rtol=1e-9, atol=1e-9)
+    assert np.allclose(a.q, b.q, atol=1e-12)
+    assert np.allclose(a.tendons.pull_in_mm, b.tendons.pull_in_mm, atol=1e-12)
+    assert np.allclose(a.error_mm, b.error_mm, atol=1e-12)

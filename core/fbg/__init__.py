@@ -12,6 +12,7 @@ from core.fbg.integrate import ShapeEstimate as ShapeEstimate
 from core.fbg.model_fit import ModelEstimates as ModelEstimates
 from core.fbg.model_fit import ModelReconstructor as ModelReconstructor
 from core.fbg.reconstruct import METHODS as METHODS
+from core.fbg.reconstruct import LoopSensor as LoopSensor
 from core.fbg.reconstruct import Reconstruction as Reconstruction
 from core.fbg.reconstruct import Reconstructor as Reconstructor
 from core.fbg.reconstruct import axial_force_N as axial_force_N

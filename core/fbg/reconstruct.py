@@ -19,9 +19,9 @@ from core.fbg.integrate import BackboneGrid, integrate_frames, integrate_paper
 from core.fbg.model_fit import ModelReconstructor
 from core.fbg.stations import StationEstimates, StationFit
 from core.params import Manipulator
-from core.so3 import Array
+from core.so3 import Array, CArray, cumulative_product, inplane_exp
 
-__all__ = ["METHODS", "Reconstruction", "Reconstructor", "axial_force_N"]
+__all__ = ["METHODS", "LoopSensor", "Reconstruction", "Reconstructor", "axial_force_N"]
 
 METHODS = ("interp", "paper", "model")
 
@@ -107,3 +107,116 @@ class Reconstructor:
         integrate = integrate_frames if self.method == "interp" else integrate_paper
         shape = integrate(self.grid, kappa, base_z_mm)
         return Reconstruction(self.method, est, shape.s_mm, shape.points_mm, shape.R_tip, force)
+
+
+class LoopSensor:
+    """The real-time loop's sense phase for one sample: eq. 37 and the frame integration of
+    :class:`Reconstructor` ("interp"), with the per-call overhead cut (one matmul per step, a
+    coarser grid: ``step_mm``, 8 mm by default; segment ends stay nodes). A sample that fails any
+    check (non-finite, a grating out of range, a misfit, an axial outlier) goes through the
+    full path, so dropped stations and errors are exactly those of :class:`Reconstructor`."""
+
+    def __init__(
+        self,
+        manip: Manipulator,
+        step_mm: float = 4.0,
+        planar: bool = False,
+        out_of_plane_rad: float = 0.01,
+    ) -> None:
+        """``planar``: integrate in the x–z plane only (bends about body y: the planar
+        testbed) while the out-of-plane bend ∫|κ_x| ds stays below ``out_of_plane_rad``
+        (its effect on the x–z shape is second order: ≲ θ² L / 2 ≈ 0.01 mm at 0.01 rad);
+        beyond that, the full 3-D integration."""
+        self.manip = manip
+        self.fit = StationFit(manip.fbg)
+        self.grid = BackboneGrid(manip, step_mm=step_mm)
+        S = len(manip.fbg.stations_mm)
+        self.W = self.grid.weights(np.ones(S, dtype=bool))  # (G, S)
+        self.pinv_T = self.fit.pinv.T  # (F, 3)
+        self.F = len(manip.fbg.fibres)
+        self.S = S
+        self.count = manip.fbg.grating_count
+        self._full = Reconstructor(manip, "interp")
+        self._full.grid = self.grid
+        lay = manip.fbg
+        self._max_strain = lay.max_strain_ue
+        self._max_axial = lay.max_axial_deviation_ue
+        self._h = self.grid.h
+        self._Wh = self.W * (self._h[:, None] * 1e-6)  # µε-scaled curvature → step angle
+        self._ih = 1j * self._h
+        self.planar = planar
+        self.out_of_plane_rad = out_of_plane_rad
+        self.s_nodes_mm = self.grid.s_nodes
+        self.last_fallback = False
+
+    def points_mm(self, strain_ue: Array, base_z_mm: float = 0.0) -> Array:
+        """Backbone nodes (G + 1, 3) in the base frame for one strain sample (µε)."""
+        out = self._sense(strain_ue, base_z_mm)
+        if out.dtype.kind == "c":
+            pts = np.zeros((out.size, 3))
+            pts[:, 0] = out.real
+            pts[:, 2] = out.imag
+            return pts
+        return np.asarray(out, dtype=float)
+
+    def points_xz(self, strain_ue: Array, base_z_mm: float = 0.0) -> CArray:
+        """The backbone's x–z projection as complex x + i z (G + 1,): the planar loop's form."""
+        out = self._sense(strain_ue, base_z_mm)
+        if out.dtype.kind == "c":
+            return np.asarray(out, dtype=complex)
+        return np.asarray(out[:, 0] + 1j * out[:, 2], dtype=complex)
+
+    def _sense(self, strain_ue: Array, base_z_mm: float) -> Array | CArray:
+        """Complex x + i z nodes on the planar path, (G + 1, 3) points otherwise."""
+        e = np.asarray(strain_ue, dtype=float)
+        E = e.reshape(self.S, self.F) if e.size == self.count else None
+        ok = E is not None and bool(np.isfinite(e).all())
+        if ok:
+            assert E is not None
+            ok = float(np.abs(E).max()) <= self._max_strain and (self.F == 3)
+        if ok:
+            x = E @ self.pinv_T
+            if self.S >= 3:
+                ax = x[:, 2].tolist()
+                for k in range(self.S):
+                    others = sorted(ax[:k] + ax[k + 1 :])
+                    n = len(others)
+                    med = 0.5 * (others[(n - 1) // 2] + others[n // 2])
+                    if abs(ax[k] - med) > self._max_axial:
+                        ok = False
+                        break
+        self.last_fallback = not ok
+        if not ok:
+            return np.asarray(self._full.reconstruct(e, base_z_mm).points_mm[0], dtype=float)
+        w = self._Wh @ x[:, :2]  # (G, 2) step rotation h κ at the step midpoints
+        if self.planar and float(np.abs(w[:, 0]).sum()) < self.out_of_plane_rad:
+            return self._planar(w[:, 1], base_z_mm)
+        R = inplane_exp(w)
+        theta = np.sqrt((w * w).sum(axis=1)) + 1e-300
+        half = 0.5 * theta
+        A = np.sin(theta) / theta
+        B = 0.5 * (np.sin(half) / half) ** 2
+        chord = np.empty((w.shape[0], 3))
+        chord[:, 0] = B * w[:, 1] * self._h
+        chord[:, 1] = -B * w[:, 0] * self._h
+        chord[:, 2] = A * self._h
+        P = cumulative_product(R, copy=False)
+        inc = np.empty_like(chord)
+        inc[0] = chord[0]
+        inc[1:] = (P[:-1] @ chord[1:, :, None])[:, :, 0]
+        pts = np.zeros((w.shape[0] + 1, 3))
+        pts[1:] = np.cumsum(inc, axis=0)
+        pts[:, 2] += base_z_mm
+        return pts
+
+    def _planar(self, dphi: Array, base_z_mm: float) -> CArray:
+        """Exact arcs in the x–z plane (step i turns by Δφ_i about y), as complex x + i z."""
+        # In x + i z the chord of an arc turning by Δφ from heading φ is
+        # h · i · sinc(Δφ/2) · e^{−i(φ + Δφ/2)} (a straight step is h·i: along +z).
+        psi = np.cumsum(dphi) - 0.5 * dphi  # heading at each step's middle
+        chord = self._ih * np.sinc(dphi * (0.5 / np.pi)) * np.exp(-1j * psi)
+        Z = np.empty(dphi.size + 1, dtype=complex)
+        Z[0] = 1j * base_z_mm
+        np.cumsum(chord, out=Z[1:])
+        Z[1:] += 1j * base_z_mm
+        return Z
