@@ -111,6 +111,7 @@ class Controller:
         self.q = np.zeros(self.model.n_q)
         self.q[0] = np.clip(0.0, self.q_min[0], self.q_max[0])
         self.rate_max_list = self.rate_max.tolist()
+        self._pairs = self.tendons.planar_pairs
         self.q_min_list = self.q_min.tolist()
         self.q_max_list = self.q_max.tolist()
 
@@ -229,7 +230,10 @@ class Controller:
                 v = min(max(v, lo), hi)
             q[i] = v
         self.q = np.array(q)
-        tendons = self.tendons.for_bends(self.q[1:])
+        if self._pairs:
+            tendons = self.tendons.for_planar_bends(q[1:])
+        else:
+            tendons = self.tendons.for_bends(self.q[1:])
         return ControlStep(
             t_s,
             self.q.copy(),

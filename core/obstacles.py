@@ -59,11 +59,12 @@ class Obstacle:
 
     def center_at(self, t_s: float) -> Array:
         """Centre at time t (s since the start)."""
-        if self.path:
-            t = np.array([k for k, _ in self.path])
-            c = np.array([v for _, v in self.path], dtype=float)
-            return np.array([np.interp(t_s, t, c[:, i]) for i in range(3)])
-        return np.asarray(self.center_mm, float) + t_s * np.asarray(self.velocity_mm_per_s, float)
+        if not self.path:
+            c, v = self.center_mm, self.velocity_mm_per_s
+            return np.array([c[0] + t_s * v[0], c[1] + t_s * v[1], c[2] + t_s * v[2]])
+        t = np.array([k for k, _ in self.path])
+        cs = np.array([p for _, p in self.path], dtype=float)
+        return np.array([np.interp(t_s, t, cs[:, i]) for i in range(3)])
 
     def velocity_at(self, t_s: float, dt_s: float = 1e-3) -> Array:
         return (self.center_at(t_s + dt_s) - self.center_at(t_s)) / dt_s

@@ -80,6 +80,7 @@ class TendonModel:
         self.C_m = D.T @ Km_inv_L @ D + np.diag(1.0 / self.stiffness_N_per_mm)
         self._pair = [self._antagonistic(k) for k in range(self.n_seg)]
         self._ei_over_l = EI / L
+        self._ei_over_l_list = self._ei_over_l.tolist()
         self._C_rows = self.C_m.tolist()
         self._pre_offset = (self.pretension_N / self.stiffness_N_per_mm).tolist()
         self._pair_y = [
@@ -161,15 +162,26 @@ class TendonModel:
         T, sat = self.tensions_for_moments(M)
         return TendonSolution(T, self.pull_in_mm(T), M, sat)
 
-    def _planar_pairs(self, bends: Array) -> TendonSolution:
+    @property
+    def planar_pairs(self) -> bool:
+        """Every segment an antagonistic pair: :meth:`for_planar_bends` applies."""
+        return all(p is not None for p in self._pair)
+
+    def for_planar_bends(self, bends: list[float]) -> TendonSolution:
+        """:meth:`for_bends` for planar bends (a list of floats) and antagonistic pairs, in
+        plain floats: the loop's fast path (same numbers)."""
+        return self._planar_pairs(bends)
+
+    def _planar_pairs(self, bends: Array | list[float]) -> TendonSolution:
         """The loop's fast path of :meth:`for_bends`: planar bends, antagonistic pairs."""
-        m = (self._ei_over_l * bends).tolist()
+        b = bends.tolist() if isinstance(bends, np.ndarray) else bends
+        m = [g * x for g, x in zip(self._ei_over_l_list, b, strict=True)]
         n = self.n_seg
         T = [self.pretension_N] * self.arm.shape[0]
-        M = np.zeros((n, 2))
+        Ml = [0.0] * n
         for k in range(n):
             Mk = m[k] - (m[k + 1] if k + 1 < n else 0.0)
-            M[k, 1] = Mk
+            Ml[k] = Mk
             i, j, uy, d = self._pair_y[k]
             mk = uy * Mk
             if mk >= 0.0:
@@ -183,6 +195,8 @@ class TendonModel:
             sum(c * x for c, x in zip(row, T, strict=True)) - off
             for row, off in zip(self._C_rows, self._pre_offset, strict=True)
         ]
+        M = np.zeros((n, 2))
+        M[:, 1] = Ml
         return TendonSolution(np.array(T), np.array(u), M, saturated)
 
     def curvature_for_tensions(self, tension_N: Array) -> Array:

@@ -5,6 +5,7 @@ Noisy shared machines: every figure is a median over many repeats.
 
 from __future__ import annotations
 
+import gc
 import time
 from typing import Any
 
@@ -232,7 +233,10 @@ def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
     """Per-tick time of sense (strains → shape, interp) + control (eq. 20 with the critical
     point) + tendon model (eqs. 26–36), on one core, against the same tick written with
     scipy's generic routines: SVD-based damped pseudo-inverse (``scipy.linalg.svd``), the
-    general 3-D rigid-link Jacobian, and ``scipy.optimize.nnls`` for the tensions."""
+    general 3-D rigid-link Jacobian, and ``scipy.optimize.nnls`` for the tensions.
+
+    Both run with the cyclic garbage collector paused, as the real-time loop runs (its pauses
+    are scheduled between ticks, not inside them)."""
     import os
 
     from scipy.linalg import svd
@@ -250,6 +254,10 @@ def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
         ref, vel = sc.path.at(8.0)
         base_z = np.array([0.0, 0.0, q0[0]])
         times = []
+        # as the real-time loop runs: no cyclic-garbage collection pauses inside ticks
+        gc_was_enabled = gc.isenabled()
+        gc.collect()
+        gc.disable()
         for k in range(ticks + 50):
             ctl.reset(q0)
             t0 = time.perf_counter()
@@ -257,6 +265,8 @@ def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
             ctl.step_xz(8.0, ref, vel, meas, rec.s_nodes_mm)
             if k >= 50:
                 times.append((time.perf_counter() - t0) * 1e3)
+        if gc_was_enabled:
+            gc.enable()
         from core.fbg import Reconstructor
 
         full = Reconstructor(manip, "interp")
@@ -273,6 +283,8 @@ def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
             return Vt.T @ np.diag(s / (s**2 + lam2)) @ U.T
 
         base = []
+        gc.collect()
+        gc.disable()  # the baseline gets the same conditions
         for k in range(max(200, ticks // 5) + 20):
             t0 = time.perf_counter()
             meas = full.reconstruct(strains[k % len(strains)]).points_mm[0] + base_z
@@ -297,6 +309,8 @@ def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
             tm.pull_in_mm(T)
             if k >= 20:
                 base.append((time.perf_counter() - t0) * 1e3)
+        if gc_was_enabled:
+            gc.enable()
         p50 = float(np.percentile(times, 50))
         b50 = float(np.percentile(base, 50))
         return {

@@ -143,6 +143,8 @@ class LoopSensor:
         self._max_axial = lay.max_axial_deviation_ue
         self._h = self.grid.h
         self._Wh = self.W * (self._h[:, None] * 1e-6)  # µε-scaled curvature → step angle
+        self._oop_gain = float(np.abs(self._Wh).sum(axis=0).max()) * self.S
+        self._step_gain = float(np.abs(self._Wh).sum(axis=1).max())
         self._ih = 1j * self._h
         self.planar = planar
         self.out_of_plane_rad = out_of_plane_rad
@@ -169,15 +171,13 @@ class LoopSensor:
     def _sense(self, strain_ue: Array, base_z_mm: float) -> Array | CArray:
         """Complex x + i z nodes on the planar path, (G + 1, 3) points otherwise."""
         e = np.asarray(strain_ue, dtype=float)
-        E = e.reshape(self.S, self.F) if e.size == self.count else None
-        ok = E is not None and bool(np.isfinite(e).all())
+        # NaN fails the comparison and ±inf exceeds the limit: one test for both checks
+        ok = e.size == self.count and self.F == 3 and bool(np.abs(e).max() <= self._max_strain)
         if ok:
-            assert E is not None
-            ok = float(np.abs(E).max()) <= self._max_strain and (self.F == 3)
-        if ok:
-            x = E @ self.pinv_T
+            x = e.reshape(self.S, self.F) @ self.pinv_T
+            xl = x.tolist()
             if self.S >= 3:
-                ax = x[:, 2].tolist()
+                ax = [r[2] for r in xl]
                 for k in range(self.S):
                     others = sorted(ax[:k] + ax[k + 1 :])
                     n = len(others)
@@ -188,9 +188,12 @@ class LoopSensor:
         self.last_fallback = not ok
         if not ok:
             return np.asarray(self._full.reconstruct(e, base_z_mm).points_mm[0], dtype=float)
+        # ∫|κ_x| ds ≤ max_k |κ_x,k| · Σ|W h| (the interpolation is linear in the stations)
+        if self.planar and max(abs(r[0]) for r in xl) * self._oop_gain < self.out_of_plane_rad:
+            # the largest step turn is bounded the same way (max_g Σ_k |W h|)
+            big = max(abs(r[1]) for r in xl) * self._step_gain >= 0.2
+            return self._planar(self._Wh @ x[:, 1], base_z_mm, big)
         w = self._Wh @ x[:, :2]  # (G, 2) step rotation h κ at the step midpoints
-        if self.planar and float(np.abs(w[:, 0]).sum()) < self.out_of_plane_rad:
-            return self._planar(w[:, 1], base_z_mm)
         R = inplane_exp(w)
         theta = np.sqrt((w * w).sum(axis=1)) + 1e-300
         half = 0.5 * theta
@@ -209,12 +212,15 @@ class LoopSensor:
         pts[:, 2] += base_z_mm
         return pts
 
-    def _planar(self, dphi: Array, base_z_mm: float) -> CArray:
+    def _planar(self, dphi: Array, base_z_mm: float, big_steps: bool = True) -> CArray:
         """Exact arcs in the x–z plane (step i turns by Δφ_i about y), as complex x + i z."""
         # In x + i z the chord of an arc turning by Δφ from heading φ is
         # h · i · sinc(Δφ/2) · e^{−i(φ + Δφ/2)} (a straight step is h·i: along +z).
         psi = np.cumsum(dphi) - 0.5 * dphi  # heading at each step's middle
-        chord = self._ih * np.sinc(dphi * (0.5 / np.pi)) * np.exp(-1j * psi)
+        # sinc(Δφ/2) ≈ 1 − Δφ²/24 while every |Δφ| < 0.2 rad (relative error < 1e-6: under
+        # 0.2 µm over the backbone); np.sinc for bigger steps
+        sinc = np.sinc(dphi * (0.5 / np.pi)) if big_steps else 1.0 - dphi * dphi * (1.0 / 24.0)
+        chord = self._ih * sinc * np.exp(-1j * psi)
         Z = np.empty(dphi.size + 1, dtype=complex)
         Z[0] = 1j * base_z_mm
         np.cumsum(chord, out=Z[1:])
