@@ -12,7 +12,7 @@ It differs from the controller's model where the paper says the real one does (�
   the tendons through it (eqs. 26–28 with the local tension), so curvature varies guide to guide
   instead of being constant per segment;
 * **tendon elasticity** with its own stiffness (``sim.tendon_stiffness_scale``);
-* **FBG noise** and bias, through the FBG issue's synthetic strains.
+* **FBG noise** and bias on the strains of eq. (37) (the FBG issue's forward model).
 
 Given the motor pull-ins u, the motor-side tensions are solved so that each tendon's path
 shortening plus its stretch equals its pull-in (Newton, 4 × 4; a slack tendon holds zero
@@ -26,9 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.fbg import synthetic_strains_ue
+from core.fbg import StationFit
 from core.params import Manipulator
-from core.so3 import Array
+from core.so3 import Array, cumulative_product, inplane_exp
 from core.tendons import TendonModel
 
 __all__ = ["SimTestbed", "TrueShape"]
@@ -82,11 +82,27 @@ class SimTestbed:
         self.EI = np.array(manip.segment_bending_stiffness_Nmm2())[seg_of_int]
         # tendon t runs through interval i when its termination is at or beyond the interval end
         self.active = self.tendon_end_mm[None, :] >= self.bounds[1:, None] - 1e-9  # (n_int, p)
+        # the march runs on plain lists: (h, EI, tendons through it, tendon passes a guide there)
+        self._arm_x, self._arm_y = self.arm[:, 0].tolist(), self.arm[:, 1].tolist()
+        self._intervals = [
+            (
+                float(self.h[i]),
+                float(self.EI[i]),
+                [t for t in range(self.p) if self.active[i, t]],
+                [bool(self.tendon_end_mm[t] > self.bounds[i + 1] + 1e-9) for t in range(self.p)],
+            )
+            for i in range(len(self.h))
+        ]
         self.stations_mm = np.array(manip.fbg.stations_mm)
         self.station_interval = np.minimum(
             np.searchsorted(self.bounds, self.stations_mm, side="right") - 1, len(self.h) - 1
         )
         self.points_step_mm = points_step_mm
+        n_sub = np.maximum(1, np.ceil(self.h / points_step_mm).astype(int))
+        self._sub_interval = np.repeat(np.arange(len(self.h)), n_sub)
+        self._sub_h = np.repeat(self.h / n_sub, n_sub)
+        self._sub_s = np.concatenate([[0.0], np.cumsum(self._sub_h)])
+        self._fit = StationFit(manip.fbg)
         self.rng = np.random.default_rng(seed)
         g = manip.fbg.grating_count
         self.bias_ue = self.rng.normal(0.0, sim.fbg_bias_ue, g) if sim.fbg_bias_ue else np.zeros(g)
@@ -95,6 +111,7 @@ class SimTestbed:
         self.z = np.ones(self.p)  # pretensioning pulled every tendon in
         self.q1_mm = 0.0
         self._T_motor = np.full(self.p, self.pretension_N)
+        self._Jg: Array | None = None  # ∂(pull-in)/∂(motor tension) of the last solve
         self.unconverged = False
         self.worst_misfit_mm = 0.0  # largest pull-in misfit left by the solver so far
         self.shape = self._solve()
@@ -105,29 +122,29 @@ class SimTestbed:
         """Tension profile and curvature base → tip for motor-side tensions: (pull-in per tendon
         implied by them, curvature per interval (n_int, 2), tension at each termination)."""
         # the routing from the motor into the base: one lumped capstan wrap
+        z = self.z.tolist()
+        mu = self.mu
         T_mot = [max(float(x), 0.0) for x in T_motor]
-        T = [x * math.exp(-self.mu * self.entry_wrap_rad * self.z[t]) for t, x in enumerate(T_mot)]
-        arm = self.arm
+        T = [x * math.exp(-mu * self.entry_wrap_rad * z[t]) for t, x in enumerate(T_mot)]
+        ax, ay = self._arm_x, self._arm_y
         p = self.p
         bend = [0.0] * p
         stretch = [0.0] * p
-        kappa = np.zeros((len(self.h), 2))
-        for i, h in enumerate(self.h):
-            act = self.active[i]
+        kap = []
+        for h, EI, act, guide in self._intervals:
             mx = my = 0.0
-            for t in range(p):
-                if act[t]:
-                    mx += arm[t, 0] * T[t]
-                    my += arm[t, 1] * T[t]
-            kx, ky = mx / self.EI[i], my / self.EI[i]
-            kappa[i] = (kx, ky)
+            for t in act:
+                mx += ax[t] * T[t]
+                my += ay[t] * T[t]
+            kx, ky = mx / EI, my / EI
+            kap.append((kx, ky))
             beta = math.hypot(kx, ky) * h  # wrap angle over this guide spacing
-            for t in range(p):
-                if act[t]:
-                    bend[t] += h * (arm[t, 0] * kx + arm[t, 1] * ky)
-                    stretch[t] += h * T[t]
-                    if self.tendon_end_mm[t] > self.bounds[i + 1] + 1e-9:  # a guide, not the end
-                        T[t] *= math.exp(-self.mu * beta * self.z[t])
+            for t in act:
+                bend[t] += h * (ax[t] * kx + ay[t] * ky)
+                stretch[t] += h * T[t]
+                if guide[t]:  # a guide, not the tendon's end
+                    T[t] *= math.exp(-mu * beta * z[t])
+        kappa = np.array(kap)
         # K_t is the whole tendon's (routing + path): mean tension over its length
         pull = np.array(
             [
@@ -148,7 +165,9 @@ class SimTestbed:
 
         A tendon either carries tension and takes exactly its pull-in (g = pull − u = 0), or is
         slack (T = 0, g ≥ 0: the motor paid out more than the path needs): the complementarity
-        min(T, g) = 0, solved by semismooth Newton (finite-difference Jacobian, backtracking)."""
+        min(T, g) = 0, solved by semismooth Newton (finite-difference Jacobian, backtracking).
+        The last solve's Jacobian is tried first (chord steps: the state moves little from one
+        tick to the next); a fresh one is taken as soon as a chord step does not contract."""
         T = self._T_motor.copy()
 
         def phi(x: Array) -> tuple[Array, Array]:
@@ -157,28 +176,44 @@ class SimTestbed:
 
         f, g = phi(T)
         norm = float(np.max(np.abs(f)))
+        Jg = self._Jg
         for _ in range(50):
-            if norm < 1e-10:
+            if norm < 1e-8:  # mm of pull-in: 10 nm
                 break
-            Jg = np.empty((self.p, self.p))
-            for t in range(self.p):
-                dT = np.zeros(self.p)
-                dT[t] = 1e-6 * max(1.0, T[t])
-                Jg[:, t] = (self._march(T + dT)[0] - self.u - g) / dT[t]
+            fresh = Jg is None
+            if Jg is None:
+                Jg = np.empty((self.p, self.p))
+                for t in range(self.p):
+                    dT = np.zeros(self.p)
+                    dT[t] = 1e-6 * max(1.0, T[t])
+                    Jg[:, t] = (self._march(T + dT)[0] - self.u - g) / dT[t]
             J = Jg.copy()
             on_T = g > T
             J[on_T] = 0.0
             J[on_T, on_T] = 1.0
-            step = np.linalg.solve(J, -f)
+            try:
+                step = np.linalg.solve(J, -f)
+            except np.linalg.LinAlgError:
+                if not fresh:
+                    Jg = None  # stale and singular here: take a fresh one
+                    continue
+                step = np.linalg.lstsq(J, -f, rcond=None)[0]
             lam = 1.0
             while True:
                 T_new = T + lam * step
                 f_new, g_new = phi(T_new)
                 n_new = float(np.max(np.abs(f_new)))
+                if not fresh and n_new > 0.2 * norm:
+                    break  # the old Jacobian does not contract well: take a fresh one
                 if n_new < (1 - 1e-4 * lam) * norm or lam < 1e-4:
                     break
                 lam *= 0.5
+            if not fresh and n_new > 0.2 * norm:
+                Jg = None
+                if n_new >= norm:
+                    continue  # reject the chord step
             T, f, g, norm = T_new, f_new, g_new, n_new
+        self._Jg = Jg
         T = np.maximum(T, 0.0)
         self.unconverged = norm >= 1e-6
         self.worst_misfit_mm = max(self.worst_misfit_mm, norm)
@@ -187,32 +222,25 @@ class SimTestbed:
         return self._shape(kappa, T, T_tip)
 
     def _shape(self, kappa: Array, T_motor: Array, T_tip: Array) -> TrueShape:
-        n_sub = np.maximum(1, np.ceil(self.h / self.points_step_mm).astype(int))
-        R = np.eye(3)
-        p = np.array([0.0, 0.0, self.q1_mm])
-        pts = [p.copy()]
-        s = [0.0]
-        for i, h in enumerate(self.h):
-            hs = h / n_sub[i]
-            kx, ky = kappa[i]
-            w = np.array([kx, ky]) * hs
-            th = math.hypot(w[0], w[1])
-            A = math.sin(th) / th if th > 1e-12 else 1.0
-            B = (1 - math.cos(th)) / th**2 if th > 1e-6 else 0.5
-            Rs = np.array(
-                [
-                    [1 - B * w[1] ** 2, B * w[0] * w[1], A * w[1]],
-                    [B * w[0] * w[1], 1 - B * w[0] ** 2, -A * w[0]],
-                    [-A * w[1], A * w[0], 1 - B * th**2],
-                ]
-            )
-            chord = hs * np.array([B * w[1], -B * w[0], A])
-            for _ in range(n_sub[i]):
-                p = p + R @ chord
-                R = R @ Rs
-                pts.append(p.copy())
-                s.append(s[-1] + hs)
-        return TrueShape(np.array(s), np.array(pts), kappa, T_motor, T_tip, self.q1_mm)
+        """Exact arcs between guides, sub-stepped for the output points (batched)."""
+        w = kappa[self._sub_interval] * self._sub_h[:, None]  # rotation vector per sub-step
+        R = inplane_exp(w)
+        theta = np.hypot(w[:, 0], w[:, 1]) + 1e-300
+        half = 0.5 * theta
+        A = np.sin(theta) / theta
+        B = 0.5 * (np.sin(half) / half) ** 2
+        chord = np.empty((w.shape[0], 3))
+        chord[:, 0] = B * w[:, 1] * self._sub_h
+        chord[:, 1] = -B * w[:, 0] * self._sub_h
+        chord[:, 2] = A * self._sub_h
+        P = cumulative_product(R, copy=False)
+        inc = np.empty_like(chord)
+        inc[0] = chord[0]
+        inc[1:] = (P[:-1] @ chord[1:, :, None])[:, :, 0]
+        pts = np.zeros((w.shape[0] + 1, 3))
+        pts[1:] = np.cumsum(inc, axis=0)
+        pts[:, 2] += self.q1_mm
+        return TrueShape(self._sub_s, pts, kappa, T_motor, T_tip, self.q1_mm)
 
     # -- stepping --------------------------------------------------------------------------------
 
@@ -236,11 +264,9 @@ class SimTestbed:
 
     def strains_ue(self) -> Array:
         """What the interrogator would report now (µε, station-major), with noise and bias."""
-        eps = synthetic_strains_ue(
-            self.manip.fbg,
-            self.station_curvature(),
-            noise_ue=self.noise_ue,
-            bias_ue=self.bias_ue,
-            rng=self.rng,
-        )
-        return np.asarray(eps[0], dtype=float)
+        S = self.stations_mm.shape[0]
+        eps = self._fit.strains_from_curvature_ue(self.station_curvature()[None], np.zeros((1, S)))
+        eps = eps[0] + self.bias_ue
+        if self.noise_ue > 0.0:
+            eps = eps + self.rng.normal(0.0, self.noise_ue, eps.shape)
+        return np.asarray(eps, dtype=float)
