@@ -125,7 +125,7 @@ def test_without_friction_the_testbed_does_what_the_tendon_model_says(manip):
     d = np.array([r2 * (1 - np.cos(bends[1])), r2 * np.sin(bends[1])])
     c, s = np.cos(bends[0]), np.sin(bends[0])
     tip = p1 + np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
-    assert shape.p_tip_mm[[0, 2]] == pytest.approx(tip, abs=1e-9)
+    assert shape.p_tip_mm[[0, 2]] == pytest.approx(tip, abs=1e-7)  # solver: 10 nm of pull-in
 
 
 def test_friction_makes_hysteresis(manip):
