@@ -414,10 +414,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     from server.experiment import run_scenario, summarize
 
     if args.list:
-        from core.scenario import load_scenario as _load
-
         for name in list_scenarios():
-            sc = _load(name, _manipulator(args))
+            sc = load_scenario(name, _manipulator(args))
             print(f"{name:<20} {sc.kind:<10} {sc.description}")
         return 0
     if not args.scenario:

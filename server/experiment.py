@@ -21,6 +21,7 @@ from core.params import Manipulator
 from core.reduced import ReducedModel
 from core.scenario import Scenario
 from core.so3 import Array
+from core.tendons import TendonModel
 from drivers.sim import SimTestbed
 
 __all__ = ["RunResult", "run_scenario", "summarize"]
@@ -89,7 +90,7 @@ def run_scenario(
     next_snap = 0.0
     if scenario.validation is not None:
         model = ReducedModel(manip, manip.control.links)
-        tendon = Controller(manip, "ol").tendons
+        tendon = TendonModel(manip)
         n_seg = len(manip.segments)
         for k in range(n):
             t = k * dt
