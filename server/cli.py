@@ -501,6 +501,37 @@ def cmd_bench_control(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sim_interrogator(args: argparse.Namespace) -> int:
+    from drivers.interrogator import SimInterrogator
+    from drivers.sim import SimTestbed
+
+    if not 100.0 <= args.rate <= 20_000.0:
+        raise CliError(f"--rate: must be within 100 … 20000 Hz, got {args.rate:g}")
+    if not 1 <= args.port <= 65535:
+        raise CliError(f"--port: must be 1 … 65535, got {args.port}")
+    if args.duration is not None and not args.duration > 0:
+        raise CliError(f"--duration: must be > 0 s, got {args.duration:g}")
+    manip = _manipulator(args)
+    sim = SimTestbed(manip, seed=args.seed)
+    print(
+        f"sending Tendril datagrams ({manip.fbg.wavelength_count} wavelengths) at "
+        f"{args.rate:g} Hz to {args.host}:{args.port}; Ctrl-C stops",
+        file=sys.stderr,
+    )
+    tx = SimInterrogator(manip.fbg, sim.strains_ue, args.port, args.host, args.rate)
+    t0 = time.monotonic()
+    try:
+        while args.duration is None or time.monotonic() - t0 < args.duration:
+            time.sleep(0.1)
+            tx.check()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        tx.close()
+    print(f"sent {tx.sent} datagrams in {time.monotonic() - t0:.1f} s", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="tendril", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -568,6 +599,17 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--list", action="store_true", help="list the shipped scenarios")
     ex.add_argument("--config", metavar="FILE")
     ex.set_defaults(func=cmd_experiment)
+
+    si = sub.add_parser("sim", help="simulated devices, standalone")
+    si_sub = si.add_subparsers(dest="device", required=True, parser_class=_Parser)
+    sint = si_sub.add_parser("interrogator", help="send interrogator datagrams over UDP")
+    sint.add_argument("--rate", type=float, default=1000.0, help="samples per second")
+    sint.add_argument("--port", type=int, required=True)
+    sint.add_argument("--host", default="127.0.0.1")
+    sint.add_argument("--duration", type=float, default=None, help="seconds (default: forever)")
+    sint.add_argument("--seed", type=int, default=0)
+    sint.add_argument("--config", metavar="FILE")
+    sint.set_defaults(func=cmd_sim_interrogator)
 
     be = sub.add_parser("bench", help="benchmarks against named baselines")
     be_sub = be.add_subparsers(dest="what", required=True, parser_class=_Parser)

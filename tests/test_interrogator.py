@@ -1,0 +1,222 @@
+"""The interrogator role: datagram bytes, malformed input, sequence accounting over real UDP
+on 127.0.0.1, the simulated sender, and failure surfacing."""
+
+from __future__ import annotations
+
+import socket
+import struct
+import time
+
+import numpy as np
+import pytest
+
+from core.fbg import strain_to_wavelengths_nm
+from drivers.errors import DeviceFaultError, MalformedDatagramError
+from drivers.interrogator import (
+    SequenceStats,
+    SimInterrogator,
+    TendrilParser,
+    UdpInterrogator,
+    WavelengthParser,
+    encode,
+)
+from drivers.interrogator.datagram import REASONS
+from drivers.sim import SimTestbed
+
+
+def wait_for(cond, timeout=3.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if cond():
+            return True
+        time.sleep(0.005)
+    return False
+
+
+def test_datagram_bytes_are_as_documented():
+    data = encode(7, 123456789, [1550.125, 1530.5])
+    assert data.hex() == (
+        "544e4452"  # b"TNDR"
+        "0100"  # version 1
+        "0000"  # flags
+        "0700000000000000"  # sequence 7
+        "15cd5b0700000000"  # stamp 123456789 ns
+        "0200"  # two wavelengths
+        + struct.pack("<d", 1550.125).hex()
+        + struct.pack("<d", 1530.5).hex()
+    )
+    s = TendrilParser().parse(data)
+    assert (s.sequence, s.stamp_ns, s.wavelengths_nm) == (7, 123456789, (1550.125, 1530.5))
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        (b"TNDR\x01", "short"),
+        (b"XXXX" + encode(1, 2, [1550.0])[4:], "magic"),
+        (encode(1, 2, [1550.0])[:4] + b"\x02\x00" + encode(1, 2, [1550.0])[6:], "version"),
+        (encode(1, 2, [1550.0] * 11), "count"),
+        (encode(1, 2, [1550.0] * 12)[:-3], "size"),
+        (encode(1, 2, [1550.0] * 12) + b"\x00", "size"),
+        (encode(1, 2, [1550.0] * 11 + [float("nan")]), "nonfinite"),
+    ],
+)
+def test_malformed_datagrams_name_their_reason(data, reason):
+    with pytest.raises(MalformedDatagramError) as e:
+        TendrilParser(expected_count=12).parse(data)
+    assert e.value.reason == reason
+
+
+def test_ten_thousand_random_and_malformed_datagrams_are_counted_not_fatal(manip):
+    rng = np.random.default_rng(0)
+    good = encode(0, 0, [1550.0] * 12)
+    kinds = []
+    with UdpInterrogator(manip.fbg) as rx:
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        expected = dict.fromkeys(REASONS, 0)
+        for i in range(10_000):
+            k = int(rng.integers(0, 6))
+            if k == 0:
+                d = rng.bytes(int(rng.integers(0, 26)))
+                expected["short"] += 1
+            elif k == 1:
+                d = rng.bytes(4) + good[4:]
+                d = d if d[:4] != b"TNDR" else b"XXXX" + good[4:]
+                expected["magic"] += 1
+            elif k == 2:
+                d = encode(i, 0, [1550.0] * int(rng.integers(1, 12)))
+                expected["count"] += 1
+            elif k == 3:
+                d = good + rng.bytes(int(rng.integers(1, 2000)))
+                expected["size"] += 1
+            elif k == 4:
+                vals = [1550.0] * 12
+                vals[int(rng.integers(0, 12))] = float(rng.choice([np.nan, np.inf, -np.inf]))
+                d = encode(i, 0, vals)
+                expected["nonfinite"] += 1
+            else:
+                d = encode(i, 0, [1550.0] * 12)
+            kinds.append(k)
+            tx.sendto(d, rx.address)
+            if i % 500 == 0:
+                time.sleep(0.002)
+        tx.close()
+        n_good = kinds.count(5)
+        assert wait_for(
+            lambda: rx.statistics()["received"] + rx.statistics()["malformed_total"] >= 10_000
+        )
+        st = rx.statistics()
+        assert st["received"] == n_good
+        assert {k: v for k, v in st["malformed"].items() if v} == {
+            k: v for k, v in expected.items() if v
+        }
+        assert rx.latest() is not None  # still running, still serving the loop
+
+
+def test_gaps_duplicates_and_reordering_are_counted_exactly(manip):
+    lam = strain_to_wavelengths_nm(np.zeros(12), manip.fbg)[0].tolist()
+    seqs = list(range(200))
+    for lost in (17, 18, 19, 90, 150):  # 3 gap events: 17–19, 90, 150
+        seqs.remove(lost)
+    seqs += [40, 41, 120]  # duplicates
+    seqs[100], seqs[101] = seqs[101], seqs[100]  # one reordered pair
+    with UdpInterrogator(manip.fbg) as rx:
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for s in seqs:
+            tx.sendto(encode(s, s * 1000, lam), rx.address)
+            time.sleep(0.0002)
+        tx.close()
+        assert wait_for(lambda: rx.statistics()["received"] == len(seqs))
+        st = rx.statistics()
+        assert st["duplicates"] == 3
+        assert st["reordered"] == 1
+        assert st["gap_events"] == 4  # 17–19, 90, 150, and the swapped pair's jump
+        assert st["missing"] == 5
+        assert rx.latest().sequence == 199
+        assert len(rx.drain()) == len(seqs) and rx.drain() == []
+
+
+def test_sequence_stats_fill_gaps_with_late_arrivals():
+    st = SequenceStats()
+    for s in (0, 1, 4, 2, 3, 3):
+        st.add(s)
+    assert (st.missing, st.reordered, st.duplicates, st.gap_events) == (0, 2, 1, 1)
+
+
+def test_simulated_interrogator_streams_the_testbeds_strains(manip):
+    sim = SimTestbed(manip, seed=1)
+    with (
+        UdpInterrogator(manip.fbg) as rx,
+        SimInterrogator(manip.fbg, sim.strains_ue, rx.address[1], rate_hz=1000.0) as tx,
+    ):
+        assert wait_for(lambda: rx.statistics()["received"] >= 500)
+        tx.close()
+        time.sleep(0.05)
+        st = rx.statistics()
+        assert st["missing"] == 0 and st["duplicates"] == 0 and st["malformed_total"] == 0
+        sample, strain = rx.latest_strain_ue()
+        # straight at rest: strains are the calibrated noise (2.6 µε rms) around zero
+        assert np.abs(strain).max() < 6 * manip.sim.fbg_noise_ue
+        assert sample.received_ns >= sample.stamp_ns
+
+
+def test_a_failing_receiver_thread_is_raised_on_the_next_call(manip):
+    class Broken(WavelengthParser):
+        def parse(self, data):
+            raise RuntimeError("parser bug")
+
+    rx = UdpInterrogator(manip.fbg, parser=Broken())
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx.sendto(b"anything", rx.address)
+    tx.close()
+    assert wait_for(lambda: rx._failure is not None)
+    with pytest.raises(DeviceFaultError, match="interrogator: background thread failed"):
+        rx.latest()
+    rx.close()
+    rx.close()  # safe twice
+    with pytest.raises(DeviceFaultError, match=r"closed|background"):
+        rx.latest()
+
+
+def test_rate_is_validated(manip):
+    with pytest.raises(ValueError, match="rate_hz"):
+        SimInterrogator(manip.fbg, lambda: np.zeros(12), 9, rate_hz=50.0)
+
+
+def test_cli_sim_interrogator_sends_to_a_receiver(manip):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    with UdpInterrogator(manip.fbg) as rx:
+        p = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "server.cli",
+                "sim",
+                "interrogator",
+                "--rate",
+                "500",
+                "--port",
+                str(rx.address[1]),
+                "--duration",
+                "1.0",
+            ],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert p.returncode == 0, p.stderr
+        assert wait_for(lambda: rx.statistics()["received"] >= 300)
+        assert rx.statistics()["missing"] == 0
+    bad = subprocess.run(
+        [sys.executable, "-m", "server.cli", "sim", "interrogator", "--rate", "50", "--port", "9"],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bad.returncode == 2 and "--rate: must be within 100" in bad.stderr
