@@ -244,7 +244,7 @@ class Controller:
             cp,
             active,
             lam2,
-            limited or tendons.saturated,
+            limited or not tendons.feasible,
             tendons,
         )
 
@@ -319,6 +319,6 @@ class Controller:
             cp,
             active,
             lam2,
-            limited or tendons.saturated,
+            limited or not tendons.feasible,
             tendons,
         )

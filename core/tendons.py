@@ -41,6 +41,13 @@ class TendonSolution:
     pull_in_mm: Array  # (p_total,) motor set-points
     segment_moment_Nmm: Array  # (n_seg, 2) M_i at each segment end (body x, y)
     saturated: bool  # a tension hit max_tension_N (clipped)
+    #: largest segment-end moment the tendons cannot produce (e.g. out of the plane of an
+    #: antagonistic pair), N·mm; 0 when every requested moment is realised
+    unrealised_Nmm: float = 0.0
+
+    @property
+    def feasible(self) -> bool:
+        return not self.saturated and self.unrealised_Nmm <= 1e-6
 
 
 class TendonModel:
@@ -160,7 +167,11 @@ class TendonModel:
             return self._planar_pairs(b)
         M = self.segment_end_moments(self.internal_moments_for_bends(bends_rad))
         T, sat = self.tensions_for_moments(M)
-        return TendonSolution(T, self.pull_in_mm(T), M, sat)
+        miss = 0.0
+        for k in range(self.n_seg):
+            idx = np.flatnonzero(self.seg_of_tendon == k)
+            miss = max(miss, float(np.linalg.norm(self.arm[idx].T @ T[idx] - M[k])))
+        return TendonSolution(T, self.pull_in_mm(T), M, sat, miss)
 
     @property
     def planar_pairs(self) -> bool:

@@ -246,3 +246,27 @@ def test_fast_planar_tick_equals_the_array_path(manip, q, ref, mode, ob_x):
     assert np.allclose(a.q, b.q, atol=1e-12)
     assert np.allclose(a.tendons.pull_in_mm, b.tendons.pull_in_mm, atol=1e-12)
     assert np.allclose(a.error_mm, b.error_mm, atol=1e-12)
+
+
+def test_spatial_controller_tracks_a_3d_reference_in_open_loop(manip):
+    """Two bends per segment: the tip follows a path leaving the x–z plane."""
+    ctl = Controller(manip, "ol", planar=False)
+    assert ctl.model.n_q == 5
+    path = timed_path("polyline", np.array([[0, 0, 160.0], [-10, 15, 165.0]]), 5.0, (0.5, 1.0))
+    t = 0.0
+    while t < path.duration_s:
+        x, v = path.at(t)
+        step = ctl.step(t, x, v)
+        t += ctl.dt_s
+    tip = ctl.model.shape(ctl.q).p_tip_mm
+    assert np.linalg.norm(tip - path.at(t)[0]) < 0.05
+    assert abs(tip[1]) > 10.0  # it really left the plane
+    # the testbed's tendons are one pair per segment in x: they cannot bend out of the plane,
+    # and the tendon model says so rather than dropping the moment silently
+    assert step.tendons.unrealised_Nmm > 1.0 and step.limited
+    tri = tuple(Tendon(7.0, a, 5.0) for a in (0.0, 120.0, 240.0))
+    m3 = dataclasses.replace(
+        manip, segments=tuple(dataclasses.replace(s, tendons=tri) for s in manip.segments)
+    )
+    sol = TendonModel(m3).for_bends(np.array([[0.1, -0.2], [-0.15, 0.3]]))
+    assert sol.feasible and sol.tension_N.min() >= TendonModel(m3).pretension_N - 1e-9
