@@ -123,22 +123,24 @@ class Controller:
             return self.model.jacobian_xz(shape, s_mm)
         return self.model.jacobian(shape, s_mm)[self.rows]
 
-    def _saturate(self, q_track: Array, q_avoid: Array) -> tuple[Array, bool]:
+    def _saturate(self, q_track: list[float], q_avoid: list[float]) -> tuple[list[float], bool]:
         """Rate limits with task priority: the tracking term is kept whole (scaled only if it
         alone breaks a limit); the avoidance term is scaled by the largest α ∈ [0, 1] with
-        |q̇_track + α q̇_avoid| within every limit."""
-        lim = self.rate_max
-        over = float(np.max(np.abs(q_track) / lim))
+        |q̇_track + α q̇_avoid| within every limit. Plain floats (both paths use it)."""
+        lim = self.rate_max_list
+        n = len(q_track)
+        over = max(abs(q_track[i]) / lim[i] for i in range(n))
         if over > 1.0:
-            return q_track / over, True
+            return [x / over for x in q_track], True
         alpha = 1.0
-        for i in range(q_track.size):
-            a = q_avoid[i]
-            if a > 0 and q_track[i] + a > lim[i]:
-                alpha = min(alpha, (lim[i] - q_track[i]) / a)
-            elif a < 0 and q_track[i] + a < -lim[i]:
-                alpha = min(alpha, (-lim[i] - q_track[i]) / a)
-        return q_track + max(alpha, 0.0) * q_avoid, alpha < 1.0
+        for i in range(n):
+            a, qt = q_avoid[i], q_track[i]
+            if a > 0 and qt + a > lim[i]:
+                alpha = min(alpha, (lim[i] - qt) / a)
+            elif a < 0 and qt + a < -lim[i]:
+                alpha = min(alpha, (-lim[i] - qt) / a)
+        alpha = max(alpha, 0.0)
+        return [q_track[i] + alpha * q_avoid[i] for i in range(n)], alpha < 1.0
 
     @staticmethod
     def _dls2(J: list[list[float]], lam_max: float, sig0: float) -> tuple[list[list[float]], float]:
@@ -203,23 +205,7 @@ class Controller:
             Jw = [sum(J[k][j] * w[j] for j in range(n)) for k in range(2)]
             q_avoid = [w[i] - (Jinv[i][0] * Jw[0] + Jinv[i][1] * Jw[1]) for i in range(n)]  # P w
             active = True
-        lim = self.rate_max_list
-        over = max(abs(q_track[i]) / lim[i] for i in range(n))
-        limited = False
-        if over > 1.0:
-            q_dot = [x / over for x in q_track]
-            limited = True
-        else:
-            alpha = 1.0
-            for i in range(n):
-                a, qt = q_avoid[i], q_track[i]
-                if a > 0 and qt + a > lim[i]:
-                    alpha = min(alpha, (lim[i] - qt) / a)
-                elif a < 0 and qt + a < -lim[i]:
-                    alpha = min(alpha, (-lim[i] - qt) / a)
-            alpha = max(alpha, 0.0)
-            limited = alpha < 1.0
-            q_dot = [q_track[i] + alpha * q_avoid[i] for i in range(n)]
+        q_dot, limited = self._saturate(q_track, q_avoid)
         q = self.q.tolist()
         dt = self.dt_s
         for i in range(n):
@@ -302,7 +288,8 @@ class Controller:
             P = np.eye(self.model.n_q) - Jinv @ J
             q_avoid = P @ (J_cp_inv @ x_cp[rows])
             active = True
-        q_dot, limited = self._saturate(q_dot, q_avoid)
+        q_list, limited = self._saturate(q_dot.tolist(), q_avoid.tolist())
+        q_dot = np.array(q_list)
         q_new = self.q + q_dot * self.dt_s
         clipped = np.minimum(np.maximum(q_new, self.q_min), self.q_max)
         limited = limited or bool((clipped != q_new).any())
