@@ -33,6 +33,11 @@ def wait_for(cond, timeout=3.0):
     return False
 
 
+def handled(rx):
+    st = rx.statistics()
+    return st["received"] + st["malformed_total"]
+
+
 def test_datagram_bytes_are_as_documented():
     data = encode(7, 123456789, [1550.125, 1530.5])
     assert data.hex() == (
@@ -98,13 +103,11 @@ def test_ten_thousand_random_and_malformed_datagrams_are_counted_not_fatal(manip
                 d = encode(i, 0, [1550.0] * 12)
             kinds.append(k)
             tx.sendto(d, rx.address)
-            if i % 500 == 0:
-                time.sleep(0.002)
+            if i % 100 == 99:  # let the receiver catch up: no loss to a small socket buffer
+                assert wait_for(lambda n=i + 1: handled(rx) >= n)
         tx.close()
         n_good = kinds.count(5)
-        assert wait_for(
-            lambda: rx.statistics()["received"] + rx.statistics()["malformed_total"] >= 10_000
-        )
+        assert wait_for(lambda: handled(rx) >= 10_000)
         st = rx.statistics()
         assert st["received"] == n_good
         assert {k: v for k, v in st["malformed"].items() if v} == {
@@ -122,9 +125,10 @@ def test_gaps_duplicates_and_reordering_are_counted_exactly(manip):
     seqs[100], seqs[101] = seqs[101], seqs[100]  # one reordered pair
     with UdpInterrogator(manip.fbg) as rx:
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        for s in seqs:
+        for n, s in enumerate(seqs, start=1):
             tx.sendto(encode(s, s * 1000, lam), rx.address)
-            time.sleep(0.0002)
+            if n % 50 == 0:  # let the receiver catch up: no loss to a small socket buffer
+                assert wait_for(lambda n=n: handled(rx) >= n)
         tx.close()
         assert wait_for(lambda: rx.statistics()["received"] == len(seqs))
         st = rx.statistics()
