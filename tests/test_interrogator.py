@@ -224,3 +224,41 @@ def test_cli_sim_interrogator_sends_to_a_receiver(manip):
         timeout=60,
     )
     assert bad.returncode == 2 and "--rate: must be within 100" in bad.stderr
+
+
+def test_closed_loop_over_real_udp_at_100_hz(manip):
+    """The loop's sense path over the wire: the simulated testbed streams at 1 kHz over UDP,
+    the loop takes the newest sample each 10 ms tick, steers, and moves the testbed."""
+    from core.controller import Controller
+    from core.fbg import LoopSensor
+    from core.trajectory import timed_path
+
+    sim = SimTestbed(manip, seed=4)
+    ctl = Controller(manip, "cl", gain_per_s=30.0)  # the shipped scenarios' gain
+    sensor = LoopSensor(manip, planar=True)
+    path = timed_path("polyline", np.array([[0, 0, 160.0], [-8, 0, 163.0]]), 5.0, (0.3, 0.8))
+    errors = []
+    with (
+        UdpInterrogator(manip.fbg) as rx,
+        SimInterrogator(manip.fbg, sim.strains_ue, rx.address[1], rate_hz=1000.0),
+    ):
+        assert wait_for(lambda: rx.latest() is not None)
+        t0 = time.monotonic()
+        tick = 0
+        while tick * ctl.dt_s < path.duration_s:
+            t = tick * ctl.dt_s
+            _, strain = rx.latest_strain_ue()
+            meas = sensor.points_xz(strain, float(ctl.q[0]))
+            x, v = path.at(t)
+            step = ctl.step_xz(t, x, v, meas, sensor.s_nodes_mm)
+            sim.apply(step.tendons.pull_in_mm, float(step.q[0]))
+            errors.append(float(np.linalg.norm(step.error_mm)))
+            tick += 1
+            delay = t0 + tick * ctl.dt_s - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        st = rx.statistics()
+    assert st["missing"] == 0 and st["malformed_total"] == 0 and st["received"] > 1000
+    true_tip = sim.shape.p_tip_mm
+    assert np.linalg.norm((true_tip - path.at(path.duration_s)[0])[[0, 2]]) < 0.5
+    assert np.mean(errors[-20:]) < 0.3
