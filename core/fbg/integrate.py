@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from core.params import Manipulator
 from core.so3 import Array, cumulative_product, exp_so3, inplane_exp
 
-__all__ = ["BackboneGrid", "ShapeEstimate", "integrate_frames", "integrate_paper"]
+__all__ = ["BackboneGrid", "ShapeEstimate", "arc_chain", "integrate_frames", "integrate_paper"]
 
 _CHUNK = 1024  # samples integrated at once (bounds memory: chunk × steps × 3 × 3)
 
@@ -184,16 +184,27 @@ def integrate_frames(grid: BackboneGrid, kappa_mid: Array, base_z_mm: float = 0.
         if n >= G:  # many samples: step along the backbone, all samples at once
             R_tip[lo : lo + n] = _march(k, grid.h, pts)
         else:  # few samples: a doubling scan along the backbone
-            w = k * grid.h[None, :, None]
-            R_step = inplane_exp(w.reshape(-1, 2)).reshape(n, G, 3, 3)
-            A, B = _arc_coefficients(w[..., 0], w[..., 1])
-            chord = np.stack([B * w[..., 1], -B * w[..., 0], A], axis=-1) * grid.h[None, :, None]
-            P = np.moveaxis(cumulative_product(np.moveaxis(R_step, 1, 0), copy=False), 0, 1)
-            before = np.concatenate([np.tile(np.eye(3), (n, 1, 1, 1)), P[:, :-1]], axis=1)
-            inc = (before @ chord[..., None])[..., 0]
-            pts[:, 1:] = pts[:, :1] + np.cumsum(inc, axis=1)
-            R_tip[lo : lo + n] = P[:, -1]
+            rel, R_tip[lo : lo + n] = arc_chain(k * grid.h[None, :, None], grid.h)
+            pts[:, 1:] = pts[:, :1] + rel[:, 1:]
     return ShapeEstimate(grid.s_nodes, points, R_tip)
+
+
+def arc_chain(w: Array, h: Array) -> tuple[Array, Array]:
+    """Chain of exact arcs from the origin: step i turns the body frame by the in-plane
+    rotation vector ``w[..., i, :]`` (= h_i κ_i) over length ``h[i]``, its chord
+    h_i (B ω_y, −B ω_x, A) in the frame before it. ``w`` (n, G, 2) → points (n, G + 1, 3)
+    relative to the base, tip frames (n, 3, 3); by a doubling scan (few samples, any G)."""
+    n, G = w.shape[:2]
+    R_step = inplane_exp(w.reshape(-1, 2)).reshape(n, G, 3, 3)
+    A, B = _arc_coefficients(w[..., 0], w[..., 1])
+    chord = np.stack([B * w[..., 1], -B * w[..., 0], A], axis=-1) * h[None, :, None]
+    P = np.moveaxis(cumulative_product(np.moveaxis(R_step, 1, 0), copy=False), 0, 1)
+    inc = np.empty_like(chord)
+    inc[:, 0] = chord[:, 0]
+    inc[:, 1:] = (P[:, :-1] @ chord[:, 1:, :, None])[..., 0]
+    pts = np.zeros((n, G + 1, 3))
+    pts[:, 1:] = np.cumsum(inc, axis=1)
+    return pts, np.asarray(P[:, -1], dtype=float)
 
 
 def _arc_coefficients(x: Array, y: Array) -> tuple[Array, Array]:

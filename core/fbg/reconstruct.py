@@ -15,11 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.fbg.integrate import BackboneGrid, integrate_frames, integrate_paper
+from core.fbg.integrate import BackboneGrid, arc_chain, integrate_frames, integrate_paper
 from core.fbg.model_fit import ModelReconstructor
 from core.fbg.stations import StationEstimates, StationFit
 from core.params import Manipulator
-from core.so3 import Array, CArray, cumulative_product, inplane_exp
+from core.so3 import Array, CArray
 
 __all__ = ["METHODS", "LoopSensor", "Reconstruction", "Reconstructor", "axial_force_N"]
 
@@ -194,21 +194,7 @@ class LoopSensor:
             big = max(abs(r[1]) for r in xl) * self._step_gain >= 0.2
             return self._planar(self._Wh @ x[:, 1], base_z_mm, big)
         w = self._Wh @ x[:, :2]  # (G, 2) step rotation h κ at the step midpoints
-        R = inplane_exp(w)
-        theta = np.sqrt((w * w).sum(axis=1)) + 1e-300
-        half = 0.5 * theta
-        A = np.sin(theta) / theta
-        B = 0.5 * (np.sin(half) / half) ** 2
-        chord = np.empty((w.shape[0], 3))
-        chord[:, 0] = B * w[:, 1] * self._h
-        chord[:, 1] = -B * w[:, 0] * self._h
-        chord[:, 2] = A * self._h
-        P = cumulative_product(R, copy=False)
-        inc = np.empty_like(chord)
-        inc[0] = chord[0]
-        inc[1:] = (P[:-1] @ chord[1:, :, None])[:, :, 0]
-        pts = np.zeros((w.shape[0] + 1, 3))
-        pts[1:] = np.cumsum(inc, axis=0)
+        pts: Array = arc_chain(w[None], self._h)[0][0]
         pts[:, 2] += base_z_mm
         return pts
 

@@ -27,8 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.fbg import StationFit
+from core.fbg.integrate import arc_chain
 from core.params import Manipulator
-from core.so3 import Array, cumulative_product, inplane_exp
+from core.so3 import Array
 from core.tendons import TendonModel
 
 __all__ = ["SimTestbed", "TrueShape"]
@@ -224,21 +225,7 @@ class SimTestbed:
     def _shape(self, kappa: Array, T_motor: Array, T_tip: Array) -> TrueShape:
         """Exact arcs between guides, sub-stepped for the output points (batched)."""
         w = kappa[self._sub_interval] * self._sub_h[:, None]  # rotation vector per sub-step
-        R = inplane_exp(w)
-        theta = np.hypot(w[:, 0], w[:, 1]) + 1e-300
-        half = 0.5 * theta
-        A = np.sin(theta) / theta
-        B = 0.5 * (np.sin(half) / half) ** 2
-        chord = np.empty((w.shape[0], 3))
-        chord[:, 0] = B * w[:, 1] * self._sub_h
-        chord[:, 1] = -B * w[:, 0] * self._sub_h
-        chord[:, 2] = A * self._sub_h
-        P = cumulative_product(R, copy=False)
-        inc = np.empty_like(chord)
-        inc[0] = chord[0]
-        inc[1:] = (P[:-1] @ chord[1:, :, None])[:, :, 0]
-        pts = np.zeros((w.shape[0] + 1, 3))
-        pts[1:] = np.cumsum(inc, axis=0)
+        pts = arc_chain(w[None], self._sub_h)[0][0]
         pts[:, 2] += self.q1_mm
         return TrueShape(self._sub_s, pts, kappa, T_motor, T_tip, self.q1_mm)
 
