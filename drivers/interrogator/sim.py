@@ -5,6 +5,7 @@ from __future__ import annotations
 import socket
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -15,7 +16,9 @@ from core.so3 import Array
 from drivers.base import Device
 from drivers.interrogator.datagram import encode
 
-__all__ = ["SimInterrogator"]
+__all__ = ["INJECTIONS", "SimInterrogator"]
+
+INJECTIONS = ("drop", "duplicate", "reorder")
 
 
 class SimInterrogator(Device):
@@ -46,6 +49,8 @@ class SimInterrogator(Device):
         self._target = (host, port)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sent = 0
+        self._injections: deque[str] = deque()
+        self.injected = dict.fromkeys(INJECTIONS, 0)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"{name}-tx", daemon=True)
         self._thread.start()
@@ -58,8 +63,22 @@ class SimInterrogator(Device):
             while not self._stop.is_set():
                 eps = np.asarray(self._strain(), dtype=float)
                 dT = self._temperature() if self._temperature else 0.0
-                lam = strain_to_wavelengths_nm(eps, self.layout, dT)[0]
-                self._sock.sendto(encode(seq, time.monotonic_ns(), lam.tolist()), self._target)
+                lam = strain_to_wavelengths_nm(eps, self.layout, dT)[0].tolist()
+                now = time.monotonic_ns()
+                fault = self._injections.popleft() if self._injections else None
+                if fault == "drop":
+                    pass  # this sample is lost on the way
+                elif fault == "reorder":  # this and the next sample arrive swapped
+                    self._sock.sendto(encode(seq + 1, now, lam), self._target)
+                    self._sock.sendto(encode(seq, now, lam), self._target)
+                    seq += 1
+                else:
+                    datagram = encode(seq, now, lam)
+                    self._sock.sendto(datagram, self._target)
+                    if fault == "duplicate":
+                        self._sock.sendto(datagram, self._target)
+                if fault is not None:
+                    self.injected[fault] += 1
                 seq += 1
                 self.sent = seq
                 t_next += period_ns
@@ -68,6 +87,13 @@ class SimInterrogator(Device):
                     self._stop.wait(wait / 1e9)
         except BaseException as e:
             self._fail(e)
+
+    def inject(self, fault: str) -> None:
+        """Disturb the next sample: ``drop`` it, send it twice (``duplicate``), or send it
+        after the one that follows (``reorder``). :attr:`injected` counts what was done."""
+        if fault not in INJECTIONS:
+            raise ValueError(f"unknown injection {fault!r} (known: {', '.join(INJECTIONS)})")
+        self._injections.append(fault)
 
     def _shutdown(self) -> None:
         self._stop.set()

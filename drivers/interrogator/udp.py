@@ -8,20 +8,16 @@ import threading
 import time
 from collections import deque
 
-import numpy as np
-
-from core.fbg import wavelengths_to_strain_ue
 from core.params import FBGLayout
-from core.so3 import Array
-from drivers.base import Device
 from drivers.errors import MalformedDatagramError
 from drivers.interrogator.datagram import Sample, TendrilParser, WavelengthParser
 from drivers.interrogator.stats import SequenceStats
+from drivers.roles import StrainSource
 
 __all__ = ["UdpInterrogator"]
 
 
-class UdpInterrogator(Device):
+class UdpInterrogator(StrainSource):
     """Receives interrogator datagrams on ``(host, port)`` (port 0: any free one, see
     :attr:`address`). The loop calls :meth:`latest` (never blocks); the recorder drains
     :meth:`drain`. A datagram that does not parse is counted under its reason and dropped;
@@ -87,14 +83,6 @@ class UdpInterrogator(Device):
         self.check()
         with self._data_lock:
             return self._newest
-
-    def latest_strain_ue(self) -> tuple[Sample, Array] | None:
-        """The newest sample and its strains (µε, station-major) via the FBG layout's λ₀,
-        photo-elastic coefficient and temperature compensation."""
-        s = self.latest()
-        if s is None:
-            return None
-        return s, wavelengths_to_strain_ue(np.array(s.wavelengths_nm), self.layout)[0]
 
     def drain(self) -> list[Sample]:
         """Every sample received since the last drain (oldest first), for recording."""

@@ -1,0 +1,125 @@
+"""``UdpPairBus``: a python-can bus between two processes over UDP datagrams on 127.0.0.1.
+
+Each CAN frame is one datagram of 28 bytes, little-endian::
+
+    offset size  field
+    0      4     magic b"TCAN"
+    4      1     version (1)
+    5      1     flags: bit 0 extended (29-bit) id, bit 1 remote frame, bit 2 error frame,
+                 bit 7 hello (no CAN frame: announces the sender's address)
+    6      1     DLC (0 … 8)
+    7      1     reserved (0)
+    8      4     arbitration id (u32)
+    12     8     timestamp (i64 ns, CLOCK_MONOTONIC of the sender; one machine, one clock)
+    20     8     data (zero-padded to 8)
+
+One side binds and waits (``peer=None``: it learns the peer from the first datagram); the
+other is given the peer's port and says hello. Like a real bus, a frame is not echoed to its
+sender. Datagrams that are not frames are counted (:attr:`UdpPairBus.malformed`) and dropped.
+"""
+
+from __future__ import annotations
+
+import socket
+import struct
+import time
+
+import can
+
+__all__ = ["FRAME", "UdpPairBus", "decode_frame", "encode_frame"]
+
+FRAME = struct.Struct("<4sBBBxIq8s")
+MAGIC = b"TCAN"
+_EXT, _RTR, _ERR, _HELLO = 0x01, 0x02, 0x04, 0x80
+
+
+def encode_frame(msg: can.Message, stamp_ns: int | None = None) -> bytes:
+    flags = (_EXT if msg.is_extended_id else 0) | (_RTR if msg.is_remote_frame else 0)
+    flags |= _ERR if msg.is_error_frame else 0
+    data = bytes(msg.data or b"")
+    if len(data) > 8:
+        raise ValueError(f"classic CAN carries at most 8 bytes, got {len(data)}")
+    stamp = time.monotonic_ns() if stamp_ns is None else stamp_ns
+    return FRAME.pack(MAGIC, 1, flags, msg.dlc, msg.arbitration_id, stamp, data.ljust(8, b"\0"))
+
+
+def decode_frame(datagram: bytes) -> can.Message | None:
+    """The frame of one datagram; None for a hello; ValueError if it is not a frame."""
+    if len(datagram) != FRAME.size:
+        raise ValueError(f"size {len(datagram)} (need {FRAME.size})")
+    magic, version, flags, dlc, arb, stamp, data = FRAME.unpack(datagram)
+    if magic != MAGIC or version != 1:
+        raise ValueError("not a TCAN v1 datagram")
+    if flags & _HELLO:
+        return None
+    if dlc > 8:
+        raise ValueError(f"DLC {dlc} > 8")
+    return can.Message(
+        timestamp=stamp / 1e9,
+        arbitration_id=arb,
+        is_extended_id=bool(flags & _EXT),
+        is_remote_frame=bool(flags & _RTR),
+        is_error_frame=bool(flags & _ERR),
+        dlc=dlc,
+        data=data[:dlc],
+        channel="udp-pair",
+    )
+
+
+class UdpPairBus(can.BusABC):
+    """One end of a point-to-point UDP CAN link on ``host`` (see module doc)."""
+
+    def __init__(
+        self,
+        channel: str = "udp-pair",
+        port: int = 0,
+        peer_port: int | None = None,
+        host: str = "127.0.0.1",
+        **kwargs: object,
+    ) -> None:
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        self._sock.bind((host, port))
+        self.address: tuple[str, int] = self._sock.getsockname()
+        self.peer: tuple[str, int] | None = (host, peer_port) if peer_port else None
+        self.malformed = 0
+        self.channel_info = f"UDP pair {self.address[0]}:{self.address[1]}"
+        super().__init__(channel=channel, **kwargs)  # type: ignore[arg-type]
+        if self.peer is not None:
+            self._sock.sendto(FRAME.pack(MAGIC, 1, _HELLO, 0, 0, 0, b"\0" * 8), self.peer)
+
+    def wait_for_peer(self, timeout_s: float) -> bool:
+        """Block until the other end has said hello (the binding side)."""
+        deadline = time.monotonic() + timeout_s
+        while self.peer is None and time.monotonic() < deadline:
+            self._recv_internal(0.05)
+        return self.peer is not None
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        self._sock.settimeout(timeout)
+        try:
+            data, addr = self._sock.recvfrom(64)
+        except (TimeoutError, BlockingIOError):
+            return None, False
+        except OSError as e:
+            raise can.CanOperationError(f"UDP pair bus receive failed: {e}") from e
+        try:
+            msg = decode_frame(data)
+        except ValueError:
+            self.malformed += 1
+            return None, False
+        if self.peer is None:
+            self.peer = addr
+        return msg, False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.peer is None:
+            raise can.CanOperationError("UDP pair bus: no peer yet (nothing has said hello)")
+        try:
+            self._sock.sendto(encode_frame(msg), self.peer)
+        except OSError as e:
+            raise can.CanOperationError(f"UDP pair bus send failed: {e}") from e
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self._sock.close()

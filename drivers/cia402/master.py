@@ -1,0 +1,413 @@
+"""The CANopen master for Tendril's CiA 402 position drives (python-can + canopen).
+
+One :class:`DriveNetwork` per bus. Start-up (:meth:`DriveNetwork.configure`), by SDO on each
+node in pre-operational: check the device type is a CiA 402 drive, write the heartbeat time,
+mode of operation, following-error window and time-out, position window, speed limit and rated
+torque, then map the PDOs (disable → clear → map → set count → transmission type 1 → enable)::
+
+    RPDO1 0x200+id  controlword 0x6040 (u16) | target position 0x607A (i32)      [6 bytes]
+                    (interpolated position mode: 0x60C1:01 instead of 0x607A)
+    TPDO1 0x180+id  statusword 0x6041 (u16) | position actual 0x6064 (i32)
+                    | torque actual 0x6077 (i16, ‰ of rated torque)             [8 bytes]
+
+then NMT *start remote node*. Each tick the loop calls :meth:`DriveNetwork.send_setpoints`:
+one RPDO1 per drive, then one SYNC (0x080, no data); the drives latch the set-points at the
+SYNC and answer with TPDO1. :meth:`DriveNetwork.feedback` takes the newest TPDO1 of each drive
+and raises :class:`DeviceFaultError` naming the drive if it is in fault: an EMCY (0x080+id), a
+statusword with the fault bit, a heartbeat (0x700+id) older than ``heartbeat_timeout_ms``, an
+NMT state other than operational, or no TPDO1 for ``feedback_timeout_ms`` while SYNCs go out.
+Once faulted, no set-point goes out until :meth:`DriveNetwork.reset_faults`.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import can
+import canopen
+
+from drivers.base import Device
+from drivers.cia402.od import DEVICE_TYPE_402_SERVO, make_object_dictionary
+from drivers.cia402.protocol import (
+    CW,
+    MODE_CSP,
+    MODE_HOMING,
+    MODE_IP,
+    SW,
+    State,
+    cob_emcy,
+    cob_heartbeat,
+    cob_rpdo1,
+    cob_tpdo1,
+    controlword_towards,
+    decode_emcy,
+    decode_state,
+    decode_tpdo1,
+    emcy_text,
+    encode_rpdo1,
+)
+from drivers.config import AxisSettings, CanSettings
+from drivers.errors import DeviceFaultError, DriverError
+
+__all__ = ["AxisFeedback", "DriveNetwork"]
+
+log = logging.getLogger(__name__)
+
+_NMT_STATES = {0x00: "INITIALISING", 0x04: "STOPPED", 0x05: "OPERATIONAL", 0x7F: "PRE-OPERATIONAL"}
+
+
+@dataclass(frozen=True)
+class AxisFeedback:
+    """The newest TPDO1 of one drive, in Tendril's units."""
+
+    name: str
+    state: State
+    statusword: int
+    position_mm: float
+    tension_N: float  # tendon axes: from torque actual; insertion: force-free estimate 0
+    stamp_ns: int  # when the TPDO arrived (monotonic)
+
+
+class _Axis:
+    def __init__(self, settings: AxisSettings) -> None:
+        self.s = settings
+        self.statusword = 0
+        self.position_counts = 0
+        self.torque = 0
+        self.tpdo_ns = 0
+        self.tpdo_count = 0
+        self.heartbeat_ns = 0
+        self.nmt = ""
+        self.fault: str | None = None
+        self.target_counts = 0
+
+
+class DriveNetwork(Device):
+    """The drives on one python-can bus. ``bus`` is owned (shut down on close)."""
+
+    def __init__(
+        self, bus: can.BusABC, axes: Sequence[AxisSettings], settings: CanSettings | None = None
+    ) -> None:
+        super().__init__("drives")
+        self.settings = settings or CanSettings()
+        self.mode = MODE_CSP if self.settings.operation_mode == "csp" else MODE_IP
+        self.axes = [_Axis(a) for a in axes]
+        self.network = canopen.Network(bus)
+        self.network.NOTIFIER_CYCLE = 0.1  # prompt shutdown
+        self.network.connect()
+        self.nodes: dict[int, canopen.RemoteNode] = {}
+        self._cw = int(CW.DISABLE_VOLTAGE)  # the controlword sent with every set-point
+        self._state_lock = threading.Lock()
+        self.sync_count = 0
+        self.setpoints_sent = 0
+        self._tpdo_at_sync: dict[int, int] = {}
+        self._missed: dict[int, int] = {}
+        self._staged: dict[int, int] = {}
+        for ax in self.axes:
+            nid = ax.s.node_id
+            node = canopen.RemoteNode(nid, make_object_dictionary(nid))
+            node.sdo.RESPONSE_TIMEOUT = self.settings.sdo_timeout_s
+            self.network.add_node(node)
+            self.nodes[nid] = node
+            self.network.subscribe(cob_tpdo1(nid), self._on_tpdo)
+            self.network.subscribe(cob_emcy(nid), self._on_emcy)
+            self.network.subscribe(cob_heartbeat(nid), self._on_heartbeat)
+        self._by_id = {ax.s.node_id: ax for ax in self.axes}
+
+    # --- bus callbacks (notifier thread) ------------------------------------------------------
+    def _on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        ax = self._by_id[can_id - 0x180]
+        try:
+            sw, pos, torque = decode_tpdo1(bytes(data))
+        except ValueError as e:
+            ax.fault = ax.fault or f"malformed TPDO1: {e}"
+            return
+        ax.statusword, ax.position_counts, ax.torque = sw, pos, torque
+        ax.tpdo_ns = time.monotonic_ns()
+        ax.tpdo_count += 1
+        if sw & SW.FAULT and ax.fault is None:
+            reason = "following error" if sw & SW.FOLLOWING_ERROR else "statusword reports fault"
+            ax.fault = f"drive fault ({reason}, statusword 0x{sw:04X})"
+
+    def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        ax = self._by_id[can_id - 0x80]
+        code, register, _ = decode_emcy(bytes(data))
+        if code == 0:
+            return  # "error reset / no error"
+        text = f"{emcy_text(code)} (error register 0x{register:02X})"
+        if ax.fault is None or not ax.fault.startswith("EMCY"):
+            ax.fault = text
+        log.warning("%s: %s", ax.s.name, text)
+
+    def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        ax = self._by_id[can_id - 0x700]
+        ax.heartbeat_ns = time.monotonic_ns()
+        ax.nmt = _NMT_STATES.get(data[0] & 0x7F, f"0x{data[0]:02X}") if data else "?"
+
+    # --- start-up -----------------------------------------------------------------------------
+    def _sdo(self, ax: _Axis, index: int, sub: int, value: int, fmt: str) -> None:
+        try:
+            self.nodes[ax.s.node_id].sdo.download(index, sub, struct.pack(fmt, value))
+        except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as e:
+            raise DeviceFaultError(
+                ax.s.name, f"SDO write 0x{index:04X}:{sub:02X} failed: {e}"
+            ) from e
+
+    def _map_pdo(self, ax: _Axis, comm: int, mapping: int, cob: int, entries: list[int]) -> None:
+        self._sdo(ax, comm, 1, cob | 0x8000_0000, "<I")  # disable while mapping
+        self._sdo(ax, mapping, 0, 0, "<B")
+        for i, entry in enumerate(entries, start=1):
+            self._sdo(ax, mapping, i, entry, "<I")
+        self._sdo(ax, mapping, 0, len(entries), "<B")
+        self._sdo(ax, comm, 2, 1, "<B")  # synchronous, every SYNC
+        self._sdo(ax, comm, 1, cob, "<I")  # enable
+
+    def configure(self) -> None:
+        """Pre-operational → SDO configuration and PDO mapping → operational (see module doc)."""
+        self.check()
+        s = self.settings
+        for ax in self.axes:
+            nid = ax.s.node_id
+            node = self.nodes[nid]
+            node.nmt.send_command(0x80)  # enter pre-operational
+            try:
+                device_type = struct.unpack("<I", node.sdo.upload(0x1000, 0)[:4])[0]
+            except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as e:
+                raise DeviceFaultError(ax.s.name, f"no answer from node {nid}: {e}") from e
+            if device_type & 0xFFFF != DEVICE_TYPE_402_SERVO & 0xFFFF:
+                raise DeviceFaultError(
+                    ax.s.name,
+                    f"node {nid} is not a CiA 402 drive (device type 0x{device_type:08X})",
+                )
+            cpm = ax.s.counts_per_mm
+            self._sdo(ax, 0x1017, 0, s.heartbeat_ms, "<H")
+            self._sdo(ax, 0x6060, 0, self.mode, "<b")
+            self._sdo(ax, 0x6065, 0, max(1, round(ax.s.following_error_mm * cpm)), "<I")
+            self._sdo(ax, 0x6066, 0, ax.s.following_error_timeout_ms, "<H")
+            self._sdo(ax, 0x6067, 0, max(1, round(ax.s.position_window_mm * cpm)), "<I")
+            self._sdo(ax, 0x607F, 0, max(1, round(ax.s.max_speed_mm_per_s * cpm)), "<I")
+            self._sdo(ax, 0x6076, 0, round(ax.s.rated_torque_mNm), "<I")
+            target = 0x607A0020 if self.mode == MODE_CSP else 0x60C10120
+            self._map_pdo(ax, 0x1400, 0x1600, cob_rpdo1(nid), [0x60400010, target])
+            self._map_pdo(ax, 0x1800, 0x1A00, cob_tpdo1(nid), [0x60410010, 0x60640020, 0x60770010])
+        for ax in self.axes:
+            self.nodes[ax.s.node_id].nmt.send_command(0x01)  # start remote node
+        # The heartbeat (every heartbeat_ms) confirms each node is operational.
+        deadline = time.monotonic() + 3 * s.heartbeat_timeout_ms / 1000.0
+        for ax in self.axes:
+            ax.nmt = ""
+        while not all(ax.nmt == "OPERATIONAL" for ax in self.axes):
+            if time.monotonic() > deadline:
+                late = next(ax for ax in self.axes if ax.nmt != "OPERATIONAL")
+                raise DeviceFaultError(
+                    late.s.name, f"did not report operational (heartbeat: {late.nmt or 'none'})"
+                )
+            time.sleep(0.001)
+        # One SYNC so each drive reports where it stands before the first set-point.
+        self._exchange(lambda ax: ax.position_counts, int(CW.DISABLE_VOLTAGE))
+        for ax in self.axes:
+            ax.target_counts = ax.position_counts
+
+    # --- cyclic exchange ----------------------------------------------------------------------
+    def _transmit(self, cw: int, targets: Sequence[int]) -> None:
+        send = self.network.send_message
+        for ax, target in zip(self.axes, targets, strict=True):
+            nid = ax.s.node_id
+            ax.target_counts = target
+            if nid in self._missed:  # did the previous SYNC get its TPDO1?
+                answered = ax.tpdo_count != self._tpdo_at_sync.get(nid, -1)
+                self._missed[nid] = 0 if answered else self._missed[nid] + 1
+            self._tpdo_at_sync[nid] = ax.tpdo_count
+            send(cob_rpdo1(ax.s.node_id), encode_rpdo1(cw, target))
+        self.network.sync.transmit()
+        self.sync_count += 1
+        self.setpoints_sent += len(self.axes)
+
+    def _exchange(self, target_of, cw: int, timeout_s: float = 0.5) -> None:  # type: ignore[no-untyped-def]
+        """One set-point + SYNC, then wait for every drive's TPDO1 (start-up and state changes)."""
+        before = {ax.s.node_id: ax.tpdo_count for ax in self.axes}
+        self._transmit(cw, [target_of(ax) for ax in self.axes])
+        deadline = time.monotonic() + timeout_s
+        while any(ax.tpdo_count == before[ax.s.node_id] for ax in self.axes):
+            if time.monotonic() > deadline:
+                silent = [ax.s.name for ax in self.axes if ax.tpdo_count == before[ax.s.node_id]]
+                raise DeviceFaultError(silent[0], "no TPDO1 after SYNC (is the node operational?)")
+            time.sleep(0.0005)
+
+    def _drive_states(self, target: State, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.network.check()
+            states = [decode_state(ax.statusword) for ax in self.axes]
+            if all(st is target for st in states):
+                return
+            if time.monotonic() > deadline:
+                bad = [
+                    (ax.s.name, st)
+                    for ax, st in zip(self.axes, states, strict=True)
+                    if st is not target
+                ]
+                raise DeviceFaultError(
+                    bad[0][0], f"stuck in '{bad[0][1].value}' on the way to '{target.value}'"
+                )
+            # The set-point follows the drive's own position while it is not enabled.
+            cws = {controlword_towards(st, target) for st in states}
+            cw = max(cws) if target is State.OPERATION_ENABLED else int(CW.DISABLE_VOLTAGE)
+            self._exchange(lambda ax: ax.position_counts, cw)
+
+    def enable(self, timeout_s: float = 1.0) -> None:
+        """Walk every drive to *operation enabled*, holding its present position."""
+        self.check()
+        self.raise_fault()
+        for ax in self.axes:
+            ax.target_counts = ax.position_counts
+        self._drive_states(State.OPERATION_ENABLED, timeout_s)
+        self._cw = int(CW.ENABLE_OPERATION) | (int(CW.BIT4) if self.mode == MODE_IP else 0)
+        self._missed = {ax.s.node_id: 0 for ax in self.axes}
+
+    def disable(self, timeout_s: float = 1.0) -> None:
+        """Back to *switch on disabled* (power stage off). Safe in fault and after close."""
+        self._cw = int(CW.DISABLE_VOLTAGE)
+        if self.closed or self.network.bus is None:
+            return
+        try:
+            self._drive_states(State.SWITCH_ON_DISABLED, timeout_s)
+        except DeviceFaultError:
+            # A faulted drive stays in FAULT (its power stage is off already); report others.
+            if not all(
+                decode_state(ax.statusword) in (State.FAULT, State.SWITCH_ON_DISABLED)
+                for ax in self.axes
+            ):
+                raise
+
+    def reset_faults(self, timeout_s: float = 1.0) -> None:
+        """Fault reset (controlword bit 7 rising edge) on every drive; clears the stored faults."""
+        self.check()
+        self._exchange(lambda ax: ax.position_counts, int(CW.DISABLE_VOLTAGE))
+        self._exchange(lambda ax: ax.position_counts, int(CW.FAULT_RESET))
+        for ax in self.axes:
+            ax.fault = None
+            ax.heartbeat_ns = max(ax.heartbeat_ns, time.monotonic_ns())
+        self._drive_states(State.SWITCH_ON_DISABLED, timeout_s)
+
+    def home(self, method: int = 37, timeout_s: float = 2.0) -> None:
+        """Homing (mode 6) with ``method`` (37: the present position becomes the home offset,
+        i.e. zero), then back to the cyclic mode. The drives must be disabled."""
+        self.check()
+        self.raise_fault()
+        for ax in self.axes:
+            self._sdo(ax, 0x607C, 0, 0, "<i")
+            self._sdo(ax, 0x6098, 0, method, "<b")
+            self._sdo(ax, 0x6060, 0, MODE_HOMING, "<b")
+        try:
+            self._drive_states(State.OPERATION_ENABLED, timeout_s)
+            start = int(CW.ENABLE_OPERATION | CW.BIT4)
+            deadline = time.monotonic() + timeout_s
+            while not all(ax.statusword & SW.OP_MODE_12 for ax in self.axes):
+                if time.monotonic() > deadline:
+                    raise DeviceFaultError(self.axes[0].s.name, "homing did not complete")
+                self._exchange(lambda ax: ax.position_counts, start)
+                self.raise_fault()
+        finally:
+            self._cw = int(CW.DISABLE_VOLTAGE)
+            self._drive_states(State.SWITCH_ON_DISABLED, timeout_s)
+            for ax in self.axes:
+                self._sdo(ax, 0x6060, 0, self.mode, "<b")
+        for ax in self.axes:
+            ax.target_counts = ax.position_counts
+
+    def send_setpoints(self, targets_mm: Sequence[float]) -> None:
+        """One tick: RPDO1 to every drive (in :attr:`axes` order, mm), then SYNC.
+
+        Raises :class:`DeviceFaultError` (and sends nothing) if any drive is in fault."""
+        self.check()
+        self.raise_fault()
+        counts = [ax.s.to_counts(mm) for ax, mm in zip(self.axes, targets_mm, strict=True)]
+        self._transmit(self._cw, counts)
+
+    def stage(self, indices: Sequence[int], targets_mm: Sequence[float]) -> None:
+        """Set-points for some axes (a role's share); the tick's RPDOs and SYNC go out once
+        every axis has one (axes not staged again keep their last target)."""
+        self.check()
+        self.raise_fault()
+        if any(i in self._staged for i in indices):
+            self._flush()
+        for i, mm in zip(indices, targets_mm, strict=True):
+            self._staged[i] = self.axes[i].s.to_counts(mm)
+        if len(self._staged) == len(self.axes):
+            self._flush()
+
+    def _flush(self) -> None:
+        targets = [self._staged.get(i, ax.target_counts) for i, ax in enumerate(self.axes)]
+        self._staged.clear()
+        self._transmit(self._cw, targets)
+
+    def hold(self) -> None:
+        """Send the last set-points again (a tick without new targets)."""
+        self.check()
+        self.raise_fault()
+        self._transmit(self._cw, [ax.target_counts for ax in self.axes])
+
+    # --- supervision --------------------------------------------------------------------------
+    def fault(self) -> tuple[str, str] | None:
+        """(drive name, reason) of the first drive in fault, else None. Checks the heartbeat
+        age and the TPDO1 answers to the SYNCs sent since the last call."""
+        now = time.monotonic_ns()
+        limit_ns = self.settings.heartbeat_timeout_ms * 1_000_000
+        feedback_ns = self.settings.feedback_timeout_ms * 1e6
+        for ax in self.axes:
+            if ax.fault is None and ax.heartbeat_ns and now - ax.heartbeat_ns > limit_ns:
+                ax.fault = f"heartbeat lost (none for {(now - ax.heartbeat_ns) / 1e6:.0f} ms)"
+            if ax.fault is None and ax.nmt and ax.nmt != "OPERATIONAL":
+                ax.fault = f"NMT state {ax.nmt} (not operational)"
+            missed = self._missed.get(ax.s.node_id, 0)
+            silent_ns = now - ax.tpdo_ns
+            if ax.fault is None and missed >= 2 and silent_ns > feedback_ns:
+                ax.fault = f"no TPDO1 for {silent_ns / 1e6:.0f} ms ({missed} SYNCs unanswered)"
+            if ax.fault is not None:
+                return ax.s.name, ax.fault
+        return None
+
+    def raise_fault(self) -> None:
+        try:
+            self.network.check()
+        except Exception as e:  # the notifier thread's failure, surfaced here
+            raise DeviceFaultError("can bus", f"CAN notifier failed: {e!r}") from e
+        found = self.fault()
+        if found is not None:
+            self._cw = int(CW.DISABLE_VOLTAGE)
+            raise DeviceFaultError(*found)
+
+    def feedback(self) -> list[AxisFeedback]:
+        """The newest TPDO1 of every drive (in :attr:`axes` order); raises on a fault."""
+        self.check()
+        self.raise_fault()
+        out = []
+        for ax in self.axes:
+            tension = ax.s.torque_to_tension_N(ax.torque) if ax.s.role == "tendon" else 0.0
+            out.append(
+                AxisFeedback(
+                    ax.s.name,
+                    decode_state(ax.statusword),
+                    ax.statusword,
+                    ax.s.to_mm(ax.position_counts),
+                    tension,
+                    ax.tpdo_ns,
+                )
+            )
+        return out
+
+    def _shutdown(self) -> None:
+        try:
+            if self.network.bus is not None and self._cw != int(CW.DISABLE_VOLTAGE):
+                self._cw = int(CW.DISABLE_VOLTAGE)
+                self._transmit(self._cw, [ax.position_counts for ax in self.axes])
+        except (can.CanError, DriverError) as e:
+            log.warning("drives: could not send disable on close: %s", e)
+        finally:
+            self.network.disconnect()

@@ -1,0 +1,293 @@
+"""Device settings: which backend plays each hardware role, the CAN bus, the drives' units.
+
+Read from the ``[devices]`` table of the configuration TOML (everything else in that file is
+the manipulator, :mod:`core.params`). Every key is checked and a bad one is named by its path,
+e.g. ``devices.axes[2].node_id: must be 1 … 127``.
+
+Units: a tendon axis converts shaft encoder counts to tendon pull-in (mm) through its spool,
+``counts_per_mm = counts_per_rev · gear_ratio / (2π · spool_radius_mm)``; the insertion axis
+through its lead screw, ``counts_per_mm = counts_per_rev · gear_ratio / lead_mm``. ``direction``
+= −1 flips the sign for a motor wound the other way.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from core.errors import ParameterError
+from core.params import Manipulator, manipulator_from_dict, testbed
+
+__all__ = [
+    "AxisSettings",
+    "CanSettings",
+    "DeviceSettings",
+    "InterrogatorSettings",
+    "default_axes",
+    "devices_from_dict",
+    "load_config",
+]
+
+STRAIN_BACKENDS = ("udp", "synthetic")
+DRIVE_BACKENDS = ("canopen", "ideal")
+
+
+@dataclass(frozen=True)
+class AxisSettings:
+    """One CiA 402 position drive: a tendon spool or the insertion stage."""
+
+    name: str
+    node_id: int
+    role: str = "tendon"  # "tendon" | "insertion"
+    tendon: int = -1  # index into the manipulator's tendons (role "tendon")
+    counts_per_rev: int = 2048  # 512-line encoder, quadrature
+    gear_ratio: float = 33.0
+    spool_radius_mm: float = 5.0
+    lead_mm: float = 2.0  # insertion: travel per output revolution
+    direction: int = 1
+    max_speed_mm_per_s: float = 40.0
+    following_error_mm: float = 1.0
+    following_error_timeout_ms: int = 10
+    position_window_mm: float = 0.01
+    rated_torque_mNm: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not self.name or not isinstance(self.name, str):
+            raise ParameterError("name", "must be a non-empty string")
+        if not isinstance(self.node_id, int) or not 1 <= self.node_id <= 127:
+            raise ParameterError("node_id", f"must be 1 … 127, got {self.node_id!r}")
+        if self.role not in ("tendon", "insertion"):
+            raise ParameterError("role", f"must be tendon or insertion, got {self.role!r}")
+        if self.direction not in (1, -1):
+            raise ParameterError("direction", f"must be 1 or -1, got {self.direction!r}")
+        if not isinstance(self.counts_per_rev, int) or self.counts_per_rev <= 0:
+            raise ParameterError("counts_per_rev", "must be a positive integer")
+        for k in (
+            "gear_ratio",
+            "spool_radius_mm",
+            "lead_mm",
+            "max_speed_mm_per_s",
+            "following_error_mm",
+            "position_window_mm",
+            "rated_torque_mNm",
+        ):
+            v = getattr(self, k)
+            if not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+                raise ParameterError(k, f"must be a positive number, got {v!r}")
+        if not isinstance(self.following_error_timeout_ms, int) or not (
+            0 <= self.following_error_timeout_ms <= 65535
+        ):
+            raise ParameterError("following_error_timeout_ms", "must be an integer 0 … 65535")
+
+    @property
+    def counts_per_mm(self) -> float:
+        """Encoder counts per mm of tendon pull-in (or of stage travel)."""
+        if self.role == "insertion":
+            return self.counts_per_rev * self.gear_ratio / self.lead_mm
+        return self.counts_per_rev * self.gear_ratio / (2.0 * math.pi * self.spool_radius_mm)
+
+    def to_counts(self, mm: float) -> int:
+        return round(self.direction * mm * self.counts_per_mm)
+
+    def to_mm(self, counts: int) -> float:
+        return self.direction * counts / self.counts_per_mm
+
+    def torque_to_tension_N(self, torque_permille: int) -> float:
+        """Tendon tension from the drive's torque actual (‰ of the motor's rated torque)."""
+        out_mNm = torque_permille / 1000.0 * self.rated_torque_mNm * self.gear_ratio
+        return self.direction * out_mNm / self.spool_radius_mm  # mN·m / mm = N
+
+    def tension_to_torque(self, tension_N: float) -> int:
+        out_mNm = self.direction * tension_N * self.spool_radius_mm
+        permille = out_mNm / (self.rated_torque_mNm * self.gear_ratio) * 1000.0
+        return int(max(-32768, min(32767, round(permille))))
+
+
+@dataclass(frozen=True)
+class CanSettings:
+    """The CAN bus (any python-can interface) and the drives' cyclic timing."""
+
+    interface: str = "virtual"  # python-can interface name: virtual, socketcan, pcan, kvaser, …
+    channel: str = "tendril"
+    bitrate: int = 1_000_000
+    operation_mode: str = "csp"  # "csp" (mode 8) or "ip" (interpolated position, mode 7)
+    heartbeat_ms: int = 50  # producer heartbeat time written to every drive (0x1017)
+    heartbeat_timeout_ms: int = 150  # consumer: no heartbeat for this long → fault
+    feedback_timeout_ms: float = 25.0  # SYNCs sent but no TPDO1 for this long → fault
+    sdo_timeout_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not self.interface:
+            raise ParameterError("interface", "must name a python-can interface")
+        if self.operation_mode not in ("csp", "ip"):
+            raise ParameterError(
+                "operation_mode", f"must be csp or ip, got {self.operation_mode!r}"
+            )
+        if not isinstance(self.heartbeat_ms, int) or not 1 <= self.heartbeat_ms <= 65535:
+            raise ParameterError("heartbeat_ms", "must be an integer 1 … 65535")
+        if not isinstance(self.heartbeat_timeout_ms, int) or (
+            self.heartbeat_timeout_ms <= self.heartbeat_ms
+        ):
+            raise ParameterError(
+                "heartbeat_timeout_ms",
+                f"must be an integer above heartbeat_ms ({self.heartbeat_ms})",
+            )
+        if (
+            not isinstance(self.feedback_timeout_ms, int | float)
+            or not self.feedback_timeout_ms > 0
+        ):
+            raise ParameterError("feedback_timeout_ms", "must be a positive number (ms)")
+        if not isinstance(self.bitrate, int) or self.bitrate <= 0:
+            raise ParameterError("bitrate", "must be a positive integer")
+        if not isinstance(self.sdo_timeout_s, int | float) or not 0 < self.sdo_timeout_s <= 10:
+            raise ParameterError("sdo_timeout_s", "must be within (0, 10] s")
+
+
+@dataclass(frozen=True)
+class InterrogatorSettings:
+    """Where the FBG interrogator's datagrams arrive (and, simulated, how fast they are sent)."""
+
+    host: str = "127.0.0.1"
+    port: int = 0  # 0: any free port (the simulated interrogator is told which)
+    sim_rate_hz: float = 1000.0
+    stale_ms: float = 50.0  # no new sample for this long → stale (an interlock in the loop)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.port, int) or not 0 <= self.port <= 65535:
+            raise ParameterError("port", f"must be 0 … 65535, got {self.port!r}")
+        if not isinstance(self.sim_rate_hz, int | float) or not 100 <= self.sim_rate_hz <= 20000:
+            raise ParameterError("sim_rate_hz", "must be within 100 … 20000 Hz")
+        if not isinstance(self.stale_ms, int | float) or not self.stale_ms > 0:
+            raise ParameterError("stale_ms", "must be a positive number")
+
+
+@dataclass(frozen=True)
+class DeviceSettings:
+    """Backends by name: ``strain_source`` udp | synthetic; ``drives`` canopen | ideal.
+
+    ``simulate = true`` (the default) also starts the simulated devices that speak the real
+    protocols: the simulated interrogator sending to ``interrogator.port`` and simulated CiA 402
+    nodes on the CAN bus, both moved by the simulated testbed's physics."""
+
+    simulate: bool = True
+    strain_source: str = "udp"
+    drives: str = "canopen"
+    interrogator: InterrogatorSettings = field(default_factory=InterrogatorSettings)
+    can: CanSettings = field(default_factory=CanSettings)
+    axes: tuple[AxisSettings, ...] = ()
+    sim_process: bool = True  # simulated devices in their own process (CAN over UdpPairBus)
+    physics_rate_hz: float = 250.0  # simulated testbed: true-shape solves per second at most
+    seed: int = 0  # simulated testbed: noise seed
+
+    def __post_init__(self) -> None:
+        if (
+            not isinstance(self.physics_rate_hz, int | float)
+            or not 10 <= self.physics_rate_hz <= 2000
+        ):
+            raise ParameterError("physics_rate_hz", "must be within 10 … 2000 Hz")
+        for k in ("simulate", "sim_process"):
+            if not isinstance(getattr(self, k), bool):
+                raise ParameterError(k, "must be true or false")
+        if self.strain_source not in STRAIN_BACKENDS:
+            raise ParameterError(
+                "strain_source", f"unknown backend {self.strain_source!r} (known: udp, synthetic)"
+            )
+        if self.drives not in DRIVE_BACKENDS:
+            raise ParameterError(
+                "drives", f"unknown backend {self.drives!r} (known: canopen, ideal)"
+            )
+        ids = [a.node_id for a in self.axes]
+        if len(set(ids)) != len(ids):
+            raise ParameterError("axes", f"node ids must be unique, got {ids}")
+        if sum(a.role == "insertion" for a in self.axes) > 1:
+            raise ParameterError("axes", "at most one insertion axis")
+
+    def axes_for(self, manip: Manipulator) -> tuple[AxisSettings, ...]:
+        """The configured axes, or the default set (one per tendon + the stage); checked
+        against the manipulator: every tendon exactly once, one insertion axis."""
+        axes = self.axes or default_axes(manip)
+        p = sum(len(s.tendons) for s in manip.segments)
+        tendons = sorted(a.tendon for a in axes if a.role == "tendon")
+        if tendons != list(range(p)):
+            raise ParameterError(
+                "devices.axes", f"need one tendon axis for each tendon 0 … {p - 1}, got {tendons}"
+            )
+        if sum(a.role == "insertion" for a in axes) != 1:
+            raise ParameterError("devices.axes", "need exactly one insertion axis")
+        return axes
+
+
+def default_axes(manip: Manipulator) -> tuple[AxisSettings, ...]:
+    """Nodes 1 … p for the tendons (in the manipulator's order), node p + 1 for the stage."""
+    p = sum(len(s.tendons) for s in manip.segments)
+    axes = [AxisSettings(name=f"tendon{k}", node_id=k + 1, tendon=k) for k in range(p)]
+    axes.append(
+        AxisSettings(
+            name="insertion",
+            node_id=p + 1,
+            role="insertion",
+            max_speed_mm_per_s=manip.insertion.max_speed_mm_per_s * 1.5,
+        )
+    )
+    return tuple(axes)
+
+
+def _take(path: str, data: Any, cls: type, conv: Mapping[str, Any] | None = None) -> Any:
+    if not isinstance(data, Mapping):
+        raise ParameterError(path, f"must be a table, got {type(data).__name__}")
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ParameterError(
+            f"{path}.{unknown[0]}", f"unknown field (known: {', '.join(sorted(names))})"
+        )
+    kwargs = {k: (conv[k](f"{path}.{k}", v) if conv and k in conv else v) for k, v in data.items()}
+    try:
+        return cls(**kwargs)
+    except ParameterError as e:
+        raise ParameterError(f"{path}.{e.field}", str(e).split(": ", 1)[1]) from e
+    except TypeError as e:
+        raise ParameterError(path, str(e)) from e
+
+
+def devices_from_dict(data: Mapping[str, Any], path: str = "devices") -> DeviceSettings:
+    def axes(p: str, v: Any) -> tuple[AxisSettings, ...]:
+        if isinstance(v, str | bytes) or not isinstance(v, Sequence):
+            raise ParameterError(p, f"must be a list, got {type(v).__name__}")
+        return tuple(_take(f"{p}[{i}]", a, AxisSettings) for i, a in enumerate(v))
+
+    return _take(  # type: ignore[no-any-return]
+        path,
+        data,
+        DeviceSettings,
+        {
+            "interrogator": lambda p, v: _take(p, v, InterrogatorSettings),
+            "can": lambda p, v: _take(p, v, CanSettings),
+            "axes": axes,
+        },
+    )
+
+
+def load_config(path: str | Path | None) -> tuple[Manipulator, DeviceSettings]:
+    """The manipulator and the device settings of one TOML file (None: the built-in testbed
+    on simulated devices)."""
+    if path is None:
+        return testbed(), DeviceSettings()
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except OSError as e:
+        raise ParameterError(str(p), f"cannot read: {e.strerror}") from e
+    except tomllib.TOMLDecodeError as e:
+        raise ParameterError(str(p), f"invalid TOML: {e}") from e
+    devices = devices_from_dict(data.pop("devices", {}))
+    preset = data.pop("preset", "testbed")
+    if preset not in ("testbed", "none"):
+        raise ParameterError("preset", f"unknown preset {preset!r} (known: testbed, none)")
+    manip = manipulator_from_dict(data, testbed() if preset == "testbed" else None)
+    devices.axes_for(manip)  # checked against the manipulator now, not at the first tick
+    return manip, replace(devices)

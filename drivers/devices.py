@@ -1,0 +1,167 @@
+"""Open every hardware role from the device settings: the backends by name, the CAN bus by
+python-can interface, and (``simulate = true``) the simulated testbed behind them."""
+
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass
+
+import can
+import numpy as np
+
+from core.params import Manipulator
+from drivers.canbus import UdpPairBus
+from drivers.cia402.master import DriveNetwork
+from drivers.cia402.roles import CanopenAxes
+from drivers.config import CanSettings, DeviceSettings
+from drivers.errors import DeviceFaultError
+from drivers.interrogator.udp import UdpInterrogator
+from drivers.roles import (
+    IdealAxes,
+    InsertionStage,
+    StrainSource,
+    SyntheticStrainSource,
+    TendonDrives,
+)
+from drivers.sim.process import SimProcess
+from drivers.sim.rig import SimRig
+
+__all__ = ["Devices", "make_bus", "open_devices"]
+
+
+def make_bus(settings: CanSettings, channel: str | None = None) -> can.BusABC:
+    """A python-can bus for ``settings.interface`` (``virtual``: in-process; any other
+    python-can interface, e.g. socketcan / pcan / kvaser, with ``bitrate``)."""
+    ch = channel or settings.channel
+    kwargs: dict[str, object] = {"interface": settings.interface, "channel": ch}
+    if settings.interface == "virtual":
+        kwargs["receive_own_messages"] = False
+    else:
+        kwargs["bitrate"] = settings.bitrate
+    try:
+        return can.Bus(**kwargs)  # type: ignore[arg-type]
+    except (can.CanError, ImportError, ValueError, OSError, NotImplementedError) as e:
+        raise DeviceFaultError(
+            "can bus", f"cannot open interface {settings.interface!r} channel {ch!r}: {e}"
+        ) from e
+
+
+@dataclass
+class Devices:
+    """The open roles (and the simulated testbed behind them, if simulated)."""
+
+    strain: StrainSource
+    tendons: TendonDrives
+    stage: InsertionStage
+    rig: SimRig | SimProcess | None
+
+    def close(self) -> None:
+        """Disable and close everything (safe twice, safe after a fault)."""
+        errors = []
+        for dev in (self.tendons, self.stage):
+            try:
+                dev.disable()
+            except Exception as e:
+                errors.append(e)
+        for d in (self.tendons, self.stage, self.strain, self.rig):
+            if d is not None:
+                d.close()
+        if errors:
+            raise errors[0]
+
+    def __enter__(self) -> Devices:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_devices(manip: Manipulator, settings: DeviceSettings) -> Devices:
+    """Open the configured backends. The drives are configured (SDO, PDO mapping, NMT start)
+    but not enabled; the strain source is receiving."""
+    axes = settings.axes_for(manip)
+    tendon_idx = sorted(
+        (i for i, a in enumerate(axes) if a.role == "tendon"), key=lambda i: axes[i].tendon
+    )
+    stage_idx = [i for i, a in enumerate(axes) if a.role == "insertion"]
+    if not settings.simulate and settings.strain_source == "synthetic":
+        raise DeviceFaultError("interrogator", "the synthetic strain source needs simulate = true")
+    rig: SimRig | SimProcess | None = None
+    opened: list[object] = []
+    ic = settings.interrogator
+    try:
+        rx: UdpInterrogator | None = None
+        if settings.strain_source == "udp":
+            rx = UdpInterrogator(manip.fbg, ic.host, ic.port)
+            opened.append(rx)
+        if settings.drives == "canopen":
+            if settings.simulate and settings.sim_process:
+                pair = UdpPairBus()
+                bus: can.BusABC = pair
+                proc = SimProcess(
+                    manip, settings, pair.address[1], rx.address[1] if rx is not None else 0
+                )
+                opened.append(proc)
+                rig = proc
+                if not pair.wait_for_peer(5.0):
+                    raise DeviceFaultError("can bus", "the simulated drives did not connect")
+            else:
+                channel = settings.can.channel
+                if settings.simulate and settings.can.interface == "virtual":
+                    channel = f"{channel}-{uuid.uuid4().hex[:8]}"  # one private in-process bus
+                if settings.simulate:
+                    rig = SimRig(
+                        manip,
+                        axes,
+                        bus=make_bus(settings.can, channel),
+                        seed=settings.seed,
+                        physics_rate_hz=settings.physics_rate_hz,
+                    )
+                    opened.append(rig)
+                bus = make_bus(settings.can, channel)
+            net = DriveNetwork(bus, axes, settings.can)
+            opened.append(net)
+            net.configure()
+            tendons: TendonDrives = CanopenAxes(net, tendon_idx, "tendon drives")
+            stage: InsertionStage = CanopenAxes(net, stage_idx, "insertion stage")
+        else:
+            t = IdealAxes(
+                [axes[i].name for i in tendon_idx],
+                [axes[i].max_speed_mm_per_s for i in tendon_idx],
+                "tendon drives",
+            )
+            st = IdealAxes(
+                [axes[i].name for i in stage_idx],
+                [axes[i].max_speed_mm_per_s for i in stage_idx],
+                "insertion stage",
+            )
+            tendons, stage = t, st
+            if settings.simulate:
+                order = np.argsort(tendon_idx + stage_idx)
+
+                def shafts() -> np.ndarray:
+                    return np.concatenate([t.pos, st.pos])[order]
+
+                rig = SimRig(
+                    manip,
+                    axes,
+                    shafts_mm=shafts,
+                    seed=settings.seed,
+                    physics_rate_hz=settings.physics_rate_hz,
+                )
+                opened.append(rig)
+        if rx is not None:
+            if isinstance(rig, SimRig):
+                rig.start_interrogator(rx.address[1], ic.host, ic.sim_rate_hz)
+            strain: StrainSource = rx
+        else:
+            if not isinstance(rig, SimRig):
+                raise DeviceFaultError(
+                    "interrogator", "the synthetic strain source needs in-process simulation"
+                )
+            strain = SyntheticStrainSource(manip.fbg, rig.strains_ue)
+    except BaseException:
+        for dev in reversed(opened):
+            dev.close()  # type: ignore[attr-defined]
+        raise
+    return Devices(strain, tendons, stage, rig)

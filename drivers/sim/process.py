@@ -1,0 +1,165 @@
+"""The simulated devices in a process of their own (``python -m drivers.sim.process``).
+
+The simulated testbed's physics and devices cost CPU a real testbed does not; in the loop's
+process they stall it (measured: with the physics thread beside a 1 kHz loop, TPDO answers
+arrived more than 3 SYNCs late within the first 10 ms). Here they run apart and are reached
+the way real devices are: CAN frames over :class:`~drivers.canbus.UdpPairBus`, FBG datagrams
+over UDP, both on 127.0.0.1.
+
+Protocol with the parent, one JSON object per line: the parent writes the set-up on stdin
+(``{"manipulator": …, "devices": …, "can_port": A, "fbg_port": P}``); the child answers
+``{"ready": true}`` once its drives listen, then takes commands (``{"inject_drive": name,
+"fault": f, "code": c}``, ``{"inject_fbg": f}``, ``{"status": true}``) and answers each with
+one line (``{"ok": …}`` or ``{"error": "…"}``). End of stdin (the parent closed it, or died)
+or SIGTERM stops the child.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+from typing import Any
+
+from core.params import Manipulator, manipulator_from_dict
+from drivers.base import Device
+from drivers.canbus import UdpPairBus
+from drivers.config import DeviceSettings, devices_from_dict
+from drivers.errors import DeviceFaultError
+
+__all__ = ["SimProcess", "main"]
+
+
+def _settings_dict(settings: DeviceSettings) -> dict[str, Any]:
+    from dataclasses import asdict
+
+    return asdict(settings)
+
+
+class SimProcess(Device):
+    """The parent's handle on the simulated devices' process."""
+
+    def __init__(
+        self, manip: Manipulator, settings: DeviceSettings, can_port: int, fbg_port: int
+    ) -> None:
+        super().__init__("sim-testbed")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "drivers.sim.process"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        self._lock = threading.Lock()
+        setup = {
+            "manipulator": manip.to_dict(),
+            "devices": _settings_dict(settings),
+            "can_port": can_port,
+            "fbg_port": fbg_port,
+        }
+        reply = self._call(setup, timeout_s=30.0)
+        if not reply.get("ready"):
+            raise DeviceFaultError(self.name, f"did not start: {reply}")
+
+    def _call(self, msg: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
+        with self._lock:
+            if self._proc.poll() is not None:
+                raise DeviceFaultError(self.name, f"process exited with {self._proc.returncode}")
+            assert self._proc.stdin is not None and self._proc.stdout is not None
+            try:
+                self._proc.stdin.write(json.dumps(msg) + "\n")
+                self._proc.stdin.flush()
+            except BrokenPipeError as e:
+                raise DeviceFaultError(self.name, "process is gone") from e
+            result: list[str] = []
+            reader = threading.Thread(target=lambda: result.append(self._proc.stdout.readline()))  # type: ignore[union-attr]
+            reader.start()
+            reader.join(timeout_s)
+            if not result or not result[0]:
+                raise DeviceFaultError(
+                    self.name, f"no answer to {next(iter(msg))!r} in {timeout_s} s"
+                )
+            reply: dict[str, Any] = json.loads(result[0])
+        if "error" in reply:
+            raise DeviceFaultError(self.name, str(reply["error"]))
+        return reply
+
+    def inject_drive(self, name: str, fault: str, code: int = 0x2310) -> None:
+        self._call({"inject_drive": name, "fault": fault, "code": code})
+
+    def inject_fbg(self, fault: str) -> None:
+        self._call({"inject_fbg": fault})
+
+    def status(self) -> dict[str, Any]:
+        return self._call({"status": True})["ok"]  # type: ignore[no-any-return]
+
+    def _shutdown(self) -> None:
+        try:
+            if self._proc.stdin is not None:
+                self._proc.stdin.close()
+            self._proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait(timeout=5.0)
+        if self._proc.stdout is not None:
+            self._proc.stdout.close()
+
+
+def main() -> int:
+    from drivers.sim.rig import SimRig
+
+    # The drives must answer each SYNC within a tick while the physics thread computes: hand
+    # the GIL over every 0.2 ms instead of the default 5 ms.
+    sys.setswitchinterval(0.0002)
+    signal.signal(signal.SIGTERM, lambda *_: sys.stdin.close())
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when we stop
+
+    def say(obj: dict[str, Any]) -> None:
+        sys.stdout.write(json.dumps(obj) + "\n")
+        sys.stdout.flush()
+
+    line = sys.stdin.readline()
+    if not line:
+        return 0
+    setup = json.loads(line)
+    manip = manipulator_from_dict(setup["manipulator"])
+    settings = devices_from_dict(setup["devices"])
+    axes = settings.axes_for(manip)
+    bus = UdpPairBus(peer_port=int(setup["can_port"]))
+    rig = SimRig(manip, axes, bus=bus, seed=settings.seed, physics_rate_hz=settings.physics_rate_hz)
+    if setup.get("fbg_port"):
+        rig.start_interrogator(
+            int(setup["fbg_port"]), settings.interrogator.host, settings.interrogator.sim_rate_hz
+        )
+    say({"ready": True})
+    try:
+        for raw in sys.stdin:
+            try:
+                cmd = json.loads(raw)
+                if "inject_drive" in cmd:
+                    rig.inject_drive(
+                        cmd["inject_drive"], cmd["fault"], int(cmd.get("code", 0x2310))
+                    )
+                    say({"ok": True})
+                elif "inject_fbg" in cmd:
+                    rig.inject_fbg(cmd["inject_fbg"])
+                    say({"ok": True})
+                elif "status" in cmd:
+                    say({"ok": rig.status()})
+                else:
+                    say({"error": f"unknown command {sorted(cmd)}"})
+            except (KeyError, ValueError, TypeError, DeviceFaultError) as e:
+                say({"error": str(e)})
+    except (ValueError, OSError):
+        pass  # stdin closed by SIGTERM
+    finally:
+        rig.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,157 @@
+"""The simulated testbed with its devices, speaking the real protocols.
+
+* the physics (:class:`~drivers.sim.testbed.SimTestbed`) in a thread of its own: it reads the
+  drives' shaft positions, solves the true shape (at most ``physics_rate_hz``), and feeds the
+  tendon tensions back to the drives as torque actual;
+* simulated CiA 402 drives (:class:`~drivers.cia402.sim_drive.SimDrive`) on a python-can bus,
+  one per configured axis, or none when the drives are the ``ideal`` backend (then the rig reads
+  the :class:`~drivers.roles.IdealAxes` positions directly);
+* the simulated interrogator (:class:`~drivers.interrogator.SimInterrogator`) sending Tendril
+  datagrams of the true shape's strains, with noise, to the receiver's UDP port.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+import can
+import canopen
+import numpy as np
+
+from core.params import Manipulator
+from core.so3 import Array
+from drivers.base import Device
+from drivers.cia402.sim_drive import SimDrive
+from drivers.config import AxisSettings
+from drivers.interrogator.sim import SimInterrogator
+from drivers.sim.testbed import SimTestbed
+
+__all__ = ["SimRig"]
+
+log = logging.getLogger(__name__)
+
+
+class SimRig(Device):
+    """``axes`` in the configured order; ``bus`` (owned) carries the simulated drives, or None
+    with ``shafts_mm`` giving the axis positions (mm, ``axes`` order) directly."""
+
+    def __init__(
+        self,
+        manip: Manipulator,
+        axes: Sequence[AxisSettings],
+        bus: can.BusABC | None = None,
+        shafts_mm: Callable[[], Array] | None = None,
+        seed: int = 0,
+        physics_rate_hz: float = 500.0,
+        name: str = "sim-testbed",
+    ) -> None:
+        super().__init__(name)
+        if (bus is None) == (shafts_mm is None):
+            raise ValueError("give exactly one of bus (simulated CiA 402 drives) or shafts_mm")
+        self.manip = manip
+        self.axes = tuple(axes)
+        self.testbed = SimTestbed(manip, seed=seed)
+        self.tendon_axes = [i for i, a in enumerate(self.axes) if a.role == "tendon"]
+        self.tendon_axes.sort(key=lambda i: self.axes[i].tendon)
+        self.stage_axis = next(i for i, a in enumerate(self.axes) if a.role == "insertion")
+        self.network: canopen.Network | None = None
+        self.drives: list[SimDrive] = []
+        if bus is not None:
+            self.network = canopen.Network(bus)
+            self.network.NOTIFIER_CYCLE = 0.1  # prompt shutdown
+            self.network.connect()
+            self.drives = [SimDrive(self.network, a.node_id) for a in self.axes]
+        self._shafts = shafts_mm
+        self.interrogator: SimInterrogator | None = None
+        self.physics_period_s = 1.0 / physics_rate_hz
+        self.steps = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"{name}-physics", daemon=True)
+        self._thread.start()
+
+    def drive(self, name: str) -> SimDrive:
+        """The simulated drive of the axis called ``name`` (for fault injection)."""
+        for a, d in zip(self.axes, self.drives, strict=True):
+            if a.name == name:
+                return d
+        raise KeyError(
+            f"no simulated drive {name!r} (have: {', '.join(a.name for a in self.axes)})"
+        )
+
+    def shafts_mm(self) -> Array:
+        """Each axis's true shaft position (mm; homing offsets do not move the shaft)."""
+        if self._shafts is not None:
+            return np.asarray(self._shafts(), dtype=float)
+        return np.array(
+            [a.to_mm(round(d.actual)) for a, d in zip(self.axes, self.drives, strict=True)]
+        )
+
+    def _step(self) -> None:
+        x = self.shafts_mm()
+        pull = x[self.tendon_axes]
+        shape = self.testbed.apply(pull, float(x[self.stage_axis]))
+        for k, i in enumerate(self.tendon_axes):
+            if self.drives:
+                self.drives[i].torque_permille = self.axes[i].tension_to_torque(
+                    float(shape.tension_motor_N[k])
+                )
+        self.steps += 1
+
+    def _run(self) -> None:
+        try:
+            t_next = time.monotonic()
+            while not self._stop.is_set():
+                self._step()
+                t_next = max(t_next + self.physics_period_s, time.monotonic())
+                self._stop.wait(max(0.0, t_next - time.monotonic()))
+        except BaseException as e:  # stored, raised by check(): never swallowed
+            log.exception("simulated testbed physics failed")
+            self._fail(e)
+
+    def strains_ue(self) -> Array:
+        """The true shape's strains (µε), fresh noise each call (the interrogator's source)."""
+        return self.testbed.strains_ue()
+
+    def start_interrogator(
+        self, port: int, host: str = "127.0.0.1", rate_hz: float = 1000.0
+    ) -> SimInterrogator:
+        self.interrogator = SimInterrogator(
+            self.manip.fbg, self.strains_ue, port, host=host, rate_hz=rate_hz
+        )
+        return self.interrogator
+
+    # --- the same small control surface as the simulated devices' own process ------------------
+    def inject_drive(self, name: str, fault: str, code: int = 0x2310) -> None:
+        self.drive(name).inject(fault, code)
+
+    def inject_fbg(self, fault: str) -> None:
+        if self.interrogator is None:
+            raise KeyError("no simulated interrogator running")
+        self.interrogator.inject(fault)
+
+    def status(self) -> dict[str, object]:
+        """True tip (mm), physics steps, per-drive RPDO and SYNC counts, FBG injections."""
+        self.check()
+        return {
+            "tip_mm": self.testbed.shape.p_tip_mm.tolist(),
+            "physics_steps": self.steps,
+            "drives": {
+                a.name: {"rpdo": d.rpdo_count, "sync": d.sync_count, "state": d.state.value}
+                for a, d in zip(self.axes, self.drives, strict=True)
+            },
+            "fbg_sent": self.interrogator.sent if self.interrogator else 0,
+            "fbg_injected": dict(self.interrogator.injected) if self.interrogator else {},
+        }
+
+    def _shutdown(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        if self.interrogator is not None:
+            self.interrogator.close()
+        for d in self.drives:
+            d.stop()
+        if self.network is not None:
+            self.network.disconnect()

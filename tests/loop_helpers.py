@@ -1,0 +1,78 @@
+"""A bare closed loop over the device roles (read → sense → control → write), for the drivers'
+integration tests. The server's real-time loop adds lifecycle, interlocks and recording."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core.controller import Controller
+from core.fbg import LoopSensor
+from core.params import Manipulator
+from core.trajectory import timed_path
+from drivers.devices import Devices
+
+
+@dataclass
+class LoopResult:
+    ticks: int
+    late_ticks: int  # ticks that started more than one period late
+    errors_mm: list[float] = field(default_factory=list)
+    fault: str | None = None
+    fault_tick: int | None = None
+    sequences_seen: int = 0
+
+
+def wave_path(seconds: float):
+    """Back and forth through the workspace: 4 s per leg, repeated for ``seconds``."""
+    pts = [[0, 0, 160.0], [-10, 0, 162.0], [0, 0, 158.0], [10, 0, 162.0]]
+    legs = max(2, int(seconds / 4.0))
+    way = np.array([pts[k % 4] for k in range(legs + 1)], dtype=float)
+    return timed_path("polyline", way, seconds, (0.2, 0.8))
+
+
+def run(
+    manip: Manipulator,
+    dev: Devices,
+    rate_hz: float,
+    seconds: float,
+    on_tick=None,
+) -> LoopResult:
+    ctl = Controller(manip, "cl", gain_per_s=30.0)
+    sensor = LoopSensor(manip, planar=True)
+    path = wave_path(seconds)
+    dt = 1.0 / rate_hz
+    out = LoopResult(0, 0)
+    seq_last = -1
+    t0 = time.monotonic()
+    tick = 0
+    while tick * dt < seconds:
+        t = tick * dt
+        if time.monotonic() - (t0 + t) > dt:
+            out.late_ticks += 1
+        if on_tick is not None:
+            on_tick(tick)
+        try:
+            dev.tendons.feedback()
+            dev.stage.feedback()
+            sample, strain = dev.strain.latest_strain_ue()
+            if sample.sequence != seq_last:
+                out.sequences_seen += 1
+                seq_last = sample.sequence
+            meas = sensor.points_xz(strain, float(ctl.q[0]))
+            x, v = path.at(t)
+            step = ctl.step_xz(t, x, v, meas, sensor.s_nodes_mm)
+            dev.tendons.command(step.tendons.pull_in_mm)
+            dev.stage.command([float(step.q[0])])
+        except Exception as e:
+            out.fault, out.fault_tick = str(e), tick
+            break
+        out.errors_mm.append(float(np.linalg.norm(step.error_mm)))
+        tick += 1
+        delay = t0 + tick * dt - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+    out.ticks = tick
+    return out
