@@ -117,7 +117,7 @@ class CanSettings:
     operation_mode: str = "csp"  # "csp" (mode 8) or "ip" (interpolated position, mode 7)
     heartbeat_ms: int = 50  # producer heartbeat time written to every drive (0x1017)
     heartbeat_timeout_ms: int = 150  # consumer: no heartbeat for this long → fault
-    feedback_timeout_ms: float = 25.0  # SYNCs sent but no TPDO1 for this long → fault
+    feedback_timeout_ms: float = 40.0  # a SYNC unanswered (no TPDO1) this long → fault
     sdo_timeout_s: float = 0.5
 
     def __post_init__(self) -> None:

@@ -108,6 +108,7 @@ class DriveNetwork(Device):
         self._tpdo_at_sync: dict[int, int] = {}
         self._missed: dict[int, int] = {}
         self._staged: dict[int, int] = {}
+        self._waiting_since: dict[int, int] = {}
         for ax in self.axes:
             nid = ax.s.node_id
             node = canopen.RemoteNode(nid, make_object_dictionary(nid))
@@ -216,12 +217,15 @@ class DriveNetwork(Device):
     # --- cyclic exchange ----------------------------------------------------------------------
     def _transmit(self, cw: int, targets: Sequence[int]) -> None:
         send = self.network.send_message
+        now = time.monotonic_ns()
         for ax, target in zip(self.axes, targets, strict=True):
             nid = ax.s.node_id
             ax.target_counts = target
             if nid in self._missed:  # did the previous SYNC get its TPDO1?
                 answered = ax.tpdo_count != self._tpdo_at_sync.get(nid, -1)
                 self._missed[nid] = 0 if answered else self._missed[nid] + 1
+                if answered:  # this SYNC is the oldest one waiting for an answer
+                    self._waiting_since[nid] = now
             self._tpdo_at_sync[nid] = ax.tpdo_count
             send(cob_rpdo1(ax.s.node_id), encode_rpdo1(cw, target))
         self.network.sync.transmit()
@@ -269,6 +273,7 @@ class DriveNetwork(Device):
         self._drive_states(State.OPERATION_ENABLED, timeout_s)
         self._cw = int(CW.ENABLE_OPERATION) | (int(CW.BIT4) if self.mode == MODE_IP else 0)
         self._missed = {ax.s.node_id: 0 for ax in self.axes}
+        self._waiting_since = {}
 
     def disable(self, timeout_s: float = 1.0) -> None:
         """Back to *switch on disabled* (power stage off). Safe in fault and after close."""
@@ -277,13 +282,18 @@ class DriveNetwork(Device):
             return
         try:
             self._drive_states(State.SWITCH_ON_DISABLED, timeout_s)
-        except DeviceFaultError:
-            # A faulted drive stays in FAULT (its power stage is off already); report others.
-            if not all(
-                decode_state(ax.statusword) in (State.FAULT, State.SWITCH_ON_DISABLED)
+        except DeviceFaultError as e:
+            # A drive in FAULT has its power stage off already; a drive already known to be
+            # faulted (e.g. silent) cannot confirm: say so, but do not fail the shutdown.
+            pending = [
+                ax
                 for ax in self.axes
-            ):
+                if decode_state(ax.statusword) not in (State.FAULT, State.SWITCH_ON_DISABLED)
+                and ax.fault is None
+            ]
+            if pending:
                 raise
+            log.warning("drives: disable not confirmed by faulted drives (%s)", e)
 
     def reset_faults(self, timeout_s: float = 1.0) -> None:
         """Fault reset (controlword bit 7 rising edge) on every drive; clears the stored faults."""
@@ -365,10 +375,16 @@ class DriveNetwork(Device):
                 ax.fault = f"heartbeat lost (none for {(now - ax.heartbeat_ns) / 1e6:.0f} ms)"
             if ax.fault is None and ax.nmt and ax.nmt != "OPERATIONAL":
                 ax.fault = f"NMT state {ax.nmt} (not operational)"
-            missed = self._missed.get(ax.s.node_id, 0)
-            silent_ns = now - ax.tpdo_ns
-            if ax.fault is None and missed >= 2 and silent_ns > feedback_ns:
-                ax.fault = f"no TPDO1 for {silent_ns / 1e6:.0f} ms ({missed} SYNCs unanswered)"
+            nid = ax.s.node_id
+            waiting = ax.tpdo_count == self._tpdo_at_sync.get(nid, ax.tpdo_count)
+            since = self._waiting_since.get(nid)
+            # Time counts from the oldest unanswered SYNC, so a stall of the master itself
+            # (no SYNC sent) is not blamed on the drive.
+            if ax.fault is None and waiting and since is not None and now - since > feedback_ns:
+                ax.fault = (
+                    f"no TPDO1 for {(now - since) / 1e6:.0f} ms "
+                    f"({self._missed.get(nid, 0) + 1} SYNCs unanswered)"
+                )
             if ax.fault is not None:
                 return ax.s.name, ax.fault
         return None

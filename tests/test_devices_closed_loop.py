@@ -1,0 +1,79 @@
+"""The acceptance run of the drivers: the controller closes the loop through the real
+protocols — FBG datagrams over UDP from the simulated interrogator, CiA 402 set-points and
+feedback over CAN (the UDP pair bus) to simulated drives in their own process — for 60 s at
+100 Hz and at 1 kHz, with sequence faults injected into the FBG stream."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from core.params import testbed
+from drivers.config import DeviceSettings, InterrogatorSettings
+from drivers.devices import open_devices
+from tests.loop_helpers import run, wave_path
+
+SECONDS = 60.0
+# (tick, injection) — each disturbs one datagram of the FBG stream
+INJECT_AT = {
+    500: "drop",
+    900: "duplicate",
+    1300: "reorder",
+    1700: "drop",
+    2100: "duplicate",
+    2500: "reorder",
+    2900: "drop",
+}
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("rate_hz", [100.0, 1000.0])
+def test_closed_loop_over_udp_and_can_for_a_minute(rate_hz):
+    manip = testbed()
+    manip = replace(manip, control=replace(manip.control, rate_hz=rate_hz))
+    settings = DeviceSettings(interrogator=InterrogatorSettings(sim_rate_hz=1000.0))
+    with open_devices(manip, settings) as dev:
+        dev.tendons.home()
+        dev.tendons.enable()
+        injected = dict.fromkeys(("drop", "duplicate", "reorder"), 0)
+        scale = rate_hz / 100.0  # spread the injections over the run at either rate
+
+        def on_tick(k):
+            fault = INJECT_AT.get(int(k / scale)) if k % int(scale) == 0 else None
+            if fault is not None:
+                dev.rig.inject_fbg(fault)
+                injected[fault] += 1
+
+        result = run(manip, dev, rate_hz, SECONDS, on_tick)
+        assert result.fault is None
+        assert result.ticks == int(SECONDS * rate_hz)
+        net = dev.tendons.network
+        time.sleep(0.05)
+        status = dev.rig.status()
+        # no lost set-points: every RPDO and SYNC the master sent reached every drive
+        for name, d in status["drives"].items():
+            assert d["rpdo"] == net.sync_count, name
+            assert d["sync"] == net.sync_count, name
+        assert net.sync_count >= result.ticks
+        # the FBG stream's faults are counted exactly as injected
+        assert status["fbg_injected"] == injected
+        st = dev.strain.statistics()
+        assert st["missing"] == injected["drop"]
+        assert st["duplicates"] == injected["duplicate"]
+        assert st["reordered"] == injected["reorder"]
+        assert st["malformed_total"] == 0
+        # and the loop steered: tracking error small after the first leg, the true tip at the end
+        errors = np.array(result.errors_mm)
+        settled = errors[int(4 * rate_hz) :]
+        assert np.mean(settled) < 0.5
+        end = wave_path(SECONDS).at(SECONDS)[0]
+        tip = np.array(status["tip_mm"])
+        assert np.linalg.norm((tip - end)[[0, 2]]) < 1.0
+        print(
+            f"\n{rate_hz:.0f} Hz: {result.ticks} ticks, {result.late_ticks} late, "
+            f"error mean {np.mean(settled):.3f} p99 {np.percentile(settled, 99):.3f} mm, "
+            f"stats {st}"
+        )

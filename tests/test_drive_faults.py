@@ -1,0 +1,132 @@
+"""Drive faults reach the loop within one tick, name the drive and the reason, and stop the
+set-points: EMCY, heartbeat loss, following error (a jammed shaft), a silent node. Ticks at
+1 kHz against simulated CiA 402 drives on the virtual bus."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from core.params import testbed
+from drivers.config import CanSettings, DeviceSettings
+from drivers.devices import open_devices
+from drivers.errors import DeviceFaultError
+
+TICK_S = 0.001
+
+
+@pytest.fixture
+def dev():
+    d = open_devices(testbed(), DeviceSettings(sim_process=False))
+    d.tendons.home()
+    d.tendons.enable()
+    yield d
+    d.close()
+
+
+def tick(d, pull, q1=0.0):
+    d.tendons.feedback()
+    d.stage.feedback()
+    d.tendons.command(pull)
+    d.stage.command([q1])
+
+
+def run_until_fault(d, drive, max_ticks, moving=False):
+    """Tick at 1 kHz; return (ticks after the drive-side fault, the error). The drive-side
+    fault time is when the simulated drive entered FAULT (or, for the master-side checks, when
+    the condition began)."""
+    fault_tick = None
+    for k in range(max_ticks):
+        pull = [0.0, 0.0, 0.005 * k if moving else 0.0, 0.0]
+        try:
+            tick(d, pull)
+        except DeviceFaultError as e:
+            return k - (fault_tick if fault_tick is not None else k), e
+        if fault_tick is None and drive.state.value == "fault":
+            fault_tick = k
+        time.sleep(TICK_S)
+    raise AssertionError("no fault reached the loop")
+
+
+def rpdos_after(d, drive, ticks=20):
+    before = drive.rpdo_count
+    for _ in range(ticks):
+        with pytest.raises(DeviceFaultError):
+            tick(d, [0.0] * 4)
+        time.sleep(TICK_S)
+    return drive.rpdo_count - before
+
+
+def test_emcy_is_a_fault_within_one_tick(dev):
+    for _ in range(5):
+        tick(dev, [0.0] * 4)
+        time.sleep(TICK_S)
+    drive = dev.rig.drive("tendon1")
+    drive.inject("emcy", 0x4310)
+    late, err = run_until_fault(dev, drive, 50)
+    assert late <= 1
+    assert err.device == "tendon1" and "EMCY 0x4310" in err.reason and "temperature" in err.reason
+    assert rpdos_after(dev, drive) == 0  # set-points stopped
+
+
+def test_following_error_of_a_jammed_shaft(dev):
+    drive = dev.rig.drive("tendon2")
+    drive.inject("jam")
+    late, err = run_until_fault(dev, drive, 500, moving=True)
+    assert late <= 1
+    assert err.device == "tendon2" and "following error" in err.reason
+    assert drive.following_error_flag
+
+
+def test_heartbeat_loss_is_a_fault_one_tick_after_the_consumer_time(dev):
+    timeout_ms = CanSettings().heartbeat_timeout_ms
+    drive = dev.rig.drive("insertion")
+    net = dev.tendons.network
+    ax = next(a for a in net.axes if a.s.name == "insertion")
+    drive.inject("heartbeat")
+    last_hb = ax.heartbeat_ns
+    t_fault = None
+    for _ in range(1000):
+        try:
+            tick(dev, [0.0] * 4)
+        except DeviceFaultError as e:
+            t_fault = time.monotonic_ns()
+            err = e
+            break
+        time.sleep(TICK_S)
+    assert t_fault is not None
+    assert err.device == "insertion" and "heartbeat lost" in err.reason
+    overdue_ms = (t_fault - ax.heartbeat_ns) / 1e6 - timeout_ms
+    assert ax.heartbeat_ns == last_hb or ax.heartbeat_ns > last_hb  # no heartbeat since
+    assert 0 <= overdue_ms <= 1.0 + 2.0  # one tick (+ the sleep's granularity)
+
+
+def test_a_silent_node_is_a_fault_and_named(dev):
+    drive = dev.rig.drive("tendon3")
+    drive.inject("silent")
+    t0 = time.monotonic()
+    with pytest.raises(DeviceFaultError, match=r"tendon3: no TPDO1 for \d+ ms") as err:
+        for _ in range(200):
+            tick(dev, [0.0] * 4)
+            time.sleep(TICK_S)
+    elapsed_ms = (time.monotonic() - t0) * 1e3
+    assert elapsed_ms < CanSettings().feedback_timeout_ms + 10
+    assert err.value.device == "tendon3"
+
+
+def test_fault_through_the_simulated_devices_process():
+    with open_devices(testbed(), DeviceSettings(sim_process=True)) as d:
+        d.tendons.enable()
+        for _ in range(5):
+            tick(d, [0.0] * 4)
+            time.sleep(TICK_S)
+        d.rig.inject_drive("tendon0", "emcy", 0x3210)
+        with pytest.raises(DeviceFaultError, match=r"tendon0: EMCY 0x3210 DC link over-voltage"):
+            for _ in range(100):
+                tick(d, [0.0] * 4)
+                time.sleep(TICK_S)
+        status = d.rig.status()
+        assert status["drives"]["tendon0"]["state"] == "fault"
+        with pytest.raises(DeviceFaultError, match="unknown fault"):
+            d.rig.inject_drive("tendon0", "gremlins")

@@ -1,0 +1,142 @@
+"""One contract per hardware role, run against every backend (python-can back2back style).
+
+Tendon drives and insertion stage: ``canopen`` with simulated CiA 402 drives in-process on the
+virtual bus, ``canopen`` with the simulated drives in their own process over the UDP pair bus,
+and ``ideal``. Strain source: ``udp`` (simulated interrogator → receiver) and ``synthetic``."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from core.params import testbed
+from drivers.config import DeviceSettings
+from drivers.devices import open_devices
+from drivers.errors import DeviceFaultError
+from drivers.roles import IdealAxes
+
+DRIVE_BACKENDS = {
+    "canopen-virtual": DeviceSettings(sim_process=False),
+    "canopen-process": DeviceSettings(sim_process=True),
+    "ideal": DeviceSettings(drives="ideal"),
+}
+
+
+def wait_for(cond, timeout=3.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if cond():
+            return True
+        time.sleep(0.002)
+    return False
+
+
+@pytest.fixture(params=list(DRIVE_BACKENDS), scope="module")
+def devices(request):
+    dev = open_devices(testbed(), DRIVE_BACKENDS[request.param])
+    yield request.param, dev
+    dev.close()
+
+
+def inject(backend, dev, axis_name):
+    if backend == "ideal":
+        tendons: IdealAxes = dev.tendons
+        tendons.inject(tendons.names.index(axis_name), "EMCY 0x2310 continuous over-current")
+    else:
+        dev.rig.inject_drive(axis_name, "emcy", 0x2310)
+
+
+def follow(dev, pull, q1, seconds=0.4, period=0.002, speed=10.0):
+    """Ramp to the targets at ``speed`` mm/s (a CSP drive faults on a step beyond its
+    following-error window, as a real one does), then hold them, one set-point per tick."""
+    start = np.concatenate([dev.tendons.positions_mm(), dev.stage.positions_mm()])
+    goal = np.array([*pull, q1], dtype=float)
+    ramp_s = float(np.max(np.abs(goal - start))) / speed
+    t0 = time.monotonic()
+    while (t := time.monotonic() - t0) < ramp_s + seconds:
+        x = start + (goal - start) * min(1.0, t / ramp_s if ramp_s > 0 else 1.0)
+        dev.tendons.command(x[:-1])
+        dev.stage.command([x[-1]])
+        time.sleep(period)
+
+
+def test_drives_home_enable_follow_and_report(devices):
+    backend, dev = devices
+    dev.tendons.disable()
+    dev.stage.disable()
+    dev.tendons.home()
+    dev.stage.home()
+    assert np.allclose(dev.tendons.positions_mm(), 0.0, atol=1e-3)
+    dev.tendons.enable()
+    dev.stage.enable()
+    target = [1.5, 0.0, -0.75, 0.25]
+    follow(dev, target, 2.0)
+    assert np.allclose(dev.tendons.positions_mm(), target, atol=1e-3)
+    assert dev.stage.positions_mm() == pytest.approx([2.0], abs=1e-3)
+    fb = dev.tendons.feedback()
+    assert [f.name for f in fb] == list(dev.tendons.names)
+    assert all(f.state.value == "operation enabled" for f in fb)
+    if backend != "ideal":
+        # tensions come back from the simulated testbed through torque actual (‰ → N)
+        assert wait_for(lambda: dev.tendons.feedback()[0].tension_N > 3.0)
+    follow(dev, [0, 0, 0, 0], 0.0)
+
+
+def test_bad_set_points_are_refused_with_a_clear_error(devices):
+    _, dev = devices
+    dev.tendons.enable()
+    with pytest.raises(ValueError, match="4"):
+        dev.tendons.command([1.0, 2.0])
+
+
+def test_a_drive_fault_names_the_drive_and_stops_set_points(devices):
+    backend, dev = devices
+    dev.tendons.enable()
+    dev.stage.enable()
+    follow(dev, [0.2, 0, 0, 0], 0.0, seconds=0.05)
+    inject(backend, dev, "tendon2")
+    with pytest.raises(DeviceFaultError, match=r"tendon2: .*(EMCY 0x2310|over-current)") as err:
+        wait_for(lambda: dev.tendons.feedback() and False, timeout=0.5)
+        dev.tendons.feedback()
+    assert err.value.device == "tendon2"
+    with pytest.raises(DeviceFaultError, match="tendon2"):
+        dev.tendons.command([0.3, 0, 0, 0])
+    dev.tendons.disable()
+    dev.tendons.reset_faults()
+    dev.stage.reset_faults()
+    dev.tendons.enable()
+    dev.stage.enable()
+    follow(dev, [0.0, 0, 0, 0], 0.0, seconds=0.1)
+    assert np.allclose(dev.tendons.positions_mm(), 0.0, atol=1e-3)
+
+
+def test_close_is_idempotent_and_a_closed_role_says_so():
+    for settings in DRIVE_BACKENDS.values():
+        dev = open_devices(testbed(), settings)
+        with dev:
+            dev.tendons.enable()
+        dev.close()  # second close: no error
+        with pytest.raises(DeviceFaultError, match="closed"):
+            dev.tendons.command([0, 0, 0, 0])
+        with pytest.raises(DeviceFaultError, match="closed"):
+            dev.strain.latest()
+
+
+@pytest.mark.parametrize("backend", ["udp", "synthetic"])
+def test_strain_source_contract(backend):
+    settings = DeviceSettings(drives="ideal", strain_source=backend)
+    with open_devices(testbed(), settings) as dev:
+        assert wait_for(lambda: dev.strain.latest() is not None)
+        s1 = dev.strain.latest()
+        assert len(s1.wavelengths_nm) == testbed().fbg.wavelength_count
+        assert wait_for(lambda: dev.strain.latest().sequence > s1.sequence)
+        sample, strain = dev.strain.latest_strain_ue()
+        assert strain.shape == (12,) and np.all(np.abs(strain) < 50)  # straight: noise only
+        drained = dev.strain.drain()
+        assert drained and [d.sequence for d in drained] == sorted(d.sequence for d in drained)
+        st = dev.strain.statistics()
+        assert st["received"] >= len(drained) and st["missing"] == 0
+    with pytest.raises(DeviceFaultError, match="closed"):
+        dev.strain.latest()
