@@ -16,7 +16,8 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from core.errors import TendrilError
-from core.params import Manipulator, load_manipulator, testbed
+from core.params import Manipulator, testbed
+from drivers.config import load_config
 
 EXIT_BAD_INPUT = 2
 
@@ -59,7 +60,8 @@ def _manipulator(args: argparse.Namespace) -> Manipulator:
     path = getattr(args, "config", None)
     if path is None:
         return testbed()
-    return load_manipulator(Path(path))
+    manip, _devices = load_config(Path(path))  # the [devices] table is checked too
+    return manip
 
 
 def _links(args: argparse.Namespace, manip: Manipulator) -> int:

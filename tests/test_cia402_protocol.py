@@ -120,33 +120,34 @@ def sdo_write(index, sub, value, size):
     return [(0x601, req.hex()), (0x581, res.hex())]
 
 
-EXPECTED_STARTUP = (
-    [(0x000, "8001")]  # NMT enter pre-operational, node 1
-    + [(0x601, "4000100000000000"), (0x581, "4300100092010200")]  # device type 0x00020192
-    + sdo_write(0x1017, 0, 50, 2)  # heartbeat 50 ms
-    + sdo_write(0x6060, 0, 8, 1)  # cyclic synchronous position
-    + sdo_write(0x6065, 0, 2151, 4)  # following error window: 1 mm
-    + sdo_write(0x6066, 0, 10, 2)  # following error time-out: 10 ms
-    + sdo_write(0x6067, 0, 22, 4)  # position window: 0.01 mm
-    + sdo_write(0x607F, 0, 86051, 4)  # speed limit: 40 mm/s
-    + sdo_write(0x6076, 0, 10, 4)  # rated torque 10 mN·m
-    + sdo_write(0x1400, 1, 0x8000_0201, 4)  # RPDO1 off while mapping
-    + sdo_write(0x1600, 0, 0, 1)
-    + sdo_write(0x1600, 1, 0x6040_0010, 4)  # controlword, 16 bit
-    + sdo_write(0x1600, 2, 0x607A_0020, 4)  # target position, 32 bit
-    + sdo_write(0x1600, 0, 2, 1)
-    + sdo_write(0x1400, 2, 1, 1)  # synchronous, every SYNC
-    + sdo_write(0x1400, 1, 0x0000_0201, 4)
-    + sdo_write(0x1800, 1, 0x8000_0181, 4)  # TPDO1 off while mapping
-    + sdo_write(0x1A00, 0, 0, 1)
-    + sdo_write(0x1A00, 1, 0x6041_0010, 4)  # statusword
-    + sdo_write(0x1A00, 2, 0x6064_0020, 4)  # position actual
-    + sdo_write(0x1A00, 3, 0x6077_0010, 4)  # torque actual
-    + sdo_write(0x1A00, 0, 3, 1)
-    + sdo_write(0x1800, 2, 1, 1)
-    + sdo_write(0x1800, 1, 0x0000_0181, 4)
-    + [(0x000, "0101")]  # NMT start remote node 1
-)
+EXPECTED_STARTUP = [
+    (0x000, "8001"),  # NMT enter pre-operational, node 1
+    (0x601, "4000100000000000"),  # SDO upload 0x1000 …
+    (0x581, "4300100092010200"),  # … device type 0x00020192 (CiA 402 servo)
+    *sdo_write(0x1017, 0, 50, 2),  # heartbeat 50 ms
+    *sdo_write(0x6060, 0, 8, 1),  # cyclic synchronous position
+    *sdo_write(0x6065, 0, 2151, 4),  # following error window: 1 mm
+    *sdo_write(0x6066, 0, 10, 2),  # following error time-out: 10 ms
+    *sdo_write(0x6067, 0, 22, 4),  # position window: 0.01 mm
+    *sdo_write(0x607F, 0, 86051, 4),  # speed limit: 40 mm/s
+    *sdo_write(0x6076, 0, 10, 4),  # rated torque 10 mN·m
+    *sdo_write(0x1400, 1, 0x8000_0201, 4),  # RPDO1 off while mapping
+    *sdo_write(0x1600, 0, 0, 1),
+    *sdo_write(0x1600, 1, 0x6040_0010, 4),  # controlword, 16 bit
+    *sdo_write(0x1600, 2, 0x607A_0020, 4),  # target position, 32 bit
+    *sdo_write(0x1600, 0, 2, 1),
+    *sdo_write(0x1400, 2, 1, 1),  # synchronous, every SYNC
+    *sdo_write(0x1400, 1, 0x0000_0201, 4),
+    *sdo_write(0x1800, 1, 0x8000_0181, 4),  # TPDO1 off while mapping
+    *sdo_write(0x1A00, 0, 0, 1),
+    *sdo_write(0x1A00, 1, 0x6041_0010, 4),  # statusword
+    *sdo_write(0x1A00, 2, 0x6064_0020, 4),  # position actual
+    *sdo_write(0x1A00, 3, 0x6077_0010, 4),  # torque actual
+    *sdo_write(0x1A00, 0, 3, 1),
+    *sdo_write(0x1800, 2, 1, 1),
+    *sdo_write(0x1800, 1, 0x0000_0181, 4),
+    (0x000, "0101"),  # NMT start remote node 1
+]
 
 
 def without_heartbeats(frames):
@@ -154,7 +155,7 @@ def without_heartbeats(frames):
 
 
 def test_startup_frames_byte_by_byte(one_drive):
-    net, drive, rec = one_drive
+    net, _drive, rec = one_drive
     rec.frames.clear()
     net.configure()
     time.sleep(0.02)
@@ -180,7 +181,7 @@ def test_tick_fault_and_heartbeat_frames(one_drive):
     assert frames[0] == (0x201, "0f0067080000")  # enable operation, target 2151
     assert frames[1] == (0x080, "")  # SYNC without counter
     cob, data = frames[2]
-    sw, pos, torque = decode_tpdo1(bytes.fromhex(data))
+    sw, pos, _torque = decode_tpdo1(bytes.fromhex(data))
     assert cob == 0x181 and decode_state(sw) is State.OPERATION_ENABLED
     assert 0 < pos <= 2151  # moving toward the target at ≤ 40 mm/s
     rec.frames.clear()

@@ -132,7 +132,7 @@ def test_strain_source_contract(backend):
         s1 = dev.strain.latest()
         assert len(s1.wavelengths_nm) == testbed().fbg.wavelength_count
         assert wait_for(lambda: dev.strain.latest().sequence > s1.sequence)
-        sample, strain = dev.strain.latest_strain_ue()
+        _sample, strain = dev.strain.latest_strain_ue()
         assert strain.shape == (12,) and np.all(np.abs(strain) < 50)  # straight: noise only
         drained = dev.strain.drain()
         assert drained and [d.sequence for d in drained] == sorted(d.sequence for d in drained)
