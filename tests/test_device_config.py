@@ -20,12 +20,18 @@ from drivers.errors import DeviceFaultError
         ({"simulate": "yes"}, "devices.simulate"),
         ({"bogus": 1}, "devices.bogus"),
         ({"can": {"operation_mode": "pp"}}, "devices.can.operation_mode"),
-        ({"can": {"heartbeat_ms": 100, "heartbeat_timeout_ms": 50}}, "devices.can.heartbeat_timeout_ms"),
+        (
+            {"can": {"heartbeat_ms": 100, "heartbeat_timeout_ms": 50}},
+            "devices.can.heartbeat_timeout_ms",
+        ),
         ({"interrogator": {"port": 70000}}, "devices.interrogator.port"),
         ({"interrogator": {"sim_rate_hz": 50}}, "devices.interrogator.sim_rate_hz"),
         ({"axes": [{"name": "a", "node_id": 0}]}, "devices.axes[0].node_id"),
         ({"axes": [{"name": "a", "node_id": 1, "direction": 2}]}, "devices.axes[0].direction"),
-        ({"axes": [{"name": "a", "node_id": 1, "spool_radius_mm": -1}]}, "devices.axes[0].spool_radius_mm"),
+        (
+            {"axes": [{"name": "a", "node_id": 1, "spool_radius_mm": -1}]},
+            "devices.axes[0].spool_radius_mm",
+        ),
         ({"axes": [{"name": "a", "node_id": 1}, {"name": "b", "node_id": 1}]}, "devices.axes"),
         ({"axes": "tendon0"}, "devices.axes"),
     ],
@@ -41,14 +47,17 @@ def test_axes_must_cover_every_tendon_once():
     axes = default_axes(manip)
     assert [a.node_id for a in axes] == [1, 2, 3, 4, 5] and axes[-1].role == "insertion"
     missing = DeviceSettings(axes=axes[1:])
-    with pytest.raises(ParameterError, match=r"devices.axes: need one tendon axis for each tendon 0 … 3, got \[1, 2, 3\]"):
+    with pytest.raises(
+        ParameterError,
+        match=r"devices.axes: need one tendon axis for each tendon 0 … 3, got \[1, 2, 3\]",
+    ):
         missing.axes_for(manip)
 
 
 def test_config_file_with_a_devices_table(tmp_path):
     f = tmp_path / "lab.toml"
     f.write_text(
-        '[control]\nrate_hz = 1000.0\n\n[devices]\nsimulate = false\n'
+        "[control]\nrate_hz = 1000.0\n\n[devices]\nsimulate = false\n"
         '[devices.can]\ninterface = "pcan"\nchannel = "PCAN_USBBUS1"\n'
     )
     manip, dev = load_config(f)
@@ -62,5 +71,7 @@ def test_config_file_with_a_devices_table(tmp_path):
 def test_an_unavailable_can_interface_is_a_clear_error():
     from drivers.config import CanSettings
 
-    with pytest.raises(DeviceFaultError, match=r"can bus: cannot open interface 'socketcan' channel 'vcan0'"):
+    with pytest.raises(
+        DeviceFaultError, match=r"can bus: cannot open interface 'socketcan' channel 'vcan0'"
+    ):
         make_bus(CanSettings(interface="socketcan", channel="vcan0"))

@@ -15,7 +15,8 @@ one RPDO1 per drive, then one SYNC (0x080, no data); the drives latch the set-po
 SYNC and answer with TPDO1. :meth:`DriveNetwork.feedback` takes the newest TPDO1 of each drive
 and raises :class:`DeviceFaultError` naming the drive if it is in fault: an EMCY (0x080+id), a
 statusword with the fault bit, a heartbeat (0x700+id) older than ``heartbeat_timeout_ms``, an
-NMT state other than operational, or no TPDO1 for ``feedback_timeout_ms`` while SYNCs go out.
+NMT state other than operational, or a SYNC unanswered for ``feedback_timeout_ms`` with at
+least 3 SYNCs sent since.
 Once faulted, no set-point goes out until :meth:`DriveNetwork.reset_faults`.
 """
 
@@ -380,10 +381,16 @@ class DriveNetwork(Device):
             since = self._waiting_since.get(nid)
             # Time counts from the oldest unanswered SYNC, so a stall of the master itself
             # (no SYNC sent) is not blamed on the drive.
-            if ax.fault is None and waiting and since is not None and now - since > feedback_ns:
+            unanswered = self._missed.get(nid, 0) + 1
+            if (
+                ax.fault is None
+                and waiting
+                and since is not None
+                and unanswered >= 3  # a stall of this process sends few SYNCs; a dead drive many
+                and now - since > feedback_ns
+            ):
                 ax.fault = (
-                    f"no TPDO1 for {(now - since) / 1e6:.0f} ms "
-                    f"({self._missed.get(nid, 0) + 1} SYNCs unanswered)"
+                    f"no TPDO1 for {(now - since) / 1e6:.0f} ms ({unanswered} SYNCs unanswered)"
                 )
             if ax.fault is not None:
                 return ax.s.name, ax.fault
@@ -426,4 +433,7 @@ class DriveNetwork(Device):
         except (can.CanError, DriverError) as e:
             log.warning("drives: could not send disable on close: %s", e)
         finally:
-            self.network.disconnect()
+            try:
+                self.network.disconnect()
+            except Exception as e:
+                log.warning("drives: CAN notifier had failed: %r", e)
