@@ -98,8 +98,9 @@ def test_a_drive_fault_names_the_drive_and_stops_set_points(devices):
     follow(dev, [0.2, 0, 0, 0], 0.0, seconds=0.05)
     inject(backend, dev, "tendon2")
     with pytest.raises(DeviceFaultError, match=r"tendon2: .*(EMCY 0x2310|over-current)") as err:
-        wait_for(lambda: dev.tendons.feedback() and False, timeout=0.5)
-        dev.tendons.feedback()
+        for _ in range(250):  # the fault reaches the loop within a tick or two
+            dev.tendons.feedback()
+            time.sleep(0.002)
     assert err.value.device == "tendon2"
     with pytest.raises(DeviceFaultError, match="tendon2"):
         dev.tendons.command([0.3, 0, 0, 0])

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import logging
 import struct
-import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -103,7 +102,6 @@ class DriveNetwork(Device):
         self.network.connect()
         self.nodes: dict[int, canopen.RemoteNode] = {}
         self._cw = int(CW.DISABLE_VOLTAGE)  # the controlword sent with every set-point
-        self._state_lock = threading.Lock()
         self.sync_count = 0
         self.setpoints_sent = 0
         self._tpdo_at_sync: dict[int, int] = {}
