@@ -35,9 +35,13 @@ __all__ = [
     "SimSettings",
     "Tendon",
     "TubeLayer",
+    "dataclass_from_table",
     "load_manipulator",
+    "manipulator_from_config",
     "manipulator_from_dict",
+    "read_toml",
     "testbed",
+    "tuple_from_list",
 ]
 
 
@@ -522,7 +526,11 @@ def testbed() -> Manipulator:
 # Loading from plain data (TOML / JSON): every unknown key and bad value is named by its path.
 
 
-def _take(path: str, data: Any, cls: type, converters: Mapping[str, Any] | None = None) -> Any:
+def dataclass_from_table(
+    path: str, data: Any, cls: type, converters: Mapping[str, Any] | None = None
+) -> Any:
+    """``cls(**data)`` with every unknown key and bad value named by its dotted ``path``;
+    ``converters`` build nested fields (``converters[key](path.key, value)``)."""
     if not isinstance(data, Mapping):
         raise ParameterError(path, f"must be a table, got {type(data).__name__}")
     names = {f.name for f in fields(cls)}
@@ -547,7 +555,8 @@ def _take(path: str, data: Any, cls: type, converters: Mapping[str, Any] | None 
         raise ParameterError(path or cls.__name__, str(e)) from e
 
 
-def _seq(path: str, value: Any, item: Any) -> tuple[Any, ...]:
+def tuple_from_list(path: str, value: Any, item: Any) -> tuple[Any, ...]:
+    """A TOML/JSON list as a tuple, each element built by ``item(path[i], element)``."""
     if isinstance(value, str | bytes) or not isinstance(value, Sequence):
         raise ParameterError(path, f"must be a list, got {type(value).__name__}")
     return tuple(item(f"{path}[{i}]", v) for i, v in enumerate(value))
@@ -581,42 +590,43 @@ def manipulator_from_dict(data: Mapping[str, Any], base: Manipulator | None = No
                 fbg_data["reference_wavelengths_nm"] = []
 
     def tendon(p: str, v: Any) -> Tendon:
-        return _take(p, v, Tendon)  # type: ignore[no-any-return]
+        return dataclass_from_table(p, v, Tendon)  # type: ignore[no-any-return]
 
     def segment(p: str, v: Any) -> Segment:
-        return _take(p, v, Segment, {"tendons": lambda q, t: _seq(q, t, tendon)})  # type: ignore[no-any-return]
+        tendons = {"tendons": lambda q, t: tuple_from_list(q, t, tendon)}
+        return dataclass_from_table(p, v, Segment, tendons)  # type: ignore[no-any-return]
 
     def layer(p: str, v: Any) -> TubeLayer:
-        return _take(p, v, TubeLayer)  # type: ignore[no-any-return]
+        return dataclass_from_table(p, v, TubeLayer)  # type: ignore[no-any-return]
 
     def fibre(p: str, v: Any) -> Fibre:
-        return _take(p, v, Fibre)  # type: ignore[no-any-return]
+        return dataclass_from_table(p, v, Fibre)  # type: ignore[no-any-return]
 
     def fbg(p: str, v: Any) -> FBGLayout:
-        return _take(  # type: ignore[no-any-return]
+        return dataclass_from_table(  # type: ignore[no-any-return]
             p,
             v,
             FBGLayout,
             {
-                "stations_mm": lambda q, s: _seq(q, s, _num),
-                "fibres": lambda q, f: _seq(q, f, fibre),
-                "reference_wavelengths_nm": lambda q, w: _seq(q, w, _num),
+                "stations_mm": lambda q, s: tuple_from_list(q, s, _num),
+                "fibres": lambda q, f: tuple_from_list(q, f, fibre),
+                "reference_wavelengths_nm": lambda q, w: tuple_from_list(q, w, _num),
             },
         )
 
-    return _take(  # type: ignore[no-any-return]
+    return dataclass_from_table(  # type: ignore[no-any-return]
         "",
         merged,
         Manipulator,
         {
-            "segments": lambda q, s: _seq(q, s, segment),
-            "backbone": lambda q, b: _seq(q, b, layer),
+            "segments": lambda q, s: tuple_from_list(q, s, segment),
+            "backbone": lambda q, b: tuple_from_list(q, b, layer),
             "fbg": fbg,
-            "insertion": lambda q, v: _take(q, v, InsertionStage),
-            "rigid_link": lambda q, v: _take(q, v, RigidLinkSettings),
-            "sensing": lambda q, v: _take(q, v, ShapeSensing),
-            "control": lambda q, v: _take(q, v, ControlSettings),
-            "sim": lambda q, v: _take(q, v, SimSettings),
+            "insertion": lambda q, v: dataclass_from_table(q, v, InsertionStage),
+            "rigid_link": lambda q, v: dataclass_from_table(q, v, RigidLinkSettings),
+            "sensing": lambda q, v: dataclass_from_table(q, v, ShapeSensing),
+            "control": lambda q, v: dataclass_from_table(q, v, ControlSettings),
+            "sim": lambda q, v: dataclass_from_table(q, v, SimSettings),
         },
     )
 
@@ -631,17 +641,24 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def load_manipulator(path: str | Path) -> Manipulator:
-    """Load a TOML file. ``preset = "testbed"`` (the default) supplies every field not given."""
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The tables of a TOML file; unreadable or invalid files are a :class:`ParameterError`
+    naming the file."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as e:
         raise ParameterError(str(p), f"cannot read: {e.strerror}") from e
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ParameterError(str(p), f"invalid TOML: {e}") from e
+
+
+def manipulator_from_config(data: Mapping[str, Any]) -> Manipulator:
+    """The manipulator of a configuration's tables. ``preset = "testbed"`` (the default)
+    supplies every field not given; ``"none"`` requires them all."""
+    data = dict(data)
     preset = data.pop("preset", "testbed")
     if preset == "testbed":
         base: Manipulator | None = testbed()
@@ -650,3 +667,8 @@ def load_manipulator(path: str | Path) -> Manipulator:
     else:
         raise ParameterError("preset", f"unknown preset {preset!r} (known: testbed, none)")
     return manipulator_from_dict(data, base)
+
+
+def load_manipulator(path: str | Path) -> Manipulator:
+    """Load a TOML file of manipulator tables (see :func:`manipulator_from_config`)."""
+    return manipulator_from_config(read_toml(path))

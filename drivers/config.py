@@ -13,14 +13,20 @@ through its lead screw, ``counts_per_mm = counts_per_rev · gear_ratio / lead_mm
 from __future__ import annotations
 
 import math
-import tomllib
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from core.errors import ParameterError
-from core.params import Manipulator, manipulator_from_dict, testbed
+from core.params import (
+    Manipulator,
+    dataclass_from_table,
+    manipulator_from_config,
+    read_toml,
+    testbed,
+    tuple_from_list,
+)
 
 __all__ = [
     "AxisSettings",
@@ -236,38 +242,18 @@ def default_axes(manip: Manipulator) -> tuple[AxisSettings, ...]:
     return tuple(axes)
 
 
-def _take(path: str, data: Any, cls: type, conv: Mapping[str, Any] | None = None) -> Any:
-    if not isinstance(data, Mapping):
-        raise ParameterError(path, f"must be a table, got {type(data).__name__}")
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ParameterError(
-            f"{path}.{unknown[0]}", f"unknown field (known: {', '.join(sorted(names))})"
-        )
-    kwargs = {k: (conv[k](f"{path}.{k}", v) if conv and k in conv else v) for k, v in data.items()}
-    try:
-        return cls(**kwargs)
-    except ParameterError as e:
-        raise ParameterError(f"{path}.{e.field}", str(e).split(": ", 1)[1]) from e
-    except TypeError as e:
-        raise ParameterError(path, str(e)) from e
-
-
 def devices_from_dict(data: Mapping[str, Any], path: str = "devices") -> DeviceSettings:
-    def axes(p: str, v: Any) -> tuple[AxisSettings, ...]:
-        if isinstance(v, str | bytes) or not isinstance(v, Sequence):
-            raise ParameterError(p, f"must be a list, got {type(v).__name__}")
-        return tuple(_take(f"{p}[{i}]", a, AxisSettings) for i, a in enumerate(v))
+    def axis(p: str, v: Any) -> AxisSettings:
+        return dataclass_from_table(p, v, AxisSettings)  # type: ignore[no-any-return]
 
-    return _take(  # type: ignore[no-any-return]
+    return dataclass_from_table(  # type: ignore[no-any-return]
         path,
         data,
         DeviceSettings,
         {
-            "interrogator": lambda p, v: _take(p, v, InterrogatorSettings),
-            "can": lambda p, v: _take(p, v, CanSettings),
-            "axes": axes,
+            "interrogator": lambda p, v: dataclass_from_table(p, v, InterrogatorSettings),
+            "can": lambda p, v: dataclass_from_table(p, v, CanSettings),
+            "axes": lambda p, v: tuple_from_list(p, v, axis),
         },
     )
 
@@ -277,17 +263,8 @@ def load_config(path: str | Path | None) -> tuple[Manipulator, DeviceSettings]:
     on simulated devices)."""
     if path is None:
         return testbed(), DeviceSettings()
-    p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as e:
-        raise ParameterError(str(p), f"cannot read: {e.strerror}") from e
-    except tomllib.TOMLDecodeError as e:
-        raise ParameterError(str(p), f"invalid TOML: {e}") from e
+    data = read_toml(path)
     devices = devices_from_dict(data.pop("devices", {}))
-    preset = data.pop("preset", "testbed")
-    if preset not in ("testbed", "none"):
-        raise ParameterError("preset", f"unknown preset {preset!r} (known: testbed, none)")
-    manip = manipulator_from_dict(data, testbed() if preset == "testbed" else None)
+    manip = manipulator_from_config(data)
     devices.axes_for(manip)  # checked against the manipulator now, not at the first tick
-    return manip, replace(devices)
+    return manip, devices

@@ -22,7 +22,6 @@ class LoopResult:
     errors_mm: list[float] = field(default_factory=list)
     fault: str | None = None
     fault_tick: int | None = None
-    sequences_seen: int = 0
 
 
 def wave_path(seconds: float):
@@ -45,7 +44,6 @@ def run(
     path = wave_path(seconds)
     dt = 1.0 / rate_hz
     out = LoopResult(0, 0)
-    seq_last = -1
     t0 = time.monotonic()
     tick = 0
     while tick * dt < seconds:
@@ -57,10 +55,7 @@ def run(
         try:
             dev.tendons.feedback()
             dev.stage.feedback()
-            sample, strain = dev.strain.latest_strain_ue()
-            if sample.sequence != seq_last:
-                out.sequences_seen += 1
-                seq_last = sample.sequence
+            _sample, strain = dev.strain.latest_strain_ue()
             meas = sensor.points_xz(strain, float(ctl.q[0]))
             x, v = path.at(t)
             step = ctl.step_xz(t, x, v, meas, sensor.s_nodes_mm)

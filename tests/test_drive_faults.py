@@ -85,7 +85,6 @@ def test_heartbeat_loss_is_a_fault_one_tick_after_the_consumer_time(dev):
     net = dev.tendons.network
     ax = next(a for a in net.axes if a.s.name == "insertion")
     drive.inject("heartbeat")
-    last_hb = ax.heartbeat_ns
     t_fault = None
     for _ in range(1000):
         try:
@@ -98,7 +97,6 @@ def test_heartbeat_loss_is_a_fault_one_tick_after_the_consumer_time(dev):
     assert t_fault is not None
     assert err.device == "insertion" and "heartbeat lost" in err.reason
     overdue_ms = (t_fault - ax.heartbeat_ns) / 1e6 - timeout_ms
-    assert ax.heartbeat_ns == last_hb or ax.heartbeat_ns > last_hb  # no heartbeat since
     assert 0 <= overdue_ms <= 1.0 + 2.0  # one tick (+ the sleep's granularity)
 
 

@@ -103,7 +103,6 @@ class DriveNetwork(Device):
         self.nodes: dict[int, canopen.RemoteNode] = {}
         self._cw = int(CW.DISABLE_VOLTAGE)  # the controlword sent with every set-point
         self.sync_count = 0
-        self.setpoints_sent = 0
         self._tpdo_at_sync: dict[int, int] = {}
         self._missed: dict[int, int] = {}
         self._staged: dict[int, int] = {}
@@ -229,7 +228,6 @@ class DriveNetwork(Device):
             send(cob_rpdo1(ax.s.node_id), encode_rpdo1(cw, target))
         self.network.sync.transmit()
         self.sync_count += 1
-        self.setpoints_sent += len(self.axes)
 
     def _exchange(self, target_of, cw: int, timeout_s: float = 0.5) -> None:  # type: ignore[no-untyped-def]
         """One set-point + SYNC, then wait for every drive's TPDO1 (start-up and state changes)."""
@@ -356,12 +354,6 @@ class DriveNetwork(Device):
         self._staged.clear()
         self._transmit(self._cw, targets)
 
-    def hold(self) -> None:
-        """Send the last set-points again (a tick without new targets)."""
-        self.check()
-        self.raise_fault()
-        self._transmit(self._cw, [ax.target_counts for ax in self.axes])
-
     # --- supervision --------------------------------------------------------------------------
     def fault(self) -> tuple[str, str] | None:
         """(drive name, reason) of the first drive in fault, else None. Checks the heartbeat
@@ -404,12 +396,13 @@ class DriveNetwork(Device):
             self._cw = int(CW.DISABLE_VOLTAGE)
             raise DeviceFaultError(*found)
 
-    def feedback(self) -> list[AxisFeedback]:
-        """The newest TPDO1 of every drive (in :attr:`axes` order); raises on a fault."""
+    def feedback(self, indices: Sequence[int] | None = None) -> list[AxisFeedback]:
+        """The newest TPDO1 of the drives ``indices`` (default: all, in :attr:`axes` order);
+        raises on a fault of any drive."""
         self.check()
         self.raise_fault()
         out = []
-        for ax in self.axes:
+        for ax in self.axes if indices is None else [self.axes[i] for i in indices]:
             tension = ax.s.torque_to_tension_N(ax.torque) if ax.s.role == "tendon" else 0.0
             out.append(
                 AxisFeedback(

@@ -122,16 +122,7 @@ _STATES = (
     (0x4F, 0x0F, State.FAULT_REACTION),
     (0x4F, 0x08, State.FAULT),
 )
-_STATUS_BITS = {
-    State.NOT_READY: 0x00,
-    State.SWITCH_ON_DISABLED: 0x40,
-    State.READY_TO_SWITCH_ON: 0x21,
-    State.SWITCHED_ON: 0x23,
-    State.OPERATION_ENABLED: 0x27,
-    State.QUICK_STOP: 0x07,
-    State.FAULT_REACTION: 0x0F,
-    State.FAULT: 0x08,
-}
+_STATUS_BITS = {state: value for _mask, value, state in _STATES}
 
 
 def decode_state(statusword: int) -> State:

@@ -54,8 +54,7 @@ class CanopenAxes(TendonDrives, InsertionStage):
 
     def feedback(self) -> list[AxisFeedback]:
         self.check()
-        fb = self.network.feedback()
-        return [fb[i] for i in self.indices]
+        return self.network.feedback(self.indices)
 
     def _shutdown(self) -> None:
         self._users.remove(self)

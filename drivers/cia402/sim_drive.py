@@ -83,11 +83,23 @@ class SimDrive:
         network.subscribe(0x000, self._on_nmt)
         network.subscribe(0x080, self._on_sync)
         network.subscribe(self._rx_cob, self._on_rpdo)
+        self._od_cache: dict[tuple[int, int], int] = {}
         self.node.add_read_callback(self._on_read)  # type: ignore[no-untyped-call]
+        self.node.add_write_callback(self._on_write)  # type: ignore[no-untyped-call]
         self.node.nmt.send_command(0x00)  # boot-up message; enters PRE-OPERATIONAL
 
     # --- object dictionary --------------------------------------------------------------------
+    def _on_write(self, index: int, subindex: int, **_: object) -> None:
+        self._od_cache.pop((index, subindex), None)
+
     def _raw(self, index: int, sub: int, default: int = 0) -> int:
+        """An object's value as an int (cached per SYNC-path lookup; an SDO write clears it)."""
+        cached = self._od_cache.get((index, sub))
+        if cached is None:
+            cached = self._od_cache[(index, sub)] = self._read_raw(index, sub, default)
+        return cached
+
+    def _read_raw(self, index: int, sub: int, default: int) -> int:
         data = self.node.data_store.get(index, {}).get(sub)
         if data is None:
             obj = self.node.object_dictionary[index]
