@@ -1,0 +1,360 @@
+"""The FastAPI application: REST under ``/api`` (OpenAPI at ``/docs``), telemetry and control
+over ``/ws``, the static console at ``/``. The real-time loop runs in its own process, started
+and stopped in the lifespan (:class:`server.console.Console`).
+
+Clients identify themselves with the ``X-Tendril-Client`` header (REST) or the id the WebSocket
+``hello`` gives them. Exactly one client holds control; the others observe: their commands get
+403. ``stop`` is accepted from every client (a safety command). With a ``token`` configured,
+every request needs ``Authorization: Bearer <token>`` (or ``?token=`` on the WebSocket); binding
+to a non-loopback address without one is refused at start-up.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import ipaddress
+import json
+import logging
+import secrets
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+from pydantic import ValidationError
+
+from core.scenario import list_scenarios
+from server.console import Console, ConsoleSettings, Forbidden, Refused
+from server.messages import (
+    CommandReply,
+    InsertionBody,
+    ModeBody,
+    ObstacleBody,
+    SessionInfo,
+    StateResponse,
+    Telemetry,
+    TrajectoryBody,
+)
+
+__all__ = ["ServeSettings", "create_app"]
+
+log = logging.getLogger(__name__)
+WEB_DIR = Path(__file__).resolve().parent.parent / "web"
+
+
+@dataclass(frozen=True)
+class ServeSettings:
+    host: str = "127.0.0.1"
+    port: int = 8000
+    viser_port: int | None = 8080
+    config: Path | None = None
+    data_dir: Path = Path("recordings/data")
+    token: str | None = None
+    operator: str = "operator"
+    telemetry_hz: float = 60.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def check(self) -> None:
+        try:
+            loopback = ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            loopback = self.host == "localhost"
+        if not loopback and not self.token:
+            raise ValueError(
+                f"refusing to bind {self.host} without an access token (set --token or TENDRIL_TOKEN)"
+            )
+        if not 1 <= self.telemetry_hz <= 60:
+            raise ValueError("telemetry_hz must be within 1 … 60")
+
+
+def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) -> FastAPI:
+    settings.check()
+    from drivers.config import load_config
+
+    if manip is None:
+        manip, devices = load_config(settings.config)
+    config_text = settings.config.read_text() if settings.config else ""
+    clients: dict[str, asyncio.Queue[str]] = {}
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        loop = asyncio.get_running_loop()
+        console = await asyncio.to_thread(
+            Console, manip, devices,
+            ConsoleSettings(Path(settings.data_dir), settings.operator, config_text=config_text),
+        )
+        app.state.console = console
+
+        def push(kind: str, payload: dict[str, Any]) -> None:
+            msg = json.dumps({"type": kind, **payload})
+            for q in list(clients.values()):
+                loop.call_soon_threadsafe(_offer, q, msg)
+
+        console.listeners.append(push)
+        scene = None
+        if settings.viser_port:
+            from server.scene import Scene3D
+
+            scene = Scene3D(console, settings.host, settings.viser_port)
+        task = asyncio.create_task(_broadcast(console, clients, settings.telemetry_hz))
+        try:
+            yield
+        finally:
+            task.cancel()
+            if scene is not None:
+                scene.close()
+            await asyncio.to_thread(console.close)
+
+    app = FastAPI(title="Tendril", version="0.1.0", lifespan=lifespan,
+                  description="Steering console for tendon-driven continuum manipulators with FBG shape sensing.")
+
+    def auth(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
+        if settings.token and not (
+            authorization and secrets.compare_digest(authorization, f"Bearer {settings.token}")
+        ):
+            raise HTTPException(401, "missing or wrong access token")
+
+    api = dict(dependencies=[Depends(auth)])
+
+    @app.exception_handler(Refused)
+    async def _refused(request: Request, exc: Refused) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=exc.status)
+
+    @app.exception_handler(Forbidden)
+    async def _forbidden(request: Request, exc: Forbidden) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=403)
+
+    def reply(console: Console, data: dict[str, Any] | None = None) -> CommandReply:
+        data = dict(data or {})
+        st = data.pop("state", None) or (console.latest["state"] if console.latest else "idle")
+        return CommandReply(ok=True, state=st, data=data)
+
+    @app.get("/api/state", response_model=StateResponse, **api)
+    def get_state(console: C) -> StateResponse:
+        snap = console.latest
+        return StateResponse(
+            state=snap["state"] if snap else "idle", reason=snap.get("reason", "") if snap else "",
+            mode=snap["mode"] if snap else "cl", loop_alive=console.loop.alive,
+            controller=console.controller, session=console.session_uid,
+            rate_hz=console.manip.control.rate_hz,
+            telemetry=Telemetry.model_validate(snap) if snap else None,
+        )
+
+    @app.get("/api/config", **api)
+    def get_config(console: C) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        return {"manipulator": console.manip.to_dict(), "devices": asdict(console.devices)}
+
+    @app.get("/api/stats", **api)
+    def get_stats(console: C) -> dict[str, Any]:
+        s = console.latest or {}
+        rec = console.recorder
+        return {k: s.get(k) for k in ("tick", "period_ms", "exec_ms", "overruns", "fbg_age_ms")} | {
+            "recording_drops": rec.drops if rec else 0}
+
+    @app.post("/api/control", **api)
+    def take_control(console: C, client: Client, force: bool = False) -> dict[str, Any]:
+        if not client:
+            raise HTTPException(422, "X-Tendril-Client header required")
+        console.take_control(client, force)
+        return {"controller": console.controller}
+
+    @app.delete("/api/control", **api)
+    def release_control(console: C, client: Client) -> dict[str, Any]:
+        if client:
+            console.release_control(client)
+        return {"controller": console.controller}
+
+    @app.post("/api/heartbeat", **api)
+    def heartbeat(console: C, client: Client) -> dict[str, Any]:
+        console.require_control(client)
+        console.heartbeat(client or "")
+        return {"ok": True}
+
+    @app.post("/api/mode", response_model=CommandReply, **api)
+    def set_mode(body: ModeBody, console: C, client: Client) -> CommandReply:
+        return reply(console, console.command(client, "mode", mode=body.mode))
+
+    @app.put("/api/trajectory", response_model=CommandReply, **api)
+    def put_trajectory(body: TrajectoryBody, console: C, client: Client) -> CommandReply:
+        return reply(console, console.set_trajectory(client, body.model_dump()))
+
+    @app.get("/api/trajectory", **api)
+    def get_trajectory(console: C) -> dict[str, Any]:
+        return {"trajectory": console.plan["trajectory"], "insertion_mm": console.plan["insertion_mm"]}
+
+    @app.put("/api/insertion", response_model=CommandReply, **api)
+    def put_insertion(body: InsertionBody, console: C, client: Client) -> CommandReply:
+        data = console.command(client, "insertion", insertion_mm=body.insertion_mm)
+        console.plan["insertion_mm"] = body.insertion_mm
+        return reply(console, data)
+
+    @app.get("/api/obstacles", **api)
+    def get_obstacles(console: C) -> dict[str, Any]:
+        return {"obstacles": console.plan["obstacles"]}
+
+    @app.post("/api/obstacles", status_code=201, **api)
+    def add_obstacle(body: ObstacleBody, console: C, client: Client) -> dict[str, Any]:
+        return {"id": console.add_obstacle(client, body.model_dump())}
+
+    @app.put("/api/obstacles/{oid}", **api)
+    def move_obstacle(oid: str, body: ObstacleBody, console: C, client: Client) -> dict[str, Any]:
+        console.move_obstacle(client, oid, body.model_dump())
+        return {"id": oid}
+
+    @app.delete("/api/obstacles/{oid}", **api)
+    def delete_obstacle(oid: str, console: C, client: Client) -> dict[str, Any]:
+        console.delete_obstacle(client, oid)
+        return {"deleted": oid}
+
+    for op in ("arm", "start", "pause", "stop", "reset"):
+        def lifecycle(console: C, client: Client, _op: str = op) -> CommandReply:
+            return reply(console, console.command(client, _op))
+
+        app.post(f"/api/{op}", response_model=CommandReply, name=op, **api)(lifecycle)
+
+    @app.post("/api/calibration/tare", response_model=CommandReply, **api)
+    def tare(console: C, client: Client) -> CommandReply:
+        return reply(console, console.command(client, "tare"))
+
+    @app.post("/api/calibration/home", response_model=CommandReply, **api)
+    def home(console: C, client: Client) -> CommandReply:
+        return reply(console, console.command(client, "home"))
+
+    @app.get("/api/scenarios", **api)
+    def scenarios() -> dict[str, list[str]]:
+        return {"scenarios": list_scenarios()}
+
+    @app.post("/api/scenarios/{name}/load", response_model=CommandReply, **api)
+    def load(name: str, console: C, client: Client) -> CommandReply:
+        return reply(console, console.load_scenario(client, name))
+
+    @app.get("/api/sessions", response_model=list[SessionInfo], **api)
+    def sessions(console: C) -> list[SessionInfo]:
+        return console.sessions()
+
+    @app.get("/api/sessions/{uid}/download", **api)
+    def download(uid: str, console: C) -> FileResponse:
+        f = console.session_file(uid)
+        return FileResponse(f, media_type="application/octet-stream", filename=f.name)
+
+    @app.delete("/api/sessions/{uid}", **api)
+    def delete(uid: str, console: C, client: Client) -> dict[str, Any]:
+        console.delete_session(client, uid)
+        return {"deleted": uid}
+
+    @app.get("/api/events", **api)
+    def events(console: C, limit: Annotated[int, Query(ge=1, le=500)] = 100) -> list[dict[str, Any]]:
+        return list(console.events)[-limit:]
+
+    @app.websocket("/ws")
+    async def ws(websocket: WebSocket, token: str | None = None) -> None:
+        if settings.token and not (token and secrets.compare_digest(token, settings.token)):
+            await websocket.close(code=4401)
+            return
+        await websocket.accept()
+        console: Console = websocket.app.state.console
+        cid = "c-" + secrets.token_hex(4)
+        q: asyncio.Queue[str] = asyncio.Queue(maxsize=8)
+        clients[cid] = q
+        await websocket.send_text(json.dumps({"type": "hello", "client_id": cid, "controller": console.controller}))
+
+        async def sender() -> None:
+            while True:
+                await websocket.send_text(await q.get())
+
+        send_task = asyncio.create_task(sender())
+        try:
+            while True:
+                raw = await websocket.receive_text()
+                out = await asyncio.to_thread(_ws_message, console, cid, raw)
+                if out is not None:
+                    _offer(q, json.dumps(out))
+        except WebSocketDisconnect:
+            pass
+        finally:
+            send_task.cancel()
+            clients.pop(cid, None)
+            console.release_control(cid)
+
+    if WEB_DIR.is_dir() and (WEB_DIR / "index.html").exists():
+        app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
+    return app
+
+
+def console_of(request: Request) -> Console:
+    return request.app.state.console  # type: ignore[no-any-return]
+
+
+# Module level: FastAPI resolves the (postponed) annotations in the module's namespace.
+Client = Annotated[str | None, Header(alias="X-Tendril-Client", max_length=64)]
+C = Annotated[Console, Depends(console_of)]
+
+
+def _offer(q: asyncio.Queue[str], msg: str) -> None:
+    """Latest wins: a full queue drops its oldest message, never blocks the sender."""
+    if q.full():
+        with contextlib.suppress(asyncio.QueueEmpty):
+            q.get_nowait()
+    q.put_nowait(msg)
+
+
+async def _broadcast(console: Console, clients: dict[str, asyncio.Queue[str]], hz: float) -> None:
+    last = -1
+    while True:
+        await asyncio.sleep(1.0 / hz)
+        snap = console.latest
+        if snap is None or snap["tick"] == last or not clients:
+            continue
+        last = snap["tick"]
+        msg = json.dumps({"type": "telemetry", "controller": console.controller, **snap})
+        for q in list(clients.values()):
+            _offer(q, msg)
+
+
+_BODIES = {"mode": ModeBody, "trajectory": TrajectoryBody, "obstacle": ObstacleBody, "insertion": InsertionBody}
+
+
+def _ws_message(console: Console, cid: str, raw: str) -> dict[str, Any] | None:
+    """One client message → a reply (or None). Malformed input gets an error reply."""
+    try:
+        msg = json.loads(raw)
+        if not isinstance(msg, dict):
+            raise ValueError("a message must be a JSON object")
+        kind = msg.get("type")
+        rid = msg.get("id")
+        if kind == "heartbeat":
+            console.heartbeat(cid)
+            return None
+        if kind == "request_control":
+            console.take_control(cid, bool(msg.get("force", False)))
+            return {"type": "reply", "id": rid, "ok": True, "controller": console.controller}
+        if kind == "release_control":
+            console.release_control(cid)
+            return {"type": "reply", "id": rid, "ok": True, "controller": console.controller}
+        if kind == "command":
+            op = msg.get("op")
+            args = {k: v for k, v in msg.items() if k not in ("type", "id", "op")}
+            if op in ("arm", "start", "pause", "stop", "reset", "tare", "home"):
+                data = console.command(cid, op)
+            elif op == "mode":
+                data = console.command(cid, "mode", mode=ModeBody.model_validate(args).mode)
+            elif op == "trajectory":
+                data = console.set_trajectory(cid, TrajectoryBody.model_validate(args).model_dump())
+            elif op == "add_obstacle":
+                data = {"id": console.add_obstacle(cid, ObstacleBody.model_validate(args).model_dump())}
+            elif op == "scenario":
+                data = console.load_scenario(cid, str(args.get("name", "")))
+            else:
+                raise ValueError(f"unknown command {op!r}")
+            return {"type": "reply", "id": rid, "ok": True, "data": data}
+        raise ValueError(f"unknown message type {kind!r}")
+    except (ValueError, ValidationError, Refused, Forbidden) as e:
+        code = 403 if isinstance(e, Forbidden) else 409 if isinstance(e, Refused) else 422
+        text = str(e) if not isinstance(e, ValidationError) else e.errors(include_url=False).__repr__()
+        return {"type": "error", "code": code, "error": text, "request": raw[:200]}

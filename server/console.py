@@ -1,0 +1,339 @@
+"""The console's state between the web side and the real-time loop: the plan (trajectory,
+obstacles, start insertion) checked against the manipulator, who holds control, the session
+recording, the newest telemetry and the event log. No HTTP here (``app.py`` has the routes)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import platform
+import threading
+import time
+import uuid
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from datetime import UTC, datetime
+from importlib.metadata import version
+from pathlib import Path
+from typing import Any
+
+from core.errors import ParameterError
+from core.params import Manipulator
+from core.scenario import check_feasible, load_scenario, scenario_from_dict
+from drivers.config import DeviceSettings
+from recordings.foxglove import FRAME_TRANSFORM, SCENE_UPDATE, frame_transform, scene_update
+from recordings.writer import SessionRecorder
+from server.messages import EventMessage, LoopStats, SessionInfo, Telemetry
+from server.rt.loop import LoopLimits
+from server.rt.supervisor import CommandError, LoopProcess
+
+__all__ = ["Console", "ConsoleSettings", "Forbidden", "Refused"]
+
+log = logging.getLogger(__name__)
+
+SCHEMAS = {
+    "/loop/tick": ("tendril.Telemetry", Telemetry.model_json_schema()),
+    "/loop/stats": ("tendril.LoopStats", LoopStats.model_json_schema()),
+    "/events": ("tendril.Event", EventMessage.model_json_schema()),
+    "/commands": ("tendril.Command", {"type": "object"}),
+    "/scene": ("foxglove.SceneUpdate", SCENE_UPDATE),
+    "/tip": ("foxglove.FrameTransform", FRAME_TRANSFORM),
+}
+
+
+class Refused(Exception):  # noqa: N818 - maps to HTTP 409 / 422
+    """A command the console or the loop refused; ``status`` 409 (state) or 422 (input)."""
+
+    def __init__(self, message: str, status: int = 409) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+class Forbidden(Exception):  # noqa: N818 - maps to HTTP 403
+    pass
+
+
+@dataclass(frozen=True)
+class ConsoleSettings:
+    data_dir: Path
+    operator: str = "operator"
+    scene_hz: float = 30.0
+    limits: LoopLimits = LoopLimits()
+    config_text: str = ""
+
+
+class Console:
+    def __init__(self, manip: Manipulator, devices: DeviceSettings, settings: ConsoleSettings) -> None:
+        self.manip = manip
+        self.devices = devices
+        self.settings = settings
+        self.sessions_dir = Path(settings.data_dir) / "sessions"
+        self.sessions_dir.mkdir(parents=True, exist_ok=True)
+        self.latest: dict[str, Any] | None = None
+        self.events: deque[dict[str, Any]] = deque(maxlen=500)
+        self.listeners: list[Callable[[str, dict[str, Any]], None]] = []
+        self.controller: str | None = None
+        self.recorder: SessionRecorder | None = None
+        self.session_uid: str | None = None
+        self.plan: dict[str, Any] = {"trajectory": None, "obstacles": {}, "insertion_mm": manip.insertion.min_mm}
+        self._next_obstacle = 1
+        self._scene_period_ns = int(1e9 / settings.scene_hz)
+        self._last_scene_ns = 0
+        self._lock = threading.RLock()
+        self.loop = self._start_loop()
+
+    # --- the loop ------------------------------------------------------------------------------
+    def _start_loop(self) -> LoopProcess:
+        return LoopProcess(self.manip, self.devices, self.settings.limits, self._on_tick, self._on_event)
+
+    def _on_tick(self, snap: dict[str, Any]) -> None:
+        self.latest = snap
+        rec = self.recorder
+        if rec is None:
+            return
+        t = snap["stamp_ns"]
+        rec.put("/loop/tick", t, snap)
+        rec.put("/loop/stats", t, {k: snap[k] for k in ("tick", "stamp_ns", "period_ms", "exec_ms", "overruns", "fbg_age_ms")})
+        if t - self._last_scene_ns >= self._scene_period_ns:
+            self._last_scene_ns = t
+            obs = [(o["center_mm"], o["radius_mm"]) for o in self.plan["obstacles"].values()]
+            rec.put("/scene", t, scene_update(t, snap.get("measured_xz"), snap.get("model_xz"), obs, snap.get("reference_mm")))
+            tip = snap.get("tip_mm") or (snap["measured_xz"][-1] if snap.get("measured_xz") else None)
+            if tip is not None:
+                rec.put("/tip", t, frame_transform(t, tip))
+
+    def _on_event(self, ev: dict[str, Any]) -> None:
+        ev.setdefault("stamp_ns", time.monotonic_ns())
+        self.events.append(ev)
+        if self.recorder is not None:
+            self.recorder.put("/events", ev["stamp_ns"], ev)
+        for fn in list(self.listeners):
+            fn("event", ev)
+
+    def _event(self, kind: str, message: str, severity: str = "info") -> None:
+        self._on_event({"kind": kind, "message": message, "severity": severity})
+
+    # --- control ownership ---------------------------------------------------------------------
+    def require_control(self, client: str | None) -> None:
+        if self.controller is None or client != self.controller:
+            holder = self.controller or "nobody"
+            raise Forbidden(f"this client does not hold control ({holder} does); observers cannot command")
+
+    def take_control(self, client: str, force: bool = False) -> None:
+        with self._lock:
+            if self.controller not in (None, client) and not force:
+                raise Refused(f"control is held by {self.controller}; it must be released or handed over")
+            self.controller = client
+        self._event("control", f"{client} holds control")
+        self.loop.send("heartbeat")
+
+    def release_control(self, client: str) -> None:
+        with self._lock:
+            if self.controller == client:
+                self.controller = None
+                self._event("control", f"{client} released control")
+
+    def heartbeat(self, client: str) -> None:
+        if client == self.controller:
+            self.loop.send("heartbeat")
+
+    # --- commands ------------------------------------------------------------------------------
+    def command(self, client: str | None, op: str, **args: Any) -> dict[str, Any]:
+        """A lifecycle command from ``client``. Stop is accepted from anyone (a safety command)."""
+        if op != "stop":
+            self.require_control(client)
+        if self.recorder is not None:
+            self.recorder.put("/commands", time.monotonic_ns(), {"op": op, "client": client or "", **_plain(args)})
+        before = self.latest["state"] if self.latest else "idle"
+        try:
+            data = self.loop.command(op, **args)
+        except CommandError as e:
+            raise Refused(str(e)) from e
+        if op == "arm":
+            self._start_session()
+            data["session"] = self.session_uid
+        elif op == "reset":
+            self._finish_session(before, self._last_reason())
+        return data
+
+    def _last_reason(self) -> str:
+        return str(self.latest.get("reason", "")) if self.latest else ""
+
+    def _scenario(self, trajectory: dict[str, Any] | None, obstacles: dict[str, Any], insertion_mm: float) -> Any:
+        data: dict[str, Any] = {
+            "name": "console",
+            "kind": "tracking",
+            "start": {"insertion_mm": insertion_mm},
+            "obstacles": [
+                {"shape": "circle", "center_mm": o["center_mm"], "radius_mm": o["radius_mm"],
+                 "velocity_mm_per_s": o.get("velocity_mm_per_s", [0.0, 0.0]), "name": o.get("name", oid)}
+                for oid, o in obstacles.items()
+            ],
+            "trajectory": trajectory or {"type": "polyline", "waypoints_mm": [[0, 1], [0, 2]]},
+        }
+        try:
+            sc = scenario_from_dict(data, self.manip)
+            if trajectory is None:
+                sc = replace(sc, path=None, waypoints_mm=None)
+            check_feasible(sc, self.manip)
+        except ParameterError as e:
+            raise Refused(str(e), 422) from e
+        return sc
+
+    def set_trajectory(self, client: str | None, body: dict[str, Any]) -> dict[str, Any]:
+        self.require_control(client)
+        traj = {"type": body["kind"], "waypoints_mm": body["waypoints_mm"],
+                "speed_mm_per_s": body["speed_mm_per_s"], "dwell_s": list(body["dwell_s"])}
+        sc = self._scenario(traj, self.plan["obstacles"], self.plan["insertion_mm"])
+        self.command(client, "trajectory", path=sc.path)
+        self.plan["trajectory"] = traj
+        return {"duration_s": sc.path.duration_s, "length_mm": sc.path.length_mm}
+
+    def _send_obstacles(self, client: str | None, obstacles: dict[str, Any]) -> None:
+        sc = self._scenario(None, obstacles, self.plan["insertion_mm"])
+        self.command(client, "obstacles", obstacles=list(sc.obstacles))
+        self.plan["obstacles"] = obstacles
+
+    def add_obstacle(self, client: str | None, body: dict[str, Any]) -> str:
+        self.require_control(client)
+        with self._lock:
+            oid = f"ob{self._next_obstacle}"
+            new = {**self.plan["obstacles"], oid: dict(body)}
+            self._send_obstacles(client, new)
+            self._next_obstacle += 1
+        return oid
+
+    def move_obstacle(self, client: str | None, oid: str, body: dict[str, Any]) -> None:
+        self.require_control(client)
+        with self._lock:
+            if oid not in self.plan["obstacles"]:
+                raise Refused(f"no obstacle {oid!r}", 404)
+            self._send_obstacles(client, {**self.plan["obstacles"], oid: dict(body)})
+
+    def delete_obstacle(self, client: str | None, oid: str) -> None:
+        self.require_control(client)
+        with self._lock:
+            if oid not in self.plan["obstacles"]:
+                raise Refused(f"no obstacle {oid!r}", 404)
+            rest = {k: v for k, v in self.plan["obstacles"].items() if k != oid}
+            self._send_obstacles(client, rest)
+
+    def load_scenario(self, client: str | None, name: str) -> dict[str, Any]:
+        self.require_control(client)
+        try:
+            sc = load_scenario(name, self.manip)
+        except ParameterError as e:
+            raise Refused(str(e), 404 if "neither" in str(e) else 422) from e
+        if sc.kind != "tracking" or sc.path is None or sc.waypoints_mm is None:
+            raise Refused(f"{name} is a {sc.kind} scenario; the console runs tracking scenarios", 422)
+        control = replace(sc.control, rate_hz=self.manip.control.rate_hz)
+        self.command(client, "control", control=control)
+        self.command(client, "insertion", insertion_mm=sc.insertion_mm)
+        self.plan["insertion_mm"] = sc.insertion_mm
+        obstacles = {}
+        for ob in sc.obstacles:
+            oid = f"ob{self._next_obstacle}"
+            self._next_obstacle += 1
+            obstacles[oid] = {"shape": "circle", "center_mm": [ob.center_mm[0], ob.center_mm[2]],
+                              "radius_mm": ob.radius_mm,
+                              "velocity_mm_per_s": [ob.velocity_mm_per_s[0], ob.velocity_mm_per_s[2]],
+                              "name": ob.name}
+        self._send_obstacles(client, obstacles)
+        wp = [[float(p[0]), float(p[2])] for p in sc.waypoints_mm]
+        body = {"kind": "spline" if len(sc.path.points_mm) > len(wp) * 20 else "polyline",
+                "waypoints_mm": wp, "speed_mm_per_s": sc.path.speed_mm_per_s,
+                "dwell_s": (sc.path.dwell_start_s, sc.path.dwell_end_s)}
+        self.command(client, "trajectory", path=sc.path)
+        self.plan["trajectory"] = {"type": body["kind"], "waypoints_mm": wp,
+                                   "speed_mm_per_s": body["speed_mm_per_s"], "dwell_s": list(body["dwell_s"])}
+        return {"scenario": sc.name, "description": sc.description, "gain_per_s": control.gain_per_s}
+
+    # --- sessions ------------------------------------------------------------------------------
+    def _start_session(self) -> None:
+        with self._lock:
+            if self.recorder is not None:
+                return
+            uid = datetime.now(UTC).strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
+            meta = {
+                "uid": uid,
+                "operator": self.settings.operator,
+                "start_time": datetime.now(UTC).isoformat(timespec="milliseconds"),
+                "tendril": version("tendril"),
+                "python": platform.python_version(),
+                "numpy": version("numpy"),
+                "mcap": version("mcap"),
+                "host": platform.node(),
+                "rate_hz": str(self.manip.control.rate_hz),
+                "config": json.dumps({"manipulator": self.manip.to_dict(), "devices": asdict(self.devices)}),
+                "plan": json.dumps(self.plan),
+            }
+            self.recorder = SessionRecorder(self.sessions_dir / f"{uid}.mcap", SCHEMAS, meta,
+                                            self.settings.config_text or _toml_hint(self.manip))
+            self.session_uid = uid
+            (self.sessions_dir / f"{uid}.json").write_text(json.dumps({**meta, "active": True}))
+        self._event("session", f"recording session {uid}")
+
+    def _finish_session(self, exit_status: str, reason: str) -> None:
+        with self._lock:
+            rec, uid = self.recorder, self.session_uid
+            if rec is None or uid is None:
+                return
+            self.recorder, self.session_uid = None, None
+        meta = rec.finish(exit_status, reason)
+        meta.pop("config", None)
+        (self.sessions_dir / f"{uid}.json").write_text(json.dumps({**meta, "active": False}))
+        self._event("session", f"session {uid} finished ({exit_status})")
+
+    def sessions(self) -> list[SessionInfo]:
+        out = []
+        for meta_path in sorted(self.sessions_dir.glob("*.json"), reverse=True):
+            try:
+                meta = json.loads(meta_path.read_text())
+            except (OSError, json.JSONDecodeError):
+                continue
+            f = meta_path.with_suffix(".mcap")
+            uid = meta.get("uid", meta_path.stem)
+            out.append(SessionInfo(
+                uid=uid, file=f.name, operator=meta.get("operator", ""),
+                start_time=meta.get("start_time", ""), stop_time=meta.get("stop_time"),
+                exit_status=meta.get("exit_status") or (None if uid == self.session_uid else "unfinished"),
+                reason=meta.get("reason"), size_bytes=f.stat().st_size if f.exists() else 0,
+                active=uid == self.session_uid,
+            ))
+        return out
+
+    def session_file(self, uid: str) -> Path:
+        if not uid.replace("-", "").replace("T", "").isalnum():
+            raise Refused(f"no session {uid!r}", 404)
+        f = self.sessions_dir / f"{uid}.mcap"
+        if not f.exists():
+            raise Refused(f"no session {uid!r}", 404)
+        return f
+
+    def delete_session(self, client: str | None, uid: str) -> None:
+        self.require_control(client)
+        f = self.session_file(uid)
+        if uid == self.session_uid:
+            raise Refused("the session being recorded cannot be deleted")
+        f.unlink()
+        f.with_suffix(".json").unlink(missing_ok=True)
+
+    # --- shutdown ------------------------------------------------------------------------------
+    def close(self) -> None:
+        state = self.latest["state"] if self.latest else "idle"
+        try:
+            if self.loop.alive and state in ("armed", "running"):
+                self.loop.command("stop", reason="server shutdown")
+        except CommandError:
+            pass
+        self.loop.close()
+        self._finish_session("shutdown", f"server shut down while {state}")
+
+
+def _plain(args: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in args.items() if isinstance(v, str | int | float | bool | list | dict)}
+
+
+def _toml_hint(manip: Manipulator) -> str:
+    return "# the configuration of this session, as JSON (manipulator)\n" + json.dumps(manip.to_dict(), indent=1)

@@ -1,0 +1,159 @@
+"""Every wire message, defined once as a pydantic model: the OpenAPI schema, the JSON schemas
+of the MCAP channels and the browser's expectations all come from these (a test checks the
+recorded schemas are these models' schemas).
+
+Units at this edge: mm, mm/s, s, N; angles in degrees. Planar points are ``[x, z]`` in the
+base frame (the testbed's bending plane).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+__all__ = [
+    "ArmResult",
+    "CommandReply",
+    "ControlRequest",
+    "EventMessage",
+    "InsertionBody",
+    "LoopStats",
+    "ModeBody",
+    "ObstacleBody",
+    "SessionInfo",
+    "StateResponse",
+    "Telemetry",
+    "TrajectoryBody",
+]
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+PointXZ = Annotated[list[Finite], Field(min_length=2, max_length=2, description="[x, z] in mm")]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ModeBody(_Strict):
+    mode: Literal["ol", "cl", "cl-noa"] = Field(
+        description="open loop, closed loop, or closed loop without obstacle avoidance"
+    )
+
+
+class TrajectoryBody(_Strict):
+    waypoints_mm: list[PointXZ] = Field(min_length=2, max_length=200)
+    kind: Literal["spline", "polyline"] = "spline"
+    speed_mm_per_s: Finite = Field(gt=0, le=100, default=5.0)
+    dwell_s: tuple[Finite, Finite] = (1.0, 1.0)
+
+    @field_validator("dwell_s")
+    @classmethod
+    def _dwell(cls, v: tuple[float, float]) -> tuple[float, float]:
+        if v[0] < 0 or v[1] < 0 or v[0] > 60 or v[1] > 60:
+            raise ValueError("dwell times must be within 0 … 60 s")
+        return v
+
+
+class ObstacleBody(_Strict):
+    shape: Literal["circle"] = "circle"
+    center_mm: PointXZ
+    radius_mm: Finite = Field(gt=0, le=500)
+    velocity_mm_per_s: PointXZ = Field(default_factory=lambda: [0.0, 0.0])
+    name: str = Field(default="", max_length=64)
+
+
+class InsertionBody(_Strict):
+    insertion_mm: Finite
+
+
+class ControlRequest(_Strict):
+    client_id: str = Field(min_length=1, max_length=64)
+
+
+class CommandReply(BaseModel):
+    ok: bool
+    state: str
+    data: dict[str, object] = Field(default_factory=dict)
+
+
+class ArmResult(CommandReply):
+    session: str | None = None
+
+
+class LoopStats(BaseModel):
+    """One per tick (channel ``/loop/stats``)."""
+
+    tick: int
+    stamp_ns: int
+    period_ms: float
+    exec_ms: dict[str, float]
+    overruns: int
+    fbg_age_ms: float
+
+
+class Telemetry(BaseModel):
+    """The loop's snapshot of one tick (channel ``/loop/tick``; WebSocket ``telemetry``)."""
+
+    tick: int
+    stamp_ns: int
+    state: Literal["idle", "armed", "running", "stopped", "fault"]
+    reason: str
+    mode: Literal["ol", "cl", "cl-noa"]
+    t_run_s: float
+    period_ms: float
+    exec_ms: dict[str, float]
+    overruns: int
+    fbg_age_ms: float
+    pull_in_mm: list[float]
+    insertion_mm: float
+    feedback_mm: list[float]
+    tension_feedback_N: list[float]
+    measured_xz: list[list[float]] | None = None
+    model_xz: list[list[float]] | None = None
+    bend_deg: list[float] | None = None
+    reference_mm: list[float] | None = None
+    tip_mm: list[float] | None = None
+    error_mm: list[float] | None = None
+    tension_N: list[float] | None = None
+    avoidance: bool | None = None
+    obstacle_distance_mm: float | None = None
+    fbg_stamp_ns: int | None = None
+    axial_force_N: float | None = None
+
+
+class EventMessage(BaseModel):
+    """Lifecycle changes, commands, faults (channel ``/events``)."""
+
+    kind: str
+    message: str
+    severity: Literal["info", "warning", "error"] = "info"
+    stamp_ns: int = 0
+
+
+class SessionInfo(BaseModel):
+    uid: str
+    file: str
+    operator: str
+    start_time: str
+    stop_time: str | None = None
+    exit_status: str | None = None
+    reason: str | None = None
+    size_bytes: int = 0
+    active: bool = False
+
+
+class StateResponse(BaseModel):
+    state: str
+    reason: str
+    mode: str
+    loop_alive: bool
+    controller: str | None
+    session: str | None
+    rate_hz: float
+    telemetry: Telemetry | None = None
+
+
+def finite(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else x

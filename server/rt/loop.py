@@ -1,0 +1,363 @@
+"""The real-time loop: read → sense → control → write at a fixed rate, with the lifecycle and
+interlocks of DESIGN.md. Pure logic over the device roles; the worker process runs it.
+
+Lifecycle (as ros2_control)::
+
+    idle ──arm──► armed ──start──► running ──pause──► armed (trajectory time kept)
+    running / armed ──stop──► stopped (latched: set-points frozen, drives hold) ──reset──► idle
+    any ──interlock or device fault──► fault (drives disabled) ──reset──► idle
+
+Interlocks (checked every tick, in this order): a device fault; stale FBG data (no new sample
+for ``stale_ms``) while armed or running; tracking error above ``max_error_mm``; a tendon
+tension above ``max_tension_N``; a bend angle at its range; insertion outside its range; the
+operator's heartbeat older than ``heartbeat_timeout_s`` while running. Each stops motion and
+says why (an ``event`` and the snapshot's ``reason``).
+
+Commands are queued and applied at the next tick boundary; a bad command is answered with an
+error, never raised into the loop.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from core.controller import MODES, Controller
+from core.errors import TendrilError
+from core.fbg import LoopSensor
+from core.obstacles import Obstacle, critical_point_xz
+from core.params import Manipulator
+from core.trajectory import TimedPath
+from drivers.devices import Devices
+from drivers.errors import DeviceFaultError
+
+__all__ = ["PHASES", "STATES", "LoopLimits", "RealtimeLoop"]
+
+STATES = ("idle", "armed", "running", "stopped", "fault")
+PHASES = ("read", "sense", "control", "write")
+
+
+@dataclass(frozen=True)
+class LoopLimits:
+    """The loop's interlock bounds (the manipulator's own limits come from its config)."""
+
+    max_error_mm: float = 15.0
+    stale_ms: float = 50.0
+    heartbeat_timeout_s: float = 2.0
+    bend_margin_deg: float = 0.5  # at max_bend_deg − margin a bend counts as at its range
+
+
+class RealtimeLoop:
+    """One loop over ``devices``. ``emit(kind, payload)`` sends a snapshot (``"tick"``), an
+    ``"event"`` or a command ``"reply"`` to the server side; it must not block."""
+
+    def __init__(
+        self,
+        manip: Manipulator,
+        devices: Devices,
+        emit: Callable[[str, dict[str, Any]], None],
+        limits: LoopLimits | None = None,
+    ) -> None:
+        self.manip = manip
+        self.dev = devices
+        self.emit = emit
+        self.limits = limits or LoopLimits()
+        self.rate_hz = manip.control.rate_hz
+        self.period_ns = int(1e9 / self.rate_hz)
+        self.sensor = LoopSensor(manip, planar=True)
+        self.state = "idle"
+        self.reason = ""
+        self.mode = "cl"
+        self.path: TimedPath | None = None
+        self.obstacles: tuple[Obstacle, ...] = ()
+        self.ctl: Controller | None = None
+        self.t_run_s = 0.0
+        self.insertion_mm = 0.0
+        self.tick_count = 0
+        self.overruns = 0
+        self.last_heartbeat_ns = time.monotonic_ns()
+        self.pull_in_mm = np.zeros(sum(len(s.tendons) for s in manip.segments))
+        self.commands: deque[dict[str, Any]] = deque()
+        self.recent_wavelengths: deque[tuple[float, ...]] = deque(maxlen=200)
+        self._last_sample_seq = -1
+        self._last_sample_ns = time.monotonic_ns()
+        self._last_start_ns = 0
+        self.phase_ns = dict.fromkeys(PHASES, 0)
+
+    # --- commands (applied at tick boundaries) -------------------------------------------------
+    def submit(self, cmd: dict[str, Any]) -> None:
+        self.commands.append(cmd)
+
+    def _reply(self, cmd: dict[str, Any], error: str | None = None, **data: Any) -> None:
+        self.emit(
+            "reply",
+            {"id": cmd.get("id"), "ok": error is None, "error": error, "state": self.state, **data},
+        )
+
+    def _event(self, kind: str, message: str, severity: str = "info") -> None:
+        self.emit("event", {"kind": kind, "message": message, "severity": severity,
+                            "stamp_ns": time.monotonic_ns()})
+
+    def _need(self, *states: str) -> None:
+        if self.state not in states:
+            raise _Refused(f"needs state {' or '.join(states)} (now {self.state})")
+
+    def _apply(self, cmd: dict[str, Any]) -> None:
+        op = cmd.get("op")
+        try:
+            handler = getattr(self, f"_cmd_{op}", None)
+            if handler is None:
+                raise _Refused(f"unknown command {op!r}")
+            data = handler(cmd) or {}
+        except (_Refused, TendrilError, ValueError) as e:
+            self._reply(cmd, str(e))
+            return
+        self._reply(cmd, None, **data)
+        if op != "heartbeat":
+            self._event("command", f"{op} applied")
+
+    def _cmd_heartbeat(self, cmd: dict[str, Any]) -> None:
+        self.last_heartbeat_ns = time.monotonic_ns()
+
+    def _cmd_mode(self, cmd: dict[str, Any]) -> None:
+        mode = cmd["mode"]
+        if mode not in MODES:
+            raise _Refused(f"mode must be one of {', '.join(MODES)}")
+        self._need("idle", "armed", "stopped")
+        self.mode = mode
+        self.ctl = None
+
+    def _cmd_trajectory(self, cmd: dict[str, Any]) -> None:
+        self._need("idle", "armed", "stopped")
+        self.path = cmd["path"]
+        self.t_run_s = 0.0
+        self.ctl = None
+
+    def _cmd_obstacles(self, cmd: dict[str, Any]) -> None:
+        self.obstacles = tuple(cmd["obstacles"])
+        if self.ctl is not None:
+            self.ctl.obstacles = self.obstacles
+
+    def _cmd_control(self, cmd: dict[str, Any]) -> None:
+        """New controller settings (a scenario's gain, avoidance, limits); not the rate."""
+        self._need("idle", "stopped")
+        new = cmd["control"]
+        if new.rate_hz != self.manip.control.rate_hz:
+            raise _Refused("the loop rate is fixed while the loop runs (edit the configuration)")
+        self.manip = replace(self.manip, control=new)
+        self.ctl = None
+
+    def _cmd_insertion(self, cmd: dict[str, Any]) -> None:
+        self._need("idle")
+        ins = self.manip.insertion
+        q1 = float(cmd["insertion_mm"])
+        if not ins.min_mm <= q1 <= ins.max_mm:
+            raise _Refused(f"insertion_mm must be within {ins.min_mm} … {ins.max_mm}")
+        self.insertion_mm = q1
+
+    def _cmd_arm(self, cmd: dict[str, Any]) -> None:
+        self._need("idle")
+        if self.path is None:
+            raise _Refused("no trajectory: send one before arming")
+        self._fresh_or_refuse()
+        self.dev.tendons.enable()
+        self.dev.stage.enable()
+        self.last_heartbeat_ns = time.monotonic_ns()
+        self.state, self.reason = "armed", ""
+
+    def _cmd_start(self, cmd: dict[str, Any]) -> None:
+        self._need("armed")
+        if self.ctl is None:
+            assert self.path is not None
+            self.ctl = Controller(self.manip, self.mode, self.obstacles)
+            q0 = np.zeros(self.ctl.model.n_q)
+            q0[0] = self.insertion_mm
+            self.ctl.reset(q0)
+            self.t_run_s = 0.0
+        self.last_heartbeat_ns = time.monotonic_ns()
+        self.state = "running"
+
+    def _cmd_pause(self, cmd: dict[str, Any]) -> None:
+        self._need("running")
+        self.state = "armed"
+
+    def _cmd_stop(self, cmd: dict[str, Any]) -> None:
+        if self.state in ("armed", "running"):
+            self._stop("stopped", str(cmd.get("reason") or "operator stop"))
+
+    def _cmd_reset(self, cmd: dict[str, Any]) -> None:
+        self._need("stopped", "fault")
+        for role in (self.dev.tendons, self.dev.stage):
+            role.disable()
+            role.reset_faults()
+        self.ctl = None
+        self.t_run_s = 0.0
+        self.state, self.reason = "idle", ""
+
+    def _cmd_home(self, cmd: dict[str, Any]) -> dict[str, Any]:
+        self._need("idle")
+        self.dev.tendons.home()
+        self.dev.stage.home()
+        return {"positions_mm": self.dev.tendons.positions_mm().tolist()}
+
+    def _cmd_tare(self, cmd: dict[str, Any]) -> dict[str, Any]:
+        """Reference wavelengths λ₀ := the mean of the last samples (manipulator straight)."""
+        self._need("idle")
+        if len(self.recent_wavelengths) < 10:
+            raise _Refused("tare needs at least 10 recent FBG samples")
+        lam = np.mean(np.array(self.recent_wavelengths), axis=0)
+        fbg = self.manip.fbg
+        n = fbg.grating_count
+        new = replace(fbg, reference_wavelengths_nm=tuple(float(x) for x in lam[:n]))
+        if len(lam) > n:
+            new = replace(new, temperature_reference_nm=float(lam[n]))
+        self.manip = replace(self.manip, fbg=new)
+        self.dev.strain.layout = new
+        self.sensor = LoopSensor(self.manip, planar=True)
+        return {"reference_wavelengths_nm": list(new.reference_wavelengths_nm)}
+
+    def _fresh_or_refuse(self) -> None:
+        age_ms = (time.monotonic_ns() - self._last_sample_ns) / 1e6
+        if age_ms > self.limits.stale_ms:
+            raise _Refused(f"FBG data stale ({age_ms:.0f} ms old)")
+
+    # --- lifecycle -----------------------------------------------------------------------------
+    def _stop(self, state: str, reason: str) -> None:
+        """Stop motion: ``stopped`` holds the last set-points; ``fault`` disables the drives."""
+        self.state, self.reason = state, reason
+        self._event(state, reason, "warning" if state == "stopped" else "error")
+        if state == "fault":
+            for role in (self.dev.tendons, self.dev.stage):
+                try:
+                    role.disable()
+                except DeviceFaultError:
+                    pass  # already off; the fault is reported
+
+    def _interlocks(self, step: Any) -> str | None:
+        lim, ctl = self.limits, self.manip.control
+        err = float(np.hypot(step.error_mm[0], step.error_mm[2]))
+        if err > lim.max_error_mm:
+            return f"tracking error {err:.1f} mm above {lim.max_error_mm:g} mm"
+        t_max = float(np.max(step.tendons.tension_N))
+        if t_max > ctl.max_tension_N + 1e-9:
+            return f"tendon tension {t_max:.1f} N above {ctl.max_tension_N:g} N"
+        bends = np.degrees(np.abs(step.q[1:]))
+        if np.any(bends >= ctl.max_bend_deg - lim.bend_margin_deg):
+            return f"bend angle {float(np.max(bends)):.1f}° at its range ±{ctl.max_bend_deg:g}°"
+        ins = self.manip.insertion
+        if not ins.min_mm - 1e-6 <= step.q[0] <= ins.max_mm + 1e-6:
+            return f"insertion {step.q[0]:.1f} mm outside {ins.min_mm:g} … {ins.max_mm:g} mm"
+        if self.state == "running":
+            hb_s = (time.monotonic_ns() - self.last_heartbeat_ns) / 1e9
+            if hb_s > lim.heartbeat_timeout_s:
+                return f"operator heartbeat lost ({hb_s:.1f} s)"
+        return None
+
+    # --- one tick --------------------------------------------------------------------------------
+    def tick(self, now_ns: int) -> None:
+        while self.commands:
+            self._apply(self.commands.popleft())
+        t0 = time.monotonic_ns()
+        snap: dict[str, Any] = {"tick": self.tick_count, "stamp_ns": now_ns}
+        strain = None
+        feedback_mm: list[float] = []
+        tension_fb: list[float] = []
+        try:
+            fb = self.dev.tendons.feedback() + self.dev.stage.feedback()
+            feedback_mm = [f.position_mm for f in fb]
+            tension_fb = [f.tension_N for f in fb[:-1]]
+            got = self.dev.strain.latest_strain_ue()
+            if got is not None:
+                sample, strain = got
+                if sample.sequence != self._last_sample_seq:
+                    self._last_sample_seq = sample.sequence
+                    self._last_sample_ns = now_ns
+                    snap["fbg_stamp_ns"] = sample.stamp_ns
+                self.recent_wavelengths.append(sample.wavelengths_nm)
+        except DeviceFaultError as e:
+            if self.state != "fault":
+                self._stop("fault", str(e))
+        t1 = time.monotonic_ns()
+        meas = None
+        if strain is not None:
+            meas = self.sensor.points_xz(strain, self.insertion_mm if self.ctl is None else float(self.ctl.q[0]))
+        t2 = time.monotonic_ns()
+        stale_ms = (now_ns - self._last_sample_ns) / 1e6
+        if self.state in ("armed", "running") and stale_ms > self.limits.stale_ms:
+            self._stop("fault", f"FBG data stale ({stale_ms:.0f} ms without a new sample)")
+        step = None
+        if self.state == "running" and self.ctl is not None and self.path is not None:
+            x, v = self.path.at(self.t_run_s)
+            feed = None if self.mode == "ol" else meas
+            step = self.ctl.step_xz(self.t_run_s, x, v, feed, self.sensor.s_nodes_mm)
+            why = self._interlocks(step)
+            if why is not None:
+                self._stop("stopped" if "heartbeat" in why else "fault", why)
+            else:
+                self.pull_in_mm = step.tendons.pull_in_mm
+                self.insertion_mm = float(step.q[0])
+                self.t_run_s += 1.0 / self.rate_hz
+        t3 = time.monotonic_ns()
+        if self.state in ("armed", "running", "stopped"):
+            try:
+                self.dev.tendons.command(self.pull_in_mm)
+                self.dev.stage.command([self.insertion_mm])
+            except DeviceFaultError as e:
+                self._stop("fault", str(e))
+        t4 = time.monotonic_ns()
+        self.phase_ns = {"read": t1 - t0, "sense": t2 - t1, "control": t3 - t2, "write": t4 - t3}
+        period = now_ns - self._last_start_ns if self._last_start_ns else self.period_ns
+        self._last_start_ns = now_ns
+        if period > 1.5 * self.period_ns:
+            self.overruns += 1
+        snap.update(self._snapshot(meas, step, feedback_mm, tension_fb, period, stale_ms))
+        self.tick_count += 1
+        self.emit("tick", snap)
+
+    def _snapshot(self, meas, step, feedback_mm, tension_fb, period_ns, stale_ms):  # type: ignore[no-untyped-def]
+        ctl = self.ctl
+        out: dict[str, Any] = {
+            "state": self.state,
+            "reason": self.reason,
+            "mode": self.mode,
+            "t_run_s": self.t_run_s,
+            "period_ms": period_ns / 1e6,
+            "exec_ms": {k: v / 1e6 for k, v in self.phase_ns.items()},
+            "overruns": self.overruns,
+            "fbg_age_ms": stale_ms,
+            "pull_in_mm": [float(x) for x in self.pull_in_mm],
+            "insertion_mm": self.insertion_mm,
+            "feedback_mm": feedback_mm,
+            "tension_feedback_N": tension_fb,
+        }
+        if meas is not None:
+            out["measured_xz"] = [[float(p.real), float(p.imag)] for p in meas]
+        if ctl is not None:
+            Z = ctl.model.planar_xz(ctl.q)
+            out["model_xz"] = [[float(p.real), float(p.imag)] for p in Z]
+            out["bend_deg"] = [math.degrees(a) for a in ctl.q[1:]]
+        if step is not None:
+            out.update(
+                reference_mm=[float(step.reference_mm[0]), float(step.reference_mm[2])],
+                tip_mm=[float(step.tip_mm[0]), float(step.tip_mm[2])],
+                error_mm=[float(step.error_mm[0]), float(step.error_mm[2])],
+                tension_N=[float(t) for t in step.tendons.tension_N],
+                avoidance=bool(step.avoidance_active),
+                obstacle_distance_mm=(
+                    float(step.critical.distance_mm) if step.critical is not None else None
+                ),
+            )
+        elif meas is not None and self.obstacles:
+            cp = critical_point_xz(meas, self.sensor.s_nodes_mm, self.obstacles, self.t_run_s)
+            out["obstacle_distance_mm"] = float(cp.distance_mm) if cp is not None else None
+        return out
+
+
+class _Refused(Exception):  # noqa: N818 - internal: a command refused in this state
+    pass

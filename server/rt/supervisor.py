@@ -1,0 +1,147 @@
+"""The server's handle on the worker process: start, command, receive, supervise, stop."""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import multiprocessing as mp
+import queue
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from server.rt.loop import LoopLimits
+from server.rt.worker import main as worker_main
+from server.rt.worker import setup_message
+
+__all__ = ["CommandError", "LoopProcess"]
+
+log = logging.getLogger(__name__)
+
+
+class CommandError(Exception):
+    """The loop refused a command (``str(e)`` says why) or did not answer."""
+
+
+class LoopProcess:
+    """Starts the worker; ``on_tick(snapshot)`` and ``on_event(event)`` are called from the
+    pump thread for everything the loop sends (keep them quick)."""
+
+    def __init__(
+        self,
+        manip: Any,
+        devices: Any,
+        limits: LoopLimits,
+        on_tick: Callable[[dict[str, Any]], None],
+        on_event: Callable[[dict[str, Any]], None],
+        start_timeout_s: float = 60.0,
+    ) -> None:
+        ctx = mp.get_context("spawn")
+        self.cmd_q = ctx.Queue()
+        self.out_q = ctx.Queue(maxsize=50_000)
+        self.on_tick, self.on_event = on_tick, on_event
+        self.proc = ctx.Process(
+            target=worker_main,
+            args=(setup_message(manip, devices, limits), self.cmd_q, self.out_q),
+            name="tendril-rt",
+            daemon=True,
+        )
+        self._ids = itertools.count(1)
+        self._replies: dict[int, tuple[threading.Event, dict[str, Any]]] = {}
+        self._lock = threading.Lock()
+        self.alive = False
+        self.exit_info: dict[str, Any] = {}
+        self.fatal: str | None = None
+        self._ready = threading.Event()
+        self._got_ready = False
+        self.proc.start()
+        self._pump = threading.Thread(target=self._run, name="rt-pump", daemon=True)
+        self._pump.start()
+        if not self._ready.wait(start_timeout_s):
+            self.close()
+            raise RuntimeError(self.fatal or "the real-time loop did not start")
+        if self.fatal or not self._got_ready:
+            self.close()
+            code = self.proc.exitcode
+            raise RuntimeError(self.fatal or f"the real-time loop process ended (exit code {code})")
+        self.alive = True
+
+    def _run(self) -> None:
+        while True:
+            try:
+                kind, payload = self.out_q.get(timeout=0.2)
+            except queue.Empty:
+                if not self.proc.is_alive():
+                    break
+                continue
+            except (EOFError, OSError):
+                break
+            if kind == "tick":
+                self.on_tick(payload)
+            elif kind == "reply":
+                with self._lock:
+                    waiter = self._replies.get(payload.get("id"))
+                if waiter is not None:
+                    waiter[1].update(payload)
+                    waiter[0].set()
+            elif kind == "event":
+                self.on_event(payload)
+            elif kind == "ready":
+                self._got_ready = True
+                self._ready.set()
+            elif kind == "fatal":
+                self.fatal = payload["error"]
+                self._ready.set()
+            elif kind == "exit":
+                self.exit_info = payload
+        was_alive, self.alive = self.alive, False
+        if was_alive:
+            code = self.proc.exitcode
+            self.on_event(
+                {
+                    "kind": "fault",
+                    "severity": "error",
+                    "message": f"real-time loop process ended (exit code {code}): motion stopped",
+                    "stamp_ns": time.monotonic_ns(),
+                }
+            )
+        self._ready.set()
+
+    def command(self, op: str, timeout_s: float = 5.0, **args: Any) -> dict[str, Any]:
+        """Send a command; return the loop's reply data or raise :class:`CommandError`."""
+        if not self.alive:
+            raise CommandError("the real-time loop is not running")
+        cid = next(self._ids)
+        ev, box = threading.Event(), {}
+        with self._lock:
+            self._replies[cid] = (ev, box)
+        try:
+            self.cmd_q.put({"op": op, "id": cid, **args})
+            if not ev.wait(timeout_s):
+                raise CommandError(f"{op}: no answer from the loop in {timeout_s} s")
+        finally:
+            with self._lock:
+                self._replies.pop(cid, None)
+        if not box.get("ok"):
+            raise CommandError(f"{op}: {box.get('error')}")
+        return {k: v for k, v in box.items() if k not in ("id", "ok", "error")}  # incl. "state"
+
+    def send(self, op: str, **args: Any) -> None:
+        """Fire and forget (heartbeats)."""
+        if self.alive:
+            self.cmd_q.put({"op": op, **args})
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Shut the loop down (drives disabled in the worker), join the process and threads."""
+        if self.proc.is_alive():
+            self.cmd_q.put({"op": "shutdown"})
+            self.proc.join(timeout_s)
+            if self.proc.is_alive():
+                log.error("real-time loop did not stop in %s s: terminating", timeout_s)
+                self.proc.terminate()
+                self.proc.join(5.0)
+        self.alive = False
+        self._pump.join(5.0)
+        self.cmd_q.close()
+        self.out_q.close()

@@ -1,0 +1,122 @@
+"""The viser 3-D view: measured (FBG) and model backbones, the FBG stations, the reference
+trajectory and point, obstacles with transform gizmos, the critical point.
+
+Nodes are created once and updated at most ``hz`` times a second from the newest telemetry, in
+a thread of their own. A gizmo move goes through :meth:`Console.move_obstacle` (validated and
+recorded like an API call), on behalf of the client holding control; with nobody holding it
+the move is refused and the gizmo snaps back. viser works in metres: positions are mm / 1000.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any
+
+import numpy as np
+
+from server.console import Console, Forbidden, Refused
+
+__all__ = ["Scene3D"]
+
+log = logging.getLogger(__name__)
+M = 1e-3  # mm → m
+
+
+def _xz3(points_xz: Any) -> np.ndarray:
+    p = np.asarray(points_xz, dtype=float)
+    return np.stack([p[:, 0] * M, np.zeros(len(p)), p[:, 1] * M], axis=1)
+
+
+def _strip(points: np.ndarray) -> np.ndarray:
+    """(N, 3) polyline → (N − 1, 2, 3) segments."""
+    return np.stack([points[:-1], points[1:]], axis=1)
+
+
+class Scene3D:
+    def __init__(self, console: Console, host: str, port: int, hz: float = 30.0) -> None:
+        import viser
+
+        self.console = console
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server.scene.set_up_direction("+z")
+        s = self.server.scene
+        s.add_grid("/grid", width=0.3, height=0.3, cell_size=0.01, plane="xz", position=(0, 0, 0.12))
+        straight = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.16]])
+        self.measured = s.add_line_segments("/measured", _strip(straight), (30, 140, 255), thickness=0.0012)
+        self.model = s.add_line_segments("/model", _strip(straight), (255, 150, 30), thickness=0.0008)
+        self.path = s.add_line_segments("/trajectory", _strip(straight) * 0, (120, 120, 120), thickness=0.0004, visible=False)
+        self.ref = s.add_icosphere("/reference", radius=0.0015, color=(40, 220, 40))
+        self.critical = s.add_icosphere("/critical", radius=0.0012, color=(255, 40, 40), visible=False)
+        stations = [st for st in console.manip.fbg.stations_mm]
+        self.stations = [s.add_icosphere(f"/fbg/{i}", radius=0.001, color=(255, 255, 255)) for i in range(len(stations))]
+        self.obstacles: dict[str, tuple[Any, Any]] = {}
+        self.hz = hz
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="viser-scene", daemon=True)
+        self._thread.start()
+
+    def _sync_obstacles(self) -> None:
+        s = self.server.scene
+        plan = self.console.plan["obstacles"]
+        for oid in list(self.obstacles):
+            if oid not in plan:
+                for h in self.obstacles.pop(oid):
+                    h.remove()
+        for oid, ob in plan.items():
+            pos = (ob["center_mm"][0] * M, 0.0, ob["center_mm"][1] * M)
+            if oid not in self.obstacles:
+                sphere = s.add_icosphere(f"/obstacles/{oid}", radius=ob["radius_mm"] * M, color=(220, 60, 60), opacity=0.45)
+                gizmo = s.add_transform_controls(f"/gizmos/{oid}", scale=0.03, active_axes=(True, False, True), disable_rotations=True, position=pos)
+                self._bind(oid, gizmo)
+                self.obstacles[oid] = (sphere, gizmo)
+            sphere, gizmo = self.obstacles[oid]
+            sphere.position = pos
+
+    def _bind(self, oid: str, gizmo: Any) -> None:
+        @gizmo.on_update
+        def _moved(event: Any) -> None:
+            if getattr(event, "phase", "end") != "end":
+                return
+            ob = self.console.plan["obstacles"].get(oid)
+            if ob is None:
+                return
+            x, _, z = (float(v) / M for v in gizmo.position)
+            try:
+                self.console.move_obstacle(self.console.controller, oid, {**ob, "center_mm": [x, z]})
+            except (Refused, Forbidden) as e:
+                log.info("gizmo move of %s refused: %s", oid, e)
+                gizmo.position = (ob["center_mm"][0] * M, 0.0, ob["center_mm"][1] * M)
+
+    def _run(self) -> None:
+        last_traj = None
+        while not self._stop.wait(1.0 / self.hz):
+            try:
+                snap = self.console.latest
+                self._sync_obstacles()
+                traj = self.console.plan["trajectory"]
+                if traj is not None and traj is not last_traj and len(traj["waypoints_mm"]) >= 2:
+                    self.path.points = _strip(_xz3(traj["waypoints_mm"]))
+                    self.path.visible = True
+                    last_traj = traj
+                if snap is None:
+                    continue
+                if snap.get("measured_xz"):
+                    pts = _xz3(snap["measured_xz"])
+                    self.measured.points = _strip(pts)
+                    L = self.console.manip.segment_ends_mm[-1]
+                    for h, st in zip(self.stations, self.console.manip.fbg.stations_mm, strict=True):
+                        k = int(round(st / L * (len(pts) - 1)))
+                        h.position = tuple(pts[min(k, len(pts) - 1)])
+                if snap.get("model_xz"):
+                    self.model.points = _strip(_xz3(snap["model_xz"]))
+                if snap.get("reference_mm"):
+                    r = snap["reference_mm"]
+                    self.ref.position = (r[0] * M, 0.0, r[1] * M)
+            except Exception:  # the view must never take the server down
+                log.exception("viser scene update failed")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.server.stop()
