@@ -94,7 +94,10 @@ FRAME_TRANSFORM: dict[str, Any] = {
     },
 }
 
-_IDENTITY = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}}
+_IDENTITY = {
+    "position": {"x": 0.0, "y": 0.0, "z": 0.0},
+    "orientation": {"x": 0, "y": 0, "z": 0, "w": 1},
+}
 
 
 def _time(stamp_ns: int) -> dict[str, int]:
@@ -120,8 +123,14 @@ def scene_update(
     t = _time(stamp_ns)
 
     def entity(eid: str, **prims: Any) -> dict[str, Any]:
-        return {"timestamp": t, "frame_id": "base", "id": eid, "lifetime": {"sec": 0, "nsec": 0},
-                "frame_locked": False, **prims}
+        return {
+            "timestamp": t,
+            "frame_id": "base",
+            "id": eid,
+            "lifetime": {"sec": 0, "nsec": 0},
+            "frame_locked": False,
+            **prims,
+        }
 
     ents = []
     for eid, pts, color in (
@@ -129,26 +138,56 @@ def scene_update(
         ("model", model_xz, (1.0, 0.6, 0.1, 0.8)),
     ):
         if pts:
-            ents.append(entity(eid, lines=[{"type": 0, "pose": _IDENTITY, "thickness": 0.001,
-                                            "scale_invariant": False,
-                                            "points": [_xz(p) for p in pts],
-                                            "color": _rgba(color)}]))
+            ents.append(
+                entity(
+                    eid,
+                    lines=[
+                        {
+                            "type": 0,
+                            "pose": _IDENTITY,
+                            "thickness": 0.001,
+                            "scale_invariant": False,
+                            "points": [_xz(p) for p in pts],
+                            "color": _rgba(color),
+                        }
+                    ],
+                )
+            )
     spheres = [
-        {"pose": {"position": _xz(c), "orientation": _IDENTITY["orientation"]},
-         "size": {"x": 2 * r / 1000.0, "y": 2 * r / 1000.0, "z": 2 * r / 1000.0},
-         "color": _rgba((0.8, 0.2, 0.2, 0.5))}
+        {
+            "pose": {"position": _xz(c), "orientation": _IDENTITY["orientation"]},
+            "size": {"x": 2 * r / 1000.0, "y": 2 * r / 1000.0, "z": 2 * r / 1000.0},
+            "color": _rgba((0.8, 0.2, 0.2, 0.5)),
+        }
         for c, r in obstacles
     ]
     ents.append(entity("obstacles", spheres=spheres))
     if reference_xz is not None:
-        ents.append(entity("reference", spheres=[
-            {"pose": {"position": _xz(reference_xz), "orientation": _IDENTITY["orientation"]},
-             "size": {"x": 0.002, "y": 0.002, "z": 0.002}, "color": _rgba((0.2, 0.9, 0.2, 1.0))}]))
+        ents.append(
+            entity(
+                "reference",
+                spheres=[
+                    {
+                        "pose": {
+                            "position": _xz(reference_xz),
+                            "orientation": _IDENTITY["orientation"],
+                        },
+                        "size": {"x": 0.002, "y": 0.002, "z": 0.002},
+                        "color": _rgba((0.2, 0.9, 0.2, 1.0)),
+                    }
+                ],
+            )
+        )
     return {"deletions": [], "entities": ents}
 
 
 def frame_transform(stamp_ns: int, tip_xz: Sequence[float]) -> dict[str, Any]:
     """The tip frame in the base frame (position only; the planar tip's orientation is not
     estimated on this channel)."""
-    return {"timestamp": _time(stamp_ns), "parent_frame_id": "base", "child_frame_id": "tip",
-            "translation": _xz(tip_xz), "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+    return {
+        "timestamp": _time(stamp_ns),
+        "parent_frame_id": "base",
+        "child_frame_id": "tip",
+        "translation": _xz(tip_xz),
+        "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+    }

@@ -65,7 +65,9 @@ class SessionRecorder:
             self.counts[topic] = 0
         if config_text:
             now = time.time_ns()
-            self._w.add_attachment(now, now, "config.toml", "application/toml", config_text.encode())
+            self._w.add_attachment(
+                now, now, "config.toml", "application/toml", config_text.encode()
+            )
         self._w.add_metadata("session_start", {k: str(v) for k, v in self.metadata.items()})
         self._w.flush()
         self._failure: BaseException | None = None
@@ -97,8 +99,11 @@ class SessionRecorder:
                     topic, t_ns, msg = item
                     seq += 1
                     self._w.add_message(
-                        self._channels[topic], log_time=t_ns, publish_time=t_ns,
-                        data=json.dumps(msg, separators=(",", ":")).encode(), sequence=seq,
+                        self._channels[topic],
+                        log_time=t_ns,
+                        publish_time=t_ns,
+                        data=json.dumps(msg, separators=(",", ":")).encode(),
+                        sequence=seq,
                     )
                     self.counts[topic] += 1
                     self.written += 1
@@ -116,8 +121,13 @@ class SessionRecorder:
         self._finished = True
         self._q.put(_STOP)
         self._thread.join(30.0)
-        self.metadata.update(stop_time=_now_iso(), exit_status=exit_status, reason=reason,
-                             drops=str(self.drops), messages=str(self.written))
+        self.metadata.update(
+            stop_time=_now_iso(),
+            exit_status=exit_status,
+            reason=reason,
+            drops=str(self.drops),
+            messages=str(self.written),
+        )
         try:
             self._w.add_metadata("session", {k: str(v) for k, v in self.metadata.items()})
             self._w.finish()

@@ -22,7 +22,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi import (
+    APIRouter,
+    Depends,
+    FastAPI,
+    Header,
+    HTTPException,
+    Query,
+    Request,
+    WebSocket,
+    WebSocketDisconnect,
+)
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from pydantic import ValidationError
@@ -65,7 +75,8 @@ class ServeSettings:
             loopback = self.host == "localhost"
         if not loopback and not self.token:
             raise ValueError(
-                f"refusing to bind {self.host} without an access token (set --token or TENDRIL_TOKEN)"
+                f"refusing to bind {self.host} without an access token "
+                "(set --token or TENDRIL_TOKEN)"
             )
         if not 1 <= self.telemetry_hz <= 60:
             raise ValueError("telemetry_hz must be within 1 … 60")
@@ -84,7 +95,9 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         loop = asyncio.get_running_loop()
         console = await asyncio.to_thread(
-            Console, manip, devices,
+            Console,
+            manip,
+            devices,
             ConsoleSettings(Path(settings.data_dir), settings.operator, config_text=config_text),
         )
         app.state.console = console
@@ -109,8 +122,14 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
                 scene.close()
             await asyncio.to_thread(console.close)
 
-    app = FastAPI(title="Tendril", version="0.1.0", lifespan=lifespan,
-                  description="Steering console for tendon-driven continuum manipulators with FBG shape sensing.")
+    app = FastAPI(
+        title="Tendril",
+        version="0.1.0",
+        lifespan=lifespan,
+        description=(
+            "Steering console for tendon-driven continuum manipulators with FBG shape sensing."
+        ),
+    )
 
     def auth(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
         if settings.token and not (
@@ -118,7 +137,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
         ):
             raise HTTPException(401, "missing or wrong access token")
 
-    api = dict(dependencies=[Depends(auth)])
+    api = APIRouter(prefix="/api", dependencies=[Depends(auth)])
 
     @app.exception_handler(Refused)
     async def _refused(request: Request, exc: Refused) -> JSONResponse:
@@ -133,124 +152,136 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
         st = data.pop("state", None) or (console.latest["state"] if console.latest else "idle")
         return CommandReply(ok=True, state=st, data=data)
 
-    @app.get("/api/state", response_model=StateResponse, **api)
+    @api.get("/state", response_model=StateResponse)
     def get_state(console: C) -> StateResponse:
         snap = console.latest
         return StateResponse(
-            state=snap["state"] if snap else "idle", reason=snap.get("reason", "") if snap else "",
-            mode=snap["mode"] if snap else "cl", loop_alive=console.loop.alive,
-            controller=console.controller, session=console.session_uid,
+            state=snap["state"] if snap else "idle",
+            reason=snap.get("reason", "") if snap else "",
+            mode=snap["mode"] if snap else "cl",
+            loop_alive=console.loop.alive,
+            controller=console.controller,
+            session=console.session_uid,
             rate_hz=console.manip.control.rate_hz,
             telemetry=Telemetry.model_validate(snap) if snap else None,
         )
 
-    @app.get("/api/config", **api)
+    @api.get("/config")
     def get_config(console: C) -> dict[str, Any]:
         from dataclasses import asdict
 
         return {"manipulator": console.manip.to_dict(), "devices": asdict(console.devices)}
 
-    @app.get("/api/stats", **api)
+    @api.get("/stats")
     def get_stats(console: C) -> dict[str, Any]:
         s = console.latest or {}
         rec = console.recorder
         return {k: s.get(k) for k in ("tick", "period_ms", "exec_ms", "overruns", "fbg_age_ms")} | {
-            "recording_drops": rec.drops if rec else 0}
+            "recording_drops": rec.drops if rec else 0
+        }
 
-    @app.post("/api/control", **api)
+    @api.post("/control")
     def take_control(console: C, client: Client, force: bool = False) -> dict[str, Any]:
         if not client:
             raise HTTPException(422, "X-Tendril-Client header required")
         console.take_control(client, force)
         return {"controller": console.controller}
 
-    @app.delete("/api/control", **api)
+    @api.delete("/control")
     def release_control(console: C, client: Client) -> dict[str, Any]:
         if client:
             console.release_control(client)
         return {"controller": console.controller}
 
-    @app.post("/api/heartbeat", **api)
+    @api.post("/heartbeat")
     def heartbeat(console: C, client: Client) -> dict[str, Any]:
         console.require_control(client)
         console.heartbeat(client or "")
         return {"ok": True}
 
-    @app.post("/api/mode", response_model=CommandReply, **api)
+    @api.post("/mode", response_model=CommandReply)
     def set_mode(body: ModeBody, console: C, client: Client) -> CommandReply:
         return reply(console, console.command(client, "mode", mode=body.mode))
 
-    @app.put("/api/trajectory", response_model=CommandReply, **api)
+    @api.put("/trajectory", response_model=CommandReply)
     def put_trajectory(body: TrajectoryBody, console: C, client: Client) -> CommandReply:
         return reply(console, console.set_trajectory(client, body.model_dump()))
 
-    @app.get("/api/trajectory", **api)
+    @api.get("/trajectory")
     def get_trajectory(console: C) -> dict[str, Any]:
-        return {"trajectory": console.plan["trajectory"], "insertion_mm": console.plan["insertion_mm"]}
+        return {
+            "trajectory": console.plan["trajectory"],
+            "insertion_mm": console.plan["insertion_mm"],
+        }
 
-    @app.put("/api/insertion", response_model=CommandReply, **api)
+    @api.put("/insertion", response_model=CommandReply)
     def put_insertion(body: InsertionBody, console: C, client: Client) -> CommandReply:
         data = console.command(client, "insertion", insertion_mm=body.insertion_mm)
         console.plan["insertion_mm"] = body.insertion_mm
         return reply(console, data)
 
-    @app.get("/api/obstacles", **api)
+    @api.get("/obstacles")
     def get_obstacles(console: C) -> dict[str, Any]:
         return {"obstacles": console.plan["obstacles"]}
 
-    @app.post("/api/obstacles", status_code=201, **api)
+    @api.post("/obstacles", status_code=201)
     def add_obstacle(body: ObstacleBody, console: C, client: Client) -> dict[str, Any]:
         return {"id": console.add_obstacle(client, body.model_dump())}
 
-    @app.put("/api/obstacles/{oid}", **api)
+    @api.put("/obstacles/{oid}")
     def move_obstacle(oid: str, body: ObstacleBody, console: C, client: Client) -> dict[str, Any]:
         console.move_obstacle(client, oid, body.model_dump())
         return {"id": oid}
 
-    @app.delete("/api/obstacles/{oid}", **api)
+    @api.delete("/obstacles/{oid}")
     def delete_obstacle(oid: str, console: C, client: Client) -> dict[str, Any]:
         console.delete_obstacle(client, oid)
         return {"deleted": oid}
 
     for op in ("arm", "start", "pause", "stop", "reset"):
+
         def lifecycle(console: C, client: Client, _op: str = op) -> CommandReply:
             return reply(console, console.command(client, _op))
 
-        app.post(f"/api/{op}", response_model=CommandReply, name=op, **api)(lifecycle)
+        api.post(f"/{op}", response_model=CommandReply, name=op)(lifecycle)
 
-    @app.post("/api/calibration/tare", response_model=CommandReply, **api)
+    @api.post("/calibration/tare", response_model=CommandReply)
     def tare(console: C, client: Client) -> CommandReply:
         return reply(console, console.command(client, "tare"))
 
-    @app.post("/api/calibration/home", response_model=CommandReply, **api)
+    @api.post("/calibration/home", response_model=CommandReply)
     def home(console: C, client: Client) -> CommandReply:
         return reply(console, console.command(client, "home"))
 
-    @app.get("/api/scenarios", **api)
+    @api.get("/scenarios")
     def scenarios() -> dict[str, list[str]]:
         return {"scenarios": list_scenarios()}
 
-    @app.post("/api/scenarios/{name}/load", response_model=CommandReply, **api)
+    @api.post("/scenarios/{name}/load", response_model=CommandReply)
     def load(name: str, console: C, client: Client) -> CommandReply:
         return reply(console, console.load_scenario(client, name))
 
-    @app.get("/api/sessions", response_model=list[SessionInfo], **api)
+    @api.get("/sessions", response_model=list[SessionInfo])
     def sessions(console: C) -> list[SessionInfo]:
         return console.sessions()
 
-    @app.get("/api/sessions/{uid}/download", **api)
+    @api.get("/sessions/{uid}/download")
     def download(uid: str, console: C) -> FileResponse:
         f = console.session_file(uid)
         return FileResponse(f, media_type="application/octet-stream", filename=f.name)
 
-    @app.delete("/api/sessions/{uid}", **api)
+    @api.delete("/sessions/{uid}")
     def delete(uid: str, console: C, client: Client) -> dict[str, Any]:
         console.delete_session(client, uid)
         return {"deleted": uid}
 
-    @app.get("/api/events", **api)
-    def events(console: C, limit: Annotated[int, Query(ge=1, le=500)] = 100) -> list[dict[str, Any]]:
+    @api.get("/events")
+    def events(
+        console: C, limit: Annotated[int, Query(ge=1, le=500)] = 100
+    ) -> list[dict[str, Any]]:
         return list(console.events)[-limit:]
+
+    app.include_router(api)
 
     @app.websocket("/ws")
     async def ws(websocket: WebSocket, token: str | None = None) -> None:
@@ -262,7 +293,9 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
         cid = "c-" + secrets.token_hex(4)
         q: asyncio.Queue[str] = asyncio.Queue(maxsize=8)
         clients[cid] = q
-        await websocket.send_text(json.dumps({"type": "hello", "client_id": cid, "controller": console.controller}))
+        await websocket.send_text(
+            json.dumps({"type": "hello", "client_id": cid, "controller": console.controller})
+        )
 
         async def sender() -> None:
             while True:
@@ -317,7 +350,12 @@ async def _broadcast(console: Console, clients: dict[str, asyncio.Queue[str]], h
             _offer(q, msg)
 
 
-_BODIES = {"mode": ModeBody, "trajectory": TrajectoryBody, "obstacle": ObstacleBody, "insertion": InsertionBody}
+_BODIES = {
+    "mode": ModeBody,
+    "trajectory": TrajectoryBody,
+    "obstacle": ObstacleBody,
+    "insertion": InsertionBody,
+}
 
 
 def _ws_message(console: Console, cid: str, raw: str) -> dict[str, Any] | None:
@@ -347,7 +385,9 @@ def _ws_message(console: Console, cid: str, raw: str) -> dict[str, Any] | None:
             elif op == "trajectory":
                 data = console.set_trajectory(cid, TrajectoryBody.model_validate(args).model_dump())
             elif op == "add_obstacle":
-                data = {"id": console.add_obstacle(cid, ObstacleBody.model_validate(args).model_dump())}
+                data = {
+                    "id": console.add_obstacle(cid, ObstacleBody.model_validate(args).model_dump())
+                }
             elif op == "scenario":
                 data = console.load_scenario(cid, str(args.get("name", "")))
             else:
@@ -356,5 +396,7 @@ def _ws_message(console: Console, cid: str, raw: str) -> dict[str, Any] | None:
         raise ValueError(f"unknown message type {kind!r}")
     except (ValueError, ValidationError, Refused, Forbidden) as e:
         code = 403 if isinstance(e, Forbidden) else 409 if isinstance(e, Refused) else 422
-        text = str(e) if not isinstance(e, ValidationError) else e.errors(include_url=False).__repr__()
+        text = (
+            str(e) if not isinstance(e, ValidationError) else e.errors(include_url=False).__repr__()
+        )
         return {"type": "error", "code": code, "error": text, "request": raw[:200]}

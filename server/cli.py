@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -613,6 +614,22 @@ def build_parser() -> argparse.ArgumentParser:
     sint.add_argument("--config", metavar="FILE")
     sint.set_defaults(func=cmd_sim_interrogator)
 
+    sv = sub.add_parser(
+        "serve", help="start the console (FastAPI + viser) on the simulated testbed"
+    )
+    sv.add_argument("--host", default="127.0.0.1")
+    sv.add_argument("--port", type=int, default=8000)
+    sv.add_argument("--viser-port", type=int, default=8080, help="0: no 3-D view")
+    sv.add_argument("--config", metavar="FILE", help="TOML (manipulator and [devices])")
+    sv.add_argument("--data-dir", default="recordings/data", help="sessions are recorded here")
+    sv.add_argument("--token", default=None, help="access token (needed off loopback)")
+    sv.add_argument("--operator", default=os.environ.get("USER", "operator"))
+    sv.set_defaults(func=_serve_cli("cmd_serve"))
+    rp = sub.add_parser("replay", help="Table II metrics of a recorded session (.mcap)")
+    rp.add_argument("file", metavar="FILE")
+    rp.add_argument("--json", action="store_true")
+    rp.set_defaults(func=_serve_cli("cmd_replay"))
+
     be = sub.add_parser("bench", help="benchmarks against named baselines")
     be_sub = be.add_subparsers(dest="what", required=True, parser_class=_Parser)
     bs = be_sub.add_parser("statics", help="rigid-link statics vs scipy fsolve")
@@ -627,7 +644,28 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--json", action="store_true")
     bc.add_argument("--ticks", type=int, default=3000)
     bc.set_defaults(func=cmd_bench_control)
+    bl = be_sub.add_parser("loop", help="the server's loop with clients and recording")
+    bl.add_argument("--rate", type=float, default=100.0)
+    bl.add_argument("--seconds", type=float, default=10.0)
+    bl.add_argument("--clients", type=int, default=3)
+    bl.add_argument("--config", metavar="FILE")
+    bl.add_argument("--json", action="store_true")
+    bl.set_defaults(func=_serve_cli("cmd_bench_loop"))
     return p
+
+
+def _serve_cli(name: str) -> Any:
+    """Import the server's commands only when one runs (FastAPI/viser cost start-up time)."""
+
+    def run(args: argparse.Namespace) -> int:
+        from server import serve_cli
+
+        try:
+            return int(getattr(serve_cli, name)(args))
+        except serve_cli.ServeError as e:
+            raise CliError(str(e)) from e
+
+    return run
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -12,7 +12,7 @@ import time
 import uuid
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
 from importlib.metadata import version
 from pathlib import Path
@@ -59,12 +59,14 @@ class ConsoleSettings:
     data_dir: Path
     operator: str = "operator"
     scene_hz: float = 30.0
-    limits: LoopLimits = LoopLimits()
+    limits: LoopLimits = field(default_factory=LoopLimits)
     config_text: str = ""
 
 
 class Console:
-    def __init__(self, manip: Manipulator, devices: DeviceSettings, settings: ConsoleSettings) -> None:
+    def __init__(
+        self, manip: Manipulator, devices: DeviceSettings, settings: ConsoleSettings
+    ) -> None:
         self.manip = manip
         self.devices = devices
         self.settings = settings
@@ -76,7 +78,11 @@ class Console:
         self.controller: str | None = None
         self.recorder: SessionRecorder | None = None
         self.session_uid: str | None = None
-        self.plan: dict[str, Any] = {"trajectory": None, "obstacles": {}, "insertion_mm": manip.insertion.min_mm}
+        self.plan: dict[str, Any] = {
+            "trajectory": None,
+            "obstacles": {},
+            "insertion_mm": manip.insertion.min_mm,
+        }
         self._next_obstacle = 1
         self._scene_period_ns = int(1e9 / settings.scene_hz)
         self._last_scene_ns = 0
@@ -85,7 +91,9 @@ class Console:
 
     # --- the loop ------------------------------------------------------------------------------
     def _start_loop(self) -> LoopProcess:
-        return LoopProcess(self.manip, self.devices, self.settings.limits, self._on_tick, self._on_event)
+        return LoopProcess(
+            self.manip, self.devices, self.settings.limits, self._on_tick, self._on_event
+        )
 
     def _on_tick(self, snap: dict[str, Any]) -> None:
         self.latest = snap
@@ -94,12 +102,27 @@ class Console:
             return
         t = snap["stamp_ns"]
         rec.put("/loop/tick", t, snap)
-        rec.put("/loop/stats", t, {k: snap[k] for k in ("tick", "stamp_ns", "period_ms", "exec_ms", "overruns", "fbg_age_ms")})
+        rec.put(
+            "/loop/stats",
+            t,
+            {
+                k: snap[k]
+                for k in ("tick", "stamp_ns", "period_ms", "exec_ms", "overruns", "fbg_age_ms")
+            },
+        )
         if t - self._last_scene_ns >= self._scene_period_ns:
             self._last_scene_ns = t
             obs = [(o["center_mm"], o["radius_mm"]) for o in self.plan["obstacles"].values()]
-            rec.put("/scene", t, scene_update(t, snap.get("measured_xz"), snap.get("model_xz"), obs, snap.get("reference_mm")))
-            tip = snap.get("tip_mm") or (snap["measured_xz"][-1] if snap.get("measured_xz") else None)
+            rec.put(
+                "/scene",
+                t,
+                scene_update(
+                    t, snap.get("measured_xz"), snap.get("model_xz"), obs, snap.get("reference_mm")
+                ),
+            )
+            tip = snap.get("tip_mm") or (
+                snap["measured_xz"][-1] if snap.get("measured_xz") else None
+            )
             if tip is not None:
                 rec.put("/tip", t, frame_transform(t, tip))
 
@@ -118,12 +141,16 @@ class Console:
     def require_control(self, client: str | None) -> None:
         if self.controller is None or client != self.controller:
             holder = self.controller or "nobody"
-            raise Forbidden(f"this client does not hold control ({holder} does); observers cannot command")
+            raise Forbidden(
+                f"this client does not hold control ({holder} does); observers cannot command"
+            )
 
     def take_control(self, client: str, force: bool = False) -> None:
         with self._lock:
             if self.controller not in (None, client) and not force:
-                raise Refused(f"control is held by {self.controller}; it must be released or handed over")
+                raise Refused(
+                    f"control is held by {self.controller}; it must be released or handed over"
+                )
             self.controller = client
         self._event("control", f"{client} holds control")
         self.loop.send("heartbeat")
@@ -144,7 +171,9 @@ class Console:
         if op != "stop":
             self.require_control(client)
         if self.recorder is not None:
-            self.recorder.put("/commands", time.monotonic_ns(), {"op": op, "client": client or "", **_plain(args)})
+            self.recorder.put(
+                "/commands", time.monotonic_ns(), {"op": op, "client": client or "", **_plain(args)}
+            )
         before = self.latest["state"] if self.latest else "idle"
         try:
             data = self.loop.command(op, **args)
@@ -160,14 +189,21 @@ class Console:
     def _last_reason(self) -> str:
         return str(self.latest.get("reason", "")) if self.latest else ""
 
-    def _scenario(self, trajectory: dict[str, Any] | None, obstacles: dict[str, Any], insertion_mm: float) -> Any:
+    def _scenario(
+        self, trajectory: dict[str, Any] | None, obstacles: dict[str, Any], insertion_mm: float
+    ) -> Any:
         data: dict[str, Any] = {
             "name": "console",
             "kind": "tracking",
             "start": {"insertion_mm": insertion_mm},
             "obstacles": [
-                {"shape": "circle", "center_mm": o["center_mm"], "radius_mm": o["radius_mm"],
-                 "velocity_mm_per_s": o.get("velocity_mm_per_s", [0.0, 0.0]), "name": o.get("name", oid)}
+                {
+                    "shape": "circle",
+                    "center_mm": o["center_mm"],
+                    "radius_mm": o["radius_mm"],
+                    "velocity_mm_per_s": o.get("velocity_mm_per_s", [0.0, 0.0]),
+                    "name": o.get("name", oid),
+                }
                 for oid, o in obstacles.items()
             ],
             "trajectory": trajectory or {"type": "polyline", "waypoints_mm": [[0, 1], [0, 2]]},
@@ -183,8 +219,12 @@ class Console:
 
     def set_trajectory(self, client: str | None, body: dict[str, Any]) -> dict[str, Any]:
         self.require_control(client)
-        traj = {"type": body["kind"], "waypoints_mm": body["waypoints_mm"],
-                "speed_mm_per_s": body["speed_mm_per_s"], "dwell_s": list(body["dwell_s"])}
+        traj = {
+            "type": body["kind"],
+            "waypoints_mm": body["waypoints_mm"],
+            "speed_mm_per_s": body["speed_mm_per_s"],
+            "dwell_s": list(body["dwell_s"]),
+        }
         sc = self._scenario(traj, self.plan["obstacles"], self.plan["insertion_mm"])
         self.command(client, "trajectory", path=sc.path)
         self.plan["trajectory"] = traj
@@ -226,7 +266,9 @@ class Console:
         except ParameterError as e:
             raise Refused(str(e), 404 if "neither" in str(e) else 422) from e
         if sc.kind != "tracking" or sc.path is None or sc.waypoints_mm is None:
-            raise Refused(f"{name} is a {sc.kind} scenario; the console runs tracking scenarios", 422)
+            raise Refused(
+                f"{name} is a {sc.kind} scenario; the console runs tracking scenarios", 422
+            )
         control = replace(sc.control, rate_hz=self.manip.control.rate_hz)
         self.command(client, "control", control=control)
         self.command(client, "insertion", insertion_mm=sc.insertion_mm)
@@ -235,19 +277,33 @@ class Console:
         for ob in sc.obstacles:
             oid = f"ob{self._next_obstacle}"
             self._next_obstacle += 1
-            obstacles[oid] = {"shape": "circle", "center_mm": [ob.center_mm[0], ob.center_mm[2]],
-                              "radius_mm": ob.radius_mm,
-                              "velocity_mm_per_s": [ob.velocity_mm_per_s[0], ob.velocity_mm_per_s[2]],
-                              "name": ob.name}
+            obstacles[oid] = {
+                "shape": "circle",
+                "center_mm": [ob.center_mm[0], ob.center_mm[2]],
+                "radius_mm": ob.radius_mm,
+                "velocity_mm_per_s": [ob.velocity_mm_per_s[0], ob.velocity_mm_per_s[2]],
+                "name": ob.name,
+            }
         self._send_obstacles(client, obstacles)
         wp = [[float(p[0]), float(p[2])] for p in sc.waypoints_mm]
-        body = {"kind": "spline" if len(sc.path.points_mm) > len(wp) * 20 else "polyline",
-                "waypoints_mm": wp, "speed_mm_per_s": sc.path.speed_mm_per_s,
-                "dwell_s": (sc.path.dwell_start_s, sc.path.dwell_end_s)}
+        body: dict[str, Any] = {
+            "kind": "spline" if len(sc.path.points_mm) > len(wp) * 20 else "polyline",
+            "waypoints_mm": wp,
+            "speed_mm_per_s": sc.path.speed_mm_per_s,
+            "dwell_s": (sc.path.dwell_start_s, sc.path.dwell_end_s),
+        }
         self.command(client, "trajectory", path=sc.path)
-        self.plan["trajectory"] = {"type": body["kind"], "waypoints_mm": wp,
-                                   "speed_mm_per_s": body["speed_mm_per_s"], "dwell_s": list(body["dwell_s"])}
-        return {"scenario": sc.name, "description": sc.description, "gain_per_s": control.gain_per_s}
+        self.plan["trajectory"] = {
+            "type": body["kind"],
+            "waypoints_mm": wp,
+            "speed_mm_per_s": body["speed_mm_per_s"],
+            "dwell_s": list(body["dwell_s"]),
+        }
+        return {
+            "scenario": sc.name,
+            "description": sc.description,
+            "gain_per_s": control.gain_per_s,
+        }
 
     # --- sessions ------------------------------------------------------------------------------
     def _start_session(self) -> None:
@@ -265,11 +321,17 @@ class Console:
                 "mcap": version("mcap"),
                 "host": platform.node(),
                 "rate_hz": str(self.manip.control.rate_hz),
-                "config": json.dumps({"manipulator": self.manip.to_dict(), "devices": asdict(self.devices)}),
+                "config": json.dumps(
+                    {"manipulator": self.manip.to_dict(), "devices": asdict(self.devices)}
+                ),
                 "plan": json.dumps(self.plan),
             }
-            self.recorder = SessionRecorder(self.sessions_dir / f"{uid}.mcap", SCHEMAS, meta,
-                                            self.settings.config_text or _toml_hint(self.manip))
+            self.recorder = SessionRecorder(
+                self.sessions_dir / f"{uid}.mcap",
+                SCHEMAS,
+                meta,
+                self.settings.config_text or _toml_hint(self.manip),
+            )
             self.session_uid = uid
             (self.sessions_dir / f"{uid}.json").write_text(json.dumps({**meta, "active": True}))
         self._event("session", f"recording session {uid}")
@@ -294,13 +356,20 @@ class Console:
                 continue
             f = meta_path.with_suffix(".mcap")
             uid = meta.get("uid", meta_path.stem)
-            out.append(SessionInfo(
-                uid=uid, file=f.name, operator=meta.get("operator", ""),
-                start_time=meta.get("start_time", ""), stop_time=meta.get("stop_time"),
-                exit_status=meta.get("exit_status") or (None if uid == self.session_uid else "unfinished"),
-                reason=meta.get("reason"), size_bytes=f.stat().st_size if f.exists() else 0,
-                active=uid == self.session_uid,
-            ))
+            out.append(
+                SessionInfo(
+                    uid=uid,
+                    file=f.name,
+                    operator=meta.get("operator", ""),
+                    start_time=meta.get("start_time", ""),
+                    stop_time=meta.get("stop_time"),
+                    exit_status=meta.get("exit_status")
+                    or (None if uid == self.session_uid else "unfinished"),
+                    reason=meta.get("reason"),
+                    size_bytes=f.stat().st_size if f.exists() else 0,
+                    active=uid == self.session_uid,
+                )
+            )
         return out
 
     def session_file(self, uid: str) -> Path:
@@ -336,4 +405,6 @@ def _plain(args: dict[str, Any]) -> dict[str, Any]:
 
 
 def _toml_hint(manip: Manipulator) -> str:
-    return "# the configuration of this session, as JSON (manipulator)\n" + json.dumps(manip.to_dict(), indent=1)
+    return "# the configuration of this session, as JSON (manipulator)\n" + json.dumps(
+        manip.to_dict(), indent=1
+    )

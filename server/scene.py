@@ -41,15 +41,28 @@ class Scene3D:
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.scene.set_up_direction("+z")
         s = self.server.scene
-        s.add_grid("/grid", width=0.3, height=0.3, cell_size=0.01, plane="xz", position=(0, 0, 0.12))
+        s.add_grid(
+            "/grid", width=0.3, height=0.3, cell_size=0.01, plane="xz", position=(0, 0, 0.12)
+        )
         straight = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.16]])
-        self.measured = s.add_line_segments("/measured", _strip(straight), (30, 140, 255), thickness=0.0012)
-        self.model = s.add_line_segments("/model", _strip(straight), (255, 150, 30), thickness=0.0008)
-        self.path = s.add_line_segments("/trajectory", _strip(straight) * 0, (120, 120, 120), thickness=0.0004, visible=False)
+        self.measured = s.add_line_segments(
+            "/measured", _strip(straight), (30, 140, 255), thickness=0.0012
+        )
+        self.model = s.add_line_segments(
+            "/model", _strip(straight), (255, 150, 30), thickness=0.0008
+        )
+        self.path = s.add_line_segments(
+            "/trajectory", _strip(straight) * 0, (120, 120, 120), thickness=0.0004, visible=False
+        )
         self.ref = s.add_icosphere("/reference", radius=0.0015, color=(40, 220, 40))
-        self.critical = s.add_icosphere("/critical", radius=0.0012, color=(255, 40, 40), visible=False)
+        self.critical = s.add_icosphere(
+            "/critical", radius=0.0012, color=(255, 40, 40), visible=False
+        )
         stations = [st for st in console.manip.fbg.stations_mm]
-        self.stations = [s.add_icosphere(f"/fbg/{i}", radius=0.001, color=(255, 255, 255)) for i in range(len(stations))]
+        self.stations = [
+            s.add_icosphere(f"/fbg/{i}", radius=0.001, color=(255, 255, 255))
+            for i in range(len(stations))
+        ]
         self.obstacles: dict[str, tuple[Any, Any]] = {}
         self.hz = hz
         self._stop = threading.Event()
@@ -66,15 +79,26 @@ class Scene3D:
         for oid, ob in plan.items():
             pos = (ob["center_mm"][0] * M, 0.0, ob["center_mm"][1] * M)
             if oid not in self.obstacles:
-                sphere = s.add_icosphere(f"/obstacles/{oid}", radius=ob["radius_mm"] * M, color=(220, 60, 60), opacity=0.45)
-                gizmo = s.add_transform_controls(f"/gizmos/{oid}", scale=0.03, active_axes=(True, False, True), disable_rotations=True, position=pos)
+                sphere = s.add_icosphere(
+                    f"/obstacles/{oid}",
+                    radius=ob["radius_mm"] * M,
+                    color=(220, 60, 60),
+                    opacity=0.45,
+                )
+                gizmo = s.add_transform_controls(
+                    f"/gizmos/{oid}",
+                    scale=0.03,
+                    active_axes=(True, False, True),
+                    disable_rotations=True,
+                    position=pos,
+                )
                 self._bind(oid, gizmo)
                 self.obstacles[oid] = (sphere, gizmo)
             sphere, gizmo = self.obstacles[oid]
             sphere.position = pos
 
     def _bind(self, oid: str, gizmo: Any) -> None:
-        @gizmo.on_update
+        @gizmo.on_update  # type: ignore[untyped-decorator]
         def _moved(event: Any) -> None:
             if getattr(event, "phase", "end") != "end":
                 return
@@ -83,7 +107,9 @@ class Scene3D:
                 return
             x, _, z = (float(v) / M for v in gizmo.position)
             try:
-                self.console.move_obstacle(self.console.controller, oid, {**ob, "center_mm": [x, z]})
+                self.console.move_obstacle(
+                    self.console.controller, oid, {**ob, "center_mm": [x, z]}
+                )
             except (Refused, Forbidden) as e:
                 log.info("gizmo move of %s refused: %s", oid, e)
                 gizmo.position = (ob["center_mm"][0] * M, 0.0, ob["center_mm"][1] * M)
@@ -105,8 +131,10 @@ class Scene3D:
                     pts = _xz3(snap["measured_xz"])
                     self.measured.points = _strip(pts)
                     L = self.console.manip.segment_ends_mm[-1]
-                    for h, st in zip(self.stations, self.console.manip.fbg.stations_mm, strict=True):
-                        k = int(round(st / L * (len(pts) - 1)))
+                    for h, st in zip(
+                        self.stations, self.console.manip.fbg.stations_mm, strict=True
+                    ):
+                        k = round(st / L * (len(pts) - 1))
                         h.position = tuple(pts[min(k, len(pts) - 1)])
                 if snap.get("model_xz"):
                     self.model.points = _strip(_xz3(snap["model_xz"]))

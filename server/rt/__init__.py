@@ -1,1 +1,2 @@
-"""The real-time side: the loop (``loop.py``) and the worker process that runs it (``worker.py``)."""
+"""The real-time side: the loop (``loop.py``), the worker process that runs it
+(``worker.py``) and the server's handle on that process (``supervisor.py``)."""

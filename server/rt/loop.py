@@ -19,6 +19,7 @@ error, never raised into the loop.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections import deque
@@ -101,8 +102,15 @@ class RealtimeLoop:
         )
 
     def _event(self, kind: str, message: str, severity: str = "info") -> None:
-        self.emit("event", {"kind": kind, "message": message, "severity": severity,
-                            "stamp_ns": time.monotonic_ns()})
+        self.emit(
+            "event",
+            {
+                "kind": kind,
+                "message": message,
+                "severity": severity,
+                "stamp_ns": time.monotonic_ns(),
+            },
+        )
 
     def _need(self, *states: str) -> None:
         if self.state not in states:
@@ -234,10 +242,8 @@ class RealtimeLoop:
         self._event(state, reason, "warning" if state == "stopped" else "error")
         if state == "fault":
             for role in (self.dev.tendons, self.dev.stage):
-                try:
+                with contextlib.suppress(DeviceFaultError):  # already off; the fault is reported
                     role.disable()
-                except DeviceFaultError:
-                    pass  # already off; the fault is reported
 
     def _interlocks(self, step: Any) -> str | None:
         lim, ctl = self.limits, self.manip.control
@@ -286,7 +292,9 @@ class RealtimeLoop:
         t1 = time.monotonic_ns()
         meas = None
         if strain is not None:
-            meas = self.sensor.points_xz(strain, self.insertion_mm if self.ctl is None else float(self.ctl.q[0]))
+            meas = self.sensor.points_xz(
+                strain, self.insertion_mm if self.ctl is None else float(self.ctl.q[0])
+            )
         t2 = time.monotonic_ns()
         stale_ms = (now_ns - self._last_sample_ns) / 1e6
         if self.state in ("armed", "running") and stale_ms > self.limits.stale_ms:
@@ -306,7 +314,7 @@ class RealtimeLoop:
         t3 = time.monotonic_ns()
         if self.state in ("armed", "running", "stopped"):
             try:
-                self.dev.tendons.command(self.pull_in_mm)
+                self.dev.tendons.command(self.pull_in_mm.tolist())
                 self.dev.stage.command([self.insertion_mm])
             except DeviceFaultError as e:
                 self._stop("fault", str(e))
@@ -320,7 +328,15 @@ class RealtimeLoop:
         self.tick_count += 1
         self.emit("tick", snap)
 
-    def _snapshot(self, meas, step, feedback_mm, tension_fb, period_ns, stale_ms):  # type: ignore[no-untyped-def]
+    def _snapshot(
+        self,
+        meas: Any,
+        step: Any,
+        feedback_mm: list[float],
+        tension_fb: list[float],
+        period_ns: int,
+        stale_ms: float,
+    ) -> dict[str, Any]:
         ctl = self.ctl
         out: dict[str, Any] = {
             "state": self.state,
@@ -349,10 +365,9 @@ class RealtimeLoop:
                 error_mm=[float(step.error_mm[0]), float(step.error_mm[2])],
                 tension_N=[float(t) for t in step.tendons.tension_N],
                 avoidance=bool(step.avoidance_active),
-                obstacle_distance_mm=(
-                    float(step.critical.distance_mm) if step.critical is not None else None
-                ),
             )
+        if step is not None and step.critical is not None and self.mode != "ol":
+            out["obstacle_distance_mm"] = float(step.critical.distance_mm)  # measured backbone
         elif meas is not None and self.obstacles:
             cp = critical_point_xz(meas, self.sensor.s_nodes_mm, self.obstacles, self.t_run_s)
             out["obstacle_distance_mm"] = float(cp.distance_mm) if cp is not None else None

@@ -113,7 +113,7 @@ class LoopProcess:
         if not self.alive:
             raise CommandError("the real-time loop is not running")
         cid = next(self._ids)
-        ev, box = threading.Event(), {}
+        ev, box = threading.Event(), dict[str, Any]()
         with self._lock:
             self._replies[cid] = (ev, box)
         try:

@@ -100,5 +100,8 @@ def main(setup: dict[str, Any], cmd_q: Any, out_q: Any) -> None:
         try:
             devices.close()
         except Exception as e:  # report; the process ends anyway
-            emit("event", {"kind": "shutdown", "message": f"closing devices: {e}", "severity": "error"})
+            emit(
+                "event",
+                {"kind": "shutdown", "message": f"closing devices: {e}", "severity": "error"},
+            )
         emit("exit", {"drops": drops["n"], "ticks": loop.tick_count})

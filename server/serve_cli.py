@@ -1,0 +1,236 @@
+"""The CLI commands around the server: ``serve``, ``replay``, ``bench loop``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import tempfile
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["cmd_bench_loop", "cmd_replay", "cmd_serve"]
+
+
+class ServeError(Exception):
+    pass
+
+
+def _settings(args: argparse.Namespace) -> Any:
+    from server.app import ServeSettings
+
+    return ServeSettings(
+        host=args.host,
+        port=args.port,
+        viser_port=None if args.viser_port == 0 else args.viser_port,
+        config=Path(args.config) if args.config else None,
+        data_dir=Path(args.data_dir),
+        token=args.token or os.environ.get("TENDRIL_TOKEN") or None,
+        operator=args.operator,
+    )
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from server.app import create_app
+
+    settings = _settings(args)
+    for port, what in ((settings.port, "--port"), (settings.viser_port, "--viser-port")):
+        if port is not None and not _port_free(settings.host, port):
+            raise ServeError(f"{what}: {settings.host}:{port} is in use")
+    try:
+        app = create_app(settings)
+    except ValueError as e:
+        raise ServeError(str(e)) from e
+    print(
+        f"Tendril console: http://{settings.host}:{settings.port}/  (API docs: /docs)", flush=True
+    )
+    if settings.viser_port:
+        print(f"3-D view (viser): http://{settings.host}:{settings.viser_port}/", flush=True)
+    uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
+    return 0
+
+
+def _port_free(host: str, port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from recordings.metrics import table2_metrics
+    from recordings.reader import read_session
+
+    path = Path(args.file)
+    if not path.is_file():
+        raise ServeError(f"FILE: {path} does not exist")
+    s = read_session(path, topics={"/loop/tick"})
+    if "/loop/tick" not in s.messages:
+        raise ServeError(
+            f"FILE: {path} is not a Tendril session (no /loop/tick channel; {s.error or 'empty'})"
+        )
+    m = table2_metrics(s.topic("/loop/tick"))
+    m["complete"] = s.complete
+    meta = s.metadata.get("session") or s.metadata.get("session_start", {})
+    m["session"] = meta.get("uid")
+    m["exit_status"] = meta.get("exit_status", "unfinished" if not s.complete else None)
+    if args.json:
+        print(json.dumps(m))
+        return 0
+
+    def f(v: Any) -> str:
+        return "—" if v is None else f"{v:.2f}" if isinstance(v, float) else str(v)
+
+    print(
+        f"session {m['session']} ({'complete' if s.complete else 'recovered: ' + str(s.error)}), "
+        f"exit {m['exit_status']}, modes {', '.join(m['modes']) or '—'}"
+    )
+    print(f"{'ticks':<28} {m['ticks']} ({m['running_ticks']} running)")
+    for k in (
+        "mean_error_mm",
+        "max_error_mm",
+        "min_obstacle_distance_mm",
+        "collided",
+        "duration_s",
+        "period_p50_ms",
+        "period_p99_ms",
+        "overruns",
+    ):
+        if k in m:
+            print(f"{k:<28} {f(m[k])}")
+    return 0
+
+
+def cmd_bench_loop(args: argparse.Namespace) -> int:
+    """Server + simulated testbed + N WebSocket clients + recording, for ``seconds``."""
+    import httpx
+    import uvicorn
+    from websockets.sync.client import connect
+
+    from drivers.config import load_config
+    from recordings.reader import read_session
+    from server.app import ServeSettings, create_app
+
+    if not 10 <= args.rate <= 2000:
+        raise ServeError(f"--rate: must be within 10 … 2000 Hz, got {args.rate}")
+    if not 1 <= args.seconds <= 3600:
+        raise ServeError(f"--seconds: must be within 1 … 3600, got {args.seconds}")
+    if not 0 <= args.clients <= 16:
+        raise ServeError(f"--clients: must be within 0 … 16, got {args.clients}")
+    manip, devices = load_config(args.config)
+    manip = replace(manip, control=replace(manip.control, rate_hz=float(args.rate)))
+    data_dir = Path(tempfile.mkdtemp(prefix="tendril-bench-"))
+    port = _free_port()
+    app = create_app(ServeSettings(port=port, viser_port=None, data_dir=data_dir), manip, devices)
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="error"))
+    th = threading.Thread(target=server.run, name="bench-uvicorn", daemon=True)
+    th.start()
+    base = f"http://127.0.0.1:{port}"
+    http = httpx.Client(base_url=base, timeout=30.0, headers={"X-Tendril-Client": "bench"})
+    deadline = time.monotonic() + 90
+    while True:
+        try:
+            if http.get("/api/state").status_code == 200:
+                break
+        except httpx.HTTPError:
+            pass
+        if time.monotonic() > deadline:
+            raise ServeError("the server did not come up in 90 s")
+        time.sleep(0.2)
+    latencies: list[list[float]] = [[] for _ in range(args.clients)]
+    stop = threading.Event()
+
+    def client(k: int) -> None:
+        with connect(f"ws://127.0.0.1:{port}/ws", max_size=2**22) as ws:
+            while not stop.is_set():
+                try:
+                    raw = ws.recv(timeout=0.5)
+                except TimeoutError:
+                    continue
+                now = time.monotonic_ns()
+                msg = json.loads(raw)
+                if msg.get("type") == "telemetry":
+                    latencies[k].append((now - msg["stamp_ns"]) / 1e6)
+
+    threads = [threading.Thread(target=client, args=(k,), daemon=True) for k in range(args.clients)]
+    for t in threads:
+        t.start()
+    try:
+        http.post("/api/control").raise_for_status()
+        http.post("/api/scenarios/case1/load").raise_for_status()
+        http.post("/api/arm").raise_for_status()
+        http.post("/api/start").raise_for_status()
+        t_end = time.monotonic() + args.seconds
+        while time.monotonic() < t_end:
+            http.post("/api/heartbeat")
+            time.sleep(0.25)
+        stats = http.get("/api/stats").json()
+        http.post("/api/stop")
+        http.post("/api/reset").raise_for_status()
+        uid = http.get("/api/sessions").json()[0]["uid"]
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(5)
+        server.should_exit = True
+        th.join(30)
+        http.close()
+    s = read_session(data_dir / "sessions" / f"{uid}.mcap", topics={"/loop/stats", "/loop/tick"})
+    ticks = s.topic("/loop/tick")
+    running = {t["tick"] for t in ticks if t["state"] == "running"}
+    st = [m for m in s.topic("/loop/stats") if m["tick"] in running]
+    per = np.array([m["period_ms"] for m in st[1:]])
+    nominal = 1000.0 / args.rate
+    all_ticks = [m["tick"] for m in s.topic("/loop/stats")]
+    missing = (all_ticks[-1] - all_ticks[0] + 1 - len(all_ticks)) if all_ticks else 0
+    lat = np.concatenate([np.array(x) for x in latencies]) if any(latencies) else np.array([np.nan])
+    out = {
+        "rate_hz": args.rate,
+        "seconds": args.seconds,
+        "clients": args.clients,
+        "period_p50_ms": float(np.median(per)),
+        "period_p99_ms": float(np.percentile(per, 99)),
+        "period_max_ms": float(per.max()),
+        "overrun_fraction": float(np.mean(per > 1.5 * nominal)),
+        "exec_p99_ms": {
+            k: float(np.percentile([m["exec_ms"][k] for m in st], 99))
+            for k in ("read", "sense", "control", "write")
+        },
+        "telemetry_p50_ms": float(np.nanmedian(lat)),
+        "telemetry_p99_ms": float(np.nanpercentile(lat, 99)),
+        "recording_drops": int(stats.get("recording_drops", 0)) + int(missing),
+    }
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(
+        f"loop at {args.rate:g} Hz for {args.seconds:g} s, {args.clients} WebSocket clients, "
+        f"recording on ({len(per)} running ticks)"
+    )
+    print(
+        f"period p50 {out['period_p50_ms']:.3f}  p99 {out['period_p99_ms']:.3f}  "
+        f"max {out['period_max_ms']:.3f} ms (nominal {nominal:.3f}); "
+        f"overruns (> 1.5×) {100 * out['overrun_fraction']:.3f} %"
+    )
+    print("exec p99 ms: " + ", ".join(f"{k} {v:.3f}" for k, v in out["exec_p99_ms"].items()))
+    print(
+        f"telemetry latency p50 {out['telemetry_p50_ms']:.1f}  "
+        f"p99 {out['telemetry_p99_ms']:.1f} ms; recording drops {out['recording_drops']}"
+    )
+    return 0
