@@ -186,7 +186,7 @@ class DeviceSettings:
     can: CanSettings = field(default_factory=CanSettings)
     axes: tuple[AxisSettings, ...] = ()
     sim_process: bool = True  # simulated devices in their own process (CAN over UdpPairBus)
-    physics_rate_hz: float = 250.0  # simulated testbed: true-shape solves per second at most
+    physics_rate_hz: float = 100.0  # simulated testbed: true-shape solves per second at most
     seed: int = 0  # simulated testbed: noise seed
 
     def __post_init__(self) -> None:

@@ -128,6 +128,11 @@ class Console:
 
     def _on_event(self, ev: dict[str, Any]) -> None:
         ev.setdefault("stamp_ns", time.monotonic_ns())
+        if ev.get("kind") == "fault" and "process ended" in ev.get("message", ""):
+            # the loop is gone: motion has stopped with it; close the session as a fault
+            threading.Thread(
+                target=self._finish_session, args=("fault", ev["message"]), daemon=True
+            ).start()
         self.events.append(ev)
         if self.recorder is not None:
             self.recorder.put("/events", ev["stamp_ns"], ev)
@@ -175,15 +180,23 @@ class Console:
                 "/commands", time.monotonic_ns(), {"op": op, "client": client or "", **_plain(args)}
             )
         before = self.latest["state"] if self.latest else "idle"
-        try:
-            data = self.loop.command(op, **args)
-        except CommandError as e:
-            raise Refused(str(e)) from e
+        reason_before = self._last_reason()
+        deadline = time.monotonic() + 30.0
+        while True:
+            try:
+                data = self.loop.command(op, **args)
+                break
+            except CommandError as e:
+                # armed, the drives first ramp to the start pose: start waits for it
+                if op == "start" and "still moving" in str(e) and time.monotonic() < deadline:
+                    time.sleep(0.05)
+                    continue
+                raise Refused(str(e)) from e
         if op == "arm":
             self._start_session()
             data["session"] = self.session_uid
         elif op == "reset":
-            self._finish_session(before, self._last_reason())
+            self._finish_session(before, reason_before)
         return data
 
     def _last_reason(self) -> str:

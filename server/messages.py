@@ -120,6 +120,7 @@ class Telemetry(BaseModel):
     avoidance: bool | None = None
     obstacle_distance_mm: float | None = None
     fbg_stamp_ns: int | None = None
+    busy_ms: float | None = None
     axial_force_N: float | None = None
 
 

@@ -13,6 +13,9 @@ Each CAN frame is one datagram of 28 bytes, little-endian::
     12     8     timestamp (i64 ns, CLOCK_MONOTONIC of the sender; one machine, one clock)
     20     8     data (zero-padded to 8)
 
+A datagram carries one frame, or several back to back (:meth:`UdpPairBus.send_batch`: one
+tick's RPDOs and SYNC in one system call, in bus order); the receiver delivers them in order.
+
 One side binds and waits (``peer=None``: it learns the peer from the first datagram); the
 other is given the peer's port and says hello. Like a real bus, a frame is not echoed to its
 sender. Datagrams that are not frames are counted (:attr:`UdpPairBus.malformed`) and dropped.
@@ -23,6 +26,7 @@ from __future__ import annotations
 import socket
 import struct
 import time
+from collections import deque
 
 import can
 
@@ -83,6 +87,7 @@ class UdpPairBus(can.BusABC):
         self.address: tuple[str, int] = self._sock.getsockname()
         self.peer: tuple[str, int] | None = (host, peer_port) if peer_port else None
         self.malformed = 0
+        self._pending: deque[can.Message] = deque()
         self.channel_info = f"UDP pair {self.address[0]}:{self.address[1]}"
         super().__init__(channel=channel, **kwargs)  # type: ignore[arg-type]
         if self.peer is not None:
@@ -96,27 +101,49 @@ class UdpPairBus(can.BusABC):
         return self.peer is not None
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self._pending:
+            return self._pending.popleft(), False
         self._sock.settimeout(timeout)
         try:
-            data, addr = self._sock.recvfrom(64)
+            data, addr = self._sock.recvfrom(FRAME.size * 64)
         except (TimeoutError, BlockingIOError):
             return None, False
         except OSError as e:
             raise can.CanOperationError(f"UDP pair bus receive failed: {e}") from e
-        try:
-            msg = decode_frame(data)
-        except ValueError:
+        if len(data) % FRAME.size or not data:
             self.malformed += 1
             return None, False
+        frames = []
+        for off in range(0, len(data), FRAME.size):
+            try:
+                msg = decode_frame(data[off : off + FRAME.size])
+            except ValueError:
+                self.malformed += 1
+                return None, False
+            if msg is not None:
+                frames.append(msg)
         if self.peer is None:
             self.peer = addr
-        return msg, False
+        if not frames:
+            return None, False
+        self._pending.extend(frames[1:])
+        return frames[0], False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self.peer is None:
             raise can.CanOperationError("UDP pair bus: no peer yet (nothing has said hello)")
         try:
             self._sock.sendto(encode_frame(msg), self.peer)
+        except OSError as e:
+            raise can.CanOperationError(f"UDP pair bus send failed: {e}") from e
+
+    def send_batch(self, msgs: list[can.Message]) -> None:
+        """Several frames in one datagram, delivered in this order."""
+        if self.peer is None:
+            raise can.CanOperationError("UDP pair bus: no peer yet (nothing has said hello)")
+        now = time.monotonic_ns()
+        try:
+            self._sock.sendto(b"".join(encode_frame(m, now) for m in msgs), self.peer)
         except OSError as e:
             raise can.CanOperationError(f"UDP pair bus send failed: {e}") from e
 

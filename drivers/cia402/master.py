@@ -214,7 +214,7 @@ class DriveNetwork(Device):
 
     # --- cyclic exchange ----------------------------------------------------------------------
     def _transmit(self, cw: int, targets: Sequence[int]) -> None:
-        send = self.network.send_message
+        frames: list[tuple[int, bytes]] = []
         now = time.monotonic_ns()
         for ax, target in zip(self.axes, targets, strict=True):
             nid = ax.s.node_id
@@ -225,8 +225,14 @@ class DriveNetwork(Device):
                 if answered:  # this SYNC is the oldest one waiting for an answer
                     self._waiting_since[nid] = now
             self._tpdo_at_sync[nid] = ax.tpdo_count
-            send(cob_rpdo1(ax.s.node_id), encode_rpdo1(cw, target))
-        self.network.sync.transmit()
+            frames.append((cob_rpdo1(nid), encode_rpdo1(cw, target)))
+        frames.append((0x080, b""))  # SYNC (no counter)
+        batch = getattr(self.network.bus, "send_batch", None)
+        if batch is not None:  # one system call for the tick's frames (UdpPairBus)
+            batch([can.Message(arbitration_id=c, data=d, is_extended_id=False) for c, d in frames])
+        else:
+            for cob, data in frames:
+                self.network.send_message(cob, data)
         self.sync_count += 1
 
     def _exchange(self, target_of, cw: int, timeout_s: float = 0.5) -> None:  # type: ignore[no-untyped-def]

@@ -4,6 +4,9 @@ interlocks of DESIGN.md. Pure logic over the device roles; the worker process ru
 Lifecycle (as ros2_control)::
 
     idle ──arm──► armed ──start──► running ──pause──► armed (trajectory time kept)
+
+Armed, the set-points ramp from where the drives stand to the start pose (straight, at the
+plan's insertion) at ``approach_mm_per_s``; start is refused until they are there.
     running / armed ──stop──► stopped (latched: set-points frozen, drives hold) ──reset──► idle
     any ──interlock or device fault──► fault (drives disabled) ──reset──► idle
 
@@ -20,7 +23,6 @@ error, never raised into the loop.
 from __future__ import annotations
 
 import contextlib
-import math
 import time
 from collections import deque
 from collections.abc import Callable
@@ -34,6 +36,7 @@ from core.errors import TendrilError
 from core.fbg import LoopSensor
 from core.obstacles import Obstacle, critical_point_xz
 from core.params import Manipulator
+from core.tendons import TendonModel
 from core.trajectory import TimedPath
 from drivers.devices import Devices
 from drivers.errors import DeviceFaultError
@@ -52,6 +55,7 @@ class LoopLimits:
     stale_ms: float = 50.0
     heartbeat_timeout_s: float = 2.0
     bend_margin_deg: float = 0.5  # at max_bend_deg − margin a bend counts as at its range
+    approach_mm_per_s: float = 5.0  # armed: tendon and stage set-points to the start pose
 
 
 class RealtimeLoop:
@@ -79,7 +83,8 @@ class RealtimeLoop:
         self.obstacles: tuple[Obstacle, ...] = ()
         self.ctl: Controller | None = None
         self.t_run_s = 0.0
-        self.insertion_mm = 0.0
+        self.insertion_mm = self._start_insertion_mm = manip.insertion.min_mm
+        self._tendon_model = TendonModel(manip)
         self.tick_count = 0
         self.overruns = 0
         self.last_heartbeat_ns = time.monotonic_ns()
@@ -90,6 +95,8 @@ class RealtimeLoop:
         self._last_sample_ns = time.monotonic_ns()
         self._last_start_ns = 0
         self.phase_ns = dict.fromkeys(PHASES, 0)
+        self._busy_ns = 0
+        self._model_every = max(1, round(self.rate_hz / 100.0))
 
     # --- commands (applied at tick boundaries) -------------------------------------------------
     def submit(self, cmd: dict[str, Any]) -> None:
@@ -159,6 +166,7 @@ class RealtimeLoop:
         if new.rate_hz != self.manip.control.rate_hz:
             raise _Refused("the loop rate is fixed while the loop runs (edit the configuration)")
         self.manip = replace(self.manip, control=new)
+        self._tendon_model = TendonModel(self.manip)
         self.ctl = None
 
     def _cmd_insertion(self, cmd: dict[str, Any]) -> None:
@@ -167,7 +175,7 @@ class RealtimeLoop:
         q1 = float(cmd["insertion_mm"])
         if not ins.min_mm <= q1 <= ins.max_mm:
             raise _Refused(f"insertion_mm must be within {ins.min_mm} … {ins.max_mm}")
-        self.insertion_mm = q1
+        self.insertion_mm = self._start_insertion_mm = q1
 
     def _cmd_arm(self, cmd: dict[str, Any]) -> None:
         self._need("idle")
@@ -176,16 +184,29 @@ class RealtimeLoop:
         self._fresh_or_refuse()
         self.dev.tendons.enable()
         self.dev.stage.enable()
+        # the ramp to the start pose starts where the drives stand
+        self.pull_in_mm = self.dev.tendons.positions_mm()
+        self.insertion_mm = float(self.dev.stage.positions_mm()[0])
         self.last_heartbeat_ns = time.monotonic_ns()
+        self.ctl = None
         self.state, self.reason = "armed", ""
+
+    def _start_pose(self) -> tuple[np.ndarray, float]:
+        n_seg = len(self.manip.segments)
+        pull = self._tendon_model.for_planar_bends([0.0] * n_seg).pull_in_mm
+        return np.asarray(pull, dtype=float), self._start_insertion_mm
 
     def _cmd_start(self, cmd: dict[str, Any]) -> None:
         self._need("armed")
         if self.ctl is None:
+            pull, q1 = self._start_pose()
+            gap = max(float(np.max(np.abs(self.pull_in_mm - pull))), abs(self.insertion_mm - q1))
+            if gap > 1e-3:
+                raise _Refused(f"still moving to the start pose ({gap:.2f} mm to go)")
             assert self.path is not None
             self.ctl = Controller(self.manip, self.mode, self.obstacles)
             q0 = np.zeros(self.ctl.model.n_q)
-            q0[0] = self.insertion_mm
+            q0[0] = self._start_insertion_mm
             self.ctl.reset(q0)
             self.t_run_s = 0.0
         self.last_heartbeat_ns = time.monotonic_ns()
@@ -265,6 +286,13 @@ class RealtimeLoop:
                 return f"operator heartbeat lost ({hb_s:.1f} s)"
         return None
 
+    def _approach(self) -> None:
+        """Armed: one tick's step of the set-points toward the start pose."""
+        pull, q1 = self._start_pose()
+        step = self.limits.approach_mm_per_s / self.rate_hz
+        self.pull_in_mm = self.pull_in_mm + np.clip(pull - self.pull_in_mm, -step, step)
+        self.insertion_mm += float(np.clip(q1 - self.insertion_mm, -step, step))
+
     # --- one tick --------------------------------------------------------------------------------
     def tick(self, now_ns: int) -> None:
         while self.commands:
@@ -311,6 +339,8 @@ class RealtimeLoop:
                 self.pull_in_mm = step.tendons.pull_in_mm
                 self.insertion_mm = float(step.q[0])
                 self.t_run_s += 1.0 / self.rate_hz
+        if self.state == "armed" and self.ctl is None:
+            self._approach()
         t3 = time.monotonic_ns()
         if self.state in ("armed", "running", "stopped"):
             try:
@@ -325,8 +355,10 @@ class RealtimeLoop:
         if period > 1.5 * self.period_ns:
             self.overruns += 1
         snap.update(self._snapshot(meas, step, feedback_mm, tension_fb, period, stale_ms))
+        snap["busy_ms"] = self._busy_ns / 1e6  # the previous tick, start to after its emit
         self.tick_count += 1
         self.emit("tick", snap)
+        self._busy_ns = time.monotonic_ns() - now_ns
 
     def _snapshot(
         self,
@@ -353,11 +385,13 @@ class RealtimeLoop:
             "tension_feedback_N": tension_fb,
         }
         if meas is not None:
-            out["measured_xz"] = [[float(p.real), float(p.imag)] for p in meas]
+            out["measured_xz"] = np.column_stack([meas.real, meas.imag]).tolist()
         if ctl is not None:
-            Z = ctl.model.planar_xz(ctl.q)
-            out["model_xz"] = [[float(p.real), float(p.imag)] for p in Z]
-            out["bend_deg"] = [math.degrees(a) for a in ctl.q[1:]]
+            out["bend_deg"] = np.degrees(ctl.q[1:]).tolist()
+            # the model backbone at ≤ 100 Hz (one more forward kinematics per tick otherwise)
+            if self.tick_count % self._model_every == 0:
+                Z = ctl.model.planar_xz(ctl.q)
+                out["model_xz"] = np.column_stack([Z.real, Z.imag]).tolist()
         if step is not None:
             out.update(
                 reference_mm=[float(step.reference_mm[0]), float(step.reference_mm[2])],

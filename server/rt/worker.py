@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import os
 import queue
 import signal
 import sys
@@ -61,6 +62,7 @@ def main(setup: dict[str, Any], cmd_q: Any, out_q: Any) -> None:
     gc.freeze()
     gc.disable()
     period = loop.period_ns
+    parent = os.getppid()
     t_next = time.monotonic_ns()
     try:
         while not stopping["flag"]:
@@ -73,6 +75,9 @@ def main(setup: dict[str, Any], cmd_q: Any, out_q: Any) -> None:
                     stopping["flag"] = True
                     break
                 loop.submit(cmd)
+            if loop.tick_count % 100 == 0 and os.getppid() != parent:
+                log.error("the server process is gone: stopping the loop")
+                stopping["flag"] = True
             if stopping["flag"]:
                 break
             now = time.monotonic_ns()
@@ -89,12 +94,11 @@ def main(setup: dict[str, Any], cmd_q: Any, out_q: Any) -> None:
                 t_next = time.monotonic_ns()  # far behind: resynchronise, do not burst
             elif slack > period // 2 and loop.tick_count % 500 == 0:
                 gc.collect(0)
-            # sleep most of the slack, spin the last 150 µs for a precise start
-            rest = t_next - time.monotonic_ns()
-            if rest > 200_000:
-                time.sleep((rest - 150_000) / 1e9)
-            while time.monotonic_ns() < t_next:
-                pass
+            # sleep the slack (no spinning: on a shared 2-core machine a spin takes the CPU the
+            # drives' and the interrogator's processes need; nanosleep overshoots ~60 µs)
+            rest = t_next - time.monotonic_ns() - 50_000
+            if rest > 0:
+                time.sleep(rest / 1e9)
     finally:
         gc.enable()
         try:

@@ -1,0 +1,238 @@
+"""The server through its API (FastAPI TestClient with the lifespan): the real-time loop in its
+worker process, the simulated testbed behind it, a whole closed-loop session from arm to stop,
+the recording read back, control ownership, interlocks, WebSocket telemetry and errors."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from recordings.metrics import table2_metrics
+from recordings.reader import read_session
+from server.app import ServeSettings, create_app
+from server.console import SCHEMAS
+from server.messages import EventMessage, LoopStats, Telemetry
+
+OP = {"X-Tendril-Client": "op"}
+OBS = {"X-Tendril-Client": "observer"}
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    data = tmp_path_factory.mktemp("data")
+    app = create_app(ServeSettings(viser_port=None, data_dir=data))
+    with TestClient(app) as c:
+        c.data_dir = data
+        yield c
+
+
+def state(c):
+    return c.get("/api/state").json()
+
+
+def wait_state(c, want, timeout=10.0, beat=True):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        s = state(c)
+        if s["state"] == want:
+            return s
+        if beat:
+            c.post("/api/heartbeat", headers=OP)
+        time.sleep(0.1)
+    raise AssertionError(f"state {state(c)['state']} ({state(c)['reason']}), wanted {want}")
+
+
+def to_idle(c):
+    s = state(c)
+    if s["state"] in ("armed", "running"):
+        c.post("/api/stop", headers=OP)
+    if state(c)["state"] in ("stopped", "fault"):
+        assert c.post("/api/reset", headers=OP).status_code == 200
+
+
+def test_a_closed_loop_session_from_arm_to_stop_is_recorded(client):
+    c = client
+    assert c.post("/api/control", headers=OP).json()["controller"] == "op"
+    r = c.post("/api/scenarios/case1/load", headers=OP)
+    assert r.status_code == 200, r.text
+    assert c.post("/api/mode", json={"mode": "cl"}, headers=OP).status_code == 200
+    r = c.post("/api/arm", headers=OP)
+    assert r.status_code == 200 and r.json()["state"] == "armed"
+    uid = r.json()["data"]["session"]
+    assert c.post("/api/start", headers=OP).json()["state"] == "running"
+    errors = []
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 8.0:
+        c.post("/api/heartbeat", headers=OP)
+        tel = state(c)["telemetry"]
+        assert tel["state"] == "running", tel["reason"]
+        if tel.get("error_mm") and tel["t_run_s"] > 1.0:
+            errors.append(np.hypot(*tel["error_mm"]))
+        time.sleep(0.1)
+    assert errors and max(errors) < 1.0  # closed loop on the simulated testbed tracks
+    # stop is latched: start is refused until reset
+    assert c.post("/api/stop", headers=OP).json()["state"] == "stopped"
+    r = c.post("/api/start", headers=OP)
+    assert r.status_code == 409 and "needs state armed" in r.json()["detail"]
+    time.sleep(0.3)
+    assert state(c)["state"] == "stopped"
+    assert c.post("/api/reset", headers=OP).json()["state"] == "idle"
+    sessions = c.get("/api/sessions").json()
+    info = next(s for s in sessions if s["uid"] == uid)
+    assert info["exit_status"] == "stopped" and info["reason"] == "operator stop"
+    assert not info["active"] and info["size_bytes"] > 10_000
+    blob = c.get(f"/api/sessions/{uid}/download")
+    assert blob.status_code == 200 and blob.content[:8] == b"\x89MCAP0\r\n"
+    f = Path(c.data_dir) / "copy.mcap"
+    f.write_bytes(blob.content)
+    s = read_session(f)
+    assert s.complete, s.error
+    assert set(s.messages) == set(SCHEMAS)  # every channel present
+    for topic, (name, schema) in SCHEMAS.items():
+        assert s.schemas[topic] == (name, schema)
+    assert s.schemas["/loop/tick"][1] == Telemetry.model_json_schema()
+    ticks = s.topic("/loop/tick")
+    stats = s.topic("/loop/stats")
+    numbers = [m["tick"] for m in stats]
+    assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))  # one per tick
+    assert [m["tick"] for m in ticks] == numbers
+    for m in stats[:50]:
+        LoopStats.model_validate(m)
+    for m in ticks[::97]:
+        Telemetry.model_validate(m)
+    for m in s.topic("/events"):
+        EventMessage.model_validate(m)
+    assert any(m["op"] == "start" for m in s.topic("/commands"))
+    ids = {e["id"] for scene in s.topic("/scene") for e in scene["entities"]}
+    assert ids >= {"measured", "model", "obstacles", "reference"}
+    meta = s.metadata["session"]
+    assert meta["uid"] == uid and meta["exit_status"] == "stopped" and "tendril" in meta
+    metrics = table2_metrics(ticks)
+    assert metrics["running_ticks"] > 700 and metrics["mean_error_mm"] < 0.5
+    assert metrics["min_obstacle_distance_mm"] > 0.0 and not metrics["collided"]
+
+
+def test_observers_cannot_command_but_can_stop(client):
+    c = client
+    c.post("/api/control", headers=OP)
+    for path, body in (
+        ("/api/arm", None),
+        ("/api/mode", {"mode": "ol"}),
+        ("/api/scenarios/case2/load", None),
+        ("/api/calibration/home", None),
+    ):
+        r = c.post(path, json=body, headers=OBS)
+        assert r.status_code == 403, path
+        assert "observers cannot command" in r.json()["detail"]
+    r = c.put("/api/trajectory", json={"waypoints_mm": [[0, 160], [-5, 165]]}, headers=OBS)
+    assert r.status_code == 403
+    assert c.post("/api/control", headers=OBS).status_code == 409  # held by op
+    c.post("/api/scenarios/case1/load", headers=OP)
+    c.post("/api/arm", headers=OP)
+    assert c.post("/api/stop", headers=OBS).json()["state"] == "stopped"  # safety: anyone
+    to_idle(c)
+
+
+def test_losing_the_operators_heartbeat_stops_motion(client):
+    c = client
+    c.post("/api/control", headers=OP)
+    c.post("/api/scenarios/case1/load", headers=OP)
+    c.post("/api/arm", headers=OP)
+    c.post("/api/start", headers=OP)
+    s = wait_state(c, "stopped", timeout=6.0, beat=False)
+    assert "operator heartbeat lost" in s["reason"]
+    to_idle(c)
+
+
+def test_bad_input_is_refused_with_a_clear_message(client):
+    c = client
+    c.post("/api/control", headers=OP)
+    r = c.put("/api/trajectory", json={"waypoints_mm": [[0, 160], [300, 10]]}, headers=OP)
+    assert r.status_code == 422 and "is not reachable" in r.json()["detail"]
+    r = c.post("/api/obstacles", json={"center_mm": [0, 40], "radius_mm": 10}, headers=OP)
+    assert r.status_code == 422 and "overlaps the manipulator" in r.json()["detail"]
+    r = c.post("/api/obstacles", json={"center_mm": [0, "a"], "radius_mm": 10}, headers=OP)
+    assert r.status_code == 422
+    r = c.post("/api/mode", json={"mode": "fast"}, headers=OP)
+    assert r.status_code == 422
+    r = c.post("/api/obstacles", json={"center_mm": [40, 100], "radius_mm": -1}, headers=OP)
+    assert r.status_code == 422
+    assert c.post("/api/scenarios/nope/load", headers=OP).status_code == 404
+    assert c.post("/api/start", headers=OP).status_code == 409
+    assert c.get("/api/sessions/../../etc/download").status_code == 404
+    # obstacles: create, move, delete through the same validation
+    r = c.post("/api/obstacles", json={"center_mm": [40, 100], "radius_mm": 10}, headers=OP)
+    assert r.status_code == 201
+    oid = r.json()["id"]
+    r = c.put(f"/api/obstacles/{oid}", json={"center_mm": [0, 100], "radius_mm": 10}, headers=OP)
+    assert r.status_code == 422  # moved onto the backbone
+    assert (
+        c.put(
+            f"/api/obstacles/{oid}", json={"center_mm": [45, 100], "radius_mm": 10}, headers=OP
+        ).status_code
+        == 200
+    )
+    assert c.get("/api/obstacles").json()["obstacles"][oid]["center_mm"] == [45, 100]
+    assert c.delete(f"/api/obstacles/{oid}", headers=OP).status_code == 200
+    assert c.delete(f"/api/obstacles/{oid}", headers=OP).status_code == 404
+    assert state(c)["loop_alive"]
+
+
+def test_websocket_telemetry_control_and_malformed_messages(client):
+    c = client
+    c.delete("/api/control", headers=OP)
+    with c.websocket_connect("/ws") as a, c.websocket_connect("/ws") as b:
+        ha, hb = a.receive_json(), b.receive_json()
+        assert ha["type"] == hb["type"] == "hello" and ha["client_id"] != hb["client_id"]
+        a.send_text("{not json")
+        a.send_text(json.dumps([1, 2]))
+        a.send_text(json.dumps({"type": "command", "op": "mode", "mode": "ol"}))
+        errors = []
+        while len(errors) < 3:
+            m = a.receive_json()
+            if m["type"] == "error":
+                errors.append(m)
+        assert [e["code"] for e in errors] == [422, 422, 403]  # b: not in control
+        # the other client kept receiving telemetry
+        got = [b.receive_json() for _ in range(5)]
+        assert any(m["type"] == "telemetry" and "tick" in m for m in got)
+        b.send_text(json.dumps({"type": "request_control", "id": 1}))
+        while (m := b.receive_json())["type"] != "reply":
+            pass
+        assert m["ok"] and m["controller"] == hb["client_id"]
+        b.send_text(json.dumps({"type": "command", "op": "mode", "mode": "cl-noa", "id": 2}))
+        while (m := b.receive_json())["type"] != "reply":
+            pass
+        assert m["ok"] and state(c)["mode"] == "cl-noa"
+        a.send_text(json.dumps({"type": "command", "op": "arm", "id": 3}))
+        while (m := a.receive_json())["type"] != "error":
+            pass
+        assert m["code"] == 403
+        # telemetry rate to a client is at most 60 Hz, latest value wins
+        t0, n = time.monotonic(), 0
+        while time.monotonic() - t0 < 1.0:
+            if b.receive_json()["type"] == "telemetry":
+                n += 1
+        assert 20 <= n <= 62
+    assert state(c)["controller"] is None  # released on disconnect
+    c.post("/api/control", headers=OP)
+    c.post("/api/mode", json={"mode": "cl"}, headers=OP)
+
+
+def test_a_token_is_required_off_loopback_and_checked(tmp_path):
+    with pytest.raises(ValueError, match="without an access token"):
+        create_app(ServeSettings(host="0.0.0.0", viser_port=None, data_dir=tmp_path))
+    app = create_app(ServeSettings(viser_port=None, data_dir=tmp_path, token="s3cret"))
+    with TestClient(app) as c:
+        assert c.get("/api/state").status_code == 401
+        assert c.get("/api/state", headers={"Authorization": "Bearer s3cret"}).status_code == 200
+        with pytest.raises(Exception):  # noqa: B017 - the socket is closed with 4401
+            with c.websocket_connect("/ws") as ws:
+                ws.receive_json()
+        with c.websocket_connect("/ws?token=s3cret") as ws:
+            assert ws.receive_json()["type"] == "hello"
