@@ -447,6 +447,20 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             k += 1
     _bar("done", 1.0)
     sys.stderr.write("\n")
+    if args.record:
+        from server.experiment import record_run
+
+        target = Path(args.record)
+        several = sum(len(r) for r in runs.values()) > 1
+        for mode_runs in runs.values():
+            for r in mode_runs:
+                f = (
+                    target.with_name(f"{target.stem}-{r.mode}-{r.seed}{target.suffix or '.mcap'}")
+                    if several
+                    else target
+                )
+                record_run(r, f, sc.manipulator(manip), sc)
+                print(f"session recorded to {f}", file=sys.stderr)
     key = "validation" if sc.kind == "validation" else None
     table = {(key or m): summarize(r) for m, r in runs.items()}
     if args.plot:
@@ -600,6 +614,11 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--json", action="store_true")
     ex.add_argument("--plot", metavar="DIR", help="write figures like Figs. 10, 12, 13 here")
     ex.add_argument("--list", action="store_true", help="list the shipped scenarios")
+    ex.add_argument(
+        "--record",
+        metavar="FILE",
+        help="record each run as an MCAP session (-MODE-SEED added for several)",
+    )
     ex.add_argument("--config", metavar="FILE")
     ex.set_defaults(func=cmd_experiment)
 

@@ -8,8 +8,11 @@ distance from the simulation's true backbone (the ground truth a simulation has)
 
 from __future__ import annotations
 
+import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -167,3 +170,74 @@ def rest_jitter_mm(manip: Manipulator, samples: int = 2000, seed: int = 0) -> fl
     strains = np.array([sim.strains_ue() for _ in range(samples)])
     tips = Reconstructor(manip, "interp").reconstruct(strains).p_tip_mm
     return float(np.sqrt(np.mean(np.sum((tips - tips.mean(axis=0)) ** 2, axis=1))))
+
+
+def record_run(result: RunResult, path: Path, manip: Manipulator, scenario: Scenario) -> Path:
+    """Write a headless run as a session, with the console's writer, schemas and channels.
+
+    ``/loop/tick`` carries what the run kept per tick (reference, FBG-measured tip as the last
+    ``measured_xz`` point, obstacle distance, joint targets, the simulated time as
+    ``stamp_ns``); the whole measured backbone is in ``/scene`` at the run's snapshots. Loop
+    timing fields are the nominal period (a headless run has no wall-clock loop)."""
+    import uuid
+
+    from recordings.foxglove import scene_update
+    from recordings.writer import SessionRecorder
+    from server.console import SCHEMAS
+
+    dt = 1.0 / manip.control.rate_hz
+    meta = {
+        "uid": f"experiment-{uuid.uuid4().hex[:8]}",
+        "operator": "headless",
+        "scenario": scenario.name,
+        "mode": result.mode,
+        "seed": str(result.seed),
+        "rate_hz": str(manip.control.rate_hz),
+    }
+    rec = SessionRecorder(path, SCHEMAS, meta, json.dumps(manip.to_dict(), indent=1))
+    a = result.arrays()
+    obstacles = [((o.center_mm[0], o.center_mm[2]), o.radius_mm) for o in scenario.obstacles]
+    shapes = {round(t, 9): s for t, s in result.shapes.items()}
+    for k, t in enumerate(a["t_s"]):
+        stamp = round(t * 1e9)
+        ref, tip = a["reference_mm"][k], a["measured_tip_mm"][k]
+        d = float(a["obstacle_distance_mm"][k]) if len(a["obstacle_distance_mm"]) else math.nan
+        q = a["q"][k]
+        snap = {
+            "tick": k,
+            "stamp_ns": stamp,
+            "state": "running",
+            "reason": "",
+            "mode": result.mode if result.mode in ("ol", "cl", "cl-noa") else "ol",
+            "t_run_s": float(t),
+            "period_ms": dt * 1000.0,
+            "exec_ms": {},
+            "overruns": 0,
+            "fbg_age_ms": 0.0,
+            "pull_in_mm": [],
+            "insertion_mm": float(q[0]),
+            "feedback_mm": [],
+            "tension_feedback_N": [],
+            "measured_xz": [[float(tip[0]), float(tip[2])]],
+            "reference_mm": [float(ref[0]), float(ref[2])],
+            "error_mm": [float(ref[0] - tip[0]), float(ref[2] - tip[2])],
+            "bend_deg": np.degrees(q[1:]).tolist(),
+            "obstacle_distance_mm": d if math.isfinite(d) else None,
+        }
+        rec.put("/loop/tick", stamp, snap)
+        rec.put(
+            "/loop/stats",
+            stamp,
+            {
+                key: snap[key]
+                for key in ("tick", "stamp_ns", "period_ms", "exec_ms", "overruns", "fbg_age_ms")
+            },
+        )
+        shape = shapes.get(round(float(t), 9))
+        if shape is not None:
+            pts = [[float(p[0]), float(p[2])] for p in shape]
+            rec.put(
+                "/scene", stamp, scene_update(stamp, pts, None, obstacles, snap["reference_mm"])
+            )
+    rec.finish("completed", f"{scenario.name} {result.mode} seed {result.seed}")
+    return path

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
 
 from recordings.metrics import table2_metrics
 from recordings.reader import read_session
@@ -231,8 +232,8 @@ def test_a_token_is_required_off_loopback_and_checked(tmp_path):
     with TestClient(app) as c:
         assert c.get("/api/state").status_code == 401
         assert c.get("/api/state", headers={"Authorization": "Bearer s3cret"}).status_code == 200
-        with pytest.raises(Exception):  # noqa: B017 - the socket is closed with 4401
-            with c.websocket_connect("/ws") as ws:
-                ws.receive_json()
+        with pytest.raises(WebSocketDisconnect) as closed, c.websocket_connect("/ws") as ws:
+            ws.receive_json()
+        assert closed.value.code == 4401
         with c.websocket_connect("/ws?token=s3cret") as ws:
             assert ws.receive_json()["type"] == "hello"
