@@ -113,6 +113,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
             from server.scene import Scene3D
 
             scene = Scene3D(console, settings.host, settings.viser_port)
+        app.state.scene = scene
         task = asyncio.create_task(_broadcast(console, clients, settings.telemetry_hz))
         try:
             yield
@@ -171,6 +172,12 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
         from dataclasses import asdict
 
         return {"manipulator": console.manip.to_dict(), "devices": asdict(console.devices)}
+
+    @api.put("/config")
+    def put_config(patch: dict[str, Any], console: C, client: Client) -> dict[str, Any]:
+        """A partial manipulator configuration (the tables of the TOML, as JSON); applied
+        only when idle (the loop restarts with it)."""
+        return console.apply_config(client, patch)
 
     @api.get("/stats")
     def get_stats(console: C) -> dict[str, Any]:

@@ -87,7 +87,44 @@ class Console:
         self._scene_period_ns = int(1e9 / settings.scene_hz)
         self._last_scene_ns = 0
         self._lock = threading.RLock()
+        self.calibration_file = Path(settings.data_dir) / "calibration.json"
+        self._apply_stored_calibration()
         self.loop = self._start_loop()
+
+    # --- configuration and calibration ---------------------------------------------------------
+    def _apply_stored_calibration(self) -> None:
+        """λ₀ from the last tare (``<data-dir>/calibration.json``), if it fits this layout."""
+        try:
+            cal = json.loads(self.calibration_file.read_text())
+        except (OSError, json.JSONDecodeError):
+            return
+        lam = cal.get("reference_wavelengths_nm", [])
+        if len(lam) == self.manip.fbg.grating_count:
+            fbg = replace(self.manip.fbg, reference_wavelengths_nm=tuple(float(x) for x in lam))
+            if cal.get("temperature_reference_nm") is not None:
+                fbg = replace(fbg, temperature_reference_nm=float(cal["temperature_reference_nm"]))
+            self.manip = replace(self.manip, fbg=fbg)
+
+    def apply_config(self, client: str | None, patch: dict[str, Any]) -> dict[str, Any]:
+        """Validate a partial manipulator configuration against the current one and, only when
+        idle, restart the loop with it (devices reopened)."""
+        from core.params import manipulator_from_dict
+
+        self.require_control(client)
+        if (self.latest or {}).get("state", "idle") != "idle":
+            raise Refused("the configuration can change only when idle")
+        try:
+            new = manipulator_from_dict(patch, self.manip)
+        except ParameterError as e:
+            raise Refused(str(e), 422) from e
+        with self._lock:
+            self.loop.close()
+            self.manip = new
+            self.latest = None
+            self.loop = self._start_loop()
+            self.plan = {"trajectory": None, "obstacles": {}, "insertion_mm": new.insertion.min_mm}
+        self._event("config", "configuration applied; loop restarted; plan cleared")
+        return {"manipulator": new.to_dict()}
 
     # --- the loop ------------------------------------------------------------------------------
     def _start_loop(self) -> LoopProcess:
@@ -192,6 +229,13 @@ class Console:
                     time.sleep(0.05)
                     continue
                 raise Refused(str(e)) from e
+        if op == "tare":
+            self.calibration_file.write_text(
+                json.dumps({**data, "stamp": datetime.now(UTC).isoformat()})
+            )
+            self._event("calibration", "FBG reference wavelengths tared and stored")
+        elif op == "home":
+            self._event("calibration", "drives homed: positions zeroed")
         if op == "arm":
             self._start_session()
             data["session"] = self.session_uid

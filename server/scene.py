@@ -42,7 +42,13 @@ class Scene3D:
         self.server.scene.set_up_direction("+z")
         s = self.server.scene
         s.add_grid(
-            "/grid", width=0.3, height=0.3, cell_size=0.01, plane="xz", position=(0, 0, 0.12)
+            "/grid",
+            width=0.3,
+            height=0.3,
+            cell_size=0.01,
+            section_size=0.05,
+            plane="xz",
+            position=(0, 0, 0.12),
         )
         straight = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.16]])
         self.measured = s.add_line_segments(

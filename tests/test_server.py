@@ -26,10 +26,19 @@ OBS = {"X-Tendril-Client": "observer"}
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
     data = tmp_path_factory.mktemp("data")
-    app = create_app(ServeSettings(viser_port=None, data_dir=data))
+    app = create_app(ServeSettings(viser_port=_free_port(), data_dir=data))
     with TestClient(app) as c:
         c.data_dir = data
+        c.scene = app.state.scene
         yield c
+
+
+def _free_port():
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
 
 
 def state(c):
@@ -237,3 +246,70 @@ def test_a_token_is_required_off_loopback_and_checked(tmp_path):
         assert closed.value.code == 4401
         with c.websocket_connect("/ws?token=s3cret") as ws:
             assert ws.receive_json()["type"] == "hello"
+
+
+def test_calibration_is_applied_recorded_and_stored(client):
+    c = client
+    to_idle(c)
+    c.post("/api/control", headers=OP)
+    r = c.post("/api/calibration/home", headers=OP)
+    assert r.status_code == 200 and len(r.json()["data"]["positions_mm"]) == 4
+    r = c.post("/api/calibration/tare", headers=OP)
+    assert r.status_code == 200, r.text
+    lam = r.json()["data"]["reference_wavelengths_nm"]
+    assert len(lam) == 12 and all(1520 < x < 1600 for x in lam)
+    stored = json.loads((Path(c.data_dir) / "calibration.json").read_text())
+    assert stored["reference_wavelengths_nm"] == lam
+    kinds = [e["kind"] for e in c.get("/api/events").json()]
+    assert "calibration" in kinds
+    # straight after the tare: the measured tip is on the axis
+    time.sleep(0.3)
+    tip = state(c)["telemetry"]["measured_xz"][-1]
+    assert abs(tip[0]) < 0.5
+
+
+def test_configuration_edits_are_validated_and_applied_only_when_idle(client):
+    c = client
+    c.post("/api/control", headers=OP)
+    r = c.put("/api/config", json={"control": {"gain_per_s": "fast"}}, headers=OP)
+    assert r.status_code == 422 and "control.gain_per_s" in r.json()["detail"]
+    r = c.put("/api/config", json={"control": {"gain_per_s": 20.0}}, headers=OP)
+    assert r.status_code == 200, r.text
+    assert c.get("/api/config").json()["manipulator"]["control"]["gain_per_s"] == 20.0
+    assert state(c)["loop_alive"]
+    c.post("/api/scenarios/case1/load", headers=OP)
+    c.post("/api/arm", headers=OP)
+    r = c.put("/api/config", json={"control": {"gain_per_s": 10.0}}, headers=OP)
+    assert r.status_code == 409 and "only when idle" in r.json()["detail"]
+    to_idle(c)
+
+
+def test_the_3d_view_follows_and_its_gizmos_go_through_the_api(client):
+    c, scene = client, client.scene
+    to_idle(c)
+    c.post("/api/control", headers=OP)
+    r = c.post("/api/obstacles", json={"center_mm": [40, 120], "radius_mm": 8}, headers=OP)
+    oid = r.json()["id"]
+    t0 = time.monotonic()
+    while oid not in scene.obstacles and time.monotonic() - t0 < 2:
+        time.sleep(0.05)
+    sphere, gizmo = scene.obstacles[oid]
+    assert np.allclose(sphere.position, (0.040, 0.0, 0.120))
+    tel = state(c)["telemetry"]
+    pts = np.asarray(scene.measured.points)  # (N − 1, 2, 3) segments, metres
+    assert pts.shape == (len(tel["measured_xz"]) - 1, 2, 3)
+    assert abs(pts[-1, 1, 2] * 1000 - tel["measured_xz"][-1][1]) < 1.0
+
+    class Drag:
+        phase = "end"
+
+    gizmo.position = (0.050, 0.0, 0.110)  # a drag to a free place: accepted, through the API
+    for cb in gizmo._impl_aux.update_cb:
+        cb(Drag())
+    assert c.get("/api/obstacles").json()["obstacles"][oid]["center_mm"] == pytest.approx([50, 110])
+    gizmo.position = (0.0, 0.0, 0.100)  # onto the backbone: refused, the gizmo snaps back
+    for cb in gizmo._impl_aux.update_cb:
+        cb(Drag())
+    assert c.get("/api/obstacles").json()["obstacles"][oid]["center_mm"] == pytest.approx([50, 110])
+    assert np.allclose(gizmo.position, (0.050, 0.0, 0.110))
+    c.delete(f"/api/obstacles/{oid}", headers=OP)

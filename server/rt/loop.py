@@ -249,7 +249,10 @@ class RealtimeLoop:
         self.manip = replace(self.manip, fbg=new)
         self.dev.strain.layout = new
         self.sensor = LoopSensor(self.manip, planar=True)
-        return {"reference_wavelengths_nm": list(new.reference_wavelengths_nm)}
+        return {
+            "reference_wavelengths_nm": list(new.reference_wavelengths_nm),
+            "temperature_reference_nm": new.temperature_reference_nm if len(lam) > n else None,
+        }
 
     def _fresh_or_refuse(self) -> None:
         age_ms = (time.monotonic_ns() - self._last_sample_ns) / 1e6

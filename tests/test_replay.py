@@ -1,0 +1,42 @@
+"""Headless runs are recorded like console sessions, and `tendril replay` recomputes the
+paper's Table II metrics from the file: they must equal the experiment's own summary."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from recordings.reader import read_session
+from server.console import SCHEMAS
+from tests.test_cli import run
+
+
+@pytest.mark.timeout(240)
+def test_experiment_record_then_replay_gives_the_same_table_ii_row(tmp_path):
+    f = tmp_path / "case1.mcap"
+    out = run("experiment", "case1", "--mode", "cl", "--json", "--record", str(f))
+    row = json.loads(out.stdout)["modes"]["cl"]
+    s = read_session(f)
+    assert s.complete and set(s.messages) >= {"/loop/tick", "/loop/stats", "/scene"}
+    assert s.schemas["/loop/tick"] == SCHEMAS["/loop/tick"]
+    assert s.metadata["session"]["scenario"] == "case1"
+    rep = json.loads(run("replay", str(f), "--json").stdout)
+    assert rep["complete"] and rep["modes"] == ["cl"]
+    assert rep["mean_error_mm"] == pytest.approx(row["mean_error_mm"], rel=1e-9)
+    assert rep["max_error_mm"] == pytest.approx(row["max_error_mm"], rel=1e-9)
+    assert rep["min_obstacle_distance_mm"] == pytest.approx(
+        row["min_obstacle_distance_mm"], rel=1e-9
+    )
+    assert rep["collided"] == row["collided"]
+    text = run("replay", str(f)).stdout
+    assert "mean_error_mm" in text and "complete" in text
+
+
+def test_replay_refuses_what_is_not_a_session(tmp_path):
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    p = run("replay", str(junk), check=False)
+    assert p.returncode == 2 and "is not a Tendril session" in p.stderr
+    p = run("replay", str(tmp_path / "missing.mcap"), check=False)
+    assert p.returncode == 2 and "does not exist" in p.stderr
