@@ -19,6 +19,7 @@ __all__ = ["KINDS", "TimedPath", "arc_points", "catmull_rom", "timed_path"]
 
 KINDS = ("polyline", "spline", "arc")
 _SAMPLE_MM = 0.05
+_MAX_LENGTH_MM = 10_000.0  # 10 m: any longer is an input error, not a trajectory
 
 
 def catmull_rom(waypoints: Array, samples_per_span: int = 200) -> Array:
@@ -108,6 +109,10 @@ def timed_path(
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
     if s[-1] <= 0.0:
         raise ParameterError("waypoints_mm", "the path has zero length")
+    if s[-1] > _MAX_LENGTH_MM:
+        raise ParameterError(
+            "waypoints_mm", f"the path is {s[-1]:.3g} mm long (at most {_MAX_LENGTH_MM:g} mm)"
+        )
     n = max(2, int(s[-1] / _SAMPLE_MM) + 1)
     s_new = np.linspace(0.0, s[-1], n)
     dense = np.stack([np.interp(s_new, s, P[:, i]) for i in range(3)], axis=1)

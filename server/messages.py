@@ -29,7 +29,10 @@ __all__ = [
 ]
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
-PointXZ = Annotated[list[Finite], Field(min_length=2, max_length=2, description="[x, z] in mm")]
+Coordinate = Annotated[float, Field(allow_inf_nan=False, ge=-10_000.0, le=10_000.0)]
+PointXZ = Annotated[
+    list[Coordinate], Field(min_length=2, max_length=2, description="[x, z] in mm, |·| ≤ 10 m")
+]
 
 
 class _Strict(BaseModel):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import socket
 import tempfile
 import threading
@@ -54,6 +55,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
     )
     if settings.viser_port:
         print(f"3-D view (viser): http://{settings.host}:{settings.viser_port}/", flush=True)
+
+    # uvicorn shuts down gracefully on SIGINT/SIGTERM, then re-raises the signal to the handler
+    # it found: make that a clean exit (status 0) instead of death by the signal.
+    def _exit(sig: int, frame: Any) -> None:
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, _exit)
+    signal.signal(signal.SIGINT, _exit)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
     return 0
 

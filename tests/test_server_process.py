@@ -14,9 +14,6 @@ from pathlib import Path
 
 import httpx
 import pytest
-import schemathesis
-from hypothesis import HealthCheck, settings
-from schemathesis.checks import not_a_server_error
 
 from recordings.reader import read_session
 
@@ -27,6 +24,22 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def descendants(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for child in (task / "children").read_text().split():
+            out += [int(child), *descendants(int(child))]
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split()[2]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"
 
 
 class Served:
@@ -103,11 +116,18 @@ def test_kill_9_mid_session_leaves_a_recoverable_file(tmp_path):
     srv = Served(tmp_path)
     try:
         uid = srv.run_case1(8.0)
+        family = descendants(srv.proc.pid)  # the loop's worker and the simulated devices
+        assert len(family) >= 2
         killed_ns = time.monotonic_ns()
         os.kill(srv.proc.pid, signal.SIGKILL)
         srv.proc.wait(10)
     finally:
         srv.close()
+    # the orphans notice and stop (drives disabled) within a few seconds
+    deadline = time.monotonic() + 15
+    while any(alive(p) for p in family) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not [p for p in family if alive(p)]
     s = read_session(tmp_path / "sessions" / f"{uid}.mcap")
     assert not s.complete  # no summary: the writer never finished
     ticks = s.topic("/loop/tick")
@@ -118,25 +138,36 @@ def test_kill_9_mid_session_leaves_a_recoverable_file(tmp_path):
     assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))  # nothing missing before
 
 
-@pytest.fixture(scope="module")
-def served(tmp_path_factory):
-    srv = Served(tmp_path_factory.mktemp("fuzz"))
-    yield srv
-    srv.proc.send_signal(signal.SIGTERM)
-    srv.proc.wait(30)
-    srv.close()
-
-
-@pytest.fixture(scope="module")
-def api_schema(served):
-    return schemathesis.openapi.from_url(f"{served.url}/openapi.json")
-
-
-schema = schemathesis.pytest.from_fixture("api_schema")
-
-
-@schema.parametrize()
-@settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck))
-def test_no_endpoint_answers_5xx(case, served):
-    case.call_and_validate(base_url=served.url, checks=[not_a_server_error])
-    assert served.proc.poll() is None
+@pytest.mark.timeout(600)
+def test_schemathesis_finds_no_5xx_on_any_endpoint(tmp_path):
+    """Fuzz every operation of the OpenAPI schema (as the controlling client, so commands
+    reach the loop): no 5xx, and the server is still up and its loop alive afterwards."""
+    srv = Served(tmp_path)
+    try:
+        srv.http.post("/api/control", headers={"X-Tendril-Client": "fuzz"}).raise_for_status()
+        p = subprocess.run(
+            [
+                str(Path(sys.executable).with_name("schemathesis")),
+                "run",
+                f"{srv.url}/openapi.json",
+                "--checks",
+                "not_a_server_error",
+                "--max-examples",
+                "25",
+                "--seed",
+                "1",
+                "-H",
+                "X-Tendril-Client: fuzz",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=500,
+        )
+        assert p.returncode == 0, p.stdout[-4000:]
+        assert "28/28" in p.stdout or "Tested:" in p.stdout
+        assert srv.proc.poll() is None
+        assert srv.http.get("/api/state").json()["loop_alive"]
+    finally:
+        srv.proc.send_signal(signal.SIGTERM)
+        srv.proc.wait(30)
+        srv.close()

@@ -143,5 +143,6 @@ class LoopProcess:
                 self.proc.join(5.0)
         self.alive = False
         self._pump.join(5.0)
-        self.cmd_q.close()
-        self.out_q.close()
+        for q in (self.cmd_q, self.out_q):
+            q.close()
+            q.join_thread()

@@ -37,6 +37,9 @@ def setup_message(manip: Any, devices: Any, limits: LoopLimits) -> dict[str, Any
 
 
 def main(setup: dict[str, Any], cmd_q: Any, out_q: Any) -> None:
+    # At exit, do not wait for the queue's feeder to flush into a pipe nobody reads (the server
+    # may be gone): what is not delivered is lost, the process ends.
+    out_q.cancel_join_thread()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     stopping = {"flag": False}
     signal.signal(signal.SIGTERM, lambda *_: stopping.update(flag=True))
