@@ -21,6 +21,7 @@ import logging
 import struct
 import threading
 import time
+from collections.abc import Callable
 
 import canopen
 
@@ -51,11 +52,20 @@ _SIGNED = {0x6060, 0x6061, 0x6064, 0x6077, 0x607A, 0x607C, 0x60C1, 0x60F4}
 class SimDrive:
     """One simulated drive at ``node_id`` on ``network`` (a connected ``canopen.Network``)."""
 
-    def __init__(self, network: canopen.Network, node_id: int, position_counts: int = 0) -> None:
+    def __init__(
+        self,
+        network: canopen.Network,
+        node_id: int,
+        position_counts: int = 0,
+        send_tpdo: Callable[[int, bytes], None] | None = None,
+    ) -> None:
+        """``send_tpdo(cob_id, data)`` replaces sending each TPDO at once (the rig batches the
+        drives' answers to one SYNC into one datagram)."""
         self.node_id = node_id
         self.node = canopen.LocalNode(node_id, make_object_dictionary(node_id))
         network.add_node(self.node)
         self.network = network
+        self._send_tpdo = send_tpdo
         self.state = State.SWITCH_ON_DISABLED
         self.actual = float(position_counts)  # shaft position, counts (float: sub-count motion)
         self.demand = float(position_counts)
@@ -178,7 +188,10 @@ class SimDrive:
             self._move(dt)
             payload = self._tpdo()
         if self._tx_enabled:
-            self.network.send_message(self._tx_cob, payload)
+            if self._send_tpdo is not None:
+                self._send_tpdo(self._tx_cob, payload)
+            else:
+                self.network.send_message(self._tx_cob, payload)
 
     # --- drive behaviour ----------------------------------------------------------------------
     @property

@@ -115,6 +115,8 @@ def main() -> int:
     # The drives must answer each SYNC within a tick while the physics thread computes: hand
     # the GIL over every 0.2 ms instead of the default 5 ms.
     sys.setswitchinterval(0.0002)
+    # A simulated device must not take the CPU from the loop it serves (a real one has its own).
+    os.nice(5)
     signal.signal(signal.SIGTERM, lambda *_: sys.stdin.close())
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when we stop
 

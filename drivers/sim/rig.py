@@ -63,7 +63,24 @@ class SimRig(Device):
             self.network = canopen.Network(bus)
             self.network.NOTIFIER_CYCLE = 0.1  # prompt shutdown
             self.network.connect()
-            self.drives = [SimDrive(self.network, a.node_id) for a in self.axes]
+            batch = getattr(bus, "send_batch", None)
+            self._tpdos: list[can.Message] = []
+            send = None
+            if batch is not None:  # all answers to one SYNC in one datagram (UdpPairBus)
+
+                def send(cob: int, data: bytes) -> None:
+                    self._tpdos.append(
+                        can.Message(arbitration_id=cob, data=data, is_extended_id=False)
+                    )
+
+                def flush(can_id: int, data: bytearray, timestamp: float) -> None:
+                    if self._tpdos:
+                        frames, self._tpdos = self._tpdos, []
+                        batch(frames)
+
+            self.drives = [SimDrive(self.network, a.node_id, send_tpdo=send) for a in self.axes]
+            if batch is not None:
+                self.network.subscribe(0x080, flush)  # after every drive's SYNC handler
         self._shafts = shafts_mm
         self.interrogator: SimInterrogator | None = None
         self.physics_period_s = 1.0 / physics_rate_hz

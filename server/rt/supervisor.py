@@ -5,7 +5,7 @@ from __future__ import annotations
 import itertools
 import logging
 import multiprocessing as mp
-import queue
+import pickle
 import threading
 import time
 from collections.abc import Callable
@@ -39,11 +39,11 @@ class LoopProcess:
     ) -> None:
         ctx = mp.get_context("spawn")
         self.cmd_q = ctx.Queue()
-        self.out_q = ctx.Queue(maxsize=50_000)
+        self._out_r, self._out_w = ctx.Pipe(duplex=False)
         self.on_tick, self.on_event = on_tick, on_event
         self.proc = ctx.Process(
             target=worker_main,
-            args=(setup_message(manip, devices, limits), self.cmd_q, self.out_q),
+            args=(setup_message(manip, devices, limits), self.cmd_q, self._out_w),
             name="tendril-rt",
             daemon=True,
         )
@@ -56,6 +56,7 @@ class LoopProcess:
         self._ready = threading.Event()
         self._got_ready = False
         self.proc.start()
+        self._out_w.close()  # the worker holds the write end; EOF when it is gone
         self._pump = threading.Thread(target=self._run, name="rt-pump", daemon=True)
         self._pump.start()
         if not self._ready.wait(start_timeout_s):
@@ -70,11 +71,11 @@ class LoopProcess:
     def _run(self) -> None:
         while True:
             try:
-                kind, payload = self.out_q.get(timeout=0.2)
-            except queue.Empty:
-                if not self.proc.is_alive():
-                    break
-                continue
+                if not self._out_r.poll(0.2):
+                    if not self.proc.is_alive():
+                        break
+                    continue
+                kind, payload = pickle.loads(self._out_r.recv_bytes())
             except (EOFError, OSError):
                 break
             if kind == "tick":
@@ -143,6 +144,6 @@ class LoopProcess:
                 self.proc.join(5.0)
         self.alive = False
         self._pump.join(5.0)
-        for q in (self.cmd_q, self.out_q):
-            q.close()
-            q.join_thread()
+        self.cmd_q.close()
+        self.cmd_q.join_thread()
+        self._out_r.close()

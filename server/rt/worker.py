@@ -2,19 +2,26 @@
 
 DESIGN.md measured a 1 kHz thread beside uvicorn in one process missing 19 % of its deadlines
 and 0.3 % in a process of its own, so the loop lives here. Commands arrive on ``cmd_q``;
-snapshots, events and replies leave on ``out_q`` (bounded: a full queue drops the message and
-counts it, it never blocks the loop). The garbage collector is frozen and disabled in the loop;
-young objects are collected only in a tick's slack. SIGINT is ignored (the server decides when
+snapshots, events and replies leave on a pipe (:class:`PipeEmitter`) written by the loop thread
+itself, non-blocking: a full pipe drops the message and counts it, it never blocks the loop.
+The garbage collector is frozen and disabled in the loop; young objects are collected only in
+a tick's slack; the process asks for a higher priority
+(nice −10). SIGINT is ignored (the server decides when
 the loop stops); ``{"op": "shutdown"}`` or SIGTERM stop it, disabling the drives.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import gc
 import logging
 import os
+import pickle
 import queue
+import select
 import signal
+import struct
 import sys
 import time
 import traceback
@@ -36,20 +43,58 @@ def setup_message(manip: Any, devices: Any, limits: LoopLimits) -> dict[str, Any
     return {"manipulator": manip.to_dict(), "devices": asdict(devices), "limits": asdict(limits)}
 
 
-def main(setup: dict[str, Any], cmd_q: Any, out_q: Any) -> None:
-    # At exit, do not wait for the queue's feeder to flush into a pipe nobody reads (the server
-    # may be gone): what is not delivered is lost, the process ends.
-    out_q.cancel_join_thread()
+def _raise_priority() -> None:
+    """Ask the OS to run this process first when it is runnable (nice −10; needs the right to,
+    e.g. root or CAP_SYS_NICE; otherwise it runs at normal priority and says so)."""
+    try:
+        os.nice(-10)
+    except PermissionError:
+        log.warning("real-time loop: no permission to raise priority; running at nice 0")
+
+
+class PipeEmitter:
+    """Pickled messages on the write end of a ``multiprocessing.Pipe`` (the reader uses
+    ``Connection.recv_bytes``: 4-byte big-endian length, then the bytes). Written here, not by
+    a feeder thread: no second thread takes the GIL for every tick. Frames up to PIPE_BUF
+    (4096 bytes) are written atomically or not at all (dropped, counted); larger ones (rare
+    replies) are written blocking."""
+
+    def __init__(self, conn: Any) -> None:
+        self.conn = conn
+        self.fd = conn.fileno()
+        os.set_blocking(self.fd, False)
+        with contextlib.suppress(OSError):  # F_SETPIPE_SZ: 1 MiB of slack for the reader
+            fcntl.fcntl(self.fd, 1031, 1 << 20)
+        self.drops = 0
+
+    def __call__(self, kind: str, payload: dict[str, Any]) -> None:
+        data = pickle.dumps((kind, payload), protocol=pickle.HIGHEST_PROTOCOL)
+        frame = struct.pack("!i", len(data)) + data
+        if len(frame) <= select.PIPE_BUF:
+            try:
+                os.write(self.fd, frame)
+            except BlockingIOError:
+                self.drops += 1
+            except BrokenPipeError:
+                self.drops += 1
+            return
+        view = memoryview(frame)
+        while view:
+            try:
+                view = view[os.write(self.fd, view) :]
+            except BlockingIOError:
+                select.select([], [self.fd], [], 0.05)
+            except BrokenPipeError:
+                self.drops += 1
+                return
+
+
+def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _raise_priority()
     stopping = {"flag": False}
     signal.signal(signal.SIGTERM, lambda *_: stopping.update(flag=True))
-    drops = {"n": 0}
-
-    def emit(kind: str, payload: dict[str, Any]) -> None:
-        try:
-            out_q.put_nowait((kind, payload))
-        except queue.Full:
-            drops["n"] += 1
+    emit = PipeEmitter(out_conn)
 
     try:
         manip = manipulator_from_dict(setup["manipulator"])
@@ -59,8 +104,8 @@ def main(setup: dict[str, Any], cmd_q: Any, out_q: Any) -> None:
         return
     loop = RealtimeLoop(manip, devices, emit, LoopLimits(**setup["limits"]))
     emit("ready", {"rate_hz": loop.rate_hz})
-    # Background threads (UDP receiver, CAN notifier, queue feeder) get the GIL within 0.5 ms.
-    sys.setswitchinterval(0.0005)
+    # Background threads (UDP receiver, CAN notifier) get the GIL within the switch interval.
+    sys.setswitchinterval(float(os.environ.get("TENDRIL_SWITCH_S", "0.0005")))
     gc.collect()
     gc.freeze()
     gc.disable()
@@ -90,7 +135,6 @@ def main(setup: dict[str, Any], cmd_q: Any, out_q: Any) -> None:
                 log.error("loop tick failed: %s", traceback.format_exc())
                 if loop.state != "fault":
                     loop._stop("fault", f"internal error in the loop: {e!r}")
-            loop.drops = drops["n"]  # type: ignore[attr-defined]
             t_next += period
             slack = t_next - time.monotonic_ns()
             if slack < -10 * period:
@@ -111,4 +155,4 @@ def main(setup: dict[str, Any], cmd_q: Any, out_q: Any) -> None:
                 "event",
                 {"kind": "shutdown", "message": f"closing devices: {e}", "severity": "error"},
             )
-        emit("exit", {"drops": drops["n"], "ticks": loop.tick_count})
+        emit("exit", {"drops": emit.drops, "ticks": loop.tick_count})
