@@ -61,10 +61,21 @@ def cmd_serve(args: argparse.Namespace) -> int:
     def _exit(sig: int, frame: Any) -> None:
         raise SystemExit(0)
 
+    leave_last_cpu_to_the_loop()
     signal.signal(signal.SIGTERM, _exit)
     signal.signal(signal.SIGINT, _exit)
     uvicorn.run(app, host=settings.host, port=settings.port, log_level="warning")
     return 0
+
+
+def leave_last_cpu_to_the_loop() -> None:
+    """The server process keeps off the CPU the real-time worker takes (see rt/worker.py);
+    ``TENDRIL_RT_CPU=none`` leaves the placement to the OS."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) >= 2 and os.environ.get("TENDRIL_RT_CPU", "") != "none":
+        os.environ["TENDRIL_RT_CPU"] = str(cpus[-1])  # read by the worker when it starts
+        os.environ["TENDRIL_NON_RT_CPUS"] = ",".join(str(c) for c in cpus[:-1])
+        os.sched_setaffinity(0, set(cpus[:-1]))
 
 
 def _port_free(host: str, port: int) -> bool:
@@ -144,6 +155,7 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
         raise ServeError(f"--clients: must be within 0 … 16, got {args.clients}")
     manip, devices = load_config(args.config)
     manip = replace(manip, control=replace(manip.control, rate_hz=float(args.rate)))
+    leave_last_cpu_to_the_loop()
     data_dir = Path(tempfile.mkdtemp(prefix="tendril-bench-"))
     port = _free_port()
     app = create_app(ServeSettings(port=port, viser_port=None, data_dir=data_dir), manip, devices)

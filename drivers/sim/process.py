@@ -117,6 +117,9 @@ def main() -> int:
     sys.setswitchinterval(0.0002)
     # A simulated device must not take the CPU from the loop it serves (a real one has its own).
     os.nice(5)
+    others = os.environ.get("TENDRIL_NON_RT_CPUS")
+    if others:  # keep off the real-time loop's CPU (set by the loop's worker, our parent)
+        os.sched_setaffinity(0, {int(c) for c in others.split(",")})
     signal.signal(signal.SIGTERM, lambda *_: sys.stdin.close())
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when we stop
 

@@ -45,11 +45,21 @@ def setup_message(manip: Any, devices: Any, limits: LoopLimits) -> dict[str, Any
 
 def _raise_priority() -> None:
     """Ask the OS to run this process first when it is runnable (nice −10; needs the right to,
-    e.g. root or CAP_SYS_NICE; otherwise it runs at normal priority and says so)."""
+    e.g. root or CAP_SYS_NICE; otherwise it runs at normal priority and says so), and give it
+    the last CPU to itself (the server and the simulated devices keep to the others;
+    ``TENDRIL_RT_CPU=none`` leaves the placement to the OS)."""
     try:
         os.nice(-10)
     except PermissionError:
         log.warning("real-time loop: no permission to raise priority; running at nice 0")
+    chosen = os.environ.get("TENDRIL_RT_CPU", "")
+    if chosen.isdigit():  # the server chose (and keeps off it)
+        os.sched_setaffinity(0, {int(chosen)})
+        return
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) >= 2 and chosen != "none":
+        os.sched_setaffinity(0, {cpus[-1]})
+        os.environ["TENDRIL_NON_RT_CPUS"] = ",".join(str(c) for c in cpus[:-1])
 
 
 class PipeEmitter:
