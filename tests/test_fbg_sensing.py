@@ -293,3 +293,20 @@ def test_natural_cubic_weights_match_scipy():
     s = np.linspace(-5.0, 165.0, 57)
     ref = CubicSpline(knots, np.eye(5), bc_type="natural")(s)
     assert np.allclose(_natural_cubic(s, knots), ref, atol=1e-12)
+
+
+def test_loop_sensor_axial_force_matches_the_reconstructor(manip):
+    """The loop's E·A·ε₀ (§VI-D) is the full reconstruction's, on the fast path and on the
+    fallback (a dropped station), and a uniform strain ε₀ gives E·A·ε₀."""
+    from core.fbg import LoopSensor, Reconstructor
+
+    sensor = LoopSensor(manip, planar=True)
+    full = Reconstructor(manip, "interp")
+    rng = np.random.default_rng(3)
+    for eps in (np.full(12, 150.0), 150.0 + rng.normal(0, 5, 12), np.r_[np.zeros(11), 5e4]):
+        sensor.points_xz(eps)
+        want = float(full.reconstruct(eps).axial_force_N[0])
+        got = sensor.axial_force_N()
+        assert (np.isnan(want) and np.isnan(got)) or got == pytest.approx(want, rel=1e-9)
+    sensor.points_xz(np.full(12, 150.0))
+    assert sensor.axial_force_N() == pytest.approx(manip.backbone_axial_stiffness_N * 150e-6)

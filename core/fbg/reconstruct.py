@@ -11,6 +11,7 @@ Every method also reports the axial force E·A·ε₀ at the most distal valid s
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -150,6 +151,17 @@ class LoopSensor:
         self.out_of_plane_rad = out_of_plane_rad
         self.s_nodes_mm = self.grid.s_nodes
         self.last_fallback = False
+        self.last_axial_ue = math.nan  # ε₀ of the distal station in the last sample
+        self._EA_N = manip.backbone_axial_stiffness_N
+        self._axial_ok = manip.fbg.temperature_compensation != "common_mode"
+
+    def axial_force_N(self) -> float:
+        """E·A·ε₀ of the distal station of the last sample (§VI-D; N, tension positive), as
+        :func:`axial_force_N`: NaN if that station was dropped or ε₀ is removed by
+        ``common_mode`` temperature compensation."""
+        if not self._axial_ok:
+            return math.nan
+        return self._EA_N * self.last_axial_ue * 1e-6
 
     def points_mm(self, strain_ue: Array, base_z_mm: float = 0.0) -> Array:
         """Backbone nodes (G + 1, 3) in the base frame for one strain sample (µε)."""
@@ -187,7 +199,10 @@ class LoopSensor:
                         break
         self.last_fallback = not ok
         if not ok:
-            return np.asarray(self._full.reconstruct(e, base_z_mm).points_mm[0], dtype=float)
+            est = self._full.reconstruct(e, base_z_mm)
+            self.last_axial_ue = float(est.axial_force_N[0]) / self._EA_N * 1e6
+            return np.asarray(est.points_mm[0], dtype=float)
+        self.last_axial_ue = xl[-1][2]
         # ∫|κ_x| ds ≤ max_k |κ_x,k| · Σ|W h| (the interpolation is linear in the stations)
         if self.planar and max(abs(r[0]) for r in xl) * self._oop_gain < self.out_of_plane_rad:
             # the largest step turn is bounded the same way (max_g Σ_k |W h|)

@@ -23,6 +23,7 @@ error, never raised into the loop.
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections import deque
 from collections.abc import Callable
@@ -389,6 +390,8 @@ class RealtimeLoop:
         }
         if meas is not None:
             out["measured_xz"] = np.column_stack([meas.real, meas.imag]).tolist()
+            force = self.sensor.axial_force_N()  # E·A·ε₀ at the distal station (§VI-D)
+            out["axial_force_N"] = force if math.isfinite(force) else None
         if ctl is not None:
             out["bend_deg"] = np.degrees(ctl.q[1:]).tolist()
             # the model backbone at ≤ 100 Hz (one more forward kinematics per tick otherwise)

@@ -44,14 +44,18 @@ def setup_message(manip: Any, devices: Any, limits: LoopLimits) -> dict[str, Any
 
 
 def _raise_priority() -> None:
-    """Ask the OS to run this process first when it is runnable (nice −10; needs the right to,
-    e.g. root or CAP_SYS_NICE; otherwise it runs at normal priority and says so), and give it
+    """Ask the OS to run this process first when it is runnable (SCHED_FIFO priority 10, else
+    nice −10; both need the right to, e.g. root or CAP_SYS_NICE; otherwise it runs at normal
+    priority and says so), and give it
     the last CPU to itself (the server and the simulated devices keep to the others;
     ``TENDRIL_RT_CPU=none`` leaves the placement to the OS)."""
-    try:
-        os.nice(-10)
-    except PermissionError:
-        log.warning("real-time loop: no permission to raise priority; running at nice 0")
+    try:  # real-time scheduling when allowed (root / CAP_SYS_NICE), else a better nice
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except (PermissionError, OSError, AttributeError):
+        try:
+            os.nice(-10)
+        except PermissionError:
+            log.warning("real-time loop: no permission to raise priority; running at nice 0")
     chosen = os.environ.get("TENDRIL_RT_CPU", "")
     if chosen.isdigit():  # the server chose (and keeps off it)
         os.sched_setaffinity(0, {int(chosen)})
@@ -121,6 +125,7 @@ def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
     gc.disable()
     period = loop.period_ns
     parent = os.getppid()
+    last_error = ""
     t_next = time.monotonic_ns()
     try:
         while not stopping["flag"]:
@@ -142,7 +147,9 @@ def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
             try:
                 loop.tick(now)
             except Exception as e:  # a bug, not input: stop motion, say why, keep reporting
-                log.error("loop tick failed: %s", traceback.format_exc())
+                if repr(e) != last_error:  # once per distinct error, not every tick
+                    last_error = repr(e)
+                    log.error("loop tick failed: %s", traceback.format_exc())
                 if loop.state != "fault":
                     loop._stop("fault", f"internal error in the loop: {e!r}")
             t_next += period
