@@ -135,6 +135,7 @@ class LoopProcess:
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Shut the loop down (drives disabled in the worker), join the process and threads."""
+        self.alive = False  # an intended stop: the pump must not report it as the loop dying
         if self.proc.is_alive():
             self.cmd_q.put({"op": "shutdown"})
             self.proc.join(timeout_s)
