@@ -41,9 +41,11 @@ from core.scenario import list_scenarios
 from server.console import Console, ConsoleSettings, Forbidden, Refused
 from server.messages import (
     CommandReply,
+    ControllerBody,
     InsertionBody,
     ModeBody,
     ObstacleBody,
+    ReplayFrameBody,
     SessionInfo,
     StateResponse,
     Telemetry,
@@ -221,6 +223,15 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
             "insertion_mm": console.plan["insertion_mm"],
         }
 
+    @api.get("/controller")
+    def get_controller(console: C) -> dict[str, Any]:
+        return console.controller_settings()
+
+    @api.put("/controller", response_model=CommandReply)
+    def put_controller(body: ControllerBody, console: C, client: Client) -> CommandReply:
+        """Gain K, v_m and ε (idle or stopped); recorded as a command."""
+        return reply(console, console.set_controller(client, body.model_dump()))
+
     @api.put("/insertion", response_model=CommandReply)
     def put_insertion(body: InsertionBody, console: C, client: Client) -> CommandReply:
         data = console.command(client, "insertion", insertion_mm=body.insertion_mm)
@@ -267,6 +278,64 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
     @api.post("/scenarios/{name}/load", response_model=CommandReply)
     def load(name: str, console: C, client: Client) -> CommandReply:
         return reply(console, console.load_scenario(client, name))
+
+    @api.post("/scenarios/upload", response_model=CommandReply)
+    def upload(body: dict[str, Any], console: C, client: Client) -> CommandReply:
+        """A scenario file's content (JSON, the format of ``core/scenarios``), validated and
+        checked for feasibility like a shipped one."""
+        return reply(console, console.load_scenario_data(client, body))
+
+    @api.get("/scenario")
+    def current_scenario(console: C) -> dict[str, Any]:
+        """The plan as a scenario file (loads back through ``/scenarios/upload``)."""
+        return console.scenario_data()
+
+    @api.post("/trajectory/preview")
+    def preview(body: TrajectoryBody, console: C) -> dict[str, Any]:
+        """The sampled path of a trajectory and whether it is feasible; applies nothing."""
+        return console.preview_trajectory(body.model_dump())
+
+    @api.get("/ui")
+    def ui_settings() -> dict[str, Any]:
+        """What the page needs to know about this server: the viser port (null: no 3-D view)."""
+        return {"viser_port": settings.viser_port, "telemetry_hz": settings.telemetry_hz}
+
+    @api.get("/workspace")
+    def workspace(console: C) -> dict[str, Any]:
+        """Reachable tip points in x–z (mm) and the figures the drawing canvas needs."""
+        return console.workspace()
+
+    @api.get("/sessions/{uid}/replay")
+    def replay(
+        uid: str, console: C, hz: Annotated[float, Query(gt=0, le=100)] = 30.0
+    ) -> dict[str, Any]:
+        """The session's snapshots thinned to ``hz`` frames a second, with its plan."""
+        rep = console.replay(uid, hz)
+        session = rep.metadata.get("session", {})
+        try:
+            plan = json.loads(session.get("plan", "null"))
+        except json.JSONDecodeError:
+            plan = None
+        return {
+            "uid": uid,
+            "ticks": rep.ticks,
+            "complete": rep.complete,
+            "error": rep.error,
+            "plan": plan,
+            "frames": rep.frames,
+        }
+
+    @api.put("/replay/frame")
+    def replay_frame(body: ReplayFrameBody, console: C) -> dict[str, Any]:
+        """Show a frame of a loaded replay in the 3-D view (``index`` null: back to live)."""
+        if body.index is None:
+            console.replay_frame = None
+            return {"showing": "live"}
+        rep = console.replay(body.uid, body.hz)
+        if not 0 <= body.index < len(rep.frames):
+            raise HTTPException(422, f"index must be within 0 … {len(rep.frames) - 1}")
+        console.replay_frame = rep.frames[body.index]
+        return {"showing": body.index}
 
     @api.get("/sessions", response_model=list[SessionInfo])
     def sessions(console: C) -> list[SessionInfo]:

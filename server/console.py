@@ -18,11 +18,15 @@ from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from core.errors import ParameterError
 from core.params import Manipulator
 from core.scenario import check_feasible, load_scenario, scenario_from_dict
+from core.workspace import workspace_xz
 from drivers.config import DeviceSettings
 from recordings.foxglove import FRAME_TRANSFORM, SCENE_UPDATE, frame_transform, scene_update
+from recordings.replay import Replay, replay_frames
 from recordings.writer import SessionRecorder
 from server.messages import EventMessage, LoopStats, SessionInfo, Telemetry
 from server.rt.loop import LoopLimits
@@ -84,6 +88,9 @@ class Console:
             "insertion_mm": manip.insertion.min_mm,
         }
         self._next_obstacle = 1
+        self._replay_cache: tuple[Any, Replay] | None = None
+        self._workspace: tuple[Manipulator, list[list[float]]] | None = None
+        self.replay_frame: dict[str, Any] | None = None  # shown in the 3-D view when set
         self._scene_period_ns = int(1e9 / settings.scene_hz)
         self._last_scene_ns = 0
         self._lock = threading.RLock()
@@ -243,6 +250,25 @@ class Console:
             self._finish_session(before, reason_before)
         return data
 
+    def set_controller(self, client: str | None, body: dict[str, Any]) -> dict[str, Any]:
+        """New gain K, v_m and ε for the loop's controller (idle or stopped only)."""
+        self.require_control(client)
+        try:
+            control = replace(self.manip.control, **body)
+        except ParameterError as e:
+            raise Refused(str(e), 422) from e
+        data = self.command(client, "control", control=control)
+        self.manip = replace(self.manip, control=control)
+        return data
+
+    def controller_settings(self) -> dict[str, Any]:
+        c = self.manip.control
+        return {
+            "gain_per_s": c.gain_per_s,
+            "avoidance_speed_mm_per_s": c.avoidance_speed_mm_per_s,
+            "avoidance_distance_mm": c.avoidance_distance_mm,
+        }
+
     def _last_reason(self) -> str:
         return str(self.latest.get("reason", "")) if self.latest else ""
 
@@ -317,17 +343,90 @@ class Console:
             self._send_obstacles(client, rest)
 
     def load_scenario(self, client: str | None, name: str) -> dict[str, Any]:
+        """A shipped scenario by name (``case1``, ``case2``, …)."""
         self.require_control(client)
         try:
             sc = load_scenario(name, self.manip)
         except ParameterError as e:
             raise Refused(str(e), 404 if "neither" in str(e) else 422) from e
+        return self._load(client, sc, name)
+
+    def load_scenario_data(self, client: str | None, data: Any) -> dict[str, Any]:
+        """A scenario file's content (parsed JSON, as a browser uploads it)."""
+        self.require_control(client)
+        try:
+            sc = scenario_from_dict(data, self.manip)
+            check_feasible(sc, self.manip)
+        except ParameterError as e:
+            raise Refused(str(e), 422) from e
+        return self._load(client, sc, sc.name)
+
+    def scenario_data(self) -> dict[str, Any]:
+        """The plan as a scenario file (the format :meth:`load_scenario_data` reads)."""
+        ctl = self.manip.control
+        traj = self.plan["trajectory"]
+        return {
+            "name": "console-plan",
+            "description": f"saved from the console on {datetime.now(UTC).isoformat()[:19]}",
+            "kind": "tracking",
+            "controller": {
+                "gain_per_s": ctl.gain_per_s,
+                "avoidance_speed_mm_per_s": ctl.avoidance_speed_mm_per_s,
+                "avoidance_distance_mm": ctl.avoidance_distance_mm,
+            },
+            "start": {"insertion_mm": self.plan["insertion_mm"]},
+            **({"trajectory": traj} if traj is not None else {}),
+            "obstacles": [
+                {
+                    "shape": "circle",
+                    "center_mm": o["center_mm"],
+                    "radius_mm": o["radius_mm"],
+                    "velocity_mm_per_s": o.get("velocity_mm_per_s", [0.0, 0.0]),
+                    "name": o.get("name") or oid,
+                }
+                for oid, o in self.plan["obstacles"].items()
+            ],
+        }
+
+    def preview_trajectory(self, body: dict[str, Any]) -> dict[str, Any]:
+        """The path a trajectory body would give, sampled (≤ 400 points), and whether it is
+        feasible with the current obstacles; applies nothing (any client may ask)."""
+        traj = {
+            "type": body["kind"],
+            "waypoints_mm": body["waypoints_mm"],
+            "speed_mm_per_s": body["speed_mm_per_s"],
+            "dwell_s": list(body["dwell_s"]),
+        }
+        error: str | None = None
+        try:
+            sc = self._scenario(traj, {}, self.plan["insertion_mm"])
+        except Refused as e:
+            sc, error = None, str(e)
+        if sc is None:
+            try:  # draw the path even when it is not feasible
+                sc = scenario_from_dict(
+                    {"name": "preview", "trajectory": traj, "start": {}}, self.manip
+                )
+            except ParameterError as e:
+                return {"ok": False, "error": str(e), "points_mm": []}
+        P = sc.path.points_mm
+        idx = np.unique(np.linspace(0, len(P) - 1, min(len(P), 400)).astype(int))
+        return {
+            "ok": error is None,
+            "error": error,
+            "points_mm": [[float(P[i][0]), float(P[i][2])] for i in idx],
+            "length_mm": sc.path.length_mm,
+            "duration_s": sc.path.duration_s,
+        }
+
+    def _load(self, client: str | None, sc: Any, name: str) -> dict[str, Any]:
         if sc.kind != "tracking" or sc.path is None or sc.waypoints_mm is None:
             raise Refused(
                 f"{name} is a {sc.kind} scenario; the console runs tracking scenarios", 422
             )
         control = replace(sc.control, rate_hz=self.manip.control.rate_hz)
         self.command(client, "control", control=control)
+        self.manip = replace(self.manip, control=control)
         self.command(client, "insertion", insertion_mm=sc.insertion_mm)
         self.plan["insertion_mm"] = sc.insertion_mm
         obstacles = {}
@@ -444,6 +543,34 @@ class Console:
             raise Refused("the session being recorded cannot be deleted")
         f.unlink()
         f.with_suffix(".json").unlink(missing_ok=True)
+
+    def replay(self, uid: str, hz: float = 30.0) -> Replay:
+        """A recorded session at display rate (the last one asked for is cached)."""
+        f = self.session_file(uid)
+        key = (uid, hz, f.stat().st_mtime_ns)
+        with self._lock:
+            if self._replay_cache is not None and self._replay_cache[0] == key:
+                return self._replay_cache[1]
+        rep = replay_frames(f, hz)
+        with self._lock:
+            self._replay_cache = (key, rep)
+        return rep
+
+    def workspace(self) -> dict[str, Any]:
+        """The tip's reachable x–z points under the controller's joint limits (cached)."""
+        if self._workspace is None or self._workspace[0] is not self.manip:
+            pts = workspace_xz(self.manip)
+            self._workspace = (self.manip, [[round(x, 2), round(z, 2)] for x, z in pts])
+        return {
+            "points_mm": self._workspace[1],
+            "length_mm": self.manip.segment_ends_mm[-1],
+            "insertion_mm": [self.manip.insertion.min_mm, self.manip.insertion.max_mm],
+            "avoidance_distance_mm": self.manip.control.avoidance_distance_mm,
+            "max_bend_deg": self.manip.control.max_bend_deg,
+            "segments": len(self.manip.segments),
+            "gratings": self.manip.fbg.grating_count,
+            "strain_order": list(self.manip.fbg.strain_order),
+        }
 
     # --- shutdown ------------------------------------------------------------------------------
     def close(self) -> None:

@@ -17,11 +17,13 @@ __all__ = [
     "ArmResult",
     "CommandReply",
     "ControlRequest",
+    "ControllerBody",
     "EventMessage",
     "InsertionBody",
     "LoopStats",
     "ModeBody",
     "ObstacleBody",
+    "ReplayFrameBody",
     "SessionInfo",
     "StateResponse",
     "Telemetry",
@@ -67,8 +69,26 @@ class ObstacleBody(_Strict):
     name: str = Field(default="", max_length=64)
 
 
+class ControllerBody(_Strict):
+    """The steering controller's tunables (eqs. 16, 41); the rest of the settings stay."""
+
+    gain_per_s: Finite = Field(gt=0, le=200, description="tracking gain K of eq. (16), 1/s")
+    avoidance_speed_mm_per_s: Finite = Field(
+        gt=0, le=5000, default=500.0, description="v_m of eq. (41), mm/s"
+    )
+    avoidance_distance_mm: Finite = Field(
+        gt=0, le=100, default=5.0, description="threshold distance ε of eq. (41), mm"
+    )
+
+
 class InsertionBody(_Strict):
     insertion_mm: Finite
+
+
+class ReplayFrameBody(_Strict):
+    uid: str = Field(min_length=1, max_length=64)
+    index: int | None = Field(default=None, ge=0)
+    hz: Finite = Field(default=30.0, gt=0, le=100)
 
 
 class ControlRequest(_Strict):
@@ -125,6 +145,9 @@ class Telemetry(BaseModel):
     fbg_stamp_ns: int | None = None
     busy_ms: float | None = None
     axial_force_N: float | None = None
+    strain_ue: list[float] | None = None
+    critical_mm: list[float] | None = None
+    d0_mm: list[float] | None = None
 
 
 class EventMessage(BaseModel):

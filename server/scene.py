@@ -40,6 +40,17 @@ class Scene3D:
         self.console = console
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.scene.set_up_direction("+z")
+        self.server.gui.configure_theme(
+            control_layout="collapsible",
+            control_width="small",
+            dark_mode=True,
+            show_logo=False,
+            show_share_button=False,
+        )
+        cam = self.server.initial_camera  # looking at the bending plane (x–z) from −y
+        cam.position = (0.0, -0.3, 0.11)
+        cam.look_at = (0.0, 0.0, 0.1)
+        cam.up = (0.0, 0.0, 1.0)
         s = self.server.scene
         s.add_grid(
             "/grid",
@@ -48,14 +59,14 @@ class Scene3D:
             cell_size=0.01,
             section_size=0.05,
             plane="xz",
-            position=(0, 0, 0.12),
+            position=(0, 0.004, 0.12),  # just behind the bending plane (no z-fighting)
         )
         straight = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.16]])
         self.measured = s.add_line_segments(
-            "/measured", _strip(straight), (30, 140, 255), thickness=0.0012
+            "/measured", _strip(straight), (30, 140, 255), thickness=0.0025
         )
         self.model = s.add_line_segments(
-            "/model", _strip(straight), (255, 150, 30), thickness=0.0008
+            "/model", _strip(straight), (255, 150, 30), thickness=0.0015
         )
         self.path = s.add_line_segments(
             "/trajectory", _strip(straight) * 0, (120, 120, 120), thickness=0.0004, visible=False
@@ -64,6 +75,13 @@ class Scene3D:
         self.critical = s.add_icosphere(
             "/critical", radius=0.0012, color=(255, 40, 40), visible=False
         )
+        self.d0 = s.add_line_segments(
+            "/d0", np.zeros((1, 2, 3)), (255, 40, 40), thickness=0.0005, visible=False
+        )
+        self.force = s.add_line_segments(
+            "/tip_force", np.zeros((1, 2, 3)), (250, 220, 40), thickness=0.0015, visible=False
+        )
+        self.replay_label = s.add_label("/replay_label", "", position=(0.0, 0.0, 0.2))
         stations = [st for st in console.manip.fbg.stations_mm]
         self.stations = [
             s.add_icosphere(f"/fbg/{i}", radius=0.001, color=(255, 255, 255))
@@ -124,7 +142,11 @@ class Scene3D:
         last_traj = None
         while not self._stop.wait(1.0 / self.hz):
             try:
-                snap = self.console.latest
+                replay = self.console.replay_frame
+                snap = replay or self.console.latest
+                self.replay_label.text = (
+                    f"REPLAY t = {replay.get('t_run_s') or 0:.2f} s" if replay else ""
+                )
                 self._sync_obstacles()
                 traj = self.console.plan["trajectory"]
                 if traj is not None and traj is not last_traj and len(traj["waypoints_mm"]) >= 2:
@@ -147,8 +169,40 @@ class Scene3D:
                 if snap.get("reference_mm"):
                     r = snap["reference_mm"]
                     self.ref.position = (r[0] * M, 0.0, r[1] * M)
+                self._critical(snap)
+                self._tip_force(snap)
             except Exception:  # the view must never take the server down
                 log.exception("viser scene update failed")
+
+    def _critical(self, snap: dict[str, Any]) -> None:
+        """The critical point and d₀ (eq. 41): from the nearest obstacle surface to it."""
+        cp, d0 = snap.get("critical_mm"), snap.get("d0_mm")
+        if cp is None or d0 is None:
+            self.critical.visible = self.d0.visible = False
+            return
+        p = np.array([cp[0], 0.0, cp[1]]) * M
+        q = p - np.array([d0[0], 0.0, d0[1]]) * M
+        self.critical.position = tuple(p)
+        self.d0.points = np.stack([q, p])[None].astype(np.float32)
+        self.critical.visible = self.d0.visible = True
+
+    def _tip_force(self, snap: dict[str, Any]) -> None:
+        """The axial tip-force estimate (tension positive) as an arrow along the tip's
+        tangent, 10 mm per N: outward for tension, back toward the base for compression."""
+        f, pts = snap.get("axial_force_N"), snap.get("measured_xz")
+        if f is None or not pts or len(pts) < 2:
+            self.force.visible = False
+            return
+        tip, before = np.asarray(pts[-1]), np.asarray(pts[-2])
+        t = tip - before
+        n = float(np.linalg.norm(t))
+        if n == 0.0:
+            self.force.visible = False
+            return
+        end = tip + t / n * 10.0 * float(f)
+        a, b = np.array([tip[0], 0.0, tip[1]]) * M, np.array([end[0], 0.0, end[1]]) * M
+        self.force.points = np.stack([a, b])[None].astype(np.float32)
+        self.force.visible = True
 
     def close(self) -> None:
         self._stop.set()

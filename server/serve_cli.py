@@ -79,7 +79,10 @@ def leave_last_cpu_to_the_loop() -> None:
 
 
 def _port_free(host: str, port: int) -> bool:
+    """Whether a server could listen there now. SO_REUSEADDR as uvicorn and viser set it: the
+    TIME_WAIT connections of a console just stopped do not make the port busy."""
     with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host, port))
         except OSError:

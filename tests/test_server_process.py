@@ -6,24 +6,15 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import httpx
 import pytest
 
 from recordings.reader import read_session
-
-OP = {"X-Tendril-Client": "op"}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from tests.served import Served
 
 
 def descendants(pid: int) -> list[int]:
@@ -40,62 +31,6 @@ def alive(pid: int) -> bool:
     except (FileNotFoundError, ProcessLookupError):
         return False
     return state != "Z"
-
-
-class Served:
-    def __init__(self, data_dir: Path) -> None:
-        self.port = free_port()
-        self.data_dir = data_dir
-        self.proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "server.cli",
-                "serve",
-                "--port",
-                str(self.port),
-                "--viser-port",
-                "0",
-                "--data-dir",
-                str(data_dir),
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-        )
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.http = httpx.Client(base_url=self.url, timeout=30.0, headers=OP)
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise AssertionError(f"serve exited: {self.proc.stdout.read()}")
-            try:
-                if self.http.get("/api/state").status_code == 200:
-                    return
-            except httpx.HTTPError:
-                time.sleep(0.2)
-        raise AssertionError("serve did not come up")
-
-    def run_case1(self, seconds: float) -> str:
-        h = self.http
-        h.post("/api/control").raise_for_status()
-        h.post("/api/scenarios/case1/load").raise_for_status()
-        uid = h.post("/api/arm").json()["data"]["session"]
-        h.post("/api/start").raise_for_status()
-        t_end = time.monotonic() + seconds
-        while time.monotonic() < t_end:
-            h.post("/api/heartbeat")
-            time.sleep(0.2)
-        assert h.get("/api/state").json()["state"] == "running"
-        return uid
-
-    def close(self) -> None:
-        self.http.close()
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait(10)
-        if self.proc.stdout:
-            self.proc.stdout.close()
 
 
 def test_sigterm_finishes_the_session_and_stops(tmp_path):

@@ -359,6 +359,8 @@ class RealtimeLoop:
         if period > 1.5 * self.period_ns:
             self.overruns += 1
         snap.update(self._snapshot(meas, step, feedback_mm, tension_fb, period, stale_ms))
+        if strain is not None:
+            snap["strain_ue"] = strain.tolist()  # per grating, µε (tared λ₀)
         snap["busy_ms"] = self._busy_ns / 1e6  # the previous tick, start to after its emit
         self.tick_count += 1
         self.emit("tick", snap)
@@ -406,11 +408,15 @@ class RealtimeLoop:
                 tension_N=[float(t) for t in step.tendons.tension_N],
                 avoidance=bool(step.avoidance_active),
             )
+        cp = None
         if step is not None and step.critical is not None and self.mode != "ol":
-            out["obstacle_distance_mm"] = float(step.critical.distance_mm)  # measured backbone
+            cp = step.critical  # on the measured backbone
         elif meas is not None and self.obstacles:
             cp = critical_point_xz(meas, self.sensor.s_nodes_mm, self.obstacles, self.t_run_s)
-            out["obstacle_distance_mm"] = float(cp.distance_mm) if cp is not None else None
+        if cp is not None:
+            out["obstacle_distance_mm"] = float(cp.distance_mm)
+            out["critical_mm"] = [float(cp.point_mm[0]), float(cp.point_mm[2])]
+            out["d0_mm"] = [float(cp.d0_mm[0]), float(cp.d0_mm[2])]  # surface → backbone
         return out
 
 

@@ -1,0 +1,94 @@
+"""Replay of a session at display rate: the ``/loop/tick`` snapshots of a recording, thinned
+to at most ``hz`` frames a second, for the browser's scrubber (plots, x–z canvas, 3-D view).
+
+Only the kept messages are decoded (a 10-minute 1 kHz session holds 600 000 snapshots), so
+thinning costs a pass over the file, not a JSON decode per tick. The model backbone is
+published at ≤ 100 Hz, so a kept frame without it takes the next one that has it. Files a
+crash left unfinished are read up to their last whole chunk (as :func:`read_session`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Metadata
+
+from recordings.reader import _records
+
+__all__ = ["REPLAY_KEYS", "Replay", "replay_frames"]
+
+#: what a replay frame keeps of a snapshot (the browser's plots and drawings)
+REPLAY_KEYS = (
+    "tick",
+    "stamp_ns",
+    "state",
+    "reason",
+    "mode",
+    "t_run_s",
+    "period_ms",
+    "busy_ms",
+    "exec_ms",
+    "error_mm",
+    "obstacle_distance_mm",
+    "bend_deg",
+    "axial_force_N",
+    "strain_ue",
+    "measured_xz",
+    "model_xz",
+    "reference_mm",
+    "tip_mm",
+    "critical_mm",
+    "d0_mm",
+    "tension_N",
+)
+
+
+@dataclass
+class Replay:
+    frames: list[dict[str, Any]] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    ticks: int = 0
+    complete: bool = False
+    error: str | None = None
+
+
+def replay_frames(path: str | Path, hz: float = 30.0) -> Replay:
+    """Frames at most ``hz`` a second (by log time) from ``/loop/tick``; ``ticks`` counts all."""
+    if not 0 < hz <= 1000:
+        raise ValueError("replay hz must be within 0 … 1000")
+    step_ns = int(1e9 / hz)
+    out = Replay()
+    tick_channel: int | None = None
+    next_ns = 0
+    waiting_model: dict[str, Any] | None = None
+    try:
+        for rec in _records(Path(path)):
+            if isinstance(rec, Channel) and rec.topic == "/loop/tick":
+                tick_channel = rec.id
+            elif isinstance(rec, Message) and rec.channel_id == tick_channel:
+                out.ticks += 1
+                if waiting_model is not None:
+                    m = json.loads(rec.data)
+                    if m.get("model_xz") is not None:
+                        waiting_model["model_xz"] = m["model_xz"]
+                        waiting_model = None
+                if rec.log_time < next_ns:
+                    continue
+                next_ns = rec.log_time + step_ns
+                m = json.loads(rec.data)
+                frame = {k: m.get(k) for k in REPLAY_KEYS}
+                if frame["model_xz"] is None:
+                    if out.frames and out.frames[-1].get("model_xz") is not None:
+                        frame["model_xz"] = out.frames[-1]["model_xz"]
+                    waiting_model = frame
+                out.frames.append(frame)
+            elif isinstance(rec, Metadata):
+                out.metadata[rec.name] = dict(rec.metadata)
+        out.complete = True
+    except (McapError, EOFError, ValueError, KeyError, OSError) as e:
+        out.error = f"{type(e).__name__}: {e}"
+    return out

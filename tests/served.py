@@ -1,0 +1,80 @@
+"""A console server in its own process, as an operator starts it (shared by the process and
+browser tests)."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+
+OP = {"X-Tendril-Client": "op"}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Served:
+    """``tendril serve`` in a process of its own on free loopback ports (viser off unless
+    asked for), waited for until its API answers."""
+
+    def __init__(self, data_dir: Path, viser: bool = False) -> None:
+        self.port = free_port()
+        self.viser_port = free_port() if viser else 0
+        self.data_dir = data_dir
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "server.cli",
+                "serve",
+                "--port",
+                str(self.port),
+                "--viser-port",
+                str(self.viser_port),
+                "--data-dir",
+                str(data_dir),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.http = httpx.Client(base_url=self.url, timeout=30.0, headers=OP)
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise AssertionError(f"serve exited: {self.proc.stdout.read()}")
+            try:
+                if self.http.get("/api/state").status_code == 200:
+                    return
+            except httpx.HTTPError:
+                time.sleep(0.2)
+        raise AssertionError("serve did not come up")
+
+    def run_case1(self, seconds: float) -> str:
+        h = self.http
+        h.post("/api/control").raise_for_status()
+        h.post("/api/scenarios/case1/load").raise_for_status()
+        uid = h.post("/api/arm").json()["data"]["session"]
+        h.post("/api/start").raise_for_status()
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            h.post("/api/heartbeat")
+            time.sleep(0.2)
+        assert h.get("/api/state").json()["state"] == "running"
+        return uid
+
+    def close(self) -> None:
+        self.http.close()
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(10)
+        if self.proc.stdout:
+            self.proc.stdout.close()

@@ -1,0 +1,381 @@
+"""The operator's console in Debian's Chromium, driven by Playwright, against `tendril serve` in a
+process of its own on the simulated testbed. One session of flows in order, as an operator works:
+load, draw a path by clicks and an obstacle by drag, see rejected input explained, run closed
+loop and watch the error plot, stop with Space (latched until reset), download the recording,
+observe from a second browser, replay with the scrubber; plus the layout at two sizes with the
+3-D view, and the plot rate with three clients. Screenshots of each step: ``out/browser/``.
+
+The 3-D view renders in software here (no GPU), which on two cores starves the page; the flows
+use ``?view3d=0`` and one test loads the embedded viser view on its own.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import playwright.sync_api as playwright_api
+import pytest
+import websockets
+
+from recordings.reader import read_session
+from tests.served import Served
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+SHOTS = Path(__file__).resolve().parent.parent / "out" / "browser"
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    srv = Served(tmp_path_factory.mktemp("console"), viser=True)
+    yield srv
+    srv.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    assert CHROMIUM.exists(), "Debian's chromium is missing: ./dev test installs it (apt-get)"
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    with playwright_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        yield b
+        b.close()
+
+
+class Page:
+    """One browser context on the console, with the page's errors collected."""
+
+    def __init__(self, browser, url: str, size=(1280, 800), query: str = "?view3d=0") -> None:
+        self.ctx = browser.new_context(viewport={"width": size[0], "height": size[1]})
+        self.page = self.ctx.new_page()
+        self.errors: list[str] = []
+        self.page.on("pageerror", lambda e: self.errors.append(str(e)))
+        self.page.goto(url + "/" + query)
+        self.page.wait_for_function("window.tendril && window.tendril.ui.me !== null")
+        self.page.wait_for_function("window.tendril.ui.workspace !== null")
+
+    def js(self, expr: str, arg=None):
+        return self.page.evaluate(expr, arg)
+
+    def shot(self, name: str) -> None:
+        self.page.screenshot(path=str(SHOTS / f"{name}.png"))
+
+    def click_mm(self, x: float, z: float, button: str = "left") -> None:
+        cx, cy = self.js("([x, z]) => window.tendril.clientXY(x, z)", [x, z])
+        self.page.mouse.click(cx, cy, button=button)
+
+    def drag_mm(self, a: tuple[float, float], b: tuple[float, float]) -> None:
+        ax, ay = self.js("([x, z]) => window.tendril.clientXY(x, z)", list(a))
+        bx, by = self.js("([x, z]) => window.tendril.clientXY(x, z)", list(b))
+        m = self.page.mouse
+        m.move(ax, ay)
+        m.down()
+        for k in range(1, 9):
+            m.move(ax + (bx - ax) * k / 8, ay + (by - ay) * k / 8)
+        m.up()
+
+    def state(self) -> str:
+        return str(self.js("window.tendril.ui.latest?.state"))
+
+    def wait_state(self, state: str, timeout_s: float = 30) -> None:
+        self.page.wait_for_function(
+            f"window.tendril.ui.latest?.state === {json.dumps(state)}", timeout=timeout_s * 1000
+        )
+
+    def close(self) -> None:
+        assert not self.errors, f"page errors: {self.errors}"
+        self.ctx.close()
+
+
+@pytest.fixture(scope="module")
+def operator(served, browser):
+    p = Page(browser, served.url)
+    yield p
+    p.close()
+
+
+def api(served: Served, path: str):
+    return httpx.get(served.url + "/api" + path, timeout=10).json()
+
+
+def test_01_page_loads_connected_and_observing(operator):
+    p = operator
+    assert p.page.title() == "Tendril console"
+    p.page.wait_for_function("window.tendril.ui.latest !== null")
+    assert p.page.locator("#conn").inner_text().startswith("connected as c-")
+    assert p.page.locator("#state").inner_text().lower() == "idle"
+    # nobody holds control yet: every command is disabled, the reason is shown
+    for sel in ("#arm", "#start", "#apply", "[data-mode=cl]"):
+        assert p.page.locator(sel).is_disabled(), sel
+    assert "nobody holds control" in p.page.locator("#why").inner_text()
+    assert p.page.locator("#stop").is_enabled()  # stop is for everyone
+    p.shot("01-loaded")
+
+
+def test_02_draw_a_trajectory_by_clicks(served, operator):
+    p = operator
+    p.page.click("#take")
+    p.page.wait_for_function("window.tendril.ui.controller === window.tendril.ui.me")
+    assert p.page.locator("#arm").is_disabled()  # no path yet
+    for x, z in ((0, 160), (-12, 168), (-25, 165)):  # from the tip's start pose
+        p.click_mm(x, z)
+    p.page.wait_for_function("window.tendril.canvas.preview?.ok === true")
+    msg = p.page.locator("#draw-msg").inner_text()
+    assert msg.startswith("path ") and "Apply" in msg
+    # a waypoint dragged moves, and the preview follows
+    p.drag_mm((-25, 165), (-28, 163))
+    p.page.wait_for_timeout(600)
+    wp = p.js("window.tendril.canvas.waypoints")
+    assert len(wp) == 3 and abs(wp[2][0] + 28) < 1.0 and abs(wp[2][1] - 163) < 1.0
+    p.page.click("#apply")
+    p.page.wait_for_function("document.querySelector('#draw-msg').textContent.includes('applied')")
+    traj = api(served, "/trajectory")["trajectory"]
+    assert traj["type"] == "spline" and len(traj["waypoints_mm"]) == 3
+    assert abs(traj["waypoints_mm"][0][1] - 160) < 1.0
+    assert p.page.locator("#arm").is_enabled()
+    p.shot("02-trajectory")
+
+
+def test_03_draw_an_obstacle_by_drag(served, operator):
+    p = operator
+    p.page.click("[data-tool=obstacle]")
+    p.drag_mm((35, 120), (35, 108))  # centre, then out to the radius: 12 mm
+    p.page.wait_for_function("Object.keys(window.tendril.canvas.obstacles).length === 1")
+    obs = api(served, "/obstacles")["obstacles"]
+    (ob,) = obs.values()
+    assert abs(ob["center_mm"][0] - 35) < 1.0 and abs(ob["center_mm"][1] - 120) < 1.0
+    assert abs(ob["radius_mm"] - 12) < 1.0
+    # selected: its velocity can be set, and it is drawn with an arrow
+    p.click_mm(35, 120)
+    assert p.page.locator("#obstacle-edit").is_visible()
+    p.shot("03-obstacle")
+
+
+def test_04_rejected_input_is_explained_not_silent(served, operator):
+    p = operator
+    # an obstacle over the manipulator's base
+    p.drag_mm((0, 5), (0, 20))
+    p.page.wait_for_function(
+        "document.querySelector('#draw-msg').classList.contains('error')", timeout=10_000
+    )
+    assert "overlaps the manipulator" in p.page.locator("#draw-msg").inner_text()
+    assert len(api(served, "/obstacles")["obstacles"]) == 1  # nothing was added
+    p.shot("04a-obstacle-over-base")
+    # an unreachable waypoint: the preview says which one, and Apply is refused by the server
+    p.page.click("[data-tool=trajectory]")
+    p.click_mm(-40, 20)  # beside the base: outside the workspace (no bend reaches it)
+    p.page.wait_for_function("window.tendril.canvas.preview && !window.tendril.canvas.preview.ok")
+    text = p.page.locator("#draw-msg").inner_text()
+    assert "waypoints_mm[3]" in text and "not reachable" in text
+    p.page.click("#apply")
+    p.page.wait_for_timeout(500)
+    assert "not reachable" in p.page.locator("#draw-msg").inner_text()
+    assert len(api(served, "/trajectory")["trajectory"]["waypoints_mm"]) == 3  # unchanged
+    p.shot("04b-unreachable-waypoint")
+    p.click_mm(-40, 20, button="right")  # right-click deletes the waypoint
+    p.page.wait_for_function("window.tendril.canvas.waypoints.length === 3")
+
+
+def test_05_closed_loop_run_updates_the_error_plot(served, operator):
+    p = operator
+    p.page.fill("#gain", "30")  # the paper's unit gain lags 5 mm at 5 mm/s; K = 30 as Case I
+    p.page.click("#set-ctl")
+    p.page.wait_for_function("document.querySelector('#draw-msg').textContent.includes('K 30')")
+    assert httpx.get(served.url + "/api/controller").json()["gain_per_s"] == 30
+    p.page.click("[data-mode=cl]")
+    p.page.click("#arm")
+    p.wait_state("armed")
+    p.page.wait_for_function("document.querySelector('#rec').classList.contains('on')")
+    p.page.click("#start")
+    p.wait_state("running", 40)
+    count = "window.tendril.plots.error.ring.view()[1].filter((v) => v !== null).length"
+    draws = "window.tendril.stats.draws"
+    n0, d0 = p.js(count), p.js(draws)
+    p.page.wait_for_timeout(8000)
+    assert p.state() == "running", p.js("window.tendril.ui.latest.reason")
+    n1, d1 = p.js(count), p.js(draws)
+    assert n1 > n0 + 240 and d1 > d0 + 240, (n0, n1, d0, d1)  # > 30 samples and redraws a second
+    err = p.js(
+        """(() => { const v = window.tendril.plots.error.ring.view();
+            const n = v[0].length, t1 = v[0][n - 1];
+            let worst = 0;
+            for (let i = 0; i < n; i++) if (v[0][i] > t1 - 4 && v[1][i] !== null)
+              worst = Math.max(worst, Math.hypot(v[1][i], v[2][i]));
+            return worst; })()"""
+    )
+    assert 0 < err < 1.0, err  # closed loop holds the tip within 1 mm (interlock: 15 mm)
+    p.shot("05-running")
+
+
+def test_06_space_stops_and_stop_stays_latched_until_reset(served, operator):
+    p = operator
+    p.page.locator("#xz").focus()
+    p.page.keyboard.press("Space")
+    p.wait_state("stopped", 5)
+    tip0 = p.js("window.tendril.ui.latest.measured_xz.at(-1)")
+    p.page.wait_for_timeout(2000)
+    assert p.state() == "stopped"
+    tip1 = p.js("window.tendril.ui.latest.measured_xz.at(-1)")
+    assert abs(tip1[0] - tip0[0]) < 0.3 and abs(tip1[1] - tip0[1]) < 0.3  # motion stopped
+    assert p.page.locator("#start").is_disabled() and p.page.locator("#arm").is_disabled()
+    assert "Reset" in p.page.locator("#why").inner_text()
+    assert p.page.locator(".alarm.warning").count() >= 1  # the stop is an alarm until acked
+    p.shot("06-stopped")
+    p.page.locator(".alarm.warning button").first.click()
+    p.page.click("#reset")
+    p.wait_state("idle", 10)
+    assert p.page.locator("#arm").is_enabled()
+
+
+def test_07_download_the_session_as_mcap(served, operator, tmp_path):
+    p = operator
+    row = p.page.locator("#sessions tbody tr").first
+    row.locator("button.download").wait_for()
+    with p.page.expect_download() as dl:
+        row.locator("button.download").click()
+    f = tmp_path / dl.value.suggested_filename
+    dl.value.save_as(f)
+    assert f.suffix == ".mcap" and f.read_bytes()[:8] == b"\x89MCAP0\r\n"
+    s = read_session(f)
+    assert s.complete, s.error
+    for topic in ("/loop/tick", "/loop/stats", "/events", "/commands", "/scene", "/tip"):
+        assert topic in s.messages, topic
+    ticks = s.topic("/loop/tick")
+    assert any(t["state"] == "running" for t in ticks) and ticks[-1]["state"] == "stopped"
+    ops = [c["op"] for c in s.topic("/commands")]
+    assert "start" in ops and "stop" in ops
+
+
+def test_08_an_observer_sees_everything_and_cannot_command(served, browser, operator):
+    obs = Page(browser, served.url)
+    try:
+        obs.page.wait_for_function("window.tendril.ui.latest !== null")
+        me = obs.js("window.tendril.ui.me")
+        op = operator.js("window.tendril.ui.me")
+        assert me != op and obs.js("window.tendril.ui.controller") == op
+        for sel in ("#arm", "#apply", "#tare", "[data-mode=ol]", "#presets button"):
+            assert obs.page.locator(sel).first.is_disabled(), sel
+        assert f"control is held by {op}" in obs.page.locator("#why").inner_text()
+        # the plan is shown to the observer too
+        obs.page.wait_for_function("window.tendril.canvas.applied !== null")
+        assert len(obs.js("window.tendril.canvas.waypoints")) == 3
+        # drawing is refused with the reason; the server refuses a forced request (403)
+        obs.click_mm(-30, 150)
+        assert "observing" in obs.page.locator("#draw-msg").inner_text()
+        assert len(obs.js("window.tendril.canvas.waypoints")) == 3
+        status = obs.js(
+            "fetch('/api/arm', {method: 'POST', headers: {'X-Tendril-Client': "
+            "window.tendril.ui.me}}).then(r => r.status)"
+        )
+        assert status == 403
+        obs.shot("08-observer")
+    finally:
+        obs.close()
+
+
+def test_09_replay_scrubs_plots_canvas_and_3d_view(served, operator):
+    p = operator
+    row = p.page.locator("#sessions tbody tr").first
+    row.locator("button.replay").click()
+    p.page.locator("#replay-bar").wait_for(state="visible")
+    n = int(p.page.locator("#scrub").get_attribute("max"))
+    assert n > 100  # ≥ 30 frames a second over the run
+    assert p.page.locator("#arm").is_disabled()  # no commands while replaying
+    frames = []
+    for frac in (0.2, 0.6):
+        with p.page.expect_response("**/api/replay/frame") as resp:
+            p.page.locator("#scrub").evaluate(
+                "(el, v) => { el.value = v; el.dispatchEvent(new Event('input')); }",
+                int(n * frac),
+            )
+        assert resp.value.status == 200
+        frames.append(
+            p.js("[window.tendril.canvas.frame.t_run_s, window.tendril.plots.error.size]")
+        )
+        label = p.page.locator("#replay-time").inner_text()
+        assert " t " in label
+    assert frames[1][0] > frames[0][0]  # the canvas shows the later frame
+    assert frames[1][1] > 0 and frames[0][1] > 0  # the plots hold the window before it
+    p.shot("09-replay")
+    p.page.click("#replay-exit")
+    p.page.locator("#replay-bar").wait_for(state="hidden")
+
+
+def test_10_plots_update_at_30_hz_with_three_clients(served, operator):
+    """The page plus two more WebSocket clients taking every telemetry message: the page's plots
+    redraw ≥ 30 times a second. (Three *rendering* browsers on this 2-core, GPU-less machine
+    are measured by ``tendril bench page``; see the README.)"""
+    stop = threading.Event()
+    counts = [0, 0]
+
+    def client(k: int) -> None:
+        async def main() -> None:
+            async with websockets.connect(served.url.replace("http", "ws") + "/ws") as ws:
+                while not stop.is_set():
+                    msg = json.loads(await asyncio.wait_for(ws.recv(), 5))
+                    counts[k] += msg["type"] == "telemetry"
+
+        asyncio.run(main())
+
+    threads = [threading.Thread(target=client, args=(k,), daemon=True) for k in (0, 1)]
+    for t in threads:
+        t.start()
+    try:
+        p = operator
+        p.page.wait_for_timeout(2000)
+        c0 = list(counts)
+        rates = []
+        for _ in range(3):
+            p.page.wait_for_timeout(1100)
+            rates.append(p.js("window.tendril.stats.plotHz"))
+        ws_hz = [(c - c_0) / 3.3 for c, c_0 in zip(counts, c0, strict=True)]
+        print(f"\npage plot redraws/s: {rates}; other clients' telemetry/s: {ws_hz}")
+        assert min(rates) >= 30, rates
+        assert min(ws_hz) >= 30, ws_hz  # the other two clients are served meanwhile
+        shown = p.page.locator("#plot-rate").inner_text()
+        assert shown.startswith("plots ") and "telemetry" in shown
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(10)
+
+
+@pytest.mark.parametrize("size", [(1280, 800), (1920, 1080)])
+def test_11_layout_with_the_3d_view(served, browser, size):
+    p = Page(browser, served.url, size=size, query="")
+    try:
+        frame = p.page.frame_locator("#viser")
+        frame.locator("canvas").first.wait_for(timeout=30_000)
+        p.page.wait_for_timeout(2500)
+        # every panel fits in the window: nothing is cut off or scrolled away
+        for sel in ("#run", "#xz", "#view3d", "#bottom", "#p-error", "#p-loop"):
+            box = p.page.locator(sel).bounding_box()
+            assert box and box["x"] >= 0 and box["y"] >= 0, sel
+            assert box["x"] + box["width"] <= size[0] + 1 and box["y"] + box["height"] <= size[1] + 1
+            assert box["width"] > 150 and box["height"] > 60, (sel, box)
+        p.shot(f"11-layout-{size[0]}x{size[1]}")
+    finally:
+        p.close()
+
+
+def test_12_no_growth_beyond_the_window(served, operator):
+    """The ring holds at most its capacity; after the window fills, the sample count stays."""
+    p = operator
+    deadline = time.monotonic() + 30
+    cap = p.js("window.tendril.plots.loop.capacity")
+    assert cap == 620  # the 10 s window at 62 samples a second
+    while p.js("window.tendril.plots.loop.size") < cap and time.monotonic() < deadline:
+        p.page.wait_for_timeout(1000)
+    a = p.js("window.tendril.plots.loop.size")
+    p.page.wait_for_timeout(3000)
+    b = p.js("window.tendril.plots.loop.size")
+    assert a == b == cap
+    # a longer window makes a larger ring, of that window's size
+    p.page.select_option("#window", "60")
+    assert p.js("window.tendril.plots.loop.capacity") == 60 * 62
+    p.page.select_option("#window", "10")

@@ -1,0 +1,117 @@
+// REST and WebSocket access to the Tendril server. Every failed request becomes an ApiError whose
+// message is the server's own words (FastAPI's 422 details are flattened to "field: reason").
+
+const params = new URLSearchParams(location.search);
+export const token = params.get("token");
+
+export class ApiError extends Error {
+  constructor(status, message) {
+    super(message);
+    this.status = status;
+  }
+}
+
+function describe(data, text) {
+  const d = data && data.detail;
+  if (Array.isArray(d)) {
+    return d
+      .map((e) => {
+        const loc = (e.loc || []).filter((x) => x !== "body").join(".");
+        return loc ? `${loc}: ${e.msg}` : e.msg;
+      })
+      .join("; ");
+  }
+  if (typeof d === "string") return d;
+  return text || "request failed";
+}
+
+export class Api {
+  constructor() {
+    this.clientId = null;
+  }
+
+  headers(json) {
+    const h = {};
+    if (json) h["Content-Type"] = "application/json";
+    if (this.clientId) h["X-Tendril-Client"] = this.clientId;
+    if (token) h.Authorization = `Bearer ${token}`;
+    return h;
+  }
+
+  async call(method, path, body) {
+    const init = { method, headers: this.headers(body !== undefined) };
+    if (body !== undefined) init.body = JSON.stringify(body);
+    let r;
+    try {
+      r = await fetch(`/api${path}`, init);
+    } catch (e) {
+      throw new ApiError(0, `server unreachable (${e.message})`);
+    }
+    const text = await r.text();
+    let data = null;
+    try {
+      data = text ? JSON.parse(text) : null;
+    } catch {
+      data = null;
+    }
+    if (!r.ok) throw new ApiError(r.status, describe(data, text));
+    return data;
+  }
+
+  get(path) { return this.call("GET", path); }
+  post(path, body) { return this.call("POST", path, body); }
+  put(path, body) { return this.call("PUT", path, body); }
+  del(path) { return this.call("DELETE", path); }
+
+  async download(path, filename) {
+    const r = await fetch(`/api${path}`, { headers: this.headers(false) });
+    if (!r.ok) throw new ApiError(r.status, describe(await r.json().catch(() => null), r.statusText));
+    const url = URL.createObjectURL(await r.blob());
+    const a = document.createElement("a");
+    a.href = url;
+    a.download = filename;
+    document.body.append(a);
+    a.click();
+    a.remove();
+    setTimeout(() => URL.revokeObjectURL(url), 10_000);
+  }
+}
+
+// One WebSocket, reconnecting with back-off. Handlers: hello, telemetry, event, reply, error, open, close.
+export class Link {
+  constructor(handlers) {
+    this.handlers = handlers;
+    this.ws = null;
+    this.backoff = 250;
+    this.connect();
+  }
+
+  connect() {
+    const proto = location.protocol === "https:" ? "wss" : "ws";
+    const q = token ? `?token=${encodeURIComponent(token)}` : "";
+    const ws = new WebSocket(`${proto}://${location.host}/ws${q}`);
+    this.ws = ws;
+    ws.onopen = () => {
+      this.backoff = 250;
+      this.handlers.open?.();
+    };
+    ws.onmessage = (ev) => {
+      let m;
+      try {
+        m = JSON.parse(ev.data);
+      } catch {
+        return;
+      }
+      this.handlers[m.type]?.(m);
+    };
+    ws.onclose = (ev) => {
+      this.handlers.close?.(ev);
+      setTimeout(() => this.connect(), this.backoff);
+      this.backoff = Math.min(this.backoff * 2, 4000);
+    };
+  }
+
+  send(msg) {
+    if (this.ws && this.ws.readyState === WebSocket.OPEN) this.ws.send(JSON.stringify(msg));
+  }
+}

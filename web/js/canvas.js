@@ -1,0 +1,360 @@
+// The x–z drawing canvas, at true scale (one scale for both axes), base frame: x right, z up
+// (along the undeflected backbone). Waypoints and obstacles are drawn and edited here; the live
+// (or replayed) measured and model backbones, reference point and critical point are drawn over.
+
+const HIT_PX = 8;
+
+export class XZCanvas {
+  constructor(canvas, callbacks) {
+    this.c = canvas;
+    this.cb = callbacks;
+    this.ctx = canvas.getContext("2d");
+    this.tool = "trajectory";
+    this.enabled = false;
+    this.waypoints = []; // draft, [x, z] mm
+    this.preview = null; // {points_mm, ok}
+    this.applied = null; // points of the applied path
+    this.obstacles = {}; // id → {center_mm, radius_mm, velocity_mm_per_s, name}
+    this.frame = null; // newest telemetry or replay frame
+    this.workspace = [];
+    this.eps = 5;
+    this.bounds = { x0: -120, x1: 120, z0: -10, z1: 200 };
+    this.selected = null; // {kind: "wp"|"ob", id}
+    this.drag = null;
+    this.dirty = true;
+    canvas.tabIndex = 0;
+    new ResizeObserver(() => this.resize()).observe(canvas);
+    canvas.addEventListener("pointerdown", (e) => this.down(e));
+    canvas.addEventListener("pointermove", (e) => this.move(e));
+    canvas.addEventListener("pointerup", (e) => this.up(e));
+    canvas.addEventListener("contextmenu", (e) => this.context(e));
+    canvas.addEventListener("keydown", (e) => this.key(e));
+  }
+
+  setWorkspace(ws) {
+    this.workspace = ws.points_mm;
+    this.eps = ws.avoidance_distance_mm;
+    let x0 = 0, x1 = 0, z0 = 0, z1 = 0;
+    for (const [x, z] of ws.points_mm) {
+      x0 = Math.min(x0, x); x1 = Math.max(x1, x); z0 = Math.min(z0, z); z1 = Math.max(z1, z);
+    }
+    const m = 10;
+    this.bounds = { x0: x0 - m, x1: x1 + m, z0: z0 - m, z1: z1 + m };
+    this.resize();
+  }
+
+  resize() {
+    const r = this.c.getBoundingClientRect();
+    const dpr = window.devicePixelRatio || 1;
+    this.c.width = Math.max(1, Math.round(r.width * dpr));
+    this.c.height = Math.max(1, Math.round(r.height * dpr));
+    this.dpr = dpr;
+    const { x0, x1, z0, z1 } = this.bounds;
+    this.scale = Math.min(r.width / (x1 - x0), r.height / (z1 - z0)); // px per mm, both axes
+    this.ox = r.width / 2 - ((x0 + x1) / 2) * this.scale;
+    this.oy = r.height / 2 + ((z0 + z1) / 2) * this.scale;
+    this.layer = null; // the grid and workspace, drawn once per size
+    this.dirty = true;
+  }
+
+  toPx([x, z]) { return [this.ox + x * this.scale, this.oy - z * this.scale]; }
+  toMm(px, py) { return [(px - this.ox) / this.scale, (this.oy - py) / this.scale]; }
+  event(e) {
+    const r = this.c.getBoundingClientRect();
+    return [e.clientX - r.left, e.clientY - r.top];
+  }
+
+  hit(px, py) {
+    for (let i = this.waypoints.length - 1; i >= 0; i--) {
+      const [wx, wy] = this.toPx(this.waypoints[i]);
+      if (Math.hypot(wx - px, wy - py) <= HIT_PX) return { kind: "wp", id: i };
+    }
+    for (const [id, ob] of Object.entries(this.obstacles)) {
+      const [cx, cy] = this.toPx(ob.center_mm);
+      if (Math.hypot(cx - px, cy - py) <= ob.radius_mm * this.scale + 2) return { kind: "ob", id };
+    }
+    return null;
+  }
+
+  down(e) {
+    if (e.button !== 0) return;
+    this.c.focus();
+    const [px, py] = this.event(e);
+    if (!this.enabled) {
+      this.cb.refused?.();
+      return;
+    }
+    const h = this.hit(px, py);
+    const p = this.toMm(px, py);
+    this.c.setPointerCapture(e.pointerId);
+    if (h && (h.kind === "wp") === (this.tool === "trajectory")) {
+      this.select(h);
+      this.drag = { kind: h.kind === "wp" ? "move-wp" : "move-ob", id: h.id, from: p, moved: false };
+    } else if (this.tool === "trajectory") {
+      this.drag = { kind: "add-wp", from: p, moved: false };
+    } else {
+      this.drag = { kind: "new-ob", center: p, radius: 0 };
+    }
+  }
+
+  move(e) {
+    const [px, py] = this.event(e);
+    const p = this.toMm(px, py);
+    this.cb.cursor?.(p);
+    const d = this.drag;
+    if (!d) return;
+    if (d.kind === "move-wp") {
+      this.waypoints[d.id] = p;
+      d.moved = true;
+    } else if (d.kind === "move-ob") {
+      const ob = this.obstacles[d.id];
+      ob.center_mm = [ob.center_mm[0] + p[0] - d.from[0], ob.center_mm[1] + p[1] - d.from[1]];
+      d.from = p;
+      d.moved = true;
+    } else if (d.kind === "new-ob") {
+      d.radius = Math.hypot(p[0] - d.center[0], p[1] - d.center[1]);
+    } else if (d.kind === "add-wp" && Math.hypot(p[0] - d.from[0], p[1] - d.from[1]) * this.scale > 4) {
+      d.moved = true;
+    }
+    this.dirty = true;
+  }
+
+  up(e) {
+    const d = this.drag;
+    this.drag = null;
+    if (!d) return;
+    const [px, py] = this.event(e);
+    const p = this.toMm(px, py);
+    if (d.kind === "add-wp" && !d.moved) {
+      this.waypoints.push(p);
+      this.select({ kind: "wp", id: this.waypoints.length - 1 });
+      this.cb.draft?.(this.waypoints);
+    } else if (d.kind === "move-wp" && d.moved) {
+      this.cb.draft?.(this.waypoints);
+    } else if (d.kind === "move-ob" && d.moved) {
+      this.cb.moveObstacle?.(d.id, this.obstacles[d.id]);
+    } else if (d.kind === "new-ob") {
+      if (d.radius * this.scale < 3) this.cb.message?.("drag from the centre outward to set the obstacle's radius", true);
+      else this.cb.addObstacle?.(d.center, d.radius);
+    }
+    this.dirty = true;
+  }
+
+  context(e) {
+    e.preventDefault();
+    if (!this.enabled) return;
+    const h = this.hit(...this.event(e));
+    if (h) this.remove(h);
+  }
+
+  key(e) {
+    if ((e.key === "Delete" || e.key === "Backspace") && this.selected && this.enabled) {
+      e.preventDefault();
+      this.remove(this.selected);
+    }
+  }
+
+  remove(h) {
+    if (h.kind === "wp") {
+      this.waypoints.splice(h.id, 1);
+      this.cb.draft?.(this.waypoints);
+    } else {
+      this.cb.deleteObstacle?.(h.id);
+    }
+    this.select(null);
+  }
+
+  select(h) {
+    this.selected = h;
+    this.cb.select?.(h);
+    this.dirty = true;
+  }
+
+  // --- drawing ------------------------------------------------------------------------------------
+  line(points, color, width, dash = []) {
+    if (!points || points.length < 2) return;
+    const g = this.ctx;
+    g.beginPath();
+    points.forEach((p, i) => {
+      const [x, y] = this.toPx(p);
+      if (i === 0) g.moveTo(x, y);
+      else g.lineTo(x, y);
+    });
+    g.strokeStyle = color;
+    g.lineWidth = width;
+    g.setLineDash(dash);
+    g.stroke();
+    g.setLineDash([]);
+  }
+
+  dot(p, r, color) {
+    if (!p) return;
+    const [x, y] = this.toPx(p);
+    const g = this.ctx;
+    g.beginPath();
+    g.arc(x, y, r, 0, 2 * Math.PI);
+    g.fillStyle = color;
+    g.fill();
+  }
+
+  draw() {
+    if (!this.dirty) return false;
+    this.dirty = false;
+    const g = this.ctx;
+    const W = this.c.width / this.dpr, H = this.c.height / this.dpr;
+    if (!this.layer) this.layer = this.staticLayer(W, H);
+    g.setTransform(1, 0, 0, 1, 0, 0);
+    g.clearRect(0, 0, this.c.width, this.c.height);
+    g.drawImage(this.layer, 0, 0);
+    g.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
+    const f = this.frame;
+    const t = f && f.state === "running" ? f.t_run_s || 0 : 0;
+    for (const [id, ob] of Object.entries(this.obstacles)) this.obstacle(id, ob, t);
+    if (this.drag && this.drag.kind === "new-ob") {
+      this.obstacle(null, { center_mm: this.drag.center, radius_mm: this.drag.radius, velocity_mm_per_s: [0, 0] }, 0);
+    }
+    this.line(this.applied, "rgba(200, 210, 225, 0.55)", 2);
+    if (this.preview) this.line(this.preview.points_mm, this.preview.ok ? "#4cc9f0" : "#ff6b6b", 1.5, [6, 4]);
+    this.waypoints.forEach((p, i) => {
+      const sel = this.selected && this.selected.kind === "wp" && this.selected.id === i;
+      this.dot(p, sel ? 6 : 5, sel ? "#ffffff" : "#4cc9f0");
+      const [x, y] = this.toPx(p);
+      g.fillStyle = "#cfe8ff";
+      g.font = "11px system-ui";
+      g.fillText(String(i + 1), x + 7, y - 6);
+    });
+    if (f) {
+      this.line(f.model_xz, "#ff9a2e", 2);
+      this.line(f.measured_xz, "#3d8cff", 3);
+      if (f.critical_mm && f.d0_mm) {
+        const q = [f.critical_mm[0] - f.d0_mm[0], f.critical_mm[1] - f.d0_mm[1]];
+        this.line([q, f.critical_mm], "#ff4d4d", 1.5);
+        this.dot(f.critical_mm, 3.5, "#ff4d4d");
+      }
+      this.dot(f.reference_mm, 4.5, "#3ccf6e");
+      this.dot(f.tip_mm || (f.measured_xz && f.measured_xz[f.measured_xz.length - 1]), 3.5, "#9cc7ff");
+    }
+    this.legend(W, H);
+    return true;
+  }
+
+  staticLayer(W, H) {
+    const layer = document.createElement("canvas");
+    layer.width = this.c.width;
+    layer.height = this.c.height;
+    const main = this.ctx;
+    this.ctx = layer.getContext("2d");
+    this.ctx.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
+    this.grid(W, H);
+    this.ctx.fillStyle = "rgba(140, 160, 185, 0.22)";
+    for (const p of this.workspace) {
+      const [x, y] = this.toPx(p);
+      this.ctx.fillRect(x - 1, y - 1, 2, 2);
+    }
+    this.ctx = main;
+    return layer;
+  }
+
+  obstacle(id, ob, t) {
+    const g = this.ctx;
+    const v = ob.velocity_mm_per_s || [0, 0];
+    const c = [ob.center_mm[0] + v[0] * t, ob.center_mm[1] + v[1] * t];
+    const [x, y] = this.toPx(c);
+    const r = ob.radius_mm * this.scale;
+    const sel = this.selected && this.selected.kind === "ob" && this.selected.id === id;
+    g.beginPath();
+    g.arc(x, y, r, 0, 2 * Math.PI);
+    g.fillStyle = "rgba(220, 60, 60, 0.28)";
+    g.fill();
+    g.strokeStyle = sel ? "#ffffff" : "#ff6b6b";
+    g.lineWidth = sel ? 2 : 1.3;
+    g.stroke();
+    g.beginPath();
+    g.arc(x, y, r + this.eps * this.scale, 0, 2 * Math.PI);
+    g.setLineDash([3, 4]);
+    g.strokeStyle = "rgba(242, 201, 76, 0.6)";
+    g.lineWidth = 1;
+    g.stroke();
+    g.setLineDash([]);
+    if (v[0] || v[1]) {
+      const end = this.toPx([c[0] + v[0] * 3, c[1] + v[1] * 3]); // 3 s of motion
+      g.beginPath();
+      g.moveTo(x, y);
+      g.lineTo(end[0], end[1]);
+      g.strokeStyle = "#f2c94c";
+      g.lineWidth = 2;
+      g.stroke();
+      const a = Math.atan2(end[1] - y, end[0] - x);
+      g.beginPath();
+      g.moveTo(end[0], end[1]);
+      g.lineTo(end[0] - 8 * Math.cos(a - 0.4), end[1] - 8 * Math.sin(a - 0.4));
+      g.lineTo(end[0] - 8 * Math.cos(a + 0.4), end[1] - 8 * Math.sin(a + 0.4));
+      g.closePath();
+      g.fillStyle = "#f2c94c";
+      g.fill();
+    }
+    if (id) {
+      g.fillStyle = "#ffb3b3";
+      g.font = "11px system-ui";
+      g.fillText(ob.name || id, x - r, y - r - 4);
+    }
+  }
+
+  grid(W, H) {
+    const g = this.ctx;
+    const [xa, za] = this.toMm(0, H), [xb, zb] = this.toMm(W, 0);
+    for (let step of [10, 50]) {
+      g.strokeStyle = step === 10 ? "rgba(60, 80, 100, 0.25)" : "rgba(80, 105, 130, 0.45)";
+      g.lineWidth = 1;
+      g.beginPath();
+      for (let x = Math.ceil(xa / step) * step; x <= xb; x += step) {
+        const [px] = this.toPx([x, 0]);
+        g.moveTo(px, 0);
+        g.lineTo(px, H);
+      }
+      for (let z = Math.ceil(za / step) * step; z <= zb; z += step) {
+        const [, py] = this.toPx([0, z]);
+        g.moveTo(0, py);
+        g.lineTo(W, py);
+      }
+      g.stroke();
+    }
+    // base and the insertion axis
+    const [bx, by] = this.toPx([0, 0]);
+    g.fillStyle = "#8a9bb0";
+    g.fillRect(bx - 12, by, 24, 5);
+    g.fillStyle = "#8a9bb0";
+    g.font = "10.5px system-ui";
+    g.fillText("base", bx + 15, by + 5);
+    for (let x = Math.ceil(xa / 50) * 50; x <= xb; x += 50) {
+      const [px] = this.toPx([x, 0]);
+      g.fillText(`${x}`, px + 2, H - 4);
+    }
+    for (let z = Math.ceil(za / 50) * 50; z <= zb; z += 50) {
+      const [, py] = this.toPx([0, z]);
+      g.fillText(`${z}`, 3, py - 2);
+    }
+  }
+
+  legend(W, H) {
+    const g = this.ctx;
+    const items = [["measured (FBG)", "#3d8cff"], ["model", "#ff9a2e"], ["reference", "#3ccf6e"], ["path", "#4cc9f0"]];
+    g.font = "10.5px system-ui";
+    let x = W - 8;
+    for (const [label, color] of items.reverse()) {
+      const w = g.measureText(label).width;
+      x -= w;
+      g.fillStyle = "#c6d0db";
+      g.fillText(label, x, 14);
+      x -= 14;
+      g.fillStyle = color;
+      g.fillRect(x, 9, 10, 3);
+      x -= 10;
+    }
+    // scale bar: 10 mm
+    const px = 10 * this.scale;
+    g.fillStyle = "#c6d0db";
+    g.fillRect(W - 12 - px, H - 12, px, 2);
+    g.fillText("10 mm", W - 12 - px - 36, H - 8);
+  }
+}

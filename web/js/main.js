@@ -1,0 +1,681 @@
+// The Tendril console page: wires the server (REST + one WebSocket) to the panels. No build step.
+
+import { Api, ApiError, Link } from "./api.js";
+import { XZCanvas } from "./canvas.js";
+import { COLORS, LivePlot, windowSetting } from "./plots.js";
+import { Sessions } from "./sessions.js";
+
+const $ = (id) => document.getElementById(id);
+const api = new Api();
+
+const ui = {
+  me: null,
+  controller: null,
+  connected: false,
+  latest: null,
+  lastState: null,
+  t0_ns: null,
+  workspace: null,
+  planKey: "",
+  replay: null, // {frames, index} while replaying
+  alarms: [],
+  nextAlarm: 1,
+};
+
+// --- numbers the tests read (measured in the page) --------------------------------------------
+const stats = { telemetry: 0, draws: 0, telemetryHz: 0, plotHz: 0, heapMB: null, windowSamples: 0 };
+window.tendril = { stats, ui, api };
+
+// --- messages -----------------------------------------------------------------------------------
+let toastTimer = null;
+function toast(text) {
+  const t = $("toast");
+  t.textContent = text;
+  t.hidden = false;
+  clearTimeout(toastTimer);
+  toastTimer = setTimeout(() => (t.hidden = true), 7000);
+}
+function toastOk(text) {
+  drawMsg(text, "ok");
+}
+function drawMsg(text, kind = "") {
+  const m = $("draw-msg");
+  m.textContent = text;
+  m.className = `msg ${kind}`;
+}
+async function run(fn, where = toast) {
+  try {
+    return await fn();
+  } catch (e) {
+    const text = e instanceof ApiError ? e.message : String(e);
+    if (where === drawMsg) drawMsg(text, "error");
+    else toast(text);
+    return undefined;
+  }
+}
+
+// --- alarms: latched until acknowledged -----------------------------------------------------------
+function raise(severity, message) {
+  const last = ui.alarms[ui.alarms.length - 1];
+  if (last && last.message === message) return;
+  ui.alarms.push({ id: ui.nextAlarm++, severity, message, at: Date.now() });
+  renderAlarms();
+}
+function renderAlarms() {
+  const box = $("alarms");
+  box.innerHTML = "";
+  box.hidden = ui.alarms.length === 0;
+  for (const a of ui.alarms.slice(-3)) {
+    const el = document.createElement("span");
+    el.className = `alarm ${a.severity}`;
+    el.title = a.message;
+    el.innerHTML = `<b>${a.severity}</b><span></span><button title="acknowledge">ack</button>`;
+    el.children[1].textContent = `${new Date(a.at).toLocaleTimeString()} ${a.message}`;
+    el.lastChild.onclick = () => {
+      ui.alarms = ui.alarms.filter((x) => x.id !== a.id);
+      renderAlarms();
+    };
+    box.append(el);
+  }
+  if (ui.alarms.length > 3) {
+    const more = document.createElement("span");
+    more.className = "muted";
+    more.textContent = `+${ui.alarms.length - 3}`;
+    box.prepend(more);
+  }
+}
+
+// --- plots ----------------------------------------------------------------------------------------
+const plots = {
+  error: new LivePlot($("p-error"), {
+    title: "tracking error", unit: "mm",
+    series: [{ label: "x", color: COLORS.x }, { label: "z", color: COLORS.z }], minSpan: 0.5, decimals: 3,
+  }),
+  dist: new LivePlot($("p-dist"), {
+    title: "obstacle distance", unit: "mm (ε band, collision shaded)",
+    series: [{ label: "d", color: "#ff6b6b" }], minSpan: 10, band: () => ui.workspace?.avoidance_distance_mm ?? null,
+  }),
+  bend: null,
+  force: new LivePlot($("p-force"), {
+    title: "tip force (axial, E·A·ε₀)", unit: "N", series: [{ label: "F", color: "#f2c94c" }], minSpan: 0.2, decimals: 3,
+  }),
+  strain: null,
+  loop: new LivePlot($("p-loop"), {
+    title: "loop", unit: "ms",
+    series: [{ label: "period", color: "#4cc9f0" }, { label: "busy", color: "#c77dff" }], minSpan: 1, decimals: 3,
+  }),
+};
+function makeShapePlots(ws) {
+  plots.bend = new LivePlot($("p-bend"), {
+    title: "bend angle per segment", unit: "deg",
+    series: Array.from({ length: ws.segments }, (_, i) => ({ label: `θ${i + 1}`, color: COLORS.seg[i % 4] })), minSpan: 5, decimals: 1,
+  });
+  const n = ws.strain_order.length;
+  plots.strain = new LivePlot($("p-strain"), {
+    title: "FBG strains", unit: `µε (${n} gratings: ${ws.strain_order[0]} … ${ws.strain_order[n - 1]})`,
+    series: ws.strain_order.map((label, i) => ({ label, color: COLORS.fibre[i % 3][Math.floor(i / 3) % 4] })),
+    minSpan: 50, decimals: 0, hideValues: true,
+  });
+}
+function plotRows(f) {
+  return {
+    error: f.error_mm ? f.error_mm : [null, null],
+    dist: [f.obstacle_distance_mm ?? null],
+    bend: f.bend_deg || [],
+    force: [f.axial_force_N ?? null],
+    strain: f.strain_ue || [],
+    loop: [f.period_ms ?? null, f.busy_ms ?? null],
+  };
+}
+function pushFrame(f, t_s) {
+  const rows = plotRows(f);
+  for (const [k, p] of Object.entries(plots)) if (p) p.push(t_s, rows[k]);
+}
+function clearPlots() {
+  for (const p of Object.values(plots)) p?.clear();
+}
+
+// --- canvas ---------------------------------------------------------------------------------------
+let previewTimer = null;
+const canvas = new XZCanvas($("xz"), {
+  cursor: ([x, z]) => ($("cursor").textContent = `x ${x.toFixed(1)}  z ${z.toFixed(1)} mm`),
+  refused: () => drawMsg(whyNot() || "drawing is disabled", "error"),
+  message: (text, bad) => drawMsg(text, bad ? "error" : ""),
+  draft: () => {
+    clearTimeout(previewTimer);
+    previewTimer = setTimeout(preview, 200);
+  },
+  addObstacle: (center, r) => addObstacle(center, r),
+  moveObstacle: (id, ob) => moveObstacle(id, ob),
+  deleteObstacle: (id) => deleteObstacle(id),
+  select: (h) => showObstacleEditor(h),
+});
+
+// for tests and scripts: the page's parts and a mm → client-pixel mapping of the canvas
+Object.assign(window.tendril, {
+  canvas,
+  plots,
+  clientXY: (x, z) => {
+    const r = $("xz").getBoundingClientRect();
+    const [px, py] = canvas.toPx([x, z]);
+    return [r.left + px, r.top + py];
+  },
+});
+
+function trajectoryBody() {
+  return {
+    waypoints_mm: canvas.waypoints.map(([x, z]) => [round(x), round(z)]),
+    kind: $("kind").value,
+    speed_mm_per_s: Number($("speed").value),
+  };
+}
+const round = (v) => Math.round(v * 100) / 100;
+
+async function preview() {
+  if (canvas.waypoints.length < 2) {
+    canvas.preview = null;
+    canvas.dirty = true;
+    drawMsg(canvas.waypoints.length ? "add a second waypoint for a path" : "click to add waypoints");
+    return;
+  }
+  const res = await run(() => api.post("/trajectory/preview", trajectoryBody()), drawMsg);
+  if (!res) return;
+  canvas.preview = res;
+  canvas.dirty = true;
+  if (res.ok) drawMsg(`path ${res.length_mm.toFixed(1)} mm, ${res.duration_s.toFixed(1)} s at ${$("speed").value} mm/s — Apply to send`, "ok");
+  else drawMsg(res.error, "error");
+}
+
+async function applyPath() {
+  if (canvas.waypoints.length < 2) return drawMsg("draw at least two waypoints first", "error");
+  const res = await run(() => api.put("/trajectory", trajectoryBody()), drawMsg);
+  if (!res) return;
+  canvas.applied = canvas.preview?.points_mm ?? canvas.waypoints.slice();
+  drawMsg(`path applied: ${res.data.length_mm.toFixed(1)} mm, ${res.data.duration_s.toFixed(1)} s`, "ok");
+  syncPlan(true);
+}
+
+async function addObstacle(center, r) {
+  const body = { center_mm: center.map(round), radius_mm: round(r), velocity_mm_per_s: [0, 0] };
+  const res = await run(() => api.post("/obstacles", body), drawMsg);
+  if (res) drawMsg(`obstacle ${res.id} added (r = ${r.toFixed(1)} mm)`, "ok");
+  syncPlan();
+}
+async function moveObstacle(id, ob) {
+  const body = { ...ob, center_mm: ob.center_mm.map(round) };
+  const res = await run(() => api.put(`/obstacles/${id}`, body), drawMsg);
+  if (res) drawMsg(`obstacle ${id} moved to (${body.center_mm.join(", ")}) mm`, "ok");
+  syncPlan();
+}
+async function deleteObstacle(id) {
+  const res = await run(() => api.del(`/obstacles/${id}`), drawMsg);
+  if (res) drawMsg(`obstacle ${id} deleted`, "ok");
+  $("obstacle-edit").hidden = true;
+  syncPlan();
+}
+function showObstacleEditor(h) {
+  const box = $("obstacle-edit");
+  if (!h || h.kind !== "ob" || !canvas.obstacles[h.id]) {
+    box.hidden = true;
+    return;
+  }
+  const ob = canvas.obstacles[h.id];
+  box.hidden = false;
+  box.dataset.id = h.id;
+  $("ob-name").textContent = `${ob.name || h.id}: r ${ob.radius_mm.toFixed(1)} mm`;
+  $("ob-vx").value = ob.velocity_mm_per_s[0];
+  $("ob-vz").value = ob.velocity_mm_per_s[1];
+}
+
+// The plan as the server holds it (every client sees the controller's trajectory and obstacles).
+async function syncPlan(force = false) {
+  const [traj, obs] = await Promise.all([api.get("/trajectory").catch(() => null), api.get("/obstacles").catch(() => null)]);
+  if (!traj || !obs) return;
+  if (!canvas.drag) canvas.obstacles = structuredClone(obs.obstacles);
+  const key = JSON.stringify(traj.trajectory);
+  if (key !== ui.planKey || force) {
+    ui.planKey = key;
+    const t = traj.trajectory;
+    if (t) {
+      const res = await api
+        .post("/trajectory/preview", { waypoints_mm: t.waypoints_mm, kind: t.type, speed_mm_per_s: t.speed_mm_per_s, dwell_s: t.dwell_s })
+        .catch(() => null);
+      canvas.applied = res ? res.points_mm : t.waypoints_mm;
+      if (!iControl() || canvas.waypoints.length === 0) {
+        canvas.waypoints = t.waypoints_mm.map((p) => p.slice());
+        canvas.preview = null;
+        $("kind").value = t.type;
+        $("speed").value = t.speed_mm_per_s;
+      }
+    } else {
+      canvas.applied = null;
+    }
+  }
+  canvas.dirty = true;
+}
+
+// --- control and commands -------------------------------------------------------------------------
+const iControl = () => ui.me !== null && ui.controller === ui.me;
+function whyNot() {
+  if (!ui.connected) return "not connected to the server";
+  if (ui.replay) return "replaying a session: go back to live to command";
+  if (!iControl()) {
+    return ui.controller
+      ? `observing: control is held by ${ui.controller} (Take control to hand it over to you)`
+      : "observing: nobody holds control (Take control to command)";
+  }
+  return "";
+}
+async function command(op) {
+  const res = await run(() => api.post(`/${op}`));
+  if (res) refreshButtons(res.state);
+}
+async function setMode(mode) {
+  await run(() => api.post("/mode", { mode }));
+}
+async function stop() {
+  // a safety command: accepted from every client, even an observer
+  await run(() => api.post("/stop"));
+}
+
+function refreshButtons(stateOverride) {
+  const st = stateOverride || ui.latest?.state || "idle";
+  const why = whyNot();
+  const can = !why;
+  const hasPath = !!canvas.applied;
+  const enable = {
+    arm: can && st === "idle" && hasPath,
+    start: can && st === "armed",
+    pause: can && st === "running",
+    reset: can && (st === "stopped" || st === "fault"),
+    tare: can && st === "idle",
+    home: can && st === "idle",
+    apply: can && ["idle", "armed", "stopped"].includes(st),
+    clear: can,
+    "ob-apply": can,
+    "ob-delete": can,
+    "load-file": can && ["idle", "stopped"].includes(st),
+    "set-ctl": can && ["idle", "stopped"].includes(st),
+  };
+  for (const [id, on] of Object.entries(enable)) $(id).disabled = !on;
+  document.querySelector(".cmd-label").classList.toggle("disabled", !enable["load-file"]);
+  for (const b of document.querySelectorAll("[data-mode]")) {
+    b.disabled = !(can && ["idle", "armed", "stopped"].includes(st));
+    b.classList.toggle("on", b.dataset.mode === (ui.latest?.mode || "cl"));
+  }
+  for (const b of document.querySelectorAll("#presets button")) b.disabled = !(can && ["idle", "stopped"].includes(st));
+  $("take").disabled = !ui.connected || iControl();
+  $("release").disabled = !iControl();
+  $("stop").disabled = !ui.connected;
+  canvas.enabled = can;
+  let hint = why;
+  if (!why && !hasPath && st === "idle") hint = "draw a path and Apply it (or load a preset), then Arm";
+  else if (!why && st === "armed") hint = "armed: the drives ramp to the start pose; Start when ready";
+  else if (!why && (st === "stopped" || st === "fault")) hint = `${st}: ${ui.latest?.reason || ""} — Reset to continue`;
+  $("why").textContent = hint;
+}
+
+// --- status bar -------------------------------------------------------------------------------------
+function renderStatus() {
+  const m = ui.latest;
+  $("conn").textContent = ui.connected ? (ui.me ? `connected as ${ui.me}` : "connected") : "disconnected";
+  $("conn-dot").className = `dot ${ui.connected ? "ok" : "bad"}`;
+  if (m) {
+    const st = $("state");
+    st.textContent = m.state;
+    st.className = `pill ${m.state}`;
+    $("mode-now").textContent = { ol: "open loop", cl: "closed loop", "cl-noa": "closed loop, no avoidance" }[m.mode];
+    $("rate").textContent = `${(1000 / (ui.workspace?.period_ms || m.period_ms)).toFixed(0)} Hz · ${m.period_ms.toFixed(2)} ms · ${m.overruns} overruns`;
+  }
+  $("controller").textContent = ui.controller ? (ui.controller === ui.me ? `you (${ui.me})` : ui.controller) : "nobody";
+}
+
+// --- telemetry --------------------------------------------------------------------------------------
+function onTelemetry(m) {
+  stats.telemetry++;
+  ui.controller = m.controller ?? null;
+  const prev = ui.latest;
+  ui.latest = m;
+  if (prev && prev.state !== m.state) {
+    if (m.state === "fault") raise("error", `fault: ${m.reason}`);
+    refreshButtons();
+    if (m.state === "armed" || m.state === "idle") sessions.refresh();
+  }
+  if (ui.replay) return;
+  if (ui.t0_ns === null) ui.t0_ns = m.stamp_ns;
+  pushFrame(m, (m.stamp_ns - ui.t0_ns) / 1e9);
+  canvas.frame = m;
+  canvas.dirty = true;
+}
+
+const link = new Link({
+  hello: (m) => {
+    ui.me = m.client_id;
+    api.clientId = m.client_id;
+    ui.controller = m.controller;
+    refreshButtons();
+    renderStatus();
+  },
+  telemetry: onTelemetry,
+  event: (ev) => {
+    addEvent(ev);
+    if (ev.severity === "warning" || ev.severity === "error") raise(ev.severity, `${ev.kind}: ${ev.message}`);
+    if (ev.kind === "session") {
+      sessions.refresh();
+      setRecording();
+    }
+    if (ev.kind === "control") {
+      api.get("/state").then((s) => {
+        ui.controller = s.controller;
+        refreshButtons();
+      }).catch(() => {});
+    }
+    if (ev.kind === "command") syncPlan();
+  },
+  error: (m) => toast(m.error),
+  open: () => {
+    ui.connected = true;
+    refreshButtons();
+  },
+  close: () => {
+    ui.connected = false;
+    ui.me = null;
+    api.clientId = null;
+    refreshButtons();
+    renderStatus();
+  },
+});
+
+// the controlling client's heartbeat (the loop stops motion when it is lost for 2 s)
+setInterval(() => {
+  if (iControl()) link.send({ type: "heartbeat" });
+}, 400);
+
+async function setRecording() {
+  const s = await api.get("/state").catch(() => null);
+  if (!s) return;
+  $("rec").classList.toggle("on", !!s.session);
+  $("rec-text").textContent = s.session ? `REC ${s.session}` : "not recording";
+}
+
+function addEvent(ev) {
+  const li = document.createElement("li");
+  li.className = ev.severity;
+  li.textContent = `${new Date().toLocaleTimeString()}  ${ev.kind}: ${ev.message}`;
+  const ol = $("events");
+  ol.prepend(li);
+  while (ol.children.length > 200) ol.lastChild.remove();
+}
+
+// --- sessions and replay -------------------------------------------------------------------------------
+const sessions = new Sessions($("sessions"), api, {
+  canDelete: () => iControl(),
+  error: toast,
+  replay: (rep) => startReplay(rep),
+});
+
+function startReplay(rep) {
+  if (!rep.frames.length) return toast(`session ${rep.uid} has no loop snapshots to replay`);
+  ui.replay = { ...rep, index: rep.frames.length - 1, playing: false, sentAt: 0 };
+  $("replay-bar").hidden = false;
+  const s = $("scrub");
+  s.max = rep.frames.length - 1;
+  s.value = s.max;
+  if (rep.plan) {
+    canvas.obstacles = structuredClone(rep.plan.obstacles || {});
+    canvas.applied = rep.plan.trajectory ? rep.plan.trajectory.waypoints_mm : null;
+  }
+  refreshButtons();
+  seek(rep.frames.length - 1);
+}
+function seek(i) {
+  const r = ui.replay;
+  if (!r) return;
+  r.index = i;
+  const f = r.frames, t0 = f[0].stamp_ns;
+  const tNow = (f[i].stamp_ns - t0) / 1e9;
+  clearPlots();
+  let j = i;
+  while (j > 0 && (f[i].stamp_ns - f[j - 1].stamp_ns) / 1e9 <= windowSetting.s) j--;
+  for (let k = j; k <= i; k++) pushFrame(f[k], (f[k].stamp_ns - t0) / 1e9);
+  canvas.frame = f[i];
+  canvas.dirty = true;
+  $("replay-time").textContent = `${r.uid}  t ${tNow.toFixed(2)} s / ${((f[f.length - 1].stamp_ns - t0) / 1e9).toFixed(2)} s · ${f[i].state}`;
+  const now = performance.now();
+  if (now - r.sentAt > 120) {
+    r.sentAt = now;
+    api.put("/replay/frame", { uid: r.uid, index: i }).catch(() => {});
+  } else {
+    clearTimeout(r.timer);
+    r.timer = setTimeout(() => api.put("/replay/frame", { uid: r.uid, index: r.index }).catch(() => {}), 150);
+  }
+}
+function exitReplay() {
+  const r = ui.replay;
+  ui.replay = null;
+  $("replay-bar").hidden = true;
+  if (r) api.put("/replay/frame", { uid: r.uid, index: null }).catch(() => {});
+  clearPlots();
+  ui.planKey = "";
+  syncPlan(true);
+  refreshButtons();
+}
+
+// --- wiring ------------------------------------------------------------------------------------------
+for (const op of ["arm", "start", "pause", "reset"]) $(op).onclick = () => command(op);
+$("tare").onclick = () => command("calibration/tare");
+$("home").onclick = () => command("calibration/home");
+$("stop").onclick = stop;
+for (const b of document.querySelectorAll("[data-mode]")) b.onclick = () => setMode(b.dataset.mode);
+$("take").onclick = () =>
+  run(async () => {
+    const force = !!ui.controller && ui.controller !== ui.me;
+    await api.post(`/control${force ? "?force=true" : ""}`);
+    ui.controller = ui.me;
+    refreshButtons();
+  });
+$("release").onclick = () =>
+  run(async () => {
+    await api.del("/control");
+    ui.controller = null;
+    refreshButtons();
+  });
+for (const b of document.querySelectorAll("[data-tool]")) {
+  b.onclick = () => {
+    canvas.tool = b.dataset.tool;
+    for (const o of document.querySelectorAll("[data-tool]")) o.classList.toggle("on", o === b);
+  };
+}
+$("kind").onchange = $("speed").onchange = () => preview();
+$("apply").onclick = applyPath;
+$("clear").onclick = () => {
+  canvas.waypoints = [];
+  canvas.preview = null;
+  canvas.dirty = true;
+  drawMsg("click to add waypoints");
+};
+$("ob-apply").onclick = () => {
+  const id = $("obstacle-edit").dataset.id;
+  const ob = canvas.obstacles[id];
+  if (ob) moveObstacle(id, { ...ob, velocity_mm_per_s: [Number($("ob-vx").value), Number($("ob-vz").value)] });
+};
+async function loadController() {
+  const c = await api.get("/controller").catch(() => null);
+  if (!c) return;
+  $("gain").value = c.gain_per_s;
+  $("vm").value = c.avoidance_speed_mm_per_s;
+  $("eps").value = c.avoidance_distance_mm;
+  if (ui.workspace) ui.workspace.avoidance_distance_mm = c.avoidance_distance_mm;
+  canvas.eps = c.avoidance_distance_mm;
+  canvas.dirty = true;
+}
+$("set-ctl").onclick = () =>
+  run(async () => {
+    await api.put("/controller", {
+      gain_per_s: Number($("gain").value),
+      avoidance_speed_mm_per_s: Number($("vm").value),
+      avoidance_distance_mm: Number($("eps").value),
+    });
+    await loadController();
+    toastOk(`controller set: K ${$("gain").value} 1/s, v_m ${$("vm").value} mm/s, ε ${$("eps").value} mm`);
+  });
+$("ob-delete").onclick = () => deleteObstacle($("obstacle-edit").dataset.id);
+$("save").onclick = () =>
+  run(async () => {
+    const sc = await api.get("/scenario");
+    const url = URL.createObjectURL(new Blob([JSON.stringify(sc, null, 2)], { type: "application/json" }));
+    const a = document.createElement("a");
+    a.href = url;
+    a.download = "tendril-scenario.json";
+    a.click();
+    setTimeout(() => URL.revokeObjectURL(url), 10_000);
+  });
+$("load-file").onchange = async (e) => {
+  const file = e.target.files[0];
+  e.target.value = "";
+  if (!file) return;
+  let data;
+  try {
+    data = JSON.parse(await file.text());
+  } catch (err) {
+    return drawMsg(`${file.name} is not JSON: ${err.message}`, "error");
+  }
+  const res = await run(() => api.post("/scenarios/upload", data), drawMsg);
+  if (res) {
+    drawMsg(`loaded ${file.name}`, "ok");
+    loadController();
+    canvas.waypoints = [];
+    syncPlan(true);
+  }
+};
+for (const b of document.querySelectorAll("[data-tab]")) {
+  b.onclick = () => {
+    for (const o of document.querySelectorAll("[data-tab]")) o.classList.toggle("on", o === b);
+    $("tab-sessions").hidden = b.dataset.tab !== "sessions";
+    $("tab-events").hidden = b.dataset.tab !== "events";
+  };
+}
+$("window").onchange = (e) => {
+  windowSetting.s = Number(e.target.value);
+  for (const p of Object.values(plots)) p?.setWindow(windowSetting.s);
+  if (ui.replay) seek(ui.replay.index);
+};
+$("scrub").oninput = (e) => seek(Number(e.target.value));
+$("replay-exit").onclick = exitReplay;
+$("replay-play").onclick = () => {
+  const r = ui.replay;
+  if (!r) return;
+  r.playing = !r.playing;
+  $("replay-play").textContent = r.playing ? "❚❚" : "▶";
+  if (r.playing && r.index >= r.frames.length - 1) seek(0);
+  r.playT = performance.now();
+};
+// Space stops, from anywhere but a text field (a latched stop: Reset resumes).
+document.addEventListener("keydown", (e) => {
+  if (e.code !== "Space") return;
+  const t = e.target;
+  if (t instanceof HTMLInputElement && t.type !== "range" && t.type !== "checkbox") return;
+  if (t instanceof HTMLTextAreaElement || t instanceof HTMLSelectElement) return;
+  e.preventDefault();
+  stop();
+});
+
+// --- presets and start-up -------------------------------------------------------------------------------
+async function init() {
+  const [ws, scen, state] = await Promise.all([api.get("/workspace"), api.get("/scenarios"), api.get("/state")]);
+  ui.workspace = { ...ws, period_ms: 1000 / state.rate_hz };
+  canvas.setWorkspace(ws);
+  makeShapePlots(ws);
+  const box = $("presets");
+  for (const name of scen.scenarios.filter((n) => n.startsWith("case"))) {
+    const b = document.createElement("button");
+    b.textContent = name.replace("case", "Case ").replace(/ 1$/, " I").replace(/ 2$/, " II");
+    b.dataset.scenario = name;
+    b.onclick = async () => {
+      const res = await run(() => api.post(`/scenarios/${name}/load`), drawMsg);
+      if (res) {
+        drawMsg(`${b.textContent} loaded: ${res.data.description || ""}`.slice(0, 240), "ok");
+        loadController();
+        canvas.waypoints = [];
+        syncPlan(true);
+      }
+    };
+    box.append(b);
+  }
+  const ui3d = await api.get("/ui").catch(() => ({ viser_port: null }));
+  const want3d = new URLSearchParams(location.search).get("view3d") !== "0"; // ?view3d=0: no 3-D view
+  if (ui3d.viser_port && want3d) $("viser").src = `${location.protocol}//${location.hostname}:${ui3d.viser_port}/`;
+  else {
+    $("viser").hidden = true;
+    $("no3d").hidden = false;
+    if (!want3d) $("no3d").textContent = "The 3-D view is off in this page (?view3d=0).";
+  }
+  await syncPlan(true);
+  await loadController();
+  sessions.refresh();
+  setRecording();
+  refreshButtons();
+  drawMsg("click to add waypoints · Obstacles: click-drag for the radius");
+}
+init().catch((e) => toast(`start-up failed: ${e.message}`));
+setInterval(() => syncPlan(), 1500);
+
+// --- redraws: the plots on a timer at PLOT_HZ (only when new samples came in), the canvas and the
+// status bar in animation frames (the canvas at most 30 times a second). Software-rendered pages
+// (no GPU) pay per composited frame, so the plots do not redraw at every 60 Hz telemetry message.
+const PLOT_HZ = Math.min(Math.max(Number(new URLSearchParams(location.search).get("plot_hz")) || 45, 5), 60);
+let lastLabel = 0, lastRate = performance.now(), lastCanvas = 0, draws0 = 0, telem0 = 0;
+function drawPlots() {
+  const t0 = performance.now();
+  let drew = false;
+  for (const p of Object.values(plots)) if (p && p.draw()) drew = true;
+  if (drew) {
+    stats.draws++;
+    stats.plotMs = 0.9 * (stats.plotMs || 0) + 0.1 * (performance.now() - t0);
+  }
+}
+setInterval(drawPlots, 1000 / PLOT_HZ);
+function frame(now) {
+  const r = ui.replay;
+  if (r && r.playing) {
+    const frames = r.frames, t0 = frames[0].stamp_ns;
+    const target = (frames[r.index].stamp_ns - t0) / 1e9 + (now - r.playT) / 1000;
+    r.playT = now;
+    let i = r.index;
+    while (i < frames.length - 1 && (frames[i + 1].stamp_ns - t0) / 1e9 <= target) i++;
+    if (i !== r.index) {
+      seek(i);
+      $("scrub").value = i;
+    }
+    if (i >= frames.length - 1) {
+      r.playing = false;
+      $("replay-play").textContent = "▶";
+    }
+  }
+  if (now - lastCanvas >= 30) {
+    const t1 = performance.now();
+    if (canvas.draw()) {
+      lastCanvas = now;
+      stats.canvasMs = 0.9 * (stats.canvasMs || 0) + 0.1 * (performance.now() - t1);
+    }
+  }
+  if (now - lastLabel > 150) {
+    lastLabel = now;
+    for (const p of Object.values(plots)) p?.label();
+    renderStatus();
+    refreshButtons();
+  }
+  if (now - lastRate >= 1000) {
+    const dt = (now - lastRate) / 1000;
+    stats.plotHz = (stats.draws - draws0) / dt;
+    stats.telemetryHz = (stats.telemetry - telem0) / dt;
+    $("plot-rate").textContent = `plots ${stats.plotHz.toFixed(0)} Hz · telemetry ${stats.telemetryHz.toFixed(0)} Hz`;
+    draws0 = stats.draws;
+    telem0 = stats.telemetry;
+    lastRate = now;
+    stats.windowSamples = Math.max(...Object.values(plots).filter(Boolean).map((p) => p.size));
+    if (performance.memory) stats.heapMB = performance.memory.usedJSHeapSize / 2 ** 20;
+  }
+  requestAnimationFrame(frame);
+}
+requestAnimationFrame(frame);

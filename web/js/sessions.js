@@ -1,0 +1,73 @@
+// The sessions table: every recorded session with its metadata, download (.mcap), replay, delete.
+
+const size = (b) => (b > 2 ** 20 ? `${(b / 2 ** 20).toFixed(1)} MB` : `${(b / 1024).toFixed(0)} kB`);
+
+export class Sessions {
+  constructor(table, api, hooks) {
+    this.body = table.tBodies[0];
+    this.api = api;
+    this.hooks = hooks;
+    this.busy = false;
+  }
+
+  async refresh() {
+    let list;
+    try {
+      list = await this.api.get("/sessions");
+    } catch (e) {
+      this.hooks.error(`sessions: ${e.message}`);
+      return;
+    }
+    this.body.innerHTML = "";
+    if (!list.length) {
+      const tr = this.body.insertRow();
+      tr.insertCell().textContent = "no sessions yet: every armed run is recorded";
+      tr.cells[0].colSpan = 5;
+      tr.cells[0].className = "muted";
+      return;
+    }
+    for (const s of list) {
+      const tr = this.body.insertRow();
+      tr.dataset.uid = s.uid;
+      tr.className = s.active ? "active" : "";
+      tr.insertCell().textContent = s.uid;
+      tr.insertCell().textContent = s.start_time.replace("T", " ").slice(0, 19);
+      const st = tr.insertCell();
+      st.textContent = s.active ? "● recording" : s.exit_status || "";
+      st.title = s.reason || "";
+      tr.insertCell().textContent = size(s.size_bytes);
+      const act = tr.insertCell();
+      act.append(
+        this.button("Download", "download", () => this.api.download(`/sessions/${s.uid}/download`, s.file)),
+        this.button("Replay", "replay", () => this.replay(s.uid), s.active),
+        this.button("Delete", "delete", () => this.remove(s.uid), s.active || !this.hooks.canDelete()),
+      );
+    }
+  }
+
+  button(label, cls, fn, disabled = false) {
+    const b = document.createElement("button");
+    b.textContent = label;
+    b.className = cls;
+    b.disabled = disabled;
+    b.onclick = () => fn().catch((e) => this.hooks.error(e.message));
+    return b;
+  }
+
+  async replay(uid) {
+    if (this.busy) return;
+    this.busy = true;
+    try {
+      const rep = await this.api.get(`/sessions/${uid}/replay?hz=30`);
+      this.hooks.replay(rep);
+    } finally {
+      this.busy = false;
+    }
+  }
+
+  async remove(uid) {
+    if (!confirm(`Delete session ${uid} and its recording?`)) return;
+    await this.api.del(`/sessions/${uid}`);
+    await this.refresh();
+  }
+}
