@@ -18,7 +18,7 @@ import json
 import logging
 import secrets
 from collections.abc import AsyncIterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -68,6 +68,7 @@ class ServeSettings:
     token: str | None = None
     operator: str = "operator"
     telemetry_hz: float = 60.0
+    rate_hz: float | None = None  # the loop's rate, over the config's
     extra: dict[str, Any] = field(default_factory=dict)
 
     def check(self) -> None:
@@ -82,6 +83,8 @@ class ServeSettings:
             )
         if not 1 <= self.telemetry_hz <= 60:
             raise ValueError("telemetry_hz must be within 1 … 60")
+        if self.rate_hz is not None and not 10 <= self.rate_hz <= 2000:
+            raise ValueError(f"--rate: must be within 10 … 2000 Hz, got {self.rate_hz:g}")
 
 
 def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) -> FastAPI:
@@ -90,6 +93,8 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
 
     if manip is None:
         manip, devices = load_config(settings.config)
+    if settings.rate_hz is not None:
+        manip = replace(manip, control=replace(manip.control, rate_hz=float(settings.rate_hz)))
     config_text = settings.config.read_text() if settings.config else ""
     clients: dict[str, asyncio.Queue[str]] = {}
 

@@ -643,6 +643,7 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--data-dir", default="recordings/data", help="sessions are recorded here")
     sv.add_argument("--token", default=None, help="access token (needed off loopback)")
     sv.add_argument("--operator", default=os.environ.get("USER", "operator"))
+    sv.add_argument("--rate", type=float, default=None, help="loop rate, Hz (overrides the config)")
     sv.set_defaults(func=_serve_cli("cmd_serve"))
     rp = sub.add_parser("replay", help="Table II metrics of a recorded session (.mcap)")
     rp.add_argument("file", metavar="FILE")

@@ -58,6 +58,10 @@ class Scene3D:
             height=0.3,
             cell_size=0.01,
             section_size=0.05,
+            cell_color=(55, 62, 72),
+            section_color=(95, 110, 130),
+            plane_color=(20, 24, 30),
+            shadow_opacity=0.0,
             plane="xz",
             position=(0, 0.004, 0.12),  # just behind the bending plane (no z-fighting)
         )

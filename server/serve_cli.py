@@ -10,7 +10,6 @@ import socket
 import tempfile
 import threading
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +33,7 @@ def _settings(args: argparse.Namespace) -> Any:
         data_dir=Path(args.data_dir),
         token=args.token or os.environ.get("TENDRIL_TOKEN") or None,
         operator=args.operator,
+        rate_hz=getattr(args, "rate", None),
     )
 
 
@@ -141,14 +141,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_bench_loop(args: argparse.Namespace) -> int:
-    """Server + simulated testbed + N WebSocket clients + recording, for ``seconds``."""
+    """``tendril serve`` in its own process (as an operator runs it) with the simulated testbed
+    and recording, N WebSocket clients in this process, for ``seconds`` of a Case I run."""
+    import subprocess
+    import sys
+
     import httpx
-    import uvicorn
     from websockets.sync.client import connect
 
-    from drivers.config import load_config
     from recordings.reader import read_session
-    from server.app import ServeSettings, create_app
 
     if not 10 <= args.rate <= 2000:
         raise ServeError(f"--rate: must be within 10 … 2000 Hz, got {args.rate}")
@@ -156,46 +157,51 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
         raise ServeError(f"--seconds: must be within 1 … 3600, got {args.seconds}")
     if not 0 <= args.clients <= 16:
         raise ServeError(f"--clients: must be within 0 … 16, got {args.clients}")
-    manip, devices = load_config(args.config)
-    manip = replace(manip, control=replace(manip.control, rate_hz=float(args.rate)))
-    leave_last_cpu_to_the_loop()
+    if args.config and not Path(args.config).is_file():
+        raise ServeError(f"--config: {args.config} does not exist")
+    leave_last_cpu_to_the_loop()  # the clients keep off the loop's CPU too
     data_dir = Path(tempfile.mkdtemp(prefix="tendril-bench-"))
     port = _free_port()
-    app = create_app(ServeSettings(port=port, viser_port=None, data_dir=data_dir), manip, devices)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="error"))
-    th = threading.Thread(target=server.run, name="bench-uvicorn", daemon=True)
-    th.start()
+    cmd = [sys.executable, "-m", "server.cli", "serve", "--port", str(port), "--viser-port", "0"]
+    cmd += ["--data-dir", str(data_dir), "--rate", str(args.rate)]
+    cmd += ["--config", args.config] if args.config else []
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     base = f"http://127.0.0.1:{port}"
     http = httpx.Client(base_url=base, timeout=30.0, headers={"X-Tendril-Client": "bench"})
-    deadline = time.monotonic() + 90
-    while True:
-        try:
-            if http.get("/api/state").status_code == 200:
-                break
-        except httpx.HTTPError:
-            pass
-        if time.monotonic() > deadline:
-            raise ServeError("the server did not come up in 90 s")
-        time.sleep(0.2)
     latencies: list[list[float]] = [[] for _ in range(args.clients)]
     stop = threading.Event()
-
-    def client(k: int) -> None:
-        with connect(f"ws://127.0.0.1:{port}/ws", max_size=2**22) as ws:
-            while not stop.is_set():
-                try:
-                    raw = ws.recv(timeout=0.5)
-                except TimeoutError:
-                    continue
-                now = time.monotonic_ns()
-                msg = json.loads(raw)
-                if msg.get("type") == "telemetry":
-                    latencies[k].append((now - msg["stamp_ns"]) / 1e6)
-
-    threads = [threading.Thread(target=client, args=(k,), daemon=True) for k in range(args.clients)]
-    for t in threads:
-        t.start()
+    threads: list[threading.Thread] = []
     try:
+        deadline = time.monotonic() + 90
+        while True:
+            if proc.poll() is not None:
+                raise ServeError(f"the server exited: {proc.stderr.read() if proc.stderr else ''}")
+            try:
+                if http.get("/api/state").status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline:
+                raise ServeError("the server did not come up in 90 s")
+            time.sleep(0.2)
+
+        def client(k: int) -> None:
+            with connect(f"ws://127.0.0.1:{port}/ws", max_size=2**22) as ws:
+                while not stop.is_set():
+                    try:
+                        raw = ws.recv(timeout=0.5)
+                    except TimeoutError:
+                        continue
+                    now = time.monotonic_ns()
+                    msg = json.loads(raw)
+                    if msg.get("type") == "telemetry":
+                        latencies[k].append((now - msg["stamp_ns"]) / 1e6)
+
+        threads = [
+            threading.Thread(target=client, args=(k,), daemon=True) for k in range(args.clients)
+        ]
+        for t in threads:
+            t.start()
         http.post("/api/control").raise_for_status()
         http.post("/api/scenarios/case1/load").raise_for_status()
         http.post("/api/arm").raise_for_status()
@@ -212,15 +218,20 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
         stop.set()
         for t in threads:
             t.join(5)
-        server.should_exit = True
-        th.join(30)
         http.close()
+        if proc.poll() is None:
+            proc.terminate()  # SIGTERM: the server finishes the recording and exits
+        try:
+            proc.wait(60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
     s = read_session(data_dir / "sessions" / f"{uid}.mcap", topics={"/loop/stats", "/loop/tick"})
+    nominal = 1000.0 / args.rate
     ticks = s.topic("/loop/tick")
     running = {t["tick"] for t in ticks if t["state"] == "running"}
     st = [m for m in s.topic("/loop/stats") if m["tick"] in running]
     per = np.array([m["period_ms"] for m in st[1:]])
-    nominal = 1000.0 / args.rate
     all_ticks = [m["tick"] for m in s.topic("/loop/stats")]
     missing = (all_ticks[-1] - all_ticks[0] + 1 - len(all_ticks)) if all_ticks else 0
     lat = np.concatenate([np.array(x) for x in latencies]) if any(latencies) else np.array([np.nan])

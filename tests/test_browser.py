@@ -356,7 +356,9 @@ def test_11_layout_with_the_3d_view(served, browser, size):
         for sel in ("#run", "#xz", "#view3d", "#bottom", "#p-error", "#p-loop"):
             box = p.page.locator(sel).bounding_box()
             assert box and box["x"] >= 0 and box["y"] >= 0, sel
-            assert box["x"] + box["width"] <= size[0] + 1 and box["y"] + box["height"] <= size[1] + 1
+            assert (
+                box["x"] + box["width"] <= size[0] + 1 and box["y"] + box["height"] <= size[1] + 1
+            )
             assert box["width"] > 150 and box["height"] > 60, (sel, box)
         p.shot(f"11-layout-{size[0]}x{size[1]}")
     finally:

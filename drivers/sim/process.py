@@ -16,6 +16,7 @@ or SIGTERM stops the child.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -115,7 +116,10 @@ def main() -> int:
     # The drives must answer each SYNC within a tick while the physics thread computes: hand
     # the GIL over every 0.2 ms instead of the default 5 ms.
     sys.setswitchinterval(0.0002)
-    # A simulated device must not take the CPU from the loop it serves (a real one has its own).
+    # A simulated device must not take the CPU from the loop it serves (a real one has its own):
+    # normal scheduling whatever the parent had, at nice 5.
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     os.nice(5)
     others = os.environ.get("TENDRIL_NON_RT_CPUS")
     if others:  # keep off the real-time loop's CPU (set by the loop's worker, our parent)

@@ -50,7 +50,10 @@ def _raise_priority() -> None:
     the last CPU to itself (the server and the simulated devices keep to the others;
     ``TENDRIL_RT_CPU=none`` leaves the placement to the OS)."""
     try:  # real-time scheduling when allowed (root / CAP_SYS_NICE), else a better nice
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        # RESET_ON_FORK: the simulated devices' process (our child) must not inherit FIFO; it
+        # did, and at real-time priority it starved the server on the other CPU (telemetry
+        # p99 of 0.1–0.6 s at 1 kHz, recording drops)
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(10))
     except (PermissionError, OSError, AttributeError):
         try:
             os.nice(-10)

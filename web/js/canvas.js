@@ -354,7 +354,7 @@ export class XZCanvas {
     // scale bar: 10 mm
     const px = 10 * this.scale;
     g.fillStyle = "#c6d0db";
-    g.fillRect(W - 12 - px, H - 12, px, 2);
-    g.fillText("10 mm", W - 12 - px - 36, H - 8);
+    g.fillRect(W - 12 - px, H - 24, px, 2);
+    g.fillText("10 mm", W - 12 - px - 36, H - 20);
   }
 }

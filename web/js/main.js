@@ -603,13 +603,28 @@ async function init() {
     box.append(b);
   }
   const ui3d = await api.get("/ui").catch(() => ({ viser_port: null }));
-  const want3d = new URLSearchParams(location.search).get("view3d") !== "0"; // ?view3d=0: no 3-D view
-  if (ui3d.viser_port && want3d) $("viser").src = `${location.protocol}//${location.hostname}:${ui3d.viser_port}/`;
-  else {
-    $("viser").hidden = true;
-    $("no3d").hidden = false;
-    if (!want3d) $("no3d").textContent = "The 3-D view is off in this page (?view3d=0).";
-  }
+  // ?view3d=0 or the page's toggle (remembered) turn the embedded viser view off
+  const url3d = ui3d.viser_port ? `${location.protocol}//${location.hostname}:${ui3d.viser_port}/` : null;
+  const query3d = new URLSearchParams(location.search).get("view3d");
+  let show3d = query3d !== null ? query3d !== "0" : localStorage.getItem("tendril.view3d") !== "off";
+  const apply3d = () => {
+    $("viser").hidden = !(url3d && show3d);
+    if (url3d && show3d) {
+      if (!$("viser").src) $("viser").src = url3d;
+    } else {
+      $("viser").removeAttribute("src");
+    }
+    $("no3d").hidden = !!(url3d && show3d);
+    $("no3d").textContent = !url3d ? "The 3-D view is off (the server runs without viser)." : "The 3-D view is hidden.";
+    $("toggle3d").hidden = !url3d;
+    $("toggle3d").textContent = show3d ? "Hide 3-D" : "Show 3-D";
+  };
+  $("toggle3d").onclick = () => {
+    show3d = !show3d;
+    localStorage.setItem("tendril.view3d", show3d ? "on" : "off");
+    apply3d();
+  };
+  apply3d();
   await syncPlan(true);
   await loadController();
   sessions.refresh();

@@ -22,7 +22,7 @@ export class Sessions {
     if (!list.length) {
       const tr = this.body.insertRow();
       tr.insertCell().textContent = "no sessions yet: every armed run is recorded";
-      tr.cells[0].colSpan = 5;
+      tr.cells[0].colSpan = 4;
       tr.cells[0].className = "muted";
       return;
     }
@@ -30,8 +30,9 @@ export class Sessions {
       const tr = this.body.insertRow();
       tr.dataset.uid = s.uid;
       tr.className = s.active ? "active" : "";
-      tr.insertCell().textContent = s.uid;
-      tr.insertCell().textContent = s.start_time.replace("T", " ").slice(0, 19);
+      const name = tr.insertCell();
+      name.textContent = s.uid;
+      name.title = `operator ${s.operator}\nstarted ${s.start_time}\nstopped ${s.stop_time || "—"}\n${s.reason || ""}`;
       const st = tr.insertCell();
       st.textContent = s.active ? "● recording" : s.exit_status || "";
       st.title = s.reason || "";

@@ -1,0 +1,162 @@
+"""The API the browser console uses beyond the loop's commands: the workspace, trajectory
+preview, scenario files (upload and export), controller settings, replay of a recorded session
+at display rate, and what the telemetry carries for the plots (strains, critical point, d₀)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from core.params import testbed
+from core.workspace import workspace_xz
+from recordings.replay import replay_frames
+from server.app import ServeSettings, create_app
+
+OP = {"X-Tendril-Client": "op"}
+OBS = {"X-Tendril-Client": "observer"}
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    data = tmp_path_factory.mktemp("data")
+    app = create_app(ServeSettings(viser_port=None, data_dir=data))
+    with TestClient(app) as c:
+        assert c.post("/api/control", headers=OP).status_code == 200
+        yield c
+
+
+def wait(c, pred, timeout=15.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        s = c.get("/api/state").json()
+        if pred(s):
+            return s
+        c.post("/api/heartbeat", headers=OP)
+        time.sleep(0.05)
+    raise AssertionError(f"timed out in state {s['state']} ({s['reason']})")
+
+
+def test_workspace_reaches_the_straight_and_fully_bent_poses():
+    m = testbed()
+    P = workspace_xz(m, bends=9, insertions=2)
+    L, q_max = m.length_mm, m.insertion.max_mm
+    assert P.shape == (2 * 9 * 9, 2)
+    # straight at either end of the stage: (0, L) and (0, L + q_max)
+    for z in (L, L + q_max):
+        assert np.min(np.hypot(P[:, 0], P[:, 1] - z)) < 1e-9
+    # nothing farther from the base than the length plus the stage; mirror-symmetric in x
+    assert np.max(np.hypot(P[:, 0], P[:, 1])) <= L + q_max + 1e-9
+    assert np.allclose(np.sort(P[:, 0]), np.sort(-P[:, 0]))
+    with pytest.raises(ValueError, match="bends"):
+        workspace_xz(m, bends=1)
+
+
+def test_workspace_endpoint(client):
+    ws = client.get("/api/workspace").json()
+    assert len(ws["points_mm"]) == 3 * 17 * 17
+    assert ws["segments"] == 2 and ws["gratings"] == 12 and len(ws["strain_order"]) == 12
+    assert ws["avoidance_distance_mm"] == 5.0
+
+
+def test_preview_is_feasibility_without_applying(client):
+    before = client.get("/api/trajectory").json()
+    ok = client.post(
+        "/api/trajectory/preview", json={"waypoints_mm": [[0, 160], [-15, 170]], "kind": "spline"}
+    ).json()
+    assert ok["ok"] and ok["error"] is None and 14 < ok["length_mm"] < 25
+    assert ok["points_mm"][0] == pytest.approx([0, 160]) and len(ok["points_mm"]) <= 400
+    bad = client.post(
+        "/api/trajectory/preview",
+        json={"waypoints_mm": [[0, 160], [-40, 20]], "kind": "polyline"},
+        headers=OBS,  # any client may preview
+    ).json()
+    assert not bad["ok"] and "waypoints_mm[1]" in bad["error"] and "not reachable" in bad["error"]
+    assert len(bad["points_mm"]) >= 2  # the path is still drawn
+    assert client.get("/api/trajectory").json() == before  # nothing applied
+    r = client.post("/api/trajectory/preview", json={"waypoints_mm": [[0, 1]]})
+    assert r.status_code == 422 and "waypoints_mm" in r.text
+
+
+def test_scenario_upload_and_export_round_trip(client):
+    assert client.post("/api/scenarios/case1/load", headers=OP).status_code == 200
+    sc = client.get("/api/scenario").json()
+    assert sc["kind"] == "tracking" and len(sc["obstacles"]) == 1
+    assert sc["controller"]["gain_per_s"] == 30
+    sc["obstacles"][0]["radius_mm"] = 20
+    r = client.post("/api/scenarios/upload", json=sc, headers=OP)
+    assert r.status_code == 200, r.text
+    (ob,) = client.get("/api/obstacles").json()["obstacles"].values()
+    assert ob["radius_mm"] == 20
+    assert client.get("/api/trajectory").json()["trajectory"]["waypoints_mm"][0] == [0, 160]
+    # a bad file names the field; an observer may not load
+    bad = dict(sc, obstacles=[{"shape": "circle", "center_mm": [0, 10], "radius_mm": 30}])
+    r = client.post("/api/scenarios/upload", json=bad, headers=OP)
+    assert r.status_code == 422 and "obstacles[0]" in r.json()["detail"]
+    r = client.post("/api/scenarios/upload", json={"kind": "tracking"}, headers=OP)
+    assert r.status_code == 422 and "name" in r.json()["detail"]
+    assert client.post("/api/scenarios/upload", json=sc, headers=OBS).status_code == 403
+
+
+def test_controller_settings(client):
+    r = client.put("/api/controller", json={"gain_per_s": 12.5}, headers=OP)
+    assert r.status_code == 200, r.text
+    assert client.get("/api/controller").json()["gain_per_s"] == 12.5
+    assert client.put("/api/controller", json={"gain_per_s": -1}, headers=OP).status_code == 422
+    r = client.put("/api/controller", json={"gain_per_s": 5, "bogus": 1}, headers=OP)
+    assert r.status_code == 422
+    assert client.put("/api/controller", json={"gain_per_s": 5}, headers=OBS).status_code == 403
+    ev = client.get("/api/events").json()
+    assert any(e["message"] == "control applied" for e in ev)
+
+
+def test_a_run_replays_at_display_rate_with_its_plan(client):
+    c = client
+    assert c.post("/api/scenarios/case1/load", headers=OP).status_code == 200
+    assert c.post("/api/mode", json={"mode": "cl"}, headers=OP).status_code == 200
+    uid = c.post("/api/arm", headers=OP).json()["data"]["session"]
+    assert c.post("/api/start", headers=OP).status_code == 200
+    snaps = []
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 3.0:
+        snaps.append(c.get("/api/state").json()["telemetry"])
+        c.post("/api/heartbeat", headers=OP)
+        time.sleep(0.1)
+    # the plots' data: strains per grating, the critical point and d₀ beside the distance
+    s = snaps[-1]
+    assert len(s["strain_ue"]) == 12 and s["state"] == "running"
+    assert s["critical_mm"] is not None and s["d0_mm"] is not None
+    assert np.hypot(*s["d0_mm"]) == pytest.approx(s["obstacle_distance_mm"], rel=1e-6, abs=1e-6)
+    c.post("/api/stop", headers=OP)
+    wait(c, lambda st: st["state"] == "stopped")
+    time.sleep(0.5)  # recorded while stopped
+    assert c.post("/api/reset", headers=OP).status_code == 200
+    r = c.get(f"/api/sessions/{uid}/replay", params={"hz": 20})
+    assert r.status_code == 200, r.text
+    rep = r.json()
+    assert rep["complete"] and rep["plan"]["trajectory"]["type"] == "spline"
+    frames = rep["frames"]
+    t = np.array([f["stamp_ns"] for f in frames]) / 1e9
+    assert np.all(np.diff(t) >= 0.05 - 1e-3)  # ≤ 20 frames a second
+    assert rep["ticks"] >= 100 * (t[-1] - t[0])  # every tick was counted, few decoded
+    assert 20 * (t[-1] - t[0]) * 0.8 <= len(frames)
+    assert all(f["model_xz"] for f in frames[len(frames) // 4 :])
+    assert {f["state"] for f in frames} >= {"armed", "running", "stopped"}
+    # the same frames as the recording's library reader
+    direct = replay_frames(c.app.state.console.session_file(uid), hz=20)
+    assert [f["tick"] for f in direct.frames] == [f["tick"] for f in frames]
+    # the 3-D view shows a frame, then goes back to live
+    r = c.put("/api/replay/frame", json={"uid": uid, "index": 3, "hz": 20})
+    assert r.status_code == 200 and c.app.state.console.replay_frame["tick"] == frames[3]["tick"]
+    r = c.put("/api/replay/frame", json={"uid": uid, "index": 10**6, "hz": 20})
+    assert r.status_code == 422 and "index" in r.text
+    assert c.put("/api/replay/frame", json={"uid": uid, "index": None}).status_code == 200
+    assert c.app.state.console.replay_frame is None
+    assert c.get("/api/sessions/nope/replay").status_code == 404
+    assert c.get(f"/api/sessions/{uid}/replay", params={"hz": 0}).status_code == 422
+
+
+def test_ui_settings(client):
+    assert client.get("/api/ui").json() == {"viser_port": None, "telemetry_hz": 60.0}
