@@ -671,6 +671,13 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--config", metavar="FILE")
     bl.add_argument("--json", action="store_true")
     bl.set_defaults(func=_serve_cli("cmd_bench_loop"))
+    bp = be_sub.add_parser("page", help="the console page's plot rate and memory in Chromium")
+    bp.add_argument("--clients", type=int, default=3)
+    bp.add_argument("--seconds", type=float, default=60.0)
+    bp.add_argument("--rate", type=float, default=100.0, help="loop rate, Hz")
+    bp.add_argument("--view3d", action="store_true", help="with the embedded 3-D view")
+    bp.add_argument("--json", action="store_true")
+    bp.set_defaults(func=_page_cli)
     return p
 
 
@@ -686,6 +693,15 @@ def _serve_cli(name: str) -> Any:
             raise CliError(str(e)) from e
 
     return run
+
+
+def _page_cli(args: argparse.Namespace) -> int:
+    from server import bench_page, serve_cli
+
+    try:
+        return bench_page.cmd_bench_page(args)
+    except serve_cli.ServeError as e:
+        raise CliError(str(e)) from e
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -146,6 +146,7 @@ class Telemetry(BaseModel):
     busy_ms: float | None = None
     axial_force_N: float | None = None
     strain_ue: list[float] | None = None
+    wavelengths_nm: list[float] | None = None
     critical_mm: list[float] | None = None
     d0_mm: list[float] | None = None
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import itertools
 import json
 import os
 import signal
@@ -10,6 +12,7 @@ import socket
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -140,37 +143,25 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_bench_loop(args: argparse.Namespace) -> int:
-    """``tendril serve`` in its own process (as an operator runs it) with the simulated testbed
-    and recording, N WebSocket clients in this process, for ``seconds`` of a Case I run."""
+@contextlib.contextmanager
+def serve_process(
+    data_dir: Path, rate_hz: float, config: str | None = None, viser_port: int = 0
+) -> Iterator[tuple[int, Any]]:
+    """``tendril serve`` in a process of its own on a free port, up and answering; yields
+    ``(port, httpx client)`` and ends it with SIGTERM (recording finished, drives disabled)."""
     import subprocess
     import sys
 
     import httpx
-    from websockets.sync.client import connect
 
-    from recordings.reader import read_session
-
-    if not 10 <= args.rate <= 2000:
-        raise ServeError(f"--rate: must be within 10 … 2000 Hz, got {args.rate}")
-    if not 1 <= args.seconds <= 3600:
-        raise ServeError(f"--seconds: must be within 1 … 3600, got {args.seconds}")
-    if not 0 <= args.clients <= 16:
-        raise ServeError(f"--clients: must be within 0 … 16, got {args.clients}")
-    if args.config and not Path(args.config).is_file():
-        raise ServeError(f"--config: {args.config} does not exist")
-    leave_last_cpu_to_the_loop()  # the clients keep off the loop's CPU too
-    data_dir = Path(tempfile.mkdtemp(prefix="tendril-bench-"))
     port = _free_port()
-    cmd = [sys.executable, "-m", "server.cli", "serve", "--port", str(port), "--viser-port", "0"]
-    cmd += ["--data-dir", str(data_dir), "--rate", str(args.rate)]
-    cmd += ["--config", args.config] if args.config else []
+    cmd = [sys.executable, "-m", "server.cli", "serve", "--port", str(port)]
+    cmd += ["--viser-port", str(viser_port), "--data-dir", str(data_dir), "--rate", str(rate_hz)]
+    cmd += ["--config", config] if config else []
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    base = f"http://127.0.0.1:{port}"
-    http = httpx.Client(base_url=base, timeout=30.0, headers={"X-Tendril-Client": "bench"})
-    latencies: list[list[float]] = [[] for _ in range(args.clients)]
-    stop = threading.Event()
-    threads: list[threading.Thread] = []
+    http = httpx.Client(
+        base_url=f"http://127.0.0.1:{port}", timeout=30.0, headers={"X-Tendril-Client": "bench"}
+    )
     try:
         deadline = time.monotonic() + 90
         while True:
@@ -184,48 +175,89 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
             if time.monotonic() > deadline:
                 raise ServeError("the server did not come up in 90 s")
             time.sleep(0.2)
-
-        def client(k: int) -> None:
-            with connect(f"ws://127.0.0.1:{port}/ws", max_size=2**22) as ws:
-                while not stop.is_set():
-                    try:
-                        raw = ws.recv(timeout=0.5)
-                    except TimeoutError:
-                        continue
-                    now = time.monotonic_ns()
-                    msg = json.loads(raw)
-                    if msg.get("type") == "telemetry":
-                        latencies[k].append((now - msg["stamp_ns"]) / 1e6)
-
-        threads = [
-            threading.Thread(target=client, args=(k,), daemon=True) for k in range(args.clients)
-        ]
-        for t in threads:
-            t.start()
-        http.post("/api/control").raise_for_status()
-        http.post("/api/scenarios/case1/load").raise_for_status()
-        http.post("/api/arm").raise_for_status()
-        http.post("/api/start").raise_for_status()
-        t_end = time.monotonic() + args.seconds
-        while time.monotonic() < t_end:
-            http.post("/api/heartbeat")
-            time.sleep(0.25)
-        stats = http.get("/api/stats").json()
-        http.post("/api/stop")
-        http.post("/api/reset").raise_for_status()
-        uid = http.get("/api/sessions").json()[0]["uid"]
+        yield port, http
     finally:
-        stop.set()
-        for t in threads:
-            t.join(5)
         http.close()
         if proc.poll() is None:
-            proc.terminate()  # SIGTERM: the server finishes the recording and exits
+            proc.terminate()
         try:
             proc.wait(60)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(10)
+
+
+def _steal_ticks(cpu: str) -> int:
+    """The ``steal`` count (USER_HZ ticks) of one CPU in /proc/stat; 0 where unknown."""
+    try:
+        for line in Path("/proc/stat").read_text().splitlines():
+            f = line.split()
+            if f[0] == f"cpu{cpu}" and len(f) > 8:
+                return int(f[8])
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
+def cmd_bench_loop(args: argparse.Namespace) -> int:
+    """``tendril serve`` in its own process (as an operator runs it) with the simulated testbed
+    and recording, N WebSocket clients in this process, for ``seconds`` of a Case I run."""
+    from websockets.sync.client import connect
+
+    from recordings.reader import read_session
+
+    if not 10 <= args.rate <= 2000:
+        raise ServeError(f"--rate: must be within 10 … 2000 Hz, got {args.rate}")
+    if not 1 <= args.seconds <= 3600:
+        raise ServeError(f"--seconds: must be within 1 … 3600, got {args.seconds}")
+    if not 0 <= args.clients <= 16:
+        raise ServeError(f"--clients: must be within 0 … 16, got {args.clients}")
+    if args.config and not Path(args.config).is_file():
+        raise ServeError(f"--config: {args.config} does not exist")
+    leave_last_cpu_to_the_loop()  # the clients keep off the loop's CPU too
+    rt_cpu = os.environ.get("TENDRIL_RT_CPU", "")
+    data_dir = Path(tempfile.mkdtemp(prefix="tendril-bench-"))
+    latencies: list[list[float]] = [[] for _ in range(args.clients)]
+    stop = threading.Event()
+    threads: list[threading.Thread] = []
+    with serve_process(data_dir, args.rate, args.config) as (port, http):
+        try:
+
+            def client(k: int) -> None:
+                with connect(f"ws://127.0.0.1:{port}/ws", max_size=2**22) as ws:
+                    while not stop.is_set():
+                        try:
+                            raw = ws.recv(timeout=0.5)
+                        except TimeoutError:
+                            continue
+                        now = time.monotonic_ns()
+                        msg = json.loads(raw)
+                        if msg.get("type") == "telemetry":
+                            latencies[k].append((now - msg["stamp_ns"]) / 1e6)
+
+            threads = [
+                threading.Thread(target=client, args=(k,), daemon=True) for k in range(args.clients)
+            ]
+            for t in threads:
+                t.start()
+            http.post("/api/control").raise_for_status()
+            http.post("/api/scenarios/case1/load").raise_for_status()
+            http.post("/api/arm").raise_for_status()
+            http.post("/api/start").raise_for_status()
+            t_end = time.monotonic() + args.seconds
+            steal = [(time.monotonic_ns(), _steal_ticks(rt_cpu))]
+            while time.monotonic() < t_end:
+                http.post("/api/heartbeat")
+                time.sleep(0.25)
+                steal.append((time.monotonic_ns(), _steal_ticks(rt_cpu)))
+            stats = http.get("/api/stats").json()
+            http.post("/api/stop")
+            http.post("/api/reset").raise_for_status()
+            uid = http.get("/api/sessions").json()[0]["uid"]
+        finally:
+            stop.set()
+            for t in threads:
+                t.join(5)
     s = read_session(data_dir / "sessions" / f"{uid}.mcap", topics={"/loop/stats", "/loop/tick"})
     nominal = 1000.0 / args.rate
     ticks = s.topic("/loop/tick")
@@ -235,6 +267,11 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
     all_ticks = [m["tick"] for m in s.topic("/loop/stats")]
     missing = (all_ticks[-1] - all_ticks[0] + 1 - len(all_ticks)) if all_ticks else 0
     lat = np.concatenate([np.array(x) for x in latencies]) if any(latencies) else np.array([np.nan])
+    # Time the hypervisor took from the loop's CPU (/proc/stat "steal", 10 ms units): an overrun
+    # within 0.5 s of a steal increment is counted as coinciding with it.
+    late = [m["stamp_ns"] for m in st[1:] if m["period_ms"] > 1.5 * nominal]
+    steps = [t for (t, a), (_, b) in itertools.pairwise(steal) if b > a]
+    with_steal = sum(any(abs(t - u) < 5e8 for u in steps) for t in late)
     out = {
         "rate_hz": args.rate,
         "seconds": args.seconds,
@@ -250,6 +287,9 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
         "telemetry_p50_ms": float(np.nanmedian(lat)),
         "telemetry_p99_ms": float(np.nanpercentile(lat, 99)),
         "recording_drops": int(stats.get("recording_drops", 0)) + int(missing),
+        "overruns": len(late),
+        "steal_ms_loop_cpu": 10.0 * (steal[-1][1] - steal[0][1]),
+        "overruns_coinciding_with_steal": int(with_steal),
     }
     if args.json:
         print(json.dumps(out))
@@ -267,5 +307,10 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
     print(
         f"telemetry latency p50 {out['telemetry_p50_ms']:.1f}  "
         f"p99 {out['telemetry_p99_ms']:.1f} ms; recording drops {out['recording_drops']}"
+    )
+    print(
+        f"overruns {out['overruns']}, of which {out['overruns_coinciding_with_steal']} within "
+        f"0.5 s of hypervisor steal on the loop's CPU ({out['steal_ms_loop_cpu']:.0f} ms stolen "
+        "in the run)"
     )
     return 0

@@ -12,6 +12,7 @@ from fastapi.testclient import TestClient
 
 from core.params import testbed
 from core.workspace import workspace_xz
+from recordings.reader import read_session
 from recordings.replay import replay_frames
 from server.app import ServeSettings, create_app
 
@@ -145,8 +146,14 @@ def test_a_run_replays_at_display_rate_with_its_plan(client):
     assert all(f["model_xz"] for f in frames[len(frames) // 4 :])
     assert {f["state"] for f in frames} >= {"armed", "running", "stopped"}
     # the same frames as the recording's library reader
-    direct = replay_frames(c.app.state.console.session_file(uid), hz=20)
+    f = c.app.state.console.session_file(uid)
+    direct = replay_frames(f, hz=20)
     assert [f["tick"] for f in direct.frames] == [f["tick"] for f in frames]
+    # raw wavelengths of every new interrogator sample the loop took, beside its strains
+    ticks = read_session(f, topics={"/loop/tick"}).topic("/loop/tick")
+    raw = [t for t in ticks if t.get("wavelengths_nm")]
+    assert len(raw) >= 0.9 * len(ticks) and all(len(t["wavelengths_nm"]) >= 12 for t in raw)
+    assert all(1500 < x < 1600 for x in raw[-1]["wavelengths_nm"])
     # the 3-D view shows a frame, then goes back to live
     r = c.put("/api/replay/frame", json={"uid": uid, "index": 3, "hz": 20})
     assert r.status_code == 200 and c.app.state.console.replay_frame["tick"] == frames[3]["tick"]

@@ -317,6 +317,7 @@ class RealtimeLoop:
                     self._last_sample_seq = sample.sequence
                     self._last_sample_ns = now_ns
                     snap["fbg_stamp_ns"] = sample.stamp_ns
+                    snap["wavelengths_nm"] = list(sample.wavelengths_nm)  # raw, this sample
                 self.recent_wavelengths.append(sample.wavelengths_nm)
         except DeviceFaultError as e:
             if self.state != "fault":

@@ -470,6 +470,7 @@ for (const b of document.querySelectorAll("[data-mode]")) b.onclick = () => setM
 $("take").onclick = () =>
   run(async () => {
     const force = !!ui.controller && ui.controller !== ui.me;
+    if (force && !confirm(`${ui.controller} holds control. Take it over?`)) return;
     await api.post(`/control${force ? "?force=true" : ""}`);
     ui.controller = ui.me;
     refreshButtons();

@@ -1,0 +1,122 @@
+"""``tendril bench page``: the console page in N headless Chromium clients against ``tendril
+serve`` (its own process, simulated testbed, a Case I run, recording on), measured in the pages.
+
+Per client: plot redraws per second (median and lowest of 1-s samples) against the telemetry
+rate the same page received (the baseline: a page cannot redraw new data faster), and the JS
+heap after the first window fill against the heap at the end (the sliding window must bound
+it). Needs Playwright (the test dependencies) and Debian's chromium (``./dev browser``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from server.serve_cli import ServeError, leave_last_cpu_to_the_loop, serve_process
+
+__all__ = ["cmd_bench_page"]
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+ARGS += ["--enable-precise-memory-info"]
+
+
+def cmd_bench_page(args: argparse.Namespace) -> int:
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError as e:
+        raise ServeError("bench page needs Playwright (the test dependency group)") from e
+    if not 1 <= args.clients <= 8:
+        raise ServeError(f"--clients: must be within 1 … 8, got {args.clients}")
+    if not 15 <= args.seconds <= 3600:
+        raise ServeError(f"--seconds: must be within 15 … 3600, got {args.seconds}")
+    if not Path(CHROMIUM).exists():
+        raise ServeError(f"{CHROMIUM} is missing: ./dev browser installs Debian's chromium")
+    leave_last_cpu_to_the_loop()
+    query = "" if args.view3d else "?view3d=0"
+    data_dir = Path(tempfile.mkdtemp(prefix="tendril-bench-page-"))
+    samples: list[dict[str, list[float]]] = [
+        {"plot": [], "telemetry": [], "heap": [], "window": []} for _ in range(args.clients)
+    ]
+    viser_port = 0
+    if args.view3d:
+        from server.serve_cli import _free_port
+
+        viser_port = _free_port()
+    with (
+        serve_process(data_dir, args.rate, None, viser_port) as (port, http),
+        sync_playwright() as p,
+    ):
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        pages = []
+        for _ in range(args.clients):
+            ctx = browser.new_context(viewport={"width": 1280, "height": 800})
+            page = ctx.new_page()
+            page.goto(f"http://127.0.0.1:{port}/{query}")
+            page.wait_for_function("window.tendril && window.tendril.ui.workspace !== null")
+            pages.append(page)
+        http.post("/api/control").raise_for_status()
+        http.post("/api/scenarios/case1/load").raise_for_status()
+        http.post("/api/arm").raise_for_status()
+        http.post("/api/start").raise_for_status()
+        t0 = time.monotonic()
+        next_sample = t0 + 2.0
+        while time.monotonic() - t0 < args.seconds:
+            http.post("/api/heartbeat")
+            if time.monotonic() >= next_sample:
+                next_sample += 1.0
+                for k, page in enumerate(pages):
+                    st = page.evaluate("window.tendril.stats")
+                    samples[k]["plot"].append(st["plotHz"])
+                    samples[k]["telemetry"].append(st["telemetryHz"])
+                    samples[k]["heap"].append(st["heapMB"] or float("nan"))
+                    samples[k]["window"].append(st["windowSamples"])
+            time.sleep(0.25)
+        state = http.get("/api/state").json()["state"]
+        http.post("/api/stop")
+        browser.close()
+    window_fill = 12  # s: the 10 s window has filled
+    out: dict[str, Any] = {"clients": args.clients, "seconds": args.seconds, "rate_hz": args.rate}
+    out["view3d"] = bool(args.view3d)
+    out["state_at_end"] = state
+    per = []
+    for sm in samples:
+        plot, tel = np.array(sm["plot"]), np.array(sm["telemetry"])
+        heap = np.array(sm["heap"])
+        filled = heap[window_fill:] if len(heap) > window_fill + 1 else heap
+        per.append(
+            {
+                "plot_hz_median": float(np.median(plot)),
+                "plot_hz_min": float(plot.min()),
+                "telemetry_hz_median": float(np.median(tel)),
+                "plot_over_telemetry": float(np.median(plot) / max(np.median(tel), 1e-9)),
+                "heap_mb_after_fill": float(filled[0]),
+                "heap_mb_end": float(filled[-1]),
+                "heap_mb_max": float(np.nanmax(filled)),
+                "window_samples_max": int(max(sm["window"])),
+            }
+        )
+    out["per_client"] = per
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(
+        f"console page in {args.clients} Chromium clients for {args.seconds:g} s "
+        f"({'with' if args.view3d else 'without'} the 3-D view), loop {args.rate:g} Hz"
+    )
+    for k, c in enumerate(per):
+        print(
+            f"client {k}: plots {c['plot_hz_median']:.1f} Hz median (lowest {c['plot_hz_min']:.1f})"
+            f" vs telemetry {c['telemetry_hz_median']:.1f} Hz: ratio "
+            f"{c['plot_over_telemetry']:.2f}; heap {c['heap_mb_after_fill']:.1f} → "
+            f"{c['heap_mb_end']:.1f} MB (max {c['heap_mb_max']:.1f}), ratio "
+            f"{c['heap_mb_end'] / c['heap_mb_after_fill']:.2f}; window ≤ "
+            f"{c['window_samples_max']} samples"
+        )
+    return 0
