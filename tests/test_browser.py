@@ -150,10 +150,22 @@ def test_03_draw_an_obstacle_by_drag(served, operator):
     (ob,) = obs.values()
     assert abs(ob["center_mm"][0] - 35) < 1.0 and abs(ob["center_mm"][1] - 120) < 1.0
     assert abs(ob["radius_mm"] - 12) < 1.0
-    # selected: its velocity can be set, and it is drawn with an arrow
+    # selected: its velocity can be set (drawn as an arrow), then back to static
     p.click_mm(35, 120)
     assert p.page.locator("#obstacle-edit").is_visible()
+    p.page.fill("#ob-vx", "-1.5")
+    p.page.click("#ob-apply")
+    p.page.wait_for_function(
+        "Object.values(window.tendril.canvas.obstacles)[0].velocity_mm_per_s[0] === -1.5"
+    )
+    (ob,) = api(served, "/obstacles")["obstacles"].values()
+    assert ob["velocity_mm_per_s"] == [-1.5, 0.0]
     p.shot("03-obstacle")
+    p.page.fill("#ob-vx", "0")
+    p.page.click("#ob-apply")
+    p.page.wait_for_function(
+        "Object.values(window.tendril.canvas.obstacles)[0].velocity_mm_per_s[0] === 0"
+    )
 
 
 def test_04_rejected_input_is_explained_not_silent(served, operator):
@@ -381,3 +393,27 @@ def test_12_no_growth_beyond_the_window(served, operator):
     p.page.select_option("#window", "60")
     assert p.js("window.tendril.plots.loop.capacity") == 60 * 62
     p.page.select_option("#window", "10")
+
+
+def test_13_save_and_load_a_scenario_file(served, operator, tmp_path):
+    p = operator
+    with p.page.expect_download() as dl:
+        p.page.click("#save")
+    f = tmp_path / "plan.json"
+    dl.value.save_as(f)
+    plan = json.loads(f.read_text())
+    assert plan["kind"] == "tracking" and len(plan["trajectory"]["waypoints_mm"]) == 3
+    # edit the file as a user would, load it back: the page shows the loaded plan
+    plan["trajectory"]["waypoints_mm"].append([-35, 158])
+    f.write_text(json.dumps(plan))
+    p.page.set_input_files("#load-file", str(f))
+    p.page.wait_for_function("window.tendril.canvas.waypoints.length === 4")
+    assert "loaded plan.json" in p.page.locator("#draw-msg").inner_text()
+    assert len(api(served, "/trajectory")["trajectory"]["waypoints_mm"]) == 4
+    # a file that is not JSON is refused in the page, nothing changes
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    p.page.set_input_files("#load-file", str(bad))
+    p.page.wait_for_function("document.querySelector('#draw-msg').textContent.includes('not JSON')")
+    assert len(api(served, "/trajectory")["trajectory"]["waypoints_mm"]) == 4
+    p.shot("13-loaded-file")

@@ -13,6 +13,7 @@ the loop stops); ``{"op": "shutdown"}`` or SIGTERM stop it, disabling the drives
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import fcntl
 import gc
 import logging
@@ -59,6 +60,7 @@ def _raise_priority() -> None:
             os.nice(-10)
         except PermissionError:
             log.warning("real-time loop: no permission to raise priority; running at nice 0")
+    _lock_memory()
     chosen = os.environ.get("TENDRIL_RT_CPU", "")
     if chosen.isdigit():  # the server chose (and keeps off it)
         os.sched_setaffinity(0, {int(chosen)})
@@ -67,6 +69,19 @@ def _raise_priority() -> None:
     if len(cpus) >= 2 and chosen != "none":
         os.sched_setaffinity(0, {cpus[-1]})
         os.environ["TENDRIL_NON_RT_CPUS"] = ",".join(str(c) for c in cpus[:-1])
+
+
+def _lock_memory() -> None:
+    """mlockall(MCL_CURRENT | MCL_FUTURE): the loop's pages stay in RAM, so a rarely run code
+    path (the parent check, the slack's GC) never waits on a page fault (the usual real-time
+    practice; needs root or CAP_IPC_LOCK, else the loop runs unlocked and says so). Threads
+    started after the FIFO switch run SCHED_OTHER (RESET_ON_FORK applies to them too)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.mlockall(1 | 2) != 0:  # MCL_CURRENT | MCL_FUTURE
+            raise OSError(ctypes.get_errno(), os.strerror(ctypes.get_errno()))
+    except (OSError, AttributeError) as e:
+        log.warning("real-time loop: memory not locked (%s)", e)
 
 
 class PipeEmitter:
