@@ -147,6 +147,21 @@ def test_sequence_stats_fill_gaps_with_late_arrivals():
     assert (st.missing, st.reordered, st.duplicates, st.gap_events) == (0, 2, 1, 1)
 
 
+def test_sequence_stats_stay_exact_over_many_windows_in_fixed_memory():
+    """The seen-set is a ring of ``window`` slots: after 5 windows of samples it is the same
+    size, duplicates within the window are still caught and older ones age out."""
+    st = SequenceStats(window=1000)
+    for seq in range(5000):
+        assert st.add(seq)
+    assert len(st._seen) == 1000 and st.unique == 5000 and st.missing == 0
+    assert not st.add(4500) and st.duplicates == 1  # within the window
+    assert st.add(3000)  # older than the window: no longer known, counted as late
+    assert st.reordered == 1
+    assert st.add(2**64 - 2) and st.gap_events == 1  # the datagram's uint64 range
+    with pytest.raises(ValueError, match="window"):
+        SequenceStats(window=0)
+
+
 def test_simulated_interrogator_streams_the_testbeds_strains(manip):
     sim = SimTestbed(manip, seed=1)
     with (

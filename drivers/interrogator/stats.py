@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-from collections import OrderedDict
+from array import array
 from dataclasses import dataclass, field
 
 __all__ = ["SequenceStats"]
+
+_EMPTY = 2**64 - 1  # a slot never written (that sequence number would read as a duplicate)
 
 
 @dataclass
@@ -18,6 +20,11 @@ class SequenceStats:
     * ``gap_events``: jumps past the next expected number; ``missing``: numbers between the
       first and the newest never received (late arrivals fill them back in);
     * ``malformed``: per reason (:data:`~drivers.interrogator.datagram.REASONS`).
+
+    The sequence numbers seen are a fixed ring indexed by ``seq % window`` (O(1), allocated
+    once). It was an ``OrderedDict`` trimmed to ``window``: its table is rebuilt every few
+    ``window`` insertions, a 4 ms stall holding the GIL (at 1 kHz at 65 s, 196 s, 306 s, …),
+    which is when the real-time loop's rare late ticks happened.
     """
 
     window: int = 65536
@@ -29,17 +36,21 @@ class SequenceStats:
     first: int | None = None
     newest: int | None = None
     malformed: dict[str, int] = field(default_factory=dict)
-    _seen: OrderedDict[int, None] = field(default_factory=OrderedDict, repr=False)
+    _seen: array[int] = field(default_factory=lambda: array("Q"), repr=False)
+
+    def __post_init__(self) -> None:
+        if self.window < 1:
+            raise ValueError("window must be ≥ 1")
+        self._seen = array("Q", [_EMPTY]) * self.window  # uint64, as the datagram's field
 
     def add(self, seq: int) -> bool:
         """Account for one parsed datagram; True when it is new (not a duplicate)."""
         self.received += 1
-        if seq in self._seen:
+        slot = seq % self.window
+        if self._seen[slot] == seq:
             self.duplicates += 1
             return False
-        self._seen[seq] = None
-        if len(self._seen) > self.window:
-            self._seen.popitem(last=False)
+        self._seen[slot] = seq
         self.unique += 1
         if self.newest is None or self.first is None:
             self.first = self.newest = seq
