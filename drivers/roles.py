@@ -18,6 +18,7 @@ from __future__ import annotations
 import threading
 import time
 from abc import ABC, abstractmethod
+from collections import deque
 from collections.abc import Callable, Sequence
 from itertools import count
 from typing import TYPE_CHECKING
@@ -124,7 +125,7 @@ class SyntheticStrainSource(StrainSource):
         self.layout = layout
         self._strain = strain_ue
         self._seq = count()
-        self._buffer: list[Sample] = []
+        self._buffer: deque[Sample] = deque(maxlen=100_000)
         self._received = 0
 
     def latest(self) -> Sample | None:
@@ -136,13 +137,13 @@ class SyntheticStrainSource(StrainSource):
         now = time.monotonic_ns()
         s = Sample(next(self._seq), now, tuple(float(x) for x in lam), now)
         self._buffer.append(s)
-        del self._buffer[:-100_000]
         self._received += 1
         return s
 
     def drain(self) -> list[Sample]:
         self.check()
-        out, self._buffer = self._buffer, []
+        out = list(self._buffer)
+        self._buffer.clear()
         return out
 
     def statistics(self) -> dict[str, object]:
