@@ -17,6 +17,7 @@ import ipaddress
 import json
 import logging
 import secrets
+import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -340,6 +341,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
         if not 0 <= body.index < len(rep.frames):
             raise HTTPException(422, f"index must be within 0 … {len(rep.frames) - 1}")
         console.replay_frame = rep.frames[body.index]
+        console.replay_frame_at = time.monotonic()
         return {"showing": body.index}
 
     @api.get("/sessions", response_model=list[SessionInfo])

@@ -90,7 +90,9 @@ class Console:
         self._next_obstacle = 1
         self._replay_cache: tuple[Any, Replay] | None = None
         self._workspace: tuple[Manipulator, list[list[float]]] | None = None
-        self.replay_frame: dict[str, Any] | None = None  # shown in the 3-D view when set
+        # shown in the 3-D view while set and refreshed (a page that went away leaves it)
+        self.replay_frame: dict[str, Any] | None = None
+        self.replay_frame_at = 0.0
         self._scene_period_ns = int(1e9 / settings.scene_hz)
         self._last_scene_ns = 0
         self._lock = threading.RLock()
@@ -555,6 +557,12 @@ class Console:
         with self._lock:
             self._replay_cache = (key, rep)
         return rep
+
+    def shown_replay_frame(self, max_age_s: float = 30.0) -> dict[str, Any] | None:
+        """The replay frame for the 3-D view, if a page set it in the last ``max_age_s``."""
+        if self.replay_frame is None or time.monotonic() - self.replay_frame_at > max_age_s:
+            return None
+        return self.replay_frame
 
     def workspace(self) -> dict[str, Any]:
         """The tip's reachable x–z points under the controller's joint limits (cached)."""

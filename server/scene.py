@@ -146,7 +146,7 @@ class Scene3D:
         last_traj = None
         while not self._stop.wait(1.0 / self.hz):
             try:
-                replay = self.console.replay_frame
+                replay = self.console.shown_replay_frame()
                 snap = replay or self.console.latest
                 self.replay_label.text = (
                     f"REPLAY t = {replay.get('t_run_s') or 0:.2f} s" if replay else ""

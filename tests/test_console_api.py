@@ -156,7 +156,9 @@ def test_a_run_replays_at_display_rate_with_its_plan(client):
     assert all(1500 < x < 1600 for x in raw[-1]["wavelengths_nm"])
     # the 3-D view shows a frame, then goes back to live
     r = c.put("/api/replay/frame", json={"uid": uid, "index": 3, "hz": 20})
-    assert r.status_code == 200 and c.app.state.console.replay_frame["tick"] == frames[3]["tick"]
+    console = c.app.state.console
+    assert r.status_code == 200 and console.shown_replay_frame()["tick"] == frames[3]["tick"]
+    assert console.shown_replay_frame(max_age_s=0.0) is None  # a page that went away lets go
     r = c.put("/api/replay/frame", json={"uid": uid, "index": 10**6, "hz": 20})
     assert r.status_code == 422 and "index" in r.text
     assert c.put("/api/replay/frame", json={"uid": uid, "index": None}).status_code == 200

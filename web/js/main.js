@@ -450,6 +450,11 @@ function seek(i) {
     r.timer = setTimeout(() => api.put("/replay/frame", { uid: r.uid, index: r.index }).catch(() => {}), 150);
   }
 }
+// the 3-D view shows a replay frame only while a page keeps it fresh (the server lets go after 30 s)
+setInterval(() => {
+  const r = ui.replay;
+  if (r) api.put("/replay/frame", { uid: r.uid, index: r.index }).catch(() => {});
+}, 10_000);
 function exitReplay() {
   const r = ui.replay;
   ui.replay = null;
