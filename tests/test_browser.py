@@ -31,7 +31,7 @@ SHOTS = Path(__file__).resolve().parent.parent / "out" / "browser"
 
 
 @pytest.fixture(scope="module")
-def served(tmp_path_factory):
+def served(browser, tmp_path_factory):
     srv = Served(tmp_path_factory.mktemp("console"), viser=True)
     yield srv
     srv.close()
@@ -93,7 +93,7 @@ class Page:
 
 
 @pytest.fixture(scope="module")
-def operator(served, browser):
+def operator(browser, served):  # Chromium starts first: its start-up is the heaviest load
     p = Page(browser, served.url)
     yield p
     p.close()
@@ -108,7 +108,9 @@ def test_01_page_loads_connected_and_observing(operator):
     assert p.page.title() == "Tendril console"
     p.page.wait_for_function("window.tendril.ui.latest !== null")
     assert p.page.locator("#conn").inner_text().startswith("connected as c-")
-    assert p.page.locator("#state").inner_text().lower() == "idle"
+    assert p.page.locator("#state").inner_text().lower() == "idle", p.js(
+        "window.tendril.ui.latest.reason"
+    )
     # nobody holds control yet: every command is disabled, the reason is shown
     for sel in ("#arm", "#start", "#apply", "[data-mode=cl]"):
         assert p.page.locator(sel).is_disabled(), sel

@@ -116,11 +116,15 @@ def main() -> int:
     # The drives must answer each SYNC within a tick while the physics thread computes: hand
     # the GIL over every 0.2 ms instead of the default 5 ms.
     sys.setswitchinterval(0.0002)
-    # A simulated device must not take the CPU from the loop it serves (a real one has its own):
-    # normal scheduling whatever the parent had, at nice 5.
+    # Normal scheduling whatever the parent had (at the loop's real-time priority, inherited
+    # once, it starved the server), at nice −5 where allowed: at nice 5 and 0 the server's
+    # and a browser's bursts on the shared CPU starved the drives' heartbeats past the 150 ms
+    # consumer time (a real drive has its own CPU). The price, on 2 cores at 1 kHz: the
+    # server's telemetry p99 rises from ~10 ms to ~130 ms.
     with contextlib.suppress(OSError, AttributeError):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    os.nice(5)
+    with contextlib.suppress(PermissionError):
+        os.nice(-5)
     others = os.environ.get("TENDRIL_NON_RT_CPUS")
     if others:  # keep off the real-time loop's CPU (set by the loop's worker, our parent)
         os.sched_setaffinity(0, {int(c) for c in others.split(",")})

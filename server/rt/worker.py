@@ -13,7 +13,6 @@ the loop stops); ``{"op": "shutdown"}`` or SIGTERM stop it, disabling the drives
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import fcntl
 import gc
 import logging
@@ -24,6 +23,7 @@ import select
 import signal
 import struct
 import sys
+import threading
 import time
 import traceback
 from dataclasses import asdict
@@ -60,7 +60,6 @@ def _raise_priority() -> None:
             os.nice(-10)
         except PermissionError:
             log.warning("real-time loop: no permission to raise priority; running at nice 0")
-    _lock_memory()
     chosen = os.environ.get("TENDRIL_RT_CPU", "")
     if chosen.isdigit():  # the server chose (and keeps off it)
         os.sched_setaffinity(0, {int(chosen)})
@@ -71,17 +70,19 @@ def _raise_priority() -> None:
         os.environ["TENDRIL_NON_RT_CPUS"] = ",".join(str(c) for c in cpus[:-1])
 
 
-def _lock_memory() -> None:
-    """mlockall(MCL_CURRENT | MCL_FUTURE): the loop's pages stay in RAM, so a rarely run code
-    path (the parent check, the slack's GC) never waits on a page fault (the usual real-time
-    practice; needs root or CAP_IPC_LOCK, else the loop runs unlocked and says so). Threads
-    started after the FIFO switch run SCHED_OTHER (RESET_ON_FORK applies to them too)."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        if libc.mlockall(1 | 2) != 0:  # MCL_CURRENT | MCL_FUTURE
-            raise OSError(ctypes.get_errno(), os.strerror(ctypes.get_errno()))
-    except (OSError, AttributeError) as e:
-        log.warning("real-time loop: memory not locked (%s)", e)
+def _helpers_realtime() -> None:
+    """The devices' threads of this process (UDP receiver, CAN notifier, heartbeat consumer)
+    at FIFO 9, just below the loop's 10. They were created after the loop took FIFO with
+    RESET_ON_FORK, which made them normal threads: a browser busy on the same CPU then starved
+    the drives' heartbeat consumer past its 150 ms and the loop faulted at start-up. Does
+    nothing where FIFO is not allowed (the loop then is not FIFO either)."""
+    if os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK != os.SCHED_FIFO:
+        return
+    me = threading.get_native_id()
+    for tid in os.listdir("/proc/self/task"):
+        if int(tid) != me:
+            with contextlib.suppress(OSError):  # a thread that just ended
+                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(9))
 
 
 class PipeEmitter:
@@ -135,6 +136,7 @@ def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
         emit("fatal", {"error": f"devices did not open: {e}"})
         return
     loop = RealtimeLoop(manip, devices, emit, LoopLimits(**setup["limits"]))
+    _helpers_realtime()
     emit("ready", {"rate_hz": loop.rate_hz})
     # Background threads (UDP receiver, CAN notifier) get the GIL within the switch interval.
     sys.setswitchinterval(float(os.environ.get("TENDRIL_SWITCH_S", "0.0005")))
