@@ -71,15 +71,16 @@ def replay_frames(path: str | Path, hz: float = 30.0) -> Replay:
                 tick_channel = rec.id
             elif isinstance(rec, Message) and rec.channel_id == tick_channel:
                 out.ticks += 1
-                if waiting_model is not None:
-                    m = json.loads(rec.data)
-                    if m.get("model_xz") is not None:
-                        waiting_model["model_xz"] = m["model_xz"]
-                        waiting_model = None
-                if rec.log_time < next_ns:
+                keep = rec.log_time >= next_ns
+                if waiting_model is None and not keep:
+                    continue  # the common case: not decoded at all
+                m = json.loads(rec.data)
+                if waiting_model is not None and m.get("model_xz") is not None:
+                    waiting_model["model_xz"] = m["model_xz"]
+                    waiting_model = None
+                if not keep:
                     continue
                 next_ns = rec.log_time + step_ns
-                m = json.loads(rec.data)
                 frame = {k: m.get(k) for k in REPLAY_KEYS}
                 if frame["model_xz"] is None:
                     if out.frames and out.frames[-1].get("model_xz") is not None:

@@ -304,12 +304,7 @@ class Console:
 
     def set_trajectory(self, client: str | None, body: dict[str, Any]) -> dict[str, Any]:
         self.require_control(client)
-        traj = {
-            "type": body["kind"],
-            "waypoints_mm": body["waypoints_mm"],
-            "speed_mm_per_s": body["speed_mm_per_s"],
-            "dwell_s": list(body["dwell_s"]),
-        }
+        traj = _trajectory_table(body)
         sc = self._scenario(traj, self.plan["obstacles"], self.plan["insertion_mm"])
         self.command(client, "trajectory", path=sc.path)
         self.plan["trajectory"] = traj
@@ -392,13 +387,9 @@ class Console:
 
     def preview_trajectory(self, body: dict[str, Any]) -> dict[str, Any]:
         """The path a trajectory body would give, sampled (≤ 400 points), and whether it is
-        feasible with the current obstacles; applies nothing (any client may ask)."""
-        traj = {
-            "type": body["kind"],
-            "waypoints_mm": body["waypoints_mm"],
-            "speed_mm_per_s": body["speed_mm_per_s"],
-            "dwell_s": list(body["dwell_s"]),
-        }
+        reachable (obstacles are checked when they are placed); applies nothing (any client
+        may ask)."""
+        traj = _trajectory_table(body)
         error: str | None = None
         try:
             sc = self._scenario(traj, {}, self.plan["insertion_mm"])
@@ -451,12 +442,7 @@ class Console:
             "dwell_s": (sc.path.dwell_start_s, sc.path.dwell_end_s),
         }
         self.command(client, "trajectory", path=sc.path)
-        self.plan["trajectory"] = {
-            "type": body["kind"],
-            "waypoints_mm": wp,
-            "speed_mm_per_s": body["speed_mm_per_s"],
-            "dwell_s": list(body["dwell_s"]),
-        }
+        self.plan["trajectory"] = _trajectory_table(body)
         return {
             "scenario": sc.name,
             "description": sc.description,
@@ -590,6 +576,16 @@ class Console:
             pass
         self.loop.close()
         self._finish_session("shutdown", f"server shut down while {state}")
+
+
+def _trajectory_table(body: dict[str, Any]) -> dict[str, Any]:
+    """A trajectory body (the API's ``TrajectoryBody``) as a scenario file's table."""
+    return {
+        "type": body["kind"],
+        "waypoints_mm": body["waypoints_mm"],
+        "speed_mm_per_s": body["speed_mm_per_s"],
+        "dwell_s": list(body["dwell_s"]),
+    }
 
 
 def _plain(args: dict[str, Any]) -> dict[str, Any]:
