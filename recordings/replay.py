@@ -2,7 +2,10 @@
 to at most ``hz`` frames a second, for the browser's scrubber (plots, x–z canvas, 3-D view).
 
 Only the kept messages are decoded (a 10-minute 1 kHz session holds 600 000 snapshots), so
-thinning costs a pass over the file, not a JSON decode per tick. The model backbone is
+thinning costs a pass over the file, not a JSON decode per tick. A tick whose lifecycle state
+differs from the last kept frame's is always kept (found by a byte search, not a decode), so a
+short state (``armed`` for a few ticks before ``start``, a fault) is never thinned away. The
+model backbone is
 published at ≤ 100 Hz, so a kept frame without it takes the next one that has it. Files a
 crash left unfinished are read up to their last whole chunk (as :func:`read_session`).
 """
@@ -10,6 +13,7 @@ crash left unfinished are read up to their last whole chunk (as :func:`read_sess
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,6 +24,9 @@ from mcap.records import Channel, Message, Metadata
 from recordings.reader import _records
 
 __all__ = ["REPLAY_KEYS", "Replay", "replay_frames"]
+
+#: the lifecycle state in a recorded tick (the writer's compact JSON: ``"state":"running"``)
+_STATE = re.compile(rb'"state":\s*"([a-z_]+)"')
 
 #: what a replay frame keeps of a snapshot (the browser's plots and drawings)
 REPLAY_KEYS = (
@@ -65,6 +72,7 @@ def replay_frames(path: str | Path, hz: float = 30.0) -> Replay:
     tick_channel: int | None = None
     next_ns = 0
     waiting_model: dict[str, Any] | None = None
+    last_state: bytes | None = None
     try:
         for rec in _records(Path(path)):
             if isinstance(rec, Channel) and rec.topic == "/loop/tick":
@@ -72,6 +80,9 @@ def replay_frames(path: str | Path, hz: float = 30.0) -> Replay:
             elif isinstance(rec, Message) and rec.channel_id == tick_channel:
                 out.ticks += 1
                 keep = rec.log_time >= next_ns
+                if not keep:
+                    st = _STATE.search(rec.data)
+                    keep = st is not None and st.group(1) != last_state
                 if waiting_model is None and not keep:
                     continue  # the common case: not decoded at all
                 m = json.loads(rec.data)
@@ -82,6 +93,7 @@ def replay_frames(path: str | Path, hz: float = 30.0) -> Replay:
                     continue
                 next_ns = rec.log_time + step_ns
                 frame = {k: m.get(k) for k in REPLAY_KEYS}
+                last_state = str(frame["state"]).encode()
                 if frame["model_xz"] is None:
                     if out.frames and out.frames[-1].get("model_xz") is not None:
                         frame["model_xz"] = out.frames[-1]["model_xz"]

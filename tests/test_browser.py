@@ -57,7 +57,7 @@ class Page:
         self.page.on("pageerror", lambda e: self.errors.append(str(e)))
         self.page.goto(url + "/" + query)
         self.page.wait_for_function("window.tendril && window.tendril.ui.me !== null")
-        self.page.wait_for_function("window.tendril.ui.workspace !== null")
+        self.page.wait_for_function("window.tendril.ui.ready === true")
 
     def js(self, expr: str, arg=None):
         return self.page.evaluate(expr, arg)

@@ -118,6 +118,7 @@ def test_a_run_replays_at_display_rate_with_its_plan(client):
     assert c.post("/api/scenarios/case1/load", headers=OP).status_code == 200
     assert c.post("/api/mode", json={"mode": "cl"}, headers=OP).status_code == 200
     uid = c.post("/api/arm", headers=OP).json()["data"]["session"]
+    wait(c, lambda st: st["state"] == "armed")
     assert c.post("/api/start", headers=OP).status_code == 200
     snaps = []
     t0 = time.monotonic()
@@ -140,17 +141,26 @@ def test_a_run_replays_at_display_rate_with_its_plan(client):
     assert rep["complete"] and rep["plan"]["trajectory"]["type"] == "spline"
     frames = rep["frames"]
     t = np.array([f["stamp_ns"] for f in frames]) / 1e9
-    assert np.all(np.diff(t) >= 0.05 - 1e-3)  # ≤ 20 frames a second
+    # ≤ 20 frames a second, but for the frames kept because the lifecycle state changed
+    states = [f["state"] for f in frames]
+    close = np.flatnonzero(np.diff(t) < 0.05 - 1e-3) + 1
+    assert all(states[i] != states[i - 1] for i in close)
     assert rep["ticks"] >= 100 * (t[-1] - t[0])  # every tick was counted, few decoded
-    assert 20 * (t[-1] - t[0]) * 0.8 <= len(frames)
+    assert 20 * (t[-1] - t[0]) * 0.8 <= len(frames) <= 20 * (t[-1] - t[0]) + 1 + len(close)
     assert all(f["model_xz"] for f in frames[len(frames) // 4 :])
-    assert {f["state"] for f in frames} >= {"armed", "running", "stopped"}
     # the same frames as the recording's library reader
     f = c.app.state.console.session_file(uid)
     direct = replay_frames(f, hz=20)
     assert [f["tick"] for f in direct.frames] == [f["tick"] for f in frames]
     # raw wavelengths of every new interrogator sample the loop took, beside its strains
     ticks = read_session(f, topics={"/loop/tick"}).topic("/loop/tick")
+
+    # no state is thinned away, however short (armed lasted a few ticks here)
+    def runs(xs):
+        return [x for i, x in enumerate(xs) if i == 0 or x != xs[i - 1]]
+
+    assert runs(states) == runs([t["state"] for t in ticks])
+    assert {"armed", "running", "stopped"} <= set(states)
     raw = [t for t in ticks if t.get("wavelengths_nm")]
     assert len(raw) >= 0.9 * len(ticks) and all(len(t["wavelengths_nm"]) >= 12 for t in raw)
     assert all(1500 < x < 1600 for x in raw[-1]["wavelengths_nm"])

@@ -40,3 +40,33 @@ def test_replay_refuses_what_is_not_a_session(tmp_path):
     assert p.returncode == 2 and "is not a Tendril session" in p.stderr
     p = run("replay", str(tmp_path / "missing.mcap"), check=False)
     assert p.returncode == 2 and "does not exist" in p.stderr
+
+
+def test_display_rate_replay_keeps_every_state_however_short(tmp_path):
+    """Thinned to 10 frames a second from 1 kHz ticks, a state that lasted one tick (armed, a
+    fault) is still a frame; the rest stay ≥ 100 ms apart."""
+    from recordings.replay import replay_frames
+    from recordings.writer import SessionRecorder
+
+    f = tmp_path / "s.mcap"
+    rec = SessionRecorder(f, {"/loop/tick": ("tendril.Tick", {"type": "object"})}, {"uid": "t"})
+    states = ["idle"] * 500 + ["armed"] + ["running"] * 1000 + ["fault"] + ["stopped"] * 300
+    for k, st in enumerate(states):
+        rec.put("/loop/tick", 1_000_000_000 + k * 1_000_000, {"tick": k, "state": st})
+    rec.finish("ok")
+    rep = replay_frames(f, hz=10)
+    assert rep.complete and rep.ticks == len(states)
+    got = [fr["state"] for fr in rep.frames]
+    assert [s for i, s in enumerate(got) if i == 0 or s != got[i - 1]] == [
+        "idle",
+        "armed",
+        "running",
+        "fault",
+        "stopped",
+    ]
+    ticks = [fr["tick"] for fr in rep.frames]
+    assert 500 in ticks and 1501 in ticks  # the one-tick states, at their own tick
+    # frames closer than 100 ms are there only because the state changed
+    for i in range(1, len(ticks)):
+        assert ticks[i] - ticks[i - 1] >= 100 or got[i] != got[i - 1], (ticks[i - 1], ticks[i])
+    assert len(rep.frames) <= 19 + 4  # 1.8 s at 10 Hz, plus the four state changes

@@ -16,6 +16,7 @@ const ui = {
   lastState: null,
   t0_ns: null,
   workspace: null,
+  ready: false, // init() done: plan, controller and sessions loaded (tests wait for it)
   planKey: "",
   replay: null, // {frames, index} while replaying
   alarms: [],
@@ -588,6 +589,8 @@ document.addEventListener("keydown", (e) => {
 
 // --- presets and start-up -------------------------------------------------------------------------------
 async function init() {
+  // the hint first: a refusal or a message from a click during start-up must not be overwritten
+  drawMsg("click to add waypoints · Obstacles: click-drag for the radius");
   const [ws, scen, state] = await Promise.all([api.get("/workspace"), api.get("/scenarios"), api.get("/state")]);
   ui.workspace = { ...ws, period_ms: 1000 / state.rate_hz };
   canvas.setWorkspace(ws);
@@ -636,7 +639,7 @@ async function init() {
   sessions.refresh();
   setRecording();
   refreshButtons();
-  drawMsg("click to add waypoints · Obstacles: click-drag for the radius");
+  ui.ready = true;
 }
 init().catch((e) => toast(`start-up failed: ${e.message}`));
 setInterval(() => syncPlan(), 1500);
