@@ -25,6 +25,8 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
+from recordings.jsonenc import json_bytes
+
 __all__ = ["SessionRecorder"]
 
 log = logging.getLogger(__name__)
@@ -102,7 +104,7 @@ class SessionRecorder:
                         self._channels[topic],
                         log_time=t_ns,
                         publish_time=t_ns,
-                        data=json.dumps(msg, separators=(",", ":")).encode(),
+                        data=json_bytes(msg),
                         sequence=seq,
                     )
                     self.counts[topic] += 1

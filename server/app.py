@@ -39,6 +39,7 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import ValidationError
 
 from core.scenario import list_scenarios
+from recordings.jsonenc import json_text
 from server.console import Console, ConsoleSettings, Forbidden, Refused
 from server.messages import (
     CommandReply,
@@ -111,7 +112,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
         app.state.console = console
 
         def push(kind: str, payload: dict[str, Any]) -> None:
-            msg = json.dumps({"type": kind, **payload})
+            msg = json_text({"type": kind, **payload})
             for q in list(clients.values()):
                 loop.call_soon_threadsafe(_offer, q, msg)
 
@@ -390,7 +391,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
                 raw = await websocket.receive_text()
                 out = await asyncio.to_thread(_ws_message, console, cid, raw)
                 if out is not None:
-                    _offer(q, json.dumps(out))
+                    _offer(q, json_text(out))
         except WebSocketDisconnect:
             pass
         finally:
@@ -428,7 +429,7 @@ async def _broadcast(console: Console, clients: dict[str, asyncio.Queue[str]], h
         if snap is None or snap["tick"] == last or not clients:
             continue
         last = snap["tick"]
-        msg = json.dumps({"type": "telemetry", "controller": console.controller, **snap})
+        msg = json_text({"type": "telemetry", "controller": console.controller, **snap})
         for q in list(clients.values()):
             _offer(q, msg)
 
