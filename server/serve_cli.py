@@ -251,6 +251,7 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
                 time.sleep(0.25)
                 steal.append((time.monotonic_ns(), _steal_ticks(rt_cpu)))
             stats = http.get("/api/stats").json()
+            end = http.get("/api/state").json()
             http.post("/api/stop")
             http.post("/api/reset").raise_for_status()
             uid = http.get("/api/sessions").json()[0]["uid"]
@@ -290,13 +291,16 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
         "overruns": len(late),
         "steal_ms_loop_cpu": 10.0 * (steal[-1][1] - steal[0][1]),
         "overruns_coinciding_with_steal": int(with_steal),
+        "state_at_end": end["state"],
+        "reason_at_end": end.get("reason") or "",
     }
     if args.json:
         print(json.dumps(out))
         return 0
     print(
         f"loop at {args.rate:g} Hz for {args.seconds:g} s, {args.clients} WebSocket clients, "
-        f"recording on ({len(per)} running ticks)"
+        f"recording on ({len(per)} running ticks); state at the end: {end['state']}"
+        + (f" ({end['reason']})" if end.get("reason") else "")
     )
     print(
         f"period p50 {out['period_p50_ms']:.3f}  p99 {out['period_p99_ms']:.3f}  "
