@@ -5,6 +5,13 @@ Per client: plot redraws per second (median and lowest of 1-s samples) against t
 rate the same page received (the baseline: a page cannot redraw new data faster), and the JS
 heap after the first window fill against the heap at the end (the sliding window must bound
 it). Needs Playwright (the test dependencies) and Debian's chromium (``./dev browser``).
+
+Case I is run again each time it ends (reset, arm, start), so the pages see a moving
+manipulator for the whole time. Chromium runs where the OS puts it, the loop's CPU included
+(its SCHED_FIFO thread preempts the browser there), as an operator's browser on the same
+machine does; the loop's overruns over the same time are printed beside the plot rates, so
+a browser that disturbed the loop would show. ``--pin-browser`` keeps Chromium off the
+loop's CPU (then the pages, the server and the simulated devices share the other CPUs).
 """
 
 from __future__ import annotations
@@ -38,7 +45,8 @@ def cmd_bench_page(args: argparse.Namespace) -> int:
         raise ServeError(f"--seconds: must be within 15 … 3600, got {args.seconds}")
     if not Path(CHROMIUM).exists():
         raise ServeError(f"{CHROMIUM} is missing: ./dev browser installs Debian's chromium")
-    leave_last_cpu_to_the_loop()
+    if args.pin_browser:
+        leave_last_cpu_to_the_loop()
     query = "" if args.view3d else "?view3d=0"
     data_dir = Path(tempfile.mkdtemp(prefix="tendril-bench-page-"))
     samples: list[dict[str, list[float]]] = [
@@ -60,15 +68,27 @@ def cmd_bench_page(args: argparse.Namespace) -> int:
             page = ctx.new_page()
             page.goto(f"http://127.0.0.1:{port}/{query}")
             page.wait_for_function("window.tendril && window.tendril.ui.workspace !== null")
+            page.wait_for_function("window.tendril.ui.ready === true")
             pages.append(page)
         http.post("/api/control").raise_for_status()
-        http.post("/api/scenarios/case1/load").raise_for_status()
-        http.post("/api/arm").raise_for_status()
-        http.post("/api/start").raise_for_status()
+        r = http.post("/api/scenarios/case1/load")
+        if r.status_code != 200:
+            st = http.get("/api/state").json()
+            raise ServeError(f"loading Case I: {r.status_code} {r.text}; reason: {st['reason']}")
+        runs = 0
+        overruns0 = http.get("/api/stats").json().get("overruns") or 0
         t0 = time.monotonic()
         next_sample = t0 + 2.0
         while time.monotonic() - t0 < args.seconds:
             http.post("/api/heartbeat")
+            st = http.get("/api/state").json()["state"]
+            if st in ("stopped", "fault"):
+                http.post("/api/reset").raise_for_status()
+            elif st == "idle":
+                http.post("/api/arm").raise_for_status()
+            elif st == "armed":
+                if http.post("/api/start").status_code == 200:
+                    runs += 1
             if time.monotonic() >= next_sample:
                 next_sample += 1.0
                 for k, page in enumerate(pages):
@@ -79,12 +99,17 @@ def cmd_bench_page(args: argparse.Namespace) -> int:
                     samples[k]["window"].append(st["windowSamples"])
             time.sleep(0.25)
         state = http.get("/api/state").json()["state"]
+        stats = http.get("/api/stats").json()
         http.post("/api/stop")
         browser.close()
     window_fill = 12  # s: the 10 s window has filled
     out: dict[str, Any] = {"clients": args.clients, "seconds": args.seconds, "rate_hz": args.rate}
     out["view3d"] = bool(args.view3d)
     out["state_at_end"] = state
+    out["case1_runs"] = runs
+    out["pin_browser"] = bool(args.pin_browser)
+    out["loop_overruns"] = int((stats.get("overruns") or 0) - overruns0)
+    out["loop_ticks"] = int(args.seconds * args.rate)
     per = []
     for sm in samples:
         plot, tel = np.array(sm["plot"]), np.array(sm["telemetry"])
@@ -108,7 +133,9 @@ def cmd_bench_page(args: argparse.Namespace) -> int:
         return 0
     print(
         f"console page in {args.clients} Chromium clients for {args.seconds:g} s "
-        f"({'with' if args.view3d else 'without'} the 3-D view), loop {args.rate:g} Hz"
+        f"({'with' if args.view3d else 'without'} the 3-D view), loop {args.rate:g} Hz; "
+        f"{runs} Case I runs; Chromium {'off' if args.pin_browser else 'free to use'} the "
+        f"loop's CPU; loop overruns meanwhile: {out['loop_overruns']} of ~{out['loop_ticks']} ticks"
     )
     for k, c in enumerate(per):
         print(

@@ -676,6 +676,12 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--seconds", type=float, default=60.0)
     bp.add_argument("--rate", type=float, default=100.0, help="loop rate, Hz")
     bp.add_argument("--view3d", action="store_true", help="with the embedded 3-D view")
+    bp.add_argument(
+        "--pin-browser",
+        action="store_true",
+        help="keep Chromium off the loop's CPU too (by default it runs where the OS puts it, as "
+        "an operator's browser on the same machine does)",
+    )
     bp.add_argument("--json", action="store_true")
     bp.set_defaults(func=_page_cli)
     return p

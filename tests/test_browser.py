@@ -260,7 +260,11 @@ def test_07_download_the_session_as_mcap(served, operator, tmp_path):
     for topic in ("/loop/tick", "/loop/stats", "/events", "/commands", "/scene", "/tip"):
         assert topic in s.messages, topic
     ticks = s.topic("/loop/tick")
-    assert any(t["state"] == "running" for t in ticks) and ticks[-1]["state"] == "stopped"
+    states = [t["state"] for t in ticks]
+    assert "running" in states and "stopped" in states
+    # it ends stopped, then the reset's first idle ticks if they came before the file closed
+    end = len(states) - states[::-1].index("stopped")
+    assert set(states[end:]) <= {"idle"} and states.index("stopped") > states.index("running")
     ops = [c["op"] for c in s.topic("/commands")]
     assert "start" in ops and "stop" in ops
 

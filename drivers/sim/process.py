@@ -116,15 +116,18 @@ def main() -> int:
     # The drives must answer each SYNC within a tick while the physics thread computes: hand
     # the GIL over every 0.2 ms instead of the default 5 ms.
     sys.setswitchinterval(0.0002)
-    # Normal scheduling whatever the parent had (at the loop's real-time priority, inherited
-    # once, it starved the server), at nice −5 where allowed: at nice 5 and 0 the server's
-    # and a browser's bursts on the shared CPU starved the drives' heartbeats past the 150 ms
-    # consumer time (a real drive has its own CPU). The price, on 2 cores at 1 kHz: the
-    # server's telemetry p99 rises from ~10 ms to ~130 ms.
-    with contextlib.suppress(OSError, AttributeError):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    with contextlib.suppress(PermissionError):
-        os.nice(-5)
+    # Scheduling (where allowed, e.g. root or CAP_SYS_NICE): SCHED_FIFO 5, under the loop's 10,
+    # on the CPUs the loop leaves (below). The simulated devices stand in for hardware with
+    # CPUs of their own, which no load on the host delays; at normal priority (nice 5, 0, −5,
+    # −10 were all tried) a burst of the server or of browsers starting pages starved their
+    # heartbeats past the 150 ms consumer time and the loop faulted. They did once inherit the
+    # loop's FIFO 10 and starved the server (telemetry p99 0.1–0.6 s at 1 kHz); the server has
+    # since become cheap enough (orjson) to share the CPU with them. Without the right: nice 0.
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
+    except (OSError, AttributeError):
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     others = os.environ.get("TENDRIL_NON_RT_CPUS")
     if others:  # keep off the real-time loop's CPU (set by the loop's worker, our parent)
         os.sched_setaffinity(0, {int(c) for c in others.split(",")})

@@ -84,7 +84,8 @@ class SimRig(Device):
         self._shafts = shafts_mm
         self.interrogator: SimInterrogator | None = None
         self.physics_period_s = 1.0 / physics_rate_hz
-        self.steps = 0
+        self.steps = 0  # physics solves
+        self._last_shafts: Array | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"{name}-physics", daemon=True)
         self._thread.start()
@@ -108,6 +109,12 @@ class SimRig(Device):
 
     def _step(self) -> None:
         x = self.shafts_mm()
+        # Quasi-static: the true shape is a function of the shafts (and the friction state,
+        # which moves only with them), so unchanged shafts leave it as it is. The drives move
+        # on SYNC, so this solves at most at the loop's rate (at 100 Hz, a fifth of the steps).
+        if self._last_shafts is not None and np.array_equal(x, self._last_shafts):
+            return
+        self._last_shafts = x
         pull = x[self.tendon_axes]
         shape = self.testbed.apply(pull, float(x[self.stage_axis]))
         for k, i in enumerate(self.tendon_axes):

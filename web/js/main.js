@@ -6,6 +6,14 @@ import { COLORS, LivePlot, windowSetting } from "./plots.js";
 import { Sessions } from "./sessions.js";
 
 const $ = (id) => document.getElementById(id);
+// Set text or class only when it changes: a write of the same value still invalidates style and
+// layout, and the status bar and hints are rewritten several times a second.
+const setText = (el, text) => {
+  if (el.textContent !== text) el.textContent = text;
+};
+const setClass = (el, cls) => {
+  if (el.className !== cls) el.className = cls;
+};
 const api = new Api();
 
 const ui = {
@@ -192,6 +200,7 @@ async function applyPath() {
   const res = await run(() => api.put("/trajectory", trajectoryBody()), drawMsg);
   if (!res) return;
   canvas.applied = canvas.preview?.points_mm ?? canvas.waypoints.slice();
+  refreshButtons(); // Arm is possible now
   drawMsg(`path applied: ${res.data.length_mm.toFixed(1)} mm, ${res.data.duration_s.toFixed(1)} s`, "ok");
   syncPlan(true);
 }
@@ -313,22 +322,22 @@ function refreshButtons(stateOverride) {
   if (!why && !hasPath && st === "idle") hint = "draw a path and Apply it (or load a preset), then Arm";
   else if (!why && st === "armed") hint = "armed: the drives ramp to the start pose; Start when ready";
   else if (!why && (st === "stopped" || st === "fault")) hint = `${st}: ${ui.latest?.reason || ""} — Reset to continue`;
-  $("why").textContent = hint;
+  setText($("why"), hint);
 }
 
 // --- status bar -------------------------------------------------------------------------------------
 function renderStatus() {
   const m = ui.latest;
-  $("conn").textContent = ui.connected ? (ui.me ? `connected as ${ui.me}` : "connected") : "disconnected";
-  $("conn-dot").className = `dot ${ui.connected ? "ok" : "bad"}`;
+  setText($("conn"), ui.connected ? (ui.me ? `connected as ${ui.me}` : "connected") : "disconnected");
+  setClass($("conn-dot"), `dot ${ui.connected ? "ok" : "bad"}`);
   if (m) {
     const st = $("state");
-    st.textContent = m.state;
-    st.className = `pill ${m.state}`;
-    $("mode-now").textContent = { ol: "open loop", cl: "closed loop", "cl-noa": "closed loop, no avoidance" }[m.mode];
-    $("rate").textContent = `${(1000 / (ui.workspace?.period_ms || m.period_ms)).toFixed(0)} Hz · ${m.period_ms.toFixed(2)} ms · ${m.overruns} overruns`;
+    setText(st, m.state);
+    setClass(st, `pill ${m.state}`);
+    setText($("mode-now"), { ol: "open loop", cl: "closed loop", "cl-noa": "closed loop, no avoidance" }[m.mode] ?? m.mode);
+    setText($("rate"), `${(1000 / (ui.workspace?.period_ms || m.period_ms)).toFixed(0)} Hz · ${m.period_ms.toFixed(2)} ms · ${m.overruns} overruns`);
   }
-  $("controller").textContent = ui.controller ? (ui.controller === ui.me ? `you (${ui.me})` : ui.controller) : "nobody";
+  setText($("controller"), ui.controller ? (ui.controller === ui.me ? `you (${ui.me})` : ui.controller) : "nobody");
 }
 
 // --- telemetry --------------------------------------------------------------------------------------
@@ -644,21 +653,64 @@ async function init() {
 init().catch((e) => toast(`start-up failed: ${e.message}`));
 setInterval(() => syncPlan(), 1500);
 
-// --- redraws: the plots on a timer at PLOT_HZ (only when new samples came in), the canvas and the
-// status bar in animation frames (the canvas at most 30 times a second). Software-rendered pages
-// (no GPU) pay per composited frame, so the plots do not redraw at every 60 Hz telemetry message.
-const PLOT_HZ = Math.min(Math.max(Number(new URLSearchParams(location.search).get("plot_hz")) || 45, 5), 60);
-let lastLabel = 0, lastRate = performance.now(), lastCanvas = 0, draws0 = 0, telem0 = 0;
-function drawPlots() {
-  const t0 = performance.now();
-  let drew = false;
-  for (const p of Object.values(plots)) if (p && p.draw()) drew = true;
-  if (drew) {
+// --- redraws: one region of the page per animation frame. A software-rendered page (no GPU)
+// composites the union of what changed in a frame as one rectangle: plots (right column), x–z
+// canvas (left) and status bar (top) changed together make every frame the whole screen
+// (measured: 18–20 ms a frame in Chromium's software compositor, against ~6 ms for one region).
+// So a frame draws the plots (at PLOT_HZ, `?plot_hz=`, 5 … 60, default 40, with their labels),
+// or the status bar (every 150 ms), or the x–z canvas and the controls' state (≤ 30 Hz); the plots
+// take at most two frames in a row while another is due, so a slow page (fewer frames than the
+// plots want) still draws the status bar and the canvas, in every third frame.
+const PLOT_HZ = Math.min(Math.max(Number(new URLSearchParams(location.search).get("plot_hz")) || 40, 5), 60);
+const PLOT_MS = 1000 / PLOT_HZ, STATUS_MS = 150, CANVAS_MS = 1000 / 30;
+let lastRate = performance.now(), nextPlots = 0, lastLabels = 0, lastStatus = 0, lastCanvas = 0;
+let draws0 = 0, telem0 = 0, plotStreak = 0;
+function render(now) {
+  const plotsDue = now >= nextPlots - 2 && Object.values(plots).some((p) => p?.dirty);
+  const statusDue = now - lastStatus >= STATUS_MS;
+  const canvasDue = now - lastCanvas >= CANVAS_MS - 2 && canvas.dirty;
+  if (plotsDue && (plotStreak < 2 || !(statusDue || canvasDue))) {
+    plotStreak++;
+    // frames come at the display's rate: 40 Hz draws in 2 of 3 frames of a 60 Hz display
+    nextPlots = Math.max(nextPlots + PLOT_MS, now - PLOT_MS);
+    const t0 = performance.now();
+    for (const p of Object.values(plots)) p?.draw();
     stats.draws++;
     stats.plotMs = 0.9 * (stats.plotMs || 0) + 0.1 * (performance.now() - t0);
+    if (now - lastLabels >= STATUS_MS) {
+      lastLabels = now;
+      for (const p of Object.values(plots)) p?.label();
+    }
+    if (now - lastRate >= 1000) plotRate(now);
+    return;
   }
+  plotStreak = 0;
+  if (statusDue) {
+    lastStatus = now;
+    refreshButtons();
+    $("rec").classList.toggle("dim", Math.floor(now / 600) % 2 === 1);
+    renderStatus();
+    return;
+  }
+  if (canvasDue) {
+    lastCanvas = now;
+    const t1 = performance.now();
+    if (canvas.draw()) stats.canvasMs = 0.9 * (stats.canvasMs || 0) + 0.1 * (performance.now() - t1);
+  }
+  if (now - lastRate >= 1000) plotRate(now);
 }
-setInterval(drawPlots, 1000 / PLOT_HZ);
+// the page's own plot and telemetry rates (shown above the plots; read by the benchmarks)
+function plotRate(now) {
+  const dt = (now - lastRate) / 1000;
+  stats.plotHz = (stats.draws - draws0) / dt;
+  stats.telemetryHz = (stats.telemetry - telem0) / dt;
+  setText($("plot-rate"), `plots ${stats.plotHz.toFixed(0)} Hz · telemetry ${stats.telemetryHz.toFixed(0)} Hz`);
+  draws0 = stats.draws;
+  telem0 = stats.telemetry;
+  lastRate = now;
+  stats.windowSamples = Math.max(...Object.values(plots).filter(Boolean).map((p) => p.size));
+  if (performance.memory) stats.heapMB = performance.memory.usedJSHeapSize / 2 ** 20;
+}
 function frame(now) {
   const r = ui.replay;
   if (r && r.playing) {
@@ -676,30 +728,7 @@ function frame(now) {
       $("replay-play").textContent = "▶";
     }
   }
-  if (now - lastCanvas >= 30) {
-    const t1 = performance.now();
-    if (canvas.draw()) {
-      lastCanvas = now;
-      stats.canvasMs = 0.9 * (stats.canvasMs || 0) + 0.1 * (performance.now() - t1);
-    }
-  }
-  if (now - lastLabel > 150) {
-    lastLabel = now;
-    for (const p of Object.values(plots)) p?.label();
-    renderStatus();
-    refreshButtons();
-  }
-  if (now - lastRate >= 1000) {
-    const dt = (now - lastRate) / 1000;
-    stats.plotHz = (stats.draws - draws0) / dt;
-    stats.telemetryHz = (stats.telemetry - telem0) / dt;
-    $("plot-rate").textContent = `plots ${stats.plotHz.toFixed(0)} Hz · telemetry ${stats.telemetryHz.toFixed(0)} Hz`;
-    draws0 = stats.draws;
-    telem0 = stats.telemetry;
-    lastRate = now;
-    stats.windowSamples = Math.max(...Object.values(plots).filter(Boolean).map((p) => p.size));
-    if (performance.memory) stats.heapMB = performance.memory.usedJSHeapSize / 2 ** 20;
-  }
+  render(now);
   requestAnimationFrame(frame);
 }
 requestAnimationFrame(frame);

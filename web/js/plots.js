@@ -16,6 +16,7 @@ class Ring {
     this.cols = Array.from({ length: columns }, () => new Array(2 * cap).fill(null));
     this.head = 0;
     this.n = 0;
+    this.total = 0; // samples ever pushed: the global index that keeps decimation stable
   }
   push(row) {
     const { head, cap } = this;
@@ -26,14 +27,23 @@ class Ring {
     }
     this.head = (head + 1) % cap;
     this.n = Math.min(this.n + 1, cap);
+    this.total++;
   }
   clear() {
     this.head = 0;
     this.n = 0;
   }
-  view() {
+  /** The newest n samples, oldest first; with ``stride`` k > 1 only the samples whose global index
+   * is a multiple of k, and the newest: the kept samples do not change as the window slides, so a
+   * decimated line does not shimmer. */
+  view(stride = 1) {
     const start = this.head >= this.n ? this.head - this.n : this.head - this.n + this.cap;
-    return this.cols.map((c) => c.slice(start, start + this.n));
+    if (stride <= 1) return this.cols.map((c) => c.slice(start, start + this.n));
+    const first = this.total - this.n;
+    const idx = [];
+    for (let j = (stride - (first % stride)) % stride; j < this.n; j += stride) idx.push(start + j);
+    if (this.n && idx[idx.length - 1] !== start + this.n - 1) idx.push(start + this.n - 1);
+    return this.cols.map((c) => idx.map((i) => c[i]));
   }
 }
 
@@ -89,7 +99,7 @@ export class LivePlot {
           },
         },
       },
-      axes: [{ ...AXIS, size: 22, values: (u, v) => v.map((x) => `${(x - this.t1).toFixed(0)}s`) }, { ...AXIS, size: 44 }],
+      axes: [{ ...AXIS, size: 22, values: (u, v) => v.map((x) => `${Math.round(x - this.t1) || 0}s`) }, { ...AXIS, size: 44 }],
       series: [{}, ...spec.series.map((s) => ({ label: s.label, stroke: s.color, width: 1, points: { show: false } }))],
       hooks: spec.band ? { drawClear: [(u) => this.drawBand(u)] } : {},
     };
@@ -138,7 +148,10 @@ export class LivePlot {
   draw() {
     if (!this.dirty) return false;
     this.dirty = false;
-    this.u.batch(() => this.u.setData(this.ring.view())); // drawn now, not in a microtask
+    // at most one sample per device-pixel column: more only costs segments on the same pixels
+    const px = Math.max(this.u.bbox.width, 50);
+    const stride = this.ring.n > px ? Math.ceil(this.ring.n / px) : 1;
+    this.u.batch(() => this.u.setData(this.ring.view(stride))); // drawn now, not in a microtask
     return true;
   }
 
@@ -147,7 +160,9 @@ export class LivePlot {
     if (!this.last) return;
     const d = this.spec.decimals ?? 2;
     this.last.forEach((v, i) => {
-      if (this.values[i]) this.values[i].textContent = v == null ? "—" : v.toFixed(d);
+      const el = this.values[i];
+      const text = v == null ? "—" : v.toFixed(d);
+      if (el && el.textContent !== text) el.textContent = text;
     });
   }
 
