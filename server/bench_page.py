@@ -86,9 +86,8 @@ def cmd_bench_page(args: argparse.Namespace) -> int:
                 http.post("/api/reset").raise_for_status()
             elif st == "idle":
                 http.post("/api/arm").raise_for_status()
-            elif st == "armed":
-                if http.post("/api/start").status_code == 200:
-                    runs += 1
+            elif st == "armed" and http.post("/api/start").status_code == 200:
+                runs += 1
             if time.monotonic() >= next_sample:
                 next_sample += 1.0
                 for k, page in enumerate(pages):
