@@ -6,12 +6,13 @@ rate the same page received (the baseline: a page cannot redraw new data faster)
 heap after the first window fill against the heap at the end (the sliding window must bound
 it). Needs Playwright (the test dependencies) and Debian's chromium (``./dev browser``).
 
-Case I is run again each time it ends (reset, arm, start), so the pages see a moving
-manipulator for the whole time. Chromium runs where the OS puts it, the loop's CPU included
-(its SCHED_FIFO thread preempts the browser there), as an operator's browser on the same
-machine does; the loop's overruns over the same time are printed beside the plot rates, so
-a browser that disturbed the loop would show. ``--pin-browser`` keeps Chromium off the
-loop's CPU (then the pages, the server and the simulated devices share the other CPUs).
+Case I is run again each time its path has been run (stop, reset, arm, start), so the
+pages see a moving manipulator for the whole time. Chromium runs where the OS puts it, the
+loop's CPU included (its SCHED_FIFO thread preempts the browser there), as an operator's
+browser on the same machine does; the loop's overruns over the same time are printed beside
+the plot rates, so a browser that disturbed the loop would show. ``--pin-browser`` keeps
+Chromium off the loop's CPU (then the pages, the server and the simulated devices share the
+other CPUs).
 """
 
 from __future__ import annotations
@@ -76,13 +77,21 @@ def cmd_bench_page(args: argparse.Namespace) -> int:
             st = http.get("/api/state").json()
             raise ServeError(f"loading Case I: {r.status_code} {r.text}; reason: {st['reason']}")
         runs = 0
+        # the run ends when the path has been run (and held for 1 s): the preview gives its time
+        t = http.get("/api/scenario").json()["trajectory"]
+        body = {"kind": t["type"], "waypoints_mm": t["waypoints_mm"]}
+        body |= {"speed_mm_per_s": t["speed_mm_per_s"], "dwell_s": t["dwell_s"]}
+        run_s = float(http.post("/api/trajectory/preview", json=body).json()["duration_s"]) + 1.0
         overruns0 = http.get("/api/stats").json().get("overruns") or 0
         t0 = time.monotonic()
         next_sample = t0 + 2.0
         while time.monotonic() - t0 < args.seconds:
             http.post("/api/heartbeat")
-            st = http.get("/api/state").json()["state"]
-            if st in ("stopped", "fault"):
+            state = http.get("/api/state").json()
+            st = state["state"]
+            if st == "running" and (state["telemetry"] or {}).get("t_run_s", 0.0) > run_s:
+                http.post("/api/stop")
+            elif st in ("stopped", "fault"):
                 http.post("/api/reset").raise_for_status()
             elif st == "idle":
                 http.post("/api/arm").raise_for_status()
