@@ -3,6 +3,7 @@ integration tests. The server's real-time loop adds lifecycle, interlocks and re
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -44,6 +45,19 @@ def run(
     path = wave_path(seconds)
     dt = 1.0 / rate_hz
     out = LoopResult(0, 0)
+    # As the server's worker does (server/rt/worker.py): the drivers' receiver threads get the
+    # GIL within 0.5 ms of the loop thread, not 5 ms. A loop behind its schedule runs flat out,
+    # and at the default interval the CAN notifier then handled one frame every 5 ms, fewer than
+    # arrive at 1 kHz: heartbeats queued up past the 150 ms consumer time (seen in CI).
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    try:
+        return _run(ctl, sensor, path, dev, dt, seconds, on_tick, out)
+    finally:
+        sys.setswitchinterval(switch)
+
+
+def _run(ctl, sensor, path, dev, dt, seconds, on_tick, out: LoopResult) -> LoopResult:
     t0 = time.monotonic()
     tick = 0
     while tick * dt < seconds:
