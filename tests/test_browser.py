@@ -413,7 +413,15 @@ def test_13_save_and_load_a_scenario_file(served, operator, tmp_path):
     plan["trajectory"]["waypoints_mm"].append([-35, 158])
     f.write_text(json.dumps(plan))
     p.page.set_input_files("#load-file", str(f))
-    p.page.wait_for_function("window.tendril.canvas.waypoints.length === 4")
+    p.page.wait_for_function(
+        "window.tendril.canvas.waypoints.length === 4"
+        " || document.querySelector('#draw-msg').classList.contains('error')"
+    )
+    why = p.js(
+        "[document.querySelector('#draw-msg').textContent, window.tendril.ui.latest?.state,"
+        " window.tendril.ui.latest?.reason]"
+    )
+    assert p.js("window.tendril.canvas.waypoints.length") == 4, why
     assert "loaded plan.json" in p.page.locator("#draw-msg").inner_text()
     assert len(api(served, "/trajectory")["trajectory"]["waypoints_mm"]) == 4
     # a file that is not JSON is refused in the page, nothing changes

@@ -17,6 +17,7 @@ or SIGTERM stops the child.
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
 import os
 import signal
@@ -151,6 +152,11 @@ def main() -> int:
         rig.start_interrogator(
             int(setup["fbg_port"]), settings.interrogator.host, settings.interrogator.sim_rate_hz
         )
+    # The start-up heap (numpy, scipy, canopen's object dictionaries) out of the collector's
+    # reach, as the loop's worker does: a full collection walks it holding the GIL, and every
+    # simulated device of this process waits meanwhile (their heartbeats among them).
+    gc.collect()
+    gc.freeze()
     say({"ready": True})
     try:
         for raw in sys.stdin:
