@@ -25,4 +25,4 @@ def json_bytes(obj: Any) -> bytes:
 
 def json_text(obj: Any) -> str:
     """As :func:`json_bytes`, decoded (for text WebSocket frames)."""
-    return orjson.dumps(obj, option=_OPTIONS).decode()
+    return json_bytes(obj).decode()

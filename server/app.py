@@ -17,7 +17,6 @@ import ipaddress
 import json
 import logging
 import secrets
-import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -336,13 +335,12 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
     def replay_frame(body: ReplayFrameBody, console: C) -> dict[str, Any]:
         """Show a frame of a loaded replay in the 3-D view (``index`` null: back to live)."""
         if body.index is None:
-            console.replay_frame = None
+            console.show_replay_frame(None)
             return {"showing": "live"}
         rep = console.replay(body.uid, body.hz)
         if not 0 <= body.index < len(rep.frames):
             raise HTTPException(422, f"index must be within 0 … {len(rep.frames) - 1}")
-        console.replay_frame = rep.frames[body.index]
-        console.replay_frame_at = time.monotonic()
+        console.show_replay_frame(rep.frames[body.index])
         return {"showing": body.index}
 
     @api.get("/sessions", response_model=list[SessionInfo])

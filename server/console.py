@@ -544,6 +544,10 @@ class Console:
             self._replay_cache = (key, rep)
         return rep
 
+    def show_replay_frame(self, frame: dict[str, Any] | None) -> None:
+        """Show ``frame`` in the 3-D view (None: back to live); a page refreshes it to keep it."""
+        self.replay_frame, self.replay_frame_at = frame, time.monotonic()
+
     def shown_replay_frame(self, max_age_s: float = 30.0) -> dict[str, Any] | None:
         """The replay frame for the 3-D view, if a page set it in the last ``max_age_s``."""
         if self.replay_frame is None or time.monotonic() - self.replay_frame_at > max_age_s:
