@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -188,6 +188,11 @@ class DeviceSettings:
     sim_process: bool = True  # simulated devices in their own process (CAN over UdpPairBus)
     physics_rate_hz: float = 100.0  # simulated testbed: true-shape solves per second at most
     seed: int = 0  # simulated testbed: noise seed
+    # Simulated drives only: added to can.heartbeat_timeout_ms. They share the host's CPUs, and
+    # a host can take those away: on this VM class a FIFO-20 probe saw a 100 ms gap with 110 ms
+    # of hypervisor steal, and the simulated drives' heartbeats were 160 ms apart then. Drives
+    # with CPUs of their own are held to heartbeat_timeout_ms alone.
+    sim_heartbeat_allowance_ms: int = 350
 
     def __post_init__(self) -> None:
         if (
@@ -195,6 +200,10 @@ class DeviceSettings:
             or not 10 <= self.physics_rate_hz <= 2000
         ):
             raise ParameterError("physics_rate_hz", "must be within 10 … 2000 Hz")
+        if not isinstance(self.sim_heartbeat_allowance_ms, int) or not (
+            0 <= self.sim_heartbeat_allowance_ms <= 10_000
+        ):
+            raise ParameterError("sim_heartbeat_allowance_ms", "must be an integer 0 … 10000 ms")
         for k in ("simulate", "sim_process"):
             if not isinstance(getattr(self, k), bool):
                 raise ParameterError(k, "must be true or false")
@@ -211,6 +220,14 @@ class DeviceSettings:
             raise ParameterError("axes", f"node ids must be unique, got {ids}")
         if sum(a.role == "insertion" for a in self.axes) > 1:
             raise ParameterError("axes", "at most one insertion axis")
+
+    def drive_timing(self) -> CanSettings:
+        """The CAN settings the master supervises with: the configured ones, and with
+        simulated drives the heartbeat consumer time widened by ``sim_heartbeat_allowance_ms``."""
+        if not self.simulate:
+            return self.can
+        widened = self.can.heartbeat_timeout_ms + self.sim_heartbeat_allowance_ms
+        return replace(self.can, heartbeat_timeout_ms=widened)
 
     def axes_for(self, manip: Manipulator) -> tuple[AxisSettings, ...]:
         """The configured axes, or the default set (one per tendon + the stage); checked

@@ -119,7 +119,7 @@ def open_devices(manip: Manipulator, settings: DeviceSettings) -> Devices:
                     )
                     opened.append(rig)
                 bus = make_bus(settings.can, channel)
-            net = DriveNetwork(bus, axes, settings.can)
+            net = DriveNetwork(bus, axes, settings.drive_timing())
             opened.append(net)
             net.configure()
             tendons: TendonDrives = CanopenAxes(net, tendon_idx, "tendon drives")

@@ -28,6 +28,10 @@ class Served:
         self.port = free_port()
         self.viser_port = free_port() if viser else 0
         self.data_dir = data_dir
+        # The server's output goes to a file, not to a pipe nobody reads: a full pipe would
+        # block whichever of its processes (server, loop worker, simulated devices) logs next.
+        self.log_path = data_dir / "serve.log"
+        self._log = self.log_path.open("w")
         self.proc = subprocess.Popen(
             [
                 sys.executable,
@@ -41,16 +45,15 @@ class Served:
                 "--data-dir",
                 str(data_dir),
             ],
-            stdout=subprocess.PIPE,
+            stdout=self._log,
             stderr=subprocess.STDOUT,
-            text=True,
         )
         self.url = f"http://127.0.0.1:{self.port}"
         self.http = httpx.Client(base_url=self.url, timeout=30.0, headers=OP)
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
-                raise AssertionError(f"serve exited: {self.proc.stdout.read()}")
+                raise AssertionError(f"serve exited: {self.log_tail()}")
             try:
                 if self.http.get("/api/state").status_code == 200:
                     return
@@ -71,10 +74,14 @@ class Served:
         assert h.get("/api/state").json()["state"] == "running"
         return uid
 
+    def log_tail(self, lines: int = 40) -> str:
+        """The last lines the server's processes printed."""
+        self._log.flush()
+        return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+
     def close(self) -> None:
         self.http.close()
         if self.proc.poll() is None:
             self.proc.kill()
         self.proc.wait(10)
-        if self.proc.stdout:
-            self.proc.stdout.close()
+        self._log.close()

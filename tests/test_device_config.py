@@ -34,12 +34,24 @@ from drivers.errors import DeviceFaultError
         ),
         ({"axes": [{"name": "a", "node_id": 1}, {"name": "b", "node_id": 1}]}, "devices.axes"),
         ({"axes": "tendon0"}, "devices.axes"),
+        ({"sim_heartbeat_allowance_ms": -1}, "devices.sim_heartbeat_allowance_ms"),
+        ({"sim_heartbeat_allowance_ms": 1.5}, "devices.sim_heartbeat_allowance_ms"),
     ],
 )
 def test_bad_device_settings_are_named(data, path):
     with pytest.raises(ParameterError) as err:
         devices_from_dict(data)
     assert err.value.field == path
+
+
+def test_only_simulated_drives_get_the_heartbeat_allowance():
+    sim = devices_from_dict(
+        {"can": {"heartbeat_timeout_ms": 200}, "sim_heartbeat_allowance_ms": 300}
+    )
+    assert sim.drive_timing().heartbeat_timeout_ms == 500
+    real = devices_from_dict({"simulate": False, "can": {"heartbeat_timeout_ms": 200}})
+    assert real.drive_timing().heartbeat_timeout_ms == 200
+    assert real.drive_timing().feedback_timeout_ms == sim.drive_timing().feedback_timeout_ms
 
 
 def test_axes_must_cover_every_tendon_once():

@@ -1,9 +1,11 @@
 """Drive faults reach the loop within one tick, name the drive and the reason, and stop the
 set-points: EMCY, heartbeat loss, following error (a jammed shaft), a silent node. Ticks at
-1 kHz against simulated CiA 402 drives on the virtual bus."""
+1 kHz against simulated CiA 402 drives on the virtual bus. A stall of the master itself is not
+blamed on a drive, and a heartbeat lost meanwhile is still found."""
 
 from __future__ import annotations
 
+import threading
 import time
 
 import pytest
@@ -23,6 +25,39 @@ def dev():
     d.tendons.enable()
     yield d
     d.close()
+
+
+@pytest.fixture
+def tight():
+    """As ``dev``, with the drives held to ``heartbeat_timeout_ms`` alone (no allowance for
+    simulated drives)."""
+    d = open_devices(testbed(), DeviceSettings(sim_process=False, sim_heartbeat_allowance_ms=0))
+    d.tendons.home()
+    d.tendons.enable()
+    yield d
+    d.close()
+
+
+class ReceiveStall:
+    """Holds the master's CAN receive path (canopen's dispatch) while ``held``: frames wait in
+    the bus's queue, as they do when the master's CPU is taken away."""
+
+    def __init__(self, net) -> None:
+        self.go = threading.Event()
+        self.go.set()
+        dispatch = net.network.notify
+
+        def held_dispatch(*args):
+            self.go.wait()
+            dispatch(*args)
+
+        net.network.notify = held_dispatch
+
+    def hold(self) -> None:
+        self.go.clear()
+
+    def release(self) -> None:
+        self.go.set()
 
 
 def tick(d, pull, q1=0.0):
@@ -80,9 +115,10 @@ def test_following_error_of_a_jammed_shaft(dev):
 
 
 def test_heartbeat_loss_is_a_fault_one_tick_after_the_consumer_time(dev):
-    timeout_ms = CanSettings().heartbeat_timeout_ms
-    drive = dev.rig.drive("insertion")
     net = dev.tendons.network
+    timeout_ms = net.settings.heartbeat_timeout_ms
+    assert timeout_ms == CanSettings().heartbeat_timeout_ms + 350  # the simulated drives' allowance
+    drive = dev.rig.drive("insertion")
     ax = next(a for a in net.axes if a.s.name == "insertion")
     drive.inject("heartbeat")
     t_fault = None
@@ -98,6 +134,47 @@ def test_heartbeat_loss_is_a_fault_one_tick_after_the_consumer_time(dev):
     assert err.device == "insertion" and "heartbeat lost" in err.reason
     overdue_ms = (t_fault - ax.heartbeat_ns) / 1e6 - timeout_ms
     assert 0 <= overdue_ms <= 1.0 + 2.0  # one tick (+ the sleep's granularity)
+
+
+def test_a_stall_of_the_master_is_not_blamed_on_the_drives(tight):
+    """The master's CPU taken for 2 consumer times: the heartbeats sent meanwhile wait unread;
+    the loop, which runs before the receiver, ticks first. No drive is in fault, then or after."""
+    net = tight.tendons.network
+    limit_ms = net.settings.heartbeat_timeout_ms
+    stall = ReceiveStall(net)
+    for _ in range(20):
+        tick(tight, [0.0] * 4)
+        time.sleep(TICK_S)
+    stall.hold()
+    time.sleep(2 * limit_ms / 1e3)  # away: no tick, no frame read
+    try:
+        tick(tight, [0.0] * 4)  # back: this tick runs before the queued frames are read
+    finally:
+        stall.release()
+    for _ in range(300):
+        tick(tight, [0.0] * 4)
+        time.sleep(TICK_S)
+    assert net.away_ns / 1e6 >= 2 * limit_ms - net.settings.heartbeat_ms - 1
+
+
+def test_a_heartbeat_lost_while_the_master_was_away_is_found_within_a_consumer_time(tight):
+    net = tight.tendons.network
+    limit_ms = net.settings.heartbeat_timeout_ms
+    stall = ReceiveStall(net)
+    for _ in range(20):
+        tick(tight, [0.0] * 4)
+        time.sleep(TICK_S)
+    tight.rig.drive("insertion").inject("heartbeat")
+    stall.hold()
+    time.sleep(2 * limit_ms / 1e3)
+    back = time.monotonic()
+    stall.release()
+    with pytest.raises(DeviceFaultError, match=r"heartbeat lost .* ms of it the master away") as e:
+        for _ in range(1000):
+            tick(tight, [0.0] * 4)
+            time.sleep(TICK_S)
+    assert e.value.device == "insertion"
+    assert (time.monotonic() - back) * 1e3 <= limit_ms + 5
 
 
 def test_a_silent_node_is_a_fault_and_named(dev):

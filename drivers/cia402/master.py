@@ -17,6 +17,14 @@ and raises :class:`DeviceFaultError` naming the drive if it is in fault: an EMCY
 statusword with the fault bit, a heartbeat (0x700+id) older than ``heartbeat_timeout_ms``, an
 NMT state other than operational, or a SYNC unanswered for ``feedback_timeout_ms`` with at
 least 3 SYNCs sent since.
+
+Neither check blames a drive for a stall of the master itself. Heartbeats: a gap between two
+supervision calls longer than one heartbeat period (``heartbeat_ms``) is time the master was
+away (its CPU taken: a hypervisor was measured taking a vCPU for 100 ms); that excess is not
+counted in a heartbeat's age, because the heartbeats sent meanwhile wait unread in the bus's
+receive queue until the master runs again. Seen before the fix: five heartbeats arriving 77–93
+ms after they were sent, all at once, and the loop, which runs before the receiver, faulting
+on them. Feedback: the oldest unanswered SYNC and the 3-SYNC rule.
 Once faulted, no set-point goes out until :meth:`DriveNetwork.reset_faults`.
 """
 
@@ -82,6 +90,7 @@ class _Axis:
         self.tpdo_ns = 0
         self.tpdo_count = 0
         self.heartbeat_ns = 0
+        self.heartbeat_away_ns = 0  # the network's away_ns when that heartbeat arrived
         self.nmt = ""
         self.fault: str | None = None
         self.target_counts = 0
@@ -107,6 +116,8 @@ class DriveNetwork(Device):
         self._missed: dict[int, int] = {}
         self._staged: dict[int, int] = {}
         self._waiting_since: dict[int, int] = {}
+        self._checked_ns = 0  # the last supervision call (fault())
+        self.away_ns = 0  # total time the master was away: gaps between calls beyond heartbeat_ms
         for ax in self.axes:
             nid = ax.s.node_id
             node = canopen.RemoteNode(nid, make_object_dictionary(nid))
@@ -145,6 +156,7 @@ class DriveNetwork(Device):
 
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         ax = self._by_id[can_id - 0x700]
+        ax.heartbeat_away_ns = self.away_ns
         ax.heartbeat_ns = time.monotonic_ns()
         ax.nmt = _NMT_STATES.get(data[0] & 0x7F, f"0x{data[0]:02X}") if data else "?"
 
@@ -306,6 +318,7 @@ class DriveNetwork(Device):
         for ax in self.axes:
             ax.fault = None
             ax.heartbeat_ns = max(ax.heartbeat_ns, time.monotonic_ns())
+            ax.heartbeat_away_ns = self.away_ns
         self._drive_states(State.SWITCH_ON_DISABLED, timeout_s)
 
     def home(self, method: int = 37, timeout_s: float = 2.0) -> None:
@@ -365,11 +378,17 @@ class DriveNetwork(Device):
         """(drive name, reason) of the first drive in fault, else None. Checks the heartbeat
         age and the TPDO1 answers to the SYNCs sent since the last call."""
         now = time.monotonic_ns()
+        period_ns = self.settings.heartbeat_ms * 1_000_000
+        if self._checked_ns and now - self._checked_ns > period_ns:
+            self.away_ns += now - self._checked_ns - period_ns
+        self._checked_ns = now
         limit_ns = self.settings.heartbeat_timeout_ms * 1_000_000
         feedback_ns = self.settings.feedback_timeout_ms * 1e6
         for ax in self.axes:
-            if ax.fault is None and ax.heartbeat_ns and now - ax.heartbeat_ns > limit_ns:
-                ax.fault = f"heartbeat lost (none for {(now - ax.heartbeat_ns) / 1e6:.0f} ms)"
+            away_ns = self.away_ns - ax.heartbeat_away_ns  # since that heartbeat arrived
+            if ax.fault is None and ax.heartbeat_ns and now - ax.heartbeat_ns - away_ns > limit_ns:
+                ax.fault = f"heartbeat lost (none for {(now - ax.heartbeat_ns) / 1e6:.0f} ms"
+                ax.fault += f", {away_ns / 1e6:.0f} ms of it the master away)" if away_ns else ")"
             if ax.fault is None and ax.nmt and ax.nmt != "OPERATIONAL":
                 ax.fault = f"NMT state {ax.nmt} (not operational)"
             nid = ax.s.node_id
