@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from core.cosserat import CosseratRod
@@ -72,9 +72,15 @@ def test_model_beats_interpolation_where_curvature_is_not_piecewise_linear(manip
     m2=st.tuples(st.floats(-60, 60), st.floats(-60, 60)),
     f=st.tuples(st.floats(-0.1, 0.1), st.floats(-0.1, 0.1), st.floats(-0.1, 0.1)),
 )
+@example(m1=(0.0, 0.0), m2=(0.0, 0.0), f=(0.0, 0.0, 0.0625))  # straight, axial: unseen
+@example(m1=(1.0, 0.0), m2=(0.0, 0.0), f=(0.0, 0.0, 0.0625))  # barely bent: still unseen
+@example(m1=(30.0, 0.0), m2=(0.0, 0.0), f=(0.0, 0.0, 0.0625))  # bent: seen
 def test_random_loads_are_recovered_from_the_strains_they_make(manip, m1, m2, f):
     """Property: the loads of a random rigid-link shape (same discretisation as the fit) come
-    back from its noise-free strains, and so does the shape."""
+    back from its noise-free strains, and so does the shape. A force along a straight backbone
+    bends nothing, so the strains cannot show it: there the estimator must say so (σ of that
+    component ≥ 0.5 N, its prior) and keep within 3 σ; the acceptance bound holds wherever it
+    claims to know the force (every σ ≤ 0.03 N). Hypothesis found the straight, axial case."""
     model = ModelReconstructor(manip)
     chain = model.chain
     loads = Loads(
@@ -84,9 +90,20 @@ def test_random_loads_are_recovered_from_the_strains_they_make(manip, m1, m2, f)
     truth = RigidLinkStatics(chain, loads).solve()
     eps = synthetic_strains_ue(manip.fbg, station_curvature_chain(chain, truth.a, manip.fbg))
     fit = model.fit(StationFit(manip.fbg).fit(eps))
-    assert np.linalg.norm(fit.p_tip_mm[0] - truth.state.p_tip_mm) < 1e-3
+    err = np.abs(fit.tip_force_N[0] - np.array(f))
+    sigma = fit.tip_force_sigma_N[0]
+    seen = bool(np.all(sigma <= 0.03))
+    # where the prior holds an unseen force at 0, the shape misses its tiny lever arm (1.3 µm
+    # for 0.06 N along a backbone bent 1.6 mm)
+    tip_err_mm = np.linalg.norm(fit.p_tip_mm[0] - truth.state.p_tip_mm)
+    assert tip_err_mm < (1e-3 if seen else 1e-2), tip_err_mm
     assert np.allclose(fit.moments_body_Nmm[0, :, :2], [m1, m2], atol=0.05)
-    assert force_ok(fit.tip_force_N[0], np.array(f))
+    assert np.all(err <= np.maximum(3 * sigma, 0.002)), (err, sigma)
+    if seen:
+        assert force_ok(fit.tip_force_N[0], np.array(f)), (fit.tip_force_N[0], sigma)
+    # unseen: the component of a force along a straight backbone
+    if np.allclose(m1, 0) and np.allclose(m2, 0) and abs(f[2]) > 0.01 and np.allclose(f[:2], 0):
+        assert sigma[2] >= 0.5
 
 
 def test_covariance_matches_the_scatter_of_noisy_estimates(manip, fig9):

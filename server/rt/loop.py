@@ -11,7 +11,9 @@ plan's insertion) at ``approach_mm_per_s``; start is refused until they are ther
     any ──interlock or device fault──► fault (drives disabled) ──reset──► idle
 
 Interlocks (checked every tick, in this order): a device fault; stale FBG data (no new sample
-for ``stale_ms``) while armed or running; tracking error above ``max_error_mm``; a tendon
+for ``stale_ms``, not counting time the loop itself was away: a tick more than two periods
+after the last one means the loop's CPU was taken, the receiver's with it, and the samples sent
+meanwhile are still unread) while armed or running; tracking error above ``max_error_mm``; a tendon
 tension above ``max_tension_N``; a bend angle at its range; insertion outside its range; the
 operator's heartbeat older than ``heartbeat_timeout_s`` while running. Each stops motion and
 says why (an ``event`` and the snapshot's ``reason``).
@@ -95,6 +97,8 @@ class RealtimeLoop:
         self._last_sample_seq = -1
         self._last_sample_ns = time.monotonic_ns()
         self._last_start_ns = 0
+        self.away_ns = 0  # total: each gap between ticks beyond 2 periods, less one period
+        self._away_at_sample_ns = 0  # away_ns when the last new FBG sample was taken
         self.phase_ns = dict.fromkeys(PHASES, 0)
         self._busy_ns = 0
         self._model_every = max(1, round(self.rate_hz / 100.0))
@@ -302,6 +306,8 @@ class RealtimeLoop:
         while self.commands:
             self._apply(self.commands.popleft())
         t0 = time.monotonic_ns()
+        if self._last_start_ns and now_ns - self._last_start_ns > 2 * self.period_ns:
+            self.away_ns += now_ns - self._last_start_ns - self.period_ns
         snap: dict[str, Any] = {"tick": self.tick_count, "stamp_ns": now_ns}
         strain = None
         feedback_mm: list[float] = []
@@ -316,6 +322,7 @@ class RealtimeLoop:
                 if sample.sequence != self._last_sample_seq:
                     self._last_sample_seq = sample.sequence
                     self._last_sample_ns = now_ns
+                    self._away_at_sample_ns = self.away_ns
                     snap["fbg_stamp_ns"] = sample.stamp_ns
                     snap["wavelengths_nm"] = list(sample.wavelengths_nm)  # raw, this sample
                 self.recent_wavelengths.append(sample.wavelengths_nm)
@@ -330,8 +337,11 @@ class RealtimeLoop:
             )
         t2 = time.monotonic_ns()
         stale_ms = (now_ns - self._last_sample_ns) / 1e6
-        if self.state in ("armed", "running") and stale_ms > self.limits.stale_ms:
-            self._stop("fault", f"FBG data stale ({stale_ms:.0f} ms without a new sample)")
+        away_ms = (self.away_ns - self._away_at_sample_ns) / 1e6  # of it, the loop away
+        if self.state in ("armed", "running") and stale_ms - away_ms > self.limits.stale_ms:
+            stale = f"FBG data stale ({stale_ms:.0f} ms without a new sample"
+            stale += f", {away_ms:.0f} ms of it the loop away)" if away_ms else ")"
+            self._stop("fault", stale)
         step = None
         if self.state == "running" and self.ctl is not None and self.path is not None:
             x, v = self.path.at(self.t_run_s)
