@@ -188,11 +188,13 @@ class DeviceSettings:
     sim_process: bool = True  # simulated devices in their own process (CAN over UdpPairBus)
     physics_rate_hz: float = 100.0  # simulated testbed: true-shape solves per second at most
     seed: int = 0  # simulated testbed: noise seed
-    # Simulated drives only: added to can.heartbeat_timeout_ms. They share the host's CPUs, and
-    # a host can take those away: on this VM class a FIFO-20 probe saw a 100 ms gap with 110 ms
-    # of hypervisor steal, and the simulated drives' heartbeats were 160 ms apart then. Drives
-    # with CPUs of their own are held to heartbeat_timeout_ms alone.
-    sim_heartbeat_allowance_ms: int = 350
+    # Simulated devices only: added to the bounds that time them (the drives' heartbeat
+    # consumer time and TPDO1 feedback timeout, the loop's FBG stale bound). They share the
+    # host's CPUs, and a host can take those away: on this VM class a FIFO-20 probe on each
+    # vCPU saw gaps of 100 ms with as much hypervisor steal in /proc/stat (on one vCPU or both
+    # at once), and the simulated drives' heartbeats were 160 ms apart then. Devices with CPUs
+    # of their own are held to the configured bounds alone.
+    sim_stall_allowance_ms: int = 250
 
     def __post_init__(self) -> None:
         if (
@@ -200,10 +202,10 @@ class DeviceSettings:
             or not 10 <= self.physics_rate_hz <= 2000
         ):
             raise ParameterError("physics_rate_hz", "must be within 10 … 2000 Hz")
-        if not isinstance(self.sim_heartbeat_allowance_ms, int) or not (
-            0 <= self.sim_heartbeat_allowance_ms <= 10_000
+        if not isinstance(self.sim_stall_allowance_ms, int) or not (
+            0 <= self.sim_stall_allowance_ms <= 10_000
         ):
-            raise ParameterError("sim_heartbeat_allowance_ms", "must be an integer 0 … 10000 ms")
+            raise ParameterError("sim_stall_allowance_ms", "must be an integer 0 … 10000 ms")
         for k in ("simulate", "sim_process"):
             if not isinstance(getattr(self, k), bool):
                 raise ParameterError(k, "must be true or false")
@@ -222,12 +224,22 @@ class DeviceSettings:
             raise ParameterError("axes", "at most one insertion axis")
 
     def drive_timing(self) -> CanSettings:
-        """The CAN settings the master supervises with: the configured ones, and with
-        simulated drives the heartbeat consumer time widened by ``sim_heartbeat_allowance_ms``."""
+        """The CAN settings the master supervises with: the configured ones; with simulated
+        drives the heartbeat consumer time and the feedback timeout are widened by
+        ``sim_stall_allowance_ms``."""
         if not self.simulate:
             return self.can
-        widened = self.can.heartbeat_timeout_ms + self.sim_heartbeat_allowance_ms
-        return replace(self.can, heartbeat_timeout_ms=widened)
+        extra = self.sim_stall_allowance_ms
+        return replace(
+            self.can,
+            heartbeat_timeout_ms=self.can.heartbeat_timeout_ms + extra,
+            feedback_timeout_ms=self.can.feedback_timeout_ms + extra,
+        )
+
+    def stale_allowance_ms(self) -> float:
+        """Added to the loop's FBG stale bound: ``sim_stall_allowance_ms`` with a simulated
+        interrogator, else 0."""
+        return float(self.sim_stall_allowance_ms) if self.simulate else 0.0
 
     def axes_for(self, manip: Manipulator) -> tuple[AxisSettings, ...]:
         """The configured axes, or the default set (one per tendon + the stage); checked

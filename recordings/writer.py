@@ -71,7 +71,7 @@ class SessionRecorder:
                 now, now, "config.toml", "application/toml", config_text.encode()
             )
         self._w.add_metadata("session_start", {k: str(v) for k, v in self.metadata.items()})
-        self._w.flush()
+        self._w.flush()  # type: ignore[no-untyped-call]
         self._failure: BaseException | None = None
         self._finished = False
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
@@ -110,7 +110,7 @@ class SessionRecorder:
                     self.counts[topic] += 1
                     self.written += 1
                 if time.monotonic() - last_flush >= self.flush_s:
-                    self._w.flush()
+                    self._w.flush()  # type: ignore[no-untyped-call]
                     last_flush = time.monotonic()
         except BaseException as e:  # stored: finish() reports it
             log.exception("recorder thread failed")
@@ -132,7 +132,7 @@ class SessionRecorder:
         )
         try:
             self._w.add_metadata("session", {k: str(v) for k, v in self.metadata.items()})
-            self._w.finish()
+            self._w.finish()  # type: ignore[no-untyped-call]
         finally:
             self._file.close()
         if self._failure is not None:

@@ -40,8 +40,8 @@ class Scene3D:
         self.console = console
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.scene.set_up_direction("+z")
+        self.server.gui.main_panel.dock_right()  # viser 1.1: replaces control_layout=…
         self.server.gui.configure_theme(
-            control_layout="collapsible",
             control_width="small",
             dark_mode=True,
             show_logo=False,

@@ -34,8 +34,8 @@ from drivers.errors import DeviceFaultError
         ),
         ({"axes": [{"name": "a", "node_id": 1}, {"name": "b", "node_id": 1}]}, "devices.axes"),
         ({"axes": "tendon0"}, "devices.axes"),
-        ({"sim_heartbeat_allowance_ms": -1}, "devices.sim_heartbeat_allowance_ms"),
-        ({"sim_heartbeat_allowance_ms": 1.5}, "devices.sim_heartbeat_allowance_ms"),
+        ({"sim_stall_allowance_ms": -1}, "devices.sim_stall_allowance_ms"),
+        ({"sim_stall_allowance_ms": 1.5}, "devices.sim_stall_allowance_ms"),
     ],
 )
 def test_bad_device_settings_are_named(data, path):
@@ -44,14 +44,17 @@ def test_bad_device_settings_are_named(data, path):
     assert err.value.field == path
 
 
-def test_only_simulated_drives_get_the_heartbeat_allowance():
-    sim = devices_from_dict(
-        {"can": {"heartbeat_timeout_ms": 200}, "sim_heartbeat_allowance_ms": 300}
-    )
+def test_only_simulated_devices_get_the_stall_allowance():
+    sim = devices_from_dict({"can": {"heartbeat_timeout_ms": 200}, "sim_stall_allowance_ms": 300})
     assert sim.drive_timing().heartbeat_timeout_ms == 500
-    real = devices_from_dict({"simulate": False, "can": {"heartbeat_timeout_ms": 200}})
+    assert sim.drive_timing().feedback_timeout_ms == 40 + 300
+    assert sim.stale_allowance_ms() == 300
+    real = devices_from_dict(
+        {"simulate": False, "can": {"heartbeat_timeout_ms": 200}, "sim_stall_allowance_ms": 300}
+    )
     assert real.drive_timing().heartbeat_timeout_ms == 200
-    assert real.drive_timing().feedback_timeout_ms == sim.drive_timing().feedback_timeout_ms
+    assert real.drive_timing().feedback_timeout_ms == 40
+    assert real.stale_allowance_ms() == 0
 
 
 def test_axes_must_cover_every_tendon_once():

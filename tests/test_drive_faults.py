@@ -31,7 +31,7 @@ def dev():
 def tight():
     """As ``dev``, with the drives held to ``heartbeat_timeout_ms`` alone (no allowance for
     simulated drives)."""
-    d = open_devices(testbed(), DeviceSettings(sim_process=False, sim_heartbeat_allowance_ms=0))
+    d = open_devices(testbed(), DeviceSettings(sim_process=False, sim_stall_allowance_ms=0))
     d.tendons.home()
     d.tendons.enable()
     yield d
@@ -117,7 +117,7 @@ def test_following_error_of_a_jammed_shaft(dev):
 def test_heartbeat_loss_is_a_fault_one_tick_after_the_consumer_time(dev):
     net = dev.tendons.network
     timeout_ms = net.settings.heartbeat_timeout_ms
-    assert timeout_ms == CanSettings().heartbeat_timeout_ms + 350  # the simulated drives' allowance
+    assert timeout_ms == CanSettings().heartbeat_timeout_ms + 250  # the simulated drives' allowance
     drive = dev.rig.drive("insertion")
     ax = next(a for a in net.axes if a.s.name == "insertion")
     drive.inject("heartbeat")
@@ -178,15 +178,17 @@ def test_a_heartbeat_lost_while_the_master_was_away_is_found_within_a_consumer_t
 
 
 def test_a_silent_node_is_a_fault_and_named(dev):
+    timeout_ms = dev.tendons.network.settings.feedback_timeout_ms
+    assert timeout_ms == CanSettings().feedback_timeout_ms + 250  # the simulated drives' allowance
     drive = dev.rig.drive("tendon3")
     drive.inject("silent")
     t0 = time.monotonic()
     with pytest.raises(DeviceFaultError, match=r"tendon3: no TPDO1 for \d+ ms") as err:
-        for _ in range(200):
+        for _ in range(1000):
             tick(dev, [0.0] * 4)
             time.sleep(TICK_S)
     elapsed_ms = (time.monotonic() - t0) * 1e3
-    assert elapsed_ms < CanSettings().feedback_timeout_ms + 10
+    assert elapsed_ms < timeout_ms + 10
     assert err.value.device == "tendon3"
 
 

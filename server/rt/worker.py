@@ -26,7 +26,7 @@ import sys
 import threading
 import time
 import traceback
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from typing import Any
 
 from core.params import manipulator_from_dict
@@ -131,11 +131,14 @@ def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
 
     try:
         manip = manipulator_from_dict(setup["manipulator"])
-        devices = open_devices(manip, devices_from_dict(setup["devices"]))
+        settings = devices_from_dict(setup["devices"])
+        devices = open_devices(manip, settings)
     except Exception as e:
         emit("fatal", {"error": f"devices did not open: {e}"})
         return
-    loop = RealtimeLoop(manip, devices, emit, LoopLimits(**setup["limits"]))
+    limits = LoopLimits(**setup["limits"])
+    limits = replace(limits, stale_ms=limits.stale_ms + settings.stale_allowance_ms())
+    loop = RealtimeLoop(manip, devices, emit, limits)
     _helpers_realtime()
     emit("ready", {"rate_hz": loop.rate_hz})
     # Background threads (UDP receiver, CAN notifier) get the GIL within the switch interval.
