@@ -40,7 +40,10 @@ class Scene3D:
         self.console = console
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.scene.set_up_direction("+z")
+        # viser's own panel (connection, scene tree) docked right and minimized: in the
+        # console's embedded view it covered half the scene; the operator can open it
         self.server.gui.main_panel.dock_right()  # viser 1.1: replaces control_layout=…
+        self.server.gui.main_panel.minimize()
         self.server.gui.configure_theme(
             control_width="small",
             dark_mode=True,

@@ -637,6 +637,20 @@ async function init() {
     $("toggle3d").hidden = !url3d;
     $("toggle3d").textContent = show3d ? "Hide 3-D" : "Show 3-D";
   };
+  // viser lays itself out for phones below 576 px (its panel becomes a bottom sheet that
+  // starts open over half the scene). A narrower pane gets the iframe at 600 px, scaled down.
+  const VISER_MIN_PX = 600;
+  const fit3d = () => {
+    const pane = $("view3d"), frame = $("viser");
+    const w = pane.clientWidth, h = pane.clientHeight;
+    const k = w > 0 && w < VISER_MIN_PX ? w / VISER_MIN_PX : 1;
+    frame.style.width = k < 1 ? `${VISER_MIN_PX}px` : "";
+    frame.style.height = k < 1 ? `${h / k}px` : "";
+    frame.style.transform = k < 1 ? `scale(${k})` : "";
+    frame.style.transformOrigin = k < 1 ? "0 0" : "";
+  };
+  new ResizeObserver(fit3d).observe($("view3d"));
+  fit3d();
   $("toggle3d").onclick = () => {
     show3d = !show3d;
     localStorage.setItem("tendril.view3d", show3d ? "on" : "off");
