@@ -28,7 +28,7 @@ from drivers.config import DeviceSettings
 from recordings.foxglove import FRAME_TRANSFORM, SCENE_UPDATE, frame_transform, scene_update
 from recordings.replay import Replay, replay_frames
 from recordings.writer import SessionRecorder
-from server.messages import EventMessage, LoopStats, SessionInfo, Telemetry
+from server.messages import EventMessage, FbgRaw, LoopStats, SessionInfo, Telemetry
 from server.rt.loop import LoopLimits
 from server.rt.supervisor import CommandError, LoopProcess
 
@@ -43,6 +43,7 @@ SCHEMAS = {
     "/commands": ("tendril.Command", {"type": "object"}),
     "/scene": ("foxglove.SceneUpdate", SCENE_UPDATE),
     "/tip": ("foxglove.FrameTransform", FRAME_TRANSFORM),
+    "/fbg/raw": ("tendril.FbgRaw", FbgRaw.model_json_schema()),
 }
 
 
@@ -138,8 +139,18 @@ class Console:
     # --- the loop ------------------------------------------------------------------------------
     def _start_loop(self) -> LoopProcess:
         return LoopProcess(
-            self.manip, self.devices, self.settings.limits, self._on_tick, self._on_event
+            self.manip,
+            self.devices,
+            self.settings.limits,
+            self._on_tick,
+            self._on_event,
+            on_fbg=self._on_fbg,
         )
+
+    def _on_fbg(self, raw: dict[str, Any]) -> None:
+        rec = self.recorder
+        if rec is not None:
+            rec.put("/fbg/raw", raw["stamp_ns"], raw)
 
     def _on_tick(self, snap: dict[str, Any]) -> None:
         self.latest = snap

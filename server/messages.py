@@ -19,6 +19,7 @@ __all__ = [
     "ControlRequest",
     "ControllerBody",
     "EventMessage",
+    "FbgRaw",
     "InsertionBody",
     "LoopStats",
     "ModeBody",
@@ -114,6 +115,21 @@ class LoopStats(BaseModel):
     exec_ms: dict[str, float]
     overruns: int
     fbg_age_ms: float
+
+
+class FbgRaw(BaseModel):
+    """Every interrogator sample the loop took since its previous message, as received
+    (channel ``/fbg/raw``, full rate: the interrogator's, not the loop's). Columns, oldest
+    first; a tick's samples may span several messages (at most ``FBG_RAW_CHUNK`` each)."""
+
+    tick: int = Field(description="the loop tick that drained them")
+    stamp_ns: int = Field(description="that tick's start (monotonic ns)")
+    sequence: list[int] = Field(description="the interrogator's sample sequence numbers")
+    sample_stamp_ns: list[int] = Field(description="the interrogator's stamps (ns)")
+    wavelengths_nm: list[list[float]] = Field(
+        description="per sample: every grating's Bragg wavelength (nm), then the temperature"
+        " reference grating's if there is one"
+    )
 
 
 class Telemetry(BaseModel):

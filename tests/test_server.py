@@ -17,7 +17,7 @@ from recordings.metrics import table2_metrics
 from recordings.reader import read_session
 from server.app import ServeSettings, create_app
 from server.console import SCHEMAS
-from server.messages import EventMessage, LoopStats, Telemetry
+from server.messages import EventMessage, FbgRaw, LoopStats, Telemetry
 
 OP = {"X-Tendril-Client": "op"}
 OBS = {"X-Tendril-Client": "observer"}
@@ -117,6 +117,18 @@ def test_a_closed_loop_session_from_arm_to_stop_is_recorded(client):
         Telemetry.model_validate(m)
     for m in s.topic("/events"):
         EventMessage.model_validate(m)
+    # every interrogator sample, at the interrogator's rate (1 kHz), not the loop's (100 Hz)
+    raw = s.topic("/fbg/raw")
+    for m in raw[::53]:
+        FbgRaw.model_validate(m)
+    seq = [q for m in raw for q in m["sequence"]]
+    stamps = [t for m in raw for t in m["sample_stamp_ns"]]
+    assert all(b > a for a, b in zip(seq, seq[1:], strict=False))  # in order, none twice
+    assert seq[-1] - seq[0] + 1 - len(seq) <= len(seq) // 1000  # none lost (UDP on loopback)
+    rate_hz = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e9)
+    assert rate_hz == pytest.approx(1000.0, rel=0.05)
+    assert len(seq) > 5 * len(numbers)
+    assert {len(w) for m in raw for w in m["wavelengths_nm"]} == {12}
     assert any(m["op"] == "start" for m in s.topic("/commands"))
     ids = {e["id"] for scene in s.topic("/scene") for e in scene["entities"]}
     assert ids >= {"measured", "model", "obstacles", "reference"}

@@ -44,9 +44,12 @@ from core.trajectory import TimedPath
 from drivers.devices import Devices
 from drivers.errors import DeviceFaultError
 
-__all__ = ["PHASES", "STATES", "LoopLimits", "RealtimeLoop"]
+__all__ = ["FBG_RAW_CHUNK", "PHASES", "STATES", "LoopLimits", "RealtimeLoop"]
 
 STATES = ("idle", "armed", "running", "stopped", "fault")
+# samples per ``fbg`` message: 13 wavelengths each, pickled ≈ 170 bytes, so a message's frame
+# stays under PIPE_BUF (4096 bytes) and is written whole or dropped and counted, never blocking
+FBG_RAW_CHUNK = 20
 PHASES = ("read", "sense", "control", "write")
 
 
@@ -316,6 +319,7 @@ class RealtimeLoop:
             fb = self.dev.tendons.feedback() + self.dev.stage.feedback()
             feedback_mm = [f.position_mm for f in fb]
             tension_fb = [f.tension_N for f in fb[:-1]]
+            self._emit_raw(now_ns)
             got = self.dev.strain.latest_strain_ue()
             if got is not None:
                 sample, strain = got
@@ -376,6 +380,23 @@ class RealtimeLoop:
         self.tick_count += 1
         self.emit("tick", snap)
         self._busy_ns = time.monotonic_ns() - now_ns
+
+    def _emit_raw(self, now_ns: int) -> None:
+        """Every sample received since the last tick, for the full-rate ``/fbg/raw`` channel;
+        in chunks whose frames stay under the pipe's atomic write (``FBG_RAW_CHUNK``)."""
+        raw = self.dev.strain.drain()
+        for k in range(0, len(raw), FBG_RAW_CHUNK):
+            part = raw[k : k + FBG_RAW_CHUNK]
+            self.emit(
+                "fbg",
+                {
+                    "tick": self.tick_count,
+                    "stamp_ns": now_ns,
+                    "sequence": [x.sequence for x in part],
+                    "sample_stamp_ns": [x.stamp_ns for x in part],
+                    "wavelengths_nm": [list(x.wavelengths_nm) for x in part],
+                },
+            )
 
     def _snapshot(
         self,

@@ -25,8 +25,9 @@ class CommandError(Exception):
 
 
 class LoopProcess:
-    """Starts the worker; ``on_tick(snapshot)`` and ``on_event(event)`` are called from the
-    pump thread for everything the loop sends (keep them quick)."""
+    """Starts the worker; ``on_tick(snapshot)``, ``on_event(event)`` and ``on_fbg(raw
+    samples)`` are called from the pump thread for everything the loop sends (keep them
+    quick)."""
 
     def __init__(
         self,
@@ -36,11 +37,12 @@ class LoopProcess:
         on_tick: Callable[[dict[str, Any]], None],
         on_event: Callable[[dict[str, Any]], None],
         start_timeout_s: float = 60.0,
+        on_fbg: Callable[[dict[str, Any]], None] | None = None,
     ) -> None:
         ctx = mp.get_context("spawn")
         self.cmd_q = ctx.Queue()
         self._out_r, self._out_w = ctx.Pipe(duplex=False)
-        self.on_tick, self.on_event = on_tick, on_event
+        self.on_tick, self.on_event, self.on_fbg = on_tick, on_event, on_fbg
         self.proc = ctx.Process(
             target=worker_main,
             args=(setup_message(manip, devices, limits), self.cmd_q, self._out_w),
@@ -80,6 +82,9 @@ class LoopProcess:
                 break
             if kind == "tick":
                 self.on_tick(payload)
+            elif kind == "fbg":
+                if self.on_fbg is not None:
+                    self.on_fbg(payload)
             elif kind == "reply":
                 with self._lock:
                     waiter = self._replies.get(payload.get("id"))
