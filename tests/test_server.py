@@ -4,6 +4,7 @@ the recording read back, control ownership, interlocks, WebSocket telemetry and 
 
 from __future__ import annotations
 
+import itertools
 import json
 import time
 from pathlib import Path
@@ -123,7 +124,7 @@ def test_a_closed_loop_session_from_arm_to_stop_is_recorded(client):
         FbgRaw.model_validate(m)
     seq = [q for m in raw for q in m["sequence"]]
     stamps = [t for m in raw for t in m["sample_stamp_ns"]]
-    assert all(b > a for a, b in zip(seq, seq[1:], strict=False))  # in order, none twice
+    assert all(b > a for a, b in itertools.pairwise(seq))  # in order, none twice
     assert seq[-1] - seq[0] + 1 - len(seq) <= len(seq) // 1000  # none lost (UDP on loopback)
     rate_hz = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e9)
     assert rate_hz == pytest.approx(1000.0, rel=0.05)
