@@ -120,7 +120,8 @@ class LoopStats(BaseModel):
 class FbgRaw(BaseModel):
     """Every interrogator sample the loop took since its previous message, as received
     (channel ``/fbg/raw``, full rate: the interrogator's, not the loop's). Columns, oldest
-    first; a tick's samples may span several messages (at most ``FBG_RAW_CHUNK`` each)."""
+    first; a tick's samples may span several messages (25 each for 13 gratings, see
+    ``server.rt.loop.FBG_RAW_BYTES``)."""
 
     tick: int = Field(description="the loop tick that drained them")
     stamp_ns: int = Field(description="that tick's start (monotonic ns)")

@@ -44,12 +44,13 @@ from core.trajectory import TimedPath
 from drivers.devices import Devices
 from drivers.errors import DeviceFaultError
 
-__all__ = ["FBG_RAW_CHUNK", "PHASES", "STATES", "LoopLimits", "RealtimeLoop"]
+__all__ = ["FBG_RAW_BYTES", "PHASES", "STATES", "LoopLimits", "RealtimeLoop"]
 
 STATES = ("idle", "armed", "running", "stopped", "fault")
-# samples per ``fbg`` message: 13 wavelengths each, pickled ≈ 170 bytes, so a message's frame
-# stays under PIPE_BUF (4096 bytes) and is written whole or dropped and counted, never blocking
-FBG_RAW_CHUNK = 20
+# the samples' bytes per ``fbg`` message (float64 wavelengths + 2 int64 each; 25 samples of 13
+# gratings): with the pickle's overhead a frame stays under PIPE_BUF (4096 bytes), so it is
+# written whole or dropped and counted, never blocking
+FBG_RAW_BYTES = 3000
 PHASES = ("read", "sense", "control", "write")
 
 
@@ -382,19 +383,31 @@ class RealtimeLoop:
         self._busy_ns = time.monotonic_ns() - now_ns
 
     def _emit_raw(self, now_ns: int) -> None:
-        """Every sample received since the last tick, for the full-rate ``/fbg/raw`` channel;
-        in chunks whose frames stay under the pipe's atomic write (``FBG_RAW_CHUNK``)."""
+        """Every sample received since the last tick, for the full-rate ``/fbg/raw`` channel,
+        in chunks whose frames stay under the pipe's atomic write (``FBG_RAW_BYTES``). A few
+        samples go as lists (3.5 µs to pickle one, against 39 µs as numpy); many as numpy
+        columns, which pickle as flat buffers and unpickle in the server in half the time
+        (17 against 38 µs for 50), where a 5 kHz interrogator's samples competed with the
+        telemetry for the server's core. orjson writes both as the same JSON."""
         raw = self.dev.strain.drain()
-        for k in range(0, len(raw), FBG_RAW_CHUNK):
-            part = raw[k : k + FBG_RAW_CHUNK]
+        if not raw:
+            return
+        seq: Any = [x.sequence for x in raw]
+        stamps: Any = [x.stamp_ns for x in raw]
+        lam: Any = [x.wavelengths_nm for x in raw]
+        if len(raw) > 10:
+            seq, stamps = np.array(seq, dtype=np.int64), np.array(stamps, dtype=np.int64)
+            lam = np.array(lam, dtype=np.float64)
+        n = max(1, FBG_RAW_BYTES // (8 * (len(raw[0].wavelengths_nm) + 2)))  # per message
+        for k in range(0, len(raw), n):
             self.emit(
                 "fbg",
                 {
                     "tick": self.tick_count,
                     "stamp_ns": now_ns,
-                    "sequence": [x.sequence for x in part],
-                    "sample_stamp_ns": [x.stamp_ns for x in part],
-                    "wavelengths_nm": [list(x.wavelengths_nm) for x in part],
+                    "sequence": seq[k : k + n],
+                    "sample_stamp_ns": stamps[k : k + n],
+                    "wavelengths_nm": lam[k : k + n],
                 },
             )
 
