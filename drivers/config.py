@@ -223,23 +223,22 @@ class DeviceSettings:
         if sum(a.role == "insertion" for a in self.axes) > 1:
             raise ParameterError("axes", "at most one insertion axis")
 
+    def stall_allowance_ms(self) -> int:
+        """What the bounds that time the devices get added: ``sim_stall_allowance_ms`` with
+        simulated devices, else 0."""
+        return self.sim_stall_allowance_ms if self.simulate else 0
+
     def drive_timing(self) -> CanSettings:
-        """The CAN settings the master supervises with: the configured ones; with simulated
-        drives the heartbeat consumer time and the feedback timeout are widened by
-        ``sim_stall_allowance_ms``."""
-        if not self.simulate:
+        """The CAN settings the master supervises with: the configured heartbeat consumer time
+        and feedback timeout, each widened by :meth:`stall_allowance_ms`."""
+        extra = self.stall_allowance_ms()
+        if not extra:
             return self.can
-        extra = self.sim_stall_allowance_ms
         return replace(
             self.can,
             heartbeat_timeout_ms=self.can.heartbeat_timeout_ms + extra,
             feedback_timeout_ms=self.can.feedback_timeout_ms + extra,
         )
-
-    def stale_allowance_ms(self) -> float:
-        """Added to the loop's FBG stale bound: ``sim_stall_allowance_ms`` with a simulated
-        interrogator, else 0."""
-        return float(self.sim_stall_allowance_ms) if self.simulate else 0.0
 
     def axes_for(self, manip: Manipulator) -> tuple[AxisSettings, ...]:
         """The configured axes, or the default set (one per tendon + the stage); checked

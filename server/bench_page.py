@@ -76,11 +76,7 @@ def cmd_bench_page(args: argparse.Namespace) -> int:
             st = http.get("/api/state").json()
             raise ServeError(f"loading Case I: {r.status_code} {r.text}; reason: {st['reason']}")
         runs = 0
-        # the run ends when the path has been run (and held for 1 s): the preview gives its time
-        t = http.get("/api/scenario").json()["trajectory"]
-        body = {"kind": t["type"], "waypoints_mm": t["waypoints_mm"]}
-        body |= {"speed_mm_per_s": t["speed_mm_per_s"], "dwell_s": t["dwell_s"]}
-        run_s = float(http.post("/api/trajectory/preview", json=body).json()["duration_s"]) + 1.0
+        run_s = float(r.json()["data"]["duration_s"]) + 1.0  # the path run, and held for 1 s
         overruns0 = http.get("/api/stats").json().get("overruns") or 0
         t0 = time.monotonic()
         next_sample = t0 + 2.0

@@ -458,6 +458,8 @@ class Console:
             "scenario": sc.name,
             "description": sc.description,
             "gain_per_s": control.gain_per_s,
+            "duration_s": sc.path.duration_s,
+            "length_mm": sc.path.length_mm,
         }
 
     # --- sessions ------------------------------------------------------------------------------

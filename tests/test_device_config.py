@@ -48,13 +48,13 @@ def test_only_simulated_devices_get_the_stall_allowance():
     sim = devices_from_dict({"can": {"heartbeat_timeout_ms": 200}, "sim_stall_allowance_ms": 300})
     assert sim.drive_timing().heartbeat_timeout_ms == 500
     assert sim.drive_timing().feedback_timeout_ms == 40 + 300
-    assert sim.stale_allowance_ms() == 300
+    assert sim.stall_allowance_ms() == 300
     real = devices_from_dict(
         {"simulate": False, "can": {"heartbeat_timeout_ms": 200}, "sim_stall_allowance_ms": 300}
     )
     assert real.drive_timing().heartbeat_timeout_ms == 200
     assert real.drive_timing().feedback_timeout_ms == 40
-    assert real.stale_allowance_ms() == 0
+    assert real.stall_allowance_ms() == 0
 
 
 def test_axes_must_cover_every_tendon_once():

@@ -67,6 +67,13 @@ def tick(d, pull, q1=0.0):
     d.stage.command([q1])
 
 
+def ticks(d, n):
+    """``n`` ticks at 1 kHz, standing still."""
+    for _ in range(n):
+        tick(d, [0.0] * 4)
+        time.sleep(TICK_S)
+
+
 def run_until_fault(d, drive, max_ticks, moving=False):
     """Tick at 1 kHz; return (ticks after the drive-side fault, the error). The drive-side
     fault time is when the simulated drive entered FAULT (or, for the master-side checks, when
@@ -117,7 +124,8 @@ def test_following_error_of_a_jammed_shaft(dev):
 def test_heartbeat_loss_is_a_fault_one_tick_after_the_consumer_time(dev):
     net = dev.tendons.network
     timeout_ms = net.settings.heartbeat_timeout_ms
-    assert timeout_ms == CanSettings().heartbeat_timeout_ms + 250  # the simulated drives' allowance
+    allowance = DeviceSettings().sim_stall_allowance_ms  # the simulated drives'
+    assert timeout_ms == CanSettings().heartbeat_timeout_ms + allowance
     drive = dev.rig.drive("insertion")
     ax = next(a for a in net.axes if a.s.name == "insertion")
     drive.inject("heartbeat")
@@ -142,18 +150,14 @@ def test_a_stall_of_the_master_is_not_blamed_on_the_drives(tight):
     net = tight.tendons.network
     limit_ms = net.settings.heartbeat_timeout_ms
     stall = ReceiveStall(net)
-    for _ in range(20):
-        tick(tight, [0.0] * 4)
-        time.sleep(TICK_S)
+    ticks(tight, 20)
     stall.hold()
     time.sleep(2 * limit_ms / 1e3)  # away: no tick, no frame read
     try:
         tick(tight, [0.0] * 4)  # back: this tick runs before the queued frames are read
     finally:
         stall.release()
-    for _ in range(300):
-        tick(tight, [0.0] * 4)
-        time.sleep(TICK_S)
+    ticks(tight, 300)
     assert net.away_ns / 1e6 >= 2 * limit_ms - net.settings.heartbeat_ms - 1
 
 
@@ -161,32 +165,27 @@ def test_a_heartbeat_lost_while_the_master_was_away_is_found_within_a_consumer_t
     net = tight.tendons.network
     limit_ms = net.settings.heartbeat_timeout_ms
     stall = ReceiveStall(net)
-    for _ in range(20):
-        tick(tight, [0.0] * 4)
-        time.sleep(TICK_S)
+    ticks(tight, 20)
     tight.rig.drive("insertion").inject("heartbeat")
     stall.hold()
     time.sleep(2 * limit_ms / 1e3)
     back = time.monotonic()
     stall.release()
     with pytest.raises(DeviceFaultError, match=r"heartbeat lost .* ms of it the master away") as e:
-        for _ in range(1000):
-            tick(tight, [0.0] * 4)
-            time.sleep(TICK_S)
+        ticks(tight, 1000)
     assert e.value.device == "insertion"
     assert (time.monotonic() - back) * 1e3 <= limit_ms + 5
 
 
 def test_a_silent_node_is_a_fault_and_named(dev):
     timeout_ms = dev.tendons.network.settings.feedback_timeout_ms
-    assert timeout_ms == CanSettings().feedback_timeout_ms + 250  # the simulated drives' allowance
+    allowance = DeviceSettings().sim_stall_allowance_ms  # the simulated drives'
+    assert timeout_ms == CanSettings().feedback_timeout_ms + allowance
     drive = dev.rig.drive("tendon3")
     drive.inject("silent")
     t0 = time.monotonic()
     with pytest.raises(DeviceFaultError, match=r"tendon3: no TPDO1 for \d+ ms") as err:
-        for _ in range(1000):
-            tick(dev, [0.0] * 4)
-            time.sleep(TICK_S)
+        ticks(dev, 1000)
     elapsed_ms = (time.monotonic() - t0) * 1e3
     assert elapsed_ms < timeout_ms + 10
     assert err.value.device == "tendon3"

@@ -49,14 +49,19 @@ class Harness:
         self.tick()
         return next(p for k, p in reversed(self.out) if k == "reply" and p["id"] == op)
 
-    def run(self) -> None:
-        """Idle → armed → (ramp to the start pose) → running on the wave path."""
+    def start(self) -> None:
+        """Idle → armed → (ramp to the start pose) → start on the wave path, as soon as the
+        loop takes it (an interlock may stop the run from its first tick)."""
         self.tick(20)  # FBG samples arriving
         assert self.command("trajectory", path=wave_path(20.0))["ok"]
         assert self.command("arm")["ok"]
         for _ in range(500):
-            if self.command("start")["ok"]:
+            if self.command("start")["ok"] or self.loop.state != "armed":
                 break
+
+    def run(self) -> None:
+        """:meth:`start`, and running for 20 ticks."""
+        self.start()
         assert self.loop.state == "running", self.loop.reason
         self.tick(20)
 
@@ -143,12 +148,7 @@ def test_a_drive_fault_stops_motion_and_names_the_drive(rig):
 def test_tracking_error_over_its_bound_is_a_fault():
     h = Harness(LoopLimits(max_error_mm=0.02))
     try:
-        h.tick(20)
-        assert h.command("trajectory", path=wave_path(20.0))["ok"]
-        assert h.command("arm")["ok"]
-        for _ in range(500):
-            if h.command("start")["ok"] or h.loop.state != "armed":
-                break
+        h.start()
         for _ in range(500):
             if h.loop.state != "running":
                 break

@@ -71,6 +71,7 @@ def test_a_closed_loop_session_from_arm_to_stop_is_recorded(client):
     assert c.post("/api/control", headers=OP).json()["controller"] == "op"
     r = c.post("/api/scenarios/case1/load", headers=OP)
     assert r.status_code == 200, r.text
+    assert r.json()["data"]["duration_s"] > 5.0 and r.json()["data"]["length_mm"] > 10.0
     assert c.post("/api/mode", json={"mode": "cl"}, headers=OP).status_code == 200
     r = c.post("/api/arm", headers=OP)
     assert r.status_code == 200 and r.json()["state"] == "armed"

@@ -137,7 +137,7 @@ def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
         emit("fatal", {"error": f"devices did not open: {e}"})
         return
     limits = LoopLimits(**setup["limits"])
-    limits = replace(limits, stale_ms=limits.stale_ms + settings.stale_allowance_ms())
+    limits = replace(limits, stale_ms=limits.stale_ms + settings.stall_allowance_ms())
     loop = RealtimeLoop(manip, devices, emit, limits)
     _helpers_realtime()
     emit("ready", {"rate_hz": loop.rate_hz})
