@@ -1,18 +1,35 @@
-"""The steering controller of §III-A (eqs. 15–20, 41), with limits, in the reduced joints.
+"""The steering controller of §III-A (eqs. 15–20, 41), with limits inside the control law.
 
-Each tick, with the reference x_d(t), ẋ_d(t) and a backbone to feed back (the model's own at q
-in open loop, the FBG-measured one in closed loop):
+Each tick, with the reference x_d(t), ẋ_d(t) and a backbone to feed back (the model's own at
+the command in open loop, the FBG-measured one in closed loop):
 
+    q_m   = measured joints: insertion, and each segment's bend read off the fed-back backbone
+            (the turn of its tangent; in open loop the command itself)
     e     = x_d − x_tip                                                     (tracking error)
-    J*    = Jᵀ (J Jᵀ + λ² I)⁻¹,  λ² = λ_max² (1 − (σ_min/σ_0)²) when σ_min < σ_0    (DLS, eq. 15)
-    P     = I − J* J                                                        (eq. 18)
+    J     = ∂x_tip/∂q at q_m; J* its DLS inverse, λ² = λ_max² (1 − (σ_min/σ_0)²) (eq. 15)
     ẋ_cp  = v_m (1 − ‖d₀‖/ε) d₀/‖d₀‖  when ‖d₀‖ ≤ ε, else 0                   (eq. 41)
-    q̇     = J* (ẋ_d + K e) + P J_cp* ẋ_cp                                    (eq. 20)
+    q̇_0   = J_cp* ẋ_cp within ε (eq. 20's avoidance), else the pull toward the planned joints
+            k_p (q_plan(t) − q_m) (core/planner.py), or without a plan toward straight bends
+    q̇     = J* (ẋ_d + K e) + (I − J* J) q̇_0                                  (eq. 20)
 
-then rate and range limits on every joint, q ← q + q̇ Δt, and the tendon model turns the bends
-into moments, tensions and motor set-points (eqs. 21–36). Mode ``cl-noa`` leaves out the
-avoidance term. The task is the tip position in the x–z plane for the planar testbed (two rows:
-one redundant joint), in 3-D otherwise.
+**Limits are the manipulator's, on q_m, inside the law.** Each joint's velocity is bounded by
+its rate limit and by a braking bound toward its soft range, (q_lim − q_m)/τ. Eq. 20 is solved
+with the saturation in the null space (SNS; Flacco, De Luca & Khatib, ICRA 2012 / IJRR 2015):
+a joint that would break its bound is held at it and the task is redone with the remaining
+joints (the redundant one takes over); only when those cannot do the task is it scaled down.
+
+**The command runs ahead of the shape by the friction offset.** The command integrates q̇
+(q_cmd ← q_cmd + q̇ Δt) and, in closed loop, may lead q_m by at most ``max_command_offset_deg``
+(anti-windup: the integrator stops at that bound) and never asks for a tendon tension above
+``max_tension_N`` (the bends that would are held). No bound is applied to the command as if it
+were the manipulator's bend: that wound the loop up against a limit the manipulator was 40°
+away from.
+
+**Priorities** (README: Steering): tracking first, avoidance (eq. 41) in its null space, the
+planned joints last and only when no obstacle is within ε. Within ``avoidance_priority_mm`` of
+an obstacle, *not approaching it* comes before tracking: when the tracking solution would move
+the critical point toward the obstacle, the joints solve the normal-velocity constraint first
+and the tracking task in its null space. Mode ``cl-noa`` leaves avoidance out entirely.
 """
 
 from __future__ import annotations
@@ -25,11 +42,12 @@ import numpy as np
 
 from core.obstacles import CriticalPoint, Obstacle, critical_point, critical_point_xz
 from core.params import Manipulator
-from core.reduced import ReducedModel, ReducedShape
+from core.planner import JointPlan
+from core.reduced import ReducedModel
 from core.so3 import Array, CArray
 from core.tendons import TendonModel, TendonSolution
 
-__all__ = ["MODES", "ControlStep", "Controller", "dls_inverse"]
+__all__ = ["MODES", "ControlStep", "Controller", "dls_inverse", "sns_solve"]
 
 MODES = ("ol", "cl", "cl-noa")
 
@@ -38,23 +56,96 @@ def dls_inverse(J: Array, damping_max: float, threshold: float) -> tuple[Array, 
     """Damped least-squares inverse with damping rising as the smallest singular value falls
     below ``threshold`` (Nakamura & Hanafusa; eq. 15's J*). Returns (J*, λ²)."""
     JJt = J @ J.T
-    if JJt.shape == (2, 2):  # closed forms for the 2 × 2 Gram matrix (the planar task)
-        a, b, d = float(JJt[0, 0]), float(JJt[0, 1]), float(JJt[1, 1])
-        tr, det = a + d, a * d - b * b
-        sigma_min = math.sqrt(max(0.5 * (tr - math.sqrt(max(tr * tr - 4 * det, 0.0))), 0.0))
-        lam2 = 0.0
-        if sigma_min < threshold:
-            lam2 = damping_max**2 * (1.0 - (sigma_min / threshold) ** 2)
-        a, d = a + lam2, d + lam2
-        det = a * d - b * b
-        G = np.array([[d / det, -b / det], [-b / det, a / det]])
-        return np.asarray(J.T @ G, dtype=float), lam2
-    sigma_min = float(np.sqrt(max(np.linalg.eigvalsh(JJt)[0], 0.0)))
+    m = JJt.shape[0]
+    sigma_min = float(np.sqrt(max(np.linalg.eigvalsh(JJt)[0], 0.0))) if m else 0.0
     lam2 = 0.0
     if sigma_min < threshold:
         lam2 = damping_max**2 * (1.0 - (sigma_min / threshold) ** 2)
-    inv = J.T @ np.linalg.inv(JJt + lam2 * np.eye(JJt.shape[0]))
+    inv = J.T @ np.linalg.inv(JJt + lam2 * np.eye(m))
     return np.asarray(inv, dtype=float), lam2
+
+
+def _dls2(
+    J: Sequence[Sequence[float]], lam_max: float, sig0: float
+) -> tuple[list[list[float]], float]:
+    """:func:`dls_inverse` for a 2 × n Jacobian in plain floats: (J* as n × 2, λ²)."""
+    r0, r1 = J
+    a = sum(x * x for x in r0)
+    b = sum(x * y for x, y in zip(r0, r1, strict=True))
+    d = sum(y * y for y in r1)
+    tr, det = a + d, a * d - b * b
+    smin = math.sqrt(max(0.5 * (tr - math.sqrt(max(tr * tr - 4 * det, 0.0))), 0.0))
+    lam2 = lam_max**2 * (1.0 - (smin / sig0) ** 2) if smin < sig0 else 0.0
+    a, d = a + lam2, d + lam2
+    det = a * d - b * b
+    if det <= 0.0:  # no column left (every joint saturated)
+        return [[0.0, 0.0] for _ in r0], lam2
+    g00, g01, g11 = d / det, -b / det, a / det
+    return [[x * g00 + y * g01, x * g01 + y * g11] for x, y in zip(r0, r1, strict=True)], lam2
+
+
+def _dls_rows(J: list[list[float]], lam_max: float, sig0: float) -> tuple[list[list[float]], float]:
+    """DLS inverse (n × m) of an m × n Jacobian given as rows of plain floats."""
+    if len(J) == 2:
+        return _dls2(J, lam_max, sig0)
+    inv, lam2 = dls_inverse(np.array(J), lam_max, sig0)
+    return inv.tolist(), lam2
+
+
+def sns_solve(
+    J: list[list[float]],
+    u: list[float],
+    q0_dot: list[float],
+    lo: list[float],
+    hi: list[float],
+    lam_max: float,
+    sig0: float,
+) -> tuple[list[float], float, float]:
+    """Eq. 20 with the saturation in the null space: q̇ = q̇_N + (J W)* (s u − J q̇_N) within
+    lo ≤ q̇ ≤ hi. W drops the saturated joints (held at their bound in q̇_N), s ∈ [0, 1] scales
+    the task only when the free joints cannot do it. Returns (q̇, s, λ²) — s = 1: the whole
+    task. Plain floats (m = 2 rows in the loop's hot path)."""
+    n, m = len(J[0]), len(J)
+    free = [True] * n
+    qN = list(q0_dot)
+    best: list[float] | None = None
+    best_s = -1.0
+    lam2 = 0.0
+    for _ in range(n + 1):
+        Jw = [[J[r][i] if free[i] else 0.0 for i in range(n)] for r in range(m)]
+        Jp, lam2 = _dls_rows(Jw, lam_max, sig0)
+        JqN = [sum(J[r][i] * qN[i] for i in range(n)) for r in range(m)]
+        q_t = [sum(Jp[i][r] * u[r] for r in range(m)) for i in range(n)]
+        q_n = [qN[i] - sum(Jp[i][r] * JqN[r] for r in range(m)) for i in range(n)]
+        # the largest task scale with every joint inside its bounds, and who sets it
+        s, worst, at = 1.0, -1, 0.0
+        for i in range(n):
+            if not free[i]:
+                continue
+            a, b = q_t[i], q_n[i]
+            if b > hi[i] + 1e-12 or b < lo[i] - 1e-12:  # the null-space part alone breaks it
+                s_i, bound = -1.0, hi[i] if b > hi[i] else lo[i]
+            elif a > 1e-15:
+                s_i, bound = (hi[i] - b) / a, hi[i]
+            elif a < -1e-15:
+                s_i, bound = (lo[i] - b) / a, lo[i]
+            else:
+                continue
+            if s_i < s:
+                s, worst, at = s_i, i, bound
+        if worst < 0:
+            return [q_t[i] + q_n[i] for i in range(n)], 1.0, lam2
+        s_ok = max(s, 0.0)
+        if s_ok > best_s:
+            best_s = s_ok
+            best = [s_ok * q_t[i] + q_n[i] for i in range(n)]
+        # hold the worst joint at the bound it would cross; redo the task without it
+        qN[worst] = at
+        free[worst] = False
+        if sum(free) < m:
+            break
+    assert best is not None
+    return [min(max(v, lo[i]), hi[i]) for i, v in enumerate(best)], best_s, lam2
 
 
 @dataclass(frozen=True)
@@ -62,7 +153,7 @@ class ControlStep:
     """What one tick decided."""
 
     t_s: float
-    q: Array  # joint targets after the tick
+    q: Array  # joint targets (the command) after the tick
     q_dot: Array
     reference_mm: Array  # (3,)
     tip_mm: Array  # (3,) the fed-back tip
@@ -70,8 +161,15 @@ class ControlStep:
     critical: CriticalPoint | None
     avoidance_active: bool
     damping: float  # λ²
-    limited: bool  # a rate or range limit clipped q̇ or q
+    limited: bool  # a joint bound, the task scale, the offset or a tension held something
     tendons: TendonSolution
+    #: the joints the law was evaluated at: insertion and the measured bends (closed loop),
+    #: the command (open loop)
+    q_measured: Array | None = None
+    #: task scale s of the SNS (1: the whole tracking task was done)
+    task_scale: float = 1.0
+    #: avoidance took priority over tracking this tick (within avoidance_priority_mm)
+    avoidance_priority: bool = False
 
 
 class Controller:
@@ -85,15 +183,18 @@ class Controller:
         planar: bool = True,
         gain_per_s: float | None = None,
         fast: bool = True,
+        plan: JointPlan | None = None,
     ) -> None:
-        """``fast``: the planar task's plain-float path (:meth:`step_xz`); ``False``
-        keeps every tick on the array path (the reference the fast path is tested against)."""
+        """``fast``: the planar task's Jacobians from complex points (:meth:`step_xz`);
+        ``False`` computes them with the array routines (the reference the fast path is tested
+        against). ``plan``: the planned joints, the null-space attractor."""
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         ctl = manip.control
         self.manip = manip
         self.mode = mode
         self.fast = fast
+        self.plan = plan
         self.obstacles = tuple(obstacles)
         self.model = ReducedModel(manip, ctl.links, planar)
         self.tendons = TendonModel(manip)
@@ -104,59 +205,128 @@ class Controller:
         self.q_min = np.array([manip.insertion.min_mm] + [-np.radians(ctl.max_bend_deg)] * n_bend)
         self.q_max = -self.q_min
         self.q_max[0] = manip.insertion.max_mm
+        soft = np.radians(ctl.max_bend_deg - ctl.bend_soft_margin_deg)
+        self._soft_lo = [manip.insertion.min_mm] + [-soft] * n_bend
+        self._soft_hi = [manip.insertion.max_mm] + [soft] * n_bend
         self.rate_max = np.array(
             [manip.insertion.max_speed_mm_per_s]
             + [np.radians(ctl.max_bend_rate_deg_per_s)] * n_bend
         )
+        self._rate = self.rate_max.tolist()
+        self._offset = math.radians(ctl.max_command_offset_deg)
         self.q = np.zeros(self.model.n_q)
         self.q[0] = np.clip(0.0, self.q_min[0], self.q_max[0])
-        self.rate_max_list = self.rate_max.tolist()
         self._pairs = self.tendons.planar_pairs
-        self.q_min_list = self.q_min.tolist()
-        self.q_max_list = self.q_max.tolist()
 
     def reset(self, q: Array | None = None) -> None:
         self.q = np.zeros(self.model.n_q) if q is None else np.asarray(q, dtype=float).copy()
 
-    def _jacobian(self, shape: ReducedShape, s_mm: float) -> Array:
-        if self.model.planar:
-            return self.model.jacobian_xz(shape, s_mm)
-        return self.model.jacobian(shape, s_mm)[self.rows]
+    # -- the law, shared by both paths ----------------------------------------------------------
+    def _bounds(self, q_m: list[float]) -> tuple[list[float], list[float]]:
+        """Joint-velocity bounds at the measured joints: rate limits, and braking toward the
+        soft range ((q_lim − q_m)/τ; beyond it, back toward it)."""
+        tau = self.manip.control.limit_braking_s
+        lo, hi = [], []
+        for i, q in enumerate(q_m):
+            r = self._rate[i]
+            h = min(r, (self._soft_hi[i] - q) / tau)
+            low = max(-r, (self._soft_lo[i] - q) / tau)
+            lo.append(min(low, h))
+            hi.append(max(h, low))
+        return lo, hi
 
-    def _saturate(self, q_track: list[float], q_avoid: list[float]) -> tuple[list[float], bool]:
-        """Rate limits with task priority: the tracking term is kept whole (scaled only if it
-        alone breaks a limit); the avoidance term is scaled by the largest α ∈ [0, 1] with
-        |q̇_track + α q̇_avoid| within every limit. Plain floats (both paths use it)."""
-        lim = self.rate_max_list
-        n = len(q_track)
-        over = max(abs(q_track[i]) / lim[i] for i in range(n))
-        if over > 1.0:
-            return [x / over for x in q_track], True
-        alpha = 1.0
-        for i in range(n):
-            a, qt = q_avoid[i], q_track[i]
-            if a > 0 and qt + a > lim[i]:
-                alpha = min(alpha, (lim[i] - qt) / a)
-            elif a < 0 and qt + a < -lim[i]:
-                alpha = min(alpha, (-lim[i] - qt) / a)
-        alpha = max(alpha, 0.0)
-        return [q_track[i] + alpha * q_avoid[i] for i in range(n)], alpha < 1.0
+    def _secondary(self, t_s: float, q_m: list[float]) -> list[float]:
+        """q̇_0 without an obstacle within ε: toward the plan, or the bends toward straight."""
+        ctl = self.manip.control
+        if self.plan is not None:
+            qp = self.plan.at(t_s).tolist()
+            k = ctl.plan_gain_per_s
+            return [k * (qp[i] - q_m[i]) for i in range(len(q_m))]
+        k = ctl.limit_gain_per_s
+        return [0.0] + [-k * q for q in q_m[1:]]
 
-    @staticmethod
-    def _dls2(J: list[list[float]], lam_max: float, sig0: float) -> tuple[list[list[float]], float]:
-        """:func:`dls_inverse` for a 2 × n Jacobian in plain floats: (J* as n × 2, λ²)."""
-        r0, r1 = J
-        a = sum(x * x for x in r0)
-        b = sum(x * y for x, y in zip(r0, r1, strict=True))
-        d = sum(y * y for y in r1)
-        tr, det = a + d, a * d - b * b
-        smin = math.sqrt(max(0.5 * (tr - math.sqrt(max(tr * tr - 4 * det, 0.0))), 0.0))
-        lam2 = lam_max**2 * (1.0 - (smin / sig0) ** 2) if smin < sig0 else 0.0
-        a, d = a + lam2, d + lam2
-        det = a * d - b * b
-        g00, g01, g11 = d / det, -b / det, a / det
-        return [[x * g00 + y * g01, x * g01 + y * g11] for x, y in zip(r0, r1, strict=True)], lam2
+    def _law(
+        self,
+        t_s: float,
+        J: list[list[float]],
+        u: list[float],
+        q_m: list[float],
+        avoid: tuple[list[list[float]], list[float], list[float]] | None,
+    ) -> tuple[list[float], float, float, bool, bool]:
+        """q̇ from eq. 20 with SNS; ``avoid``: (J_cp rows, ẋ_cp, unit normal) within ε.
+        Returns (q̇, task scale, λ², limited, avoidance took priority)."""
+        ctl = self.manip.control
+        lam, sig = ctl.damping_max, ctl.singular_threshold
+        lo, hi = self._bounds(q_m)
+        n = len(q_m)
+        if avoid is not None:
+            Jc, xc, _ = avoid
+            Jcp, _ = _dls_rows(Jc, lam, sig)
+            q0 = [sum(Jcp[i][r] * xc[r] for r in range(len(xc))) for i in range(n)]  # J_cp* ẋ_cp
+        else:
+            q0 = self._secondary(t_s, q_m)
+        q_dot, scale, lam2 = sns_solve(J, u, q0, lo, hi, lam, sig)
+        limited = scale < 1.0
+        priority = False
+        if avoid is not None and self._dist is not None and self._dist < ctl.avoidance_priority_mm:
+            Jc, _, nrm = avoid
+            c = [sum(nrm[r] * Jc[r][i] for r in range(len(nrm))) for i in range(n)]
+            need = 20.0 * (ctl.avoidance_priority_mm - self._dist)  # mm/s away from it
+            if sum(c[i] * q_dot[i] for i in range(n)) < need:
+                q_dot = _constraint_first(J, u, c, need, lo, hi, lam, sig)
+                priority = limited = True
+        return q_dot, scale, lam2, limited, priority
 
+    def _integrate(
+        self, q_dot: list[float], q_m: list[float], closed: bool
+    ) -> tuple[bool, TendonSolution]:
+        """q_cmd ← q_cmd + q̇ Δt; in closed loop within ±max_command_offset of q_m; bends that
+        would need a tension above the limit are held (anti-windup)."""
+        q_old = self.q.tolist()
+        q = [q_old[i] + q_dot[i] * self.dt_s for i in range(len(q_old))]
+        limited = False
+        q[0] = min(max(q[0], self.q_min[0]), self.q_max[0])
+        if closed:
+            off = self._offset
+            for i in range(1, len(q)):
+                lo, hi = q_m[i] - off, q_m[i] + off
+                if q[i] < lo or q[i] > hi:
+                    limited = True
+                    # never push further out; a command already beyond only comes back
+                    q[i] = max(
+                        min(q[i], max(hi, min(q_old[i], q[i]))), min(lo, max(q_old[i], q[i]))
+                    )
+        tendons = self._tendons(q)
+        if not tendons.feasible:
+            held = [q[0], *q_old[1:]]
+            t_held = self._tendons(held)
+            if t_held.feasible or max(t_held.tension_N) <= max(tendons.tension_N):
+                q, tendons, limited = held, t_held, True
+        self.q = np.array(q)
+        return limited, tendons
+
+    def _tendons(self, q: list[float]) -> TendonSolution:
+        if self.model.planar and self._pairs:
+            return self.tendons.for_planar_bends(q[1:])
+        bends = np.array(q[1:]) if self.model.planar else np.array(q[1:]).reshape(-1, 2)
+        return self.tendons.for_bends(bends)
+
+    def _avoid_terms(self, cp: CriticalPoint | None) -> tuple[list[float], list[float]] | None:
+        """ẋ_cp of eq. 41 and the unit normal d₀/‖d₀‖ (task rows), or None outside ε."""
+        self._dist = None if cp is None else float(cp.distance_mm)
+        if cp is None or self.mode == "cl-noa":
+            return None
+        ctl = self.manip.control
+        eps = ctl.avoidance_distance_mm
+        dist = cp.distance_mm
+        if dist > eps:
+            return None
+        sign = 1.0 if dist >= 0 else -1.0
+        nrm = [sign * float(cp.d0_mm[r]) / max(abs(dist), 1e-9) for r in self.rows]
+        speed = ctl.avoidance_speed_mm_per_s * (1.0 - dist / eps)
+        return [speed * x for x in nrm], nrm
+
+    # -- the planar hot path ---------------------------------------------------------------------
     def step_xz(
         self,
         t_s: float,
@@ -167,59 +337,62 @@ class Controller:
     ) -> ControlStep:
         """:meth:`step` for the planar task, the backbone as complex x + i z points (what
         :meth:`LoopSensor.points_xz` gives), in plain floats: the matrices are 2 × 3, where
-        numpy's per-call cost would dominate. Same equations and results as the array path
-        (tested). ``measured_xz`` None, or open loop: the model's backbone is fed back."""
-        ctl = self.manip.control
+        numpy's per-call cost would dominate. ``measured_xz`` None, or open loop: the model's
+        backbone at the command is fed back."""
         L = self.model.chain.length_mm
-        Z = self.model.planar_xz(self.q)
+        closed = not (self.mode == "ol" or measured_xz is None)
         s_nodes: Array
-        if self.mode == "ol" or measured_xz is None:
-            Zb, s_nodes = Z, self.model.s_joints
+        if not closed:
+            q_m = self.q.tolist()
+            Zb = self.model.planar_xz(self.q)
+            s_nodes = self.model.s_joints
+            Z = Zb
         else:
-            Zb = measured_xz
+            Zb = measured_xz  # type: ignore[assignment]
             if measured_s_mm is None:
                 s_nodes = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(Zb)))])
             else:
                 s_nodes = measured_s_mm
+            q_m = [float(self.q[0]), *self.model.bends_from_xz(Zb, s_nodes)]
+            Z = self.model.planar_xz(np.array(q_m))
+        return self._finish_planar(
+            t_s, reference_mm, reference_velocity_mm_per_s, Zb, s_nodes, Z, q_m, closed, L
+        )
+
+    def _finish_planar(
+        self,
+        t_s: float,
+        reference_mm: Array,
+        reference_velocity_mm_per_s: Array,
+        Zb: CArray,
+        s_nodes: Array,
+        Z: CArray,
+        q_m: list[float],
+        closed: bool,
+        L: float,
+    ) -> ControlStep:
         tip = complex(Zb[-1])
         rx, _, rz = (float(v) for v in reference_mm)
         vx, _, vz = (float(v) for v in reference_velocity_mm_per_s)
         ex, ez = rx - tip.real, rz - tip.imag
-        J = self.model.jacobian_xz_complex(self.q, Z, L)
-        Jinv, lam2 = self._dls2(J, ctl.damping_max, ctl.singular_threshold)
-        ux, uz = vx + self.gain * ex, vz + self.gain * ez
-        q_track = [r[0] * ux + r[1] * uz for r in Jinv]
-        n = len(q_track)
-        q_avoid = [0.0] * n
-        cp = critical_point_xz(Zb, s_nodes, self.obstacles, t_s) if self.obstacles else None
-        active = False
-        eps = ctl.avoidance_distance_mm
-        if cp is not None and self.mode != "cl-noa" and cp.distance_mm <= eps:
-            dist = cp.distance_mm
-            scale = (1.0 if dist >= 0 else -1.0) / max(abs(dist), 1e-9)
-            speed = ctl.avoidance_speed_mm_per_s * (1.0 - dist / eps)
-            cx, cz = speed * scale * float(cp.d0_mm[0]), speed * scale * float(cp.d0_mm[2])
-            Jc = self.model.jacobian_xz_complex(self.q, Z, min(cp.s_mm, L))
-            Jcinv, _ = self._dls2(Jc, ctl.damping_max, ctl.singular_threshold)
-            w = [r[0] * cx + r[1] * cz for r in Jcinv]  # J_cp* ẋ_cp
-            Jw = [sum(J[k][j] * w[j] for j in range(n)) for k in range(2)]
-            q_avoid = [w[i] - (Jinv[i][0] * Jw[0] + Jinv[i][1] * Jw[1]) for i in range(n)]  # P w
-            active = True
-        q_dot, limited = self._saturate(q_track, q_avoid)
-        q = self.q.tolist()
-        dt = self.dt_s
-        for i in range(n):
-            v = q[i] + q_dot[i] * dt
-            lo, hi = self.q_min_list[i], self.q_max_list[i]
-            if v < lo or v > hi:
-                limited = True
-                v = min(max(v, lo), hi)
-            q[i] = v
-        self.q = np.array(q)
-        if self._pairs:
-            tendons = self.tendons.for_planar_bends(q[1:])
+        qm_arr = np.array(q_m)
+        if self.fast:
+            J = self.model.jacobian_xz_complex(qm_arr, Z, L)
         else:
-            tendons = self.tendons.for_bends(self.q[1:])
+            J = self.model.jacobian_xz(self.model.shape(qm_arr), L).tolist()
+        u = [vx + self.gain * ex, vz + self.gain * ez]
+        cp = critical_point_xz(Zb, s_nodes, self.obstacles, t_s) if self.obstacles else None
+        terms = self._avoid_terms(cp)
+        avoid = None
+        if terms is not None and cp is not None:
+            s_cp = min(cp.s_mm, L)
+            if self.fast:
+                Jc = self.model.jacobian_xz_complex(qm_arr, Z, s_cp)
+            else:
+                Jc = self.model.jacobian_xz(self.model.shape(qm_arr), s_cp).tolist()
+            avoid = (Jc, terms[0], terms[1])
+        q_dot, scale, lam2, limited, prio = self._law(t_s, J, u, q_m, avoid)
+        lim2, tendons = self._integrate(q_dot, q_m, closed)
         return ControlStep(
             t_s,
             self.q.copy(),
@@ -228,10 +401,13 @@ class Controller:
             np.array([tip.real, 0.0, tip.imag]),
             np.array([ex, 0.0, ez]),
             cp,
-            active,
+            avoid is not None,
             lam2,
-            limited or not tendons.feasible,
+            limited or lim2 or not tendons.feasible,
             tendons,
+            qm_arr,
+            scale,
+            prio,
         )
 
     def step(
@@ -245,9 +421,8 @@ class Controller:
         """One tick. ``measured_points_mm``: the FBG backbone (base → tip, base frame, mm) in
         the closed-loop modes, ``measured_s_mm`` its nodes' arc lengths if known; ignored in
         open loop (the model's backbone is fed back)."""
-        ctl = self.manip.control
         closed = self.mode != "ol" and measured_points_mm is not None
-        if self.model.planar and self.fast:
+        if self.model.planar:
             P = np.asarray(measured_points_mm, dtype=float) if closed else None
             return self.step_xz(
                 t_s,
@@ -256,56 +431,80 @@ class Controller:
                 P[:, 0] + 1j * P[:, 2] if P is not None else None,
                 measured_s_mm if closed else None,
             )
+        # spatial: the command is fed back (the measured bends of a spatial backbone are not
+        # read off yet), the same law in three task rows
+        ctl = self.manip.control
         shape = self.model.shape(self.q)
-        if not closed:
-            points = shape.p
-            s_nodes: Array | None = self.model.s_joints
-        else:
-            points = np.asarray(measured_points_mm, dtype=float)
-            s_nodes = measured_s_mm
+        points = shape.p if not closed else np.asarray(measured_points_mm, dtype=float)
+        s_nodes = self.model.s_joints if not closed else measured_s_mm
         tip = points[-1]
-        rows = self.rows
         e = np.asarray(reference_mm, float) - tip
-        if self.model.planar:
-            e[1] = 0.0
-        J = self._jacobian(shape, self.model.chain.length_mm)
-        Jinv, lam2 = dls_inverse(J, ctl.damping_max, ctl.singular_threshold)
-        xd = np.asarray(reference_velocity_mm_per_s, float)[rows]
-        q_dot = Jinv @ (xd + self.gain * e[rows])
+        L = self.model.chain.length_mm
+        J = self.model.jacobian(shape, L).tolist()
+        xd = np.asarray(reference_velocity_mm_per_s, float)
+        u = (xd + self.gain * e).tolist()
         cp = (
             critical_point(points, self.obstacles, t_s, s_nodes_mm=s_nodes)
             if self.obstacles
             else None
         )
-        active = False
-        q_avoid = np.zeros_like(q_dot)
-        eps = ctl.avoidance_distance_mm
-        if cp is not None and self.mode != "cl-noa" and cp.distance_mm <= eps:
-            n = cp.d0_mm / max(abs(cp.distance_mm), 1e-9) * np.sign(cp.distance_mm or 1.0)
-            x_cp = ctl.avoidance_speed_mm_per_s * (1.0 - cp.distance_mm / eps) * n
-            J_cp = self._jacobian(shape, min(cp.s_mm, self.model.chain.length_mm))
-            J_cp_inv, _ = dls_inverse(J_cp, ctl.damping_max, ctl.singular_threshold)
-            P = np.eye(self.model.n_q) - Jinv @ J
-            q_avoid = P @ (J_cp_inv @ x_cp[rows])
-            active = True
-        q_list, limited = self._saturate(q_dot.tolist(), q_avoid.tolist())
-        q_dot = np.array(q_list)
-        q_new = self.q + q_dot * self.dt_s
-        clipped = np.minimum(np.maximum(q_new, self.q_min), self.q_max)
-        limited = limited or bool((clipped != q_new).any())
-        self.q = clipped
-        bends = self.q[1:] if self.model.planar else self.q[1:].reshape(-1, 2)
-        tendons = self.tendons.for_bends(bends)
+        terms = self._avoid_terms(cp)
+        avoid = None
+        if terms is not None and cp is not None:
+            Jc = self.model.jacobian(shape, min(cp.s_mm, L)).tolist()
+            avoid = (Jc, terms[0], terms[1])
+        q_m = self.q.tolist()
+        q_dot, scale, lam2, limited, prio = self._law(t_s, J, u, q_m, avoid)
+        lim2, tendons = self._integrate(q_dot, q_m, False)
+        del ctl
         return ControlStep(
             t_s,
             self.q.copy(),
-            q_dot,
+            np.array(q_dot),
             np.asarray(reference_mm, float),
             tip,
             e,
             cp,
-            active,
+            avoid is not None,
             lam2,
-            limited or not tendons.feasible,
+            limited or lim2 or not tendons.feasible,
             tendons,
+            np.array(q_m),
+            scale,
+            prio,
         )
+
+    _dist: float | None = None
+
+
+def _constraint_first(
+    J: list[list[float]],
+    u: list[float],
+    c: list[float],
+    need: float,
+    lo: list[float],
+    hi: list[float],
+    lam: float,
+    sig: float,
+) -> list[float]:
+    """Two priorities: c·q̇ = need first (the critical point leaves the obstacle), the
+    tracking task J q̇ = u in its null space; the tracking part is scaled to fit the bounds."""
+    cv = np.array(c)
+    cc = float(cv @ cv)
+    if cc < 1e-12:
+        return [0.0] * len(c)
+    c_pinv = cv / cc
+    q1 = c_pinv * need
+    P = np.eye(len(c)) - np.outer(c_pinv, cv)
+    Jn = np.array(J)
+    JP_inv, _ = dls_inverse(Jn @ P, lam, sig)
+    q2 = P @ (JP_inv @ (np.array(u) - Jn @ q1))
+    lo_a, hi_a = np.array(lo), np.array(hi)
+    alpha = 1.0
+    for i in range(len(c)):
+        if q2[i] > 1e-15 and q1[i] + q2[i] > hi_a[i]:
+            alpha = min(alpha, (hi_a[i] - q1[i]) / q2[i])
+        elif q2[i] < -1e-15 and q1[i] + q2[i] < lo_a[i]:
+            alpha = min(alpha, (lo_a[i] - q1[i]) / q2[i])
+    q = q1 + max(alpha, 0.0) * q2
+    return np.clip(q, lo_a, hi_a).tolist()

@@ -252,8 +252,10 @@ class ControlSettings:
 
     #: loop rate of the controller, Hz
     rate_hz: float = 100.0
-    #: tracking gain K of eq. (16), 1/s (unit gains in §VI-C)
-    gain_per_s: float = 1.0
+    #: tracking gain K of eq. (16), 1/s. The paper's "unit gains" read as K = 1/s give a
+    #: 1 s time constant, too slow for the friction transients (README: Gain); 30/s is
+    #: K·Δt = 0.3 at 100 Hz, the value every shipped scenario and the steering bench use
+    gain_per_s: float = 30.0
     #: largest DLS damping λ, reached as the smallest singular value → 0 (the Jacobian's units:
     #: mm/mm for insertion, mm/rad for bends; the insertion column alone has σ = 1)
     damping_max: float = 0.5
@@ -267,6 +269,24 @@ class ControlSettings:
     max_bend_deg: float = 90.0
     #: rate limit of each bend angle, deg/s
     max_bend_rate_deg_per_s: float = 60.0
+    #: the controller's soft range: the joint-velocity bounds of the saturation in the null
+    #: space (SNS) close at max_bend_deg − this margin, on the *measured* bends in closed loop
+    bend_soft_margin_deg: float = 3.0
+    #: braking time toward a soft limit: a joint's velocity bound is (limit − q) / this, s
+    limit_braking_s: float = 0.15
+    #: closed loop: largest offset of the commanded bend from the measured one (the friction
+    #: compensation the loop may build up; anti-windup beyond it), deg
+    max_command_offset_deg: float = 45.0
+    #: gain of the null-space attraction toward the planned joints (core/planner.py), 1/s
+    plan_gain_per_s: float = 2.0
+    #: without a plan: gain of the null-space pull of the bends toward straight, 1/s
+    limit_gain_per_s: float = 1.0
+    #: below this distance to an obstacle, not approaching it takes priority over tracking, mm
+    avoidance_priority_mm: float = 1.0
+    #: contact interlock: the fed-back backbone this close to an obstacle stops the run, mm
+    min_clearance_mm: float = 0.0
+    #: a path whose previewed max tracking error exceeds this is refused, mm
+    preview_max_error_mm: float = 2.0
     #: antagonistic pretension of every tendon, N
     pretension_N: float = 3.0
     #: largest tendon tension allowed, N
@@ -288,8 +308,21 @@ class ControlSettings:
             "max_bend_rate_deg_per_s",
             "max_tension_N",
             "max_reference_speed_mm_per_s",
+            "limit_braking_s",
+            "max_command_offset_deg",
+            "preview_max_error_mm",
         ):
             _positive(name, getattr(self, name))
+        for name in (
+            "bend_soft_margin_deg",
+            "plan_gain_per_s",
+            "limit_gain_per_s",
+            "avoidance_priority_mm",
+            "min_clearance_mm",
+        ):
+            _non_negative(name, getattr(self, name))
+        if self.bend_soft_margin_deg >= self.max_bend_deg:
+            raise ParameterError("bend_soft_margin_deg", "must be below max_bend_deg")
         _non_negative("pretension_N", self.pretension_N)
         if self.pretension_N >= self.max_tension_N:
             raise ParameterError("pretension_N", "must be below max_tension_N")

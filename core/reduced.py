@@ -52,6 +52,7 @@ class ReducedModel:
         self._W_cols = self.W.T.tolist()
         self._W_links = np.ascontiguousarray(self.W[:-1])
         self._i_link = 1j * self.link_mm
+        self._bend_nodes: tuple[tuple[int, int], list[int]] | None = None
 
     def shape(self, q: Array) -> ReducedShape:
         q = np.asarray(q, dtype=float)
@@ -79,6 +80,32 @@ class ReducedModel:
         np.cumsum(self._i_link * np.exp(-1j * phi), out=Z[1:])  # l (sin φ + i cos φ)
         Z[1:] += z0
         return Z
+
+    def bends_from_xz(self, Zb: CArray, s_nodes_mm: Array) -> list[float]:
+        """Each segment's bend angle (rad) on a measured planar backbone (complex x + i z
+        points at arc lengths ``s_nodes_mm``): the turn of its tangent from the segment's start
+        to its end, the quantity the reduced joints' θ_k stand for (the heading at a node is the
+        mean of its two chords' headings; at the tip, extrapolated from the last two)."""
+        key = (id(s_nodes_mm), len(Zb))
+        if self._bend_nodes is None or self._bend_nodes[0] != key:
+            s = np.asarray(s_nodes_mm, dtype=float)
+            ends = [int(np.argmin(np.abs(s - e))) for e in self.chain.segment_ends_mm]
+            self._bend_nodes = (key, ends)
+        ends = self._bend_nodes[1]
+        d = np.diff(Zb)
+        psi = np.arctan2(d.real, d.imag).tolist()  # chord headings from +z toward +x
+        last = len(psi) - 1
+        out, prev = [], 0.0
+        for k in ends:
+            if k <= 0:
+                head = 0.0
+            elif k > last:
+                head = psi[last] + 0.5 * (psi[last] - psi[last - 1]) if last else psi[last]
+            else:
+                head = 0.5 * (psi[k - 1] + psi[k])
+            out.append(head - prev)
+            prev = head
+        return out
 
     def jacobian_xz_complex(self, q: Array, Z: CArray, s_mm: float) -> list[list[float]]:
         """x, z rows of ∂p(s)/∂q from the complex joint positions: turning joint j about +y

@@ -45,7 +45,7 @@ from core.obstacles import Obstacle, critical_point
 from core.params import ControlSettings, Manipulator
 from core.reduced import ReducedModel
 from core.so3 import Array
-from core.trajectory import KINDS, TimedPath, arc_points, timed_path
+from core.trajectory import KINDS, TimedPath, arc_points, timed_path, with_lead_in
 
 __all__ = [
     "Scenario",
@@ -259,7 +259,8 @@ def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
                 raise ParameterError("trajectory.waypoints_mm", "needs at least two points")
             pts = np.array([_point(f"trajectory.waypoints_mm[{i}]", p) for i, p in enumerate(wp)])
             waypoints = pts
-        path = timed_path(ttype, pts, speed, dw)
+        start_tip = np.array([0.0, 0.0, manip.segment_ends_mm[-1] + q1])
+        path = with_lead_in(timed_path(ttype, pts, speed, dw), start_tip)
     else:
         v = _table(
             "validation",

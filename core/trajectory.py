@@ -15,7 +15,7 @@ import numpy as np
 from core.errors import ParameterError
 from core.so3 import Array
 
-__all__ = ["KINDS", "TimedPath", "arc_points", "catmull_rom", "timed_path"]
+__all__ = ["KINDS", "TimedPath", "arc_points", "catmull_rom", "timed_path", "with_lead_in"]
 
 KINDS = ("polyline", "spline", "arc")
 _SAMPLE_MM = 0.05
@@ -77,6 +77,10 @@ class TimedPath:
     def duration_s(self) -> float:
         return self.dwell_start_s + self.length_mm / self.speed_mm_per_s + self.dwell_end_s
 
+    def s_at(self, t_s: float) -> float:
+        """Arc length of the reference at time t (0 during the first dwell, L after)."""
+        return min(max(self.speed_mm_per_s * (t_s - self.dwell_start_s), 0.0), self.length_mm)
+
     def at(self, t_s: float) -> tuple[Array, Array]:
         """Reference position and velocity at time t."""
         s = self.speed_mm_per_s * (t_s - self.dwell_start_s)
@@ -118,3 +122,18 @@ def timed_path(
     dense = np.stack([np.interp(s_new, s, P[:, i]) for i in range(3)], axis=1)
     s_dense = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
     return TimedPath(dense, s_dense, float(speed_mm_per_s), float(dwell_s[0]), float(dwell_s[1]))
+
+
+def with_lead_in(path: TimedPath, start_mm: Array, tolerance_mm: float = 0.5) -> TimedPath:
+    """``path`` preceded by a straight line from ``start_mm`` (the tip at the start pose) to its
+    first point, at the path's speed, when the two are more than ``tolerance_mm`` apart: the
+    operator may draw a path anywhere, and the tip has to get there continuously."""
+    start = np.asarray(start_mm, dtype=float)
+    gap = float(np.linalg.norm(path.points_mm[0] - start))
+    if gap <= tolerance_mm:
+        return path
+    n = max(2, int(gap / _SAMPLE_MM) + 1)
+    line = start + np.linspace(0.0, 1.0, n)[:, None] * (path.points_mm[0] - start)
+    pts = np.vstack([line[:-1], path.points_mm])
+    s = np.concatenate([np.linspace(0.0, gap, n)[:-1], gap + path.s_mm])
+    return TimedPath(pts, s, path.speed_mm_per_s, path.dwell_start_s, path.dwell_end_s)

@@ -21,6 +21,7 @@ from core.controller import Controller
 from core.fbg import LoopSensor, Reconstructor
 from core.obstacles import critical_point
 from core.params import Manipulator
+from core.planner import JointPlan, PlanError, Planner
 from core.reduced import ReducedModel
 from core.scenario import Scenario
 from core.so3 import Array
@@ -115,9 +116,11 @@ def run_scenario(
             if progress and k % 50 == 0:
                 progress(k / n)
         return result
-    ctl = Controller(manip, mode, scenario.obstacles)
-    q0 = np.zeros(ctl.model.n_q)
+    q0 = np.zeros(ReducedModel(manip, manip.control.links).n_q)
     q0[0] = scenario.insertion_mm
+    assert scenario.path is not None
+    plan = plan_for(manip, scenario, q0)
+    ctl = Controller(manip, mode, scenario.obstacles, plan=plan)
     ctl.reset(q0)
     assert scenario.path is not None
     shape = sim.apply(np.zeros(sim.p), scenario.insertion_mm)
@@ -142,6 +145,17 @@ def run_scenario(
             progress(k / n)
     result.shapes[result.t_s[-1]] = shape.points_mm
     return result
+
+
+def plan_for(manip: Manipulator, scenario: Scenario, q0: Array) -> JointPlan | None:
+    """The joint-space plan of a tracking scenario (None where the planner does not apply:
+    not two planar segments)."""
+    planner = Planner(manip)
+    if not planner.supported or scenario.path is None:
+        return None
+    return planner.plan(
+        scenario.path, q0, scenario.obstacles, clearance_mm=manip.control.min_clearance_mm
+    )
 
 
 def summarize(runs: list[RunResult]) -> dict[str, Any]:

@@ -1,0 +1,240 @@
+"""A joint-space plan for a drawn tip path: a continuous motion within the joint limits.
+
+The planar testbed has three joints q = (q1 insertion [mm], θ_1, θ_2 [rad]) for a two-row task
+(the tip's x, z), so every tip point is reached by a one-parameter family of configurations
+(the self-motion of the redundant joint), possibly in several branches. A point-wise IK check
+says only that each point has *some* solution; a controller has to move through them without
+jumping. This module finds, before the run, a sequence of solutions that a motion at the
+joints' rate limits can follow from the start pose:
+
+1. the tip offsets F(θ_1, θ_2) of the reduced rigid-link model (eqs. 1–2, planar) on a grid of
+   proximal bends θ_1 (``grid_deg`` apart) and a fine grid of distal bends, within the limits
+   less ``margin_deg``;
+2. for each path sample (every ``step_mm`` of arc length, timed as the run times it), every IK
+   solution: for each θ_1 row, the θ_2 where F_x = x crosses (linear interpolation between grid
+   columns), then q1 = z − F_z, kept if the stage's range holds it;
+3. dynamic programming over the samples: a solution may follow one of the previous sample's if
+   every joint moves at most its rate limit × the time between the samples; the cost is the
+   joint motion, the closeness to the limits and to obstacles (their position at the sample's
+   time); a configuration whose model backbone crosses an obstacle is excluded.
+
+The cheapest chain is the plan: the controller tracks the tip and uses the planned joints as its
+null-space attractor (``core.controller``). Where no chain goes on, :class:`PlanError` says how
+far along the path and why (``no continuous motion within the joint limits 38 mm along the path
+(distal bend at −88°)``). Two planar segments only; other layouts get no plan (the controller
+then keeps the joints off their limits by a gradient in the null space).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.errors import ParameterError
+from core.obstacles import Obstacle
+from core.params import Manipulator
+from core.reduced import ReducedModel
+from core.so3 import Array
+from core.trajectory import TimedPath
+
+__all__ = ["JointPlan", "PlanError", "Planner", "joint_names"]
+
+
+class PlanError(ParameterError):
+    """No continuous joint motion follows the path; ``s_mm``: how far along it the plan broke."""
+
+    def __init__(self, field: str, message: str, s_mm: float) -> None:
+        super().__init__(field, message)
+        self.s_mm = s_mm
+
+
+def joint_names(n_seg: int) -> list[str]:
+    """Operator names of the reduced joints (insertion, then the bends base → tip)."""
+    if n_seg == 2:
+        return ["insertion", "proximal bend", "distal bend"]
+    return ["insertion"] + [f"bend {k + 1}" for k in range(n_seg)]
+
+
+@dataclass(frozen=True)
+class JointPlan:
+    """Planned joints along the path: ``q`` (m, n_q) at arc lengths ``s_mm`` (m,)."""
+
+    s_mm: Array
+    q: Array
+    path: TimedPath
+
+    def at(self, t_s: float) -> Array:
+        """The planned joints at run time ``t_s`` (held before and after the motion)."""
+        s = self.path.s_at(t_s)
+        return np.array([np.interp(s, self.s_mm, self.q[:, j]) for j in range(self.q.shape[1])])
+
+
+class Planner:
+    """Plans for one manipulator and controller settings (the grid is built once, ~10 ms)."""
+
+    def __init__(
+        self,
+        manip: Manipulator,
+        grid_deg: float = 2.0,
+        fine_deg: float = 1.0,
+        margin_deg: float = 4.0,
+        step_mm: float = 1.0,
+        max_samples: int = 400,
+    ) -> None:
+        ctl = manip.control
+        self.manip = manip
+        self.model = ReducedModel(manip, ctl.links, planar=True)
+        self.supported = self.model.n_q == 3
+        self.step_mm = step_mm
+        #: cost weights: bends (rad², per sample: small bends need less tension and meet less
+        #: friction), joint motion between samples (rate-normalised)
+        self.w_bend, self.w_move = 0.5, 50.0
+        self.max_samples = max_samples
+        self.lim_rad = math.radians(ctl.max_bend_deg - margin_deg)
+        self.rate = np.array(
+            [manip.insertion.max_speed_mm_per_s, *[math.radians(ctl.max_bend_rate_deg_per_s)] * 2]
+        )
+        self.ins = (manip.insertion.min_mm, manip.insertion.max_mm)
+        if not self.supported:
+            return
+        n1 = int(round(2 * self.lim_rad / math.radians(grid_deg))) + 1
+        n2 = int(round(2 * self.lim_rad / math.radians(fine_deg))) + 1
+        self.th1 = np.linspace(-self.lim_rad, self.lim_rad, n1)
+        self.th2 = np.linspace(-self.lim_rad, self.lim_rad, n2)
+        B1, B2 = np.meshgrid(self.th1, self.th2, indexing="ij")
+        W = self.model.W  # (n_joints, 2)
+        a = B1[..., None] * W[:, 0] + B2[..., None] * W[:, 1]  # joint angles (n1, n2, n_joints)
+        phi = np.cumsum(a[..., :-1], axis=-1)
+        steps = 1j * self.model.link_mm * np.exp(-1j * phi)  # l (sin φ + i cos φ)
+        back = np.zeros((*phi.shape[:2], phi.shape[2] + 1), dtype=complex)
+        np.cumsum(steps, axis=-1, out=back[..., 1:])
+        self.backbone = back  # (n1, n2, n_joints) at zero insertion
+        self.F = back[..., -1]  # tip offsets
+
+    # -- IK on the grid ----------------------------------------------------------------------
+    def solutions(self, x_mm: float, z_mm: float) -> tuple[Array, Array, Array, Array]:
+        """Every IK solution of tip (x, z): (θ_1 row index, θ_2, q1, backbone (k, n_joints))."""
+        X = self.F.real - x_mm
+        cross = (X[:, :-1] <= 0) != (X[:, 1:] <= 0)
+        i, j = np.nonzero(cross)
+        x0, x1 = X[i, j], X[i, j + 1]
+        w = np.where(x1 != x0, x0 / (x0 - x1), 0.0)
+        th2 = self.th2[j] + w * (self.th2[j + 1] - self.th2[j])
+        back = self.backbone[i, j] + w[:, None] * (self.backbone[i, j + 1] - self.backbone[i, j])
+        q1 = z_mm - back[:, -1].imag
+        ok = (q1 >= self.ins[0] - 1e-9) & (q1 <= self.ins[1] + 1e-9)
+        return i[ok], th2[ok], q1[ok], back[ok]
+
+    def miss_mm(self, x_mm: float, z_mm: float) -> float:
+        """How close the tip gets to (x, z) within the limits (over the grid), mm."""
+        dz = z_mm - self.F.imag
+        dz = dz - np.clip(dz, self.ins[0], self.ins[1])
+        return float(np.sqrt(np.min((self.F.real - x_mm) ** 2 + dz**2)))
+
+    # -- the plan ------------------------------------------------------------------------------
+    def plan(
+        self,
+        path: TimedPath,
+        q_start: Sequence[float],
+        obstacles: Sequence[Obstacle] = (),
+        clearance_mm: float = 0.0,
+        avoid_mm: float = 5.0,
+    ) -> JointPlan:
+        """The cheapest continuous joint motion along ``path`` from ``q_start``; raises
+        :class:`PlanError` naming where none goes on."""
+        if not self.supported:
+            raise ParameterError(
+                "trajectory", "the joint-space planner handles two planar segments"
+            )
+        L = path.length_mm
+        m = max(2, min(self.max_samples, int(math.ceil(L / self.step_mm)) + 1))
+        s = np.linspace(0.0, L, m)
+        pts = np.stack([np.interp(s, path.s_mm, path.points_mm[:, c]) for c in (0, 2)], axis=1)
+        t = path.dwell_start_s + s / path.speed_mm_per_s
+        dt = np.diff(t)
+        names = joint_names(2)
+        q0 = np.asarray(q_start, dtype=float)
+        prev_q = q0[None, :]
+        prev_cost = np.zeros(1)
+        choice: list[Array] = []
+        qs: list[Array] = []
+        for k in range(m):
+            i, th2, q1, back = self.solutions(float(pts[k, 0]), float(pts[k, 1]))
+            if i.size == 0:
+                raise PlanError(
+                    "trajectory",
+                    f"the path is not reachable {s[k]:.0f} mm along it, at ({pts[k, 0]:.1f}, "
+                    f"{pts[k, 1]:.1f}) mm (the tip gets no closer than "
+                    f"{self.miss_mm(*pts[k]):.1f} mm within the joint limits)",
+                    float(s[k]),
+                )
+            q = np.stack([q1, self.th1[i], th2], axis=1)
+            bends = q[:, 1:]
+            node = self.w_bend * np.sum(bends**2, 1) + 2.0 * np.sum(
+                np.maximum(np.abs(bends) / self.lim_rad - 0.7, 0.0) ** 2, 1
+            )
+            blocked_by = ""
+            if obstacles:
+                d = _clearance(back + 1j * q1[:, None], obstacles, float(t[k]))
+                node = node + 0.05 * np.maximum(avoid_mm - d, 0.0) ** 2
+                hit = d < clearance_mm
+                if hit.all():
+                    blocked_by = "collision"
+                node = np.where(hit, np.inf, node)
+            step = self.rate * (0.8 * dt[k - 1] if k else 0.0) + np.array([0.05, 0.02, 0.02])
+            if k == 0:
+                step = np.array([0.5, math.radians(2.5), math.radians(2.5)])
+            dq = np.abs(q[None, :, :] - prev_q[:, None, :])  # (prev, new, 3)
+            allowed = np.all(dq <= step, axis=2)
+            move = self.w_move * np.sum((dq / self.rate) ** 2, axis=2)
+            total = np.where(allowed, prev_cost[:, None] + move, np.inf) + node[None, :]
+            best = np.argmin(total, axis=0)
+            cost = total[best, np.arange(q.shape[0])]
+            if not np.isfinite(cost).any():
+                where = f"{s[k]:.0f} mm along the path"
+                if blocked_by:
+                    raise PlanError(
+                        "trajectory",
+                        f"no collision-free motion within the joint limits {where} (the "
+                        "manipulator's backbone would cross an obstacle)",
+                        float(s[k]),
+                    )
+                last = prev_q[int(np.argmin(prev_cost))]
+                j = int(np.argmax(np.abs(last[1:]) / self.lim_rad)) + 1
+                raise PlanError(
+                    "trajectory",
+                    f"no continuous motion within the joint limits {where} "
+                    f"({names[j]} at {math.degrees(last[j]):.0f}°)",
+                    float(s[k]),
+                )
+            keep = np.isfinite(cost)
+            choice.append(np.where(keep, best, -1)[keep])
+            qs.append(q[keep])
+            prev_q, prev_cost = q[keep], cost[keep]
+        # back-track the cheapest chain
+        idx = int(np.argmin(prev_cost))
+        out = np.empty((m, 3))
+        for k in range(m - 1, -1, -1):
+            out[k] = qs[k][idx]
+            idx = int(choice[k][idx])
+        # smooth the grid's steps in θ_1 (the plan is an attractor, not a reference)
+        if m >= 5:
+            ker = np.ones(5) / 5.0
+            padded = np.vstack([out[:1].repeat(2, 0), out, out[-1:].repeat(2, 0)])
+            out = np.stack([np.convolve(padded[:, c], ker, "valid") for c in range(3)], axis=1)
+        return JointPlan(s, out, path)
+
+
+def _clearance(back_xz: Array, obstacles: Sequence[Obstacle], t_s: float) -> Array:
+    """Smallest distance (mm; < 0 inside) of each backbone's joints (k, n), x + i z, to any
+    obstacle's surface at ``t_s`` (its core segment: a point for circles and spheres)."""
+    d = np.full(back_xz.shape[0], np.inf)
+    for ob in obstacles:
+        a3, b3 = ob.axis_at(t_s)
+        a, ab = complex(a3[0], a3[2]), complex(b3[0] - a3[0], b3[2] - a3[2])
+        u = np.clip(((back_xz - a) * np.conj(ab)).real / max(abs(ab) ** 2, 1e-12), 0.0, 1.0)
+        d = np.minimum(d, np.min(np.abs(back_xz - (a + u * ab)), axis=1) - ob.radius_mm)
+    return d
