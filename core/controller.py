@@ -184,10 +184,12 @@ class Controller:
         gain_per_s: float | None = None,
         fast: bool = True,
         plan: JointPlan | None = None,
+        tendons: bool = True,
     ) -> None:
         """``fast``: the planar task's Jacobians from complex points (:meth:`step_xz`);
         ``False`` computes them with the array routines (the reference the fast path is tested
-        against). ``plan``: the planned joints, the null-space attractor."""
+        against). ``plan``: the planned joints, the null-space attractor. ``tendons`` False
+        skips the tendon model (a preview on the model needs no set-points)."""
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         ctl = manip.control
@@ -214,12 +216,17 @@ class Controller:
         )
         self._rate = self.rate_max.tolist()
         self._offset = math.radians(ctl.max_command_offset_deg)
+        self._cmd_rate = math.radians(ctl.max_command_rate_deg_per_s)
+        self._unwind_gain = ctl.offset_unwind_per_s
         self.q = np.zeros(self.model.n_q)
         self.q[0] = np.clip(0.0, self.q_min[0], self.q_max[0])
         self._pairs = self.tendons.planar_pairs
+        self._with_tendons = tendons
+        self._no_tendons = TendonSolution(np.zeros(0), np.zeros(0), np.zeros((0, 2)), False)
 
     def reset(self, q: Array | None = None) -> None:
         self.q = np.zeros(self.model.n_q) if q is None else np.asarray(q, dtype=float).copy()
+        self._fit = None
 
     # -- the law, shared by both paths ----------------------------------------------------------
     def _bounds(self, q_m: list[float]) -> tuple[list[float], list[float]]:
@@ -264,7 +271,7 @@ class Controller:
             Jcp, _ = _dls_rows(Jc, lam, sig)
             q0 = [sum(Jcp[i][r] * xc[r] for r in range(len(xc))) for i in range(n)]  # J_cp* ẋ_cp
         else:
-            q0 = self._secondary(t_s, q_m)
+            q0 = self._secondary(t_s, q_m) if self._moving else [0.0] * n
         q_dot, scale, lam2 = sns_solve(J, u, q0, lo, hi, lam, sig)
         limited = scale < 1.0
         priority = False
@@ -283,8 +290,21 @@ class Controller:
         """q_cmd ← q_cmd + q̇ Δt; in closed loop within ±max_command_offset of q_m; bends that
         would need a tension above the limit are held (anti-windup)."""
         q_old = self.q.tolist()
-        q = [q_old[i] + q_dot[i] * self.dt_s for i in range(len(q_old))]
+        dt = self.dt_s
+        q = [q_old[i] + q_dot[i] * dt for i in range(len(q_old))]
         limited = False
+        if closed and self._moving:
+            # reversing against the friction offset: the offset is unwound at the drives'
+            # pace (it is tendon travel that does not move the shape), up to the command rate
+            k, cap = self._unwind_gain, self._cmd_rate
+            for i in range(1, len(q)):
+                off = q_old[i] - q_m[i]
+                # a reversal against more than 2° of offset: the extra speed is at most twice
+                # the motion asked for (a stop or noise unwinds little), within the command rate
+                if q_dot[i] * off < 0.0 and abs(off) > 0.035:
+                    room = min(max(cap - abs(q_dot[i]), 0.0), 2.0 * abs(q_dot[i]))
+                    # k·Δt < 1: the offset shrinks, never crosses zero
+                    q[i] += max(-room, min(room, -k * off)) * dt
         q[0] = min(max(q[0], self.q_min[0]), self.q_max[0])
         if closed:
             off = self._offset
@@ -296,6 +316,9 @@ class Controller:
                     q[i] = max(
                         min(q[i], max(hi, min(q_old[i], q[i]))), min(lo, max(q_old[i], q[i]))
                     )
+        if not self._with_tendons:
+            self.q = np.array(q)
+            return limited, self._no_tendons
         tendons = self._tendons(q)
         if not tendons.feasible:
             held = [q[0], *q_old[1:]]
@@ -353,8 +376,12 @@ class Controller:
                 s_nodes = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(Zb)))])
             else:
                 s_nodes = measured_s_mm
-            q_m = [float(self.q[0]), *self.model.bends_from_xz(Zb, s_nodes)]
-            Z = self.model.planar_xz(np.array(q_m))
+            tangent = self.model.bends_from_xz(Zb, s_nodes)
+            bends, Z = self.model.fit_bends_xz(
+                float(self.q[0]), complex(Zb[-1]), tangent, self._fit
+            )
+            self._fit = bends
+            q_m = [float(self.q[0]), *bends]
         return self._finish_planar(
             t_s, reference_mm, reference_velocity_mm_per_s, Zb, s_nodes, Z, q_m, closed, L
         )
@@ -391,6 +418,23 @@ class Controller:
             else:
                 Jc = self.model.jacobian_xz(self.model.shape(qm_arr), s_cp).tolist()
             avoid = (Jc, terms[0], terms[1])
+        # the plan's pull and the offset's unwinding act while the reference moves: at rest
+        # (the dwells) they would only turn the friction over and jolt the shape
+        self._moving = vx != 0.0 or vz != 0.0
+        if closed and not self._moving:
+            # at rest, hold within a dead band: each correction of a fraction of a mm reverses
+            # a tendon, whose friction turning over first moves the shape the other way (a
+            # hunting limit cycle); correct once the error leaves the band, down to half of it
+            band = self.manip.control.rest_deadband_mm
+            err = math.hypot(ex, ez)
+            if err > band:
+                self._holding = False
+            elif err < 0.5 * band:
+                self._holding = True
+            if self._holding:
+                u = [0.0, 0.0]
+        else:
+            self._holding = False
         q_dot, scale, lam2, limited, prio = self._law(t_s, J, u, q_m, avoid)
         lim2, tendons = self._integrate(q_dot, q_m, closed)
         return ControlStep(
@@ -454,6 +498,7 @@ class Controller:
             Jc = self.model.jacobian(shape, min(cp.s_mm, L)).tolist()
             avoid = (Jc, terms[0], terms[1])
         q_m = self.q.tolist()
+        self._moving = bool(np.any(xd != 0.0))
         q_dot, scale, lam2, limited, prio = self._law(t_s, J, u, q_m, avoid)
         lim2, tendons = self._integrate(q_dot, q_m, False)
         del ctl
@@ -475,6 +520,9 @@ class Controller:
         )
 
     _dist: float | None = None
+    _moving: bool = True
+    _holding: bool = False
+    _fit: list[float] | None = None  # the last tick's fitted bends (the next fit's start)
 
 
 def _constraint_first(

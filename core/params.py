@@ -253,9 +253,10 @@ class ControlSettings:
     #: loop rate of the controller, Hz
     rate_hz: float = 100.0
     #: tracking gain K of eq. (16), 1/s. The paper's "unit gains" read as K = 1/s give a
-    #: 1 s time constant, too slow for the friction transients (README: Gain); 30/s is
-    #: K·Δt = 0.3 at 100 Hz, the value every shipped scenario and the steering bench use
-    gain_per_s: float = 30.0
+    #: 1 s time constant, too slow for the friction transients (README: Gain); 50/s
+    #: (K·Δt = 0.5 at 100 Hz) kept 38 of 38 random drawn paths within the paper's closed-loop
+    #: error where 30/s kept 36 (tendril bench steering, seed 2)
+    gain_per_s: float = 50.0
     #: largest DLS damping λ, reached as the smallest singular value → 0 (the Jacobian's units:
     #: mm/mm for insertion, mm/rad for bends; the insertion column alone has σ = 1)
     damping_max: float = 0.5
@@ -277,8 +278,16 @@ class ControlSettings:
     #: closed loop: largest offset of the commanded bend from the measured one (the friction
     #: compensation the loop may build up; anti-windup beyond it), deg
     max_command_offset_deg: float = 45.0
+    #: closed loop: fastest change of a commanded bend (the drives' pull-in speed allows more
+    #: than the shape's rate limit; used to unwind the friction offset on a reversal), deg/s
+    max_command_rate_deg_per_s: float = 180.0
+    #: closed loop: rate at which a reversal unwinds the friction offset, 1/s
+    offset_unwind_per_s: float = 10.0
+    #: closed loop at rest (the dwells): tracking errors below this are held, not corrected
+    #: (a correction reverses a tendon; its friction turning over jolts the shape), mm
+    rest_deadband_mm: float = 0.15
     #: gain of the null-space attraction toward the planned joints (core/planner.py), 1/s
-    plan_gain_per_s: float = 2.0
+    plan_gain_per_s: float = 5.0
     #: without a plan: gain of the null-space pull of the bends toward straight, 1/s
     limit_gain_per_s: float = 1.0
     #: below this distance to an obstacle, not approaching it takes priority over tracking, mm
@@ -310,6 +319,8 @@ class ControlSettings:
             "max_reference_speed_mm_per_s",
             "limit_braking_s",
             "max_command_offset_deg",
+            "max_command_rate_deg_per_s",
+            "offset_unwind_per_s",
             "preview_max_error_mm",
         ):
             _positive(name, getattr(self, name))
@@ -319,6 +330,7 @@ class ControlSettings:
             "limit_gain_per_s",
             "avoidance_priority_mm",
             "min_clearance_mm",
+            "rest_deadband_mm",
         ):
             _non_negative(name, getattr(self, name))
         if self.bend_soft_margin_deg >= self.max_bend_deg:

@@ -27,6 +27,7 @@ then keeps the joints off their limits by a gradient in the null space).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -40,7 +41,7 @@ from core.reduced import ReducedModel
 from core.so3 import Array
 from core.trajectory import TimedPath
 
-__all__ = ["JointPlan", "PlanError", "Planner", "joint_names"]
+__all__ = ["JointPlan", "PlanError", "Planner", "joint_names", "planner_for"]
 
 
 class PlanError(ParameterError):
@@ -91,7 +92,14 @@ class Planner:
         self.step_mm = step_mm
         #: cost weights: bends (rad², per sample: small bends need less tension and meet less
         #: friction), joint motion between samples (rate-normalised)
-        self.w_bend, self.w_move = 0.5, 50.0
+        self.w_bend, self.w_move, self.w_tension = 0.5, 50.0, 0.01
+        # tendon tension per rad of bend, segment by segment (antagonistic pairs, eqs. 26–29:
+        # segment k's tendons carry the moment EI (θ_k/L_k − θ_{k+1}/L_{k+1}) at offset d_k)
+        EI = manip.segment_bending_stiffness_Nmm2()
+        lengths = np.diff([0.0, *manip.segment_ends_mm])
+        arm = [max(abs(t.position_mm[0]) for t in seg.tendons) for seg in manip.segments]
+        self._curv = np.array([EI[k] / lengths[k] for k in range(len(lengths))])
+        self._arm = np.array(arm)
         self.max_samples = max_samples
         self.lim_rad = math.radians(ctl.max_bend_deg - margin_deg)
         self.rate = np.array(
@@ -100,8 +108,8 @@ class Planner:
         self.ins = (manip.insertion.min_mm, manip.insertion.max_mm)
         if not self.supported:
             return
-        n1 = int(round(2 * self.lim_rad / math.radians(grid_deg))) + 1
-        n2 = int(round(2 * self.lim_rad / math.radians(fine_deg))) + 1
+        n1 = round(2 * self.lim_rad / math.radians(grid_deg)) + 1
+        n2 = round(2 * self.lim_rad / math.radians(fine_deg)) + 1
         self.th1 = np.linspace(-self.lim_rad, self.lim_rad, n1)
         self.th2 = np.linspace(-self.lim_rad, self.lim_rad, n2)
         B1, B2 = np.meshgrid(self.th1, self.th2, indexing="ij")
@@ -115,6 +123,13 @@ class Planner:
         self.F = back[..., -1]  # tip offsets
 
     # -- IK on the grid ----------------------------------------------------------------------
+    def _tension2(self, bends: Array) -> Array:
+        """Σ T² (N²) of the tendon tensions above pretension that ``bends`` (k, n_seg) need:
+        a configuration with opposite bends needs more, and meets more friction."""
+        m = bends * self._curv  # moment each segment's curvature needs, N·mm
+        own = m - np.concatenate([m[:, 1:], np.zeros((m.shape[0], 1))], axis=1)
+        return np.asarray(np.sum((own / self._arm) ** 2, axis=1))
+
     def solutions(self, x_mm: float, z_mm: float) -> tuple[Array, Array, Array, Array]:
         """Every IK solution of tip (x, z): (θ_1 row index, θ_2, q1, backbone (k, n_joints))."""
         X = self.F.real - x_mm
@@ -150,7 +165,7 @@ class Planner:
                 "trajectory", "the joint-space planner handles two planar segments"
             )
         L = path.length_mm
-        m = max(2, min(self.max_samples, int(math.ceil(L / self.step_mm)) + 1))
+        m = max(2, min(self.max_samples, math.ceil(L / self.step_mm) + 1))
         s = np.linspace(0.0, L, m)
         pts = np.stack([np.interp(s, path.s_mm, path.points_mm[:, c]) for c in (0, 2)], axis=1)
         t = path.dwell_start_s + s / path.speed_mm_per_s
@@ -173,9 +188,8 @@ class Planner:
                 )
             q = np.stack([q1, self.th1[i], th2], axis=1)
             bends = q[:, 1:]
-            node = self.w_bend * np.sum(bends**2, 1) + 2.0 * np.sum(
-                np.maximum(np.abs(bends) / self.lim_rad - 0.7, 0.0) ** 2, 1
-            )
+            node = self.w_bend * np.sum(bends**2, 1) + self.w_tension * self._tension2(bends)
+            node = node + 2.0 * np.sum(np.maximum(np.abs(bends) / self.lim_rad - 0.7, 0.0) ** 2, 1)
             blocked_by = ""
             if obstacles:
                 d = _clearance(back + 1j * q1[:, None], obstacles, float(t[k]))
@@ -203,11 +217,14 @@ class Planner:
                         float(s[k]),
                     )
                 last = prev_q[int(np.argmin(prev_cost))]
-                j = int(np.argmax(np.abs(last[1:]) / self.lim_rad)) + 1
+                lo, hi = self.ins
+                margins = [min(last[0] - lo, hi - last[0]) / max(hi - lo, 1e-9)]
+                margins += [1.0 - abs(b) / self.lim_rad for b in last[1:]]
+                j = int(np.argmin(margins))
+                at = f"{last[0]:.0f} mm" if j == 0 else f"{math.degrees(last[j]):.0f}°"
                 raise PlanError(
                     "trajectory",
-                    f"no continuous motion within the joint limits {where} "
-                    f"({names[j]} at {math.degrees(last[j]):.0f}°)",
+                    f"no continuous motion within the joint limits {where} ({names[j]} at {at})",
                     float(s[k]),
                 )
             keep = np.isfinite(cost)
@@ -225,7 +242,14 @@ class Planner:
             ker = np.ones(5) / 5.0
             padded = np.vstack([out[:1].repeat(2, 0), out, out[-1:].repeat(2, 0)])
             out = np.stack([np.convolve(padded[:, c], ker, "valid") for c in range(3)], axis=1)
+        out[0] = q0  # the run starts at the start pose
         return JointPlan(s, out, path)
+
+
+@functools.lru_cache(maxsize=8)
+def planner_for(manip: Manipulator) -> Planner:
+    """A :class:`Planner` per manipulator description (its grid is built once)."""
+    return Planner(manip)
 
 
 def _clearance(back_xz: Array, obstacles: Sequence[Obstacle], t_s: float) -> Array:

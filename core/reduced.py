@@ -24,6 +24,12 @@ from core.so3 import Array, CArray
 __all__ = ["ReducedModel", "ReducedShape"]
 
 
+def _solve2(A: list[list[float]], b: list[float]) -> list[float]:
+    """A 2 × 2 linear solve in plain floats (Cramer)."""
+    det = A[0][0] * A[1][1] - A[0][1] * A[1][0]
+    return [(b[0] * A[1][1] - A[0][1] * b[1]) / det, (A[0][0] * b[1] - b[0] * A[1][0]) / det]
+
+
 @dataclass(frozen=True)
 class ReducedShape:
     """Backbone of the model at joints q: joint points (n_joints, 3), link directions."""
@@ -106,6 +112,44 @@ class ReducedModel:
             out.append(head - prev)
             prev = head
         return out
+
+    def fit_bends_xz(
+        self,
+        q1_mm: float,
+        tip_xz: complex,
+        prior: list[float],
+        start: list[float] | None = None,
+        weight_mm_per_rad: float = 5.0,
+        iterations: int = 2,
+    ) -> tuple[list[float], CArray]:
+        """Bends whose model tip (at insertion ``q1_mm``) is the measured ``tip_xz``, closest to
+        ``prior`` (the tangent turns of :meth:`bends_from_xz`): Gauss–Newton on
+        ‖tip(θ) − tip_m‖² + w² ‖θ − θ_prior‖² (w in mm/rad keeps it defined where the tip cannot
+        move, e.g. along z when straight), from ``start``. Returns (bends, model joints x + i z).
+        With friction the real curvature falls guide by guide, so the tangent turns put the
+        model's tip elsewhere; these put it where the FBG tip is, so the model's Jacobian and
+        its self-motion are taken where the manipulator's tip is."""
+        th = list(start if start is not None else prior)
+        w2 = weight_mm_per_rad**2
+        L = self.chain.length_mm
+        q = np.array([q1_mm, *th])
+        Z = self.planar_xz(q)
+        for _ in range(iterations):
+            J = self.jacobian_xz_complex(q, Z, L)
+            rx, rz = Z[-1].real - tip_xz.real, Z[-1].imag - tip_xz.imag
+            n = len(th)
+            # normal equations (n × n): (JᵀJ + w² I) Δ = −Jᵀ r − w² (θ − θ_prior)
+            A = [
+                [sum(J[r][1 + i] * J[r][1 + j] for r in (0, 1)) for j in range(n)] for i in range(n)
+            ]
+            b = [-(J[0][1 + i] * rx + J[1][1 + i] * rz) - w2 * (th[i] - prior[i]) for i in range(n)]
+            for i in range(n):
+                A[i][i] += w2
+            d = np.linalg.solve(np.array(A), np.array(b)).tolist() if n != 2 else _solve2(A, b)
+            th = [th[i] + d[i] for i in range(n)]
+            q = np.array([q1_mm, *th])
+            Z = self.planar_xz(q)
+        return th, Z
 
     def jacobian_xz_complex(self, q: Array, Z: CArray, s_mm: float) -> list[list[float]]:
         """x, z rows of ∂p(s)/∂q from the complex joint positions: turning joint j about +y

@@ -43,6 +43,7 @@ import numpy as np
 from core.errors import ParameterError
 from core.obstacles import Obstacle, critical_point
 from core.params import ControlSettings, Manipulator
+from core.planner import planner_for
 from core.reduced import ReducedModel
 from core.so3 import Array
 from core.trajectory import KINDS, TimedPath, arc_points, timed_path, with_lead_in
@@ -342,6 +343,33 @@ def check_feasible(scenario: Scenario, manip: Manipulator, tolerance_mm: float =
             )
     if scenario.path is None or scenario.waypoints_mm is None:
         return
+    planner = planner_for(replace(manip, control=ctl))
+    if not planner.supported:  # no joint-space plan for this layout: point-wise IK only
+        _check_points(scenario, model, q_lo, q_hi, q_start, tolerance_mm)
+        return
+    for i, wp in enumerate(scenario.waypoints_mm):
+        if planner.solutions(float(wp[0]), float(wp[2]))[0].size == 0:
+            raise ParameterError(
+                f"trajectory.waypoints_mm[{i}]",
+                f"({wp[0]:g}, {wp[2]:g}) mm is not reachable (the tip gets no closer than "
+                f"{planner.miss_mm(float(wp[0]), float(wp[2])):.1f} mm within the joint limits)",
+            )
+    # a continuous joint motion along the whole path (core/planner.py), or where it breaks
+    planner.plan(scenario.path, q_start, scenario.obstacles, clearance_mm=ctl.min_clearance_mm)
+
+
+def _check_points(
+    scenario: Scenario,
+    model: ReducedModel,
+    q_lo: Array,
+    q_hi: Array,
+    q_start: Array,
+    tolerance_mm: float,
+) -> None:
+    """Point-wise reachability (layouts the planner does not handle): every waypoint and every
+    5 mm of the path has some IK solution within the limits."""
+    assert scenario.path is not None and scenario.waypoints_mm is not None
+    n_b = model.n_q - 1
     starts = [
         q_start,
         np.array([q_start[0], 0.5, -0.5] + [0.0] * (n_b - 2))[: model.n_q],
@@ -355,7 +383,6 @@ def check_feasible(scenario: Scenario, manip: Manipulator, tolerance_mm: float =
                 f"({wp[0]:g}, {wp[2]:g}) mm is not reachable (the tip gets no closer than "
                 f"{miss:.1f} mm within the joint limits)",
             )
-    # and the path between waypoints, every 5 mm
     P, s = scenario.path.points_mm, scenario.path.s_mm
     for x in np.arange(0.0, s[-1], 5.0):
         j = int(np.searchsorted(s, x))

@@ -81,6 +81,18 @@ class TimedPath:
         """Arc length of the reference at time t (0 during the first dwell, L after)."""
         return min(max(self.speed_mm_per_s * (t_s - self.dwell_start_s), 0.0), self.length_mm)
 
+    def at_many(self, t_s: Array) -> tuple[Array, Array]:
+        """:meth:`at` for many times at once: positions and velocities (k, 3)."""
+        s_raw = self.speed_mm_per_s * (np.asarray(t_s, dtype=float) - self.dwell_start_s)
+        moving = (s_raw > 0.0) & (s_raw < self.length_mm)
+        s = np.clip(s_raw, 0.0, self.length_mm)
+        i = np.clip(np.searchsorted(self.s_mm, s) - 1, 0, len(self.s_mm) - 2)
+        seg = self.points_mm[i + 1] - self.points_mm[i]
+        ds = (self.s_mm[i + 1] - self.s_mm[i])[:, None]
+        x = self.points_mm[i] + (s - self.s_mm[i])[:, None] / ds * seg
+        v = np.where(moving[:, None], seg / ds * self.speed_mm_per_s, 0.0)
+        return x, v
+
     def at(self, t_s: float) -> tuple[Array, Array]:
         """Reference position and velocity at time t."""
         s = self.speed_mm_per_s * (t_s - self.dwell_start_s)

@@ -518,6 +518,46 @@ def cmd_bench_control(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_steering(args: argparse.Namespace) -> int:
+    from server.bench_steering import OBSTACLE_SETTINGS, bench_steering
+
+    if args.paths < 1:
+        raise CliError(f"--paths: must be >= 1, got {args.paths}")
+    if args.obstacles not in OBSTACLE_SETTINGS:
+        raise CliError(f"--obstacles: must be one of {', '.join(OBSTACLE_SETTINGS)}")
+    res = bench_steering(
+        _manipulator(args),
+        args.paths,
+        args.seed,
+        args.obstacles,
+        progress=lambda f: _bar(f"{args.obstacles} paths", f),
+    )
+    sys.stderr.write("\n")
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    n, ran = res["paths"], res["ran"]
+
+    def fmt(v: float | None) -> str:
+        return "—" if v is None else f"{v:.2f}"
+
+    print(f"steering: {n} random drawn paths, obstacles {args.obstacles}, seed {args.seed}")
+    print(f"  ran {ran}, rejected before motion {res['rejected']}")
+    print(f"  within paper-level error (mean ≤ 0.3, max ≤ 1.5 mm): {res['within_paper']} of {ran}")
+    print(f"  diverged (max > 5 mm): {res['diverged']}   collided: {res['collided']}")
+    print(
+        f"  mean error p50 {fmt(res['mean_error_mm_p50'])} mm, "
+        f"max error p95 {fmt(res['max_error_mm_p95'])} mm"
+    )
+    print(
+        f"  preview: |predicted − run| max error p95 {fmt(res['preview_max_error_diff_mm_p95'])} "
+        f"mm, {fmt(res['preview_ms_p95'])} ms p95"
+    )
+    for why, count in res["rejected_reasons"].items():
+        print(f"  rejected: {count} × {why}")
+    return 0
+
+
 def cmd_sim_interrogator(args: argparse.Namespace) -> int:
     from drivers.interrogator import SimInterrogator
     from drivers.sim import SimTestbed
@@ -664,6 +704,13 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--json", action="store_true")
     bc.add_argument("--ticks", type=int, default=3000)
     bc.set_defaults(func=cmd_bench_control)
+    bst = be_sub.add_parser("steering", help="random drawn paths, closed loop, simulated testbed")
+    bst.add_argument("--paths", type=int, default=100)
+    bst.add_argument("--seed", type=int, default=0)
+    bst.add_argument("--obstacles", default="none", help="none | static | moving")
+    bst.add_argument("--config", metavar="FILE")
+    bst.add_argument("--json", action="store_true")
+    bst.set_defaults(func=cmd_bench_steering)
     bl = be_sub.add_parser("loop", help="the server's loop with clients and recording")
     bl.add_argument("--rate", type=float, default=100.0)
     bl.add_argument("--seconds", type=float, default=10.0)

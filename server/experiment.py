@@ -21,7 +21,7 @@ from core.controller import Controller
 from core.fbg import LoopSensor, Reconstructor
 from core.obstacles import critical_point
 from core.params import Manipulator
-from core.planner import JointPlan, PlanError, Planner
+from core.planner import JointPlan, planner_for
 from core.reduced import ReducedModel
 from core.scenario import Scenario
 from core.so3 import Array
@@ -119,7 +119,7 @@ def run_scenario(
     q0 = np.zeros(ReducedModel(manip, manip.control.links).n_q)
     q0[0] = scenario.insertion_mm
     assert scenario.path is not None
-    plan = plan_for(manip, scenario, q0)
+    plan = plan_for(manip, scenario, q0, mode)
     ctl = Controller(manip, mode, scenario.obstacles, plan=plan)
     ctl.reset(q0)
     assert scenario.path is not None
@@ -147,15 +147,17 @@ def run_scenario(
     return result
 
 
-def plan_for(manip: Manipulator, scenario: Scenario, q0: Array) -> JointPlan | None:
+def plan_for(
+    manip: Manipulator, scenario: Scenario, q0: Array, mode: str = "cl"
+) -> JointPlan | None:
     """The joint-space plan of a tracking scenario (None where the planner does not apply:
     not two planar segments)."""
-    planner = Planner(manip)
+    planner = planner_for(manip)
     if not planner.supported or scenario.path is None:
         return None
-    return planner.plan(
-        scenario.path, q0, scenario.obstacles, clearance_mm=manip.control.min_clearance_mm
-    )
+    # without avoidance (cl-noa) the plan ignores the obstacles too: nothing steers clear
+    obstacles = () if mode == "cl-noa" else scenario.obstacles
+    return planner.plan(scenario.path, q0, obstacles, clearance_mm=manip.control.min_clearance_mm)
 
 
 def summarize(runs: list[RunResult]) -> dict[str, Any]:

@@ -1,0 +1,149 @@
+"""Preview of a run before it is applied: the plan, then the controller simulated on the model.
+
+:func:`preview_run` plans the joints (core/planner.py) and runs the very controller the loop
+runs (eq. 20 with SNS, the planned joints as its null-space attractor) on the controller's own
+rigid-link model as the plant, tick by tick at the loop's rate, over the whole path and its
+dwells. It predicts what the operator will see: the tip path, each joint's smallest margin to
+its range, where avoidance acts, and the largest tracking error. The model has no tendon
+friction, so the prediction is the closed loop's (which removes the friction's effect), not the
+open loop's. Pure math: no I/O; about 60 µs a tick.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from core.controller import Controller
+from core.obstacles import Obstacle
+from core.params import Manipulator
+from core.planner import JointPlan, PlanError, Planner, joint_names, planner_for
+from core.trajectory import TimedPath
+
+__all__ = ["Preview", "preview_run"]
+
+
+@dataclass
+class Preview:
+    """What :func:`preview_run` predicts (units in the names; points x, z in mm)."""
+
+    ok: bool
+    error: str | None
+    plan: JointPlan | None
+    tip_xz_mm: list[list[float]] = field(default_factory=list)  # predicted, ≤ 400 points
+    max_error_mm: float = math.nan
+    mean_error_mm: float = math.nan
+    #: per joint: the smallest distance to its range (mm for insertion, deg for bends)
+    joint_margin: dict[str, float] = field(default_factory=dict)
+    #: (start, end) s of each span where avoidance acts
+    avoidance_s: list[tuple[float, float]] = field(default_factory=list)
+    min_obstacle_distance_mm: float | None = None
+    #: arc length where the plan broke (for drawing the failing part red)
+    fail_s_mm: float | None = None
+    ticks: int = 0
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "ok": self.ok,
+            "error": self.error,
+            "predicted_xz_mm": self.tip_xz_mm,
+            "predicted_max_error_mm": _num(self.max_error_mm),
+            "predicted_mean_error_mm": _num(self.mean_error_mm),
+            "joint_margin": self.joint_margin,
+            "avoidance_s": [list(a) for a in self.avoidance_s],
+            "min_obstacle_distance_mm": self.min_obstacle_distance_mm,
+            "fail_s_mm": self.fail_s_mm,
+        }
+
+
+def _num(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def preview_run(
+    manip: Manipulator,
+    path: TimedPath,
+    insertion_mm: float,
+    obstacles: Sequence[Obstacle] = (),
+    mode: str = "cl",
+    planner: Planner | None = None,
+    max_error_mm: float | None = None,
+) -> Preview:
+    """Plan and simulate a run of ``path`` from the straight pose at ``insertion_mm``.
+    ``max_error_mm`` (default ``control.preview_max_error_mm``): a predicted max error above it
+    makes the preview not ok, with the reason."""
+    ctl = manip.control
+    bound = ctl.preview_max_error_mm if max_error_mm is None else max_error_mm
+    planner = planner or planner_for(manip)
+    n_seg = len(manip.segments)
+    q0 = np.zeros(1 + n_seg)
+    q0[0] = insertion_mm
+    plan: JointPlan | None = None
+    if planner.supported:
+        try:
+            avoid = () if mode == "cl-noa" else obstacles  # no avoidance: the plan ignores them
+            plan = planner.plan(path, q0, avoid, clearance_mm=ctl.min_clearance_mm)
+        except PlanError as e:
+            return Preview(False, str(e), None, fail_s_mm=e.s_mm)
+    c = Controller(
+        manip, "cl-noa" if mode == "cl-noa" else "cl", obstacles, plan=plan, tendons=False
+    )
+    c.reset(q0)
+    dt = 1.0 / ctl.rate_hz
+    n = round(path.duration_s / dt) + 1
+    names = joint_names(n_seg)
+    lo, hi = c.q_min.tolist(), c.q_max.tolist()
+    margin = [math.inf] * len(lo)
+    tips = np.empty(n, dtype=complex)
+    err = np.empty(n)
+    avoid: list[tuple[float, float]] = []
+    d_min = math.inf
+    span_start: float | None = None
+    X, V = path.at_many(np.arange(n) * dt)
+    for k in range(n):
+        t = k * dt
+        st = c.step_xz(t, X[k], V[k])  # the model fed back: the plant is the model
+        q = st.q.tolist()
+        for i in range(len(q)):
+            margin[i] = min(margin[i], q[i] - lo[i], hi[i] - q[i])
+        tips[k] = complex(st.tip_mm[0], st.tip_mm[2])
+        err[k] = math.hypot(st.error_mm[0], st.error_mm[2])
+        if st.critical is not None:
+            d_min = min(d_min, float(st.critical.distance_mm))
+        s = path.s_at(t)
+        if st.avoidance_active and span_start is None:
+            span_start = s
+        elif not st.avoidance_active and span_start is not None:
+            avoid.append((span_start, s))
+            span_start = None
+    if span_start is not None:
+        avoid.append((span_start, path.length_mm))
+    idx = np.unique(np.linspace(0, n - 1, min(n, 400)).astype(int))
+    out = Preview(
+        True,
+        None,
+        plan,
+        [[float(tips[i].real), float(tips[i].imag)] for i in idx],
+        float(err.max()),
+        float(err.mean()),
+        {
+            names[i]: round(margin[i] if i == 0 else math.degrees(margin[i]), 2)
+            for i in range(len(margin))
+        },
+        avoid,
+        d_min if math.isfinite(d_min) else None,
+        ticks=n,
+    )
+    if out.max_error_mm > bound:
+        k = int(err.argmax())
+        out.ok = False
+        out.fail_s_mm = path.s_at(k * dt)
+        out.error = (
+            f"trajectory: the predicted tracking error reaches {out.max_error_mm:.1f} mm "
+            f"{out.fail_s_mm:.0f} mm along the path (at most {bound:g} mm: "
+            "control.preview_max_error_mm)"
+        )
+    return out
