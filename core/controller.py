@@ -320,10 +320,10 @@ class Controller:
             self.q = np.array(q)
             return limited, self._no_tendons
         tendons = self._tendons(q)
-        if not tendons.feasible:
+        if tendons.saturated:  # a tension at its limit: hold the bends (not the insertion)
             held = [q[0], *q_old[1:]]
             t_held = self._tendons(held)
-            if t_held.feasible or max(t_held.tension_N) <= max(tendons.tension_N):
+            if not t_held.saturated or max(t_held.tension_N) <= max(tendons.tension_N):
                 q, tendons, limited = held, t_held, True
         self.q = np.array(q)
         return limited, tendons

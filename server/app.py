@@ -240,9 +240,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
 
     @api.put("/insertion", response_model=CommandReply)
     def put_insertion(body: InsertionBody, console: C, client: Client) -> CommandReply:
-        data = console.command(client, "insertion", insertion_mm=body.insertion_mm)
-        console.plan["insertion_mm"] = body.insertion_mm
-        return reply(console, data)
+        return reply(console, console.command(client, "insertion", insertion_mm=body.insertion_mm))
 
     @api.get("/obstacles")
     def get_obstacles(console: C) -> dict[str, Any]:

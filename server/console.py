@@ -4,9 +4,11 @@ recording, the newest telemetry and the event log. No HTTP here (``app.py`` has 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import platform
+import re
 import threading
 import time
 import uuid
@@ -22,6 +24,8 @@ import numpy as np
 
 from core.errors import ParameterError
 from core.params import Manipulator
+from core.planner import planner_for
+from core.preview import Preview, preview_run
 from core.scenario import check_feasible, load_scenario, scenario_from_dict
 from core.workspace import workspace_xz
 from drivers.config import DeviceSettings
@@ -89,6 +93,10 @@ class Console:
             "insertion_mm": manip.insertion.min_mm,
         }
         self._next_obstacle = 1
+        self._path: Any = None  # the applied TimedPath
+        #: why no continuous (collision-free) joint motion follows the applied path from the
+        #: start with the present obstacles; arm is refused while it is set
+        self.plan_error: str | None = None
         self._replay_cache: tuple[Any, Replay] | None = None
         self._workspace: tuple[Manipulator, list[list[float]]] | None = None
         # shown in the 3-D view while set and refreshed (a page that went away leaves it)
@@ -185,6 +193,11 @@ class Console:
 
     def _on_event(self, ev: dict[str, Any]) -> None:
         ev.setdefault("stamp_ns", time.monotonic_ns())
+        if ev.get("kind") == "completed":
+            # the run is done (the pose held): its session closes as completed
+            threading.Thread(
+                target=self._finish_session, args=("completed", ev["message"]), daemon=True
+            ).start()
         if ev.get("kind") == "fault" and "process ended" in ev.get("message", ""):
             # the loop is gone: motion has stopped with it; close the session as a fault
             threading.Thread(
@@ -236,6 +249,8 @@ class Console:
             self.recorder.put(
                 "/commands", time.monotonic_ns(), {"op": op, "client": client or "", **_plain(args)}
             )
+        if op == "arm" and self.plan_error is not None:
+            raise Refused(f"arm: {self.plan_error}")
         before = self.latest["state"] if self.latest else "idle"
         reason_before = self._last_reason()
         deadline = time.monotonic() + 30.0
@@ -256,11 +271,15 @@ class Console:
             self._event("calibration", "FBG reference wavelengths tared and stored")
         elif op == "home":
             self._event("calibration", "drives homed: positions zeroed")
+        if op == "insertion":
+            self.plan["insertion_mm"] = float(args["insertion_mm"])
+        if op in ("insertion", "mode"):
+            self._replan(client)
         if op == "arm":
             self._start_session()
             data["session"] = self.session_uid
         elif op == "reset":
-            self._finish_session(before, reason_before)
+            self._finish_session("completed" if before == "done" else before, reason_before)
         return data
 
     def set_controller(self, client: str | None, body: dict[str, Any]) -> dict[str, Any]:
@@ -314,17 +333,68 @@ class Console:
         return sc
 
     def set_trajectory(self, client: str | None, body: dict[str, Any]) -> dict[str, Any]:
+        """Apply a path: checked (a continuous joint motion within the limits, clear of the
+        obstacles) and previewed on the model; refused when the predicted max tracking error
+        exceeds ``control.preview_max_error_mm``."""
         self.require_control(client)
         traj = _trajectory_table(body)
         sc = self._scenario(traj, self.plan["obstacles"], self.plan["insertion_mm"])
-        self.command(client, "trajectory", path=sc.path)
+        pv = self._preview(sc)
+        if not pv.ok:
+            raise Refused(pv.error or "trajectory: the preview failed", 422)
+        self.command(client, "trajectory", path=sc.path, plan=pv.plan)
         self.plan["trajectory"] = traj
-        return {"duration_s": sc.path.duration_s, "length_mm": sc.path.length_mm}
+        self._path, self.plan_error = sc.path, None
+        return {
+            "duration_s": sc.path.duration_s,
+            "length_mm": sc.path.length_mm,
+            "predicted_max_error_mm": pv.max_error_mm,
+        }
+
+    def _mode(self) -> str:
+        return str((self.latest or {}).get("mode", "cl"))
+
+    def _preview(self, sc: Any) -> Preview:
+        """The run of ``sc``'s path previewed on the model (plan + controller)."""
+        return preview_run(self.manip, sc.path, sc.insertion_mm, sc.obstacles, self._mode())
+
+    def _replan(self, client: str | None) -> None:
+        """Plan the applied path again for the present obstacles, start insertion and mode,
+        and hand the plan to the loop (not while running: the run keeps the plan it started
+        with). A path no continuous motion follows any more is flagged, and arm refused."""
+        if self._path is None or (self.latest or {}).get("state") == "running":
+            return
+        try:
+            obstacles = () if self._mode() == "cl-noa" else self._obstacles()
+        except Refused as e:  # e.g. a new start insertion puts an obstacle over the shaft
+            self.plan_error = str(e)
+            return
+        q0 = [self.plan["insertion_mm"]] + [0.0] * len(self.manip.segments)
+        plan = None
+        planner = planner_for(self.manip)
+        if planner.supported:
+            try:
+                plan = planner.plan(
+                    self._path, q0, obstacles, clearance_mm=self.manip.control.min_clearance_mm
+                )
+                self.plan_error = None
+            except ParameterError as e:
+                if self.plan_error != str(e):
+                    self._event("plan", f"the applied path cannot be run: {e}", "warning")
+                self.plan_error = str(e)
+        with contextlib.suppress(CommandError):
+            self.loop.command("plan", plan=plan)
+
+    def _obstacles(self) -> tuple[Any, ...]:
+        return tuple(
+            self._scenario(None, self.plan["obstacles"], self.plan["insertion_mm"]).obstacles
+        )
 
     def _send_obstacles(self, client: str | None, obstacles: dict[str, Any]) -> None:
         sc = self._scenario(None, obstacles, self.plan["insertion_mm"])
         self.command(client, "obstacles", obstacles=list(sc.obstacles))
         self.plan["obstacles"] = obstacles
+        self._replan(client)
 
     def add_obstacle(self, client: str | None, body: dict[str, Any]) -> str:
         self.require_control(client)
@@ -397,13 +467,15 @@ class Console:
         }
 
     def preview_trajectory(self, body: dict[str, Any]) -> dict[str, Any]:
-        """The path a trajectory body would give, sampled (≤ 400 points), and whether it is
-        reachable (obstacles are checked when they are placed); applies nothing (any client
-        may ask)."""
+        """What applying a trajectory body would give, applying nothing (any client may ask):
+        the sampled path (≤ 400 points), whether a continuous joint motion follows it within
+        the limits and clear of the present obstacles (and where it breaks), and the run
+        simulated on the model (core/preview.py): the predicted tip path, each joint's margin,
+        where avoidance acts and the predicted max tracking error."""
         traj = _trajectory_table(body)
         error: str | None = None
         try:
-            sc = self._scenario(traj, {}, self.plan["insertion_mm"])
+            sc = self._scenario(traj, self.plan["obstacles"], self.plan["insertion_mm"])
         except Refused as e:
             sc, error = None, str(e)
         if sc is None:
@@ -413,15 +485,23 @@ class Console:
                 )
             except ParameterError as e:
                 return {"ok": False, "error": str(e), "points_mm": []}
-        P = sc.path.points_mm
+        P, S = sc.path.points_mm, sc.path.s_mm
         idx = np.unique(np.linspace(0, len(P) - 1, min(len(P), 400)).astype(int))
-        return {
+        out: dict[str, Any] = {
             "ok": error is None,
             "error": error,
             "points_mm": [[float(P[i][0]), float(P[i][2])] for i in idx],
+            "s_mm": [round(float(S[i]), 2) for i in idx],
             "length_mm": sc.path.length_mm,
             "duration_s": sc.path.duration_s,
         }
+        if error is None:
+            pv = self._preview(sc)
+            out.update(pv.to_dict())
+        else:
+            m = re.search(r"([0-9.]+) mm along (the path|it)", error)
+            out["fail_s_mm"] = float(m.group(1)) if m else None
+        return out
 
     def _load(self, client: str | None, sc: Any, name: str) -> dict[str, Any]:
         if sc.kind != "tracking" or sc.path is None or sc.waypoints_mm is None:
@@ -454,6 +534,8 @@ class Console:
         }
         self.command(client, "trajectory", path=sc.path)
         self.plan["trajectory"] = _trajectory_table(body)
+        self._path = sc.path
+        self._replan(client)
         return {
             "scenario": sc.name,
             "description": sc.description,

@@ -138,7 +138,7 @@ class Telemetry(BaseModel):
 
     tick: int
     stamp_ns: int
-    state: Literal["idle", "armed", "running", "stopped", "fault"]
+    state: Literal["idle", "armed", "running", "done", "stopped", "fault"]
     reason: str
     mode: Literal["ol", "cl", "cl-noa"]
     t_run_s: float
@@ -153,6 +153,10 @@ class Telemetry(BaseModel):
     measured_xz: list[list[float]] | None = None
     model_xz: list[list[float]] | None = None
     bend_deg: list[float] | None = None
+    bend_measured_deg: list[float] | None = Field(
+        None, description="the bends read off the FBG backbone (closed loop), deg"
+    )
+    duration_s: float | None = Field(None, description="the run's whole duration (path + dwells)")
     reference_mm: list[float] | None = None
     tip_mm: list[float] | None = None
     error_mm: list[float] | None = None

@@ -136,20 +136,28 @@ def test_dls_is_the_pseudoinverse_away_from_singularities_and_damped_near_them()
 
 
 def test_avoidance_moves_only_in_the_null_space_of_the_tip(manip):
-    """eq. 20: the avoidance term changes the joints but not the tip velocity (first order)."""
-    ob = Obstacle("circle", (-12.0, 0.0, 90.0), 10.0)
-    common = dict(obstacles=[ob])
+    """eq. 20: the avoidance term changes the joints but not the tip velocity (first order),
+    also where the saturation in the null space holds a joint at its rate limit."""
     q0 = np.array([5.0, -0.2, 0.1])
-    with_av = Controller(manip, "cl", **common)
-    no_av = Controller(manip, "cl-noa", **common)
+    probe = Controller(manip, "cl")
+    shape = probe.model.shape(q0)
+    p = probe.model.point(shape, 90.0)
+    ob = Obstacle("circle", (p[0] - 13.0, 0.0, p[2]), 10.0)  # ~3 mm from the backbone: in ε
+    with_av = Controller(manip, "cl", obstacles=[ob])
+    no_av = Controller(manip, "cl-noa", obstacles=[ob])
     for c in (with_av, no_av):
         c.reset(q0)
-    ref, vel = np.array([-10.0, 0.0, 165.0]), np.array([-2.0, 0.0, 1.0])
-    shape = with_av.model.shape(q0)
+    tip = shape.p_tip_mm
+    ref, vel = tip + np.array([-0.1, 0.0, 0.1]), np.array([-2.0, 0.0, 1.0])
     a = with_av.step(0.0, ref, vel, shape.p)
     b = no_av.step(0.0, ref, vel, shape.p)
-    assert a.avoidance_active and not b.avoidance_active
-    J = with_av.model.jacobian(shape, 160.0)[[0, 2]]
+    assert a.critical is not None and 1.0 < a.critical.distance_mm < 5.0
+    assert a.avoidance_active and not b.avoidance_active and not a.avoidance_priority
+    assert a.task_scale == 1.0 and b.task_scale == 1.0
+    # the law is evaluated at the joints read off the fed-back backbone
+    assert np.allclose(a.q_measured, b.q_measured)
+    assert np.allclose(a.q_measured, q0, atol=0.02)
+    J = with_av.model.jacobian(with_av.model.shape(a.q_measured), 160.0)[[0, 2]]
     assert not np.allclose(a.q_dot, b.q_dot)
     assert np.allclose(J @ a.q_dot, J @ b.q_dot, atol=1e-9)
 

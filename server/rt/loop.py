@@ -4,19 +4,27 @@ interlocks of DESIGN.md. Pure logic over the device roles; the worker process ru
 Lifecycle (as ros2_control)::
 
     idle ──arm──► armed ──start──► running ──pause──► armed (trajectory time kept)
+    running ──the path and its last dwell done──► done (the final pose held) ──reset──► idle
 
 Armed, the set-points ramp from where the drives stand to the start pose (straight, at the
 plan's insertion) at ``approach_mm_per_s``; start is refused until they are there.
     running / armed ──stop──► stopped (latched: set-points frozen, drives hold) ──reset──► idle
     any ──interlock or device fault──► fault (drives disabled) ──reset──► idle
 
+Arm is refused when the ramp would sweep the backbone through an obstacle (the bends read off
+the measured backbone, interpolated to straight), naming it.
+
 Interlocks (checked every tick, in this order): a device fault; stale FBG data (no new sample
 for ``stale_ms``, not counting time the loop itself was away: a tick more than two periods
 after the last one means the loop's CPU was taken, the receiver's with it, and the samples sent
 meanwhile are still unread) while armed or running; tracking error above ``max_error_mm``; a tendon
-tension above ``max_tension_N``; a bend angle at its range; insertion outside its range; the
-operator's heartbeat older than ``heartbeat_timeout_s`` while running. Each stops motion and
-says why (an ``event`` and the snapshot's ``reason``).
+tension above ``max_tension_N``; a bend angle at its range (the *measured* bends in closed loop:
+the command leads them by the friction offset); insertion outside its range; contact (the
+fed-back backbone within ``control.min_clearance_mm`` of an obstacle, → stopped, naming the
+obstacle and the depth); the operator's heartbeat older than ``heartbeat_timeout_s`` while
+running. Each stops motion and says why (an ``event`` and the snapshot's ``reason``). Closer
+than ε to an obstacle raises a ``proximity`` warning (once per approach), and an obstacle over
+the shaft while idle an ``overlap`` warning.
 
 Commands are queued and applied at the next tick boundary; a bad command is answered with an
 error, never raised into the loop.
@@ -37,8 +45,10 @@ import numpy as np
 from core.controller import MODES, Controller
 from core.errors import TendrilError
 from core.fbg import LoopSensor
-from core.obstacles import Obstacle, critical_point_xz
+from core.obstacles import CriticalPoint, Obstacle, critical_point_xz
 from core.params import Manipulator
+from core.planner import JointPlan
+from core.reduced import ReducedModel
 from core.tendons import TendonModel
 from core.trajectory import TimedPath
 from drivers.devices import Devices
@@ -46,7 +56,7 @@ from drivers.errors import DeviceFaultError
 
 __all__ = ["FBG_RAW_BYTES", "PHASES", "STATES", "LoopLimits", "RealtimeLoop"]
 
-STATES = ("idle", "armed", "running", "stopped", "fault")
+STATES = ("idle", "armed", "running", "done", "stopped", "fault")
 # the samples' bytes per ``fbg`` message (float64 wavelengths + 2 int64 each; 25 samples of 13
 # gratings): with the pickle's overhead a frame stays under PIPE_BUF (4096 bytes), so it is
 # written whole or dropped and counted, never blocking
@@ -89,7 +99,10 @@ class RealtimeLoop:
         self.path: TimedPath | None = None
         self.obstacles: tuple[Obstacle, ...] = ()
         self.ctl: Controller | None = None
+        self.plan: JointPlan | None = None  # planned joints (the console plans, off the loop)
         self.t_run_s = 0.0
+        self._meas: Any = None  # the newest measured backbone (x + i z)
+        self._near: set[str] = set()  # obstacles within ε (proximity warned once per approach)
         self.insertion_mm = self._start_insertion_mm = manip.insertion.min_mm
         self._tendon_model = TendonModel(manip)
         self.tick_count = 0
@@ -106,6 +119,7 @@ class RealtimeLoop:
         self.phase_ns = dict.fromkeys(PHASES, 0)
         self._busy_ns = 0
         self._model_every = max(1, round(self.rate_hz / 100.0))
+        self._model: ReducedModel | None = None
 
     # --- commands (applied at tick boundaries) -------------------------------------------------
     def submit(self, cmd: dict[str, Any]) -> None:
@@ -153,15 +167,23 @@ class RealtimeLoop:
         mode = cmd["mode"]
         if mode not in MODES:
             raise _Refused(f"mode must be one of {', '.join(MODES)}")
-        self._need("idle", "armed", "stopped")
+        self._need("idle", "armed", "stopped", "done")
         self.mode = mode
         self.ctl = None
 
     def _cmd_trajectory(self, cmd: dict[str, Any]) -> None:
-        self._need("idle", "armed", "stopped")
+        self._need("idle", "armed", "stopped", "done")
         self.path = cmd["path"]
+        self.plan = cmd.get("plan")
         self.t_run_s = 0.0
         self.ctl = None
+
+    def _cmd_plan(self, cmd: dict[str, Any]) -> None:
+        """The planned joints for the present path, obstacles and start (None: no plan)."""
+        self._need("idle", "armed", "stopped", "done")
+        self.plan = cmd.get("plan")
+        if self.ctl is not None:
+            self.ctl.plan = self.plan
 
     def _cmd_obstacles(self, cmd: dict[str, Any]) -> None:
         self.obstacles = tuple(cmd["obstacles"])
@@ -191,6 +213,7 @@ class RealtimeLoop:
         if self.path is None:
             raise _Refused("no trajectory: send one before arming")
         self._fresh_or_refuse()
+        self._ramp_or_refuse()
         self.dev.tendons.enable()
         self.dev.stage.enable()
         # the ramp to the start pose starts where the drives stand
@@ -213,7 +236,7 @@ class RealtimeLoop:
             if gap > 1e-3:
                 raise _Refused(f"still moving to the start pose ({gap:.2f} mm to go)")
             assert self.path is not None
-            self.ctl = Controller(self.manip, self.mode, self.obstacles)
+            self.ctl = Controller(self.manip, self.mode, self.obstacles, plan=self.plan)
             q0 = np.zeros(self.ctl.model.n_q)
             q0[0] = self._start_insertion_mm
             self.ctl.reset(q0)
@@ -226,11 +249,11 @@ class RealtimeLoop:
         self.state = "armed"
 
     def _cmd_stop(self, cmd: dict[str, Any]) -> None:
-        if self.state in ("armed", "running"):
+        if self.state in ("armed", "running", "done"):
             self._stop("stopped", str(cmd.get("reason") or "operator stop"))
 
     def _cmd_reset(self, cmd: dict[str, Any]) -> None:
-        self._need("stopped", "fault")
+        self._need("stopped", "fault", "done")
         for role in (self.dev.tendons, self.dev.stage):
             role.disable()
             role.reset_faults()
@@ -263,6 +286,35 @@ class RealtimeLoop:
             "temperature_reference_nm": new.temperature_reference_nm if len(lam) > n else None,
         }
 
+    def _ramp_or_refuse(self) -> None:
+        """Refuse to arm when the ramp to the start pose would sweep the backbone through an
+        obstacle: the bends read off the measured backbone, interpolated to straight with the
+        insertion to its start (as the ramp moves the set-points), checked at 20 steps."""
+        if not self.obstacles or self._meas is None:
+            return
+        model = self._tendon_free_model()
+        Zb = self._meas
+        bends = model.bends_from_xz(Zb, self.sensor.s_nodes_mm)
+        q1_now = float(Zb[0].imag)
+        clearance = self.manip.control.min_clearance_mm
+        for f in np.linspace(0.0, 1.0, 21):
+            q = np.array(
+                [q1_now + f * (self._start_insertion_mm - q1_now)] + [(1.0 - f) * b for b in bends]
+            )
+            Z = model.planar_xz(q)
+            cp = critical_point_xz(Z, model.s_joints, self.obstacles, 0.0)
+            if cp is not None and cp.distance_mm < clearance:
+                raise _Refused(
+                    f"the ramp to the start pose would sweep the backbone through obstacle "
+                    f"{_name(self.obstacles, cp)} ({-cp.distance_mm:.1f} mm deep, {100 * f:.0f} % "
+                    "of the way): move the obstacle first"
+                )
+
+    def _tendon_free_model(self) -> ReducedModel:
+        if self._model is None:
+            self._model = ReducedModel(self.manip, self.manip.control.links)
+        return self._model
+
     def _fresh_or_refuse(self) -> None:
         age_ms = (time.monotonic_ns() - self._last_sample_ns) / 1e6
         if age_ms > self.limits.stale_ms:
@@ -286,12 +338,20 @@ class RealtimeLoop:
         t_max = float(np.max(step.tendons.tension_N))
         if t_max > ctl.max_tension_N + 1e-9:
             return f"tendon tension {t_max:.1f} N above {ctl.max_tension_N:g} N"
-        bends = np.degrees(np.abs(step.q[1:]))
+        q_meas = step.q if step.q_measured is None else step.q_measured
+        bends = np.degrees(np.abs(q_meas[1:]))
         if np.any(bends >= ctl.max_bend_deg - lim.bend_margin_deg):
             return f"bend angle {float(np.max(bends)):.1f}° at its range ±{ctl.max_bend_deg:g}°"
         ins = self.manip.insertion
         if not ins.min_mm - 1e-6 <= step.q[0] <= ins.max_mm + 1e-6:
             return f"insertion {step.q[0]:.1f} mm outside {ins.min_mm:g} … {ins.max_mm:g} mm"
+        cp = step.critical
+        if cp is not None and cp.distance_mm < ctl.min_clearance_mm:
+            return (
+                f"contact: the backbone is {-cp.distance_mm:.1f} mm inside obstacle "
+                f"{_name(self.obstacles, cp)} (s = {cp.s_mm:.0f} mm; clearance "
+                f"{ctl.min_clearance_mm:g} mm)"
+            )
         if self.state == "running":
             hb_s = (time.monotonic_ns() - self.last_heartbeat_ns) / 1e9
             if hb_s > lim.heartbeat_timeout_s:
@@ -340,6 +400,7 @@ class RealtimeLoop:
             meas = self.sensor.points_xz(
                 strain, self.insertion_mm if self.ctl is None else float(self.ctl.q[0])
             )
+            self._meas = meas
         t2 = time.monotonic_ns()
         stale_ms = (now_ns - self._last_sample_ns) / 1e6
         away_ms = (self.away_ns - self._away_at_sample_ns) / 1e6  # of it, the loop away
@@ -354,15 +415,25 @@ class RealtimeLoop:
             step = self.ctl.step_xz(self.t_run_s, x, v, feed, self.sensor.s_nodes_mm)
             why = self._interlocks(step)
             if why is not None:
-                self._stop("stopped" if "heartbeat" in why else "fault", why)
+                stop = why.startswith(("operator heartbeat", "contact"))
+                self._stop("stopped" if stop else "fault", why)
             else:
                 self.pull_in_mm = step.tendons.pull_in_mm
                 self.insertion_mm = float(step.q[0])
-                self.t_run_s += 1.0 / self.rate_hz
+                if self.t_run_s + 0.5 / self.rate_hz >= self.path.duration_s:
+                    # the path and its last dwell are done: hold the pose (t, and with it
+                    # the obstacles' timed motion, stops here)
+                    self.state, self.reason = "done", ""
+                    self._event(
+                        "completed",
+                        f"run completed: {self.path.length_mm:.0f} mm in {self.t_run_s:.1f} s",
+                    )
+                else:
+                    self.t_run_s += 1.0 / self.rate_hz
         if self.state == "armed" and self.ctl is None:
             self._approach()
         t3 = time.monotonic_ns()
-        if self.state in ("armed", "running", "stopped"):
+        if self.state in ("armed", "running", "done", "stopped"):
             try:
                 self.dev.tendons.command(self.pull_in_mm.tolist())
                 self.dev.stage.command([self.insertion_mm])
@@ -445,6 +516,10 @@ class RealtimeLoop:
             if self.tick_count % self._model_every == 0:
                 Z = ctl.model.planar_xz(ctl.q)
                 out["model_xz"] = np.column_stack([Z.real, Z.imag]).tolist()
+        if self.path is not None:
+            out["duration_s"] = self.path.duration_s
+        if step is not None and step.q_measured is not None and self.mode != "ol":
+            out["bend_measured_deg"] = np.degrees(step.q_measured[1:]).tolist()
         if step is not None:
             out.update(
                 reference_mm=[float(step.reference_mm[0]), float(step.reference_mm[2])],
@@ -459,10 +534,44 @@ class RealtimeLoop:
         elif meas is not None and self.obstacles:
             cp = critical_point_xz(meas, self.sensor.s_nodes_mm, self.obstacles, self.t_run_s)
         if cp is not None:
+            self._warn_proximity(cp)
             out["obstacle_distance_mm"] = float(cp.distance_mm)
             out["critical_mm"] = [float(cp.point_mm[0]), float(cp.point_mm[2])]
             out["d0_mm"] = [float(cp.d0_mm[0]), float(cp.d0_mm[2])]  # surface → backbone
         return out
+
+    def _warn_proximity(self, cp: CriticalPoint) -> None:
+        """A warning once per approach closer than ε (armed, running, done), and once per
+        obstacle lying over the shaft while idle."""
+        eps = self.manip.control.avoidance_distance_mm
+        name = _name(self.obstacles, cp)
+        d = float(cp.distance_mm)
+        if self.state == "idle":
+            key = f"overlap {name}"
+            if d < 0.0 and key not in self._near:
+                self._near.add(key)
+                self._event(
+                    "overlap",
+                    f"obstacle {name} lies over the shaft ({-d:.1f} mm deep): move it before "
+                    "arming",
+                    "warning",
+                )
+            elif d > 1.0:
+                self._near.discard(key)
+            return
+        if d < eps and name not in self._near:
+            self._near.add(name)
+            self._event(
+                "proximity", f"backbone {d:.1f} mm from obstacle {name} (ε {eps:g} mm)", "warning"
+            )
+        elif d > eps + 1.0:
+            self._near.discard(name)
+
+
+def _name(obstacles: tuple[Obstacle, ...], cp: CriticalPoint) -> str:
+    """An obstacle's name for a message (its index when it has none)."""
+    ob = obstacles[cp.index] if 0 <= cp.index < len(obstacles) else None
+    return repr(ob.name) if ob is not None and ob.name else f"#{cp.index}"
 
 
 class _Refused(Exception):  # noqa: N818 - internal: a command refused in this state
