@@ -216,8 +216,6 @@ class Controller:
         )
         self._rate = self.rate_max.tolist()
         self._offset = math.radians(ctl.max_command_offset_deg)
-        self._cmd_rate = math.radians(ctl.max_command_rate_deg_per_s)
-        self._unwind_gain = ctl.offset_unwind_per_s
         self.q = np.zeros(self.model.n_q)
         self.q[0] = np.clip(0.0, self.q_min[0], self.q_max[0])
         self._pairs = self.tendons.planar_pairs
@@ -293,29 +291,17 @@ class Controller:
         dt = self.dt_s
         q = [q_old[i] + q_dot[i] * dt for i in range(len(q_old))]
         limited = False
-        if closed and self._moving:
-            # reversing against the friction offset: the offset is unwound at the drives'
-            # pace (it is tendon travel that does not move the shape), up to the command rate
-            k, cap = self._unwind_gain, self._cmd_rate
-            for i in range(1, len(q)):
-                off = q_old[i] - q_m[i]
-                # a reversal against more than 2° of offset: the extra speed is at most twice
-                # the motion asked for (a stop or noise unwinds little), within the command rate
-                if q_dot[i] * off < 0.0 and abs(off) > 0.035:
-                    room = min(max(cap - abs(q_dot[i]), 0.0), 2.0 * abs(q_dot[i]))
-                    # k·Δt < 1: the offset shrinks, never crosses zero
-                    q[i] += max(-room, min(room, -k * off)) * dt
         q[0] = min(max(q[0], self.q_min[0]), self.q_max[0])
         if closed:
             off = self._offset
             for i in range(1, len(q)):
                 lo, hi = q_m[i] - off, q_m[i] + off
-                if q[i] < lo or q[i] > hi:
-                    limited = True
-                    # never push further out; a command already beyond only comes back
-                    q[i] = max(
-                        min(q[i], max(hi, min(q_old[i], q[i]))), min(lo, max(q_old[i], q[i]))
-                    )
+                # never push further out; a command already beyond (the shape moved back
+                # under it) may only come back
+                if q[i] > hi:
+                    q[i], limited = min(q[i], max(hi, q_old[i])), True
+                elif q[i] < lo:
+                    q[i], limited = max(q[i], min(lo, q_old[i])), True
         if not self._with_tendons:
             self.q = np.array(q)
             return limited, self._no_tendons
@@ -418,8 +404,8 @@ class Controller:
             else:
                 Jc = self.model.jacobian_xz(self.model.shape(qm_arr), s_cp).tolist()
             avoid = (Jc, terms[0], terms[1])
-        # the plan's pull and the offset's unwinding act while the reference moves: at rest
-        # (the dwells) they would only turn the friction over and jolt the shape
+        # the plan's pull acts while the reference moves: at rest (the dwells) it would only
+        # turn the friction over and jolt the shape
         self._moving = vx != 0.0 or vz != 0.0
         if closed and not self._moving:
             # at rest, hold within a dead band: each correction of a fraction of a mm reverses

@@ -278,11 +278,6 @@ class ControlSettings:
     #: closed loop: largest offset of the commanded bend from the measured one (the friction
     #: compensation the loop may build up; anti-windup beyond it), deg
     max_command_offset_deg: float = 45.0
-    #: closed loop: fastest change of a commanded bend (the drives' pull-in speed allows more
-    #: than the shape's rate limit; used to unwind the friction offset on a reversal), deg/s
-    max_command_rate_deg_per_s: float = 180.0
-    #: closed loop: rate at which a reversal unwinds the friction offset, 1/s
-    offset_unwind_per_s: float = 10.0
     #: closed loop at rest (the dwells): tracking errors below this are held, not corrected
     #: (a correction reverses a tendon; its friction turning over jolts the shape), mm
     rest_deadband_mm: float = 0.15
@@ -319,8 +314,6 @@ class ControlSettings:
             "max_reference_speed_mm_per_s",
             "limit_braking_s",
             "max_command_offset_deg",
-            "max_command_rate_deg_per_s",
-            "offset_unwind_per_s",
             "preview_max_error_mm",
         ):
             _positive(name, getattr(self, name))

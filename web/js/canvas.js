@@ -208,13 +208,14 @@ export class XZCanvas {
     g.drawImage(this.layer, 0, 0);
     g.setTransform(this.dpr, 0, 0, this.dpr, 0, 0);
     const f = this.frame;
-    const t = f && f.state === "running" ? f.t_run_s || 0 : 0;
+    // obstacles move with the run's time and stop where the run ended
+    const t = f && (f.state === "running" || f.state === "done") ? f.t_run_s || 0 : 0;
     for (const [id, ob] of Object.entries(this.obstacles)) this.obstacle(id, ob, t);
     if (this.drag && this.drag.kind === "new-ob") {
       this.obstacle(null, { center_mm: this.drag.center, radius_mm: this.drag.radius, velocity_mm_per_s: [0, 0] }, 0);
     }
     this.line(this.applied, "rgba(200, 210, 225, 0.55)", 2);
-    if (this.preview) this.line(this.preview.points_mm, this.preview.ok ? "#4cc9f0" : "#ff6b6b", 1.5, [6, 4]);
+    if (this.preview) this.previewLines(this.preview);
     this.waypoints.forEach((p, i) => {
       const sel = this.selected && this.selected.kind === "wp" && this.selected.id === i;
       this.dot(p, sel ? 6 : 5, sel ? "#ffffff" : "#4cc9f0");
@@ -334,6 +335,19 @@ export class XZCanvas {
       const [, py] = this.toPx([0, z]);
       g.fillText(`${z}`, 3, py - 2);
     }
+  }
+
+  // the path as the server sampled it: blue where a continuous joint motion follows it, red
+  // from where it breaks (or all red when it cannot be drawn at all); the tip path the
+  // preview on the model predicts, thin green
+  previewLines(p) {
+    const pts = p.points_mm || [];
+    const s = p.s_mm || [];
+    const cut = p.ok ? pts.length : p.fail_s_mm != null && s.length ? s.findIndex((v) => v >= p.fail_s_mm) : 0;
+    const k = cut < 0 ? pts.length : cut;
+    if (k > 1) this.line(pts.slice(0, k), "#4cc9f0", 1.5, [6, 4]);
+    if (k < pts.length) this.line(pts.slice(Math.max(k - 1, 0)), "#ff6b6b", 2, [6, 4]);
+    if (p.predicted_xz_mm) this.line(p.predicted_xz_mm, "rgba(60, 207, 110, 0.8)", 1);
   }
 
   legend(W, H) {

@@ -191,7 +191,9 @@ async function preview() {
   if (!res) return;
   canvas.preview = res;
   canvas.dirty = true;
-  if (res.ok) drawMsg(`path ${res.length_mm.toFixed(1)} mm, ${res.duration_s.toFixed(1)} s at ${$("speed").value} mm/s — Apply to send`, "ok");
+  const pred = res.predicted_max_error_mm;
+  const predText = pred == null ? "" : `, predicted max error ${pred.toFixed(2)} mm`;
+  if (res.ok) drawMsg(`path ${res.length_mm.toFixed(1)} mm, ${res.duration_s.toFixed(1)} s at ${$("speed").value} mm/s${predText} — Apply to send`, "ok");
   else drawMsg(res.error, "error");
 }
 
@@ -297,10 +299,10 @@ function refreshButtons(stateOverride) {
     arm: can && st === "idle" && hasPath,
     start: can && st === "armed",
     pause: can && st === "running",
-    reset: can && (st === "stopped" || st === "fault"),
+    reset: can && ["stopped", "fault", "done"].includes(st),
     tare: can && st === "idle",
     home: can && st === "idle",
-    apply: can && ["idle", "armed", "stopped"].includes(st),
+    apply: can && ["idle", "armed", "stopped", "done"].includes(st),
     clear: can,
     "ob-apply": can,
     "ob-delete": can,
@@ -322,6 +324,7 @@ function refreshButtons(stateOverride) {
   if (!why && !hasPath && st === "idle") hint = "draw a path and Apply it (or load a preset), then Arm";
   else if (!why && st === "armed") hint = "armed: the drives ramp to the start pose; Start when ready";
   else if (!why && (st === "stopped" || st === "fault")) hint = `${st}: ${ui.latest?.reason || ""} — Reset to continue`;
+  else if (!why && st === "done") hint = "done: the run completed and its session is closed; the pose is held — Reset to run again";
   setText($("why"), hint);
 }
 
@@ -336,6 +339,9 @@ function renderStatus() {
     setClass(st, `pill ${m.state}`);
     setText($("mode-now"), { ol: "open loop", cl: "closed loop", "cl-noa": "closed loop, no avoidance" }[m.mode] ?? m.mode);
     setText($("rate"), `${(1000 / (ui.workspace?.period_ms || m.period_ms)).toFixed(0)} Hz · ${m.period_ms.toFixed(2)} ms · ${m.overruns} overruns`);
+    const dur = m.duration_s;
+    const runs = ["armed", "running", "done", "stopped"].includes(m.state);
+    setText($("progress"), dur && runs ? `${(m.t_run_s || 0).toFixed(1)} / ${dur.toFixed(1)} s${m.state === "done" ? " ✓ completed" : ""}` : "—");
   }
   setText($("controller"), ui.controller ? (ui.controller === ui.me ? `you (${ui.me})` : ui.controller) : "nobody");
 }
@@ -348,6 +354,7 @@ function onTelemetry(m) {
   ui.latest = m;
   if (prev && prev.state !== m.state) {
     if (m.state === "fault") raise("error", `fault: ${m.reason}`);
+    if (m.state === "done") drawMsg(`run completed in ${(m.t_run_s || 0).toFixed(1)} s; the pose is held — Reset to run again`, "ok");
     refreshButtons();
     if (m.state === "armed" || m.state === "idle") sessions.refresh();
   }
