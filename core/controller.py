@@ -70,9 +70,11 @@ def _dls2(
 ) -> tuple[list[list[float]], float]:
     """:func:`dls_inverse` for a 2 × n Jacobian in plain floats: (J* as n × 2, λ²)."""
     r0, r1 = J
-    a = sum(x * x for x in r0)
-    b = sum(x * y for x, y in zip(r0, r1, strict=True))
-    d = sum(y * y for y in r1)
+    a = b = d = 0.0
+    for x, y in zip(r0, r1, strict=True):
+        a += x * x
+        b += x * y
+        d += y * y
     tr, det = a + d, a * d - b * b
     smin = math.sqrt(max(0.5 * (tr - math.sqrt(max(tr * tr - 4 * det, 0.0))), 0.0))
     lam2 = lam_max**2 * (1.0 - (smin / sig0) ** 2) if smin < sig0 else 0.0
@@ -111,12 +113,31 @@ def sns_solve(
     best: list[float] | None = None
     best_s = -1.0
     lam2 = 0.0
+    rng = range(n)
     for _ in range(n + 1):
-        Jw = [[J[r][i] if free[i] else 0.0 for i in range(n)] for r in range(m)]
-        Jp, lam2 = _dls_rows(Jw, lam_max, sig0)
-        JqN = [sum(J[r][i] * qN[i] for i in range(n)) for r in range(m)]
-        q_t = [sum(Jp[i][r] * u[r] for r in range(m)) for i in range(n)]
-        q_n = [qN[i] - sum(Jp[i][r] * JqN[r] for r in range(m)) for i in range(n)]
+        if m == 2:  # the loop's hot path: the products written out
+            J0, J1 = J
+            Jp, lam2 = _dls2(
+                (
+                    [J0[i] if free[i] else 0.0 for i in rng],
+                    [J1[i] if free[i] else 0.0 for i in rng],
+                ),
+                lam_max,
+                sig0,
+            )
+            c0 = c1 = 0.0
+            for i in rng:
+                c0 += J0[i] * qN[i]
+                c1 += J1[i] * qN[i]
+            u0, u1 = u
+            q_t = [p0 * u0 + p1 * u1 for p0, p1 in Jp]
+            q_n = [qN[i] - (Jp[i][0] * c0 + Jp[i][1] * c1) for i in rng]
+        else:
+            Jw = [[J[r][i] if free[i] else 0.0 for i in rng] for r in range(m)]
+            Jp, lam2 = _dls_rows(Jw, lam_max, sig0)
+            JqN = [sum(J[r][i] * qN[i] for i in rng) for r in range(m)]
+            q_t = [sum(Jp[i][r] * u[r] for r in range(m)) for i in rng]
+            q_n = [qN[i] - sum(Jp[i][r] * JqN[r] for r in range(m)) for i in rng]
         # the largest task scale with every joint inside its bounds, and who sets it
         s, worst, at = 1.0, -1, 0.0
         for i in range(n):
@@ -267,7 +288,11 @@ class Controller:
         if avoid is not None:
             Jc, xc, _ = avoid
             Jcp, _ = _dls_rows(Jc, lam, sig)
-            q0 = [sum(Jcp[i][r] * xc[r] for r in range(len(xc))) for i in range(n)]  # J_cp* ẋ_cp
+            if len(xc) == 2:
+                x0, x1 = xc
+                q0 = [p0 * x0 + p1 * x1 for p0, p1 in Jcp]  # J_cp* ẋ_cp
+            else:
+                q0 = [sum(Jcp[i][r] * xc[r] for r in range(len(xc))) for i in range(n)]
         else:
             q0 = self._secondary(t_s, q_m) if self._moving else [0.0] * n
         q_dot, scale, lam2 = sns_solve(J, u, q0, lo, hi, lam, sig)
@@ -363,7 +388,9 @@ class Controller:
             else:
                 s_nodes = measured_s_mm
             tangent = self.model.bends_from_xz(Zb, s_nodes)
-            bends, Z = self.model.fit_bends_xz(
+            # the fit linearises at its start: the tick's Jacobian is taken there
+            self._q_lin = [float(self.q[0]), *(self._fit if self._fit is not None else tangent)]
+            bends, Z, self._J_fit = self.model.fit_bends_xz(
                 float(self.q[0]), complex(Zb[-1]), tangent, self._fit
             )
             self._fit = bends
@@ -389,7 +416,14 @@ class Controller:
         vx, _, vz = (float(v) for v in reference_velocity_mm_per_s)
         ex, ez = rx - tip.real, rz - tip.imag
         qm_arr = np.array(q_m)
-        if self.fast:
+        if closed and self._J_fit:
+            # the fit's, at its linearisation (the last tick's fit: a fraction of a degree off)
+            J = (
+                self._J_fit
+                if self.fast
+                else self.model.jacobian_xz(self.model.shape(np.array(self._q_lin)), L).tolist()
+            )
+        elif self.fast:
             J = self.model.jacobian_xz_complex(qm_arr, Z, L)
         else:
             J = self.model.jacobian_xz(self.model.shape(qm_arr), L).tolist()
@@ -509,6 +543,8 @@ class Controller:
     _moving: bool = True
     _holding: bool = False
     _fit: list[float] | None = None  # the last tick's fitted bends (the next fit's start)
+    _J_fit: list[list[float]] | None = None  # the fit's tip Jacobian (the tick's)
+    _q_lin: list[float] | None = None  # where the fit linearised
 
 
 def _constraint_first(

@@ -13,6 +13,7 @@ numbers in the plane; tested).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,17 +99,21 @@ class ReducedModel:
             ends = [int(np.argmin(np.abs(s - e))) for e in self.chain.segment_ends_mm]
             self._bend_nodes = (key, ends)
         ends = self._bend_nodes[1]
-        d = np.diff(Zb)
-        psi = np.arctan2(d.real, d.imag).tolist()  # chord headings from +z toward +x
-        last = len(psi) - 1
+        last = len(Zb) - 2  # the last chord
+
+        def heading(k: int) -> float:  # chord k, from +z toward +x
+            d = complex(Zb[k + 1]) - complex(Zb[k])
+            return math.atan2(d.real, d.imag)
+
         out, prev = [], 0.0
         for k in ends:
             if k <= 0:
                 head = 0.0
             elif k > last:
-                head = psi[last] + 0.5 * (psi[last] - psi[last - 1]) if last else psi[last]
+                h1 = heading(last)
+                head = h1 + 0.5 * (h1 - heading(last - 1)) if last else h1
             else:
-                head = 0.5 * (psi[k - 1] + psi[k])
+                head = 0.5 * (heading(k - 1) + heading(k))
             out.append(head - prev)
             prev = head
         return out
@@ -120,36 +125,33 @@ class ReducedModel:
         prior: list[float],
         start: list[float] | None = None,
         weight_mm_per_rad: float = 5.0,
-        iterations: int = 2,
-    ) -> tuple[list[float], CArray]:
+    ) -> tuple[list[float], CArray, list[list[float]]]:
         """Bends whose model tip (at insertion ``q1_mm``) is the measured ``tip_xz``, closest to
-        ``prior`` (the tangent turns of :meth:`bends_from_xz`): Gauss–Newton on
+        ``prior`` (the tangent turns of :meth:`bends_from_xz`): one Gauss–Newton step on
         ‖tip(θ) − tip_m‖² + w² ‖θ − θ_prior‖² (w in mm/rad keeps it defined where the tip cannot
-        move, e.g. along z when straight), from ``start``. Returns (bends, model joints x + i z).
-        With friction the real curvature falls guide by guide, so the tangent turns put the
-        model's tip elsewhere; these put it where the FBG tip is, so the model's Jacobian and
-        its self-motion are taken where the manipulator's tip is."""
+        move, e.g. along z when straight) from ``start``, the last tick's fit (one step a tick
+        tracks it; from the prior on the first). With friction the real curvature falls guide
+        by guide, so the tangent turns put the model's tip elsewhere; these put it where the FBG
+        tip is, so the model's Jacobian and self-motion are taken where the manipulator's tip
+        is. Returns (bends, the model's joints x + i z at the linearisation point, the tip
+        Jacobian rows there): the loop uses the last two as the tick's, a fraction of a degree
+        from the fit, one forward kinematics and one Jacobian a tick."""
         th = list(start if start is not None else prior)
         w2 = weight_mm_per_rad**2
-        L = self.chain.length_mm
         q = np.array([q1_mm, *th])
         Z = self.planar_xz(q)
-        for _ in range(iterations):
-            J = self.jacobian_xz_complex(q, Z, L)
-            rx, rz = Z[-1].real - tip_xz.real, Z[-1].imag - tip_xz.imag
-            n = len(th)
-            # normal equations (n × n): (JᵀJ + w² I) Δ = −Jᵀ r − w² (θ − θ_prior)
-            A = [
-                [sum(J[r][1 + i] * J[r][1 + j] for r in (0, 1)) for j in range(n)] for i in range(n)
-            ]
-            b = [-(J[0][1 + i] * rx + J[1][1 + i] * rz) - w2 * (th[i] - prior[i]) for i in range(n)]
-            for i in range(n):
-                A[i][i] += w2
-            d = np.linalg.solve(np.array(A), np.array(b)).tolist() if n != 2 else _solve2(A, b)
-            th = [th[i] + d[i] for i in range(n)]
-            q = np.array([q1_mm, *th])
-            Z = self.planar_xz(q)
-        return th, Z
+        J = self.jacobian_xz_complex(q, Z, self.chain.length_mm)
+        tip = complex(Z[-1])
+        rx, rz = tip.real - tip_xz.real, tip.imag - tip_xz.imag
+        n = len(th)
+        # normal equations (n × n): (JᵀJ + w² I) Δ = −Jᵀ r − w² (θ − θ_prior)
+        j0, j1 = J[0][1:], J[1][1:]
+        A = [[j0[i] * j0[k] + j1[i] * j1[k] for k in range(n)] for i in range(n)]
+        b = [-(j0[i] * rx + j1[i] * rz) - w2 * (th[i] - prior[i]) for i in range(n)]
+        for i in range(n):
+            A[i][i] += w2
+        d = _solve2(A, b) if n == 2 else np.linalg.solve(np.array(A), np.array(b)).tolist()
+        return [th[i] + d[i] for i in range(n)], Z, J
 
     def jacobian_xz_complex(self, q: Array, Z: CArray, s_mm: float) -> list[list[float]]:
         """x, z rows of ∂p(s)/∂q from the complex joint positions: turning joint j about +y

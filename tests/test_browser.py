@@ -134,10 +134,15 @@ def test_02_draw_a_trajectory_by_clicks(served, operator):
     p.page.wait_for_timeout(600)
     wp = p.js("window.tendril.canvas.waypoints")
     assert len(wp) == 3 and abs(wp[2][0] + 28) < 1.0 and abs(wp[2][1] - 163) < 1.0
+    # 2 mm/s: the run lasts ~18 s, longer than test 05 watches it (a run ends by itself)
+    p.page.fill("#speed", "2")
+    p.page.dispatch_event("#speed", "change")
+    p.page.wait_for_function("window.tendril.canvas.preview?.ok === true")
     p.page.click("#apply")
     p.page.wait_for_function("document.querySelector('#draw-msg').textContent.includes('applied')")
     traj = api(served, "/trajectory")["trajectory"]
     assert traj["type"] == "spline" and len(traj["waypoints_mm"]) == 3
+    assert traj["speed_mm_per_s"] == 2
     assert abs(traj["waypoints_mm"][0][1] - 160) < 1.0
     assert p.page.locator("#arm").is_enabled()
     p.shot("02-trajectory")
@@ -267,6 +272,44 @@ def test_07_download_the_session_as_mcap(served, operator, tmp_path):
     assert set(states[end:]) <= {"idle"} and states.index("stopped") > states.index("running")
     ops = [c["op"] for c in s.topic("/commands")]
     assert "start" in ops and "stop" in ops
+
+
+def test_07b_a_run_completes_holds_its_pose_and_closes_its_session(served, operator):
+    """At the end of the path and its last dwell the run is done: the pose is held, the page
+    says so, and the session closes as completed (not left recording)."""
+    p = operator
+    p.page.fill("#speed", "10")
+    p.page.dispatch_event("#speed", "change")
+    p.page.wait_for_function("window.tendril.canvas.preview?.ok === true")
+    msg = p.page.locator("#draw-msg").inner_text()
+    assert "predicted max error" in msg, msg
+    p.page.click("#apply")
+    p.page.wait_for_function("document.querySelector('#draw-msg').textContent.includes('applied')")
+    p.page.click("#arm")
+    p.wait_state("armed")
+    p.page.click("#start")
+    p.wait_state("running", 40)
+    p.page.wait_for_function(
+        "document.querySelector('#progress').textContent.includes('/')", timeout=5000
+    )
+    p.wait_state("done", 30)
+    p.page.wait_for_function(
+        "document.querySelector('#progress').textContent.includes('completed')", timeout=3000
+    )
+    done_at, total = (float(v) for v in p.page.locator("#progress").inner_text().split()[0:3:2])
+    assert abs(done_at - total) <= 0.11, (done_at, total)  # the path and its dwells (0.1 s shown)
+    assert "Reset" in p.page.locator("#why").inner_text()
+    tip0 = p.js("window.tendril.ui.latest.measured_xz.at(-1)")
+    t0 = p.js("window.tendril.ui.latest.t_run_s")
+    p.page.wait_for_timeout(1500)
+    assert p.state() == "done" and p.js("window.tendril.ui.latest.t_run_s") == t0
+    tip1 = p.js("window.tendril.ui.latest.measured_xz.at(-1)")
+    assert abs(tip1[0] - tip0[0]) < 0.3 and abs(tip1[1] - tip0[1]) < 0.3  # the pose is held
+    sessions = httpx.get(served.url + "/api/sessions").json()
+    assert sessions[0]["exit_status"] == "completed" and not sessions[0]["active"], sessions[0]
+    p.shot("07b-completed")
+    p.page.click("#reset")
+    p.wait_state("idle", 10)
 
 
 def test_08_an_observer_sees_everything_and_cannot_command(served, browser, operator):

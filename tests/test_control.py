@@ -154,10 +154,14 @@ def test_avoidance_moves_only_in_the_null_space_of_the_tip(manip):
     assert a.critical is not None and 1.0 < a.critical.distance_mm < 5.0
     assert a.avoidance_active and not b.avoidance_active and not a.avoidance_priority
     assert a.task_scale == 1.0 and b.task_scale == 1.0
-    # the law is evaluated at the joints read off the fed-back backbone
+    # the law is evaluated at the joints read off the fed-back backbone: the bends fitted to
+    # its tip, linearised (on a first tick) at the tangent turns
     assert np.allclose(a.q_measured, b.q_measured)
     assert np.allclose(a.q_measured, q0, atol=0.02)
-    J = with_av.model.jacobian(with_av.model.shape(a.q_measured), 160.0)[[0, 2]]
+    s_nodes = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(shape.p, axis=0), axis=1))])
+    Zb = shape.p[:, 0] + 1j * shape.p[:, 2]
+    q_lin = np.array([q0[0], *with_av.model.bends_from_xz(Zb, s_nodes)])
+    J = with_av.model.jacobian(with_av.model.shape(q_lin), 160.0)[[0, 2]]
     assert not np.allclose(a.q_dot, b.q_dot)
     assert np.allclose(J @ a.q_dot, J @ b.q_dot, atol=1e-9)
 
