@@ -90,6 +90,7 @@ class Planner:
         self.model = ReducedModel(manip, ctl.links, planar=True)
         self.supported = self.model.n_q == 3
         self.step_mm = step_mm
+        self.tolerance_mm = 0.5
         #: cost weights: bends (rad², per sample: small bends need less tension and meet less
         #: friction), joint motion between samples (rate-normalised)
         self.w_bend, self.w_move, self.w_tension = 0.5, 50.0, 0.01
@@ -101,6 +102,7 @@ class Planner:
         self._curv = np.array([EI[k] / lengths[k] for k in range(len(lengths))])
         self._arm = np.array(arm)
         self.max_samples = max_samples
+        self.margin_deg = margin_deg
         self.lim_rad = math.radians(ctl.max_bend_deg - margin_deg)
         self.rate = np.array(
             [manip.insertion.max_speed_mm_per_s, *[math.radians(ctl.max_bend_rate_deg_per_s)] * 2]
@@ -140,8 +142,17 @@ class Planner:
         th2 = self.th2[j] + w * (self.th2[j + 1] - self.th2[j])
         back = self.backbone[i, j] + w[:, None] * (self.backbone[i, j + 1] - self.backbone[i, j])
         q1 = z_mm - back[:, -1].imag
-        ok = (q1 >= self.ins[0] - 1e-9) & (q1 <= self.ins[1] + 1e-9)
-        return i[ok], th2[ok], q1[ok], back[ok]
+        # within the grid's interpolation error (and the old point-wise check's 0.5 mm) of the
+        # stage's range counts, at the end it reaches
+        tol = self.tolerance_mm
+        ok = (q1 >= self.ins[0] - tol) & (q1 <= self.ins[1] + tol)
+        if not ok.any():  # just outside the reachable set: its grid nodes within tolerance
+            dz = z_mm - self.F.imag
+            q1g = np.clip(dz, *self.ins)
+            near = np.hypot(self.F.real - x_mm, dz - q1g) <= tol
+            gi, gj = np.nonzero(near)
+            return gi, self.th2[gj], q1g[gi, gj], self.backbone[gi, gj]
+        return i[ok], th2[ok], np.clip(q1[ok], *self.ins), back[ok]
 
     def miss_mm(self, x_mm: float, z_mm: float) -> float:
         """How close the tip gets to (x, z) within the limits (over the grid), mm."""
@@ -183,7 +194,8 @@ class Planner:
                     "trajectory",
                     f"the path is not reachable {s[k]:.0f} mm along it, at ({pts[k, 0]:.1f}, "
                     f"{pts[k, 1]:.1f}) mm (the tip gets no closer than "
-                    f"{self.miss_mm(*pts[k]):.1f} mm within the joint limits)",
+                    f"{self.miss_mm(*pts[k]):.1f} mm with every bend {self.margin_deg:g}° inside "
+                    "its range)",
                     float(s[k]),
                 )
             q = np.stack([q1, self.th1[i], th2], axis=1)

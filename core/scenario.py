@@ -352,7 +352,8 @@ def check_feasible(scenario: Scenario, manip: Manipulator, tolerance_mm: float =
             raise ParameterError(
                 f"trajectory.waypoints_mm[{i}]",
                 f"({wp[0]:g}, {wp[2]:g}) mm is not reachable (the tip gets no closer than "
-                f"{planner.miss_mm(float(wp[0]), float(wp[2])):.1f} mm within the joint limits)",
+                f"{planner.miss_mm(float(wp[0]), float(wp[2])):.1f} mm within the joint limits, "
+                f"every bend {planner.margin_deg:g}° inside its range)",
             )
     # a continuous joint motion along the whole path (core/planner.py), or where it breaks
     planner.plan(scenario.path, q_start, scenario.obstacles, clearance_mm=ctl.min_clearance_mm)

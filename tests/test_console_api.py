@@ -179,3 +179,53 @@ def test_a_run_replays_at_display_rate_with_its_plan(client):
 
 def test_ui_settings(client):
     assert client.get("/api/ui").json() == {"viser_port": None, "telemetry_hz": 60.0}
+
+
+def test_preview_predicts_the_run_and_names_where_a_path_breaks(client):
+    """The preview simulates the controller on the model: predicted tip path, joint margins,
+    predicted max error, fast enough to follow a dragged waypoint; a path that no continuous
+    motion follows is red from where it breaks."""
+    body = {"waypoints_mm": [[0, 160], [-15, 168], [-30, 165], [-20, 150]], "kind": "spline"}
+    t0 = time.perf_counter()
+    ok = client.post("/api/trajectory/preview", json=body).json()
+    took_s = time.perf_counter() - t0
+    assert ok["ok"], ok["error"]
+    assert len(ok["predicted_xz_mm"]) > 100 and ok["predicted_max_error_mm"] < 0.5
+    assert set(ok["joint_margin"]) == {"insertion", "proximal bend", "distal bend"}
+    assert len(ok["s_mm"]) == len(ok["points_mm"]) and ok["s_mm"][-1] == pytest.approx(
+        ok["length_mm"], abs=0.01
+    )
+    assert took_s < 5.0  # interactive (the README's figure is from tendril bench steering)
+    down = {"waypoints_mm": [[0, 160], [0, 156], [0, 152]], "kind": "polyline"}
+    bad = client.post("/api/trajectory/preview", json=down).json()
+    assert not bad["ok"] and "no continuous motion" in bad["error"]
+    assert bad["fail_s_mm"] is not None and bad["fail_s_mm"] < 5.0
+
+
+def test_a_completed_run_closes_its_session_as_completed(client):
+    r = client.put(
+        "/api/trajectory",
+        json={
+            "waypoints_mm": [[0, 160], [-5, 161]],
+            "kind": "polyline",
+            "speed_mm_per_s": 5,
+            "dwell_s": [0.2, 0.2],
+        },
+        headers=OP,
+    )
+    assert r.status_code == 200, r.text
+    assert r.json()["data"]["predicted_max_error_mm"] < 0.5
+    assert client.post("/api/arm", headers=OP).status_code == 200
+    wait(client, lambda s: s["state"] == "armed")
+    assert client.post("/api/start", headers=OP).status_code == 200
+    s = wait(client, lambda s: s["state"] == "done")
+    assert s["telemetry"]["t_run_s"] == pytest.approx(s["telemetry"]["duration_s"], abs=0.02)
+    t0 = time.monotonic()
+    while client.get("/api/sessions").json()[0]["active"] and time.monotonic() - t0 < 5:
+        time.sleep(0.05)
+    newest = client.get("/api/sessions").json()[0]
+    assert newest["exit_status"] == "completed" and newest["reason"].startswith("run completed")
+    events = [e["kind"] for e in client.get("/api/events").json()]
+    assert "completed" in events
+    assert client.post("/api/reset", headers=OP).status_code == 200
+    wait(client, lambda s: s["state"] == "idle")

@@ -162,3 +162,88 @@ def test_tracking_error_over_its_bound_is_a_fault():
         )
     finally:
         h.close()
+
+
+def _obstacle(x: float, z: float, r: float, vx: float = 0.0, name: str = "ob"):
+    from core.obstacles import Obstacle
+
+    return Obstacle("circle", (x, 0.0, z), r, velocity_mm_per_s=(vx, 0.0, 0.0), name=name)
+
+
+def test_a_run_ends_in_done_holding_its_pose(rig):
+    """At the end of the path and its last dwell the run completes: ``done``, an event, the
+    run's time (and the obstacles' timed motion) stops, the drives hold the pose."""
+    from core.trajectory import timed_path
+
+    rig.tick(20)
+    path = timed_path("polyline", np.array([[0, 0, 160.0], [-6, 0, 161.0]]), 5.0, (0.2, 0.3))
+    assert rig.command("trajectory", path=path)["ok"]
+    assert rig.command("arm")["ok"]
+    for _ in range(500):
+        if rig.command("start")["ok"]:
+            break
+    for _ in range(int(path.duration_s * RATE_HZ) + 50):
+        rig.tick()
+        if rig.loop.state != "running":
+            break
+    assert rig.loop.state == "done", rig.loop.reason
+    assert [p for k, p in rig.out if k == "event" and p["kind"] == "completed"]
+    t_end = rig.loop.t_run_s
+    assert t_end == pytest.approx(path.duration_s, abs=1.5 / RATE_HZ)
+    rig.tick(30)
+    assert rig.loop.state == "done" and rig.loop.t_run_s == t_end
+    assert all(rig.drives_enabled())  # the pose is held, not let go
+    tick = [p for k, p in rig.out if k == "tick"][-1]
+    assert tick["state"] == "done" and tick["duration_s"] == pytest.approx(path.duration_s)
+    assert not rig.command("arm")["ok"]  # done is latched like stopped: reset first
+    assert rig.command("reset")["ok"] and rig.loop.state == "idle"
+
+
+def test_contact_with_a_moving_obstacle_stops_the_run_and_names_it(rig):
+    """Closed loop without avoidance, an obstacle driven into the shaft: a proximity warning
+    within ε, then the contact interlock stops the run, naming the obstacle and the depth."""
+    assert rig.command("mode", mode="cl-noa")["ok"]
+    rig.start()
+    rig.command("obstacles", obstacles=[_obstacle(30.0, 100.0, 10.0, vx=-15.0, name="pusher")])
+    for _ in range(400):
+        if rig.loop.state != "running":
+            break
+        rig.tick()
+    assert rig.loop.state == "stopped", rig.loop.reason
+    assert rig.loop.reason.startswith("contact: the backbone is "), rig.loop.reason
+    assert "inside obstacle 'pusher'" in rig.loop.reason
+    kinds = [(p["kind"], p["severity"]) for k, p in rig.out if k == "event"]
+    assert ("proximity", "warning") in kinds
+    assert kinds.index(("proximity", "warning")) < kinds.index(("stopped", "warning"))
+
+
+def test_arm_refuses_a_ramp_that_would_sweep_through_an_obstacle(rig):
+    """Left bent after a stop, the shaft would sweep through an obstacle placed between it and
+    the straight start pose: arm is refused, naming it; moved away, arm goes."""
+    from core.trajectory import timed_path
+
+    rig.tick(20)
+    path = timed_path("polyline", np.array([[0, 0, 160.0], [-35, 0, 152.0]]), 5.0, (0.2, 5.0))
+    assert rig.command("trajectory", path=path)["ok"]
+    assert rig.command("arm")["ok"]
+    for _ in range(500):
+        if rig.command("start")["ok"]:
+            break
+    for k in range(int(8.0 * RATE_HZ)):
+        if k % 50 == 0:
+            rig.loop.submit({"op": "heartbeat"})  # the operator's page, alive
+        rig.tick()
+    assert rig.loop.state == "running", rig.loop.reason
+    assert rig.command("stop")["ok"] and rig.command("reset")["ok"]
+    rig.tick(20)
+    Z = rig.loop._meas
+    k = int(np.argmin(np.abs(Z.imag - 120.0)))
+    x_bent = float(Z[k].real)
+    assert x_bent < -10.0  # bent toward −x at z = 120
+    ob = _obstacle(x_bent / 2, 120.0, min(3.0, abs(x_bent) / 2 - 2.0), name="between")
+    rig.command("obstacles", obstacles=[ob])
+    reply = rig.command("arm")
+    assert not reply["ok"] and "sweep the backbone through obstacle 'between'" in reply["error"]
+    assert rig.loop.state == "idle"
+    rig.command("obstacles", obstacles=[_obstacle(60.0, 60.0, 5.0, name="away")])
+    assert rig.command("arm")["ok"]

@@ -1,0 +1,217 @@
+"""Steering on drawn paths: the limits inside the control law (SNS on the measured bends), the
+joint-space plan, the preview on the model, and runs on the simulated testbed (headless)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from core.controller import Controller, sns_solve
+from core.errors import ParameterError
+from core.params import testbed
+from core.planner import PlanError, planner_for
+from core.preview import preview_run
+from core.reduced import ReducedModel
+from core.scenario import _check_points, check_feasible, scenario_from_dict
+from server.experiment import run_scenario
+
+
+@pytest.fixture(scope="module")
+def manip():
+    return testbed()
+
+
+def _scenario(manip, waypoints, q1=0.0, speed=3.0, kind="spline", obstacles=()):
+    return scenario_from_dict(
+        {
+            "name": "drawn",
+            "start": {"insertion_mm": q1},
+            "trajectory": {
+                "type": kind,
+                "waypoints_mm": waypoints,
+                "speed_mm_per_s": speed,
+                "dwell_s": [1.0, 1.0],
+            },
+            "obstacles": list(obstacles),
+        },
+        manip,
+    )
+
+
+# -- the saturation in the null space ---------------------------------------------------------
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    th=st.tuples(st.floats(-1.2, 1.2), st.floats(-1.2, 1.2)),
+    u=st.tuples(st.floats(-40.0, 40.0), st.floats(-40.0, 40.0)),
+    q0=st.tuples(st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(-2.0, 2.0)),
+    cap=st.floats(0.05, 1.0),
+)
+def test_sns_keeps_every_joint_within_its_bounds_and_does_the_task_when_it_can(th, u, q0, cap):
+    manip = testbed()
+    model = ReducedModel(manip, 20)
+    q = np.array([10.0, *th])
+    J = model.jacobian_xz_complex(q, model.planar_xz(q), 160.0)
+    lo, hi = [-20.0, -cap, -1.05], [20.0, cap, 1.05]  # the proximal bend's bound is tight
+    q_dot, s, lam2 = sns_solve(J, list(u), list(q0), lo, hi, 0.5, 0.5)
+    assert all(lo[i] - 1e-9 <= q_dot[i] <= hi[i] + 1e-9 for i in range(3))
+    assert 0.0 <= s <= 1.0
+    task = np.array(J) @ np.array(q_dot)
+    if s == 1.0 and lam2 == 0.0:  # the whole task, undamped: exactly
+        assert np.allclose(task, u, atol=1e-6), (task, u)
+
+
+def test_sns_hands_the_task_to_the_free_joints_when_one_saturates(manip):
+    """A task the proximal bend alone would do at twice its rate: it is held at its bound and
+    the distal bend and insertion take over; the tip still moves as asked."""
+    model = ReducedModel(manip, 20)
+    q = np.array([10.0, 0.3, 0.2])
+    J = model.jacobian_xz_complex(q, model.planar_xz(q), 160.0)
+    u = [-30.0, 0.0]
+    free = sns_solve(J, u, [0.0, 0.0, 0.0], [-20, -1.05, -1.05], [20, 1.05, 1.05], 0.5, 0.5)
+    tight = sns_solve(J, u, [0.0, 0.0, 0.0], [-20, -0.05, -1.05], [20, 0.05, 1.05], 0.5, 0.5)
+    assert abs(free[0][1]) > 0.05  # unbounded, the proximal bend does a share
+    assert tight[1] == 1.0 and abs(tight[0][1]) == pytest.approx(0.05)
+    assert np.allclose(np.array(J) @ np.array(tight[0]), u, atol=1e-6)
+
+
+def test_measured_bends_put_the_model_tip_on_the_fbg_tip(manip):
+    """The fit's bends reproduce the fed-back tip (what the Jacobian and self-motion need);
+    on a model backbone they are its own bends."""
+    model = ReducedModel(manip, 20)
+    q = np.array([5.0, 0.4, -0.6])
+    Z = model.planar_xz(q)
+    bends = model.bends_from_xz(Z, model.s_joints)
+    fit = None
+    for _ in range(5):  # one Gauss–Newton step a tick, warm-started
+        fit, _, _ = model.fit_bends_xz(5.0, complex(Z[-1]), bends, fit)
+    tip = model.planar_xz(np.array([5.0, *fit]))[-1]
+    # the tangent turns of 8 mm chords are off by ~1°: the fit moves the tip back onto the
+    # measured one, up to the weak pull of that prior (w = 5 mm/rad)
+    prior_tip = model.planar_xz(np.array([5.0, *bends]))[-1]
+    assert abs(tip - Z[-1]) < 0.1 < abs(prior_tip - Z[-1])
+    assert np.allclose(fit, q[1:], atol=0.02)  # about a degree
+
+
+# -- the plan ----------------------------------------------------------------------------------
+
+
+def test_the_plan_is_continuous_within_the_limits_and_on_the_path(manip):
+    sc = _scenario(manip, [[0, 170], [-20, 172], [-40, 165], [-30, 155]], q1=10.0)
+    planner = planner_for(manip)
+    plan = planner.plan(sc.path, [10.0, 0.0, 0.0])
+    q = plan.q
+    assert np.allclose(q[0], [10.0, 0.0, 0.0])
+    assert np.all(np.abs(q[:, 1:]) <= math.radians(manip.control.max_bend_deg) + 1e-9)
+    dt = np.diff(plan.s_mm) / sc.path.speed_mm_per_s
+    rate = np.abs(np.diff(q[:, 1:], axis=0)) / dt[:, None]
+    assert rate.max() <= math.radians(manip.control.max_bend_rate_deg_per_s)
+    model = ReducedModel(manip, 20)
+    for k in range(5, len(q) - 5, 10):  # the plan's tip is on the path (grid + smoothing)
+        tip = model.planar_xz(q[k])[-1]
+        p = sc.path.points_mm[np.searchsorted(sc.path.s_mm, plan.s_mm[k])]
+        assert abs(tip - complex(p[0], p[2])) < 1.5
+
+
+def test_a_path_no_continuous_motion_follows_is_refused_where_it_breaks(manip):
+    """Straight down from the straight start at the stage's lower end: every point has an IK
+    solution (the old point-wise check accepted it), but no motion within the rate limits
+    leaves the straight pose downward: refused before motion, naming where and why."""
+    sc = _scenario(manip, [[0, 160], [0, 156], [0, 152]], kind="polyline")
+    model = ReducedModel(manip, 20)
+    lim = math.radians(manip.control.max_bend_deg)
+    q_lo, q_hi = np.array([0.0, -lim, -lim]), np.array([100.0, lim, lim])
+    _check_points(sc, model, q_lo, q_hi, np.zeros(3), 0.5)  # point by point: accepted
+    with pytest.raises(PlanError) as e:
+        check_feasible(sc, manip)
+    msg = str(e.value)
+    assert msg.startswith("trajectory: no continuous motion within the joint limits")
+    assert "mm along the path (insertion at 0 mm)" in msg and e.value.s_mm < 5.0
+    # with room on the stage the same path is fine
+    check_feasible(
+        _scenario(manip, [[0, 170], [0, 160], [0, 150]], q1=10.0, kind="polyline"), manip
+    )
+
+
+def test_a_path_through_an_obstacle_is_refused_with_a_collision_reason(manip):
+    ob = {"shape": "circle", "center_mm": [-30.0, 150.0], "radius_mm": 8.0, "name": "wall"}
+    sc = _scenario(manip, [[0, 160], [-20, 155], [-45, 145]], q1=5.0, obstacles=[ob])
+    with pytest.raises(ParameterError, match="no collision-free motion|not reachable"):
+        check_feasible(sc, manip)
+
+
+def test_a_drawn_path_that_needs_a_lead_in_starts_at_the_tip(manip):
+    """A path drawn away from the tip is reached by a straight lead-in from the start tip."""
+    sc = _scenario(manip, [[-10, 160], [-20, 165]], q1=0.0, kind="polyline")
+    assert np.allclose(sc.path.points_mm[0], [0.0, 0.0, 160.0])
+    assert sc.path.length_mm == pytest.approx(10.0 + math.hypot(10, 5), abs=0.01)
+
+
+# -- the preview and runs on the simulated testbed -----------------------------------------------
+
+
+def test_preview_predicts_the_closed_loop_run(manip):
+    sc = _scenario(manip, [[0, 165], [20, 166], [35, 158]], q1=5.0)
+    pv = preview_run(manip, sc.path, sc.insertion_mm)
+    assert pv.ok and pv.plan is not None and len(pv.tip_xz_mm) > 100
+    assert pv.joint_margin["distal bend"] > 0 and pv.joint_margin["insertion"] >= 0
+    run = run_scenario(manip, sc, "cl", seed=1).metrics()
+    assert abs(pv.max_error_mm - run["max_error_mm"]) < 1.0
+    # a bound below what the run needs refuses it, naming the bound
+    tight = preview_run(manip, sc.path, sc.insertion_mm, max_error_mm=1e-4)
+    assert not tight.ok and "control.preview_max_error_mm" in (tight.error or "")
+
+
+def test_a_path_that_drives_the_commanded_distal_bend_past_its_range_is_tracked(manip):
+    """Friction makes the command lead the shape by tens of degrees: here the commanded distal
+    bend goes 30° past ±90° while the manipulator's stays inside its range, and the tip
+    follows within the paper's closed-loop error. (Limits on the command wound this up.)"""
+    from core import controller as ctl_mod
+
+    seen: list[tuple[float, float]] = []
+    step = ctl_mod.Controller.step_xz
+
+    def spy(self, *a, **k):
+        s = step(self, *a, **k)
+        seen.append((float(s.q[2]), float(s.q_measured[2])))
+        return s
+
+    sc = _scenario(manip, [[0, 160], [39.1, 150.8], [68.6, 126.2]], q1=0.0)
+    check_feasible(sc, manip)
+    ctl_mod.Controller.step_xz = spy
+    try:
+        res = run_scenario(manip, sc, "cl", seed=0).metrics()
+    finally:
+        ctl_mod.Controller.step_xz = step
+    cmd, meas = np.degrees(np.array(seen)).T
+    assert np.abs(cmd).max() > manip.control.max_bend_deg + 10.0  # the command is far past
+    assert np.abs(meas).max() < manip.control.max_bend_deg  # the manipulator is not
+    assert res["mean_error_mm"] <= 0.3 and res["max_error_mm"] <= 1.5, res
+
+
+def test_without_avoidance_the_plan_ignores_obstacles_and_the_shaft_hits_them(manip):
+    """cl-noa is the paper's control without avoidance: nothing steers clear (the plan too)."""
+    from core.scenario import load_scenario
+
+    sc = load_scenario("case1", manip)
+    m = sc.manipulator(manip)
+    noa = run_scenario(m, sc, "cl-noa", seed=0).metrics()
+    cl = run_scenario(m, sc, "cl", seed=0).metrics()
+    assert noa["collided"] and not cl["collided"]
+    assert cl["min_obstacle_distance_mm"] > 1.0
+
+
+def test_controller_without_a_plan_keeps_the_bends_off_their_range(manip):
+    """No plan (another layout): the null space pulls the bends toward straight."""
+    c = Controller(manip, "ol")
+    c.reset(np.array([10.0, 0.8, -0.8]))
+    tip = c.model.shape(c.q).p_tip_mm
+    for k in range(200):  # hold the tip: only the self-motion moves
+        c.step(k * c.dt_s, tip, np.array([1e-9, 0.0, 0.0]))
+    assert abs(c.q[1]) < 0.8 and abs(c.q[2]) < 0.8
+    assert np.linalg.norm(c.model.shape(c.q).p_tip_mm - tip) < 0.05
