@@ -285,16 +285,22 @@ class Controller:
         lam, sig = ctl.damping_max, ctl.singular_threshold
         lo, hi = self._bounds(q_m)
         n = len(q_m)
+        plan = self._secondary(t_s, q_m) if self._moving else [0.0] * n
         if avoid is not None:
-            Jc, xc, _ = avoid
-            Jcp, _ = _dls_rows(Jc, lam, sig)
-            if len(xc) == 2:
-                x0, x1 = xc
-                q0 = [p0 * x0 + p1 * x1 for p0, p1 in Jcp]  # J_cp* ẋ_cp
-            else:
-                q0 = [sum(Jcp[i][r] * xc[r] for r in range(len(xc))) for i in range(n)]
+            # eq. 41 along d₀: the critical point's normal velocity v = ‖ẋ_cp‖ through the
+            # normal row c = nᵀ J_cp (its DLS inverse c* = cᵀ/(c cᵀ + λ_c²)); the plan's pull
+            # in the null space of that row (priorities: tracking, avoidance, plan)
+            Jc, xc, nrm = avoid
+            m_rows = len(nrm)
+            c = [sum(nrm[r] * Jc[r][i] for r in range(m_rows)) for i in range(n)]
+            v = math.sqrt(sum(x * x for x in xc))
+            cc = sum(x * x for x in c)
+            lam_c2 = lam * lam * max(0.0, 1.0 - cc / (sig * sig)) if cc < sig * sig else 0.0
+            g = 1.0 / (cc + lam_c2) if cc + lam_c2 > 0.0 else 0.0
+            cp_dot = sum(c[i] * plan[i] for i in range(n))
+            q0 = [g * c[i] * (v - cp_dot) + plan[i] for i in range(n)]
         else:
-            q0 = self._secondary(t_s, q_m) if self._moving else [0.0] * n
+            q0 = plan
         q_dot, scale, lam2 = sns_solve(J, u, q0, lo, hi, lam, sig)
         limited = scale < 1.0
         priority = False
@@ -577,4 +583,4 @@ def _constraint_first(
         elif q2[i] < -1e-15 and q1[i] + q2[i] < lo_a[i]:
             alpha = min(alpha, (lo_a[i] - q1[i]) / q2[i])
     q = q1 + max(alpha, 0.0) * q2
-    return np.clip(q, lo_a, hi_a).tolist()
+    return [float(v) for v in np.clip(q, lo_a, hi_a)]

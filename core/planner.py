@@ -31,6 +31,7 @@ import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -38,7 +39,7 @@ from core.errors import ParameterError
 from core.obstacles import Obstacle
 from core.params import Manipulator
 from core.reduced import ReducedModel
-from core.so3 import Array
+from core.so3 import Array, CArray
 from core.trajectory import TimedPath
 
 __all__ = ["JointPlan", "PlanError", "Planner", "joint_names", "planner_for"]
@@ -132,7 +133,7 @@ class Planner:
         own = m - np.concatenate([m[:, 1:], np.zeros((m.shape[0], 1))], axis=1)
         return np.asarray(np.sum((own / self._arm) ** 2, axis=1))
 
-    def solutions(self, x_mm: float, z_mm: float) -> tuple[Array, Array, Array, Array]:
+    def solutions(self, x_mm: float, z_mm: float) -> tuple[Any, Array, Array, CArray]:
         """Every IK solution of tip (x, z): (θ_1 row index, θ_2, q1, backbone (k, n_joints))."""
         X = self.F.real - x_mm
         cross = (X[:, :-1] <= 0) != (X[:, 1:] <= 0)

@@ -84,8 +84,8 @@ def preview_run(
     plan: JointPlan | None = None
     if planner.supported:
         try:
-            avoid = () if mode == "cl-noa" else obstacles  # no avoidance: the plan ignores them
-            plan = planner.plan(path, q0, avoid, clearance_mm=ctl.min_clearance_mm)
+            keep_clear = () if mode == "cl-noa" else obstacles  # no avoidance: nor the plan
+            plan = planner.plan(path, q0.tolist(), keep_clear, clearance_mm=ctl.min_clearance_mm)
         except PlanError as e:
             return Preview(False, str(e), None, fail_s_mm=e.s_mm)
     c = Controller(
@@ -102,7 +102,7 @@ def preview_run(
     avoid: list[tuple[float, float]] = []
     d_min = math.inf
     span_start: float | None = None
-    X, V = path.at_many(np.arange(n) * dt)
+    X, V = path.at_many(np.arange(n, dtype=float) * dt)
     for k in range(n):
         t = k * dt
         st = c.step_xz(t, X[k], V[k])  # the model fed back: the plant is the model

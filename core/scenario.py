@@ -356,7 +356,9 @@ def check_feasible(scenario: Scenario, manip: Manipulator, tolerance_mm: float =
                 f"every bend {planner.margin_deg:g}° inside its range)",
             )
     # a continuous joint motion along the whole path (core/planner.py), or where it breaks
-    planner.plan(scenario.path, q_start, scenario.obstacles, clearance_mm=ctl.min_clearance_mm)
+    planner.plan(
+        scenario.path, q_start.tolist(), scenario.obstacles, clearance_mm=ctl.min_clearance_mm
+    )
 
 
 def _check_points(

@@ -157,7 +157,9 @@ def plan_for(
         return None
     # without avoidance (cl-noa) the plan ignores the obstacles too: nothing steers clear
     obstacles = () if mode == "cl-noa" else scenario.obstacles
-    return planner.plan(scenario.path, q0, obstacles, clearance_mm=manip.control.min_clearance_mm)
+    return planner.plan(
+        scenario.path, q0.tolist(), obstacles, clearance_mm=manip.control.min_clearance_mm
+    )
 
 
 def summarize(runs: list[RunResult]) -> dict[str, Any]:
