@@ -237,6 +237,7 @@ class Controller:
         )
         self._rate = self.rate_max.tolist()
         self._offset = math.radians(ctl.max_command_offset_deg)
+        self._weights = [ctl.insertion_weight_mm] + [1.0] * n_bend
         self.q = np.zeros(self.model.n_q)
         self.q[0] = np.clip(0.0, self.q_min[0], self.q_max[0])
         self._pairs = self.tendons.planar_pairs
@@ -286,6 +287,31 @@ class Controller:
         lo, hi = self._bounds(q_m)
         n = len(q_m)
         plan = self._secondary(t_s, q_m) if self._moving else [0.0] * n
+        # the joint-space metric of every minimum-norm solution below: insertion in units of
+        # ``insertion_weight_mm`` (1 mm ≡ 1 rad would make the bends do the z motion, through
+        # the friction, where the stage does it for free)
+        w = self._weights
+        J = [[row[i] * w[i] for i in range(n)] for row in J]
+        lo = [lo[i] / w[i] for i in range(n)]
+        hi = [hi[i] / w[i] for i in range(n)]
+        plan = [plan[i] / w[i] for i in range(n)]
+        if avoid is not None:
+            avoid = ([[row[i] * w[i] for i in range(n)] for row in avoid[0]], avoid[1], avoid[2])
+        q_dot, scale, lam2, limited, priority = self._law_scaled(J, u, lo, hi, plan, avoid)
+        return [q_dot[i] * w[i] for i in range(n)], scale, lam2, limited, priority
+
+    def _law_scaled(
+        self,
+        J: list[list[float]],
+        u: list[float],
+        lo: list[float],
+        hi: list[float],
+        plan: list[float],
+        avoid: tuple[list[list[float]], list[float], list[float]] | None,
+    ) -> tuple[list[float], float, float, bool, bool]:
+        ctl = self.manip.control
+        lam, sig = ctl.damping_max, ctl.singular_threshold
+        n = len(lo)
         if avoid is not None:
             # eq. 41 along d₀: the critical point's normal velocity v = ‖ẋ_cp‖ through the
             # normal row c = nᵀ J_cp (its DLS inverse c* = cᵀ/(c cᵀ + λ_c²)); the plan's pull

@@ -281,6 +281,9 @@ class ControlSettings:
     #: closed loop at rest (the dwells): tracking errors below this are held, not corrected
     #: (a correction reverses a tendon; its friction turning over jolts the shape), mm
     rest_deadband_mm: float = 0.15
+    #: the controller's joint metric: 1 rad of bend counts as this many mm of insertion in
+    #: the minimum-norm solutions (the stage moves the tip along z without friction), mm
+    insertion_weight_mm: float = 80.0
     #: gain of the null-space attraction toward the planned joints (core/planner.py), 1/s
     plan_gain_per_s: float = 5.0
     #: without a plan: gain of the null-space pull of the bends toward straight, 1/s
@@ -314,6 +317,7 @@ class ControlSettings:
             "max_reference_speed_mm_per_s",
             "limit_braking_s",
             "max_command_offset_deg",
+            "insertion_weight_mm",
             "preview_max_error_mm",
         ):
             _positive(name, getattr(self, name))

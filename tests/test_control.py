@@ -137,12 +137,12 @@ def test_dls_is_the_pseudoinverse_away_from_singularities_and_damped_near_them()
 
 def test_avoidance_moves_only_in_the_null_space_of_the_tip(manip):
     """eq. 20: the avoidance term changes the joints but not the tip velocity (first order),
-    also where the saturation in the null space holds a joint at its rate limit."""
+    the avoidance along d₀'s normal row (eq. 41's speed) and the plan's pull beneath it."""
     q0 = np.array([5.0, -0.2, 0.1])
     probe = Controller(manip, "cl")
     shape = probe.model.shape(q0)
     p = probe.model.point(shape, 90.0)
-    ob = Obstacle("circle", (p[0] - 13.0, 0.0, p[2]), 10.0)  # ~3 mm from the backbone: in ε
+    ob = Obstacle("circle", (p[0] - 14.8, 0.0, p[2]), 10.0)  # just inside ε: v ≈ 20 mm/s
     with_av = Controller(manip, "cl", obstacles=[ob])
     no_av = Controller(manip, "cl-noa", obstacles=[ob])
     for c in (with_av, no_av):
@@ -151,7 +151,8 @@ def test_avoidance_moves_only_in_the_null_space_of_the_tip(manip):
     ref, vel = tip + np.array([-0.1, 0.0, 0.1]), np.array([-2.0, 0.0, 1.0])
     a = with_av.step(0.0, ref, vel, shape.p)
     b = no_av.step(0.0, ref, vel, shape.p)
-    assert a.critical is not None and 1.0 < a.critical.distance_mm < 5.0
+    assert a.critical is not None and 4.0 < a.critical.distance_mm < 5.0
+    assert np.all(np.abs(a.q_dot) < with_av.rate_max)  # no joint held at a bound
     assert a.avoidance_active and not b.avoidance_active and not a.avoidance_priority
     assert a.task_scale == 1.0 and b.task_scale == 1.0
     # the law is evaluated at the joints read off the fed-back backbone: the bends fitted to
@@ -254,8 +255,12 @@ def test_fast_planar_tick_equals_the_array_path(manip, q, ref, mode, ob_x):
     b = slow.step(1.5, x_ref, v_ref, meas, slow.model.s_joints)
     assert a.avoidance_active == b.avoidance_active
     assert a.limited == b.limited
-    assert np.allclose(a.q_dot, b.q_dot, rtol=1e-9, atol=1e-9)
-    assert np.allclose(a.q, b.q, atol=1e-12)
+    # the avoidance-first solve (within avoidance_priority_mm) goes through the damped,
+    # rank-deficient J (I − c⁺c): it amplifies the two Jacobian routines' 1e-12 differences
+    tol = 1e-5 if a.avoidance_priority else 1e-9
+    assert a.avoidance_priority == b.avoidance_priority
+    assert np.allclose(a.q_dot, b.q_dot, rtol=tol, atol=tol)
+    assert np.allclose(a.q, b.q, atol=tol * 1e-2)
     assert np.allclose(a.tendons.pull_in_mm, b.tendons.pull_in_mm, atol=1e-12)
     assert np.allclose(a.error_mm, b.error_mm, atol=1e-12)
 

@@ -141,7 +141,7 @@ def test_a_path_no_continuous_motion_follows_is_refused_where_it_breaks(manip):
 def test_a_path_through_an_obstacle_is_refused_with_a_collision_reason(manip):
     ob = {"shape": "circle", "center_mm": [-30.0, 150.0], "radius_mm": 8.0, "name": "wall"}
     sc = _scenario(manip, [[0, 160], [-20, 155], [-45, 145]], q1=5.0, obstacles=[ob])
-    with pytest.raises(ParameterError, match="no collision-free motion|not reachable"):
+    with pytest.raises(ParameterError, match=r"no collision-free motion|not reachable"):
         check_feasible(sc, manip)
 
 
