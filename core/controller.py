@@ -266,7 +266,7 @@ class Controller:
         """q̇_0 without an obstacle within ε: toward the plan, or the bends toward straight."""
         ctl = self.manip.control
         if self.plan is not None:
-            qp = self.plan.at(t_s).tolist()
+            qp = self.plan.at(t_s)
             k = ctl.plan_gain_per_s
             return [k * (qp[i] - q_m[i]) for i in range(len(q_m))]
         k = ctl.limit_gain_per_s
@@ -282,23 +282,21 @@ class Controller:
     ) -> tuple[list[float], float, float, bool, bool]:
         """q̇ from eq. 20 with SNS; ``avoid``: (J_cp rows, ẋ_cp, unit normal) within ε.
         Returns (q̇, task scale, λ², limited, avoidance took priority)."""
-        ctl = self.manip.control
-        lam, sig = ctl.damping_max, ctl.singular_threshold
         lo, hi = self._bounds(q_m)
         n = len(q_m)
         plan = self._secondary(t_s, q_m) if self._moving else [0.0] * n
         # the joint-space metric of every minimum-norm solution below: insertion in units of
         # ``insertion_weight_mm`` (1 mm ≡ 1 rad would make the bends do the z motion, through
         # the friction, where the stage does it for free)
-        w = self._weights
-        J = [[row[i] * w[i] for i in range(n)] for row in J]
-        lo = [lo[i] / w[i] for i in range(n)]
-        hi = [hi[i] / w[i] for i in range(n)]
-        plan = [plan[i] / w[i] for i in range(n)]
+        w0 = self._weights[0]  # the bends' weight is 1
+        J = [[row[0] * w0, *row[1:]] for row in J]
+        lo = [lo[0] / w0, *lo[1:]]
+        hi = [hi[0] / w0, *hi[1:]]
+        plan = [plan[0] / w0, *plan[1:]]
         if avoid is not None:
-            avoid = ([[row[i] * w[i] for i in range(n)] for row in avoid[0]], avoid[1], avoid[2])
+            avoid = ([[row[0] * w0, *row[1:]] for row in avoid[0]], avoid[1], avoid[2])
         q_dot, scale, lam2, limited, priority = self._law_scaled(J, u, lo, hi, plan, avoid)
-        return [q_dot[i] * w[i] for i in range(n)], scale, lam2, limited, priority
+        return [q_dot[0] * w0, *q_dot[1:]], scale, lam2, limited, priority
 
     def _law_scaled(
         self,

@@ -30,7 +30,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -62,16 +62,36 @@ def joint_names(n_seg: int) -> list[str]:
 
 @dataclass(frozen=True)
 class JointPlan:
-    """Planned joints along the path: ``q`` (m, n_q) at arc lengths ``s_mm`` (m,)."""
+    """Planned joints along the path: ``q`` (m, n_q) at evenly spaced arc lengths ``s_mm``."""
 
     s_mm: Array
     q: Array
     path: TimedPath
+    _rows: list[list[float]] = field(init=False, repr=False, compare=False)
+    _ds: float = field(init=False, repr=False, compare=False)
 
-    def at(self, t_s: float) -> Array:
-        """The planned joints at run time ``t_s`` (held before and after the motion)."""
+    def at(self, t_s: float) -> list[float]:
+        """The planned joints at run time ``t_s`` (held before and after the motion). The
+        samples are evenly spaced in s: an index and one interpolation, in plain floats
+        (the loop asks every tick)."""
+        rows = self._rows
         s = self.path.s_at(t_s)
-        return np.array([np.interp(s, self.s_mm, self.q[:, j]) for j in range(self.q.shape[1])])
+        m = len(rows) - 1
+        x = s / self._ds if self._ds > 0.0 else 0.0
+        k = min(max(int(x), 0), m - 1) if m > 0 else 0
+        if m <= 0:
+            return list(rows[0])
+        f = min(max(x - k, 0.0), 1.0)
+        a, b = rows[k], rows[k + 1]
+        return [a[j] + f * (b[j] - a[j]) for j in range(len(a))]
+
+    def __post_init__(self) -> None:
+        # plain-float rows and the even spacing, for :meth:`at`
+        object.__setattr__(self, "_rows", self.q.tolist())
+        ds = float(self.s_mm[1] - self.s_mm[0]) if len(self.s_mm) > 1 else 0.0
+        if len(self.s_mm) > 2 and not np.allclose(np.diff(self.s_mm), ds):
+            raise ValueError("JointPlan: the samples must be evenly spaced in s")
+        object.__setattr__(self, "_ds", ds)
 
 
 class Planner:

@@ -221,7 +221,12 @@ def _control_setup(links: int) -> tuple[Any, Any, Any, Any, Any]:
     manip = dataclasses.replace(manip, control=dataclasses.replace(manip.control, links=links))
     sc = load_scenario("case1", manip)
     manip = sc.manipulator(manip)
-    ctl = Controller(manip, "cl", sc.obstacles)
+    from server.experiment import plan_for
+
+    assert sc.path is not None
+    # the run's plan: its pull is evaluated every tick while the reference moves
+    plan = plan_for(manip, sc, np.array([sc.insertion_mm, 0.0, 0.0]))
+    ctl = Controller(manip, "cl", sc.obstacles, plan=plan)
     ctl.reset(np.array([10.0, -0.25, 0.05]))
     sim = SimTestbed(manip, seed=3)
     sim.apply(ctl.tendons.for_bends(ctl.q[1:]).pull_in_mm, 10.0)
