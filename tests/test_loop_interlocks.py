@@ -49,11 +49,11 @@ class Harness:
         self.tick()
         return next(p for k, p in reversed(self.out) if k == "reply" and p["id"] == op)
 
-    def start(self) -> None:
-        """Idle → armed → (ramp to the start pose) → start on the wave path, as soon as the
-        loop takes it (an interlock may stop the run from its first tick)."""
+    def start(self, path=None) -> None:
+        """Idle → armed → (ramp to the start pose) → start on ``path`` (the wave path), as
+        soon as the loop takes it (an interlock may stop the run from its first tick)."""
         self.tick(20)  # FBG samples arriving
-        assert self.command("trajectory", path=wave_path(20.0))["ok"]
+        assert self.command("trajectory", path=path or wave_path(20.0))["ok"]
         assert self.command("arm")["ok"]
         for _ in range(500):
             if self.command("start")["ok"] or self.loop.state != "armed":
@@ -175,13 +175,8 @@ def test_a_run_ends_in_done_holding_its_pose(rig):
     run's time (and the obstacles' timed motion) stops, the drives hold the pose."""
     from core.trajectory import timed_path
 
-    rig.tick(20)
     path = timed_path("polyline", np.array([[0, 0, 160.0], [-6, 0, 161.0]]), 5.0, (0.2, 0.3))
-    assert rig.command("trajectory", path=path)["ok"]
-    assert rig.command("arm")["ok"]
-    for _ in range(500):
-        if rig.command("start")["ok"]:
-            break
+    rig.start(path)
     for _ in range(int(path.duration_s * RATE_HZ) + 50):
         rig.tick()
         if rig.loop.state != "running":
@@ -222,13 +217,7 @@ def test_arm_refuses_a_ramp_that_would_sweep_through_an_obstacle(rig):
     the straight start pose: arm is refused, naming it; moved away, arm goes."""
     from core.trajectory import timed_path
 
-    rig.tick(20)
-    path = timed_path("polyline", np.array([[0, 0, 160.0], [-35, 0, 152.0]]), 5.0, (0.2, 5.0))
-    assert rig.command("trajectory", path=path)["ok"]
-    assert rig.command("arm")["ok"]
-    for _ in range(500):
-        if rig.command("start")["ok"]:
-            break
+    rig.start(timed_path("polyline", np.array([[0, 0, 160.0], [-35, 0, 152.0]]), 5.0, (0.2, 5.0)))
     for k in range(int(8.0 * RATE_HZ)):
         if k % 50 == 0:
             rig.loop.submit({"op": "heartbeat"})  # the operator's page, alive
