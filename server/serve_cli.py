@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import itertools
 import json
+import math
 import os
 import signal
 import socket
@@ -199,6 +200,38 @@ def _steal_ticks(cpu: str) -> int:
     return 0
 
 
+def _bench_scenario(seconds: float) -> dict[str, Any]:
+    """Case I (its gains and obstacle), its path there and back as often as ``seconds`` needs
+    (at 5 mm/s the path is ~60 mm one way: 12 s)."""
+    from core.params import testbed
+    from core.scenario import load_scenario
+
+    case1 = load_scenario("case1", testbed())
+    assert case1.waypoints_mm is not None
+    there = [[float(p[0]), float(p[2])] for p in case1.waypoints_mm]
+    legs = max(1, math.ceil((seconds + 3.0) / 12.0))
+    way = list(there)
+    for k in range(1, legs):
+        way += (there[::-1] if k % 2 else there)[1:]
+    return {
+        "name": "bench-loop",
+        "controller": {
+            "gain_per_s": 30,
+            "avoidance_speed_mm_per_s": 500,
+            "avoidance_distance_mm": 5,
+        },
+        "trajectory": {
+            "type": "spline",
+            "waypoints_mm": way,
+            "speed_mm_per_s": 5,
+            "dwell_s": [2, 3],
+        },
+        "obstacles": [
+            {"shape": "circle", "center_mm": [-47, 100], "radius_mm": 35, "name": "static"}
+        ],
+    }
+
+
 def cmd_bench_loop(args: argparse.Namespace) -> int:
     """``tendril serve`` in its own process (as an operator runs it) with the simulated testbed
     and recording, N WebSocket clients in this process, for ``seconds`` of a Case I run."""
@@ -241,7 +274,11 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
             for t in threads:
                 t.start()
             http.post("/api/control").raise_for_status()
-            http.post("/api/scenarios/case1/load").raise_for_status()
+            # a run ends with its path (done): Case I's path back and forth, long enough to
+            # keep the loop running (controller and all) for the whole measurement
+            http.post(
+                "/api/scenarios/upload", json=_bench_scenario(args.seconds)
+            ).raise_for_status()
             http.post("/api/arm").raise_for_status()
             http.post("/api/start").raise_for_status()
             t_end = time.monotonic() + args.seconds
