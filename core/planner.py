@@ -191,7 +191,32 @@ class Planner:
         avoid_mm: float = 5.0,
     ) -> JointPlan:
         """The cheapest continuous joint motion along ``path`` from ``q_start``; raises
-        :class:`PlanError` naming where none goes on."""
+        :class:`PlanError` naming where none goes on (and, when the obstacles are what
+        leaves no way, saying so: the path is planned again without them to tell)."""
+        try:
+            return self._plan(path, q_start, obstacles, clearance_mm, avoid_mm)
+        except PlanError as e:
+            if not obstacles or "collision-free" in str(e):
+                raise
+            try:
+                self._plan(path, q_start, (), clearance_mm, avoid_mm)
+            except PlanError:
+                raise e from None
+            raise PlanError(
+                "trajectory",
+                f"no collision-free motion within the joint limits {e.s_mm:.0f} mm along the "
+                "path: the obstacles leave no way through (without them there is one)",
+                e.s_mm,
+            ) from None
+
+    def _plan(
+        self,
+        path: TimedPath,
+        q_start: Sequence[float],
+        obstacles: Sequence[Obstacle],
+        clearance_mm: float,
+        avoid_mm: float,
+    ) -> JointPlan:
         if not self.supported:
             raise ParameterError(
                 "trajectory", "the joint-space planner handles two planar segments"
