@@ -4,12 +4,16 @@ Each tick, with the reference x_d(t), ẋ_d(t) and a backbone to feed back (the 
 the command in open loop, the FBG-measured one in closed loop):
 
     q_m   = measured joints: insertion, and each segment's bend read off the fed-back backbone
-            (the turn of its tangent; in open loop the command itself)
+            (the turn of its tangent, moved by one Gauss–Newton step so that the model's tip is
+            the FBG tip: ReducedModel.fit_bends_xz); in open loop the command itself
     e     = x_d − x_tip                                                     (tracking error)
-    J     = ∂x_tip/∂q at q_m; J* its DLS inverse, λ² = λ_max² (1 − (σ_min/σ_0)²) (eq. 15)
-    ẋ_cp  = v_m (1 − ‖d₀‖/ε) d₀/‖d₀‖  when ‖d₀‖ ≤ ε, else 0                   (eq. 41)
-    q̇_0   = J_cp* ẋ_cp within ε (eq. 20's avoidance), else the pull toward the planned joints
-            k_p (q_plan(t) − q_m) (core/planner.py), or without a plan toward straight bends
+    J     = ∂x_tip/∂q at q_m; J* its DLS inverse, λ² = λ_max² (1 − (σ_min/σ_0)²) (eq. 15),
+            in a joint metric where 1 rad of bend counts as ``insertion_weight_mm`` of insertion
+    v     = v_m (1 − ‖d₀‖/ε)  when ‖d₀‖ ≤ ε, else 0: eq. 41's speed along d₀/‖d₀‖
+    q̇_p   = k_p (q_plan(t) − q_m) while the reference moves (core/planner.py); without a plan
+            the bends' pull toward straight
+    q̇_0   = c* v + (I − c* c) q̇_p within ε, with c = nᵀ J_cp the critical point's normal row;
+            q̇_p otherwise
     q̇     = J* (ẋ_d + K e) + (I − J* J) q̇_0                                  (eq. 20)
 
 **Limits are the manipulator's, on q_m, inside the law.** Each joint's velocity is bounded by
@@ -23,11 +27,12 @@ joints (the redundant one takes over); only when those cannot do the task is it 
 (anti-windup: the integrator stops at that bound) and never asks for a tendon tension above
 ``max_tension_N`` (the bends that would are held). No bound is applied to the command as if it
 were the manipulator's bend: that wound the loop up against a limit the manipulator was 40°
-away from.
+away from. At rest (the dwells) errors under ``rest_deadband_mm`` are held, not corrected:
+each correction reverses a tendon, whose friction turning over jolts the shape.
 
-**Priorities** (README: Steering): tracking first, avoidance (eq. 41) in its null space, the
-planned joints last and only when no obstacle is within ε. Within ``avoidance_priority_mm`` of
-an obstacle, *not approaching it* comes before tracking: when the tracking solution would move
+**Priorities** (README: Steering): tracking, then avoidance (eq. 41, along d₀'s normal row),
+then the planned joints in the null space of both. Within ``avoidance_priority_mm`` of an
+obstacle, *not approaching it* comes before tracking: when the tracking solution would move
 the critical point toward the obstacle, the joints solve the normal-velocity constraint first
 and the tracking task in its null space. Mode ``cl-noa`` leaves avoidance out entirely.
 """
@@ -527,7 +532,6 @@ class Controller:
             )
         # spatial: the command is fed back (the measured bends of a spatial backbone are not
         # read off yet), the same law in three task rows
-        ctl = self.manip.control
         shape = self.model.shape(self.q)
         points = shape.p if not closed else np.asarray(measured_points_mm, dtype=float)
         s_nodes = self.model.s_joints if not closed else measured_s_mm
@@ -551,7 +555,6 @@ class Controller:
         self._moving = bool(np.any(xd != 0.0))
         q_dot, scale, lam2, limited, prio = self._law(t_s, J, u, q_m, avoid)
         lim2, tendons = self._integrate(q_dot, q_m, False)
-        del ctl
         return ControlStep(
             t_s,
             self.q.copy(),
