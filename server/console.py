@@ -8,7 +8,6 @@ import contextlib
 import json
 import logging
 import platform
-import re
 import threading
 import time
 import uuid
@@ -24,7 +23,7 @@ import numpy as np
 
 from core.errors import ParameterError
 from core.params import Manipulator
-from core.planner import planner_for
+from core.planner import PlanError, planner_for
 from core.preview import Preview, preview_run
 from core.scenario import check_feasible, load_scenario, scenario_from_dict
 from core.workspace import workspace_xz
@@ -54,9 +53,11 @@ SCHEMAS = {
 class Refused(Exception):  # noqa: N818 - maps to HTTP 409 / 422
     """A command the console or the loop refused; ``status`` 409 (state) or 422 (input)."""
 
-    def __init__(self, message: str, status: int = 409) -> None:
+    def __init__(self, message: str, status: int = 409, fail_s_mm: float | None = None) -> None:
         super().__init__(message)
         self.status = status
+        #: a path's refusal: how far along it the plan broke (the page draws it red from there)
+        self.fail_s_mm = fail_s_mm
 
 
 class Forbidden(Exception):  # noqa: N818 - maps to HTTP 403
@@ -328,6 +329,8 @@ class Console:
             if trajectory is None:
                 sc = replace(sc, path=None, waypoints_mm=None)
             check_feasible(sc, self.manip)
+        except PlanError as e:
+            raise Refused(str(e), 422, fail_s_mm=e.s_mm) from e
         except ParameterError as e:
             raise Refused(str(e), 422) from e
         return sc
@@ -474,10 +477,11 @@ class Console:
         where avoidance acts and the predicted max tracking error."""
         traj = _trajectory_table(body)
         error: str | None = None
+        fail_s: float | None = None
         try:
             sc = self._scenario(traj, self.plan["obstacles"], self.plan["insertion_mm"])
         except Refused as e:
-            sc, error = None, str(e)
+            sc, error, fail_s = None, str(e), e.fail_s_mm
         if sc is None:
             try:  # draw the path even when it is not feasible
                 sc = scenario_from_dict(
@@ -499,8 +503,7 @@ class Console:
             pv = self._preview(sc)
             out.update(pv.to_dict())
         else:
-            m = re.search(r"([0-9.]+) mm along (the path|it)", error)
-            out["fail_s_mm"] = float(m.group(1)) if m else None
+            out["fail_s_mm"] = fail_s
         return out
 
     def _load(self, client: str | None, sc: Any, name: str) -> dict[str, Any]:

@@ -198,6 +198,7 @@ class RealtimeLoop:
             raise _Refused("the loop rate is fixed while the loop runs (edit the configuration)")
         self.manip = replace(self.manip, control=new)
         self._tendon_model = TendonModel(self.manip)
+        self._model = None  # the links may have changed
         self.ctl = None
 
     def _cmd_insertion(self, cmd: dict[str, Any]) -> None:
@@ -289,10 +290,10 @@ class RealtimeLoop:
     def _ramp_or_refuse(self) -> None:
         """Refuse to arm when the ramp to the start pose would sweep the backbone through an
         obstacle: the bends read off the measured backbone, interpolated to straight with the
-        insertion to its start (as the ramp moves the set-points), checked at 20 steps."""
+        insertion to its start (as the ramp moves the set-points), checked at 21 points."""
         if not self.obstacles or self._meas is None:
             return
-        model = self._tendon_free_model()
+        model = self._check_model()
         Zb = self._meas
         bends = model.bends_from_xz(Zb, self.sensor.s_nodes_mm)
         q1_now = float(Zb[0].imag)
@@ -310,7 +311,8 @@ class RealtimeLoop:
                     "of the way): move the obstacle first"
                 )
 
-    def _tendon_free_model(self) -> ReducedModel:
+    def _check_model(self) -> ReducedModel:
+        """The controller's rigid-link model for checks outside a run (built when first asked)."""
         if self._model is None:
             self._model = ReducedModel(self.manip, self.manip.control.links)
         return self._model
