@@ -33,6 +33,17 @@ def client(tmp_path):
         yield c
 
 
+def _policies(pid: int) -> dict[int, int]:
+    """Each thread of ``pid``: its scheduling policy."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out[int(task.name)] = os.sched_getscheduler(int(task.name))
+        except OSError:  # a thread that just ended
+            pass
+    return out
+
+
 def _state(c):
     return c.get("/api/state").json()
 
@@ -73,6 +84,13 @@ def test_device_death_is_a_fault_and_reset_brings_the_devices_back(client):
     _wait(c, "idle", 5)
     assert time.monotonic() - t0 <= 5.0
     assert set(_children(worker)) - set(sims)  # a new simulated testbed
+    # The new devices' threads (CAN notifier, bus sender, FBG receiver) are placed as the first
+    # ones were: where the loop runs at FIFO, they do too (at normal priority on the loop's CPU
+    # the loop starves them). The loop's own thread is the process's main thread.
+    pol = _policies(worker)
+    if pol.pop(worker) & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO:
+        normal = [tid for tid, p in pol.items() if p & ~os.SCHED_RESET_ON_FORK != os.SCHED_FIFO]
+        assert not normal, f"threads left at normal priority after the reopen: {normal}"
     # and it works: arm and run again
     assert c.post("/api/arm", headers=c.op).status_code == 200
     assert c.post("/api/start", headers=c.op).status_code == 200

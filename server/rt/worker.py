@@ -138,7 +138,16 @@ def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
         return
     limits = LoopLimits(**setup["limits"])
     limits = replace(limits, stale_ms=limits.stale_ms + settings.stall_allowance_ms())
-    loop = RealtimeLoop(manip, devices, emit, limits, reopen=lambda: open_devices(manip, settings))
+
+    def reopen() -> Any:
+        """The devices opened anew (reset after a device died), their threads placed as the
+        first ones were: opened from the loop's thread, they start as normal threads on the
+        loop's CPU, where the loop at FIFO 10 would starve them."""
+        fresh = open_devices(manip, settings)
+        _helpers_realtime()
+        return fresh
+
+    loop = RealtimeLoop(manip, devices, emit, limits, reopen=reopen)
     _helpers_realtime()
     emit("ready", {"rate_hz": loop.rate_hz})
     # Background threads (UDP receiver, CAN notifier) get the GIL within the switch interval.
