@@ -3,6 +3,7 @@ process killed mid-run, the loop's worker killed, each recovered by reset within
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import time
@@ -37,10 +38,8 @@ def _policies(pid: int) -> dict[int, int]:
     """Each thread of ``pid``: its scheduling policy."""
     out = {}
     for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
+        with contextlib.suppress(OSError):  # a thread that just ended
             out[int(task.name)] = os.sched_getscheduler(int(task.name))
-        except OSError:  # a thread that just ended
-            pass
     return out
 
 
