@@ -420,7 +420,7 @@ class Console:
                 break
             except CommandError as e:
                 # armed, the drives first ramp to the start pose: start waits for it
-                if op == "start" and "still moving" in str(e) and time.monotonic() < deadline:
+                if op == "start" and e.code == "still_moving" and time.monotonic() < deadline:
                     time.sleep(0.05)
                     continue
                 raise Refused(str(e)) from e

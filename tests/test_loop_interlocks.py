@@ -89,15 +89,25 @@ def rig():
 
 
 def test_stale_fbg_data_is_a_fault_within_its_bound(rig):
+    """On the loop's own clock (``tick(now_ns)``, here a clock the test drives a period a tick,
+    whatever the machine's load): the fault comes at the first tick past the bound."""
     rig.run()
     assert all(rig.drives_enabled())
     rig.dev.rig.interrogator.close()  # the interrogator falls silent
-    t0 = time.monotonic()
-    while rig.loop.state == "running" and time.monotonic() - t0 < 2.0:
-        rig.tick()
+    period_ns = int(PERIOD_S * 1e9)
+    now = time.monotonic_ns()
+    ages = []  # (the newest sample's age at each tick, the state after it)
+    for _ in range(200):
+        now += period_ns
+        rig.loop.tick(now)
+        ages.append(((now - rig.loop._last_sample_ns) / 1e6, rig.loop.state))
+        if rig.loop.state != "running":
+            break
     assert rig.loop.state == "fault"
     assert rig.loop.reason.startswith("FBG data stale (")
-    assert (time.monotonic() - t0) * 1e3 <= rig.loop.limits.stale_ms + 3 * PERIOD_S * 1e3
+    bound = rig.loop.limits.stale_ms
+    assert ages[-1][0] > bound  # not before the bound …
+    assert ages[-2][0] <= bound and ages[-2][1] == "running"  # … and the first tick past it
     time.sleep(0.05)
     assert not any(rig.drives_enabled())  # a fault disables the drives
     events = [p for k, p in rig.out if k == "event" and p["kind"] == "fault"]
@@ -162,6 +172,23 @@ def test_tracking_error_over_its_bound_is_a_fault():
         )
     finally:
         h.close()
+
+
+def test_a_refused_command_says_what_kind_of_refusal_in_a_code(rig):
+    """The server decides on a reply's ``code``, never on its text: a command in the wrong
+    state, a start while the arm ramp still moves, an unknown command."""
+    rig.tick(20)
+    r = rig.command("start")
+    assert not r["ok"] and r["code"] == "wrong_state", r
+    r = rig.command("launch")
+    assert not r["ok"] and r["code"] == "unknown_command", r
+    # a start pose far from where the drives stand: the ramp takes a while
+    assert rig.command("insertion", insertion_mm=30.0)["ok"]
+    assert rig.command("trajectory", path=wave_path(20.0))["ok"]
+    assert rig.command("arm")["ok"]
+    r = rig.command("start")
+    assert not r["ok"] and r["code"] == "still_moving", r
+    assert "still moving to the start pose" in r["error"]
 
 
 def _obstacle(x: float, z: float, r: float, vx: float = 0.0, name: str = "ob"):

@@ -86,6 +86,20 @@ class LoopLimits:
     approach_mm_per_s: float = 5.0  # armed: tendon and stage set-points to the start pose
 
 
+@dataclass(frozen=True)
+class Interlock:
+    """Why a run was stopped by the loop itself: ``cause`` (a code the software decides on),
+    ``message`` (for people) and the state it leaves, ``stopped`` (set-points held, drives on:
+    a lost operator, a contact to back out of) or ``fault`` (drives off)."""
+
+    cause: str  # tracking_error | tension | bend_range | insertion_range | contact | heartbeat
+    message: str
+
+    @property
+    def state(self) -> str:
+        return "stopped" if self.cause in ("heartbeat", "contact") else "fault"
+
+
 class RealtimeLoop:
     """One loop over ``devices``. ``emit(kind, payload)`` sends a snapshot (``"tick"``), an
     ``"event"`` or a command ``"reply"`` to the server side; it must not block."""
@@ -123,12 +137,15 @@ class RealtimeLoop:
         self._start_pull: tuple[TendonModel, np.ndarray] | None = None
         self.tick_count = 0
         self.overruns = 0
-        self.last_heartbeat_ns = time.monotonic_ns()
+        #: the loop's clock: the time the running tick was given (``tick(now_ns)``); each
+        #: decision of a tick, and of the commands it applies, reads this, not the wall clock
+        self.now_ns = time.monotonic_ns()
+        self.last_heartbeat_ns = self.now_ns
         self.pull_in_mm = np.zeros(sum(len(s.tendons) for s in manip.segments))
         self.commands: deque[dict[str, Any]] = deque()
         self.recent_wavelengths: deque[tuple[float, ...]] = deque(maxlen=200)
         self._last_sample_seq = -1
-        self._last_sample_ns = time.monotonic_ns()
+        self._last_sample_ns = self.now_ns
         self._last_start_ns = 0
         self.away_ns = 0  # total: each gap between ticks beyond 2 periods, less one period
         self._away_at_sample_ns = 0  # away_ns when the last new FBG sample was taken
@@ -162,24 +179,24 @@ class RealtimeLoop:
 
     def _need(self, *states: str) -> None:
         if self.state not in states:
-            raise _Refused(f"needs state {' or '.join(states)} (now {self.state})")
+            raise _Refused(f"needs state {' or '.join(states)} (now {self.state})", "wrong_state")
 
     def _apply(self, cmd: dict[str, Any]) -> None:
         op = cmd.get("op")
         try:
             handler = getattr(self, f"_cmd_{op}", None)
             if handler is None:
-                raise _Refused(f"unknown command {op!r}")
+                raise _Refused(f"unknown command {op!r}", "unknown_command")
             data = handler(cmd) or {}
         except (_Refused, TendrilError, ValueError) as e:
-            self._reply(cmd, str(e))
+            self._reply(cmd, str(e), code=e.code if isinstance(e, _Refused) else "refused")
             return
         self._reply(cmd, None, **data)
         if op != "heartbeat":
             self._event("command", f"{op} applied")
 
     def _cmd_heartbeat(self, cmd: dict[str, Any]) -> None:
-        self.last_heartbeat_ns = time.monotonic_ns()
+        self.last_heartbeat_ns = self.now_ns
 
     def _cmd_mode(self, cmd: dict[str, Any]) -> None:
         mode = cmd["mode"]
@@ -238,7 +255,7 @@ class RealtimeLoop:
         # the ramp to the start pose starts where the drives stand
         self.pull_in_mm = self.dev.tendons.positions_mm()
         self.insertion_mm = float(self.dev.stage.positions_mm()[0])
-        self.last_heartbeat_ns = time.monotonic_ns()
+        self.last_heartbeat_ns = self.now_ns
         self.ctl = None
         self.state, self.reason = "armed", ""
 
@@ -262,14 +279,16 @@ class RealtimeLoop:
         if self.ctl is None:
             gap = self._ramp_gap_mm()
             if gap > _AT_START_MM:
-                raise _Refused(f"still moving to the start pose ({gap:.2f} mm to go)")
+                raise _Refused(
+                    f"still moving to the start pose ({gap:.2f} mm to go)", "still_moving"
+                )
             assert self.path is not None
             self.ctl = Controller(self.manip, self.mode, self.obstacles, plan=self.plan)
             q0 = np.zeros(self.ctl.model.n_q)
             q0[0] = self._start_insertion_mm
             self.ctl.reset(q0)
             self.t_run_s = 0.0
-        self.last_heartbeat_ns = time.monotonic_ns()
+        self.last_heartbeat_ns = self.now_ns
         self.state = "running"
 
     def _cmd_pause(self, cmd: dict[str, Any]) -> None:
@@ -297,7 +316,7 @@ class RealtimeLoop:
                 self.dev.close()
             self.dev = self._reopen()
             self.dev.strain.layout = self.manip.fbg  # the tare's λ₀ stays
-            self._last_sample_ns = time.monotonic_ns()
+            self._last_sample_ns = self.now_ns
             self._event("devices", f"devices reopened after: {e}", "warning")
         self.ctl = None
         self.t_run_s = 0.0
@@ -412,7 +431,7 @@ class RealtimeLoop:
         return self._model
 
     def _fresh_or_refuse(self) -> None:
-        age_ms = (time.monotonic_ns() - self._last_sample_ns) / 1e6
+        age_ms = (self.now_ns - self._last_sample_ns) / 1e6
         if age_ms > self.limits.stale_ms:
             raise _Refused(f"FBG data stale ({age_ms:.0f} ms old)")
 
@@ -426,32 +445,43 @@ class RealtimeLoop:
                 with contextlib.suppress(DeviceFaultError):  # already off; the fault is reported
                     role.disable()
 
-    def _interlocks(self, step: Any) -> str | None:
+    def _interlocks(self, step: Any) -> Interlock | None:
         lim, ctl = self.limits, self.manip.control
         err = float(np.hypot(step.error_mm[0], step.error_mm[2]))
         if err > lim.max_error_mm:
-            return f"tracking error {err:.1f} mm above {lim.max_error_mm:g} mm"
+            return Interlock(
+                "tracking_error", f"tracking error {err:.1f} mm above {lim.max_error_mm:g} mm"
+            )
         t_max = float(np.max(step.tendons.tension_N))
         if t_max > ctl.max_tension_N + 1e-9:
-            return f"tendon tension {t_max:.1f} N above {ctl.max_tension_N:g} N"
+            return Interlock(
+                "tension", f"tendon tension {t_max:.1f} N above {ctl.max_tension_N:g} N"
+            )
         q_meas = step.q if step.q_measured is None else step.q_measured
         bends = np.degrees(np.abs(q_meas[1:]))
         if np.any(bends >= ctl.max_bend_deg - lim.bend_margin_deg):
-            return f"bend angle {float(np.max(bends)):.1f}° at its range ±{ctl.max_bend_deg:g}°"
+            return Interlock(
+                "bend_range",
+                f"bend angle {float(np.max(bends)):.1f}° at its range ±{ctl.max_bend_deg:g}°",
+            )
         ins = self.manip.insertion
         if not ins.min_mm - 1e-6 <= step.q[0] <= ins.max_mm + 1e-6:
-            return f"insertion {step.q[0]:.1f} mm outside {ins.min_mm:g} … {ins.max_mm:g} mm"
+            return Interlock(
+                "insertion_range",
+                f"insertion {step.q[0]:.1f} mm outside {ins.min_mm:g} … {ins.max_mm:g} mm",
+            )
         cp = step.critical
         if cp is not None and cp.distance_mm < ctl.min_clearance_mm:
-            return (
+            return Interlock(
+                "contact",
                 f"contact: the backbone is {-cp.distance_mm:.1f} mm inside obstacle "
                 f"{_name(self.obstacles, cp)} (s = {cp.s_mm:.0f} mm; clearance "
-                f"{ctl.min_clearance_mm:g} mm)"
+                f"{ctl.min_clearance_mm:g} mm)",
             )
         if self.state == "running":
-            hb_s = (time.monotonic_ns() - self.last_heartbeat_ns) / 1e9
+            hb_s = (self.now_ns - self.last_heartbeat_ns) / 1e9
             if hb_s > lim.heartbeat_timeout_s:
-                return f"operator heartbeat lost ({hb_s:.1f} s)"
+                return Interlock("heartbeat", f"operator heartbeat lost ({hb_s:.1f} s)")
         return None
 
     def _approach(self) -> None:
@@ -463,6 +493,7 @@ class RealtimeLoop:
 
     # --- one tick --------------------------------------------------------------------------------
     def tick(self, now_ns: int) -> None:
+        self.now_ns = now_ns
         while self.commands:
             self._apply(self.commands.popleft())
         t0 = time.monotonic_ns()
@@ -516,8 +547,7 @@ class RealtimeLoop:
             step = self.ctl.step_xz(self.t_run_s, x, v, feed, self.sensor.s_nodes_mm)
             why = self._interlocks(step)
             if why is not None:
-                stop = why.startswith(("operator heartbeat", "contact"))
-                self._stop("stopped" if stop else "fault", why)
+                self._stop(why.state, why.message)
             else:
                 self.pull_in_mm = step.tendons.pull_in_mm
                 self.insertion_mm = float(step.q[0])
@@ -734,5 +764,11 @@ def _name(obstacles: tuple[Obstacle, ...], cp: CriticalPoint) -> str:
     return repr(ob.name) if ob is not None and ob.name else f"#{cp.index}"
 
 
+#: what a refused command's reply says in ``code`` (the server decides on it, never on text)
+REFUSAL_CODES = ("wrong_state", "still_moving", "refused", "unknown_command")
+
+
 class _Refused(Exception):  # noqa: N818 - internal: a command refused in this state
-    pass
+    def __init__(self, message: str, code: str = "refused") -> None:
+        super().__init__(message)
+        self.code = code

@@ -24,7 +24,12 @@ log = logging.getLogger(__name__)
 
 
 class CommandError(Exception):
-    """The loop refused a command (``str(e)`` says why) or did not answer."""
+    """The loop refused a command (``str(e)`` says why, :attr:`code` what kind: one of the
+    loop's ``REFUSAL_CODES``, or ``no_loop`` / ``no_answer``) or did not answer."""
+
+    def __init__(self, message: str, code: str = "refused") -> None:
+        super().__init__(message)
+        self.code = code
 
 
 class LoopProcess:
@@ -122,7 +127,7 @@ class LoopProcess:
     def command(self, op: str, timeout_s: float = 5.0, **args: Any) -> dict[str, Any]:
         """Send a command; return the loop's reply data or raise :class:`CommandError`."""
         if not self.alive:
-            raise CommandError("the real-time loop is not running")
+            raise CommandError("the real-time loop is not running", "no_loop")
         cid = next(self._ids)
         ev, box = threading.Event(), dict[str, Any]()
         with self._lock:
@@ -130,12 +135,12 @@ class LoopProcess:
         try:
             self.cmd_q.put({"op": op, "id": cid, **args})
             if not ev.wait(timeout_s):
-                raise CommandError(f"{op}: no answer from the loop in {timeout_s} s")
+                raise CommandError(f"{op}: no answer from the loop in {timeout_s} s", "no_answer")
         finally:
             with self._lock:
                 self._replies.pop(cid, None)
         if not box.get("ok"):
-            raise CommandError(f"{op}: {box.get('error')}")
+            raise CommandError(f"{op}: {box.get('error')}", str(box.get("code") or "refused"))
         return {k: v for k, v in box.items() if k not in ("id", "ok", "error")}  # incl. "state"
 
     def send(self, op: str, **args: Any) -> None:
