@@ -293,7 +293,7 @@ def test_arm_takes_a_shaft_left_beside_an_obstacle_away_from_it(rig):
     assert abs(float(rig.loop._meas[-1].real)) < 3.0  # straight again, away from it
 
 
-def test_a_tare_refuses_stale_scattered_or_far_shifted_samples():
+def test_a_tare_refuses_stale_scattered_drifting_or_far_shifted_samples():
     h = Harness()
     try:
         h.tick(30)
@@ -319,6 +319,13 @@ def test_a_tare_refuses_stale_scattered_or_far_shifted_samples():
         h.loop._last_sample_ns = time.monotonic_ns()
         r = h.command("tare")
         assert not r["ok"] and "scatter" in r["error"]
+        # drifting: a shaft still settling, 30 pm over the window, inside the scatter bound
+        h.loop.recent_wavelengths.clear()
+        for k in range(50):
+            h.loop.recent_wavelengths.append(tuple(x + 0.03 * k / 49 for x in lam0))
+        h.loop._last_sample_ns = time.monotonic_ns()
+        r = h.command("tare")
+        assert not r["ok"] and "drifts by +30 pm" in r["error"], r
         assert h.loop.manip.fbg.reference_wavelengths_nm == lam0  # nothing stored
         h.loop.recent_wavelengths.clear()
         h.tick(30)

@@ -343,7 +343,14 @@ def test_calibration_is_applied_recorded_and_stored(client):
     # relaxes for a while (its tip moved 0.2 mm in 0.2 s after reset), and a tare over moving
     # samples keeps part of the motion (0.56 mm on CI)
     settle_shape(c)
-    r = c.post("/api/calibration/tare", headers=OP)
+    # the console refuses a tare while the readings still drift (the shaft settling), and the
+    # operator tries again a moment later
+    for _ in range(30):
+        r = c.post("/api/calibration/tare", headers=OP)
+        if r.status_code != 409 or "still settling" not in r.text:
+            break
+        print("RETRY", r.text)
+        time.sleep(0.5)
     assert r.status_code == 200, r.text
     lam = r.json()["data"]["reference_wavelengths_nm"]
     assert len(lam) == 12 and all(1520 < x < 1600 for x in lam)

@@ -69,6 +69,12 @@ FBG_RAW_BYTES = 3000
 #: samples that scatter less than TARE_MAX_SPREAD_NM (nm, standard deviation)
 TARE_MAX_SHIFT_NM = 2.0
 TARE_MAX_SPREAD_NM = 0.05
+#: … and that do not drift: a grating's least-squares trend over the window may move it by at
+#: most this (nm, first to last sample). A tare over a drifting window keeps half the drift as
+#: a bias: 10 pm ≈ 8 µε, about 0.2 mm at the tip of the testbed's 160 mm shaft. The trend's
+#: own noise over the window (200 samples of 3 pm σ, the simulated FBG noise) is 0.7 pm; at
+#: rest on the simulated testbed the largest of the 12 gratings' trends read 1.2–1.9 pm.
+TARE_MAX_DRIFT_NM = 0.01
 PHASES = ("read", "sense", "control", "write")
 #: arm's ramp may pass an obstacle this much (mm) closer than where it starts, when it starts
 #: within the clearance: the rigid-link shapes along the ramp wiggle by about this much
@@ -360,6 +366,14 @@ class RealtimeLoop:
             raise _Refused(
                 f"the samples scatter by {spread * 1000:.0f} pm (more than "
                 f"{TARE_MAX_SPREAD_NM * 1000:.0f} pm): the shaft is moving"
+            )
+        drift = _trend_nm(samples)
+        k = int(np.argmax(np.abs(drift)))
+        if abs(drift[k]) > TARE_MAX_DRIFT_NM:
+            raise _Refused(
+                f"grating {k} drifts by {drift[k] * 1000:+.0f} pm over the last "
+                f"{len(samples)} samples (more than {TARE_MAX_DRIFT_NM * 1000:.0f} pm): the "
+                "shaft is still settling; tare when it is at rest"
             )
         n = fbg.grating_count
         new = replace(fbg, reference_wavelengths_nm=tuple(float(x) for x in lam[:n]))
@@ -762,6 +776,14 @@ def _name(obstacles: tuple[Obstacle, ...], cp: CriticalPoint) -> str:
     """An obstacle's name for a message (its index when it has none)."""
     ob = obstacles[cp.index] if 0 <= cp.index < len(obstacles) else None
     return repr(ob.name) if ob is not None and ob.name else f"#{cp.index}"
+
+
+def _trend_nm(samples: np.ndarray) -> np.ndarray:
+    """Each column's least-squares linear trend across the rows, first row to last (nm)."""
+    n = samples.shape[0]
+    x = np.arange(n, dtype=float) - (n - 1) / 2.0
+    slope = x @ (samples - samples.mean(axis=0)) / float(x @ x)
+    return np.asarray(slope * (n - 1), dtype=float)
 
 
 #: what a refused command's reply says in ``code`` (the server decides on it, never on text)
