@@ -349,7 +349,6 @@ def test_calibration_is_applied_recorded_and_stored(client):
         r = c.post("/api/calibration/tare", headers=OP)
         if r.status_code != 409 or "still settling" not in r.text:
             break
-        print("RETRY", r.text)
         time.sleep(0.5)
     assert r.status_code == 200, r.text
     lam = r.json()["data"]["reference_wavelengths_nm"]
