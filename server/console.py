@@ -178,11 +178,16 @@ class Console:
         self._event("reset", "a new real-time loop started; plan cleared (load it again)")
         return {"state": "idle"}
 
+    def limits(self) -> LoopLimits:
+        """The loop's interlock bounds: the console's, with the FBG staleness bound of the
+        devices' configuration (``[devices.interrogator] stale_ms``)."""
+        return replace(self.settings.limits, stale_ms=float(self.devices.interrogator.stale_ms))
+
     def _start_loop(self) -> LoopProcess:
         return LoopProcess(
             self.manip,
             self.devices,
-            self.settings.limits,
+            self.limits(),
             self._on_tick,
             self._on_event,
             on_fbg=self._on_fbg,
@@ -778,7 +783,7 @@ class Console:
         """Every bound the loop stops motion at (recorded with each session)."""
         c, ins = self.manip.control, self.manip.insertion
         return {
-            **asdict(self.settings.limits),
+            **asdict(self.limits()),
             "max_tension_N": c.max_tension_N,
             "max_bend_deg": c.max_bend_deg,
             "min_clearance_mm": c.min_clearance_mm,

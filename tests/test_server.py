@@ -517,3 +517,17 @@ def test_the_run_phase_and_the_3d_view_follow_the_run_and_its_replay(client):
     assert {e["kind"] for e in rep["events"]} >= {"session", "command", "completed"}
     c.put("/api/replay/frame", json={"uid": uid, "index": None})
     c.delete(f"/api/obstacles/{oid}", headers=OP)
+
+
+def test_the_interrogators_stale_bound_is_the_loops(tmp_path):
+    """``[devices.interrogator] stale_ms`` is the loop's FBG staleness interlock (it was
+    validated and documented, and nothing read it): in the loop's setup and in the limits
+    each session records."""
+    cfg = tmp_path / "tendril.toml"
+    cfg.write_text("[devices.interrogator]\nstale_ms = 120.0\n")
+    app = create_app(ServeSettings(viser_port=None, data_dir=tmp_path / "data", config=cfg))
+    with TestClient(app, base_url=BASE):
+        console = app.state.console
+        assert console.limits().stale_ms == 120.0
+        assert console.interlock_limits()["stale_ms"] == 120.0
+        assert console.loop.setup["limits"]["stale_ms"] == 120.0  # what the worker got

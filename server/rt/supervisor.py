@@ -51,9 +51,11 @@ class LoopProcess:
         self.cmd_q = ctx.Queue()
         self._out_r, self._out_w = ctx.Pipe(duplex=False)
         self.on_tick, self.on_event, self.on_fbg = on_tick, on_event, on_fbg
+        #: what the worker was started with (manipulator, devices, interlock limits; plain data)
+        self.setup = setup_message(manip, devices, limits)
         self.proc = ctx.Process(
             target=worker_main,
-            args=(setup_message(manip, devices, limits), self.cmd_q, self._out_w),
+            args=(self.setup, self.cmd_q, self._out_w),
             name="tendril-rt",
             daemon=True,
         )
