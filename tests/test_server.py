@@ -370,6 +370,16 @@ def test_calibration_is_applied_recorded_and_stored(client):
     r = c.put("/api/config", json={"control": {"gain_per_s": 25.0}}, headers=OP)
     assert r.status_code == 200, r.text
     assert c.get("/api/config").json()["manipulator"]["fbg"]["reference_wavelengths_nm"] == lam
+    # … and each session records it: the next one's metadata
+    assert c.post("/api/scenarios/case1/load", headers=OP).status_code == 200
+    r = c.post("/api/arm", headers=OP)
+    assert r.status_code == 200, r.text
+    uid = r.json()["data"]["session"]
+    live = Path(c.data_dir) / "tared.mcap"
+    live.write_bytes(c.get(f"/api/sessions/{uid}/download").content)
+    to_idle(c)
+    meta = read_session(live, topics=set()).metadata["session"]
+    assert json.loads(meta["config"])["manipulator"]["fbg"]["reference_wavelengths_nm"] == lam
 
 
 def test_configuration_edits_are_validated_and_applied_only_when_idle(client):
