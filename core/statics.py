@@ -87,7 +87,6 @@ class RigidLinkStatics:
         in_minus = np.zeros((n, K), dtype=bool)
         in_plus = np.zeros((n, K), dtype=bool)
         full = np.zeros((K, n))  # turned by joint j's full rotation
-        half = np.zeros((K, n))  # turned by joint j's half rotation (its mid frame)
         for ell, s in enumerate(self._layout):
             kind, idx, off = chain.locate(s)
             self._host_kind.append(kind)
@@ -98,7 +97,6 @@ class RigidLinkStatics:
                 in_minus[:, ell] = j <= idx
                 in_plus[:, ell] = j < idx
                 full[ell] = j < idx
-                half[ell, idx] = 1.0
             else:
                 in_minus[:, ell] = j <= idx
                 in_plus[:, ell] = j <= idx
@@ -107,7 +105,6 @@ class RigidLinkStatics:
             chain.compliance_minus[:, None] * in_minus + chain.compliance_plus[:, None] * in_plus
         )
         self._full = full
-        self._half = half
         self._on_joint = np.array([k == "joint" for k in self._host_kind])
         self._offset_eff = np.where(self._on_joint, 0.0, self._host_offset)
         self._hat_cF = hat(self._c @ self._F)
@@ -212,6 +209,21 @@ class RigidLinkStatics:
 
     def _residual_and_jacobian(self, a: Array) -> tuple[Array, Array, ChainState]:
         """r(a), its analytic Jacobian and the chain state (see :meth:`_jacobian`)."""
+        ev = self._evaluate(a)
+        return ev.r, self._jacobian(ev), ev.state
+
+    def _evaluate(self, a: Array) -> _Evaluation:
+        last = self._last_state
+        if last is not None and np.array_equal(a, last.a):
+            st = last  # same joints as the last solution (a warm start): reuse its kinematics
+        else:
+            st = forward_kinematics(self.chain, a)
+        p_l, Mw = self._load_geometry(st)
+        m = self._moments(st, p_l, Mw)
+        r = self._residual_from(st, m)
+        return _Evaluation(st, p_l, Mw, m, r, float(np.max(np.abs(r))))
+
+    def _jacobian(self, ev: _Evaluation) -> Array:
         """Analytic ∂r/∂a at an evaluated point.
 
         Turning the chain distal of joint j by δω = A_j δa_j (and joint j's own mid frame by
@@ -228,21 +240,6 @@ class RigidLinkStatics:
 
         with U_i = (first two columns of Qm_i)ᵀ, f_ℓj = 1 when load ℓ is distal of joint j.
         """
-        ev = self._evaluate(a)
-        return ev.r, self._jacobian(ev), ev.state
-
-    def _evaluate(self, a: Array) -> _Evaluation:
-        last = self._last_state
-        if last is not None and np.array_equal(a, last.a):
-            st = last  # same joints as the last solution (a warm start): reuse its kinematics
-        else:
-            st = forward_kinematics(self.chain, a)
-        p_l, Mw = self._load_geometry(st)
-        m = self._moments(st, p_l, Mw)
-        r = self._residual_from(st, m)
-        return _Evaluation(st, p_l, Mw, m, r, float(np.max(np.abs(r))))
-
-    def _jacobian(self, ev: _Evaluation) -> Array:
         st, p_l, Mw, m = ev.state, ev.p_load, ev.M_world, ev.m
         U = st.Qm[:, :, :2].transpose(0, 2, 1)  # (n, 2, 3)
         A, B = rotation_jacobians(st)

@@ -704,14 +704,6 @@ async def _broadcast(console: Console, clients: dict[str, asyncio.Queue[str]], h
             _offer(q, msg)
 
 
-_BODIES = {
-    "mode": ModeBody,
-    "trajectory": TrajectoryBody,
-    "obstacle": ObstacleBody,
-    "insertion": InsertionBody,
-}
-
-
 def _ws_error(code: int, text: str, raw: str) -> dict[str, Any]:
     return {"type": "error", "code": code, "error": text, "request": raw[:200]}
 

@@ -8,16 +8,13 @@ base frame (the testbed's bending plane).
 
 from __future__ import annotations
 
-import math
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = [
-    "ArmResult",
     "CommandRecord",
     "CommandReply",
-    "ControlRequest",
     "ControllerBody",
     "EventMessage",
     "FbgRaw",
@@ -93,18 +90,10 @@ class ReplayFrameBody(_Strict):
     hz: Finite = Field(default=30.0, gt=0, le=100)
 
 
-class ControlRequest(_Strict):
-    client_id: str = Field(min_length=1, max_length=64)
-
-
 class CommandReply(BaseModel):
     ok: bool
     state: str
     data: dict[str, object] = Field(default_factory=dict)
-
-
-class ArmResult(CommandReply):
-    session: str | None = None
 
 
 class PhaseTimes(BaseModel):
@@ -260,7 +249,3 @@ class StateResponse(BaseModel):
     session: str | None
     rate_hz: float
     telemetry: Telemetry | None = None
-
-
-def finite(x: float | None) -> float | None:
-    return None if x is None or not math.isfinite(x) else x

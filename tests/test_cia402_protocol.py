@@ -175,7 +175,7 @@ def test_tick_fault_and_heartbeat_frames(one_drive):
     time.sleep(0.06)  # at least one heartbeat
     assert (0x701, "05") in rec.frames  # heartbeat: operational
     rec.frames.clear()
-    net.send_setpoints([1.0])  # 1 mm = 2151 counts
+    net.stage([0], [1.0])  # every axis staged: RPDOs + SYNC go out; 1 mm = 2151 counts
     time.sleep(0.02)
     frames = without_heartbeats(rec.frames)
     assert frames[0] == (0x201, "0f0067080000")  # enable operation, target 2151
@@ -192,7 +192,7 @@ def test_tick_fault_and_heartbeat_frames(one_drive):
         net.feedback()
     before = len(without_heartbeats(rec.frames))
     with pytest.raises(Exception, match="tendon0"):
-        net.send_setpoints([2.0])
+        net.stage([0], [2.0])
     time.sleep(0.01)
     assert len(without_heartbeats(rec.frames)) == before  # no set-point left in fault
     # fault reset: controlword 0 then 0x80 (rising edge), each with a SYNC

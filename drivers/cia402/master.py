@@ -10,8 +10,10 @@ torque, then map the PDOs (disable → clear → map → set count → transmiss
     TPDO1 0x180+id  statusword 0x6041 (u16) | position actual 0x6064 (i32)
                     | torque actual 0x6077 (i16, ‰ of rated torque)             [8 bytes]
 
-then NMT *start remote node*. Each tick the loop calls :meth:`DriveNetwork.send_setpoints`:
-one RPDO1 per drive, then one SYNC (0x080, no data); the drives latch the set-points at the
+then NMT *start remote node*. Each tick the roles stage their axes' set-points
+(:meth:`DriveNetwork.stage`); once every axis has one, one RPDO1 per drive goes out, then one
+SYNC (0x080, no data), raising :class:`DeviceFaultError` (and sending nothing) if a drive is
+in fault. The drives latch the set-points at the
 SYNC and answer with TPDO1. :meth:`DriveNetwork.feedback` takes the newest TPDO1 of each drive
 and raises :class:`DeviceFaultError` naming the drive if it is in fault: an EMCY (0x080+id), a
 statusword with the fault bit, a heartbeat (0x700+id) older than ``heartbeat_timeout_ms``, an
@@ -349,15 +351,6 @@ class DriveNetwork(Device):
                 self._sdo(ax, 0x6060, 0, self.mode, "<b")
         for ax in self.axes:
             ax.target_counts = ax.position_counts
-
-    def send_setpoints(self, targets_mm: Sequence[float]) -> None:
-        """One tick: RPDO1 to every drive (in :attr:`axes` order, mm), then SYNC.
-
-        Raises :class:`DeviceFaultError` (and sends nothing) if any drive is in fault."""
-        self.check()
-        self.raise_fault()
-        counts = [ax.s.to_counts(mm) for ax, mm in zip(self.axes, targets_mm, strict=True)]
-        self._transmit(self._cw, counts)
 
     def stage(self, indices: Sequence[int], targets_mm: Sequence[float]) -> None:
         """Set-points for some axes (a role's share); the tick's RPDOs and SYNC go out once
