@@ -2,7 +2,7 @@
 over ``/ws``, the static console at ``/``. The real-time loop runs in its own process, started
 and stopped in the lifespan (:class:`server.console.Console`).
 
-Who may command (DESIGN "Who may command"): every request's ``Host`` must be one of the names
+Who may command (README "Who may command"): every request's ``Host`` must be one of the names
 the server is bound to (DNS rebinding), and a state-changing request or a WebSocket that carries
 an ``Origin`` must come from the console's own origin (or one configured in ``origins``); a
 browser always sends it, so another web page the operator opens gets 403. A client has a public

@@ -97,7 +97,7 @@ class CommandReply(BaseModel):
 
 
 class PhaseTimes(BaseModel):
-    """A tick's execution time per phase (DESIGN: read, sense, control, write), ms."""
+    """A tick's execution time per phase (read, sense, control, write), ms."""
 
     read: float = 0.0
     sense: float = 0.0

@@ -1,4 +1,4 @@
-"""Bragg wavelengths ↔ strain, with temperature compensation (§IV; DESIGN "Interrogator").
+"""Bragg wavelengths ↔ strain, with temperature compensation (§IV; README "Devices").
 
 A grating at reference wavelength λ₀ shifts by
 

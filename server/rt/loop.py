@@ -1,5 +1,5 @@
-"""The real-time loop: read → sense → control → write at a fixed rate, with the lifecycle and
-interlocks of DESIGN.md. Pure logic over the device roles; the worker process runs it.
+"""The real-time loop: read → sense → control → write at a fixed rate, with its lifecycle and
+interlocks (README "Lifecycle"). Pure logic over the device roles; the worker process runs it.
 
 Lifecycle (as ros2_control)::
 
