@@ -1,7 +1,8 @@
 """The real-time worker process: opens the devices, runs :class:`RealtimeLoop` at its rate.
 
 A 1 kHz thread beside uvicorn in one process missed 19 % of its deadlines, and 0.3 % in a
-process of its own (measured before the first server was built), so the loop lives here. Commands arrive on ``cmd_q``;
+process of its own (measured before the first server was built), so the loop lives here.
+Commands arrive on ``cmd_q``;
 snapshots, events and replies leave on a pipe (:class:`PipeEmitter`) written by the loop thread
 itself, non-blocking: a full pipe drops the message and counts it, it never blocks the loop.
 The garbage collector is frozen and disabled in the loop; young objects are collected only in
