@@ -152,6 +152,21 @@ def cmd_shape(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bar(stage: str, frac: float) -> None:
+    """The CLI's progress bar on stderr: ``frac`` done (0 … 1) of ``stage``."""
+    width = 30
+    done = int(width * min(max(frac, 0.0), 1.0))
+    sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {100 * frac:5.1f}% {stage[:30]:<30}")
+    sys.stderr.flush()
+
+
+def _steps(stage: str, k: int, total: int) -> None:
+    """:func:`_bar` for ``k`` of ``total`` steps; a new line after the last."""
+    _bar(f"{stage} {k}/{total}", k / total if total else 1.0)
+    if k >= total:
+        sys.stderr.write("\n")
+
+
 def cmd_validate(args: argparse.Namespace) -> int:
     from core.validation import fig9_sweep
 
@@ -159,15 +174,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if args.max_links < 2:
         raise CliError(f"--max-links: must be >= 2, got {args.max_links}")
 
-    def progress(stage: str, k: int, total: int) -> None:
-        width = 30
-        done = int(width * k / total)
-        sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {k}/{total} {stage:<10}")
-        if k == total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-    res = fig9_sweep(manip, tuple(range(2, args.max_links + 1)), progress)
+    res = fig9_sweep(manip, tuple(range(2, args.max_links + 1)), _steps)
     err = res.tip_error_mm
     table = [
         {"links": n, "mean_mm": float(e.mean()), "std_mm": float(e.std()), "max_mm": float(e.max())}
@@ -345,16 +352,8 @@ def cmd_fbg_table(args: argparse.Namespace) -> int:
     if not (args.noise_ue >= 0.0 and math.isfinite(args.noise_ue)):
         raise CliError(f"--noise-ue: must be a finite number >= 0, got {args.noise_ue}")
 
-    def progress(stage: str, k: int, total: int) -> None:
-        width = 30
-        done = int(width * k / total)
-        sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {k}/{total} {stage[:34]:<34}")
-        if k == total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
     rows = accuracy_table(
-        manip, draws=args.draws, noise_ue=args.noise_ue, seed=args.seed, progress=progress
+        manip, draws=args.draws, noise_ue=args.noise_ue, seed=args.seed, progress=_steps
     )
     if args.json:
         print(json.dumps([r.__dict__ for r in rows]))
@@ -403,13 +402,6 @@ def cmd_bench_fbg(args: argparse.Namespace) -> int:
             f"ratio {res['ratio'][m]:.1f}x"
         )
     return 0
-
-
-def _bar(stage: str, frac: float) -> None:
-    width = 30
-    done = int(width * min(max(frac, 0.0), 1.0))
-    sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {100 * frac:5.1f}% {stage[:30]:<30}")
-    sys.stderr.flush()
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:

@@ -51,6 +51,17 @@ ID_PATTERN = re.compile(r"[\w-]{1,64}", re.ASCII)
 MAX_WAYPOINTS = 200
 
 
+def _scenario_obstacle(oid: str, o: dict[str, Any]) -> dict[str, Any]:
+    """A plan's obstacle (x–z, by id) as a scenario file's obstacle entry."""
+    return {
+        "shape": "circle",
+        "center_mm": o["center_mm"],
+        "radius_mm": o["radius_mm"],
+        "velocity_mm_per_s": o.get("velocity_mm_per_s", [0.0, 0.0]),
+        "name": o.get("name") or oid,
+    }
+
+
 class Refused(Exception):  # noqa: N818 - maps to HTTP 409 / 422
     """A command the console or the loop refused; ``status`` 409 (state) or 422 (input)."""
 
@@ -479,16 +490,7 @@ class Console:
             "name": "console",
             "kind": "tracking",
             "start": {"insertion_mm": insertion_mm},
-            "obstacles": [
-                {
-                    "shape": "circle",
-                    "center_mm": o["center_mm"],
-                    "radius_mm": o["radius_mm"],
-                    "velocity_mm_per_s": o.get("velocity_mm_per_s", [0.0, 0.0]),
-                    "name": o.get("name", oid),
-                }
-                for oid, o in obstacles.items()
-            ],
+            "obstacles": [_scenario_obstacle(oid, o) for oid, o in obstacles.items()],
             "trajectory": trajectory or {"type": "polyline", "waypoints_mm": [[0, 1], [0, 2]]},
         }
         try:
@@ -640,16 +642,7 @@ class Console:
             },
             "start": {"insertion_mm": self.plan["insertion_mm"]},
             **({"trajectory": traj} if traj is not None else {}),
-            "obstacles": [
-                {
-                    "shape": "circle",
-                    "center_mm": o["center_mm"],
-                    "radius_mm": o["radius_mm"],
-                    "velocity_mm_per_s": o.get("velocity_mm_per_s", [0.0, 0.0]),
-                    "name": o.get("name") or oid,
-                }
-                for oid, o in self.plan["obstacles"].items()
-            ],
+            "obstacles": [_scenario_obstacle(oid, o) for oid, o in self.plan["obstacles"].items()],
         }
 
     def preview_trajectory(self, body: dict[str, Any]) -> dict[str, Any]:
