@@ -52,20 +52,26 @@ from core.reduced import ReducedModel
 from core.so3 import Array, CArray
 from core.tendons import TendonModel, TendonSolution
 
-__all__ = ["MODES", "ControlStep", "Controller", "dls_inverse", "sns_solve"]
+__all__ = ["MODES", "ControlStep", "Controller", "damping_sq", "dls_inverse", "sns_solve"]
 
 MODES = ("ol", "cl", "cl-noa")
 
 
+def damping_sq(sigma_min_sq: float, damping_max: float, threshold: float) -> float:
+    """λ² of the damped least-squares inverse: λ_max² (1 − (σ_min / σ₀)²) below the threshold
+    σ₀, else 0 (Nakamura & Hanafusa; eq. 15's J*). The one definition every DLS here uses."""
+    if sigma_min_sq >= threshold * threshold:
+        return 0.0
+    return damping_max * damping_max * (1.0 - sigma_min_sq / (threshold * threshold))
+
+
 def dls_inverse(J: Array, damping_max: float, threshold: float) -> tuple[Array, float]:
     """Damped least-squares inverse with damping rising as the smallest singular value falls
-    below ``threshold`` (Nakamura & Hanafusa; eq. 15's J*). Returns (J*, λ²)."""
+    below ``threshold`` (:func:`damping_sq`; eq. 15's J*). Returns (J*, λ²)."""
     JJt = J @ J.T
     m = JJt.shape[0]
-    sigma_min = float(np.sqrt(max(np.linalg.eigvalsh(JJt)[0], 0.0))) if m else 0.0
-    lam2 = 0.0
-    if sigma_min < threshold:
-        lam2 = damping_max**2 * (1.0 - (sigma_min / threshold) ** 2)
+    sigma_min_sq = max(float(np.linalg.eigvalsh(JJt)[0]), 0.0) if m else 0.0
+    lam2 = damping_sq(sigma_min_sq, damping_max, threshold)
     inv = J.T @ np.linalg.inv(JJt + lam2 * np.eye(m))
     return np.asarray(inv, dtype=float), lam2
 
@@ -81,8 +87,8 @@ def _dls2(
         b += x * y
         d += y * y
     tr, det = a + d, a * d - b * b
-    smin = math.sqrt(max(0.5 * (tr - math.sqrt(max(tr * tr - 4 * det, 0.0))), 0.0))
-    lam2 = lam_max**2 * (1.0 - (smin / sig0) ** 2) if smin < sig0 else 0.0
+    smin_sq = max(0.5 * (tr - math.sqrt(max(tr * tr - 4 * det, 0.0))), 0.0)
+    lam2 = damping_sq(smin_sq, lam_max, sig0)
     a, d = a + lam2, d + lam2
     det = a * d - b * b
     if det <= 0.0:  # no column left (every joint saturated)
@@ -324,7 +330,7 @@ class Controller:
             c = [sum(nrm[r] * Jc[r][i] for r in range(m_rows)) for i in range(n)]
             v = math.sqrt(sum(x * x for x in xc))
             cc = sum(x * x for x in c)
-            lam_c2 = lam * lam * max(0.0, 1.0 - cc / (sig * sig)) if cc < sig * sig else 0.0
+            lam_c2 = damping_sq(cc, lam, sig)  # one row: σ_min² = c cᵀ
             g = 1.0 / (cc + lam_c2) if cc + lam_c2 > 0.0 else 0.0
             cp_dot = sum(c[i] * plan[i] for i in range(n))
             q0 = [g * c[i] * (v - cp_dot) + plan[i] for i in range(n)]
