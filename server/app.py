@@ -52,6 +52,7 @@ from starlette.routing import Match
 from core.scenario import list_scenarios
 from recordings.jsonenc import json_text
 from recordings.replay import Replay
+from server.channels import STATS_KEYS
 from server.console import Caller, Console, ConsoleSettings, Forbidden, Refused
 from server.messages import (
     CommandReply,
@@ -343,7 +344,8 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
     def get_stats(console: C) -> dict[str, Any]:
         s = console.latest or {}
         rec = console.recorder
-        return {k: s.get(k) for k in ("tick", "period_ms", "exec_ms", "overruns", "fbg_age_ms")} | {
+        # the newest tick's loop statistics, the fields /loop/stats records (one definition)
+        return {k: s.get(k) for k in STATS_KEYS} | {
             "recording_drops": rec.drops if rec else 0,
             "trust": console.trust,
         }
