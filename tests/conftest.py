@@ -27,6 +27,7 @@ KINDS = {
         "test_replay",
         "test_rigid_link",
         "test_so3",
+        "test_typedefs",
     ),
     "sim": (
         "test_cia402_protocol",

@@ -139,6 +139,7 @@ function makeShapePlots(ws) {
     minSpan: 50, decimals: 0, hideValues: true,
   });
 }
+/** A frame's rows for each plot. @param {import("./telemetry.js").Telemetry} f */
 function plotRows(f) {
   return {
     error: f.error_mm ? f.error_mm : [null, null],

@@ -1,0 +1,41 @@
+"""One definition of a tick snapshot's fields (``server.messages.Telemetry``): the page's
+generated typedef (``web/js/telemetry.js``) matches it, and the copies that pick fields out of
+a snapshot (the replay's keys, the page's plot rows) name only fields it has."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from recordings.replay import REPLAY_KEYS
+from server.messages import Telemetry
+from server.typedefs import TYPEDEF_PATH, jsdoc
+
+ROOT = Path(__file__).resolve().parents[1]
+FIELDS = set(Telemetry.model_fields)
+
+
+def test_the_pages_typedef_is_generated_from_the_model():
+    assert TYPEDEF_PATH.read_text(encoding="utf-8") == jsdoc(), (
+        "web/js/telemetry.js is stale: run `.venv/bin/python -m server.typedefs`"
+    )
+
+
+def test_the_generated_typedef_names_every_field_and_its_optionality():
+    text = jsdoc()
+    for name, info in Telemetry.model_fields.items():
+        ref = name if info.is_required() else f"[{name}]"
+        assert re.search(rf"@property {{[^}}]+}} {re.escape(ref)}(\s|$)", text), name
+    assert '{"ol" | "cl" | "cl-noa"} mode' in text  # a Literal as its values
+
+
+def test_the_replay_keeps_only_telemetry_fields():
+    assert set(REPLAY_KEYS) <= FIELDS, sorted(set(REPLAY_KEYS) - FIELDS)
+
+
+def test_the_pages_plots_read_only_telemetry_fields():
+    js = (ROOT / "web" / "js" / "main.js").read_text(encoding="utf-8")
+    body = re.search(r"function plotRows\(f\) \{(.*?)\n\}", js, re.S)
+    assert body, "plotRows(f) not found in web/js/main.js"
+    used = set(re.findall(r"\bf\.([A-Za-z_]\w*)", body.group(1)))
+    assert used and used <= FIELDS, sorted(used - FIELDS)

@@ -1,0 +1,66 @@
+// Generated from server/messages.py (Telemetry) by `python -m server.typedefs`: do not
+// edit. tests/test_typedefs.py fails when this file and the model disagree.
+
+/**
+ * A tick's execution time per phase (read, sense, control, write), ms.
+ * @typedef {object} PhaseTimes
+ * @property {number} [read]
+ * @property {number} [sense]
+ * @property {number} [control]
+ * @property {number} [write]
+ */
+
+/**
+ * What the receivers dropped as not to be trusted, since the devices opened (once a second in the telemetry; ``GET /api/stats``).
+ * @typedef {object} TrustCounters
+ * @property {number} [fbg_foreign] FBG datagrams from another sender than the set one
+ * @property {number} [fbg_implausible] samples with a grating outside its window (that station dropped)
+ * @property {number} [fbg_unused] of them, samples not used (no station left, or a bad temperature grating)
+ * @property {number} [fbg_resyncs] sequence jumps taken up after consistent samples
+ * @property {number} [fbg_malformed] datagrams that did not parse
+ * @property {number} [can_foreign] CAN frames from another sender than the bus peer
+ */
+
+/**
+ * The loop's snapshot of one tick (channel ``/loop/tick``; WebSocket ``telemetry``).
+ * @typedef {object} Telemetry
+ * @property {number} tick
+ * @property {number} stamp_ns
+ * @property {"idle" | "armed" | "running" | "done" | "stopped" | "fault"} state
+ * @property {string} reason
+ * @property {"ol" | "cl" | "cl-noa"} mode
+ * @property {number} t_run_s
+ * @property {number} period_ms
+ * @property {PhaseTimes} exec_ms
+ * @property {number} overruns
+ * @property {number} fbg_age_ms
+ * @property {number[]} pull_in_mm
+ * @property {number} insertion_mm
+ * @property {number[]} feedback_mm
+ * @property {number[]} tension_feedback_N
+ * @property {number[][]} [measured_xz]
+ * @property {number[][]} [model_xz]
+ * @property {number[]} [bend_deg]
+ * @property {number[]} [bend_measured_deg] the bends read off the FBG backbone (closed loop), deg
+ * @property {number} [duration_s] the run's whole duration (path + dwells)
+ * @property {number} [ramp_mm_to_go] armed, before the run: the set-points' largest distance to the start pose
+ * @property {boolean} [paused] armed after a pause (the run resumes at t_run_s)
+ * @property {"ramp" | "ready" | "paused" | "dwell" | "path" | "done"} [phase] armed: ramping to the start pose, at it, or paused; running: in a dwell or on the path; done
+ * @property {number[]} [reference_mm]
+ * @property {number[]} [tip_mm]
+ * @property {number[]} [error_mm]
+ * @property {number[]} [tension_N]
+ * @property {boolean} [avoidance]
+ * @property {number} [obstacle_distance_mm]
+ * @property {number} [fbg_stamp_ns]
+ * @property {number} [busy_ms]
+ * @property {number} [axial_force_N]
+ * @property {number[]} [strain_ue]
+ * @property {number[]} [wavelengths_nm]
+ * @property {number[]} [critical_mm]
+ * @property {number[]} [d0_mm]
+ * @property {TrustCounters} [trust]
+ */
+
+/** The fields of a Telemetry message, in the model's order. */
+export const TELEMETRY_FIELDS = Object.freeze(["tick", "stamp_ns", "state", "reason", "mode", "t_run_s", "period_ms", "exec_ms", "overruns", "fbg_age_ms", "pull_in_mm", "insertion_mm", "feedback_mm", "tension_feedback_N", "measured_xz", "model_xz", "bend_deg", "bend_measured_deg", "duration_s", "ramp_mm_to_go", "paused", "phase", "reference_mm", "tip_mm", "error_mm", "tension_N", "avoidance", "obstacle_distance_mm", "fbg_stamp_ns", "busy_ms", "axial_force_N", "strain_ue", "wavelengths_nm", "critical_mm", "d0_mm", "trust"]);
