@@ -66,6 +66,7 @@ from server.messages import (
     Telemetry,
     TrajectoryBody,
 )
+from server.rt.loop import OP_STATES
 from server.viser_proxy import ViserBridge
 
 __all__ = ["ServeSettings", "create_app"]
@@ -466,11 +467,13 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
     @api.get("/ui")
     def ui_settings() -> dict[str, Any]:
         """What the page needs to know about this server: where the 3-D view is (``viser_path``
-        on this port; null: no 3-D view) and viser's own port (on loopback)."""
+        on this port; null: no 3-D view), viser's own port (on loopback), and the states the
+        loop takes each command in (``op_states``; a command not listed: every state)."""
         return {
             "viser_port": settings.viser_port,
             "viser_path": "/viser/" if settings.viser_port else None,
             "telemetry_hz": settings.telemetry_hz,
+            "op_states": {op: list(states) for op, states in OP_STATES.items()},
         }
 
     @api.get("/workspace")

@@ -181,11 +181,14 @@ def test_a_run_replays_at_display_rate_with_its_plan(client):
 
 
 def test_ui_settings(client):
-    assert client.get("/api/ui").json() == {
-        "viser_port": None,
-        "viser_path": None,
-        "telemetry_hz": 60.0,
-    }
+    ui = client.get("/api/ui").json()
+    states = ui.pop("op_states")
+    assert ui == {"viser_port": None, "viser_path": None, "telemetry_hz": 60.0}
+    # the loop's own table of the states each command is taken in, for the page's buttons
+    from server.rt.loop import OP_STATES
+
+    assert states == {op: list(s) for op, s in OP_STATES.items()}
+    assert states["arm"] == ["idle"] and states["start"] == ["armed"]
 
 
 def test_preview_predicts_the_run_and_names_where_a_path_breaks(client):

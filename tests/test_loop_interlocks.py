@@ -180,6 +180,13 @@ def test_a_refused_command_says_what_kind_of_refusal_in_a_code(rig):
     rig.tick(20)
     r = rig.command("start")
     assert not r["ok"] and r["code"] == "wrong_state", r
+    # every command the state table keeps out of idle is refused there, by the table
+    from server.rt.loop import OP_STATES
+
+    for op in (op for op, states in OP_STATES.items() if "idle" not in states):
+        r = rig.command(op)
+        assert not r["ok"] and r["code"] == "wrong_state", (op, r)
+        assert r["error"] == f"needs state {' or '.join(OP_STATES[op])} (now idle)"
     r = rig.command("launch")
     assert not r["ok"] and r["code"] == "unknown_command", r
     # a start pose far from where the drives stand: the ramp takes a while

@@ -76,6 +76,23 @@ TARE_MAX_SPREAD_NM = 0.05
 #: rest on the simulated testbed the largest of the 12 gratings' trends read 1.2–1.9 pm.
 TARE_MAX_DRIFT_NM = 0.01
 PHASES = ("read", "sense", "control", "write")
+#: the states each command is taken in (a command not listed is taken in every state: stop,
+#: heartbeat, obstacles). The one copy of these rules: the loop enforces it, and ``GET
+#: /api/ui`` gives it to the page (``op_states``), which enables its buttons by it.
+_EDIT = ("idle", "armed", "stopped", "done")
+OP_STATES: dict[str, tuple[str, ...]] = {
+    "mode": _EDIT,
+    "trajectory": _EDIT,
+    "plan": _EDIT,
+    "control": ("idle", "stopped"),
+    "insertion": ("idle",),
+    "arm": ("idle",),
+    "start": ("armed",),
+    "pause": ("running",),
+    "reset": ("stopped", "fault", "done"),
+    "home": ("idle",),
+    "tare": ("idle",),
+}
 #: arm's ramp may pass an obstacle this much (mm) closer than where it starts, when it starts
 #: within the clearance: the rigid-link shapes along the ramp wiggle by about this much
 _RAMP_SLACK_MM = 0.25
@@ -193,6 +210,8 @@ class RealtimeLoop:
             handler = getattr(self, f"_cmd_{op}", None)
             if handler is None:
                 raise _Refused(f"unknown command {op!r}", "unknown_command")
+            if op in OP_STATES:
+                self._need(*OP_STATES[op])
             data = handler(cmd) or {}
         except (_Refused, TendrilError, ValueError) as e:
             self._reply(cmd, str(e), code=e.code if isinstance(e, _Refused) else "refused")
@@ -208,12 +227,10 @@ class RealtimeLoop:
         mode = cmd["mode"]
         if mode not in MODES:
             raise _Refused(f"mode must be one of {', '.join(MODES)}")
-        self._need("idle", "armed", "stopped", "done")
         self.mode = mode
         self.ctl = None
 
     def _cmd_trajectory(self, cmd: dict[str, Any]) -> None:
-        self._need("idle", "armed", "stopped", "done")
         self.path = cmd["path"]
         self.plan = cmd.get("plan")
         self.t_run_s = 0.0
@@ -221,7 +238,6 @@ class RealtimeLoop:
 
     def _cmd_plan(self, cmd: dict[str, Any]) -> None:
         """The planned joints for the present path, obstacles and start (None: no plan)."""
-        self._need("idle", "armed", "stopped", "done")
         self.plan = cmd.get("plan")
         if self.ctl is not None:
             self.ctl.plan = self.plan
@@ -233,7 +249,6 @@ class RealtimeLoop:
 
     def _cmd_control(self, cmd: dict[str, Any]) -> None:
         """New controller settings (a scenario's gain, avoidance, limits); not the rate."""
-        self._need("idle", "stopped")
         new = cmd["control"]
         if new.rate_hz != self.manip.control.rate_hz:
             raise _Refused("the loop rate is fixed while the loop runs (edit the configuration)")
@@ -243,7 +258,6 @@ class RealtimeLoop:
         self.ctl = None
 
     def _cmd_insertion(self, cmd: dict[str, Any]) -> None:
-        self._need("idle")
         ins = self.manip.insertion
         q1 = float(cmd["insertion_mm"])
         if not ins.min_mm <= q1 <= ins.max_mm:
@@ -251,7 +265,6 @@ class RealtimeLoop:
         self.insertion_mm = self._start_insertion_mm = q1
 
     def _cmd_arm(self, cmd: dict[str, Any]) -> None:
-        self._need("idle")
         if self.path is None:
             raise _Refused("no trajectory: send one before arming")
         self._fresh_or_refuse()
@@ -281,7 +294,6 @@ class RealtimeLoop:
         return max(float(np.max(np.abs(self.pull_in_mm - pull))), abs(self.insertion_mm - q1))
 
     def _cmd_start(self, cmd: dict[str, Any]) -> None:
-        self._need("armed")
         if self.ctl is None:
             gap = self._ramp_gap_mm()
             if gap > _AT_START_MM:
@@ -298,7 +310,6 @@ class RealtimeLoop:
         self.state = "running"
 
     def _cmd_pause(self, cmd: dict[str, Any]) -> None:
-        self._need("running")
         self.state = "armed"
 
     def _cmd_stop(self, cmd: dict[str, Any]) -> None:
@@ -306,7 +317,6 @@ class RealtimeLoop:
             self._stop("stopped", str(cmd.get("reason") or "operator stop"))
 
     def _cmd_reset(self, cmd: dict[str, Any]) -> None:
-        self._need("stopped", "fault", "done")
         try:
             for role in (self.dev.tendons, self.dev.stage):
                 role.disable()
@@ -329,14 +339,12 @@ class RealtimeLoop:
         self.state, self.reason = "idle", ""
 
     def _cmd_home(self, cmd: dict[str, Any]) -> dict[str, Any]:
-        self._need("idle")
         self.dev.tendons.home()
         self.dev.stage.home()
         return {"positions_mm": self.dev.tendons.positions_mm().tolist()}
 
     def _cmd_tare(self, cmd: dict[str, Any]) -> dict[str, Any]:
         """Reference wavelengths λ₀ := the mean of the last samples (manipulator straight)."""
-        self._need("idle")
         if len(self.recent_wavelengths) < 10:
             raise _Refused("tare needs at least 10 recent FBG samples")
         self._fresh_or_refuse()

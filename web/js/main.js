@@ -24,6 +24,7 @@ const ui = {
   replay: null, // {frames, index} while replaying
   alarms: [],
   nextAlarm: 1,
+  opStates: null, // the states the loop takes each command in (GET /api/ui: the server's rules)
 };
 
 // --- numbers the tests read (measured in the page) --------------------------------------------
@@ -315,32 +316,40 @@ async function stop() {
   await run(() => api.post("/stop"));
 }
 
+/** Whether the loop takes command ``op`` in state ``st``: the server's rules (``op_states`` of
+ * GET /api/ui); none known yet (before that answer), nothing is enabled. */
+function takes(op, st) {
+  const states = ui.opStates?.[op];
+  return !!ui.opStates && (!states || states.includes(st));
+}
+
 function refreshButtons(stateOverride) {
   const st = stateOverride || ui.latest?.state || "idle";
   const why = whyNot();
   const can = !why;
   const hasPath = !!canvas.applied;
   const enable = {
-    arm: can && st === "idle" && hasPath,
-    start: can && st === "armed",
-    pause: can && st === "running",
-    reset: can && ["stopped", "fault", "done"].includes(st),
-    tare: can && st === "idle",
-    home: can && st === "idle",
-    apply: can && ["idle", "armed", "stopped", "done"].includes(st),
+    arm: can && takes("arm", st) && hasPath,
+    start: can && takes("start", st),
+    pause: can && takes("pause", st),
+    reset: can && takes("reset", st),
+    tare: can && takes("tare", st),
+    home: can && takes("home", st),
+    apply: can && takes("trajectory", st),
     clear: can,
     "ob-apply": can,
     "ob-delete": can,
-    "load-file": can && ["idle", "stopped"].includes(st),
-    "set-ctl": can && ["idle", "stopped"].includes(st),
+    // a scenario (file or preset) sets the start insertion too, and the controller
+    "load-file": can && takes("insertion", st) && takes("control", st),
+    "set-ctl": can && takes("control", st),
   };
   for (const [id, on] of Object.entries(enable)) $(id).disabled = !on;
   document.querySelector(".cmd-label").classList.toggle("disabled", !enable["load-file"]);
   for (const b of document.querySelectorAll("[data-mode]")) {
-    b.disabled = !(can && ["idle", "armed", "stopped"].includes(st));
+    b.disabled = !(can && takes("mode", st));
     b.classList.toggle("on", b.dataset.mode === (ui.latest?.mode || "cl"));
   }
-  for (const b of document.querySelectorAll("#presets button")) b.disabled = !(can && ["idle", "stopped"].includes(st));
+  for (const b of document.querySelectorAll("#presets button")) b.disabled = !enable["load-file"];
   $("take").disabled = !ui.connected || iControl();
   $("release").disabled = !iControl();
   $("stop").disabled = !ui.connected;
@@ -792,6 +801,8 @@ async function init() {
     box.append(b);
   }
   const ui3d = await api.get("/ui").catch(() => ({ viser_path: null }));
+  ui.opStates = ui3d.op_states || null;
+  refreshButtons();
   // ?view3d=0 or the page's toggle (remembered) turn the embedded viser view off. viser's
   // client comes through this port (/viser/) and connects to the bridged socket /viser/ws,
   // which has the API's checks (Origin, Host, the token); viser's own port is loopback only.
