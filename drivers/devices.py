@@ -27,7 +27,7 @@ from drivers.roles import (
     SyntheticStrainSource,
     TendonDrives,
 )
-from drivers.sim.process import SimProcess
+from drivers.sim.process import SimProcess, SimStartError
 from drivers.sim.rig import SimRig
 
 log = logging.getLogger(__name__)
@@ -42,6 +42,44 @@ def _free_udp_port(host: str) -> int:
 
 
 __all__ = ["Devices", "make_bus", "open_devices"]
+
+#: starts of the simulated devices' process tried before giving up (see _start_sim_process)
+SIM_START_ATTEMPTS = 3
+
+
+def _start_sim_process(
+    manip: Manipulator, settings: DeviceSettings, rx: UdpInterrogator | None, trust_fbg: bool
+) -> tuple[UdpPairBus, SimProcess]:
+    """The simulated devices' process and this end of the CAN pair bus to it. The two ports
+    it sends from (the only senders the receivers trust) are picked free here and bound
+    there; another socket can take one in between (seen on CI: 'Address already in use',
+    the process ended), so such a start is tried again with new ports."""
+    ic = settings.interrogator
+    failed: SimStartError | None = None
+    for _ in range(SIM_START_ATTEMPTS):
+        fbg_port = _free_udp_port(ic.host) if rx is not None and trust_fbg else 0
+        can_port = _free_udp_port("127.0.0.1")
+        if fbg_port:
+            rx.accept_from(ic.host, fbg_port)  # type: ignore[union-attr]
+        # frames from the simulated drives alone, at the configured bit rate
+        pair = UdpPairBus(expect_peer_port=can_port, bitrate=settings.can.bitrate)
+        try:
+            proc = SimProcess(
+                manip, settings, pair.address[1], rx.address[1] if rx else 0, fbg_port, can_port
+            )
+        except SimStartError as e:
+            pair.shutdown()
+            if fbg_port:
+                rx.stop_accepting(ic.host, fbg_port)  # type: ignore[union-attr]
+            log.warning("simulated devices: %s; starting again with new ports", e)
+            failed = e
+            continue
+        except BaseException:
+            pair.shutdown()
+            raise
+        return pair, proc
+    assert failed is not None
+    raise failed
 
 
 def make_bus(settings: CanSettings, channel: str | None = None) -> can.BusABC:
@@ -177,8 +215,7 @@ def open_devices(manip: Manipulator, settings: DeviceSettings) -> Devices:
             )
             opened.append(rx)
             if settings.simulate and src is None:
-                sim_source_port = _free_udp_port(ic.host)
-                rx.accept_from(ic.host, sim_source_port)
+                sim_source_port = -1  # picked with the simulated devices (below)
             elif src is None:
                 log.warning(
                     "devices.interrogator.source is not set: FBG datagrams are accepted from "
@@ -186,18 +223,9 @@ def open_devices(manip: Manipulator, settings: DeviceSettings) -> Devices:
                 )
         if settings.drives == "canopen":
             if settings.simulate and settings.sim_process:
-                sim_can_port = _free_udp_port("127.0.0.1")
-                # frames from the simulated drives alone, at the configured bit rate
-                pair = UdpPairBus(expect_peer_port=sim_can_port, bitrate=settings.can.bitrate)
+                pair, proc = _start_sim_process(manip, settings, rx, sim_source_port < 0)
+                sim_source_port = 0
                 bus = pair
-                proc = SimProcess(
-                    manip,
-                    settings,
-                    pair.address[1],
-                    rx.address[1] if rx is not None else 0,
-                    sim_source_port,
-                    sim_can_port,
-                )
                 opened.append(proc)
                 rig = proc
                 if not pair.wait_for_peer(5.0):
@@ -249,8 +277,11 @@ def open_devices(manip: Manipulator, settings: DeviceSettings) -> Devices:
                 opened.append(rig)
         if rx is not None:
             if isinstance(rig, SimRig):
+                if sim_source_port < 0:  # in this process: no other process can take it
+                    sim_source_port = _free_udp_port(ic.host)
+                    rx.accept_from(ic.host, sim_source_port)
                 rig.start_interrogator(
-                    rx.address[1], ic.host, ic.sim_rate_hz, source_port=sim_source_port
+                    rx.address[1], ic.host, ic.sim_rate_hz, source_port=max(sim_source_port, 0)
                 )
             strain: StrainSource = rx
         else:

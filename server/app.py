@@ -315,9 +315,10 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
     @api.get("/state", response_model=StateResponse)
     def get_state(console: C) -> StateResponse:
         snap = console.latest
+        down = console.loop_error if not console.loop.alive else None
         return StateResponse(
-            state=snap["state"] if snap else "idle",
-            reason=snap.get("reason", "") if snap else "",
+            state="fault" if down else snap["state"] if snap else "idle",
+            reason=down or (snap.get("reason", "") if snap else ""),
             mode=snap["mode"] if snap else "cl",
             loop_alive=console.loop.alive,
             controller=console.controller,

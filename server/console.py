@@ -36,7 +36,7 @@ from recordings.replay import Replay, replay_frames
 from recordings.writer import SessionRecorder
 from server.channels import CHANNELS
 from server.messages import SessionInfo
-from server.rt.loop import LoopLimits
+from server.rt.loop import OP_STATES, LoopLimits
 from server.rt.supervisor import LOOP_EXIT, CommandError, LoopProcess
 from server.software import software_metadata
 
@@ -134,6 +134,8 @@ class Console:
         self.calibration_file = Path(settings.data_dir) / "calibration.json"
         self._apply_stored_calibration()
         self.recover_unfinished()
+        #: why no loop runs, when one failed to start (the state then reads fault with it)
+        self.loop_error: str | None = None
         self.loop = self._start_loop()
 
     # --- configuration and calibration ---------------------------------------------------------
@@ -166,8 +168,15 @@ class Console:
             self.loop.close()
             self.manip = new
             self.latest = None
-            self.loop = self._start_loop()
             self.plan = _empty_plan(new)
+            try:
+                self.loop = self._start_loop()
+            except RuntimeError as e:
+                # the configuration stands; the loop is not running (state: fault, with
+                # this reason), and reset tries to start it again
+                self.loop_error = f"the real-time loop did not start: {e}"
+                self._event("fault", self.loop_error, "error")
+                raise Refused(f"configuration applied, but {self.loop_error}; reset") from e
         self._event("config", "configuration applied; loop restarted; plan cleared")
         return {"manipulator": new.to_dict()}
 
@@ -181,7 +190,9 @@ class Console:
             try:
                 self.loop = self._start_loop()
             except RuntimeError as e:
+                self.loop_error = f"the real-time loop did not start: {e}"
                 raise Refused(f"reset: a new real-time loop did not start: {e}") from e
+            self.loop_error = None
             self.latest = None
             self.plan = _empty_plan(self.manip)
             self._path, self.plan_error = None, None
@@ -687,6 +698,12 @@ class Console:
             raise Refused(
                 f"{name} is a {sc.kind} scenario; the console runs tracking scenarios", 422
             )
+        # a scenario sets the controller and the start insertion: checked against the loop's
+        # table before either is sent, so a refusal leaves nothing half-applied
+        state = self.latest["state"] if self.latest else "idle"
+        needs = [s for s in OP_STATES["control"] if s in OP_STATES["insertion"]]
+        if state not in needs:
+            raise Refused(f"loading a scenario needs state {' or '.join(needs)} (now {state})")
         control = replace(sc.control, rate_hz=self.manip.control.rate_hz)
         self.command(client, "control", control=control)
         self.manip = replace(self.manip, control=control)

@@ -1,7 +1,8 @@
 """The acceptance run of the drivers: the controller closes the loop through the real
 protocols — FBG datagrams over UDP from the simulated interrogator, CiA 402 set-points and
 feedback over CAN (the UDP pair bus) to simulated drives in their own process — for 60 s at
-100 Hz and at 1 kHz, with sequence faults injected into the FBG stream."""
+100 Hz and at 1 kHz, with sequence faults injected into the FBG stream; and the simulated
+devices' start when a port they were given is taken meanwhile."""
 
 from __future__ import annotations
 
@@ -100,3 +101,37 @@ def test_a_rate_the_can_bus_cannot_carry_is_refused_with_the_figure():
     from drivers.config import CanSettings
 
     check_bus_budget(fast, DeviceSettings(can=CanSettings(cycle_divider=2)))
+
+
+def test_a_simulated_testbed_that_cannot_bind_its_port_is_started_again(monkeypatch):
+    """The ports the simulated devices send from are picked free in this process and bound in
+    theirs; another socket can take one in between (CI: 'Address already in use', the
+    process ended, a PUT /api/config answered 500). Such a start is tried again with new
+    ports, and the port that failed is not trusted."""
+    import socket
+
+    from drivers import devices
+
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    busy = taken.getsockname()[1]
+    real, picked = devices._free_udp_port, []
+
+    def free_port(host: str) -> int:
+        picked.append(busy if not picked else real(host))  # the first pick: already taken
+        return picked[-1]
+
+    monkeypatch.setattr(devices, "_free_udp_port", free_port)
+    try:
+        dev = open_devices(testbed(), DeviceSettings())
+        try:
+            t0 = time.monotonic()
+            while dev.strain.latest() is None and time.monotonic() - t0 < 5.0:
+                time.sleep(0.02)
+            assert dev.strain.latest() is not None  # samples from the trusted sender arrive
+            trusted = {port for _, port in dev.strain.sources}
+            assert busy not in trusted and len(trusted) == 1 and len(picked) >= 3
+        finally:
+            dev.close()
+    finally:
+        taken.close()

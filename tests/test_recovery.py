@@ -122,3 +122,34 @@ def test_worker_death_is_a_fault_and_reset_starts_a_new_worker(client):
     # the plan went with the old loop: loading it again runs
     _run(c)
     c.post("/api/stop", headers=c.op)
+
+
+@pytest.mark.timeout(120)
+def test_a_loop_that_does_not_restart_after_a_configuration_change_is_a_fault_with_a_way_out(
+    client,
+):
+    """PUT /api/config restarts the loop; when the new one does not start (CI once: the
+    simulated devices' port taken meanwhile) the answer is a 409 naming why (it was a 500),
+    the state is fault with that reason, and reset starts a loop."""
+    c = client
+    real = c.console._start_loop
+
+    def fail() -> None:
+        raise RuntimeError("devices did not open: sim-testbed: ended before it was ready")
+
+    c.console._start_loop = fail
+    try:
+        r = c.put("/api/config", json={"control": {"gain_per_s": 25.0}}, headers=c.op)
+    finally:
+        c.console._start_loop = real
+    assert r.status_code == 409, r.text
+    assert "the real-time loop did not start: devices did not open" in r.json()["detail"]
+    s = _state(c)
+    assert s["state"] == "fault" and not s["loop_alive"]
+    assert "sim-testbed: ended before it was ready" in s["reason"]
+    assert c.get("/api/config").json()["manipulator"]["control"]["gain_per_s"] == 25.0
+    t0 = time.monotonic()
+    r = c.post("/api/reset", headers=c.op)
+    assert r.status_code == 200, r.text
+    s = _wait(c, "idle", 10)
+    assert s["loop_alive"] and time.monotonic() - t0 <= 10.0

@@ -541,3 +541,32 @@ def test_the_interrogators_stale_bound_is_the_loops(tmp_path):
         assert console.limits().stale_ms == 120.0
         assert console.interlock_limits()["stale_ms"] == 120.0
         assert console.loop.setup["limits"]["stale_ms"] == 120.0  # what the worker got
+
+
+def test_a_scenario_is_loaded_whole_or_not_at_all(client):
+    """Stopped, a scenario load is refused before anything is sent: it sets the controller
+    (taken when stopped) and the start insertion (taken only when idle), and used to leave
+    the controller changed and the rest refused."""
+    c = client
+    to_idle(c)
+    c.post("/api/control", headers=OP)
+    assert c.post("/api/scenarios/case1/load", headers=OP).status_code == 200
+    assert c.post("/api/arm", headers=OP).status_code == 200
+    assert c.post("/api/stop", headers=OP).json()["state"] == "stopped"
+    before = c.get("/api/config").json()["manipulator"]["control"]
+    other = {
+        "name": "slow-gain",
+        "controller": {"gain_per_s": before["gain_per_s"] / 2},
+        "start": {"insertion_mm": 5.0},
+        "trajectory": {"type": "polyline", "waypoints_mm": [[0, 165], [-10, 163]]},
+    }
+    r = c.post("/api/scenarios/upload", json=other, headers=OP)
+    assert r.status_code == 409, r.text
+    assert "loading a scenario needs state idle (now stopped)" in r.json()["detail"]
+    assert c.get("/api/config").json()["manipulator"]["control"] == before  # nothing applied
+    to_idle(c)
+    r = c.post("/api/scenarios/upload", json=other, headers=OP)
+    assert r.status_code == 200, r.text
+    got = c.get("/api/config").json()["manipulator"]["control"]["gain_per_s"]
+    assert got == before["gain_per_s"] / 2
+    assert c.post("/api/scenarios/case1/load", headers=OP).status_code == 200

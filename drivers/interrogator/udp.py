@@ -134,6 +134,12 @@ class UdpInterrogator(StrainSource):
         with self._data_lock:
             self.sources = (self.sources or set()) | {(host, port)}
 
+    def stop_accepting(self, host: str, port: int | None = None) -> None:
+        """Undo one :meth:`accept_from` (a sender that will not come: its start failed)."""
+        with self._data_lock:
+            if self.sources is not None:
+                self.sources = self.sources - {(host, port)}
+
     def _trusted(self, sender: tuple[str, int]) -> bool:
         src = self.sources
         return src is None or (sender[0], sender[1]) in src or (sender[0], None) in src

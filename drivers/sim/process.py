@@ -32,13 +32,22 @@ from drivers.canbus import UdpPairBus
 from drivers.config import DeviceSettings, devices_from_dict
 from drivers.errors import DeviceFaultError
 
-__all__ = ["SimProcess", "main"]
+__all__ = ["SimProcess", "SimStartError", "main"]
 
 
 def _settings_dict(settings: DeviceSettings) -> dict[str, Any]:
     from dataclasses import asdict
 
     return asdict(settings)
+
+
+class SimStartError(DeviceFaultError):
+    """The simulated devices' process ended before it was ready (``exit_code``): e.g. a port
+    it was told to bind was taken meanwhile. Starting again may succeed."""
+
+    def __init__(self, device: str, reason: str, exit_code: int | None) -> None:
+        super().__init__(device, reason)
+        self.exit_code = exit_code
 
 
 class SimProcess(Device):
@@ -71,7 +80,18 @@ class SimProcess(Device):
             "fbg_source_port": fbg_source_port,
             "can_source_port": can_source_port,
         }
-        reply = self._call(setup, timeout_s=30.0)
+        try:
+            reply = self._call(setup, timeout_s=30.0)
+        except DeviceFaultError as e:
+            try:
+                code = self._proc.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait(timeout=5.0)
+                raise e from None
+            raise SimStartError(
+                self.name, f"ended before it was ready (exit code {code})", code
+            ) from e
         if not reply.get("ready"):
             raise DeviceFaultError(self.name, f"did not start: {reply}")
 
