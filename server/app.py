@@ -45,7 +45,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.routing import APIRoute
 from fastapi.staticfiles import StaticFiles
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, Field, ValidationError
 from starlette.background import BackgroundTask
 from starlette.routing import Match
 
@@ -301,7 +301,10 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
 
     @app.exception_handler(Refused)
     async def _refused(request: Request, exc: Refused) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=exc.status)
+        body: dict[str, Any] = {"detail": str(exc)}
+        if exc.refusal:
+            body["refusal"] = exc.refusal
+        return JSONResponse(body, status_code=exc.status)
 
     @app.exception_handler(Forbidden)
     async def _forbidden(request: Request, exc: Forbidden) -> JSONResponse:
@@ -631,6 +634,12 @@ RESUME_GRACE_S = 5.0
 
 class _Detail(BaseModel):
     detail: Any
+    refusal: str | None = Field(
+        None,
+        description="a refused command's kind, for software (409): wrong_state, still_moving, "
+        "settling (a tare while the readings drift), unknown_command, refused, no_loop, "
+        "no_answer",
+    )
 
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
@@ -806,7 +815,10 @@ def _ws_message(console: Console, cid: Caller, raw: str) -> dict[str, Any] | Non
         text = (
             str(e) if not isinstance(e, ValidationError) else e.errors(include_url=False).__repr__()
         )
-        return {"type": "error", "code": code, "error": text, "request": raw[:200]}
+        out = {"type": "error", "code": code, "error": text, "request": raw[:200]}
+        if isinstance(e, Refused) and e.refusal:
+            out["refusal"] = e.refusal
+        return out
 
 
 def _recorded_plan(rep: Replay) -> dict[str, Any] | None:

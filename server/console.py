@@ -65,11 +65,20 @@ def _scenario_obstacle(oid: str, o: dict[str, Any]) -> dict[str, Any]:
 class Refused(Exception):  # noqa: N818 - maps to HTTP 409 / 422
     """A command the console or the loop refused; ``status`` 409 (state) or 422 (input)."""
 
-    def __init__(self, message: str, status: int = 409, fail_s_mm: float | None = None) -> None:
+    def __init__(
+        self,
+        message: str,
+        status: int = 409,
+        fail_s_mm: float | None = None,
+        refusal: str | None = None,
+    ) -> None:
         super().__init__(message)
         self.status = status
         #: a path's refusal: how far along it the plan broke (the page draws it red from there)
         self.fail_s_mm = fail_s_mm
+        #: what kind of refusal, for software (the loop's codes: wrong_state, still_moving,
+        #: settling, unknown_command, refused; no_loop, no_answer), in the answer's ``refusal``
+        self.refusal = refusal
 
 
 class Forbidden(Exception):  # noqa: N818 - maps to HTTP 403
@@ -159,7 +168,7 @@ class Console:
 
         self.require_control(client)
         if (self.latest or {}).get("state", "idle") != "idle":
-            raise Refused("the configuration can change only when idle")
+            raise Refused("the configuration can change only when idle", refusal="wrong_state")
         try:
             new = manipulator_from_dict(patch, self.manip)
         except ParameterError as e:
@@ -450,7 +459,7 @@ class Console:
                 if op == "start" and e.code == "still_moving" and time.monotonic() < deadline:
                     time.sleep(0.05)
                     continue
-                raise Refused(str(e)) from e
+                raise Refused(str(e), refusal=e.code) from e
         if op == "tare":
             self.calibration_file.write_text(
                 json.dumps({**data, "stamp": datetime.now(UTC).isoformat()})
@@ -703,7 +712,10 @@ class Console:
         state = self.latest["state"] if self.latest else "idle"
         needs = [s for s in OP_STATES["control"] if s in OP_STATES["insertion"]]
         if state not in needs:
-            raise Refused(f"loading a scenario needs state {' or '.join(needs)} (now {state})")
+            raise Refused(
+                f"loading a scenario needs state {' or '.join(needs)} (now {state})",
+                refusal="wrong_state",
+            )
         control = replace(sc.control, rate_hz=self.manip.control.rate_hz)
         self.command(client, "control", control=control)
         self.manip = replace(self.manip, control=control)

@@ -333,6 +333,7 @@ def test_a_tare_refuses_stale_scattered_drifting_or_far_shifted_samples():
         h.loop._last_sample_ns = time.monotonic_ns()
         r = h.command("tare")
         assert not r["ok"] and "drifts by +30 pm" in r["error"], r
+        assert r["code"] == "settling"
         assert h.loop.manip.fbg.reference_wavelengths_nm == lam0  # nothing stored
         h.loop.recent_wavelengths.clear()
         h.tick(30)

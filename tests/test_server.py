@@ -103,6 +103,7 @@ def test_a_closed_loop_session_from_arm_to_stop_is_recorded(client):
     assert c.post("/api/stop", headers=OP).json()["state"] == "stopped"
     r = c.post("/api/start", headers=OP)
     assert r.status_code == 409 and "needs state armed" in r.json()["detail"]
+    assert r.json()["refusal"] == "wrong_state"  # the kind, for software
     time.sleep(0.3)
     assert state(c)["state"] == "stopped"
     assert c.post("/api/reset", headers=OP).json()["state"] == "idle"
@@ -264,6 +265,11 @@ def test_websocket_telemetry_control_and_malformed_messages(client):
         while (m := b.receive_json())["type"] != "reply":
             pass
         assert m["ok"] and state(c)["mode"] == "cl-noa"
+        # a command the state does not allow: its kind for software, not only its text
+        b.send_text(json.dumps({"type": "command", "op": "start", "id": 4}))
+        while (m := b.receive_json())["type"] != "error":
+            pass
+        assert m["code"] == 409 and m["refusal"] == "wrong_state", m
         a.send_text(json.dumps({"type": "command", "op": "arm", "id": 3}))
         while (m := a.receive_json())["type"] != "error":
             pass
@@ -347,7 +353,7 @@ def test_calibration_is_applied_recorded_and_stored(client):
     # operator tries again a moment later
     for _ in range(30):
         r = c.post("/api/calibration/tare", headers=OP)
-        if r.status_code != 409 or "still settling" not in r.text:
+        if r.status_code != 409 or r.json().get("refusal") != "settling":
             break
         time.sleep(0.5)
     assert r.status_code == 200, r.text

@@ -381,7 +381,8 @@ class RealtimeLoop:
             raise _Refused(
                 f"grating {k} drifts by {drift[k] * 1000:+.0f} pm over the last "
                 f"{len(samples)} samples (more than {TARE_MAX_DRIFT_NM * 1000:.0f} pm): the "
-                "shaft is still settling; tare when it is at rest"
+                "shaft is still settling; tare when it is at rest",
+                "settling",
             )
         n = fbg.grating_count
         new = replace(fbg, reference_wavelengths_nm=tuple(float(x) for x in lam[:n]))
@@ -795,7 +796,7 @@ def _trend_nm(samples: np.ndarray) -> np.ndarray:
 
 
 #: what a refused command's reply says in ``code`` (the server decides on it, never on text)
-REFUSAL_CODES = ("wrong_state", "still_moving", "refused", "unknown_command")
+REFUSAL_CODES = ("wrong_state", "still_moving", "settling", "refused", "unknown_command")
 
 
 class _Refused(Exception):  # noqa: N818 - internal: a command refused in this state
