@@ -277,7 +277,7 @@ def open_devices(manip: Manipulator, settings: DeviceSettings) -> Devices:
                 opened.append(rig)
         if rx is not None:
             if isinstance(rig, SimRig):
-                if sim_source_port < 0:  # in this process: no other process can take it
+                if sim_source_port < 0:  # in this process, bound right away (no second process)
                     sim_source_port = _free_udp_port(ic.host)
                     rx.accept_from(ic.host, sim_source_port)
                 rig.start_interrogator(
