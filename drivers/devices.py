@@ -55,12 +55,13 @@ def _start_sim_process(
     there; another socket can take one in between (seen on CI: 'Address already in use',
     the process ended), so such a start is tried again with new ports."""
     ic = settings.interrogator
+    trusting = rx if trust_fbg else None  # the receiver that takes the sim's port as its source
     failed: SimStartError | None = None
     for _ in range(SIM_START_ATTEMPTS):
-        fbg_port = _free_udp_port(ic.host) if rx is not None and trust_fbg else 0
+        fbg_port = _free_udp_port(ic.host) if trusting is not None else 0
         can_port = _free_udp_port("127.0.0.1")
-        if fbg_port:
-            rx.accept_from(ic.host, fbg_port)  # type: ignore[union-attr]
+        if trusting is not None:
+            trusting.accept_from(ic.host, fbg_port)
         # frames from the simulated drives alone, at the configured bit rate
         pair = UdpPairBus(expect_peer_port=can_port, bitrate=settings.can.bitrate)
         try:
@@ -69,8 +70,8 @@ def _start_sim_process(
             )
         except SimStartError as e:
             pair.shutdown()
-            if fbg_port:
-                rx.stop_accepting(ic.host, fbg_port)  # type: ignore[union-attr]
+            if trusting is not None:
+                trusting.stop_accepting(ic.host, fbg_port)
             log.warning("simulated devices: %s; starting again with new ports", e)
             failed = e
             continue

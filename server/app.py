@@ -653,11 +653,14 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
     422: {"model": _Detail, "description": "invalid input, naming the field"},
 }
 
-#: a client id (``X-Tendril-Client``, a socket's resume): letters, digits and ._@- (≤ 64)
-CLIENT_ID_PATTERN = r"^[\w.@-]+$"
+#: a client id (``X-Tendril-Client``, a socket's resume): ASCII letters, digits and _.@- (≤ 64).
+#: Spelled out, not ``\w``: the OpenAPI reader's regex dialect (ECMA) takes ``\w`` as ASCII
+#: while Python's takes every Unicode letter, and the schema must say what the server takes
+#: (schemathesis: a name ``à`` was accepted against the declared pattern).
+CLIENT_ID_PATTERN = r"^[A-Za-z0-9_.@-]+$"
 
-#: an operator's name as shown to the others (letters, digits, space and ._@- only)
-NAME_PATTERN = r"^[\w .@-]*$"
+#: an operator's name as shown to the others (ASCII letters, digits, space and _.@- only)
+NAME_PATTERN = r"^[A-Za-z0-9_ .@-]*$"
 
 
 def caller_of(

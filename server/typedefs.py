@@ -25,7 +25,7 @@ __all__ = ["TYPEDEF_PATH", "jsdoc", "main"]
 TYPEDEF_PATH = Path(__file__).resolve().parents[1] / "web" / "js" / "telemetry.js"
 
 
-def _type(node: dict[str, Any], defs: dict[str, Any]) -> str:
+def _type(node: dict[str, Any]) -> str:
     """A JSON-schema node as a JSDoc type expression (``| undefined`` for optional fields is
     added by the caller)."""
     if "$ref" in node:
@@ -33,18 +33,18 @@ def _type(node: dict[str, Any], defs: dict[str, Any]) -> str:
     if "enum" in node:
         return " | ".join(json.dumps(v) for v in node["enum"])
     if "anyOf" in node:
-        kinds = [_type(n, defs) for n in node["anyOf"] if n.get("type") != "null"]
+        kinds = [_type(n) for n in node["anyOf"] if n.get("type") != "null"]
         return kinds[0] if len(kinds) == 1 else "(" + " | ".join(kinds) + ")"
     kind = node.get("type")
     if kind == "array":
-        inner = _type(node.get("items", {}), defs)
+        inner = _type(node.get("items", {}))
         return f"{inner}[]" if " " not in inner else f"Array<{inner}>"
     return {"number": "number", "integer": "number", "string": "string", "boolean": "boolean"}.get(
         str(kind), "*"
     )
 
 
-def _typedef(name: str, schema: dict[str, Any], defs: dict[str, Any]) -> list[str]:
+def _typedef(name: str, schema: dict[str, Any]) -> list[str]:
     required = set(schema.get("required", []))
     lines = ["/**"]
     doc = " ".join(str(schema.get("description", "")).split())
@@ -54,7 +54,7 @@ def _typedef(name: str, schema: dict[str, Any], defs: dict[str, Any]) -> list[st
     for field, node in schema["properties"].items():
         text = " ".join(str(node.get("description", "")).split())
         ref = field if field in required else f"[{field}]"
-        lines.append(f" * @property {{{_type(node, defs)}}} {ref}{' ' + text if text else ''}")
+        lines.append(f" * @property {{{_type(node)}}} {ref}{' ' + text if text else ''}")
     lines.append(" */")
     return lines
 
@@ -63,15 +63,14 @@ def jsdoc(model: type[BaseModel] = Telemetry) -> str:
     """The generated module's text: the typedefs of ``model`` and of the models it uses, and
     the list of its fields."""
     schema = model.model_json_schema()
-    defs = schema.get("$defs", {})
     out = [
         "// Generated from server/messages.py (Telemetry) by `python -m server.typedefs`: do not",
         "// edit. tests/test_typedefs.py fails when this file and the model disagree.",
         "",
     ]
-    for name, sub in sorted(defs.items()):
-        out += [*_typedef(name, sub, defs), ""]
-    out += _typedef(model.__name__, schema, defs)
+    for name, sub in sorted(schema.get("$defs", {}).items()):
+        out += [*_typedef(name, sub), ""]
+    out += _typedef(model.__name__, schema)
     fields = ", ".join(json.dumps(f) for f in schema["properties"])
     out += [
         "",

@@ -158,6 +158,9 @@ def test_ids_and_names_are_checked_before_use(client):
     r = client.post("/api/scenarios/nosuch/load", headers=op)
     assert r.status_code == 404 and "shipped" in r.json()["detail"]
     assert client.delete("/api/obstacles/" + "o" * 200, headers=op).status_code == 404
+    # a name outside the declared pattern (ASCII: the schema's regex dialect reads it so)
+    r = client.post("/api/control", params={"name": "à"}, headers={"X-Tendril-Client": "op-f2"})
+    assert r.status_code == 422 and "name" in r.text
     client.delete("/api/control", headers=op)
 
 

@@ -802,4 +802,6 @@ REFUSAL_CODES = ("wrong_state", "still_moving", "settling", "refused", "unknown_
 class _Refused(Exception):  # noqa: N818 - internal: a command refused in this state
     def __init__(self, message: str, code: str = "refused") -> None:
         super().__init__(message)
+        if code not in REFUSAL_CODES:
+            raise ValueError(f"refusal code {code!r} is not one of REFUSAL_CODES")
         self.code = code
