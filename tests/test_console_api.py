@@ -150,7 +150,14 @@ def test_a_run_replays_at_display_rate_with_its_plan(client):
     assert all(states[i] != states[i - 1] for i in close)
     assert rep["ticks"] >= 100 * (t[-1] - t[0])  # every tick was counted, few decoded
     assert 20 * (t[-1] - t[0]) * 0.8 <= len(frames) <= 20 * (t[-1] - t[0]) + 1 + len(close)
-    assert all(f["model_xz"] for f in frames[len(frames) // 4 :])
+    # the model backbone in every frame of the run (from its first frame on, stopped too);
+    # none while armed before it, nor in the idle tick the reset may leave in the session.
+    # (This read "the last three quarters of the frames": it failed on CI when that idle
+    # tick after the reset was recorded before the session closed.)
+    first_run = states.index("running")
+    run = [f for f in frames[first_run + 1 :] if f["state"] in ("running", "stopped")]
+    assert len(run) >= 0.5 * (len(frames) - first_run) and all(f["model_xz"] for f in run)
+    assert not any(f["model_xz"] for f in frames if f["state"] in ("armed", "idle"))
     # the same frames as the recording's library reader
     f = c.app.state.console.session_file(uid)
     direct = replay_frames(f, hz=20)
