@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import threading
 import time
 from pathlib import Path
@@ -635,7 +636,11 @@ def test_14b_a_starved_page_pauses_its_3d_view_and_a_click_brings_it_back(served
         p.page.wait_for_function("window.tendril.stats.view3dSuspended === true", timeout=5000)
         assert p.js("document.querySelector('#viser').getAttribute('src')") is None
         assert p.page.locator("#paused3d").is_visible()
-        assert "12 frames a second" in p.page.locator("#paused3d-why").inner_text()
+        # why, with the rate that tripped it: the 12 fed here, or the page's own measured
+        # rate (regionRates() feeds it every second too, and on CI it got there first, at 16)
+        why = p.page.locator("#paused3d-why").inner_text()
+        m = re.search(r"the page had (\d+) frames a second for 8 s with the 3-D view at 4 Hz", why)
+        assert m and int(m.group(1)) < 28, why  # below the starvation threshold
         still = p.js("document.querySelector('#still3d').src")
         assert still.startswith("data:image/jpeg"), still[:40]
         p.shot("14b-3d-view-paused")
