@@ -28,7 +28,7 @@ import secrets
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, cast
 
 from fastapi import (
     APIRouter,
@@ -63,10 +63,9 @@ from server.messages import (
     ReplayFrameBody,
     SessionInfo,
     StateResponse,
-    Telemetry,
     TrajectoryBody,
 )
-from server.rt.loop import OP_STATES
+from server.rt.protocol import OP_STATES, Snapshot
 from server.viser_proxy import ViserBridge
 
 __all__ = ["ServeSettings", "create_app"]
@@ -330,7 +329,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
             else None,
             session=console.session_uid,
             rate_hz=console.manip.control.rate_hz,
-            telemetry=Telemetry.model_validate(snap) if snap else None,
+            telemetry=cast(Snapshot, snap) if snap else None,
         )
 
     @api.get("/config")

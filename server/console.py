@@ -36,7 +36,15 @@ from recordings.replay import Replay, replay_frames
 from recordings.writer import SessionRecorder
 from server.channels import CHANNELS
 from server.messages import SessionInfo
-from server.rt.loop import OP_STATES, LoopLimits
+from server.rt.protocol import (
+    OP_STATES,
+    Heartbeat,
+    LoopLimits,
+    Refusal,
+    SetPlan,
+    Stop,
+    command_for,
+)
 from server.rt.supervisor import LOOP_EXIT, CommandError, LoopProcess
 from server.software import software_metadata
 
@@ -361,7 +369,7 @@ class Console:
             f" (taken from {self.display_name(before)})" if before not in (None, client.id) else ""
         )
         self._event("control", f"{self.display_name(client.id)} holds control{taken}")
-        self.loop.send("heartbeat")
+        self.loop.send(Heartbeat())
         return client
 
     def release_control(self, client: Caller) -> None:
@@ -424,7 +432,7 @@ class Console:
 
     def heartbeat(self, client: Caller) -> None:
         if client.id == self.controller and self.authentic(client):
-            self.loop.send("heartbeat")
+            self.loop.send(Heartbeat())
 
     # --- commands ------------------------------------------------------------------------------
     def command(self, client: Caller | None, op: str, **args: Any) -> dict[str, Any]:
@@ -449,17 +457,23 @@ class Console:
             return self._restart_loop()
         before = self.latest["state"] if self.latest else "idle"
         reason_before = self._last_reason()
+        try:
+            command = command_for(op, **args)
+        except ValueError as e:
+            raise Refused(str(e), refusal=Refusal.UNKNOWN_COMMAND) from e
         deadline = time.monotonic() + 30.0
         while True:
             try:
-                data = self.loop.command(op, **args)
+                answer = self.loop.command(command)
                 break
             except CommandError as e:
                 # armed, the drives first ramp to the start pose: start waits for it
-                if op == "start" and e.code == "still_moving" and time.monotonic() < deadline:
+                moving = e.code == Refusal.STILL_MOVING
+                if op == "start" and moving and time.monotonic() < deadline:
                     time.sleep(0.05)
                     continue
                 raise Refused(str(e), refusal=e.code) from e
+        data = {**answer.data, "state": str(answer.state)}
         if op == "tare":
             self.calibration_file.write_text(
                 json.dumps({**data, "stamp": datetime.now(UTC).isoformat()})
@@ -575,7 +589,7 @@ class Console:
                     self._event("plan", f"the applied path cannot be run: {e}", "warning")
                 self.plan_error = str(e)
         with contextlib.suppress(CommandError):
-            self.loop.command("plan", plan=plan)
+            self.loop.command(SetPlan(plan))
 
     def _obstacles(self) -> tuple[Any, ...]:
         return tuple(
@@ -954,7 +968,7 @@ class Console:
         state = self.latest["state"] if self.latest else "idle"
         try:
             if self.loop.alive and state in ("armed", "running"):
-                self.loop.command("stop", reason="server shutdown")
+                self.loop.command(Stop("server shutdown"))
         except CommandError:
             pass
         self.loop.close()

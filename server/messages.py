@@ -8,9 +8,21 @@ base frame (the testbed's bending plane).
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import (
+    Annotated,
+    Any,
+    Literal,
+    NotRequired,
+    Required,
+    get_args,
+    get_origin,
+    get_type_hints,
+)
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
+from pydantic.fields import FieldInfo
+
+from server.rt.protocol import PhaseTimes, Snapshot, TrustCounters
 
 __all__ = [
     "CommandRecord",
@@ -96,15 +108,6 @@ class CommandReply(BaseModel):
     data: dict[str, object] = Field(default_factory=dict)
 
 
-class PhaseTimes(BaseModel):
-    """A tick's execution time per phase (read, sense, control, write), ms."""
-
-    read: float = 0.0
-    sense: float = 0.0
-    control: float = 0.0
-    write: float = 0.0
-
-
 class LoopStats(BaseModel):
     """One per tick (channel ``/loop/stats``)."""
 
@@ -147,72 +150,27 @@ class CommandRecord(BaseModel):
     args: str = Field(description="its arguments, as JSON text")
 
 
-class TrustCounters(BaseModel):
-    """What the receivers dropped as not to be trusted, since the devices opened (once a
-    second in the telemetry; ``GET /api/stats``)."""
+def _model_of(td: Any, name: str) -> type[BaseModel]:
+    """A pydantic model with the fields of TypedDict ``td`` (its not-required ones optional,
+    ``None`` when absent), for the OpenAPI, the recording's schema and validation."""
+    fields: dict[str, Any] = {}
+    for key, hint in get_type_hints(td, include_extras=True).items():
+        if get_origin(hint) in (NotRequired, Required):
+            hint = get_args(hint)[0]
+        base, desc = hint, None
+        if get_origin(hint) is Annotated:
+            base, *meta = get_args(hint)
+            desc = next((m.description for m in meta if isinstance(m, FieldInfo)), None)
+        if key in td.__required_keys__:
+            fields[key] = (base, Field(description=desc))
+        else:
+            fields[key] = (base | None, Field(None, description=desc))
+    model: type[BaseModel] = create_model(name, __doc__=td.__doc__, **fields)
+    return model
 
-    fbg_foreign: int = Field(0, description="FBG datagrams from another sender than the set one")
-    fbg_implausible: int = Field(
-        0, description="samples with a grating outside its window (that station dropped)"
-    )
-    fbg_unused: int = Field(
-        0, description="of them, samples not used (no station left, or a bad temperature grating)"
-    )
-    fbg_resyncs: int = Field(0, description="sequence jumps taken up after consistent samples")
-    fbg_malformed: int = Field(0, description="datagrams that did not parse")
-    can_foreign: int = Field(0, description="CAN frames from another sender than the bus peer")
 
-
-class Telemetry(BaseModel):
-    """The loop's snapshot of one tick (channel ``/loop/tick``; WebSocket ``telemetry``)."""
-
-    tick: int
-    stamp_ns: int
-    state: Literal["idle", "armed", "running", "done", "stopped", "fault"]
-    reason: str
-    mode: Literal["ol", "cl", "cl-noa"]
-    t_run_s: float
-    period_ms: float
-    exec_ms: PhaseTimes
-    overruns: int
-    fbg_age_ms: float
-    pull_in_mm: list[float]
-    insertion_mm: float
-    feedback_mm: list[float]
-    tension_feedback_N: list[float]
-    measured_xz: list[list[float]] | None = None
-    model_xz: list[list[float]] | None = None
-    bend_deg: list[float] | None = None
-    bend_measured_deg: list[float] | None = Field(
-        None, description="the bends read off the FBG backbone (closed loop), deg"
-    )
-    duration_s: float | None = Field(None, description="the run's whole duration (path + dwells)")
-    ramp_mm_to_go: float | None = Field(
-        None,
-        description="armed, before the run: the set-points' largest distance to the start pose",
-    )
-    paused: bool | None = Field(
-        None, description="armed after a pause (the run resumes at t_run_s)"
-    )
-    phase: Literal["ramp", "ready", "paused", "dwell", "path", "done"] | None = Field(
-        None,
-        description="armed: ramping to the start pose, at it, or paused; running: in a dwell "
-        "or on the path; done",
-    )
-    reference_mm: list[float] | None = None
-    tip_mm: list[float] | None = None
-    error_mm: list[float] | None = None
-    tension_N: list[float] | None = None
-    avoidance: bool | None = None
-    obstacle_distance_mm: float | None = None
-    fbg_stamp_ns: int | None = None
-    busy_ms: float | None = None
-    axial_force_N: float | None = None
-    strain_ue: list[float] | None = None
-    wavelengths_nm: list[float] | None = None
-    critical_mm: list[float] | None = None
-    d0_mm: list[float] | None = None
-    trust: TrustCounters | None = None
+#: the telemetry message: the loop's :class:`~server.rt.protocol.Snapshot`, as a model
+Telemetry = _model_of(Snapshot, "Telemetry")
 
 
 class EventMessage(BaseModel):
@@ -248,4 +206,4 @@ class StateResponse(BaseModel):
     )
     session: str | None
     rate_hz: float
-    telemetry: Telemetry | None = None
+    telemetry: Snapshot | None = None

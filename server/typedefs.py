@@ -1,11 +1,13 @@
-"""The page's type of a telemetry message, generated from :class:`server.messages.Telemetry`.
+"""The page's type of a telemetry message, generated from :class:`server.rt.protocol.Snapshot`
+(through its model, :data:`server.messages.Telemetry`).
 
-``Telemetry`` is the one definition of a tick snapshot's fields: the loop's snapshot is
-validated against it (the recording tests check every message), the recording's ``/loop/tick``
-schema is made from it, and the page gets ``web/js/telemetry.js`` from it: a JSDoc typedef and
-``TELEMETRY_FIELDS``, the list of its field names. ``tests/test_typedefs.py`` fails when the
-committed file drifts from what this module generates, and when the page's plots or the
-replay's keys name a field the model does not have. Regenerate with::
+``Snapshot`` is the one definition of a tick snapshot's fields: the loop builds it (mypy
+checks the keys), its model validates every recorded message (the recording tests), the
+recording's ``/loop/tick`` schema is made from it, and the page gets ``web/js/telemetry.js``
+from it: a JSDoc typedef and ``TELEMETRY_FIELDS``, the list of its field names.
+``tests/test_typedefs.py`` fails when the committed file drifts from what this module
+generates, and when the page's plots or the replay's keys name a field the model does not
+have. Regenerate with::
 
     .venv/bin/python -m server.typedefs
 """
@@ -50,6 +52,8 @@ def _typedef(name: str, schema: dict[str, Any]) -> list[str]:
     doc = " ".join(str(schema.get("description", "")).split())
     if doc:
         lines.append(f" * {doc}")
+    if "enum" in schema:
+        return [*lines, f" * @typedef {{{_type(schema)}}} {name}", " */"]
     lines.append(f" * @typedef {{object}} {name}")
     for field, node in schema["properties"].items():
         text = " ".join(str(node.get("description", "")).split())
@@ -64,7 +68,7 @@ def jsdoc(model: type[BaseModel] = Telemetry) -> str:
     the list of its fields."""
     schema = model.model_json_schema()
     out = [
-        "// Generated from server/messages.py (Telemetry) by `python -m server.typedefs`: do not",
+        "// Generated from server/rt/protocol.py (Snapshot) by `python -m server.typedefs`: do not",
         "// edit. tests/test_typedefs.py fails when this file and the model disagree.",
         "",
     ]

@@ -192,7 +192,7 @@ def test_ui_settings(client):
     states = ui.pop("op_states")
     assert ui == {"viser_port": None, "viser_path": None, "telemetry_hz": 60.0}
     # the loop's own table of the states each command is taken in, for the page's buttons
-    from server.rt.loop import OP_STATES
+    from server.rt.protocol import OP_STATES
 
     assert states == {op: list(s) for op, s in OP_STATES.items()}
     assert states["arm"] == ["idle"] and states["start"] == ["armed"]

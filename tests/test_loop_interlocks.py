@@ -6,6 +6,8 @@ loop itself is not blamed on the sensor, and a sensor that died meanwhile is sti
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -14,7 +16,8 @@ from core.params import testbed
 from drivers.cia402.protocol import State
 from drivers.config import DeviceSettings
 from drivers.devices import open_devices
-from server.rt.loop import LoopLimits, RealtimeLoop
+from server.rt.loop import RealtimeLoop
+from server.rt.protocol import Command, Heartbeat, LoopLimits, command_for
 from tests.loop_helpers import wave_path
 
 RATE_HZ = 100.0
@@ -33,6 +36,7 @@ class Harness:
             self.manip, self.dev, lambda kind, p: self.out.append((kind, p)), limits
         )
         self.t_next = time.monotonic_ns()
+        self._cid = 0
 
     def tick(self, n: int = 1) -> None:
         for _ in range(n):
@@ -45,9 +49,12 @@ class Harness:
                 self.t_next = time.monotonic_ns()
 
     def command(self, op: str, **kw) -> dict:
-        self.loop.submit({"op": op, "id": op, **kw})
+        """Command ``op``; its reply as a dict (``error``: the refusal's message or None)."""
+        self._cid += 1
+        self.loop.submit(command_for(op, **kw), self._cid)
         self.tick()
-        return next(p for k, p in reversed(self.out) if k == "reply" and p["id"] == op)
+        r = next(p for k, p in reversed(self.out) if k == "reply" and p.id == self._cid)
+        return {"ok": r.ok, "error": r.message or None, "code": r.code, "state": r.state, **r.data}
 
     def start(self, path=None) -> None:
         """Idle → armed → (ramp to the start pose) → start on ``path`` (the wave path), as
@@ -181,14 +188,24 @@ def test_a_refused_command_says_what_kind_of_refusal_in_a_code(rig):
     r = rig.command("start")
     assert not r["ok"] and r["code"] == "wrong_state", r
     # every command the state table keeps out of idle is refused there, by the table
-    from server.rt.loop import OP_STATES
+    from server.rt.protocol import OP_STATES
 
     for op in (op for op, states in OP_STATES.items() if "idle" not in states):
         r = rig.command(op)
         assert not r["ok"] and r["code"] == "wrong_state", (op, r)
         assert r["error"] == f"needs state {' or '.join(OP_STATES[op])} (now idle)"
-    r = rig.command("launch")
-    assert not r["ok"] and r["code"] == "unknown_command", r
+
+    # a command type the loop has no handler for (a newer server's, say) is refused, by code
+    @dataclass(frozen=True)
+    class Launch(Command):
+        op: ClassVar[str] = "launch"
+
+    rig.loop.submit(Launch(), 99)
+    rig.tick()
+    r = next(p for k, p in reversed(rig.out) if k == "reply" and p.id == 99)
+    assert not r.ok and r.code == "unknown_command", r
+    with pytest.raises(ValueError, match="unknown command 'launch'"):
+        command_for("launch")
     # a start pose far from where the drives stand: the ramp takes a while
     assert rig.command("insertion", insertion_mm=30.0)["ok"]
     assert rig.command("trajectory", path=wave_path(20.0))["ok"]
@@ -254,7 +271,7 @@ def test_arm_refuses_a_ramp_that_would_sweep_through_an_obstacle(rig):
     rig.start(timed_path("polyline", np.array([[0, 0, 160.0], [-35, 0, 152.0]]), 5.0, (0.2, 5.0)))
     for k in range(int(8.0 * RATE_HZ)):
         if k % 50 == 0:
-            rig.loop.submit({"op": "heartbeat"})  # the operator's page, alive
+            rig.loop.submit(Heartbeat())  # the operator's page, alive
         rig.tick()
     assert rig.loop.state == "running", rig.loop.reason
     assert rig.command("stop")["ok"] and rig.command("reset")["ok"]
@@ -280,7 +297,7 @@ def test_arm_takes_a_shaft_left_beside_an_obstacle_away_from_it(rig):
     rig.start(timed_path("polyline", np.array([[0, 0, 160.0], [-35, 0, 152.0]]), 5.0, (0.2, 5.0)))
     for k in range(int(8.0 * RATE_HZ)):
         if k % 50 == 0:
-            rig.loop.submit({"op": "heartbeat"})
+            rig.loop.submit(Heartbeat())
         rig.tick()
     assert rig.command("stop")["ok"] and rig.command("reset")["ok"]
     rig.tick(20)
@@ -294,7 +311,7 @@ def test_arm_takes_a_shaft_left_beside_an_obstacle_away_from_it(rig):
     assert reply["ok"], reply
     for k in range(int(4.0 * RATE_HZ)):
         if k % 50 == 0:
-            rig.loop.submit({"op": "heartbeat"})
+            rig.loop.submit(Heartbeat())
         rig.tick()
     assert rig.loop.state == "armed", rig.loop.reason
     assert abs(float(rig.loop._meas[-1].real)) < 3.0  # straight again, away from it
@@ -363,7 +380,7 @@ def test_a_tick_that_keeps_failing_publishes_the_fault_not_the_last_good_state()
     try:
         h.start()
         assert h.loop.state == "running"
-        h.loop._stop("fault", "internal error in the loop: ValueError('x')")
+        h.loop.fault("internal error in the loop: ValueError('x')")
         h.loop.emit_state(time.monotonic_ns())  # what the worker does when tick() raised
         last = [p for k, p in h.out if k == "tick"][-1]
         assert last["state"] == "fault" and "internal error" in last["reason"]
@@ -406,7 +423,7 @@ def test_a_grating_outside_its_window_drops_its_station_and_the_run_goes_on(rig)
     tip_gap_mm = []
     for k in range(int(2.5 * RATE_HZ)):
         if k % 50 == 0:
-            rig.loop.submit({"op": "heartbeat"})
+            rig.loop.submit(Heartbeat())
         rig.tick()
         if k % 5:
             continue
@@ -429,7 +446,7 @@ def test_a_grating_outside_its_window_drops_its_station_and_the_run_goes_on(rig)
     rig.dev.strain.layout = layout
     for k in range(int(2.5 * RATE_HZ)):
         if k % 50 == 0:
-            rig.loop.submit({"op": "heartbeat"})
+            rig.loop.submit(Heartbeat())
         rig.tick()
     events = [p for kind, p in rig.out if kind == "event" and p["kind"] == "sensing"]
     assert events[-1]["message"] == "every FBG station reads again"

@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from server.rt.loop import LoopLimits
+from server.rt.protocol import Command, LoopLimits, Refusal, Reply, Shutdown
 from server.rt.worker import main as worker_main
 from server.rt.worker import setup_message
 
@@ -24,12 +24,12 @@ log = logging.getLogger(__name__)
 
 
 class CommandError(Exception):
-    """The loop refused a command (``str(e)`` says why, :attr:`code` what kind: one of the
-    loop's ``REFUSAL_CODES``, or ``no_loop`` / ``no_answer``) or did not answer."""
+    """The loop refused a command (``str(e)`` says why, :attr:`code` what kind) or did not
+    answer (``no_loop`` / ``no_answer``)."""
 
-    def __init__(self, message: str, code: str = "refused") -> None:
+    def __init__(self, message: str, code: Refusal = Refusal.REFUSED) -> None:
         super().__init__(message)
-        self.code = code
+        self.code = Refusal(code)
 
 
 class LoopProcess:
@@ -60,7 +60,7 @@ class LoopProcess:
             daemon=True,
         )
         self._ids = itertools.count(1)
-        self._replies: dict[int, tuple[threading.Event, dict[str, Any]]] = {}
+        self._replies: dict[int, tuple[threading.Event, list[Reply]]] = {}
         self._lock = threading.Lock()
         self.alive = False
         self.exit_info: dict[str, Any] = {}
@@ -97,9 +97,9 @@ class LoopProcess:
                     self.on_fbg(payload)
             elif kind == "reply":
                 with self._lock:
-                    waiter = self._replies.get(payload.get("id"))
+                    waiter = self._replies.get(payload.id)
                 if waiter is not None:
-                    waiter[1].update(payload)
+                    waiter[1].append(payload)
                     waiter[0].set()
             elif kind == "event":
                 self.on_event(payload)
@@ -126,35 +126,39 @@ class LoopProcess:
             )
         self._ready.set()
 
-    def command(self, op: str, timeout_s: float = 5.0, **args: Any) -> dict[str, Any]:
-        """Send a command; return the loop's reply data or raise :class:`CommandError`."""
+    def command(self, cmd: Command, timeout_s: float = 5.0) -> Reply:
+        """Send a command; return the loop's (applied) reply or raise :class:`CommandError`."""
+        op = cmd.op
         if not self.alive:
-            raise CommandError("the real-time loop is not running", "no_loop")
+            raise CommandError("the real-time loop is not running", Refusal.NO_LOOP)
         cid = next(self._ids)
-        ev, box = threading.Event(), dict[str, Any]()
+        ev, box = threading.Event(), list[Reply]()
         with self._lock:
             self._replies[cid] = (ev, box)
         try:
-            self.cmd_q.put({"op": op, "id": cid, **args})
+            self.cmd_q.put((cid, cmd))
             if not ev.wait(timeout_s):
-                raise CommandError(f"{op}: no answer from the loop in {timeout_s} s", "no_answer")
+                raise CommandError(
+                    f"{op}: no answer from the loop in {timeout_s} s", Refusal.NO_ANSWER
+                )
         finally:
             with self._lock:
                 self._replies.pop(cid, None)
-        if not box.get("ok"):
-            raise CommandError(f"{op}: {box.get('error')}", str(box.get("code") or "refused"))
-        return {k: v for k, v in box.items() if k not in ("id", "ok", "error")}  # incl. "state"
+        reply = box[0]
+        if not reply.ok:
+            raise CommandError(f"{op}: {reply.message}", reply.code or Refusal.REFUSED)
+        return reply
 
-    def send(self, op: str, **args: Any) -> None:
+    def send(self, cmd: Command) -> None:
         """Fire and forget (heartbeats)."""
         if self.alive:
-            self.cmd_q.put({"op": op, **args})
+            self.cmd_q.put((0, cmd))
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Shut the loop down (drives disabled in the worker), join the process and threads."""
         self.alive = False  # an intended stop: the pump must not report it as the loop dying
         if self.proc.is_alive():
-            self.cmd_q.put({"op": "shutdown"})
+            self.cmd_q.put((0, Shutdown()))
             self.proc.join(timeout_s)
             if self.proc.is_alive():
                 log.error("real-time loop did not stop in %s s: terminating", timeout_s)

@@ -8,7 +8,7 @@ itself, non-blocking: a full pipe drops the message and counts it, it never bloc
 The garbage collector is frozen and disabled in the loop; young objects are collected only in
 a tick's slack; the process asks for a higher priority
 (nice −10). SIGINT is ignored (the server decides when
-the loop stops); ``{"op": "shutdown"}`` or SIGTERM stop it, disabling the drives.
+the loop stops); ``Shutdown()`` or SIGTERM stop it, disabling the drives.
 """
 
 from __future__ import annotations
@@ -33,7 +33,8 @@ from typing import Any
 from core.params import manipulator_from_dict
 from drivers.config import devices_from_dict
 from drivers.devices import open_devices
-from server.rt.loop import LoopLimits, RealtimeLoop
+from server.rt.loop import RealtimeLoop
+from server.rt.protocol import LoopLimits, Shutdown
 
 __all__ = ["main", "setup_message"]
 
@@ -167,10 +168,11 @@ def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
                     cmd = cmd_q.get_nowait()
                 except queue.Empty:
                     break
-                if cmd.get("op") == "shutdown":
+                cid, command = cmd
+                if isinstance(command, Shutdown):
                     stopping["flag"] = True
                     break
-                loop.submit(cmd)
+                loop.submit(command, cid)
             if loop.tick_count % 100 == 0 and os.getppid() != parent:
                 log.error("the server process is gone: stopping the loop")
                 stopping["flag"] = True
@@ -183,8 +185,7 @@ def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
                 if repr(e) != last_error:  # once per distinct error, not every tick
                     last_error = repr(e)
                     log.error("loop tick failed: %s", traceback.format_exc())
-                if loop.state != "fault":
-                    loop._stop("fault", f"internal error in the loop: {e!r}")
+                loop.fault(f"internal error in the loop: {e!r}")
                 loop.emit_state(now)  # the server sees the fault, not the last good tick
             t_next += period
             slack = t_next - time.monotonic_ns()

@@ -1,24 +1,29 @@
-// Generated from server/messages.py (Telemetry) by `python -m server.typedefs`: do not
+// Generated from server/rt/protocol.py (Snapshot) by `python -m server.typedefs`: do not
 // edit. tests/test_typedefs.py fails when this file and the model disagree.
+
+/**
+ * The loop's lifecycle (as ros2_control's): see :data:`TRANSITIONS`.
+ * @typedef {"idle" | "armed" | "running" | "done" | "stopped" | "fault"} LoopState
+ */
 
 /**
  * A tick's execution time per phase (read, sense, control, write), ms.
  * @typedef {object} PhaseTimes
- * @property {number} [read]
- * @property {number} [sense]
- * @property {number} [control]
- * @property {number} [write]
+ * @property {number} read
+ * @property {number} sense
+ * @property {number} control
+ * @property {number} write
  */
 
 /**
  * What the receivers dropped as not to be trusted, since the devices opened (once a second in the telemetry; ``GET /api/stats``).
  * @typedef {object} TrustCounters
- * @property {number} [fbg_foreign] FBG datagrams from another sender than the set one
- * @property {number} [fbg_implausible] samples with a grating outside its window (that station dropped)
- * @property {number} [fbg_unused] of them, samples not used (no station left, or a bad temperature grating)
- * @property {number} [fbg_resyncs] sequence jumps taken up after consistent samples
- * @property {number} [fbg_malformed] datagrams that did not parse
- * @property {number} [can_foreign] CAN frames from another sender than the bus peer
+ * @property {number} fbg_foreign FBG datagrams from another sender than the set one
+ * @property {number} fbg_implausible samples with a grating outside its window (that station dropped)
+ * @property {number} fbg_unused of them, samples not used (no station left, or a bad temperature grating)
+ * @property {number} fbg_resyncs sequence jumps taken up after consistent samples
+ * @property {number} fbg_malformed datagrams that did not parse
+ * @property {number} can_foreign CAN frames from another sender than the bus peer
  */
 
 /**
@@ -26,7 +31,7 @@
  * @typedef {object} Telemetry
  * @property {number} tick
  * @property {number} stamp_ns
- * @property {"idle" | "armed" | "running" | "done" | "stopped" | "fault"} state
+ * @property {LoopState} state
  * @property {string} reason
  * @property {"ol" | "cl" | "cl-noa"} mode
  * @property {number} t_run_s

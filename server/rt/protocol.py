@@ -1,0 +1,393 @@
+"""The loop's contract with the server, in one module: its states and their transitions, the
+commands it takes and the states it takes each in, its replies with their codes, its
+interlocks, and the snapshot of one tick (README "Lifecycle"; ``docs/architecture.md``).
+
+Everything here crosses the worker's pipe (pickled) and is decided on by code, never by the
+text of a message: a refusal carries a :class:`Refusal` code, an interlock an
+:class:`InterlockCause`, a state is a :class:`LoopState`.
+
+:class:`Snapshot` is the one definition of a tick snapshot's fields. The loop builds it (mypy
+checks every key it writes against it); the telemetry message's model
+(:data:`server.messages.Telemetry`), the recording's ``/loop/tick`` schema, the replay's keys
+and the page's JSDoc typedef (``web/js/telemetry.js``, ``python -m server.typedefs``) are all
+made from it, and ``tests/test_typedefs.py`` fails when one of them drifts.
+"""
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Annotated, Any, ClassVar, Literal, NotRequired
+
+from pydantic import Field
+from typing_extensions import TypedDict
+
+from core.obstacles import Obstacle
+from core.params import ControlSettings
+from core.planner import JointPlan
+from core.trajectory import TimedPath
+
+__all__ = [
+    "COMMANDS",
+    "OP_STATES",
+    "TRANSITIONS",
+    "Arm",
+    "Command",
+    "Home",
+    "Interlock",
+    "InterlockCause",
+    "LoopLimits",
+    "LoopState",
+    "PhaseTimes",
+    "Refusal",
+    "Reply",
+    "Snapshot",
+    "TrustCounters",
+    "command_for",
+]
+
+
+class LoopState(StrEnum):
+    """The loop's lifecycle (as ros2_control's): see :data:`TRANSITIONS`."""
+
+    IDLE = "idle"
+    ARMED = "armed"
+    RUNNING = "running"
+    DONE = "done"
+    STOPPED = "stopped"
+    FAULT = "fault"
+
+
+S = LoopState
+#: every state the loop may go to from each (the loop checks each change against this)::
+#:
+#:     idle ──arm──► armed ──start──► running ──pause──► armed (trajectory time kept)
+#:     running ──the path and its last dwell done──► done (the final pose held)
+#:     armed / running / done ──stop or a heartbeat/contact interlock──► stopped
+#:     any ──an interlock or a device fault──► fault (drives disabled)
+#:     stopped / fault / done ──reset──► idle
+TRANSITIONS: dict[LoopState, frozenset[LoopState]] = {
+    S.IDLE: frozenset({S.ARMED, S.FAULT}),
+    S.ARMED: frozenset({S.RUNNING, S.STOPPED, S.FAULT}),
+    S.RUNNING: frozenset({S.ARMED, S.DONE, S.STOPPED, S.FAULT}),
+    S.DONE: frozenset({S.IDLE, S.STOPPED, S.FAULT}),
+    S.STOPPED: frozenset({S.IDLE, S.FAULT}),
+    S.FAULT: frozenset({S.IDLE}),
+}
+
+
+class Refusal(StrEnum):
+    """Why a command was not applied (a reply's ``code``; REST/WS error bodies' ``refusal``)."""
+
+    WRONG_STATE = "wrong_state"  # not taken in this state (OP_STATES)
+    STILL_MOVING = "still_moving"  # start while the arm ramp is on its way
+    SETTLING = "settling"  # a tare over drifting samples
+    REFUSED = "refused"  # any other reason the loop gives
+    UNKNOWN_COMMAND = "unknown_command"
+    NO_LOOP = "no_loop"  # the loop process is not running (the server's own)
+    NO_ANSWER = "no_answer"  # the loop did not answer in time (the server's own)
+
+
+class InterlockCause(StrEnum):
+    TRACKING_ERROR = "tracking_error"
+    TENSION = "tension"
+    BEND_RANGE = "bend_range"
+    INSERTION_RANGE = "insertion_range"
+    CONTACT = "contact"
+    HEARTBEAT = "heartbeat"
+    STALE_FBG = "stale_fbg"
+    DEVICE = "device"
+
+
+#: the interlocks that leave the drives on with the set-points held (a lost operator, a
+#: contact to back out of); every other one disables them
+_HOLDING = frozenset({InterlockCause.HEARTBEAT, InterlockCause.CONTACT})
+
+
+@dataclass(frozen=True)
+class Interlock:
+    """Why a run was stopped by the loop itself: ``cause`` (decided on), ``message`` (for
+    people) and, from the cause, the state it leaves (its severity): ``stopped`` (set-points
+    held, drives on) or ``fault`` (drives off)."""
+
+    cause: InterlockCause
+    message: str
+
+    @property
+    def state(self) -> LoopState:
+        return LoopState.STOPPED if self.cause in _HOLDING else LoopState.FAULT
+
+
+@dataclass(frozen=True)
+class LoopLimits:
+    """The loop's interlock bounds (the manipulator's own limits come from its config)."""
+
+    max_error_mm: float = 15.0
+    stale_ms: float = 50.0
+    heartbeat_timeout_s: float = 2.0
+    bend_margin_deg: float = 0.5  # at max_bend_deg − margin a bend counts as at its range
+    approach_mm_per_s: float = 5.0  # armed: tendon and stage set-points to the start pose
+
+
+# --- commands --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Command:
+    """A command to the loop, applied at the next tick boundary. ``op`` names it on the wire
+    (REST path, WebSocket ``op``, the recording's ``/commands``)."""
+
+    op: ClassVar[str] = ""
+
+
+@dataclass(frozen=True)
+class Heartbeat(Command):
+    op: ClassVar[str] = "heartbeat"
+
+
+@dataclass(frozen=True)
+class SetMode(Command):
+    op: ClassVar[str] = "mode"
+    mode: str
+
+
+@dataclass(frozen=True)
+class SetTrajectory(Command):
+    op: ClassVar[str] = "trajectory"
+    path: TimedPath
+    plan: JointPlan | None = None
+
+
+@dataclass(frozen=True)
+class SetPlan(Command):
+    """The planned joints for the present path, obstacles and start (None: no plan)."""
+
+    op: ClassVar[str] = "plan"
+    plan: JointPlan | None = None
+
+
+@dataclass(frozen=True)
+class SetObstacles(Command):
+    op: ClassVar[str] = "obstacles"
+    obstacles: tuple[Obstacle, ...] = ()
+
+
+@dataclass(frozen=True)
+class SetControl(Command):
+    """New controller settings (a scenario's gain, avoidance, limits); not the rate."""
+
+    op: ClassVar[str] = "control"
+    control: ControlSettings
+
+
+@dataclass(frozen=True)
+class SetInsertion(Command):
+    op: ClassVar[str] = "insertion"
+    insertion_mm: float
+
+
+@dataclass(frozen=True)
+class Arm(Command):
+    op: ClassVar[str] = "arm"
+
+
+@dataclass(frozen=True)
+class Start(Command):
+    op: ClassVar[str] = "start"
+
+
+@dataclass(frozen=True)
+class Pause(Command):
+    op: ClassVar[str] = "pause"
+
+
+@dataclass(frozen=True)
+class Stop(Command):
+    op: ClassVar[str] = "stop"
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Reset(Command):
+    op: ClassVar[str] = "reset"
+
+
+@dataclass(frozen=True)
+class Home(Command):
+    op: ClassVar[str] = "home"
+
+
+@dataclass(frozen=True)
+class Tare(Command):
+    op: ClassVar[str] = "tare"
+
+
+@dataclass(frozen=True)
+class Shutdown(Command):
+    """The worker's own: stop the loop, disable the drives, end the process."""
+
+    op: ClassVar[str] = "shutdown"
+
+
+#: every command the loop takes, by its ``op``
+COMMANDS: dict[str, type[Command]] = {
+    c.op: c
+    for c in (
+        Heartbeat,
+        SetMode,
+        SetTrajectory,
+        SetPlan,
+        SetObstacles,
+        SetControl,
+        SetInsertion,
+        Arm,
+        Start,
+        Pause,
+        Stop,
+        Reset,
+        Home,
+        Tare,
+    )
+}
+
+
+def command_for(op: str, **args: Any) -> Command:
+    """The command ``op`` with ``args``; ``ValueError`` naming what is wrong otherwise."""
+    kind = COMMANDS.get(op)
+    if kind is None:
+        raise ValueError(f"unknown command {op!r}")
+    try:
+        return kind(**args)
+    except TypeError as e:
+        raise ValueError(f"{op}: {e}") from None
+
+
+_EDIT = (S.IDLE, S.ARMED, S.STOPPED, S.DONE)
+#: the states each command is taken in (a command not listed is taken in every state: stop,
+#: heartbeat, obstacles). The one copy of these rules: the loop enforces it, and ``GET
+#: /api/ui`` gives it to the page (``op_states``), which enables its buttons by it.
+OP_STATES: dict[str, tuple[LoopState, ...]] = {
+    "mode": _EDIT,
+    "trajectory": _EDIT,
+    "plan": _EDIT,
+    "control": (S.IDLE, S.STOPPED),
+    "insertion": (S.IDLE,),
+    "arm": (S.IDLE,),
+    "start": (S.ARMED,),
+    "pause": (S.RUNNING,),
+    "reset": (S.STOPPED, S.FAULT, S.DONE),
+    "home": (S.IDLE,),
+    "tare": (S.IDLE,),
+}
+assert set(OP_STATES) <= set(COMMANDS), set(OP_STATES) - set(COMMANDS)
+
+
+def allowed_ops(state: LoopState | str) -> list[str]:
+    """The operator commands taken in ``state`` (the state's ``allowed_ops``)."""
+    return sorted(op for op in COMMANDS if op not in OP_STATES or state in OP_STATES[op])
+
+
+@dataclass(frozen=True)
+class Reply:
+    """The loop's answer to command ``id``: applied (``ok``, with ``data``), or refused with a
+    ``code`` and a ``message`` for people; ``state`` is the loop's after it."""
+
+    id: int
+    ok: bool
+    state: LoopState
+    code: Refusal | None = None
+    message: str = ""
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+# --- the snapshot of one tick ------------------------------------------------------------------
+class PhaseTimes(TypedDict):
+    """A tick's execution time per phase (read, sense, control, write), ms."""
+
+    read: float
+    sense: float
+    control: float
+    write: float
+
+
+def _d(text: str) -> Any:
+    return Field(description=text)
+
+
+class TrustCounters(TypedDict):
+    """What the receivers dropped as not to be trusted, since the devices opened (once a
+    second in the telemetry; ``GET /api/stats``)."""
+
+    fbg_foreign: Annotated[int, _d("FBG datagrams from another sender than the set one")]
+    fbg_implausible: Annotated[
+        int, _d("samples with a grating outside its window (that station dropped)")
+    ]
+    fbg_unused: Annotated[
+        int, _d("of them, samples not used (no station left, or a bad temperature grating)")
+    ]
+    fbg_resyncs: Annotated[int, _d("sequence jumps taken up after consistent samples")]
+    fbg_malformed: Annotated[int, _d("datagrams that did not parse")]
+    can_foreign: Annotated[int, _d("CAN frames from another sender than the bus peer")]
+
+
+Mode = Literal["ol", "cl", "cl-noa"]
+Phase = Literal["ramp", "ready", "paused", "dwell", "path", "done"]
+
+
+class Snapshot(TypedDict):
+    """The loop's snapshot of one tick (channel ``/loop/tick``; WebSocket ``telemetry``)."""
+
+    tick: int
+    stamp_ns: int
+    state: LoopState
+    reason: str
+    mode: Mode
+    t_run_s: float
+    period_ms: float
+    exec_ms: PhaseTimes
+    overruns: int
+    fbg_age_ms: float
+    pull_in_mm: list[float]
+    insertion_mm: float
+    feedback_mm: list[float]
+    tension_feedback_N: list[float]
+    measured_xz: NotRequired[list[list[float]]]
+    model_xz: NotRequired[list[list[float]]]
+    bend_deg: NotRequired[list[float]]
+    bend_measured_deg: NotRequired[
+        Annotated[list[float], _d("the bends read off the FBG backbone (closed loop), deg")]
+    ]
+    duration_s: NotRequired[Annotated[float, _d("the run's whole duration (path + dwells)")]]
+    ramp_mm_to_go: NotRequired[
+        Annotated[
+            float, _d("armed, before the run: the set-points' largest distance to the start pose")
+        ]
+    ]
+    paused: NotRequired[Annotated[bool, _d("armed after a pause (the run resumes at t_run_s)")]]
+    phase: NotRequired[
+        Annotated[
+            Phase,
+            _d(
+                "armed: ramping to the start pose, at it, or paused; running: in a dwell or on "
+                "the path; done"
+            ),
+        ]
+    ]
+    reference_mm: NotRequired[list[float]]
+    tip_mm: NotRequired[list[float]]
+    error_mm: NotRequired[list[float]]
+    tension_N: NotRequired[list[float]]
+    avoidance: NotRequired[bool]
+    obstacle_distance_mm: NotRequired[float]
+    fbg_stamp_ns: NotRequired[int]
+    busy_ms: NotRequired[float]
+    axial_force_N: NotRequired[float | None]
+    strain_ue: NotRequired[list[float]]
+    wavelengths_nm: NotRequired[list[float]]
+    critical_mm: NotRequired[list[float]]
+    d0_mm: NotRequired[list[float]]
+    trust: NotRequired[TrustCounters]
+
+
+class Refused(Exception):  # noqa: N818 - a command refused, with its code
+    """A command the loop does not apply: ``str(e)`` for people, :attr:`code` decided on."""
+
+    def __init__(self, message: str, code: Refusal = Refusal.REFUSED) -> None:
+        super().__init__(message)
+        self.code = Refusal(code)

@@ -1,0 +1,229 @@
+"""The loop's telemetry: the snapshot of one tick (:class:`~server.rt.protocol.Snapshot`),
+the full-rate FBG samples, the proximity and overlap warnings. A part of
+:class:`~server.rt.loop.RealtimeLoop` (its mixin), apart from the lifecycle and the tick."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, cast
+
+import numpy as np
+
+from core.controller import Controller
+from core.fbg import LoopSensor
+from core.obstacles import CriticalPoint, Obstacle, critical_point_xz
+from core.params import Manipulator
+from core.trajectory import TimedPath
+from drivers.devices import Devices
+from server.rt.checks import obstacle_name, run_phase
+from server.rt.protocol import LoopState, Mode, PhaseTimes, Snapshot, TrustCounters
+
+__all__ = ["FBG_RAW_BYTES", "LoopTelemetry"]
+
+#: the samples' bytes per ``fbg`` message (float64 wavelengths + 2 int64 each; 25 samples of 13
+#: gratings): with the pickle's overhead a frame stays under PIPE_BUF (4096 bytes), so it is
+#: written whole or dropped and counted, never blocking
+FBG_RAW_BYTES = 3000
+#: the arm ramp is at the start pose once every set-point is within this of it (mm)
+AT_START_MM = 1e-3
+
+
+def _ms(phase_ns: dict[str, int]) -> PhaseTimes:
+    return {
+        "read": phase_ns["read"] / 1e6,
+        "sense": phase_ns["sense"] / 1e6,
+        "control": phase_ns["control"] / 1e6,
+        "write": phase_ns["write"] / 1e6,
+    }
+
+
+class LoopTelemetry:
+    """What the loop reports, over the loop's state (declared here, set by the loop)."""
+
+    emit: Callable[[str, Any], None]
+    manip: Manipulator
+    dev: Devices
+    sensor: LoopSensor
+    state: LoopState
+    reason: str
+    mode: Mode
+    ctl: Controller | None
+    path: TimedPath | None
+    obstacles: tuple[Obstacle, ...]
+    t_run_s: float
+    rate_hz: float
+    period_ns: int
+    phase_ns: dict[str, int]
+    overruns: int
+    tick_count: int
+    pull_in_mm: np.ndarray
+    insertion_mm: float
+    _last_snap: Snapshot | None
+    _model_every: int
+    _near: set[str]
+
+    def _event(self, kind: str, message: str, severity: str = "info") -> None:
+        raise NotImplementedError
+
+    def _ramp_gap_mm(self) -> float:
+        raise NotImplementedError
+
+    def emit_state(self, now_ns: int) -> None:
+        """A snapshot of the lifecycle alone (the last whole one with the state, reason and
+        stamp of now): what the worker sends when a tick itself failed, so that the server
+        never shows a state the loop has left."""
+        base: Snapshot = self._last_snap or {
+            "tick": 0,
+            "stamp_ns": now_ns,
+            "state": self.state,
+            "reason": self.reason,
+            "mode": self.mode,
+            "t_run_s": self.t_run_s,
+            "period_ms": self.period_ns / 1e6,
+            "exec_ms": _ms(self.phase_ns),
+            "overruns": self.overruns,
+            "fbg_age_ms": 0.0,
+            "pull_in_mm": [float(x) for x in self.pull_in_mm],
+            "insertion_mm": self.insertion_mm,
+            "feedback_mm": [],
+            "tension_feedback_N": [],
+        }
+        self.tick_count += 1
+        snap = base.copy()
+        snap["tick"], snap["stamp_ns"] = self.tick_count, now_ns
+        snap["state"], snap["reason"] = self.state, self.reason
+        self.emit("tick", snap)
+        self._last_snap = snap
+
+    def _emit_raw(self, now_ns: int) -> None:
+        """Every sample received since the last tick, for the full-rate ``/fbg/raw`` channel,
+        in chunks whose frames stay under the pipe's atomic write (``FBG_RAW_BYTES``). A few
+        samples go as lists (3.5 µs to pickle one, against 39 µs as numpy); many as numpy
+        columns, which pickle as flat buffers and unpickle in the server in half the time
+        (17 against 38 µs for 50), where a 5 kHz interrogator's samples competed with the
+        telemetry for the server's core. orjson writes both as the same JSON."""
+        raw = self.dev.strain.drain()
+        if not raw:
+            return
+        seq: Any = [x.sequence for x in raw]
+        stamps: Any = [x.stamp_ns for x in raw]
+        lam: Any = [x.wavelengths_nm for x in raw]
+        if len(raw) > 10:
+            # uint64, as on the wire: any sequence number or stamp a sender can put there fits
+            seq, stamps = np.array(seq, dtype=np.uint64), np.array(stamps, dtype=np.uint64)
+            lam = np.array(lam, dtype=np.float64)
+        n = max(1, FBG_RAW_BYTES // (8 * (len(raw[0].wavelengths_nm) + 2)))  # per message
+        for k in range(0, len(raw), n):
+            self.emit(
+                "fbg",
+                {
+                    "tick": self.tick_count,
+                    "stamp_ns": now_ns,
+                    "sequence": seq[k : k + n],
+                    "sample_stamp_ns": stamps[k : k + n],
+                    "wavelengths_nm": lam[k : k + n],
+                },
+            )
+
+    def _snapshot(
+        self,
+        now_ns: int,
+        meas: Any,
+        step: Any,
+        feedback_mm: list[float],
+        tension_fb: list[float],
+        period_ns: int,
+        stale_ms: float,
+    ) -> Snapshot:
+        """The tick's snapshot (the fields and their units: :class:`Snapshot`)."""
+        ctl = self.ctl
+        out: Snapshot = {
+            "tick": self.tick_count,
+            "stamp_ns": now_ns,
+            "state": self.state,
+            "reason": self.reason,
+            "mode": self.mode,
+            "t_run_s": self.t_run_s,
+            "period_ms": period_ns / 1e6,
+            "exec_ms": _ms(self.phase_ns),
+            "overruns": self.overruns,
+            "fbg_age_ms": stale_ms,
+            "pull_in_mm": [float(x) for x in self.pull_in_mm],
+            "insertion_mm": self.insertion_mm,
+            "feedback_mm": feedback_mm,
+            "tension_feedback_N": tension_fb,
+        }
+        if meas is not None:
+            out["measured_xz"] = np.column_stack([meas.real, meas.imag]).tolist()
+            force = self.sensor.axial_force_N()  # E·A·ε₀ at the distal station (§VI-D)
+            out["axial_force_N"] = force if math.isfinite(force) else None
+        if ctl is not None:
+            out["bend_deg"] = np.degrees(ctl.q[1:]).tolist()
+            # the model backbone at ≤ 100 Hz (one more forward kinematics per tick otherwise)
+            if self.tick_count % self._model_every == 0:
+                Z = ctl.model.planar_xz(ctl.q)
+                out["model_xz"] = np.column_stack([Z.real, Z.imag]).tolist()
+        if self.path is not None:
+            out["duration_s"] = self.path.duration_s
+        if self.state == LoopState.ARMED:
+            if self.ctl is None:  # the arm ramp: how far the set-points are from the start pose
+                out["ramp_mm_to_go"] = togo = self._ramp_gap_mm()
+                out["phase"] = "ramp" if togo > AT_START_MM else "ready"
+            else:
+                out["paused"] = True
+                out["phase"] = "paused"
+        elif self.state == LoopState.RUNNING and self.path is not None:
+            out["phase"] = run_phase(self.path, self.t_run_s)
+        elif self.state == LoopState.DONE:
+            out["phase"] = "done"
+        if self.tick_count % max(1, round(self.rate_hz)) == 0:
+            out["trust"] = cast(
+                TrustCounters, self.dev.trust_counters()
+            )  # once a second: the receivers' drops
+        if step is not None and step.q_measured is not None and self.mode != "ol":
+            out["bend_measured_deg"] = np.degrees(step.q_measured[1:]).tolist()
+        if step is not None:
+            out["reference_mm"] = [float(step.reference_mm[0]), float(step.reference_mm[2])]
+            out["tip_mm"] = [float(step.tip_mm[0]), float(step.tip_mm[2])]
+            out["error_mm"] = [float(step.error_mm[0]), float(step.error_mm[2])]
+            out["tension_N"] = [float(t) for t in step.tendons.tension_N]
+            out["avoidance"] = bool(step.avoidance_active)
+        cp = None
+        if step is not None and step.critical is not None and self.mode != "ol":
+            cp = step.critical  # on the measured backbone
+        elif meas is not None and self.obstacles:
+            cp = critical_point_xz(meas, self.sensor.s_nodes_mm, self.obstacles, self.t_run_s)
+        if cp is not None:
+            self._warn_proximity(cp)
+            out["obstacle_distance_mm"] = float(cp.distance_mm)
+            out["critical_mm"] = [float(cp.point_mm[0]), float(cp.point_mm[2])]
+            out["d0_mm"] = [float(cp.d0_mm[0]), float(cp.d0_mm[2])]  # surface → backbone
+        return out
+
+    def _warn_proximity(self, cp: CriticalPoint) -> None:
+        """A warning once per approach closer than ε (armed, running, done), and once per
+        obstacle lying over the shaft while idle."""
+        eps = self.manip.control.avoidance_distance_mm
+        name = obstacle_name(self.obstacles, cp)
+        d = float(cp.distance_mm)
+        if self.state == LoopState.IDLE:
+            key = f"overlap {name}"
+            if d < 0.0 and key not in self._near:
+                self._near.add(key)
+                self._event(
+                    "overlap",
+                    f"obstacle {name} lies over the shaft ({-d:.1f} mm deep): move it before "
+                    "arming",
+                    "warning",
+                )
+            elif d > 1.0:
+                self._near.discard(key)
+            return
+        if d < eps and name not in self._near:
+            self._near.add(name)
+            self._event(
+                "proximity", f"backbone {d:.1f} mm from obstacle {name} (ε {eps:g} mm)", "warning"
+            )
+        elif d > eps + 1.0:
+            self._near.discard(name)
