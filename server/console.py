@@ -434,6 +434,10 @@ class Console:
         if client.id == self.controller and self.authentic(client):
             self.loop.send(Heartbeat())
 
+    def has_path(self) -> bool:
+        """Whether the loop has a path the plan accepted (arm needs one)."""
+        return self._path is not None
+
     # --- commands ------------------------------------------------------------------------------
     def command(self, client: Caller | None, op: str, **args: Any) -> dict[str, Any]:
         """A lifecycle command from ``client``. Stop is accepted from anyone (a safety command)."""

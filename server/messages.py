@@ -106,6 +106,9 @@ class CommandReply(BaseModel):
     ok: bool
     state: str
     data: dict[str, object] = Field(default_factory=dict)
+    allowed_ops: list[str] = Field(
+        default_factory=list, description="the operator commands taken after this one"
+    )
 
 
 class LoopStats(BaseModel):
@@ -206,4 +209,9 @@ class StateResponse(BaseModel):
     )
     session: str | None
     rate_hz: float
+    allowed_ops: list[str] = Field(
+        default_factory=list,
+        description="the operator commands taken now (by their WebSocket op); the page enables "
+        "its controls by it",
+    )
     telemetry: Snapshot | None = None

@@ -45,6 +45,7 @@ KINDS = {
         "test_readme",
         "test_recordings",
         "test_recovery",
+        "test_routes",
         "test_security",
         "test_server",
         "test_server_process",

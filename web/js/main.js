@@ -24,7 +24,7 @@ const ui = {
   replay: null, // {frames, index} while replaying
   alarms: [],
   nextAlarm: 1,
-  opStates: null, // the states the loop takes each command in (GET /api/ui: the server's rules)
+  allowed: null, // the commands the server takes now (allowed_ops of telemetry and replies)
 };
 
 // --- numbers the tests read (measured in the page) --------------------------------------------
@@ -51,7 +51,9 @@ function drawMsg(text, kind = "") {
 }
 async function run(fn, where = toast) {
   try {
-    return await fn();
+    const res = await fn();
+    if (Array.isArray(res?.allowed_ops)) ui.allowed = res.allowed_ops;
+    return res;
   } catch (e) {
     const text = e instanceof ApiError ? e.message : String(e);
     if (where === toast) toast(text);
@@ -316,12 +318,9 @@ async function stop() {
   await run(() => api.post("/stop"));
 }
 
-/** Whether the loop takes command ``op`` in state ``st``: the server's rules (``op_states`` of
- * GET /api/ui); none known yet (before that answer), nothing is enabled. */
-function takes(op, st) {
-  const states = ui.opStates?.[op];
-  return !!ui.opStates && (!states || states.includes(st));
-}
+/** Whether the server takes command ``op`` now: its ``allowed_ops`` (the page keeps no copy
+ * of the rules); none known yet (before the first telemetry), nothing is enabled. */
+const allows = (op) => !!ui.allowed && ui.allowed.includes(op);
 
 function refreshButtons(stateOverride) {
   const st = stateOverride || ui.latest?.state || "idle";
@@ -329,24 +328,24 @@ function refreshButtons(stateOverride) {
   const can = !why;
   const hasPath = !!canvas.applied;
   const enable = {
-    arm: can && takes("arm", st) && hasPath,
-    start: can && takes("start", st),
-    pause: can && takes("pause", st),
-    reset: can && takes("reset", st),
-    tare: can && takes("tare", st),
-    home: can && takes("home", st),
-    apply: can && takes("trajectory", st),
+    arm: can && allows("arm") && hasPath,
+    start: can && allows("start"),
+    pause: can && allows("pause"),
+    reset: can && allows("reset"),
+    tare: can && allows("tare"),
+    home: can && allows("home"),
+    apply: can && allows("trajectory"),
     clear: can,
     "ob-apply": can,
     "ob-delete": can,
     // a scenario (file or preset) sets the start insertion too, and the controller
-    "load-file": can && takes("insertion", st) && takes("control", st),
-    "set-ctl": can && takes("control", st),
+    "load-file": can && allows("scenario"),
+    "set-ctl": can && allows("controller"),
   };
   for (const [id, on] of Object.entries(enable)) $(id).disabled = !on;
   document.querySelector(".cmd-label").classList.toggle("disabled", !enable["load-file"]);
   for (const b of document.querySelectorAll("[data-mode]")) {
-    b.disabled = !(can && takes("mode", st));
+    b.disabled = !(can && allows("mode"));
     b.classList.toggle("on", b.dataset.mode === (ui.latest?.mode || "cl"));
   }
   for (const b of document.querySelectorAll("#presets button")) b.disabled = !enable["load-file"];
@@ -413,6 +412,9 @@ function onTelemetry(m) {
   setController(m.controller ?? null, m.controller_name ?? null);
   const prev = ui.latest;
   ui.latest = m;
+  const was = ui.allowed;
+  ui.allowed = m.allowed_ops ?? null;
+  if (String(was) !== String(ui.allowed) && !(prev && prev.state !== m.state)) refreshButtons();
   if (prev && prev.state !== m.state) {
     if (m.state === "fault") raise("error", `fault: ${m.reason}`);
     if (m.state === "done") drawMsg(`run completed in ${(m.t_run_s || 0).toFixed(1)} s; the pose is held — Reset to run again`, "ok");
@@ -801,7 +803,6 @@ async function init() {
     box.append(b);
   }
   const ui3d = await api.get("/ui").catch(() => ({ viser_path: null }));
-  ui.opStates = ui3d.op_states || null;
   refreshButtons();
   // ?view3d=0 or the page's toggle (remembered) turn the embedded viser view off. viser's
   // client comes through this port (/viser/) and connects to the bridged socket /viser/ws,

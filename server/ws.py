@@ -1,0 +1,200 @@
+"""The WebSocket ``/ws``: telemetry out (latest wins), a client's identity, control and
+commands in (dispatched through :mod:`server.routes`, as the REST routes are), a dropped
+client's resume (README "API", "Who may command")."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import re
+import secrets
+from typing import Any
+
+from fastapi import WebSocket, WebSocketDisconnect
+from pydantic import ValidationError
+
+from recordings.jsonenc import json_text
+from server.console import Caller, Console, Forbidden, Refused
+from server.edge import CLIENT_ID_PATTERN, MAX_WS_BYTES, MAX_WS_DEPTH, NAME_PATTERN, RESUME_GRACE_S
+from server.routes import allowed, run
+
+__all__ = ["broadcast", "offer", "serve_socket"]
+
+
+async def serve_socket(
+    websocket: WebSocket, clients: dict[str, asyncio.Queue[str]], name: str
+) -> None:
+    """One accepted socket, until it closes (its client kept ``RESUME_GRACE_S`` for a
+    reconnect to resume it)."""
+    console: Console = websocket.app.state.console
+    if len(name) > 64 or not re.fullmatch(NAME_PATTERN, name):
+        name = ""
+    me = console.register_client("c-" + secrets.token_hex(4), name)
+    cid = me.id
+    q: asyncio.Queue[str] = asyncio.Queue(maxsize=8)
+    clients[cid] = q
+    await websocket.send_text(
+        json.dumps(
+            {
+                "type": "hello",
+                "client_id": cid,
+                "secret": me.secret,
+                "controller": console.controller,
+            }
+        )
+    )
+
+    async def sender() -> None:
+        while True:
+            await websocket.send_text(await q.get())
+
+    send_task = asyncio.create_task(sender())
+    try:
+        while True:
+            frame = await websocket.receive()
+            if frame["type"] == "websocket.disconnect":
+                break
+            raw = frame.get("text")
+            if raw is None:
+                out: dict[str, Any] | None = _ws_error(422, "binary frames are not accepted", "")
+            elif len(raw) > MAX_WS_BYTES:
+                out = _ws_error(422, f"message over {MAX_WS_BYTES // 1024} KiB", raw)
+            elif (resumed := _ws_resume(console, me, raw)) is not None:
+                me, out = resumed
+                if me.id != cid:  # this socket is the old client again
+                    clients.pop(cid, None)
+                    cid = me.id
+                    clients[cid] = q
+            else:
+                out = await asyncio.to_thread(_ws_message, console, me, raw)
+            if out is not None:
+                offer(q, json_text(out))
+    except WebSocketDisconnect:
+        pass
+    finally:
+        send_task.cancel()
+        if clients.get(cid) is q:
+            clients.pop(cid, None)
+        # kept for a reconnect to resume it (with control); released after the grace
+        gone = me
+        console.drop_client(gone, RESUME_GRACE_S)
+        asyncio.get_running_loop().call_later(RESUME_GRACE_S + 0.05, console.expire_client, gone)
+
+
+def offer(q: asyncio.Queue[str], msg: str) -> None:
+    """Latest wins: a full queue drops its oldest message, never blocks the sender."""
+    if q.full():
+        with contextlib.suppress(asyncio.QueueEmpty):
+            q.get_nowait()
+    q.put_nowait(msg)
+
+
+async def broadcast(console: Console, clients: dict[str, asyncio.Queue[str]], hz: float) -> None:
+    last = -1
+    while True:
+        await asyncio.sleep(1.0 / hz)
+        snap = console.latest
+        if snap is None or snap["tick"] == last or not clients:
+            continue
+        last = snap["tick"]
+        who = console.controller
+        msg = json_text(
+            {
+                "type": "telemetry",
+                "controller": who,
+                "controller_name": console.display_name(who) if who else None,
+                "allowed_ops": allowed(console, snap["state"]),
+                **snap,
+            }
+        )
+        for q in list(clients.values()):
+            offer(q, msg)
+
+
+def _ws_error(code: int, text: str, raw: str) -> dict[str, Any]:
+    return {"type": "error", "code": code, "error": text, "request": raw[:200]}
+
+
+def _nesting(raw: str) -> int:
+    """The deepest bracket nesting of a JSON text (strings' brackets counted too: a bound,
+    not a parse)."""
+    depth = deepest = 0
+    for ch in raw:
+        if ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+    return deepest
+
+
+def _ws_resume(console: Console, me: Caller, raw: str) -> tuple[Caller, dict[str, Any]] | None:
+    """``{"type": "resume", "client_id", "secret"}``: the socket takes up the identity it had
+    before its connection dropped (within ``RESUME_GRACE_S``; control kept if it held it). The
+    new identity from this socket's ``hello`` is forgotten. None: not a resume message."""
+    if '"resume"' not in raw or _nesting(raw) > MAX_WS_DEPTH:
+        return None
+    try:
+        msg = json.loads(raw)
+    except ValueError:
+        return None
+    if not isinstance(msg, dict) or msg.get("type") != "resume":
+        return None
+    old_id, secret = msg.get("client_id"), msg.get("secret")
+    if not (
+        isinstance(old_id, str)
+        and len(old_id) <= 64
+        and re.fullmatch(CLIENT_ID_PATTERN, old_id)
+        and isinstance(secret, str)
+        and len(secret) <= 128
+    ):
+        return me, _ws_error(422, "resume: client_id and secret must be strings", raw)
+    try:
+        old = console.resume_client(me, Caller(old_id, secret))
+    except Forbidden as e:
+        return me, {"type": "error", "code": 403, "error": str(e), "request": "resume"}
+    return old, {
+        "type": "resumed",
+        "client_id": old.id,
+        "secret": old.secret,
+        "controller": console.controller,
+    }
+
+
+def _ws_message(console: Console, cid: Caller, raw: str) -> dict[str, Any] | None:
+    """One client message → a reply (or None). Malformed input gets an error reply."""
+    if _nesting(raw) > MAX_WS_DEPTH:
+        return _ws_error(422, f"message nested deeper than {MAX_WS_DEPTH}", raw)
+    try:
+        msg = json.loads(raw)
+        if not isinstance(msg, dict):
+            raise ValueError("a message must be a JSON object")
+        kind = msg.get("type")
+        rid = msg.get("id")
+        if kind == "heartbeat":
+            console.heartbeat(cid)
+            return None
+        if kind == "request_control":
+            force = msg.get("force", False)
+            if not isinstance(force, bool):
+                raise ValueError(f"force: must be true or false, got {force!r}")
+            console.take_control(cid, force)
+            return {"type": "reply", "id": rid, "ok": True, "controller": console.controller}
+        if kind == "release_control":
+            console.release_control(cid)
+            return {"type": "reply", "id": rid, "ok": True, "controller": console.controller}
+        if kind == "command":
+            args = {k: v for k, v in msg.items() if k not in ("type", "id", "op")}
+            data = run(console, cid, msg.get("op"), args)
+            return {"type": "reply", "id": rid, "ok": True, "data": data}
+        raise ValueError(f"unknown message type {kind!r}")
+    except (ValueError, ValidationError, Refused, Forbidden) as e:
+        code = 403 if isinstance(e, Forbidden) else 409 if isinstance(e, Refused) else 422
+        text = (
+            str(e) if not isinstance(e, ValidationError) else e.errors(include_url=False).__repr__()
+        )
+        out = {"type": "error", "code": code, "error": text, "request": raw[:200]}
+        if isinstance(e, Refused) and e.refusal:
+            out["refusal"] = e.refusal
+        return out
