@@ -154,7 +154,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
             mode=snap["mode"] if snap else "cl",
             loop_alive=console.loop.alive,
             controller=console.controller,
-            controller_name=console.display_name(console.controller)
+            controller_name=console.lease.display_name(console.controller)
             if console.controller
             else None,
             session=console.session_uid,
@@ -178,7 +178,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
     @api.get("/stats")
     def get_stats(console: C) -> dict[str, Any]:
         s = console.latest or {}
-        rec = console.recorder
+        rec = console.store.recorder
         # the newest tick's loop statistics, the fields /loop/stats records (one definition)
         return {k: s.get(k) for k in STATS_KEYS} | {
             "recording_drops": rec.drops if rec else 0,
@@ -203,12 +203,12 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
     @api.delete("/control")
     def release_control(console: C, client: Client) -> dict[str, Any]:
         if client is not None:
-            console.release_control(client)
+            console.lease.release(client)
         return {"controller": console.controller}
 
     @api.post("/heartbeat")
     def heartbeat(console: C, client: Client) -> dict[str, Any]:
-        console.require_control(client)
+        console.lease.require(client)
         assert client is not None
         console.heartbeat(client)
         return {"ok": True}
@@ -270,7 +270,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
         uid: str, console: C, hz: Annotated[float, Query(gt=0, le=100)] = 30.0
     ) -> dict[str, Any]:
         """The session's snapshots thinned to ``hz`` frames a second, with its plan."""
-        rep = console.replay(uid, hz)
+        rep = console.store.replay(uid, hz)
         plan = _recorded_plan(rep)
         return {
             "uid": uid,
@@ -288,7 +288,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
         if body.index is None:
             console.show_replay_frame(None)
             return {"showing": "live"}
-        rep = console.replay(body.uid, body.hz)
+        rep = console.store.replay(body.uid, body.hz)
         if not 0 <= body.index < len(rep.frames):
             raise HTTPException(422, f"index must be within 0 … {len(rep.frames) - 1}")
         frame = rep.frames[body.index]
@@ -301,13 +301,13 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
 
     @api.get("/sessions", response_model=list[SessionInfo])
     def sessions(console: C) -> list[SessionInfo]:
-        return console.sessions()
+        return console.store.list()
 
     @api.get("/sessions/{uid}/download")
     def download(uid: str, console: C) -> FileResponse:
         """The session's MCAP file, always finished and indexed (the session still
         recording: a snapshot of what it holds so far)."""
-        f, temporary = console.download_file(uid)
+        f, temporary = console.store.download_file(uid)
         cleanup = BackgroundTask(f.unlink, missing_ok=True) if temporary else None
         return FileResponse(
             f,

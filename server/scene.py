@@ -178,7 +178,9 @@ class Scene3D:
             x, _, z = (float(v) / M for v in gizmo.position)
             try:
                 self._edit_allowed(getattr(event, "client_id", None))
-                self.console.move_obstacle(self.console.holder(), oid, {**ob, "center_mm": [x, z]})
+                self.console.move_obstacle(
+                    self.console.lease.holder(), oid, {**ob, "center_mm": [x, z]}
+                )
             except (Refused, Forbidden) as e:
                 log.info("gizmo move of %s refused: %s", oid, e)
                 gizmo.position = (ob["center_mm"][0] * M, 0.0, ob["center_mm"][1] * M)

@@ -30,7 +30,7 @@ async def serve_socket(
     console: Console = websocket.app.state.console
     if len(name) > 64 or not re.fullmatch(NAME_PATTERN, name):
         name = ""
-    me = console.register_client("c-" + secrets.token_hex(4), name)
+    me = console.lease.register("c-" + secrets.token_hex(4), name)
     cid = me.id
     q: asyncio.Queue[str] = asyncio.Queue(maxsize=8)
     clients[cid] = q
@@ -78,8 +78,8 @@ async def serve_socket(
             clients.pop(cid, None)
         # kept for a reconnect to resume it (with control); released after the grace
         gone = me
-        console.drop_client(gone, RESUME_GRACE_S)
-        asyncio.get_running_loop().call_later(RESUME_GRACE_S + 0.05, console.expire_client, gone)
+        console.lease.drop(gone, RESUME_GRACE_S)
+        asyncio.get_running_loop().call_later(RESUME_GRACE_S + 0.05, console.lease.expire, gone)
 
 
 def offer(q: asyncio.Queue[str], msg: str) -> None:
@@ -103,7 +103,7 @@ async def broadcast(console: Console, clients: dict[str, asyncio.Queue[str]], hz
             {
                 "type": "telemetry",
                 "controller": who,
-                "controller_name": console.display_name(who) if who else None,
+                "controller_name": console.lease.display_name(who) if who else None,
                 "allowed_ops": allowed(console, snap["state"]),
                 **snap,
             }
@@ -151,7 +151,7 @@ def _ws_resume(console: Console, me: Caller, raw: str) -> tuple[Caller, dict[str
     ):
         return me, _ws_error(422, "resume: client_id and secret must be strings", raw)
     try:
-        old = console.resume_client(me, Caller(old_id, secret))
+        old = console.lease.resume(me, Caller(old_id, secret))
     except Forbidden as e:
         return me, {"type": "error", "code": 403, "error": str(e), "request": "resume"}
     return old, {
@@ -182,7 +182,7 @@ def _ws_message(console: Console, cid: Caller, raw: str) -> dict[str, Any] | Non
             console.take_control(cid, force)
             return {"type": "reply", "id": rid, "ok": True, "controller": console.controller}
         if kind == "release_control":
-            console.release_control(cid)
+            console.lease.release(cid)
             return {"type": "reply", "id": rid, "ok": True, "controller": console.controller}
         if kind == "command":
             args = {k: v for k, v in msg.items() if k not in ("type", "id", "op")}

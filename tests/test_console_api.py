@@ -159,7 +159,7 @@ def test_a_run_replays_at_display_rate_with_its_plan(client):
     assert len(run) >= 0.5 * (len(frames) - first_run) and all(f["model_xz"] for f in run)
     assert not any(f["model_xz"] for f in frames if f["state"] in ("armed", "idle"))
     # the same frames as the recording's library reader
-    f = c.app.state.console.session_file(uid)
+    f = c.app.state.console.store.file(uid)
     direct = replay_frames(f, hz=20)
     assert [f["tick"] for f in direct.frames] == [f["tick"] for f in frames]
     # raw wavelengths of every new interrogator sample the loop took, beside its strains

@@ -12,7 +12,7 @@ from core.errors import ParameterError
 from core.scenario import check_feasible, list_scenarios, load_scenario, scenario_from_dict
 from core.tendons import TendonModel
 from drivers.sim import SimTestbed
-from server.experiment import rest_jitter_mm
+from lab.experiment import rest_jitter_mm
 
 CASE = {
     "name": "mine",

@@ -17,7 +17,7 @@ from core.planner import PlanError, planner_for
 from core.preview import preview_run
 from core.reduced import ReducedModel
 from core.scenario import _check_points, check_feasible, scenario_from_dict
-from server.experiment import run_scenario
+from lab.experiment import run_scenario
 
 
 @pytest.fixture(scope="module")

@@ -3,16 +3,29 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
+from core.errors import TendrilError
 from core.validation import Fig9Result
+
+
+def _pyplot() -> Any:
+    """matplotlib's pyplot, headless; a clear error when the ``plots`` extra is missing."""
+    try:
+        import matplotlib
+    except ImportError:
+        raise TendrilError(
+            "--plot needs matplotlib, the optional 'plots' extra (pip install 'tendril[plots]')"
+        ) from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def plot_fig9b(res: Fig9Result, path: Path) -> None:
     """Fig. 9b: mean ± std (and max) tip error versus number of links, log–log."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     import numpy as np
 
     err = res.tip_error_mm
@@ -53,10 +66,7 @@ def plot_tracking(
 ) -> list[Path]:
     """Figs. 12/13: (a) x–z trajectory, obstacles and final shapes; (b) error x; (c) error z;
     (d) obstacle distance with the ε band and collision shading; (e) bend angles."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     import numpy as np
     from matplotlib.patches import Circle
 
@@ -115,10 +125,7 @@ def plot_tracking(
 
 def plot_validation(run: object, folder: Path) -> list[Path]:
     """Fig. 10: tip deflection in x, model vs FBG-measured, and shapes at the extremes."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
     import numpy as np
 
     folder.mkdir(parents=True, exist_ok=True)

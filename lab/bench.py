@@ -221,7 +221,7 @@ def _control_setup(links: int) -> tuple[Any, Any, Any, Any, Any]:
     manip = dataclasses.replace(manip, control=dataclasses.replace(manip.control, links=links))
     sc = load_scenario("case1", manip)
     manip = sc.manipulator(manip)
-    from server.experiment import plan_for
+    from lab.experiment import plan_for
 
     assert sc.path is not None
     # the run's plan: its pull is evaluated every tick while the reference moves

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from server.serve_cli import ServeError, leave_last_cpu_to_the_loop, serve_process
+from server.cli.serve import ServeError, leave_last_cpu_to_the_loop, serve_process
 
 __all__ = ["cmd_bench_page"]
 
@@ -55,9 +55,9 @@ def cmd_bench_page(args: argparse.Namespace) -> int:
     samples: list[dict[str, list[float]]] = [{k: [] for k in keys} for _ in range(args.clients)]
     viser_port = 0
     if args.view3d:
-        from server.serve_cli import _free_port
+        from server.cli.serve import free_port
 
-        viser_port = _free_port()
+        viser_port = free_port()
     with (
         serve_process(data_dir, args.rate, None, viser_port) as (port, http),
         sync_playwright() as p,

@@ -29,7 +29,7 @@ from core.planner import planner_for
 from core.preview import preview_run
 from core.reduced import ReducedModel
 from core.scenario import Scenario, check_feasible, scenario_from_dict
-from server.experiment import run_scenario
+from lab.experiment import run_scenario
 
 __all__ = ["OBSTACLE_SETTINGS", "bench_steering", "random_scenario"]
 

@@ -1,0 +1,45 @@
+"""The ``tendril`` command line.
+
+Every command validates its arguments at the edge; bad input prints one line
+``tendril: error: <field>: <what is wrong>`` and exits with status 2, never a traceback.
+The commands live by area: :mod:`server.cli.model` (the manipulator and its models),
+:mod:`server.cli.fbg` (shape sensing), :mod:`server.cli.lab` (experiments and benchmarks) and
+:mod:`server.cli.serve` (the console, its recordings).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from core.errors import TendrilError
+from server.cli import fbg, lab, model, serve
+from server.cli.common import EXIT_BAD_INPUT, CliError, Parser
+
+__all__ = ["build_parser", "main"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(prog="tendril", description=__doc__.splitlines()[0] if __doc__ else None)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
+    for area in (model, fbg, lab, serve):
+        area.add_commands(sub)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except CliError as e:
+        print(f"tendril: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except TendrilError as e:
+        print(f"tendril: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

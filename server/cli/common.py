@@ -1,0 +1,80 @@
+"""What every ``tendril`` command shares: its error type, its parser, the argument checks
+that name what is wrong, and the progress bar."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+from typing import NoReturn
+
+from core.params import Manipulator, testbed
+from drivers.config import load_config
+
+EXIT_BAD_INPUT = 2
+
+
+class CliError(Exception):
+    """Bad command-line input (message already names the argument)."""
+
+
+class Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:  # one line, exit 2
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+
+def number(arg: str, what: str, text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise CliError(f"{arg}: {what} is not a number: {text!r}") from None
+    if not math.isfinite(v):
+        raise CliError(f"{arg}: {what} must be finite, got {text!r}")
+    return v
+
+
+def vector(arg: str, text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise CliError(f"{arg}: expected three comma-separated numbers, got {text!r}")
+    x, y, z = (number(arg, f"component {n}", p) for n, p in zip("xyz", parts, strict=True))
+    return (x, y, z)
+
+
+def moment(text: str) -> tuple[float, tuple[float, float, float]]:
+    if ":" not in text:
+        raise CliError(f"--moment: expected S:MX,MY,MZ (arc length in mm, N·mm), got {text!r}")
+    s_text, vec = text.split(":", 1)
+    return number("--moment", "arc length S", s_text), vector("--moment", vec)
+
+
+def manipulator_of(args: argparse.Namespace) -> Manipulator:
+    path = getattr(args, "config", None)
+    if path is None:
+        return testbed()
+    manip, _devices = load_config(Path(path))  # the [devices] table is checked too
+    return manip
+
+
+def links_of(args: argparse.Namespace, manip: Manipulator) -> int:
+    if args.links is None:
+        return manip.default_links
+    if args.links < 1:
+        raise CliError(f"--links: must be >= 1, got {args.links}")
+    return int(args.links)
+
+
+def bar(stage: str, frac: float) -> None:
+    """The CLI's progress bar on stderr: ``frac`` done (0 … 1) of ``stage``."""
+    width = 30
+    done = int(width * min(max(frac, 0.0), 1.0))
+    sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {100 * frac:5.1f}% {stage[:30]:<30}")
+    sys.stderr.flush()
+
+
+def steps(stage: str, k: int, total: int) -> None:
+    """:func:`bar` for ``k`` of ``total`` steps; a new line after the last."""
+    bar(f"{stage} {k}/{total}", k / total if total else 1.0)
+    if k >= total:
+        sys.stderr.write("\n")

@@ -1,0 +1,270 @@
+"""``tendril experiment`` and ``tendril bench …``: the lab's runs (:mod:`lab`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from server.cli.common import CliError, Parser, bar, manipulator_of
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from core.scenario import check_feasible, list_scenarios, load_scenario
+    from lab.experiment import run_scenario, summarize
+
+    if args.list:
+        for name in list_scenarios():
+            sc = load_scenario(name, manipulator_of(args))
+            print(f"{name:<20} {sc.kind:<10} {sc.description}")
+        return 0
+    if not args.scenario:
+        raise CliError("SCENARIO: give a shipped scenario's name or a file (see --list)")
+    if args.repeat < 1:
+        raise CliError(f"--repeat: must be >= 1, got {args.repeat}")
+    manip = manipulator_of(args)
+    sc = load_scenario(args.scenario, manip)
+    check_feasible(sc, sc.manipulator(manip))
+    if sc.kind == "validation":
+        modes = ["ol"]
+    else:
+        modes = ["ol", "cl", "cl-noa"] if args.mode == "all" else [args.mode]
+    runs: dict[str, list[Any]] = {}
+    total = len(modes) * args.repeat
+    k = 0
+    for mode in modes:
+        runs[mode] = []
+        for seed in range(args.repeat):
+            label = f"{mode} run {seed + 1}/{args.repeat}"
+
+            def progress(f: float, k: int = k, label: str = label) -> None:
+                bar(label, (k + f) / total)
+
+            runs[mode].append(run_scenario(manip, sc, mode, seed, progress=progress))
+            k += 1
+    bar("done", 1.0)
+    sys.stderr.write("\n")
+    if args.record:
+        from lab.experiment import record_run
+
+        target = Path(args.record)
+        several = sum(len(r) for r in runs.values()) > 1
+        for mode_runs in runs.values():
+            for r in mode_runs:
+                f = (
+                    target.with_name(f"{target.stem}-{r.mode}-{r.seed}{target.suffix or '.mcap'}")
+                    if several
+                    else target
+                )
+                record_run(r, f, sc.manipulator(manip), sc)
+                print(f"session recorded to {f}", file=sys.stderr)
+    key = "validation" if sc.kind == "validation" else None
+    table = {(key or m): summarize(r) for m, r in runs.items()}
+    if args.plot:
+        from lab.plots import plot_tracking, plot_validation
+
+        folder = Path(args.plot)
+        if sc.kind == "validation":
+            paths = plot_validation(runs["ol"][0], folder)
+        else:
+            paths = plot_tracking(
+                {m: r[0] for m, r in runs.items()}, sc, sc.control.avoidance_distance_mm, folder
+            )
+        for p in paths:
+            print(f"figure written to {p}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"scenario": sc.name, "modes": table}))
+        return 0
+    what = "model vs FBG tip (open loop)" if sc.kind == "validation" else "tracking error ‖e_t‖"
+    print(f"{sc.name}: {what}, {args.repeat} run(s) per mode (mean, std in brackets), mm")
+    print(f"{'mode':<11} {'mean':>14} {'max':>14} {'min distance':>16} {'collided':>9}")
+
+    def cell(row: dict[str, Any], key: str) -> str:
+        v = row.get(key)
+        if v is None:
+            return "—"
+        s = row.get(f"{key}_std")
+        return f"{v:.2f}" + (f" ({s:.2f})" if s is not None else "")
+
+    for mode, row in table.items():
+        collided = "yes" if row["collided"] else "no"
+        if "collided_runs" in row:
+            collided = f"{row['collided_runs']}/{row['repeats']}"
+        print(
+            f"{mode.upper():<11} {cell(row, 'mean_error_mm'):>14} {cell(row, 'max_error_mm'):>14} "
+            f"{cell(row, 'min_obstacle_distance_mm'):>16} {collided:>9}"
+        )
+    return 0
+
+
+def cmd_bench_statics(args: argparse.Namespace) -> int:
+    from lab.bench import bench_statics
+
+    res = bench_statics(repeats=args.repeats)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(
+            f"rigid-link statics, {res['links']} links, 3-D with a tip load "
+            f"(medians over {res['samples']} solves)"
+        )
+        print(f"  warm start (previous tick, 1 kHz)  {res['warm_ms']:8.3f} ms")
+        print(f"  cold start (straight)              {res['cold_ms']:8.3f} ms")
+        print(f"  fsolve, FD Jacobian, same warm start {res['fsolve_ms']:8.3f} ms")
+        print(f"  fsolve, FD Jacobian, cold start     {res['fsolve_cold_ms']:8.3f} ms")
+        print(f"  ratio fsolve / warm (same start)   {res['ratio']:8.1f}x")
+        print(f"  ratio fsolve cold / warm           {res['ratio_cold_fsolve']:8.1f}x")
+    return 0
+
+
+def cmd_bench_fbg(args: argparse.Namespace) -> int:
+    from lab.bench import bench_fbg
+
+    if args.repeats < 1:
+        raise CliError(f"--repeats: must be >= 1, got {args.repeats}")
+    res = bench_fbg(repeats=args.repeats)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(
+        f"FBG reconstruction on {res['cpus']} core, {res['noise_ue']:g} µε noise "
+        f"(medians of {args.repeats} runs)"
+    )
+    for m in ("interp", "paper", "model"):
+        print(
+            f"  {m:<7} {res[f'{m}_per_s']:10.0f} samples/s   baseline "
+            f"{res['baseline_per_s'][m]:9.0f}/s ({res['baseline_names'][m]})  "
+            f"ratio {res['ratio'][m]:.1f}x"
+        )
+    return 0
+
+
+def cmd_bench_control(args: argparse.Namespace) -> int:
+    from lab.bench import bench_control
+
+    if args.ticks < 100:
+        raise CliError(f"--ticks: must be >= 100, got {args.ticks}")
+    res = bench_control(ticks=args.ticks)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(
+        f"control tick (sense + control + tendon model), {res['links']} links, {res['ticks']} ticks"
+    )
+    print(f"  Tendril   p50 {res['tick_p50_ms']:.3f} ms   p99 {res['tick_p99_ms']:.3f} ms")
+    print(f"  baseline  p50 {res['baseline_p50_ms']:.3f} ms   ({res['baseline_name']})")
+    print(f"  ratio     {res['ratio']:.1f}x")
+    return 0
+
+
+def cmd_bench_steering(args: argparse.Namespace) -> int:
+    from lab.bench_steering import OBSTACLE_SETTINGS, bench_steering
+
+    if args.paths < 1:
+        raise CliError(f"--paths: must be >= 1, got {args.paths}")
+    if args.obstacles not in OBSTACLE_SETTINGS:
+        raise CliError(f"--obstacles: must be one of {', '.join(OBSTACLE_SETTINGS)}")
+    res = bench_steering(
+        manipulator_of(args),
+        args.paths,
+        args.seed,
+        args.obstacles,
+        progress=lambda f: bar(f"{args.obstacles} paths", f),
+    )
+    sys.stderr.write("\n")
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    n, ran = res["paths"], res["ran"]
+
+    def fmt(v: float | None) -> str:
+        return "—" if v is None else f"{v:.2f}"
+
+    print(f"steering: {n} random drawn paths, obstacles {args.obstacles}, seed {args.seed}")
+    print(f"  ran {ran}, rejected before motion {res['rejected']}")
+    print(f"  within paper-level error (mean ≤ 0.3, max ≤ 1.5 mm): {res['within_paper']} of {ran}")
+    print(f"  diverged (max > 5 mm): {res['diverged']}   collided: {res['collided']}")
+    print(
+        f"  mean error p50 {fmt(res['mean_error_mm_p50'])} mm, "
+        f"max error p95 {fmt(res['max_error_mm_p95'])} mm"
+    )
+    print(
+        f"  preview: |predicted − run| max error p95 {fmt(res['preview_max_error_diff_mm_p95'])} "
+        f"mm, {fmt(res['preview_ms_p95'])} ms p95"
+    )
+    for why, count in res["rejected_reasons"].items():
+        print(f"  rejected: {count} × {why}")
+    return 0
+
+
+def _page_cli(args: argparse.Namespace) -> int:
+    from lab import bench_page
+
+    return bench_page.cmd_bench_page(args)
+
+
+def _loop_cli(args: argparse.Namespace) -> int:
+    from lab import bench_loop
+
+    return bench_loop.cmd_bench_loop(args)
+
+
+def add_commands(sub: Any) -> None:
+    """This area's subcommands, on the ``tendril`` parser's ``sub``."""
+    ex = sub.add_parser("experiment", help="run a scenario on the simulated testbed (Table II)")
+    ex.add_argument("scenario", nargs="?", metavar="SCENARIO", help="shipped name or JSON file")
+    ex.add_argument("--mode", choices=("ol", "cl", "cl-noa", "all"), default="all")
+    ex.add_argument("--repeat", type=int, default=1, help="runs per mode, each a new noise seed")
+    ex.add_argument("--json", action="store_true")
+    ex.add_argument("--plot", metavar="DIR", help="write figures like Figs. 10, 12, 13 here")
+    ex.add_argument("--list", action="store_true", help="list the shipped scenarios")
+    ex.add_argument(
+        "--record",
+        metavar="FILE",
+        help="record each run as an MCAP session (-MODE-SEED added for several)",
+    )
+    ex.add_argument("--config", metavar="FILE")
+    ex.set_defaults(func=cmd_experiment)
+    be = sub.add_parser("bench", help="benchmarks against named baselines")
+    be_sub = be.add_subparsers(dest="what", required=True, parser_class=Parser)
+    bs = be_sub.add_parser("statics", help="rigid-link statics vs scipy fsolve")
+    bs.add_argument("--json", action="store_true")
+    bs.add_argument("--repeats", type=int, default=200)
+    bs.set_defaults(func=cmd_bench_statics)
+    bf = be_sub.add_parser("fbg", help="FBG reconstruction samples/s vs per-sample loops")
+    bf.add_argument("--json", action="store_true")
+    bf.add_argument("--repeats", type=int, default=3)
+    bf.set_defaults(func=cmd_bench_fbg)
+    bc = be_sub.add_parser("control", help="per-tick sense + control + tendon model")
+    bc.add_argument("--json", action="store_true")
+    bc.add_argument("--ticks", type=int, default=3000)
+    bc.set_defaults(func=cmd_bench_control)
+    bst = be_sub.add_parser("steering", help="random drawn paths, closed loop, simulated testbed")
+    bst.add_argument("--paths", type=int, default=100)
+    bst.add_argument("--seed", type=int, default=0)
+    bst.add_argument("--obstacles", default="none", help="none | static | moving")
+    bst.add_argument("--config", metavar="FILE")
+    bst.add_argument("--json", action="store_true")
+    bst.set_defaults(func=cmd_bench_steering)
+    bl = be_sub.add_parser("loop", help="the server's loop with clients and recording")
+    bl.add_argument("--rate", type=float, default=100.0)
+    bl.add_argument("--seconds", type=float, default=10.0)
+    bl.add_argument("--clients", type=int, default=3)
+    bl.add_argument("--config", metavar="FILE")
+    bl.add_argument("--json", action="store_true")
+    bl.set_defaults(func=_loop_cli)
+    bp = be_sub.add_parser("page", help="the console page's plot rate and memory in Chromium")
+    bp.add_argument("--clients", type=int, default=3)
+    bp.add_argument("--seconds", type=float, default=60.0)
+    bp.add_argument("--rate", type=float, default=100.0, help="loop rate, Hz")
+    bp.add_argument("--view3d", action="store_true", help="with the embedded 3-D view")
+    bp.add_argument(
+        "--pin-browser",
+        action="store_true",
+        help="keep Chromium off the loop's CPU too (by default it runs where the OS puts it, as "
+        "an operator's browser on the same machine does)",
+    )
+    bp.add_argument("--json", action="store_true")
+    bp.set_defaults(func=_page_cli)

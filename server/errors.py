@@ -1,0 +1,29 @@
+"""The console's refusals, as the edge maps them: :class:`Refused` (409 / 422 / 404, with the
+loop's refusal code when it was the loop's) and :class:`Forbidden` (403)."""
+
+from __future__ import annotations
+
+__all__ = ["Forbidden", "Refused"]
+
+
+class Refused(Exception):  # noqa: N818 - maps to HTTP 409 / 422
+    """A command the console or the loop refused; ``status`` 409 (state) or 422 (input)."""
+
+    def __init__(
+        self,
+        message: str,
+        status: int = 409,
+        fail_s_mm: float | None = None,
+        refusal: str | None = None,
+    ) -> None:
+        super().__init__(message)
+        self.status = status
+        #: a path's refusal: how far along it the plan broke (the page draws it red from there)
+        self.fail_s_mm = fail_s_mm
+        #: what kind of refusal, for software (the loop's codes: wrong_state, still_moving,
+        #: settling, unknown_command, refused; no_loop, no_answer), in the answer's ``refusal``
+        self.refusal = refusal
+
+
+class Forbidden(Exception):  # noqa: N818 - maps to HTTP 403
+    """Not this client's to do: it does not hold control, or its secret is wrong."""

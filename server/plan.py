@@ -1,0 +1,222 @@
+"""The console's plan (trajectory, obstacles, start insertion) and its scenarios: the plan
+to and from the scenario-file format (``core/scenarios``), checked against the manipulator,
+and the preview of a drawn path. Pure functions over plain data (the console holds the plan)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core.errors import ParameterError
+from core.params import ControlSettings, Manipulator
+from core.planner import PlanError
+from core.preview import Preview, preview_run
+from core.scenario import (
+    Scenario,
+    check_feasible,
+    list_scenarios,
+    load_scenario,
+    scenario_from_dict,
+)
+from server.errors import Refused
+from server.sessions import ID_PATTERN
+
+__all__ = [
+    "MAX_WAYPOINTS",
+    "empty_plan",
+    "named_scenario",
+    "obstacle_tables",
+    "preview_answer",
+    "preview_of",
+    "scenario_file",
+    "scenario_of",
+    "trajectory_of",
+    "trajectory_table",
+    "uploaded_scenario",
+]
+
+#: waypoints of one trajectory (as the API's TrajectoryBody)
+MAX_WAYPOINTS = 200
+
+
+def empty_plan(manip: Manipulator) -> dict[str, Any]:
+    """No trajectory, no obstacles, the stage at its start (a new console, a new loop)."""
+    return {"trajectory": None, "obstacles": {}, "insertion_mm": manip.insertion.min_mm}
+
+
+def trajectory_table(body: dict[str, Any]) -> dict[str, Any]:
+    """A trajectory body (the API's ``TrajectoryBody``) as a scenario file's table."""
+    return {
+        "type": body["kind"],
+        "waypoints_mm": body["waypoints_mm"],
+        "speed_mm_per_s": body["speed_mm_per_s"],
+        "dwell_s": list(body["dwell_s"]),
+    }
+
+
+def scenario_obstacle(oid: str, o: dict[str, Any]) -> dict[str, Any]:
+    """A plan's obstacle (x–z, by id) as a scenario file's obstacle entry."""
+    return {
+        "shape": "circle",
+        "center_mm": o["center_mm"],
+        "radius_mm": o["radius_mm"],
+        "velocity_mm_per_s": o.get("velocity_mm_per_s", [0.0, 0.0]),
+        "name": o.get("name") or oid,
+    }
+
+
+def scenario_of(
+    manip: Manipulator,
+    trajectory: dict[str, Any] | None,
+    obstacles: dict[str, Any],
+    insertion_mm: float,
+) -> Scenario:
+    """The plan's parts as a checked scenario (a continuous joint motion within the limits,
+    clear of the obstacles); no trajectory: the obstacles alone."""
+    data: dict[str, Any] = {
+        "name": "console",
+        "kind": "tracking",
+        "start": {"insertion_mm": insertion_mm},
+        "obstacles": [scenario_obstacle(oid, o) for oid, o in obstacles.items()],
+        "trajectory": trajectory or {"type": "polyline", "waypoints_mm": [[0, 1], [0, 2]]},
+    }
+    try:
+        sc = scenario_from_dict(data, manip)
+        if trajectory is None:
+            sc = replace(sc, path=None, waypoints_mm=None)
+        check_feasible(sc, manip)
+    except PlanError as e:
+        raise Refused(str(e), 422, fail_s_mm=e.s_mm) from e
+    except ParameterError as e:
+        raise Refused(str(e), 422) from e
+    return sc
+
+
+def preview_of(manip: Manipulator, sc: Scenario, mode: str) -> Preview:
+    """The run of ``sc``'s path previewed on the model (plan + controller)."""
+    assert sc.path is not None
+    return preview_run(manip, sc.path, sc.insertion_mm, sc.obstacles, mode)
+
+
+def preview_answer(
+    manip: Manipulator, plan: dict[str, Any], body: dict[str, Any], mode: str
+) -> dict[str, Any]:
+    """What applying a trajectory body would give, applying nothing (any client may ask):
+    the sampled path (≤ 400 points), whether a continuous joint motion follows it within
+    the limits and clear of the present obstacles (and where it breaks), and the run
+    simulated on the model (core/preview.py): the predicted tip path, each joint's margin,
+    where avoidance acts and the predicted max tracking error."""
+    traj = trajectory_table(body)
+    error: str | None = None
+    fail_s: float | None = None
+    try:
+        sc = scenario_of(manip, traj, plan["obstacles"], plan["insertion_mm"])
+    except Refused as e:
+        sc, error, fail_s = None, str(e), e.fail_s_mm
+    if sc is None:
+        try:  # draw the path even when it is not feasible
+            sc = scenario_from_dict({"name": "preview", "trajectory": traj, "start": {}}, manip)
+        except ParameterError as e:
+            return {"ok": False, "error": str(e), "points_mm": []}
+    path = sc.path
+    assert path is not None  # a trajectory was given
+    P, S = path.points_mm, path.s_mm
+    idx = np.unique(np.linspace(0, len(P) - 1, min(len(P), 400)).astype(int))
+    out: dict[str, Any] = {
+        "ok": error is None,
+        "error": error,
+        "points_mm": [[float(P[i][0]), float(P[i][2])] for i in idx],
+        "s_mm": [round(float(S[i]), 2) for i in idx],
+        "length_mm": path.length_mm,
+        "duration_s": path.duration_s,
+    }
+    if error is None:
+        pv = preview_of(manip, sc, mode)
+        out.update(pv.to_dict())
+    else:
+        out["fail_s_mm"] = fail_s
+    return out
+
+
+def scenario_file(plan: dict[str, Any], ctl: ControlSettings) -> dict[str, Any]:
+    """The plan as a scenario file (the format an upload reads)."""
+    traj = plan["trajectory"]
+    return {
+        "name": "console-plan",
+        "description": f"saved from the console on {datetime.now(UTC).isoformat()[:19]}",
+        "kind": "tracking",
+        "controller": {
+            "gain_per_s": ctl.gain_per_s,
+            "avoidance_speed_mm_per_s": ctl.avoidance_speed_mm_per_s,
+            "avoidance_distance_mm": ctl.avoidance_distance_mm,
+        },
+        "start": {"insertion_mm": plan["insertion_mm"]},
+        **({"trajectory": traj} if traj is not None else {}),
+        "obstacles": [scenario_obstacle(oid, o) for oid, o in plan["obstacles"].items()],
+    }
+
+
+def named_scenario(name: str, data_dir: Path, manip: Manipulator) -> Scenario:
+    """A shipped scenario by name (``case1``, ``case2``, …), or one of the data dir's
+    ``scenarios/<name>.json`` (by name only, never a path)."""
+    if not ID_PATTERN.fullmatch(name):
+        raise Refused(f"no scenario {name[:64]!r}", 404)
+    own = Path(data_dir) / "scenarios" / f"{name}.json"
+    if name not in list_scenarios() and not own.is_file():
+        known = ", ".join(list_scenarios())
+        raise Refused(
+            f"no scenario {name!r} (shipped: {known}; or <data-dir>/scenarios/{name}.json)",
+            404,
+        )
+    try:
+        # by name only: a shipped one, or one of the data dir's (never a path)
+        sc = load_scenario(name if name in list_scenarios() else str(own), manip)
+    except ParameterError as e:
+        raise Refused(str(e), 422) from e
+    return sc
+
+
+def uploaded_scenario(data: Any, manip: Manipulator) -> Scenario:
+    """A scenario file's content (parsed JSON, as a browser uploads it), checked."""
+    traj = data.get("trajectory") if isinstance(data, dict) else None
+    wp = traj.get("waypoints_mm") if isinstance(traj, dict) else None
+    if isinstance(wp, list) and len(wp) > MAX_WAYPOINTS:
+        raise Refused(f"trajectory.waypoints_mm: {len(wp)} waypoints, at most {MAX_WAYPOINTS}", 422)
+    try:
+        sc = scenario_from_dict(data, manip)
+        check_feasible(sc, manip)
+    except ParameterError as e:
+        raise Refused(str(e), 422) from e
+    return sc
+
+
+def obstacle_tables(sc: Scenario, first_id: int) -> dict[str, dict[str, Any]]:
+    """A scenario's obstacles as the plan's (x–z, by id ``ob<first_id>``, …)."""
+    out = {}
+    for k, ob in enumerate(sc.obstacles):
+        out[f"ob{first_id + k}"] = {
+            "shape": "circle",
+            "center_mm": [ob.center_mm[0], ob.center_mm[2]],
+            "radius_mm": ob.radius_mm,
+            "velocity_mm_per_s": [ob.velocity_mm_per_s[0], ob.velocity_mm_per_s[2]],
+            "name": ob.name,
+        }
+    return out
+
+
+def trajectory_of(sc: Scenario) -> dict[str, Any]:
+    """A scenario's trajectory as the plan's table (an arc: a spline through its three points,
+    as the page draws it; the run follows the arc itself)."""
+    assert sc.path is not None and sc.waypoints_mm is not None
+    return trajectory_table(
+        {
+            "kind": "polyline" if sc.trajectory_type == "polyline" else "spline",
+            "waypoints_mm": [[float(p[0]), float(p[2])] for p in sc.waypoints_mm],
+            "speed_mm_per_s": sc.path.speed_mm_per_s,
+            "dwell_s": (sc.path.dwell_start_s, sc.path.dwell_end_s),
+        }
+    )

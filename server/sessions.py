@@ -1,0 +1,203 @@
+"""The recorded sessions (README "Recordings"): one MCAP file and a JSON side file each under
+``<data-dir>/sessions``, the one being recorded, their listing, download (a finished snapshot of
+the open one), deletion, replay at display rate, and the recovery of those a crash left open."""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import threading
+import uuid
+from collections.abc import Callable
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from recordings.foxglove import Scene
+from recordings.recover import RecoverError, is_finished, recover, snapshot
+from recordings.replay import Replay, replay_frames
+from recordings.writer import SessionRecorder
+from server.channels import CHANNELS
+from server.errors import Refused
+from server.messages import SessionInfo
+
+__all__ = ["ID_PATTERN", "SessionStore"]
+
+log = logging.getLogger(__name__)
+#: a session file's attachments: (name, media type, bytes)
+_Attachments = list[tuple[str, str, bytes]]
+
+#: ids and names at the edge (sessions, scenarios, obstacles): letters, digits, _ and -
+ID_PATTERN = re.compile(r"[\w-]{1,64}", re.ASCII)
+
+
+class SessionStore:
+    """The sessions under ``directory``; ``say(kind, message)`` logs an event."""
+
+    def __init__(self, directory: Path, say: Callable[..., None], scene_hz: float = 30.0) -> None:
+        self.dir = directory
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self._say = say
+        self._lock = threading.RLock()
+        self.recorder: SessionRecorder | None = None
+        self.uid: str | None = None  # the session being recorded
+        self._replay_cache: tuple[Any, Replay] | None = None
+        self._scene_period_ns = int(1e9 / scene_hz)
+        self._last_scene_ns = 0
+
+    def recover_unfinished(self) -> list[str]:
+        """Finish every session a crash left open (its side file still ``active``, or its file
+        without a summary): rewritten as a complete indexed file with exit status
+        ``crashed``, the side file made to agree. Returns the uids recovered."""
+        done = []
+        for meta_path in sorted(self.dir.glob("*.json")):
+            try:
+                meta = json.loads(meta_path.read_text())
+            except (OSError, json.JSONDecodeError):
+                continue
+            f = meta_path.with_suffix(".mcap")
+            if not f.exists():
+                continue
+            finished = is_finished(f)
+            if finished and not meta.get("active"):
+                continue
+            uid = meta.get("uid", meta_path.stem)
+            try:
+                res = None if finished else recover(f)
+            except RecoverError as e:
+                log.error("session %s could not be recovered: %s", uid, e)
+                continue
+            closing = dict(res.metadata) if res is not None else {}
+            closing.pop("config", None)
+            meta.update(
+                {k: closing[k] for k in ("stop_time", "exit_status", "reason") if k in closing}
+            )
+            meta.setdefault("exit_status", "crashed")
+            meta["active"] = False
+            meta_path.write_text(json.dumps(meta))
+            log.warning("session %s was left open by a crash: recovered", uid)
+            done.append(uid)
+        return done
+
+    def start(
+        self, meta: dict[str, Any], attachments: Callable[[str], list[tuple[str, str, bytes]]]
+    ) -> str:
+        """Open a session (none open yet) with its metadata; returns its uid (new, or the
+        open one's)."""
+        with self._lock:
+            if self.recorder is not None:
+                assert self.uid is not None
+                return self.uid
+            uid = datetime.now(UTC).strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
+            meta = {"uid": uid, **meta}
+            self.recorder = SessionRecorder(
+                self.dir / f"{uid}.mcap", CHANNELS, meta, attachments(uid)
+            )
+            self.uid = uid
+            (self.dir / f"{uid}.json").write_text(json.dumps({**meta, "active": True}))
+        self._say("session", f"recording session {uid}")
+        return uid
+
+    def finish(self, exit_status: str, reason: str) -> None:
+        with self._lock:
+            rec, uid = self.recorder, self.uid
+            if rec is None or uid is None:
+                return
+            self.recorder, self.uid = None, None
+        meta = rec.finish(exit_status, reason)
+        meta.pop("config", None)
+        (self.dir / f"{uid}.json").write_text(json.dumps({**meta, "active": False}))
+        self._say("session", f"session {uid} finished ({exit_status})")
+
+    def list(self) -> list[SessionInfo]:
+        out = []
+        for meta_path in sorted(self.dir.glob("*.json"), reverse=True):
+            try:
+                meta = json.loads(meta_path.read_text())
+            except (OSError, json.JSONDecodeError):
+                continue
+            f = meta_path.with_suffix(".mcap")
+            uid = meta.get("uid", meta_path.stem)
+            out.append(
+                SessionInfo(
+                    uid=uid,
+                    file=f.name,
+                    operator=meta.get("operator", ""),
+                    start_time=meta.get("start_time", ""),
+                    stop_time=meta.get("stop_time"),
+                    exit_status=meta.get("exit_status")
+                    or (None if uid == self.uid else "unfinished"),
+                    reason=meta.get("reason"),
+                    size_bytes=f.stat().st_size if f.exists() else 0,
+                    active=uid == self.uid,
+                )
+            )
+        return out
+
+    def file(self, uid: str) -> Path:
+        if not ID_PATTERN.fullmatch(uid):
+            raise Refused(f"no session {uid[:64]!r}", 404)
+        f = self.dir / f"{uid}.mcap"
+        if not f.exists():
+            raise Refused(f"no session {uid!r}", 404)
+        return f
+
+    def download_file(self, uid: str) -> tuple[Path, bool]:
+        """The file to send for ``uid``: the session file itself, or, for the session still
+        recording, a finished snapshot of it (``True``: a temporary file, the caller deletes
+        it). Either way an indexed file every viewer opens."""
+        f = self.file(uid)
+        if uid == self.uid:
+            try:
+                return snapshot(f), True
+            except RecoverError as e:
+                raise Refused(f"session {uid} is recording and cannot be copied now: {e}") from e
+        return f, False
+
+    def delete(self, uid: str) -> None:
+        f = self.file(uid)
+        if uid == self.uid:
+            raise Refused("the session being recorded cannot be deleted")
+        f.unlink()
+        f.with_suffix(".json").unlink(missing_ok=True)
+
+    def replay(self, uid: str, hz: float = 30.0) -> Replay:
+        """A recorded session at display rate (the last one asked for is cached)."""
+        f = self.file(uid)
+        key = (uid, hz, f.stat().st_mtime_ns)
+        with self._lock:
+            if self._replay_cache is not None and self._replay_cache[0] == key:
+                return self._replay_cache[1]
+        rep = replay_frames(f, hz)
+        with self._lock:
+            self._replay_cache = (key, rep)
+        return rep
+
+    def record_tick(self, snap: dict[str, Any], obstacles: dict[str, Any]) -> None:
+        """A tick into the open session (if any): the snapshot, its timing, and at the
+        scene's rate the 3-D scene, the backbones and the tip."""
+        rec = self.recorder
+        if rec is None:
+            return
+        t = snap["stamp_ns"]
+        rec.put("/loop/tick", t, snap)
+        rec.put("/loop/stats", t, snap)
+        if t - self._last_scene_ns >= self._scene_period_ns:
+            self._last_scene_ns = t
+            obs = [(o["center_mm"], o["radius_mm"]) for o in obstacles.values()]
+            scene = Scene(
+                snap.get("measured_xz"), snap.get("model_xz"), obs, snap.get("reference_mm")
+            )
+            rec.put("/scene", t, scene)
+            for topic, pts in (
+                ("/backbone/measured", scene.measured_xz),
+                ("/backbone/model", scene.model_xz),
+            ):
+                if pts:
+                    rec.put(topic, t, pts)
+            tip = snap.get("tip_mm") or (
+                snap["measured_xz"][-1] if snap.get("measured_xz") else None
+            )
+            if tip is not None:
+                rec.put("/tip", t, tip)
