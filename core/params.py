@@ -1,4 +1,5 @@
-"""Manipulator description: typed, validated, loadable from TOML.
+"""Manipulator description: typed, validated, loadable from TOML (its settings:
+:mod:`core.settings`; the loader: :mod:`core.tables`; both re-exported here).
 
 Units: mm, N, N·mm, rad internally; angles are stored in degrees only where a field name says
 ``_deg`` (the cross-section angles of tendons and fibres, as a lab writes them down).
@@ -15,13 +16,28 @@ lengths, insertion range); a lab overrides them in its TOML file.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from core.errors import ParameterError
+from core.settings import (
+    ControlSettings,
+    InsertionStage,
+    RigidLinkSettings,
+    ShapeSensing,
+    SimSettings,
+)
+from core.tables import (
+    dataclass_from_table,
+    finite,
+    merge_tables,
+    non_negative,
+    positive,
+    read_toml,
+    tuple_from_list,
+)
 
 __all__ = [
     "ControlSettings",
@@ -45,29 +61,6 @@ __all__ = [
 ]
 
 
-def _finite(path: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ParameterError(path, f"must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ParameterError(path, f"must be finite, got {value!r}")
-    return v
-
-
-def _positive(path: str, value: Any) -> float:
-    v = _finite(path, value)
-    if v <= 0.0:
-        raise ParameterError(path, f"must be > 0, got {value!r}")
-    return v
-
-
-def _non_negative(path: str, value: Any) -> float:
-    v = _finite(path, value)
-    if v < 0.0:
-        raise ParameterError(path, f"must be >= 0, got {value!r}")
-    return v
-
-
 @dataclass(frozen=True)
 class TubeLayer:
     """One concentric layer of the backbone: a tube (or a wire when ``inner_diameter_mm`` = 0)."""
@@ -78,9 +71,9 @@ class TubeLayer:
     name: str = ""
 
     def __post_init__(self) -> None:
-        _positive("outer_diameter_mm", self.outer_diameter_mm)
-        _non_negative("inner_diameter_mm", self.inner_diameter_mm)
-        _positive("youngs_modulus_MPa", self.youngs_modulus_MPa)
+        positive("outer_diameter_mm", self.outer_diameter_mm)
+        non_negative("inner_diameter_mm", self.inner_diameter_mm)
+        positive("youngs_modulus_MPa", self.youngs_modulus_MPa)
         if self.inner_diameter_mm >= self.outer_diameter_mm:
             raise ParameterError(
                 "inner_diameter_mm",
@@ -116,9 +109,9 @@ class Tendon:
     stiffness_N_per_mm: float
 
     def __post_init__(self) -> None:
-        _positive("offset_mm", self.offset_mm)
-        _finite("angle_deg", self.angle_deg)
-        _positive("stiffness_N_per_mm", self.stiffness_N_per_mm)
+        positive("offset_mm", self.offset_mm)
+        finite("angle_deg", self.angle_deg)
+        positive("stiffness_N_per_mm", self.stiffness_N_per_mm)
 
     @property
     def position_mm(self) -> tuple[float, float]:
@@ -140,10 +133,10 @@ class Segment:
     bending_stiffness_Nmm2: float | None = None
 
     def __post_init__(self) -> None:
-        _positive("length_mm", self.length_mm)
-        _positive("guide_spacing_mm", self.guide_spacing_mm)
+        positive("length_mm", self.length_mm)
+        positive("guide_spacing_mm", self.guide_spacing_mm)
         if self.bending_stiffness_Nmm2 is not None:
-            _positive("bending_stiffness_Nmm2", self.bending_stiffness_Nmm2)
+            positive("bending_stiffness_Nmm2", self.bending_stiffness_Nmm2)
 
 
 @dataclass(frozen=True)
@@ -157,8 +150,8 @@ class Fibre:
     def __post_init__(self) -> None:
         if not self.name:
             raise ParameterError("name", "must be a non-empty string")
-        _positive("radius_mm", self.radius_mm)
-        _finite("angle_deg", self.angle_deg)
+        positive("radius_mm", self.radius_mm)
+        finite("angle_deg", self.angle_deg)
 
 
 @dataclass(frozen=True)
@@ -193,7 +186,7 @@ class FBGLayout:
         if len(self.stations_mm) < 1:
             raise ParameterError("stations_mm", "needs at least one station")
         for i, s in enumerate(self.stations_mm):
-            _positive(f"stations_mm[{i}]", s)
+            positive(f"stations_mm[{i}]", s)
         if list(self.stations_mm) != sorted(set(self.stations_mm)):
             raise ParameterError("stations_mm", "must be strictly increasing")
         if len(self.fibres) < 3:
@@ -201,7 +194,7 @@ class FBGLayout:
         names = [f.name for f in self.fibres]
         if len(set(names)) != len(names):
             raise ParameterError("fibres", f"names must be unique, got {names}")
-        p_e = _finite("photoelastic_coefficient", self.photoelastic_coefficient)
+        p_e = finite("photoelastic_coefficient", self.photoelastic_coefficient)
         if not 0.0 <= p_e < 1.0:
             raise ParameterError("photoelastic_coefficient", f"must be in [0, 1), got {p_e}")
         if self.reference_wavelengths_nm:
@@ -212,9 +205,9 @@ class FBGLayout:
                     f"got {len(self.reference_wavelengths_nm)}",
                 )
             for i, w in enumerate(self.reference_wavelengths_nm):
-                _positive(f"reference_wavelengths_nm[{i}]", w)
+                positive(f"reference_wavelengths_nm[{i}]", w)
         if self.temperature_reference_nm is not None:
-            _positive("temperature_reference_nm", self.temperature_reference_nm)
+            positive("temperature_reference_nm", self.temperature_reference_nm)
         modes = ("reference", "common_mode", "none")
         if self.temperature_compensation not in modes:
             raise ParameterError(
@@ -226,9 +219,9 @@ class FBGLayout:
                 "temperature_compensation",
                 '"reference" needs temperature_reference_nm (the strain-free grating\'s λ₀)',
             )
-        _finite("thermal_sensitivity_per_K", self.thermal_sensitivity_per_K)
+        finite("thermal_sensitivity_per_K", self.thermal_sensitivity_per_K)
         for name in ("max_strain_ue", "max_residual_ue", "max_axial_deviation_ue", "noise_ue"):
-            _positive(name, getattr(self, name))
+            positive(name, getattr(self, name))
 
     @property
     def grating_count(self) -> int:
@@ -244,207 +237,6 @@ class FBGLayout:
     def strain_order(self) -> tuple[str, ...]:
         """Labels of the strain vector, station-major: ``s1a, s1b, s1c, s2a, …``."""
         return tuple(f"s{i + 1}{f.name}" for i in range(len(self.stations_mm)) for f in self.fibres)
-
-
-@dataclass(frozen=True)
-class ControlSettings:
-    """Steering controller (§III-A, eqs. 15–20, 41) and tendon actuation (§III-B)."""
-
-    #: loop rate of the controller, Hz
-    rate_hz: float = 100.0
-    #: tracking gain K of eq. (16), 1/s. The paper's "unit gains" read as K = 1/s give a
-    #: 1 s time constant, too slow for the friction transients (README: Gain); 50/s
-    #: (K·Δt = 0.5 at 100 Hz) kept 38 of 38 random drawn paths within the paper's closed-loop
-    #: error where 30/s kept 36 (tendril bench steering, seed 2)
-    gain_per_s: float = 50.0
-    #: largest DLS damping λ, reached as the smallest singular value → 0 (the Jacobian's units:
-    #: mm/mm for insertion, mm/rad for bends; the insertion column alone has σ = 1)
-    damping_max: float = 0.5
-    #: singular value below which the damping starts to rise
-    singular_threshold: float = 0.5
-    #: obstacle avoidance of eq. (41): maximum critical-point speed v_m, mm/s
-    avoidance_speed_mm_per_s: float = 500.0
-    #: obstacle avoidance of eq. (41): threshold distance ε, mm
-    avoidance_distance_mm: float = 5.0
-    #: range of each segment's bend angle, ±deg
-    max_bend_deg: float = 90.0
-    #: rate limit of each bend angle, deg/s
-    max_bend_rate_deg_per_s: float = 60.0
-    #: the controller's soft range: the joint-velocity bounds of the saturation in the null
-    #: space (SNS) close at max_bend_deg − this margin, on the *measured* bends in closed loop
-    bend_soft_margin_deg: float = 3.0
-    #: braking time toward a soft limit: a joint's velocity bound is (limit − q) / this, s
-    limit_braking_s: float = 0.15
-    #: closed loop: largest offset of the commanded bend from the measured one (the friction
-    #: compensation the loop may build up; anti-windup beyond it), deg
-    max_command_offset_deg: float = 45.0
-    #: closed loop at rest (the dwells): tracking errors below this are held, not corrected
-    #: (a correction reverses a tendon; its friction turning over jolts the shape), mm
-    rest_deadband_mm: float = 0.15
-    #: the controller's joint metric: 1 rad of bend counts as this many mm of insertion in
-    #: the minimum-norm solutions (the stage moves the tip along z without friction), mm
-    insertion_weight_mm: float = 80.0
-    #: gain of the null-space attraction toward the planned joints (core/planner.py), 1/s
-    plan_gain_per_s: float = 5.0
-    #: without a plan: gain of the null-space pull of the bends toward straight, 1/s
-    limit_gain_per_s: float = 1.0
-    #: below this distance to an obstacle, not approaching it takes priority over tracking, mm
-    avoidance_priority_mm: float = 1.0
-    #: contact interlock: the fed-back backbone this close to an obstacle stops the run, mm
-    min_clearance_mm: float = 0.0
-    #: a path whose previewed max tracking error exceeds this is refused, mm
-    preview_max_error_mm: float = 2.0
-    #: antagonistic pretension of every tendon, N
-    pretension_N: float = 3.0
-    #: largest tendon tension allowed, N
-    max_tension_N: float = 30.0
-    #: fastest reference speed a scenario may ask for, mm/s
-    max_reference_speed_mm_per_s: float = 20.0
-    #: links of the controller's rigid-link model (paper: 20)
-    links: int = 20
-
-    def __post_init__(self) -> None:
-        for name in (
-            "rate_hz",
-            "gain_per_s",
-            "damping_max",
-            "singular_threshold",
-            "avoidance_speed_mm_per_s",
-            "avoidance_distance_mm",
-            "max_bend_deg",
-            "max_bend_rate_deg_per_s",
-            "max_tension_N",
-            "max_reference_speed_mm_per_s",
-            "limit_braking_s",
-            "max_command_offset_deg",
-            "insertion_weight_mm",
-            "preview_max_error_mm",
-        ):
-            _positive(name, getattr(self, name))
-        for name in (
-            "bend_soft_margin_deg",
-            "plan_gain_per_s",
-            "limit_gain_per_s",
-            "avoidance_priority_mm",
-            "min_clearance_mm",
-            "rest_deadband_mm",
-        ):
-            _non_negative(name, getattr(self, name))
-        if self.bend_soft_margin_deg >= self.max_bend_deg:
-            raise ParameterError("bend_soft_margin_deg", "must be below max_bend_deg")
-        _non_negative("pretension_N", self.pretension_N)
-        if self.pretension_N >= self.max_tension_N:
-            raise ParameterError("pretension_N", "must be below max_tension_N")
-        if self.gain_per_s > self.rate_hz:
-            raise ParameterError(
-                "gain_per_s",
-                f"{self.gain_per_s:g}/s exceeds rate_hz ({self.rate_hz:g}): K·Δt above 1 "
-                "overshoots every tick (and is unstable above 2)",
-            )
-        if isinstance(self.links, bool) or not isinstance(self.links, int) or self.links < 2:
-            raise ParameterError("links", f"must be an integer >= 2, got {self.links!r}")
-
-
-@dataclass(frozen=True)
-class SimSettings:
-    """The simulated testbed's physics (drivers/sim): what differs from the controller's model.
-
-    Calibrated (see README) so that the §VI-B validation run shows the paper's open-loop
-    errors and a manipulator at rest shows the paper's FBG jitter.
-    """
-
-    #: tendon–guide friction coefficient µ of the capstan law T₂ = T₁ e^(−µβ)
-    friction_coefficient: float = 0.56
-    #: wrap angle of each tendon's routing from its motor into the base (pulleys, sheath), deg
-    entry_wrap_deg: float = 110.0
-    #: free tendon length from the motor to the base (its stretch carries the motor tension), mm
-    routing_length_mm: float = 300.0
-    #: motor travel over which the friction reverses (Dahl model), mm
-    friction_reversal_mm: float = 6.0
-    #: true tendon stiffness relative to the configured one
-    tendon_stiffness_scale: float = 1.0
-    #: FBG strain noise rms, µε
-    fbg_noise_ue: float = 2.6
-    #: FBG strain bias per grating, rms over gratings (fixed per run), µε
-    fbg_bias_ue: float = 0.0
-
-    def __post_init__(self) -> None:
-        _non_negative("friction_coefficient", self.friction_coefficient)
-        _non_negative("entry_wrap_deg", self.entry_wrap_deg)
-        _non_negative("routing_length_mm", self.routing_length_mm)
-        _positive("friction_reversal_mm", self.friction_reversal_mm)
-        _positive("tendon_stiffness_scale", self.tendon_stiffness_scale)
-        _non_negative("fbg_noise_ue", self.fbg_noise_ue)
-        _non_negative("fbg_bias_ue", self.fbg_bias_ue)
-
-
-@dataclass(frozen=True)
-class ShapeSensing:
-    """How FBG strains become a shape and a tip force (§IV and beyond)."""
-
-    #: curvature interpolation of the interp method: "segment", "linear" or "cubic"
-    interpolation: str = "segment"
-    #: integration step along the backbone, mm (segment ends are always nodes)
-    step_mm: float = 2.0
-    #: links per segment of the rigid-link chain the model method fits
-    model_links_per_segment: int = 20
-    #: prior σ of the fitted segment-end moments (regularisation), N·mm
-    moment_prior_Nmm: float = 1000.0
-    #: prior σ of the fitted tip force, N
-    force_prior_N: float = 1.0
-    #: fit only in-plane (x–z) loads: one moment per segment, tip force (x, z)
-    model_planar: bool = False
-
-    def __post_init__(self) -> None:
-        kinds = ("segment", "linear", "cubic")
-        if self.interpolation not in kinds:
-            raise ParameterError(
-                "interpolation", f"must be one of {', '.join(kinds)}, got {self.interpolation!r}"
-            )
-        _positive("step_mm", self.step_mm)
-        n = self.model_links_per_segment
-        if isinstance(n, bool) or not isinstance(n, int) or n < 2:
-            raise ParameterError("model_links_per_segment", f"must be an integer >= 2, got {n!r}")
-        _positive("moment_prior_Nmm", self.moment_prior_Nmm)
-        _positive("force_prior_N", self.force_prior_N)
-        if not isinstance(self.model_planar, bool):
-            raise ParameterError(
-                "model_planar", f"must be true or false, got {self.model_planar!r}"
-            )
-
-
-@dataclass(frozen=True)
-class InsertionStage:
-    """Linear stage moving the manipulator base along z (joint q1 of §VI-C)."""
-
-    min_mm: float = 0.0
-    max_mm: float = 100.0
-    max_speed_mm_per_s: float = 20.0
-
-    def __post_init__(self) -> None:
-        _finite("min_mm", self.min_mm)
-        _finite("max_mm", self.max_mm)
-        _positive("max_speed_mm_per_s", self.max_speed_mm_per_s)
-        if self.max_mm <= self.min_mm:
-            raise ParameterError("max_mm", f"must exceed min_mm ({self.min_mm})")
-
-
-@dataclass(frozen=True)
-class RigidLinkSettings:
-    """Discretisation and solver settings of the rigid-link model (§II)."""
-
-    links_per_segment: int = 10
-    tolerance_rad: float = 1e-8
-    max_iterations: int = 50
-
-    def __post_init__(self) -> None:
-        if isinstance(self.links_per_segment, bool) or not isinstance(self.links_per_segment, int):
-            raise ParameterError("links_per_segment", "must be an integer")
-        if self.links_per_segment < 1:
-            raise ParameterError("links_per_segment", f"must be >= 1, got {self.links_per_segment}")
-        _positive("tolerance_rad", self.tolerance_rad)
-        if self.max_iterations < 1:
-            raise ParameterError("max_iterations", "must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -469,7 +261,7 @@ class Manipulator:
             raise ParameterError(
                 "backbone", "needs at least one layer unless every segment gives its stiffness"
             )
-        nu = _finite("poisson_ratio", self.poisson_ratio)
+        nu = finite("poisson_ratio", self.poisson_ratio)
         if not 0.0 <= nu < 0.5:
             raise ParameterError("poisson_ratio", f"must be in [0, 0.5), got {nu}")
         if self.fbg.stations_mm[-1] > self.length_mm:
@@ -568,44 +360,8 @@ def testbed() -> Manipulator:
 # Loading from plain data (TOML / JSON): every unknown key and bad value is named by its path.
 
 
-def dataclass_from_table(
-    path: str, data: Any, cls: type, converters: Mapping[str, Any] | None = None
-) -> Any:
-    """``cls(**data)`` with every unknown key and bad value named by its dotted ``path``;
-    ``converters`` build nested fields (``converters[key](path.key, value)``)."""
-    if not isinstance(data, Mapping):
-        raise ParameterError(path, f"must be a table, got {type(data).__name__}")
-    names = {f.name for f in fields(cls)}
-    unknown = set(data) - names
-    if unknown:
-        raise ParameterError(
-            f"{path}.{sorted(unknown)[0]}" if path else sorted(unknown)[0],
-            f"unknown field (known: {', '.join(sorted(names))})",
-        )
-    kwargs: dict[str, Any] = {}
-    for k, v in data.items():
-        sub = f"{path}.{k}" if path else k
-        conv = (converters or {}).get(k)
-        kwargs[k] = conv(sub, v) if conv else v
-    try:
-        return cls(**kwargs)
-    except ParameterError as e:
-        raise ParameterError(
-            f"{path}.{e.field}" if path else e.field, str(e).split(": ", 1)[1]
-        ) from e
-    except TypeError as e:
-        raise ParameterError(path or cls.__name__, str(e)) from e
-
-
-def tuple_from_list(path: str, value: Any, item: Any) -> tuple[Any, ...]:
-    """A TOML/JSON list as a tuple, each element built by ``item(path[i], element)``."""
-    if isinstance(value, str | bytes) or not isinstance(value, Sequence):
-        raise ParameterError(path, f"must be a list, got {type(value).__name__}")
-    return tuple(item(f"{path}[{i}]", v) for i, v in enumerate(value))
-
-
 def _num(path: str, v: Any) -> float:
-    return _finite(path, v)
+    return finite(path, v)
 
 
 def manipulator_from_dict(data: Mapping[str, Any], base: Manipulator | None = None) -> Manipulator:
@@ -613,7 +369,7 @@ def manipulator_from_dict(data: Mapping[str, Any], base: Manipulator | None = No
 
     Tables merge key by key; lists (segments, tendons, fibres, stations) replace whole.
     """
-    merged = _merge(base.to_dict() if base is not None else {}, dict(data))
+    merged = merge_tables(base.to_dict() if base is not None else {}, dict(data))
     for derived in ("length_mm", "bending_stiffness_Nmm2", "axial_stiffness_N"):
         merged.pop(derived, None)
     if isinstance(merged.get("fbg"), dict):
@@ -671,30 +427,6 @@ def manipulator_from_dict(data: Mapping[str, Any], base: Manipulator | None = No
             "sim": lambda q, v: dataclass_from_table(q, v, SimSettings),
         },
     )
-
-
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = v
-    return out
-
-
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """The tables of a TOML file; unreadable or invalid files are a :class:`ParameterError`
-    naming the file."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise ParameterError(str(p), f"cannot read: {e.strerror}") from e
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ParameterError(str(p), f"invalid TOML: {e}") from e
 
 
 def manipulator_from_config(data: Mapping[str, Any]) -> Manipulator:

@@ -6,7 +6,9 @@ from __future__ import annotations
 import logging
 import socket
 import uuid
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
 
 import can
 import numpy as np
@@ -17,7 +19,13 @@ from drivers.canbus import UdpPairBus
 from drivers.canbus.budget import BusLoad, bus_load
 from drivers.cia402.master import DriveNetwork
 from drivers.cia402.roles import CanopenAxes
-from drivers.config import CanSettings, DeviceSettings
+from drivers.config import (
+    DRIVE_BACKENDS,
+    STRAIN_BACKENDS,
+    AxisSettings,
+    CanSettings,
+    DeviceSettings,
+)
 from drivers.errors import DeviceFaultError
 from drivers.interrogator.udp import UdpInterrogator
 from drivers.roles import (
@@ -112,6 +120,13 @@ class Devices:
     #: set-points (RPDOs + SYNC) every this many loop ticks (``can.cycle_divider``)
     cycle_every: int = 1
 
+    def command(self, pull_in_mm: Sequence[float], insertion_mm: float) -> None:
+        """One tick's set-points, for every drive, sent together (one SYNC on a CAN bus)."""
+        self.tendons.command(pull_in_mm)
+        self.stage.command([insertion_mm])
+        self.tendons.commit()
+        self.stage.commit()
+
     def trust_counters(self) -> dict[str, int]:
         """What the receivers dropped as not to be trusted, since they opened: FBG datagrams
         from another sender, samples with implausible gratings (and of them those not used at
@@ -184,9 +199,157 @@ def check_bus_budget(manip: Manipulator, settings: DeviceSettings) -> None:
         )
 
 
+@dataclass
+class _Opening:
+    """What the backends of one :func:`open_devices` share while they open: the settings,
+    the axes by role, the FBG receiver, the simulated testbed and the bus they made, and
+    every device opened so far (closed again, newest first, when a later one fails)."""
+
+    manip: Manipulator
+    settings: DeviceSettings
+    axes: tuple[AxisSettings, ...]
+    tendon_idx: list[int]
+    stage_idx: list[int]
+    rx: UdpInterrogator | None = None
+    #: the simulated interrogator's source port: 0 any, -1 picked with the simulated devices
+    sim_source_port: int = 0
+    rig: SimRig | SimProcess | None = None
+    bus: can.BusABC | None = None
+    opened: list[Any] = field(default_factory=list)
+
+
+def _canopen_drives(o: _Opening) -> tuple[TendonDrives, InsertionStage]:
+    """CiA 402 drives on a CAN bus (python-can + canopen): real ones, or the simulated
+    testbed's, in its own process (``sim_process``) or in this one."""
+    settings, manip = o.settings, o.manip
+    if settings.simulate and settings.sim_process:
+        pair, proc = _start_sim_process(manip, settings, o.rx, o.sim_source_port < 0)
+        o.sim_source_port = 0
+        o.bus = pair
+        o.opened.append(proc)
+        o.rig = proc
+        if not pair.wait_for_peer(5.0):
+            raise DeviceFaultError("can bus", "the simulated drives did not connect")
+    else:
+        channel = settings.can.channel
+        if settings.simulate and settings.can.interface == "virtual":
+            channel = f"{channel}-{uuid.uuid4().hex[:8]}"  # one private in-process bus
+        if settings.simulate:
+            o.rig = SimRig(
+                manip,
+                list(o.axes),
+                bus=make_bus(settings.can, channel),
+                seed=settings.seed,
+                physics_rate_hz=settings.physics_rate_hz,
+            )
+            o.opened.append(o.rig)
+        o.bus = make_bus(settings.can, channel)
+    net = DriveNetwork(o.bus, o.axes, settings.drive_timing())
+    o.opened.append(net)
+    net.configure()
+    return CanopenAxes(net, o.tendon_idx, "tendon drives"), CanopenAxes(
+        net, o.stage_idx, "insertion stage"
+    )
+
+
+def _ideal_drives(o: _Opening) -> tuple[TendonDrives, InsertionStage]:
+    """Drives that go where they are told at their speed limit (no bus); with ``simulate``,
+    the simulated testbed's physics follows their shafts."""
+    axes = o.axes
+    t = IdealAxes(
+        [axes[i].name for i in o.tendon_idx],
+        [axes[i].max_speed_mm_per_s for i in o.tendon_idx],
+        "tendon drives",
+    )
+    st = IdealAxes(
+        [axes[i].name for i in o.stage_idx],
+        [axes[i].max_speed_mm_per_s for i in o.stage_idx],
+        "insertion stage",
+    )
+    if o.settings.simulate:
+        order = np.argsort(o.tendon_idx + o.stage_idx)
+
+        def shafts() -> np.ndarray:
+            return np.concatenate([t.pos, st.pos])[order]
+
+        o.rig = SimRig(
+            o.manip,
+            list(axes),
+            shafts_mm=shafts,
+            seed=o.settings.seed,
+            physics_rate_hz=o.settings.physics_rate_hz,
+        )
+        o.opened.append(o.rig)
+    return t, st
+
+
+#: the drive backends by ``[devices] drives`` (each opens the tendon drives and the stage)
+DRIVES: dict[str, Callable[[_Opening], tuple[TendonDrives, InsertionStage]]] = {
+    "canopen": _canopen_drives,
+    "ideal": _ideal_drives,
+}
+assert set(DRIVES) == set(DRIVE_BACKENDS)
+
+
+def _udp_receiver(o: _Opening) -> None:
+    """The interrogator's datagrams on UDP (opened before the drives: the simulated devices
+    send to its port)."""
+    ic = o.settings.interrogator
+    src = ic.source_address()
+    o.rx = UdpInterrogator(
+        o.manip.fbg,
+        ic.host,
+        ic.port,
+        sources=[src] if src is not None else None,
+        plausible_nm=ic.plausible_nm,
+    )
+    o.opened.append(o.rx)
+    if o.settings.simulate and src is None:
+        o.sim_source_port = -1  # picked with the simulated devices
+    elif src is None:
+        log.warning(
+            "devices.interrogator.source is not set: FBG datagrams are accepted from "
+            "any sender; set it to the interrogator's address"
+        )
+
+
+def _udp_strain(o: _Opening) -> StrainSource:
+    """The receiver, and the in-process simulated interrogator sending to it."""
+    assert o.rx is not None
+    ic = o.settings.interrogator
+    if isinstance(o.rig, SimRig):
+        if o.sim_source_port < 0:  # in this process, bound right away (no second process)
+            o.sim_source_port = _free_udp_port(ic.host)
+            o.rx.accept_from(ic.host, o.sim_source_port)
+        o.rig.start_interrogator(
+            o.rx.address[1], ic.host, ic.sim_rate_hz, source_port=max(o.sim_source_port, 0)
+        )
+    return o.rx
+
+
+def _synthetic_strain(o: _Opening) -> StrainSource:
+    """The simulated testbed's strains read directly (no datagrams)."""
+    if not isinstance(o.rig, SimRig):
+        raise DeviceFaultError(
+            "interrogator", "the synthetic strain source needs in-process simulation"
+        )
+    return SyntheticStrainSource(o.manip.fbg, o.rig.strains_ue)
+
+
+#: the strain sources by ``[devices] strain_source``: (opened before the drives, after them)
+STRAIN_SOURCES: dict[
+    str, tuple[Callable[[_Opening], None] | None, Callable[[_Opening], StrainSource]]
+] = {
+    "udp": (_udp_receiver, _udp_strain),
+    "synthetic": (None, _synthetic_strain),
+}
+assert set(STRAIN_SOURCES) == set(STRAIN_BACKENDS)
+
+
 def open_devices(manip: Manipulator, settings: DeviceSettings) -> Devices:
-    """Open the configured backends. The drives are configured (SDO, PDO mapping, NMT start)
-    but not enabled; the strain source is receiving."""
+    """Open the configured backends (:data:`STRAIN_SOURCES`, :data:`DRIVES`). The drives are
+    configured (SDO, PDO mapping, NMT start) but not enabled; the strain source is
+    receiving."""
     axes = settings.axes_for(manip)
     try:
         check_bus_budget(manip, settings)
@@ -198,102 +361,16 @@ def open_devices(manip: Manipulator, settings: DeviceSettings) -> Devices:
     stage_idx = [i for i, a in enumerate(axes) if a.role == "insertion"]
     if not settings.simulate and settings.strain_source == "synthetic":
         raise DeviceFaultError("interrogator", "the synthetic strain source needs simulate = true")
-    rig: SimRig | SimProcess | None = None
-    opened: list[object] = []
-    sim_source_port = 0
-    bus: can.BusABC | None = None
-    ic = settings.interrogator
+    o = _Opening(manip, settings, tuple(axes), tendon_idx, stage_idx)
+    before, source = STRAIN_SOURCES[settings.strain_source]
     try:
-        rx: UdpInterrogator | None = None
-        if settings.strain_source == "udp":
-            src = ic.source_address()
-            rx = UdpInterrogator(
-                manip.fbg,
-                ic.host,
-                ic.port,
-                sources=[src] if src is not None else None,
-                plausible_nm=ic.plausible_nm,
-            )
-            opened.append(rx)
-            if settings.simulate and src is None:
-                sim_source_port = -1  # picked with the simulated devices (below)
-            elif src is None:
-                log.warning(
-                    "devices.interrogator.source is not set: FBG datagrams are accepted from "
-                    "any sender; set it to the interrogator's address"
-                )
-        if settings.drives == "canopen":
-            if settings.simulate and settings.sim_process:
-                pair, proc = _start_sim_process(manip, settings, rx, sim_source_port < 0)
-                sim_source_port = 0
-                bus = pair
-                opened.append(proc)
-                rig = proc
-                if not pair.wait_for_peer(5.0):
-                    raise DeviceFaultError("can bus", "the simulated drives did not connect")
-            else:
-                channel = settings.can.channel
-                if settings.simulate and settings.can.interface == "virtual":
-                    channel = f"{channel}-{uuid.uuid4().hex[:8]}"  # one private in-process bus
-                if settings.simulate:
-                    rig = SimRig(
-                        manip,
-                        axes,
-                        bus=make_bus(settings.can, channel),
-                        seed=settings.seed,
-                        physics_rate_hz=settings.physics_rate_hz,
-                    )
-                    opened.append(rig)
-                bus = make_bus(settings.can, channel)
-            net = DriveNetwork(bus, axes, settings.drive_timing())
-            opened.append(net)
-            net.configure()
-            tendons: TendonDrives = CanopenAxes(net, tendon_idx, "tendon drives")
-            stage: InsertionStage = CanopenAxes(net, stage_idx, "insertion stage")
-        else:
-            t = IdealAxes(
-                [axes[i].name for i in tendon_idx],
-                [axes[i].max_speed_mm_per_s for i in tendon_idx],
-                "tendon drives",
-            )
-            st = IdealAxes(
-                [axes[i].name for i in stage_idx],
-                [axes[i].max_speed_mm_per_s for i in stage_idx],
-                "insertion stage",
-            )
-            tendons, stage = t, st
-            if settings.simulate:
-                order = np.argsort(tendon_idx + stage_idx)
-
-                def shafts() -> np.ndarray:
-                    return np.concatenate([t.pos, st.pos])[order]
-
-                rig = SimRig(
-                    manip,
-                    axes,
-                    shafts_mm=shafts,
-                    seed=settings.seed,
-                    physics_rate_hz=settings.physics_rate_hz,
-                )
-                opened.append(rig)
-        if rx is not None:
-            if isinstance(rig, SimRig):
-                if sim_source_port < 0:  # in this process, bound right away (no second process)
-                    sim_source_port = _free_udp_port(ic.host)
-                    rx.accept_from(ic.host, sim_source_port)
-                rig.start_interrogator(
-                    rx.address[1], ic.host, ic.sim_rate_hz, source_port=max(sim_source_port, 0)
-                )
-            strain: StrainSource = rx
-        else:
-            if not isinstance(rig, SimRig):
-                raise DeviceFaultError(
-                    "interrogator", "the synthetic strain source needs in-process simulation"
-                )
-            strain = SyntheticStrainSource(manip.fbg, rig.strains_ue)
+        if before is not None:
+            before(o)
+        tendons, stage = DRIVES[settings.drives](o)
+        strain = source(o)
     except BaseException:
-        for dev in reversed(opened):
-            dev.close()  # type: ignore[attr-defined]
+        for dev in reversed(o.opened):
+            dev.close()
         raise
     every = settings.can.cycle_divider if settings.drives == "canopen" else 1
-    return Devices(strain, tendons, stage, rig, bus, every)
+    return Devices(strain, tendons, stage, o.rig, o.bus, every)

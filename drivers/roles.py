@@ -29,9 +29,8 @@ from core.fbg import strain_to_wavelengths_nm, wavelengths_to_strain_ue
 from core.params import FBGLayout
 from core.so3 import Array
 from drivers.base import Device
-from drivers.cia402.master import AxisFeedback
-from drivers.cia402.protocol import State
 from drivers.errors import DeviceFaultError
+from drivers.types import AxisFeedback, State
 
 if TYPE_CHECKING:  # the interrogator package imports this module
     from drivers.interrogator.datagram import Sample
@@ -98,7 +97,11 @@ class PositionAxes(Device, ABC):
 
     @abstractmethod
     def command(self, targets_mm: Sequence[float]) -> None:
-        """This tick's set-points; raises :class:`DeviceFaultError` (sending nothing) in fault."""
+        """This tick's set-points; raises :class:`DeviceFaultError` (sending nothing) in fault.
+        A backend may hold them until :meth:`commit` (one SYNC for every role of a bus)."""
+
+    def commit(self) -> None:
+        """Send what :meth:`command` staged, if the backend holds it (the tick's end)."""
 
     @abstractmethod
     def feedback(self) -> list[AxisFeedback]:

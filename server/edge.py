@@ -1,4 +1,4 @@
-"""The console's edge: who may reach it and what it takes (README "Who may command").
+"""The console's edge: who may reach it and what it takes (docs/architecture.md "Who may command").
 
 Every request's ``Host`` must be one of the names the server is bound to (DNS rebinding), and a
 state-changing request or a WebSocket that carries an ``Origin`` must come from the console's

@@ -1,6 +1,6 @@
-"""Who may command the console (README "Who may command"): every client's public id and the
-secret issued to it, the names operators gave, and the one client that holds control, with the
-grace a dropped client keeps for its reconnect."""
+"""Who may command the console (docs/architecture.md "Who may command"): every client's public
+id and the secret issued to it, the names operators gave, and the one client that holds
+control, with the grace a dropped client keeps for its reconnect."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The console's one command router: every operator command, once, with its body and the
 console call it makes. The REST routes are made from this table (:func:`add_command_routes`)
 and a WebSocket ``{"type": "command", "op": …}`` is dispatched through it (:func:`run`), so
-the two cannot drift apart (README "API").
+the two cannot drift apart (docs/protocols.md "The console's API").
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
-"""The recorded sessions (README "Recordings"): one MCAP file and a JSON side file each under
-``<data-dir>/sessions``, the one being recorded, their listing, download (a finished snapshot of
-the open one), deletion, replay at display rate, and the recovery of those a crash left open."""
+"""The recorded sessions (docs/protocols.md, "Recording"): one MCAP file and a JSON side file
+each under ``<data-dir>/sessions``, the one being recorded, their listing, download (a finished
+snapshot of the open one), deletion, replay at display rate, and the recovery of those a crash
+left open."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The WebSocket ``/ws``: telemetry out (latest wins), a client's identity, control and
 commands in (dispatched through :mod:`server.routes`, as the REST routes are), a dropped
-client's resume (README "API", "Who may command")."""
+client's resume (docs/protocols.md "The console's API")."""
 
 from __future__ import annotations
 

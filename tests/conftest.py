@@ -12,7 +12,7 @@ def manip() -> Manipulator:
     return testbed()
 
 
-#: every test module's kind, a pytest marker (``./dev test -m unit``; README "Tests"):
+#: every test module's kind, a pytest marker (``./dev test -m unit``; README "The two commands"):
 #: ``unit`` pure computation (core, codecs, configuration), ``sim`` the simulated devices
 #: (CAN and UDP on loopback, the simulated testbed in process), ``server`` the console's API,
 #: its processes and command-line tools, ``browser`` the page in Chromium.
@@ -48,10 +48,11 @@ KINDS = {
         "test_routes",
         "test_security",
         "test_server",
+        "test_server_plan",
         "test_server_process",
         "test_viser_bridge",
     ),
-    "browser": ("test_browser",),
+    "browser": ("test_browser", "test_browser_views"),
 }
 _KIND_OF = {module: kind for kind, modules in KINDS.items() for module in modules}
 

@@ -73,8 +73,7 @@ def _run(ctl, sensor, path, dev, dt, seconds, on_tick, out: LoopResult) -> LoopR
             meas = sensor.points_xz(strain, float(ctl.q[0]))
             x, v = path.at(t)
             step = ctl.step_xz(t, x, v, meas, sensor.s_nodes_mm)
-            dev.tendons.command(step.tendons.pull_in_mm)
-            dev.stage.command([float(step.q[0])])
+            dev.command(step.tendons.pull_in_mm, float(step.q[0]))
         except Exception as e:
             out.fault, out.fault_tick = str(e), tick
             break

@@ -212,7 +212,9 @@ def test_preview_predicts_the_run_and_names_where_a_path_breaks(client):
     assert len(ok["s_mm"]) == len(ok["points_mm"]) and ok["s_mm"][-1] == pytest.approx(
         ok["length_mm"], abs=0.01
     )
-    assert took_s < 5.0  # interactive (the README's figure is from tendril bench steering)
+    assert (
+        took_s < 5.0
+    )  # interactive (docs/measurements.md's figure is from tendril bench steering)
     down = {"waypoints_mm": [[0, 160], [0, 156], [0, 152]], "kind": "polyline"}
     bad = client.post("/api/trajectory/preview", json=down).json()
     assert not bad["ok"] and "no continuous motion" in bad["error"]

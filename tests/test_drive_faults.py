@@ -63,8 +63,7 @@ class ReceiveStall:
 def tick(d, pull, q1=0.0):
     d.tendons.feedback()
     d.stage.feedback()
-    d.tendons.command(pull)
-    d.stage.command([q1])
+    d.command(pull, q1)
 
 
 def ticks(d, n):

@@ -57,7 +57,7 @@ def test_fig9_shapes_tip_within_0_1_mm_and_force_within_2_percent(manip, fig9):
 
 def test_model_beats_interpolation_where_curvature_is_not_piecewise_linear(manip, fig9):
     """With a big tip force the curvature bends away from linear in s; the model knows the
-    mechanics, the interpolation does not (the table in the README has every case)."""
+    mechanics, the interpolation does not (the table in docs/measurements.md has every case)."""
     _case, sol = fig9["F=0.2 N at 270°"]  # compressive, along −z
     eps = synthetic_strains_ue(manip.fbg, station_curvature_cosserat(sol, manip.fbg))
     model = Reconstructor(manip, "model").reconstruct(eps).p_tip_mm[0]

@@ -84,6 +84,26 @@ def test_drives_home_enable_follow_and_report(devices):
     follow(dev, [0, 0, 0, 0], 0.0)
 
 
+def test_one_roles_set_points_go_out_at_the_ticks_commit(devices):
+    """The tendon drives commanded, the stage not (a tick that has no stage set-point): the
+    tendons still move, at the commit (on CAN: one SYNC, not held for the other role)."""
+    _, dev = devices
+    dev.tendons.disable()
+    dev.stage.disable()
+    dev.tendons.home()
+    dev.stage.home()
+    dev.tendons.enable()
+    dev.stage.enable()
+    start = dev.tendons.positions_mm()
+    t0 = time.monotonic()
+    while (t := time.monotonic() - t0) < 0.4:
+        dev.tendons.command([min(t, 0.05) * 4.0, 0.0, 0.0, 0.0])  # a 4 mm/s ramp to 0.2 mm
+        dev.tendons.commit()
+        time.sleep(0.002)
+    assert wait_for(lambda: abs(dev.tendons.positions_mm()[0] - start[0] - 0.2) < 2e-3)
+    follow(dev, [0.0, 0, 0, 0], 0.0, seconds=0.1)
+
+
 def test_bad_set_points_are_refused_with_a_clear_error(devices):
     _, dev = devices
     dev.tendons.enable()

@@ -1,4 +1,5 @@
-"""One definition of a tick snapshot's fields (``server.messages.Telemetry``): the page's
+"""One definition of a tick snapshot's fields (``server.rt.protocol.Snapshot``, its model
+``server.messages.Telemetry``): the page's
 generated typedef (``web/js/telemetry.js``) matches it, and the copies that pick fields out of
 a snapshot (the replay's keys, the page's plot rows) name only fields it has."""
 
@@ -27,6 +28,19 @@ def test_the_generated_typedef_names_every_field_and_its_optionality():
         ref = name if info.is_required() else f"[{name}]"
         assert re.search(rf"@property {{[^}}]+}} {re.escape(ref)}(\s|$)", text), name
     assert '{"ol" | "cl" | "cl-noa"} mode' in text  # a Literal as its values
+    assert (
+        '@typedef {"idle" | "armed" | "running" | "done" | "stopped" | "fault"} LoopState' in text
+    )
+    assert "@property {LoopState} state" in text  # the enum by its name
+
+
+def test_the_snapshot_model_is_the_loops_typed_dict():
+    """The model's fields, their optionality and their order are the TypedDict's."""
+    from server.rt.protocol import Snapshot
+
+    assert list(Telemetry.model_fields) == list(Snapshot.__annotations__)
+    required = {k for k, f in Telemetry.model_fields.items() if f.is_required()}
+    assert required == set(Snapshot.__required_keys__)
 
 
 def test_the_replay_keeps_only_telemetry_fields():
@@ -34,8 +48,8 @@ def test_the_replay_keeps_only_telemetry_fields():
 
 
 def test_the_pages_plots_read_only_telemetry_fields():
-    js = (ROOT / "web" / "js" / "main.js").read_text(encoding="utf-8")
+    js = (ROOT / "web" / "js" / "liveplots.js").read_text(encoding="utf-8")
     body = re.search(r"function plotRows\(f\) \{(.*?)\n\}", js, re.S)
-    assert body, "plotRows(f) not found in web/js/main.js"
+    assert body, "plotRows(f) not found in web/js/liveplots.js"
     used = set(re.findall(r"\bf\.([A-Za-z_]\w*)", body.group(1)))
     assert used and used <= FIELDS, sorted(used - FIELDS)

@@ -1,4 +1,4 @@
-"""Bragg wavelengths ↔ strain, with temperature compensation (§IV; README "Devices").
+"""Bragg wavelengths ↔ strain, with temperature compensation (§IV; docs/protocols.md "Devices").
 
 A grating at reference wavelength λ₀ shifts by
 

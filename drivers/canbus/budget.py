@@ -1,7 +1,7 @@
 """The CAN bus's budget: how many bits a second the configured axes need at the loop's rate,
 against the bus's bit rate.
 
-Per tick (README "Bus budget"): one RPDO1 (6 data bytes) to each drive, one SYNC (no
+Per tick (docs/protocols.md "Bus budget"): one RPDO1 (6 data bytes) to each drive, one SYNC (no
 data), one TPDO1 (8 data bytes) from each drive; besides, each drive's heartbeat (1 byte)
 every ``heartbeat_ms``. A classic CAN data frame with an 11-bit identifier and ``n`` data
 bytes takes at most ``8n + 47 + ⌊(34 + 8n − 1)/4⌋`` bit times: 47 bits of frame (start,

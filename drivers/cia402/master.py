@@ -39,7 +39,6 @@ import logging
 import struct
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import can
 import canopen
@@ -66,24 +65,13 @@ from drivers.cia402.protocol import (
 )
 from drivers.config import AxisSettings, CanSettings
 from drivers.errors import DeviceFaultError, DriverError
+from drivers.types import AxisFeedback
 
 __all__ = ["AxisFeedback", "DriveNetwork"]
 
 log = logging.getLogger(__name__)
 
 _NMT_STATES = {0x00: "INITIALISING", 0x04: "STOPPED", 0x05: "OPERATIONAL", 0x7F: "PRE-OPERATIONAL"}
-
-
-@dataclass(frozen=True)
-class AxisFeedback:
-    """The newest TPDO1 of one drive, in Tendril's units."""
-
-    name: str
-    state: State
-    statusword: int
-    position_mm: float
-    tension_N: float  # tendon axes: from torque actual; insertion: force-free estimate 0
-    stamp_ns: int  # when the TPDO arrived (monotonic)
 
 
 class _Axis:
@@ -111,6 +99,7 @@ class DriveNetwork(Device):
         self.settings = settings or CanSettings()
         self.mode = MODE_CSP if self.settings.operation_mode == "csp" else MODE_IP
         self.axes = [_Axis(a) for a in axes]
+        self._views: list[object] = []  # the roles' views on this network (attach)
         self.network = canopen.Network(bus)
         self.network.NOTIFIER_CYCLE = 0.1  # prompt shutdown
         self.network.connect()
@@ -352,6 +341,17 @@ class DriveNetwork(Device):
         for ax in self.axes:
             ax.target_counts = ax.position_counts
 
+    def attach(self, view: object) -> None:
+        """A role's view of this network (:class:`~drivers.cia402.roles.CanopenAxes`) opened on
+        it: the network closes with the last view (:meth:`detach`)."""
+        self._views.append(view)
+
+    def detach(self, view: object) -> bool:
+        """``view`` closed; True when it was the last (the caller closes the network)."""
+        if view in self._views:
+            self._views.remove(view)
+        return not self._views
+
     def stage(self, indices: Sequence[int], targets_mm: Sequence[float]) -> None:
         """Set-points for some axes (a role's share); the tick's RPDOs and SYNC go out once
         every axis has one (axes not staged again keep their last target)."""
@@ -362,6 +362,12 @@ class DriveNetwork(Device):
         for i, mm in zip(indices, targets_mm, strict=True):
             self._staged[i] = self.axes[i].s.to_counts(mm)
         if len(self._staged) == len(self.axes):
+            self._flush()
+
+    def flush(self) -> None:
+        """Send the staged set-points (the others keep their last target) with the SYNC; a
+        no-op with nothing staged."""
+        if self._staged:
             self._flush()
 
     def _flush(self) -> None:

@@ -19,6 +19,8 @@ from __future__ import annotations
 import enum
 import struct
 
+from drivers.types import State
+
 __all__ = [
     "CW",
     "EMCY_FOLLOWING_ERROR",
@@ -98,17 +100,6 @@ class SW(enum.IntFlag):
     OP_MODE_12 = 1 << 12
     # bit 13: CSP/PP "following error"; homing "homing error"
     FOLLOWING_ERROR = 1 << 13
-
-
-class State(enum.Enum):
-    NOT_READY = "not ready to switch on"
-    SWITCH_ON_DISABLED = "switch on disabled"
-    READY_TO_SWITCH_ON = "ready to switch on"
-    SWITCHED_ON = "switched on"
-    OPERATION_ENABLED = "operation enabled"
-    QUICK_STOP = "quick stop active"
-    FAULT_REACTION = "fault reaction active"
-    FAULT = "fault"
 
 
 # (mask, value, state) in CiA 402 Table 30's order.

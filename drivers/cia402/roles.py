@@ -2,17 +2,20 @@
 :class:`~drivers.cia402.master.DriveNetwork`.
 
 The roles on one bus share its SYNC: each role's :meth:`command` stages its axes' set-points
-and the RPDOs + SYNC go out once every axis of the network has one, so a tick's tendon and
-insertion set-points are latched by the same SYNC. They also share the power state (enable,
-disable, home and fault reset act on every drive of the bus, as one enable chain would).
+and the RPDOs + SYNC go out at the tick's :meth:`commit` (``Devices.command``; or as soon as
+every axis of the network has one), so a tick's tendon and insertion set-points are latched by
+the same SYNC whatever the order the roles were given them in. They also share the power state
+(enable, disable, home and fault reset act on every drive of the bus, as one enable chain
+would).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-from drivers.cia402.master import AxisFeedback, DriveNetwork
+from drivers.cia402.master import DriveNetwork
 from drivers.roles import InsertionStage, TendonDrives
+from drivers.types import AxisFeedback
 
 __all__ = ["CanopenAxes"]
 
@@ -25,8 +28,7 @@ class CanopenAxes(TendonDrives, InsertionStage):
         self.network = network
         self.indices = tuple(indices)
         self.names = tuple(network.axes[i].s.name for i in self.indices)
-        self._users = network.__dict__.setdefault("_role_users", [])
-        self._users.append(self)
+        network.attach(self)
 
     def enable(self) -> None:
         self.check()
@@ -52,11 +54,14 @@ class CanopenAxes(TendonDrives, InsertionStage):
             )
         self.network.stage(self.indices, targets_mm)
 
+    def commit(self) -> None:
+        self.check()
+        self.network.flush()
+
     def feedback(self) -> list[AxisFeedback]:
         self.check()
         return self.network.feedback(self.indices)
 
     def _shutdown(self) -> None:
-        self._users.remove(self)
-        if not self._users:
+        if self.network.detach(self):
             self.network.close()

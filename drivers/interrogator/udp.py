@@ -1,7 +1,7 @@
 """The strain source over UDP: a receiver thread, the newest sample for the loop, a bounded
 buffer of every sample for recording, and the stream's statistics.
 
-What it trusts (README "What the receivers trust": datagrams only from the configured source):
+What it trusts (docs/protocols.md "What the receivers trust"):
 
 * only datagrams from the configured sender (:meth:`UdpInterrogator.accept_from`; none set:
   any sender, and the device settings say so) are parsed; the rest are counted (``foreign``);

@@ -1,5 +1,5 @@
 """The loop's checks, apart from its lifecycle: the interlocks of a running tick, arm's
-ramp against the obstacles, and the tare's admission of a sample window (README
+ramp against the obstacles, and the tare's admission of a sample window (docs/architecture.md
 "Lifecycle", "Calibration"). Pure functions of what the loop passes in."""
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
 """The real-time loop: read → sense → control → write at a fixed rate, with its lifecycle and
-interlocks (README "Lifecycle"). Pure logic over the device roles; the worker process runs it.
+interlocks (docs/architecture.md "Lifecycle"). Pure logic over the device roles; the worker
+process runs it.
 
 Lifecycle (as ros2_control)::
 
@@ -470,8 +471,7 @@ class RealtimeLoop(LoopTelemetry):
             and self.tick_count % self.dev.cycle_every == 0
         ):
             try:
-                self.dev.tendons.command(self.pull_in_mm.tolist())
-                self.dev.stage.command([self.insertion_mm])
+                self.dev.command(self.pull_in_mm.tolist(), self.insertion_mm)
             except DeviceFaultError as e:
                 self._stop(LoopState.FAULT, str(e))
         t4 = time.monotonic_ns()

@@ -1,6 +1,6 @@
 """The loop's contract with the server, in one module: its states and their transitions, the
 commands it takes and the states it takes each in, its replies with their codes, its
-interlocks, and the snapshot of one tick (README "Lifecycle"; ``docs/architecture.md``).
+interlocks, and the snapshot of one tick (docs/architecture.md, "Lifecycle").
 
 Everything here crosses the worker's pipe (pickled) and is decided on by code, never by the
 text of a message: a refusal carries a :class:`Refusal` code, an interlock an

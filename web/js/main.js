@@ -1,182 +1,16 @@
 // The Tendril console page: wires the server (REST + one WebSocket) to the panels. No build step.
+// Its parts: state.js (what the page knows, messages), liveplots.js, plan.js (the x–z canvas and
+// the plan), replay.js (sessions and replay), frames.js (the redraw scheduler).
 
-import { Api, ApiError, Link, viserUrl } from "./api.js";
-import { XZCanvas } from "./canvas.js";
+import { ApiError, Link, viserUrl } from "./api.js";
 import { $, setClass, setText } from "./dom.js";
-import { COLORS, LivePlot, setView, view, windowSetting } from "./plots.js";
-import { Sessions } from "./sessions.js";
+import { startFrames } from "./frames.js";
+import { makeShapePlots, plots, pushFrame } from "./liveplots.js";
+import { canvas, syncPlan } from "./plan.js";
 import { PHASES, renderReadouts } from "./readouts.js";
+import { exitReplay, sessions, startReplay } from "./replay.js";
+import { api, drawMsg, iControl, page, raise, run, stats, toast, toastOk, ui, utcTime } from "./state.js";
 import { throttle3d } from "./view3d.js";
-
-const api = new Api();
-
-const ui = {
-  me: null,
-  controller: null,
-  controllerName: null,
-  connected: false,
-  latest: null,
-  lastState: null,
-  t0_ns: null,
-  workspace: null,
-  ready: false, // init() done: plan, controller and sessions loaded (tests wait for it)
-  planKey: "",
-  replay: null, // {frames, index} while replaying
-  alarms: [],
-  nextAlarm: 1,
-  allowed: null, // the commands the server takes now (allowed_ops of telemetry and replies)
-};
-
-// --- numbers the tests read (measured in the page) --------------------------------------------
-const stats = { telemetry: 0, draws: 0, telemetryHz: 0, plotHz: 0, canvasHz: 0, statusHz: 0, frameHz: 0, view3dHz: null, view3dSuspended: false, heapMB: null, windowSamples: 0 };
-window.tendril = { stats, ui, api };
-
-// --- messages -----------------------------------------------------------------------------------
-let toastTimer = null;
-function toast(text) {
-  const t = $("toast");
-  t.textContent = text;
-  t.hidden = false;
-  clearTimeout(toastTimer);
-  toastTimer = setTimeout(() => (t.hidden = true), 7000);
-}
-function toastOk(text) {
-  drawMsg(text, "ok");
-}
-function drawMsg(text, kind = "") {
-  const m = $("draw-msg");
-  m.textContent = text;
-  m.title = text; // the whole of it (the box holds two lines)
-  m.className = `msg ${kind}`;
-}
-async function run(fn, where = toast) {
-  try {
-    const res = await fn();
-    if (Array.isArray(res?.allowed_ops)) ui.allowed = res.allowed_ops;
-    return res;
-  } catch (e) {
-    const text = e instanceof ApiError ? e.message : String(e);
-    if (where === toast) toast(text);
-    else where(text, "error");
-    return undefined;
-  }
-}
-
-// --- alarms: one per occurrence, latched until acknowledged (each on its own) --------------------
-// Times are UTC everywhere on the page (as the session ids): hh:mm:ss Z.
-const utcTime = (d) => `${d.toISOString().slice(11, 19)} Z`;
-function raise(severity, message, at = new Date()) {
-  ui.alarms.push({ id: ui.nextAlarm++, severity, message, at });
-  renderAlarms();
-}
-function renderAlarms() {
-  const box = $("alarms");
-  box.innerHTML = ui.alarms.length ? "" : '<span class="muted none">no alarms</span>';
-  for (const a of ui.alarms.slice(-3)) {
-    const el = document.createElement("span");
-    el.className = `alarm ${a.severity}`;
-    el.title = a.message;
-    el.innerHTML = `<b>${a.severity}</b><span></span><button title="acknowledge">ack</button>`;
-    el.children[1].textContent = `${utcTime(a.at)} ${a.message}`;
-    el.lastChild.onclick = () => {
-      ui.alarms = ui.alarms.filter((x) => x.id !== a.id);
-      renderAlarms();
-    };
-    box.append(el);
-  }
-  if (ui.alarms.length > 3) {
-    const more = document.createElement("span");
-    more.className = "muted";
-    more.textContent = `+${ui.alarms.length - 3}`;
-    box.prepend(more);
-  }
-}
-
-// --- plots ----------------------------------------------------------------------------------------
-const plots = {
-  error: new LivePlot($("p-error"), {
-    title: "tracking error", unit: "mm",
-    series: [{ label: "x", color: COLORS.x }, { label: "z", color: COLORS.z }], minSpan: 0.5, decimals: 3,
-  }),
-  dist: new LivePlot($("p-dist"), {
-    title: "obstacle distance", unit: "mm (ε band, collision shaded)",
-    series: [{ label: "d", color: "#ff6b6b" }], minSpan: 10, band: () => ui.workspace?.avoidance_distance_mm ?? null,
-  }),
-  bend: null,
-  tension: null,
-  force: new LivePlot($("p-force"), {
-    title: "tip force (axial, E·A·ε₀)", unit: "N", series: [{ label: "F", color: "#f2c94c" }], minSpan: 0.2, decimals: 3,
-  }),
-  strain: null,
-  loop: new LivePlot($("p-loop"), {
-    title: "loop", unit: "ms",
-    series: [{ label: "period", color: "#4cc9f0" }, { label: "busy", color: "#c77dff" }], minSpan: 1, decimals: 3,
-  }),
-};
-function makeShapePlots(ws) {
-  const maxBend = ws.max_bend_deg;
-  plots.bend = new LivePlot($("p-bend"), {
-    title: "bend angle per segment", unit: `deg (range ±${maxBend}°)`,
-    series: Array.from({ length: ws.segments }, (_, i) => ({ label: `θ${i + 1}`, color: COLORS.seg[i % 4] })), minSpan: 5, decimals: 1,
-    limits: () => [-maxBend, maxBend],
-  });
-  // measured tensions (the drives' torque feedback), solid; the controller's, dashed; the limit
-  // the loop enforces on the controller's, red dashed (always in view)
-  const segOf = ws.tendon_segments || [];
-  const perSeg = {};
-  const names = segOf.map((sg) => `T${sg}${"abcd"[(perSeg[sg] = (perSeg[sg] ?? -1) + 1)]}`);
-  const tone = (i) => COLORS.fibre[(segOf[i] - 1) % 3][names[i].endsWith("a") ? 0 : 2];
-  plots.tension = new LivePlot($("p-tension"), {
-    title: "tendon tension", unit: `N (measured; dashed: commanded; limit ${ws.max_tension_N} N)`,
-    series: [
-      ...names.map((label, i) => ({ label, color: tone(i) })),
-      ...names.map((label, i) => ({ label: `${label}*`, color: tone(i), dash: [4, 3] })),
-    ],
-    minSpan: 2, decimals: 1, hideValuesAfter: names.length,
-    limits: () => [ws.max_tension_N], rangeWith: () => [0, ws.max_tension_N],
-  });
-  const n = ws.strain_order.length;
-  plots.strain = new LivePlot($("p-strain"), {
-    title: "FBG strains", unit: `µε (${n} gratings: ${ws.strain_order[0]} … ${ws.strain_order[n - 1]})`,
-    series: ws.strain_order.map((label, i) => ({ label, color: COLORS.fibre[i % 3][Math.floor(i / 3) % 4] })),
-    minSpan: 50, decimals: 0, hideValues: true,
-  });
-}
-/** A frame's rows for each plot. @param {import("./telemetry.js").Telemetry} f */
-function plotRows(f) {
-  return {
-    error: f.error_mm ? f.error_mm : [null, null],
-    dist: [f.obstacle_distance_mm ?? null],
-    bend: f.bend_deg || [],
-    tension: [...(f.tension_feedback_N || []), ...(f.tension_N || [])],
-    force: [f.axial_force_N ?? null],
-    strain: f.strain_ue || [],
-    loop: [f.period_ms ?? null, f.busy_ms ?? null],
-  };
-}
-function pushFrame(f, t_s) {
-  const rows = plotRows(f);
-  for (const [k, p] of Object.entries(plots)) if (p) p.push(t_s, rows[k]);
-}
-function clearPlots() {
-  for (const p of Object.values(plots)) p?.clear();
-}
-
-// --- canvas ---------------------------------------------------------------------------------------
-let previewTimer = null;
-const canvas = new XZCanvas($("xz"), {
-  cursor: ([x, z]) => ($("cursor").textContent = `x ${x.toFixed(1)}  z ${z.toFixed(1)} mm`),
-  refused: () => drawMsg(whyNot() || "drawing is disabled", "error"),
-  message: (text, bad) => drawMsg(text, bad ? "error" : ""),
-  draft: () => {
-    clearTimeout(previewTimer);
-    previewTimer = setTimeout(preview, 200);
-  },
-  addObstacle: (center, r) => addObstacle(center, r),
-  moveObstacle: (id, ob) => moveObstacle(id, ob),
-  deleteObstacle: (id) => deleteObstacle(id),
-  select: (h) => showObstacleEditor(h),
-});
 
 // for tests and scripts: the page's parts and a mm → client-pixel mapping of the canvas
 Object.assign(window.tendril, {
@@ -189,113 +23,7 @@ Object.assign(window.tendril, {
   },
 });
 
-function trajectoryBody() {
-  return {
-    waypoints_mm: canvas.waypoints.map(([x, z]) => [round(x), round(z)]),
-    kind: $("kind").value,
-    speed_mm_per_s: Number($("speed").value),
-  };
-}
-const round = (v) => Math.round(v * 100) / 100;
-
-// Previews and Apply answer out of order on a busy server: only the answer to the newest
-// request speaks (a late preview must not say "Apply to send" over "path applied").
-let drawSeq = 0;
-
-async function preview() {
-  const seq = ++drawSeq;
-  if (canvas.waypoints.length < 2) {
-    canvas.preview = null;
-    canvas.dirty = true;
-    drawMsg(canvas.waypoints.length ? "add a second waypoint for a path" : "click to add waypoints");
-    return;
-  }
-  const res = await run(() => api.post("/trajectory/preview", trajectoryBody()), (text) => seq === drawSeq && drawMsg(text, "error"));
-  if (!res || seq !== drawSeq) return;
-  canvas.preview = res;
-  canvas.dirty = true;
-  const pred = res.predicted_max_error_mm;
-  const predText = pred == null ? "" : `, predicted max error ${pred.toFixed(2)} mm`;
-  if (res.ok) drawMsg(`path ${res.length_mm.toFixed(1)} mm, ${res.duration_s.toFixed(1)} s at ${$("speed").value} mm/s${predText} — Apply to send`, "ok");
-  else drawMsg(res.error, "error");
-}
-
-async function applyPath() {
-  if (canvas.waypoints.length < 2) return drawMsg("draw at least two waypoints first", "error");
-  const seq = ++drawSeq;
-  const res = await run(() => api.put("/trajectory", trajectoryBody()), (text) => seq === drawSeq && drawMsg(text, "error"));
-  if (!res || seq !== drawSeq) return;
-  canvas.applied = canvas.preview?.points_mm ?? canvas.waypoints.slice();
-  refreshButtons(); // Arm is possible now
-  drawMsg(`path applied: ${res.data.length_mm.toFixed(1)} mm, ${res.data.duration_s.toFixed(1)} s`, "ok");
-  syncPlan(true);
-}
-
-async function addObstacle(center, r) {
-  const body = { center_mm: center.map(round), radius_mm: round(r), velocity_mm_per_s: [0, 0] };
-  const res = await run(() => api.post("/obstacles", body), drawMsg);
-  if (res) drawMsg(`obstacle ${res.id} added (r = ${r.toFixed(1)} mm)`, "ok");
-  syncPlan();
-}
-async function moveObstacle(id, ob, what = "moved") {
-  const body = { ...ob, center_mm: ob.center_mm.map(round) };
-  const res = await run(() => api.put(`/obstacles/${id}`, body), drawMsg);
-  if (res && what === "moved") drawMsg(`obstacle ${id} moved to (${body.center_mm.join(", ")}) mm`, "ok");
-  else if (res) drawMsg(`obstacle ${id}: velocity (${body.velocity_mm_per_s.join(", ")}) mm/s`, "ok");
-  syncPlan();
-}
-async function deleteObstacle(id) {
-  const res = await run(() => api.del(`/obstacles/${id}`), drawMsg);
-  if (res) drawMsg(`obstacle ${id} deleted`, "ok");
-  $("obstacle-edit").hidden = true;
-  syncPlan();
-}
-function showObstacleEditor(h) {
-  const box = $("obstacle-edit");
-  if (!h || h.kind !== "ob" || !canvas.obstacles[h.id]) {
-    box.hidden = true;
-    return;
-  }
-  const ob = canvas.obstacles[h.id];
-  box.hidden = false;
-  box.dataset.id = h.id;
-  $("ob-name").textContent = `${ob.name || h.id}: r ${ob.radius_mm.toFixed(1)} mm`;
-  $("ob-name").title = $("ob-name").textContent;
-  $("ob-vx").value = ob.velocity_mm_per_s[0];
-  $("ob-vz").value = ob.velocity_mm_per_s[1];
-}
-
-// The plan as the server holds it (every client sees the controller's trajectory and obstacles).
-async function syncPlan(force = false) {
-  const [traj, obs] = await Promise.all([api.get("/trajectory").catch(() => null), api.get("/obstacles").catch(() => null)]);
-  if (!traj || !obs) return;
-  if (!canvas.drag) canvas.obstacles = structuredClone(obs.obstacles);
-  const editing = $("obstacle-edit").dataset.id;
-  if (!$("obstacle-edit").hidden && !(editing in obs.obstacles)) $("obstacle-edit").hidden = true; // its obstacle is gone
-  const key = JSON.stringify(traj.trajectory);
-  if (key !== ui.planKey || force) {
-    ui.planKey = key;
-    const t = traj.trajectory;
-    if (t) {
-      const res = await api
-        .post("/trajectory/preview", { waypoints_mm: t.waypoints_mm, kind: t.type, speed_mm_per_s: t.speed_mm_per_s, dwell_s: t.dwell_s })
-        .catch(() => null);
-      canvas.applied = res ? res.points_mm : t.waypoints_mm;
-      if (!iControl() || canvas.waypoints.length === 0) {
-        canvas.waypoints = t.waypoints_mm.map((p) => p.slice());
-        canvas.preview = null;
-        $("kind").value = t.type;
-        $("speed").value = t.speed_mm_per_s;
-      }
-    } else {
-      canvas.applied = null;
-    }
-  }
-  canvas.dirty = true;
-}
-
 // --- control and commands -------------------------------------------------------------------------
-const iControl = () => ui.me !== null && ui.controller === ui.me;
 function whyNot() {
   if (!ui.connected) return "not connected to the server";
   if (ui.replay) return "replaying a session: go back to live to command";
@@ -546,93 +274,6 @@ async function backfill() {
   sessions.refresh();
 }
 
-// --- sessions and replay -------------------------------------------------------------------------------
-const sessions = new Sessions($("sessions"), api, {
-  canDelete: () => iControl(),
-  error: toast,
-  replay: (rep) => startReplay(rep),
-});
-
-function startReplay(rep) {
-  if (!rep.frames.length) return toast(`session ${rep.uid} has no loop snapshots to replay`);
-  setView(false); // the replay drives the plots' time
-  ui.replay = { ...rep, index: rep.frames.length - 1, playing: false, sentAt: 0 };
-  $("replay-bar").hidden = false;
-  const s = $("scrub");
-  s.max = rep.frames.length - 1;
-  s.value = s.max;
-  scrubMarks(rep);
-  if (rep.plan) {
-    canvas.obstacles = structuredClone(rep.plan.obstacles || {});
-    canvas.applied = rep.plan.trajectory ? rep.plan.trajectory.waypoints_mm : null;
-  }
-  refreshButtons();
-  seek(rep.frames.length - 1);
-}
-// The session's events on the scrubber: state changes (green), warnings (yellow), errors (red),
-// commands and the rest (blue); a click seeks to it, the tooltip says what and when (UTC).
-const MARK_KINDS = new Set(["session", "command", "completed", "stopped", "fault", "proximity", "overlap", "sensing", "devices"]);
-// the session's start (at arm), start, pause, stop, reset applied, the run's end
-const STATE_KINDS = new Set(["session", "command", "completed"]);
-function scrubMarks(rep) {
-  const box = $("scrub-marks");
-  box.innerHTML = "";
-  const n = Math.max(rep.frames.length - 1, 1);
-  let evs = rep.events || [];
-  if (evs.length > 300) evs = evs.filter((e) => e.severity !== "info" || MARK_KINDS.has(e.kind)); // the ones that matter
-  for (const ev of evs.slice(0, 600)) {
-    const el = document.createElement("i");
-    el.className = ev.severity !== "info" ? ev.severity : STATE_KINDS.has(ev.kind) ? "state" : "";
-    el.style.left = `${(100 * ev.frame) / n}%`;
-    el.title = `${ev.utc ? `${ev.utc.slice(11, 19)} Z ` : ""}${ev.kind}: ${ev.message}`;
-    el.onclick = () => {
-      $("scrub").value = ev.frame;
-      seek(ev.frame);
-    };
-    box.append(el);
-  }
-}
-function seek(i) {
-  const r = ui.replay;
-  if (!r) return;
-  r.index = i;
-  const f = r.frames, t0 = f[0].stamp_ns;
-  const tNow = (f[i].stamp_ns - t0) / 1e9;
-  clearPlots();
-  let j = i;
-  while (j > 0 && (f[i].stamp_ns - f[j - 1].stamp_ns) / 1e9 <= windowSetting.s) j--;
-  for (let k = j; k <= i; k++) pushFrame(f[k], (f[k].stamp_ns - t0) / 1e9);
-  canvas.frame = f[i];
-  canvas.dirty = true;
-  // one clock: the session's time (the 3-D view's label says the same), and the run's within it
-  const text = `t ${tNow.toFixed(2)}/${((f[f.length - 1].stamp_ns - t0) / 1e9).toFixed(1)} s · run ${(f[i].t_run_s || 0).toFixed(2)} s · ${f[i].state}`;
-  $("replay-time").textContent = text;
-  $("replay-time").title = `${r.uid}: ${text}`;
-  const now = performance.now();
-  if (now - r.sentAt > 120) {
-    r.sentAt = now;
-    api.put("/replay/frame", { uid: r.uid, index: i }).catch(() => {});
-  } else {
-    clearTimeout(r.timer);
-    r.timer = setTimeout(() => api.put("/replay/frame", { uid: r.uid, index: r.index }).catch(() => {}), 150);
-  }
-}
-// the 3-D view shows a replay frame only while a page keeps it fresh (the server lets go after 30 s)
-setInterval(() => {
-  const r = ui.replay;
-  if (r) api.put("/replay/frame", { uid: r.uid, index: r.index }).catch(() => {});
-}, 10_000);
-function exitReplay() {
-  const r = ui.replay;
-  ui.replay = null;
-  $("replay-bar").hidden = true;
-  if (r) api.put("/replay/frame", { uid: r.uid, index: null }).catch(() => {});
-  clearPlots();
-  ui.planKey = "";
-  syncPlan(true);
-  refreshButtons();
-}
-
 // --- wiring ------------------------------------------------------------------------------------------
 for (const op of ["arm", "start", "pause", "reset"]) $(op).onclick = () => command(op);
 $("tare").onclick = () => command("calibration/tare");
@@ -658,25 +299,6 @@ $("release").onclick = () =>
     }
     refreshButtons();
   });
-for (const b of document.querySelectorAll("[data-tool]")) {
-  b.onclick = () => {
-    canvas.tool = b.dataset.tool;
-    for (const o of document.querySelectorAll("[data-tool]")) o.classList.toggle("on", o === b);
-  };
-}
-$("kind").onchange = $("speed").onchange = () => preview();
-$("apply").onclick = applyPath;
-$("clear").onclick = () => {
-  canvas.waypoints = [];
-  canvas.preview = null;
-  canvas.dirty = true;
-  drawMsg("click to add waypoints");
-};
-$("ob-apply").onclick = () => {
-  const id = $("obstacle-edit").dataset.id;
-  const ob = canvas.obstacles[id];
-  if (ob) moveObstacle(id, { ...ob, velocity_mm_per_s: [Number($("ob-vx").value), Number($("ob-vz").value)] }, "velocity");
-};
 async function loadController() {
   const c = await api.get("/controller").catch(() => null);
   if (!c) return;
@@ -697,7 +319,6 @@ $("set-ctl").onclick = () =>
     await loadController();
     toastOk(`controller set: K ${$("gain").value} 1/s, v_m ${$("vm").value} mm/s, ε ${$("eps").value} mm`);
   });
-$("ob-delete").onclick = () => deleteObstacle($("obstacle-edit").dataset.id);
 $("save").onclick = () =>
   run(async () => {
     const sc = await api.get("/scenario");
@@ -733,36 +354,6 @@ for (const b of document.querySelectorAll("[data-tab]")) {
     $("tab-events").hidden = b.dataset.tab !== "events";
   };
 }
-$("window").onchange = (e) => {
-  windowSetting.s = Number(e.target.value);
-  for (const p of Object.values(plots)) p?.setWindow(windowSetting.s);
-  if (ui.replay) seek(ui.replay.index);
-};
-$("scrub").oninput = (e) => seek(Number(e.target.value));
-// Pause holds every plot where it is (the rings keep filling); the wheel over a plot scrolls back;
-// Live follows the newest samples again.
-function renderPlotPause() {
-  const b = $("plot-pause");
-  setText(b, view.paused ? "Live" : "Pause");
-  b.classList.toggle("on", view.paused);
-  b.title = view.paused
-    ? "the plots are held (wheel: scroll back or forward): Live follows the newest samples"
-    : "hold the plots (the wheel over a plot scrolls back one window)";
-}
-view.listeners.push(renderPlotPause);
-$("plot-pause").onclick = () => {
-  const t1 = Math.max(...Object.values(plots).filter(Boolean).map((p) => p.t1));
-  setView(!view.paused, t1);
-};
-$("replay-exit").onclick = exitReplay;
-$("replay-play").onclick = () => {
-  const r = ui.replay;
-  if (!r) return;
-  r.playing = !r.playing;
-  $("replay-play").textContent = r.playing ? "❚❚" : "▶";
-  if (r.playing && r.index >= r.frames.length - 1) seek(0);
-  r.playT = performance.now();
-};
 // Space stops, from anywhere but a text field (a latched stop: Reset resumes); the 3-D view's
 // frame forwards it (throttle3d.attach).
 function spaceStops(e) {
@@ -855,110 +446,9 @@ async function init() {
   refreshButtons();
   ui.ready = true;
 }
+Object.assign(page, { refreshButtons, whyNot, stop, renderStatus, loadController });
 init().catch((e) => toast(`start-up failed: ${e.message}`));
+startFrames();
 setInterval(() => syncPlan(), 1500);
 setInterval(() => sessions.refreshSizes(), 2000); // a recording session's size, live
 
-// --- redraws: one region of the page per animation frame. A software-rendered page (no GPU)
-// composites the union of what changed in a frame as one rectangle: plots (right column), x–z
-// canvas (left) and status bar (top) changed together make every frame the whole screen
-// (measured: 18–20 ms a frame in Chromium's software compositor, against ~6 ms for one region).
-// So a frame draws one region. Each has a target period (plots PLOT_HZ, `?plot_hz=`, 5 … 60,
-// default 40; the canvas 30 Hz; the status bar every 125 ms) and a floor (plots 15 Hz, canvas
-// 10 Hz, status 5 Hz, scheduled at 6): a region that has waited 60 % of its floor goes first (the longest
-// waiting, as a share of its floor, of those); otherwise the plots, then the canvas, then the
-// status bar, as they fall due. (At 80 % the plots, always due, left the others just their
-// floors: status 4.9 Hz measured.) No region starves while the page has ~30 frames a second;
-// below that all three slow down together (the 3-D view gives up its frames first, and then
-// pauses: see throttle3d).
-const STARVED_SHARE = 0.6; // of its floor waited: the region goes first
-const PLOT_HZ = Math.min(Math.max(Number(new URLSearchParams(location.search).get("plot_hz")) || 40, 5), 60);
-const REGIONS = {
-  plots: { period: 1000 / PLOT_HZ, floor: 1000 / 15, dirty: () => Object.values(plots).some((p) => p?.dirty), draw: drawPlots },
-  canvas: { period: 1000 / 30, floor: 1000 / 10, dirty: () => canvas.dirty, draw: drawCanvas },
-  status: { period: 125, floor: 1000 / 6, dirty: () => true, draw: drawStatus }, // 5 Hz promised: a margin
-};
-for (const r of Object.values(REGIONS)) Object.assign(r, { last: 0, next: 0, count: 0, count0: 0 });
-let lastRate = performance.now(), lastLabels = 0, telem0 = 0, frames = 0, frames0 = 0;
-function render(now) {
-  frames++;
-  let pick = null, starved = null, worst = STARVED_SHARE;
-  for (const r of Object.values(REGIONS)) {
-    if (now < r.next - 2 || !r.dirty()) continue;
-    const waited = (now - r.last) / r.floor;
-    if (waited >= worst) [starved, worst] = [r, waited];
-    pick ??= r; // the first due in the order above
-  }
-  pick = starved ?? pick;
-  if (pick) {
-    pick.last = now;
-    pick.next = Math.max(pick.next + pick.period, now - pick.period);
-    if (pick.draw(now) !== false) pick.count++;
-  }
-  if (now - lastRate >= 1000) regionRates(now);
-}
-function drawPlots(now) {
-  const t0 = performance.now();
-  for (const p of Object.values(plots)) p?.draw();
-  stats.draws++;
-  stats.plotMs = 0.9 * (stats.plotMs || 0) + 0.1 * (performance.now() - t0);
-  if (now - lastLabels >= 150) {
-    lastLabels = now;
-    for (const p of Object.values(plots)) p?.label();
-  }
-}
-function drawCanvas() {
-  const t1 = performance.now();
-  if (!canvas.draw()) return false;
-  stats.canvasMs = 0.9 * (stats.canvasMs || 0) + 0.1 * (performance.now() - t1);
-  return true;
-}
-function drawStatus(now) {
-  refreshButtons();
-  $("rec").classList.toggle("dim", Math.floor(now / 600) % 2 === 1);
-  renderStatus();
-}
-// each region's redraws a second, the page's frames and telemetry (shown above the plots; read
-// by the tests and `tendril bench page`)
-function regionRates(now) {
-  const dt = (now - lastRate) / 1000;
-  const hz = (r) => (r.count - r.count0) / dt;
-  stats.plotHz = hz(REGIONS.plots);
-  stats.canvasHz = hz(REGIONS.canvas);
-  stats.statusHz = hz(REGIONS.status);
-  stats.frameHz = (frames - frames0) / dt;
-  stats.telemetryHz = (stats.telemetry - telem0) / dt;
-  for (const r of Object.values(REGIONS)) r.count0 = r.count;
-  frames0 = frames;
-  telem0 = stats.telemetry;
-  lastRate = now;
-  setText(
-    $("plot-rate"),
-    `plots ${stats.plotHz.toFixed(0)} · x–z ${stats.canvasHz.toFixed(0)} · status ${stats.statusHz.toFixed(0)} · telemetry ${stats.telemetryHz.toFixed(0)} /s`,
-  );
-  stats.windowSamples = Math.max(...Object.values(plots).filter(Boolean).map((p) => p.size));
-  if (performance.memory) stats.heapMB = performance.memory.usedJSHeapSize / 2 ** 20;
-  throttle3d.adapt(stats.frameHz, dt);
-}
-function frame(now) {
-  const r = ui.replay;
-  if (r && r.playing) {
-    const frames = r.frames, t0 = frames[0].stamp_ns;
-    const speed = Number($("replay-speed").value) || 1; // 0.5 … 4×
-    const target = (frames[r.index].stamp_ns - t0) / 1e9 + (speed * (now - r.playT)) / 1000;
-    r.playT = now;
-    let i = r.index;
-    while (i < frames.length - 1 && (frames[i + 1].stamp_ns - t0) / 1e9 <= target) i++;
-    if (i !== r.index) {
-      seek(i);
-      $("scrub").value = i;
-    }
-    if (i >= frames.length - 1) {
-      r.playing = false;
-      $("replay-play").textContent = "▶";
-    }
-  }
-  render(now);
-  requestAnimationFrame(frame);
-}
-requestAnimationFrame(frame);

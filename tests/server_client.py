@@ -1,0 +1,60 @@
+"""The server tests' console: the app with its lifespan in a FastAPI TestClient (the loop in
+its worker process, the simulated testbed behind it), and the helpers that drive its state."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+
+from server.app import ServeSettings, create_app
+
+OP = {"X-Tendril-Client": "op"}
+OBS = {"X-Tendril-Client": "observer"}
+BASE = "http://127.0.0.1:8000"  # the Host a console on loopback is reached at
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    data = tmp_path_factory.mktemp("data")
+    app = create_app(ServeSettings(viser_port=_free_port(), data_dir=data))
+    with TestClient(app, base_url=BASE) as c:
+        r = c.post("/api/control", headers=OP)  # op's secret, kept for the module's tests
+        OP["X-Tendril-Secret"] = r.json()["secret"]
+        c.delete("/api/control", headers=OP)
+        c.data_dir = data
+        c.scene = app.state.scene
+        yield c
+
+
+def _free_port():
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def state(c):
+    return c.get("/api/state").json()
+
+
+def wait_state(c, want, timeout=10.0, beat=True):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        s = state(c)
+        if s["state"] == want:
+            return s
+        if beat:
+            c.post("/api/heartbeat", headers=OP)
+        time.sleep(0.1)
+    raise AssertionError(f"state {state(c)['state']} ({state(c)['reason']}), wanted {want}")
+
+
+def to_idle(c):
+    s = state(c)
+    if s["state"] in ("armed", "running"):
+        c.post("/api/stop", headers=OP)
+    if state(c)["state"] in ("stopped", "fault"):
+        assert c.post("/api/reset", headers=OP).status_code == 200

@@ -1,0 +1,245 @@
+"""The console page in Chromium beyond one operator's session (``test_browser.py``): the plot
+rate with three clients, the layout at two sizes with the 3-D view, no growth beyond the plots'
+window, a scenario file saved and loaded, the embedded 3-D view drawing, paused when it starves
+the page and brought back, and a dropped socket resuming control.
+
+The 3-D view renders in software here (no GPU), which on two cores starves the page.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import re
+import threading
+import time
+
+import pytest
+import websockets
+
+from tests.browser_page import SHOTS, Page, api, browser, operator, served  # noqa: F401
+
+
+def test_10_plots_keep_their_floor_with_three_clients(served, operator):
+    """The page plus two more WebSocket clients taking every telemetry message: the page's plots
+    redraw at least at their floor (15 a second; the target is 40) and the other clients get
+    ≥ 30 telemetry messages a second. (The rates themselves, and three *rendering* browsers on
+    this 2-core, GPU-less machine, are measured by ``tendril bench page``: docs/measurements.md.)"""
+    stop = threading.Event()
+    counts = [0, 0]
+
+    def client(k: int) -> None:
+        async def main() -> None:
+            async with websockets.connect(served.url.replace("http", "ws") + "/ws") as ws:
+                while not stop.is_set():
+                    msg = json.loads(await asyncio.wait_for(ws.recv(), 5))
+                    counts[k] += msg["type"] == "telemetry"
+
+        asyncio.run(main())
+
+    threads = [threading.Thread(target=client, args=(k,), daemon=True) for k in (0, 1)]
+    for t in threads:
+        t.start()
+    try:
+        p = operator
+        p.page.wait_for_timeout(2000)
+        c0 = list(counts)
+        rates = []
+        for _ in range(3):
+            p.page.wait_for_timeout(1100)
+            rates.append(p.js("window.tendril.stats.plotHz"))
+        ws_hz = [(c - c_0) / 3.3 for c, c_0 in zip(counts, c0, strict=True)]
+        print(f"\npage plot redraws/s: {rates}; other clients' telemetry/s: {ws_hz}")
+        assert min(rates) >= 15, rates
+        assert min(ws_hz) >= 30, ws_hz  # the other two clients are served meanwhile
+        shown = p.page.locator("#plot-rate").inner_text()
+        assert shown.startswith("plots ") and "telemetry" in shown
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(10)
+
+
+@pytest.mark.parametrize("size", [(1280, 800), (1920, 1080)])
+def test_11_layout_with_the_3d_view(served, browser, size):
+    p = Page(browser, served.url, size=size, query="")
+    try:
+        frame = p.page.frame_locator("#viser")
+        frame.locator("canvas").first.wait_for(timeout=30_000)
+        p.page.wait_for_timeout(2500)
+        # every panel fits in the window: nothing is cut off or scrolled away
+        for sel in ("#run", "#xz", "#view3d", "#bottom", "#p-error", "#p-loop"):
+            box = p.page.locator(sel).bounding_box()
+            assert box and box["x"] >= 0 and box["y"] >= 0, sel
+            assert (
+                box["x"] + box["width"] <= size[0] + 1 and box["y"] + box["height"] <= size[1] + 1
+            )
+            assert box["width"] > 150 and box["height"] > 60, (sel, box)
+        p.shot(f"11-layout-{size[0]}x{size[1]}")
+    finally:
+        p.close()
+
+
+def test_12_no_growth_beyond_the_window(served, operator):
+    """The ring holds at most its capacity; after it fills, the sample count stays."""
+    p = operator
+    cap = p.js("window.tendril.plots.loop.capacity")
+    assert cap == 2 * 620  # two 10 s windows (one to scroll back through) at 62 samples a second
+    hz = max(p.js("window.tendril.stats.telemetryHz"), 20)
+    deadline = time.monotonic() + cap / hz + 15
+    while p.js("window.tendril.plots.loop.size") < cap and time.monotonic() < deadline:
+        p.page.wait_for_timeout(1000)
+    a = p.js("window.tendril.plots.loop.size")
+    p.page.wait_for_timeout(3000)
+    b = p.js("window.tendril.plots.loop.size")
+    assert a == b == cap
+    # a longer window makes a larger ring, of that window's size
+    p.page.select_option("#window", "60")
+    assert p.js("window.tendril.plots.loop.capacity") == 2 * 60 * 62
+    p.page.select_option("#window", "10")
+
+
+def test_13_save_and_load_a_scenario_file(served, operator, tmp_path):
+    p = operator
+    with p.page.expect_download() as dl:
+        p.page.click("#save")
+    f = tmp_path / "plan.json"
+    dl.value.save_as(f)
+    plan = json.loads(f.read_text())
+    assert plan["kind"] == "tracking" and len(plan["trajectory"]["waypoints_mm"]) == 3
+    # edit the file as a user would, load it back: the page shows the loaded plan
+    plan["trajectory"]["waypoints_mm"].append([-35, 158])
+    f.write_text(json.dumps(plan))
+    p.page.set_input_files("#load-file", str(f))
+    p.page.wait_for_function(
+        "window.tendril.canvas.waypoints.length === 4"
+        " || document.querySelector('#draw-msg').classList.contains('error')"
+    )
+    why = p.js(
+        "[document.querySelector('#draw-msg').textContent, window.tendril.ui.latest?.state,"
+        " window.tendril.ui.latest?.reason]"
+    )
+    assert p.js("window.tendril.canvas.waypoints.length") == 4, why
+    assert "loaded plan.json" in p.page.locator("#draw-msg").inner_text()
+    assert len(api(served, "/trajectory")["trajectory"]["waypoints_mm"]) == 4
+    # a file that is not JSON is refused in the page, nothing changes
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    p.page.set_input_files("#load-file", str(bad))
+    p.page.wait_for_function("document.querySelector('#draw-msg').textContent.includes('not JSON')")
+    assert len(api(served, "/trajectory")["trajectory"]["waypoints_mm"]) == 4
+    p.shot("13-loaded-file")
+
+
+def test_14_with_the_3d_view_on_every_region_draws_and_space_in_it_stops(served, browser):
+    """The 3-D view on (the default): the x–z canvas, the plots and the status bar all redraw
+    (the canvas got no turn at 11 page frames a second), the view's frames go through the page's
+    cap, viser's software-rendering toast is hidden, and Space pressed inside the view's frame
+    stops like anywhere else on the page."""
+    p = Page(browser, served.url, size=(1440, 900), query="?view3d_suspend=0")
+    try:
+        p.page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=30_000)
+        p.page.wait_for_function("window.tendril.stats.view3dCapHz != null", timeout=15_000)
+        p.page.wait_for_timeout(2500)
+        st = p.js("window.tendril.stats")
+        assert st["canvasHz"] > 0 and st["plotHz"] > 0 and st["statusHz"] > 0, st
+        assert st["view3dHz"] > 0 and 4 <= st["view3dCapHz"] <= 30, st
+        toast_hidden = """[...document.querySelector('#viser').contentDocument
+            .querySelectorAll('style')]
+            .some((s) => s.textContent.includes('.mantine-Notifications-root { display: none'))"""
+        assert p.js(toast_hidden)  # same origin (through /viser/): the page reaches into it
+        with p.page.expect_request(
+            lambda r: r.url.endswith("/api/stop") and r.method == "POST", timeout=5000
+        ):
+            p.page.locator("#viser").click(position={"x": 120, "y": 120})
+            p.page.keyboard.press("Space")
+        p.shot("14-3d-view-on")
+        assert not p.errors, p.errors
+    finally:
+        p.close()
+
+
+def test_14b_a_starved_page_pauses_its_3d_view_and_a_click_brings_it_back(served, browser):
+    """The page starved (below 28 frames a second) with the view's cap at its 4 Hz floor for
+    8 s: the view is unloaded (its viser client gone), its last frame stays as a still, the
+    page says why; Resume 3-D loads it again. Not starved, or starved with the cap above its
+    floor, it stays."""
+    p = Page(browser, served.url, size=(1440, 900), query="")
+    try:
+        p.page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=30_000)
+        p.page.wait_for_function("window.tendril.view3d.win !== null", timeout=15_000)
+        p.page.wait_for_timeout(1500)  # a few frames drawn
+        # the trigger, fed measured rates as regionRates() does each second
+        p.js(
+            "(() => { const v = window.tendril.view3d;"
+            " v.graceUntil = 0; v.capHz = 30; v.starvedS = 0; })()"
+        )
+        for _ in range(12):
+            p.js("window.tendril.view3d.adapt(60, 1)")  # not starved
+        assert not p.js("window.tendril.stats.view3dSuspended")
+        p.js("window.tendril.view3d.capHz = 4")
+        for _ in range(7):
+            p.js("window.tendril.view3d.adapt(12, 1)")  # starved 7 s: not yet
+        assert not p.js("window.tendril.stats.view3dSuspended")
+        p.js("window.tendril.view3d.adapt(12, 1)")  # 8 s
+        p.page.wait_for_function("window.tendril.stats.view3dSuspended === true", timeout=5000)
+        assert p.js("document.querySelector('#viser').getAttribute('src')") is None
+        assert p.page.locator("#paused3d").is_visible()
+        # why, with the rate that tripped it: the 12 fed here, or the page's own measured
+        # rate (regionRates() feeds it every second too, and on CI it got there first, at 16)
+        why = p.page.locator("#paused3d-why").inner_text()
+        m = re.search(r"the page had (\d+) frames a second for 8 s with the 3-D view at 4 Hz", why)
+        assert m and int(m.group(1)) < 28, why  # below the starvation threshold
+        still = p.js("document.querySelector('#still3d').src")
+        assert still.startswith("data:image/jpeg"), still[:40]
+        p.shot("14b-3d-view-paused")
+        p.page.click("#resume3d")
+        p.page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=30_000)
+        assert not p.js("window.tendril.stats.view3dSuspended")
+        assert not p.page.locator("#paused3d").is_visible()
+        assert not p.errors, p.errors
+    finally:
+        p.close()
+
+
+def test_15_a_dropped_socket_resumes_control_and_a_lost_one_raises_an_alarm(served, browser):
+    """The page's socket closed under it: the next socket resumes the same client, control
+    kept (the server holds it 5 s for that). An outage longer than that: control is released,
+    and the page that lost it raises an alarm saying so."""
+    p = Page(browser, served.url)
+    try:
+        p.page.on("dialog", lambda d: d.accept())  # "… holds control. Take it over?"
+        p.page.click("#take")
+        p.page.wait_for_function("window.tendril.ui.controller === window.tendril.ui.me")
+        me = p.js("window.tendril.ui.me")
+        p.js("window.tendril.link.ws.close()")
+        p.page.wait_for_function(
+            f"window.tendril.ui.connected && window.tendril.ui.me === {json.dumps(me)}"
+            " && window.tendril.ui.controller === window.tendril.ui.me",
+            timeout=10_000,
+        )
+        assert api(served, "/state")["controller"] == me
+        p.page.wait_for_function(  # the events it missed, fetched after the resume
+            "window.tendril.ui.alarms.some((a) => a.message.includes('connection dropped'))"
+        )
+        alarms = p.js("window.tendril.ui.alarms.map((a) => a.message)")
+        assert any("connection dropped" in a for a in alarms), alarms  # backfilled, said
+        assert not any("lost control" in a or "control lost" in a for a in alarms), alarms
+        # an outage past the grace: the page reconnects as a new client, and says what it lost
+        p.js(
+            """(() => { const l = window.tendril.link, again = l.connect.bind(l);
+                l.connect = () => setTimeout(() => { l.connect = again; again(); }, 6500);
+                l.ws.close(); })()"""
+        )
+        p.page.wait_for_function(
+            f"window.tendril.ui.connected && window.tendril.ui.me !== {json.dumps(me)}",
+            timeout=20_000,
+        )
+        p.page.wait_for_function(
+            "window.tendril.ui.alarms.some((a) => a.message.includes('control lost'))",
+            timeout=5_000,
+        )
+        assert api(served, "/state")["controller"] is None
+        p.shot("15-control-lost-alarm")
+    finally:
+        p.close()

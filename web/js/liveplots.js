@@ -1,0 +1,96 @@
+// The live plots: one LivePlot per panel, a telemetry frame's rows for each, and their controls
+// (the window, Pause/Live).
+
+import { $, setText } from "./dom.js";
+import { COLORS, LivePlot, setView, view, windowSetting } from "./plots.js";
+import { page, ui } from "./state.js";
+
+export const plots = {
+  error: new LivePlot($("p-error"), {
+    title: "tracking error", unit: "mm",
+    series: [{ label: "x", color: COLORS.x }, { label: "z", color: COLORS.z }], minSpan: 0.5, decimals: 3,
+  }),
+  dist: new LivePlot($("p-dist"), {
+    title: "obstacle distance", unit: "mm (ε band, collision shaded)",
+    series: [{ label: "d", color: "#ff6b6b" }], minSpan: 10, band: () => ui.workspace?.avoidance_distance_mm ?? null,
+  }),
+  bend: null,
+  tension: null,
+  force: new LivePlot($("p-force"), {
+    title: "tip force (axial, E·A·ε₀)", unit: "N", series: [{ label: "F", color: "#f2c94c" }], minSpan: 0.2, decimals: 3,
+  }),
+  strain: null,
+  loop: new LivePlot($("p-loop"), {
+    title: "loop", unit: "ms",
+    series: [{ label: "period", color: "#4cc9f0" }, { label: "busy", color: "#c77dff" }], minSpan: 1, decimals: 3,
+  }),
+};
+export function makeShapePlots(ws) {
+  const maxBend = ws.max_bend_deg;
+  plots.bend = new LivePlot($("p-bend"), {
+    title: "bend angle per segment", unit: `deg (range ±${maxBend}°)`,
+    series: Array.from({ length: ws.segments }, (_, i) => ({ label: `θ${i + 1}`, color: COLORS.seg[i % 4] })), minSpan: 5, decimals: 1,
+    limits: () => [-maxBend, maxBend],
+  });
+  // measured tensions (the drives' torque feedback), solid; the controller's, dashed; the limit
+  // the loop enforces on the controller's, red dashed (always in view)
+  const segOf = ws.tendon_segments || [];
+  const perSeg = {};
+  const names = segOf.map((sg) => `T${sg}${"abcd"[(perSeg[sg] = (perSeg[sg] ?? -1) + 1)]}`);
+  const tone = (i) => COLORS.fibre[(segOf[i] - 1) % 3][names[i].endsWith("a") ? 0 : 2];
+  plots.tension = new LivePlot($("p-tension"), {
+    title: "tendon tension", unit: `N (measured; dashed: commanded; limit ${ws.max_tension_N} N)`,
+    series: [
+      ...names.map((label, i) => ({ label, color: tone(i) })),
+      ...names.map((label, i) => ({ label: `${label}*`, color: tone(i), dash: [4, 3] })),
+    ],
+    minSpan: 2, decimals: 1, hideValuesAfter: names.length,
+    limits: () => [ws.max_tension_N], rangeWith: () => [0, ws.max_tension_N],
+  });
+  const n = ws.strain_order.length;
+  plots.strain = new LivePlot($("p-strain"), {
+    title: "FBG strains", unit: `µε (${n} gratings: ${ws.strain_order[0]} … ${ws.strain_order[n - 1]})`,
+    series: ws.strain_order.map((label, i) => ({ label, color: COLORS.fibre[i % 3][Math.floor(i / 3) % 4] })),
+    minSpan: 50, decimals: 0, hideValues: true,
+  });
+}
+/** A frame's rows for each plot. @param {import("./telemetry.js").Telemetry} f */
+export function plotRows(f) {
+  return {
+    error: f.error_mm ? f.error_mm : [null, null],
+    dist: [f.obstacle_distance_mm ?? null],
+    bend: f.bend_deg || [],
+    tension: [...(f.tension_feedback_N || []), ...(f.tension_N || [])],
+    force: [f.axial_force_N ?? null],
+    strain: f.strain_ue || [],
+    loop: [f.period_ms ?? null, f.busy_ms ?? null],
+  };
+}
+export function pushFrame(f, t_s) {
+  const rows = plotRows(f);
+  for (const [k, p] of Object.entries(plots)) if (p) p.push(t_s, rows[k]);
+}
+export function clearPlots() {
+  for (const p of Object.values(plots)) p?.clear();
+}
+
+$("window").onchange = (e) => {
+  windowSetting.s = Number(e.target.value);
+  for (const p of Object.values(plots)) p?.setWindow(windowSetting.s);
+  if (ui.replay) page.seek(ui.replay.index);
+};
+// Pause holds every plot where it is (the rings keep filling); the wheel over a plot scrolls back;
+// Live follows the newest samples again.
+function renderPlotPause() {
+  const b = $("plot-pause");
+  setText(b, view.paused ? "Live" : "Pause");
+  b.classList.toggle("on", view.paused);
+  b.title = view.paused
+    ? "the plots are held (wheel: scroll back or forward): Live follows the newest samples"
+    : "hold the plots (the wheel over a plot scrolls back one window)";
+}
+view.listeners.push(renderPlotPause);
+$("plot-pause").onclick = () => {
+  const t1 = Math.max(...Object.values(plots).filter(Boolean).map((p) => p.t1));
+  setView(!view.paused, t1);
+};

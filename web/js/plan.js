@@ -1,0 +1,149 @@
+// The x–z canvas and the plan on it: the drawn path (previewed as it is drawn, applied), the
+// obstacles (added, moved, given a velocity, deleted) and the plan as the server holds it.
+
+import { XZCanvas } from "./canvas.js";
+import { $ } from "./dom.js";
+import { api, drawMsg, iControl, page, run, ui } from "./state.js";
+
+let previewTimer = null;
+export const canvas = new XZCanvas($("xz"), {
+  cursor: ([x, z]) => ($("cursor").textContent = `x ${x.toFixed(1)}  z ${z.toFixed(1)} mm`),
+  refused: () => drawMsg(page.whyNot() || "drawing is disabled", "error"),
+  message: (text, bad) => drawMsg(text, bad ? "error" : ""),
+  draft: () => {
+    clearTimeout(previewTimer);
+    previewTimer = setTimeout(preview, 200);
+  },
+  addObstacle: (center, r) => addObstacle(center, r),
+  moveObstacle: (id, ob) => moveObstacle(id, ob),
+  deleteObstacle: (id) => deleteObstacle(id),
+  select: (h) => showObstacleEditor(h),
+});
+
+function trajectoryBody() {
+  return {
+    waypoints_mm: canvas.waypoints.map(([x, z]) => [round(x), round(z)]),
+    kind: $("kind").value,
+    speed_mm_per_s: Number($("speed").value),
+  };
+}
+const round = (v) => Math.round(v * 100) / 100;
+
+// Previews and Apply answer out of order on a busy server: only the answer to the newest
+// request speaks (a late preview must not say "Apply to send" over "path applied").
+let drawSeq = 0;
+
+async function preview() {
+  const seq = ++drawSeq;
+  if (canvas.waypoints.length < 2) {
+    canvas.preview = null;
+    canvas.dirty = true;
+    drawMsg(canvas.waypoints.length ? "add a second waypoint for a path" : "click to add waypoints");
+    return;
+  }
+  const res = await run(() => api.post("/trajectory/preview", trajectoryBody()), (text) => seq === drawSeq && drawMsg(text, "error"));
+  if (!res || seq !== drawSeq) return;
+  canvas.preview = res;
+  canvas.dirty = true;
+  const pred = res.predicted_max_error_mm;
+  const predText = pred == null ? "" : `, predicted max error ${pred.toFixed(2)} mm`;
+  if (res.ok) drawMsg(`path ${res.length_mm.toFixed(1)} mm, ${res.duration_s.toFixed(1)} s at ${$("speed").value} mm/s${predText} — Apply to send`, "ok");
+  else drawMsg(res.error, "error");
+}
+
+async function applyPath() {
+  if (canvas.waypoints.length < 2) return drawMsg("draw at least two waypoints first", "error");
+  const seq = ++drawSeq;
+  const res = await run(() => api.put("/trajectory", trajectoryBody()), (text) => seq === drawSeq && drawMsg(text, "error"));
+  if (!res || seq !== drawSeq) return;
+  canvas.applied = canvas.preview?.points_mm ?? canvas.waypoints.slice();
+  page.refreshButtons(); // Arm is possible now
+  drawMsg(`path applied: ${res.data.length_mm.toFixed(1)} mm, ${res.data.duration_s.toFixed(1)} s`, "ok");
+  syncPlan(true);
+}
+
+async function addObstacle(center, r) {
+  const body = { center_mm: center.map(round), radius_mm: round(r), velocity_mm_per_s: [0, 0] };
+  const res = await run(() => api.post("/obstacles", body), drawMsg);
+  if (res) drawMsg(`obstacle ${res.id} added (r = ${r.toFixed(1)} mm)`, "ok");
+  syncPlan();
+}
+async function moveObstacle(id, ob, what = "moved") {
+  const body = { ...ob, center_mm: ob.center_mm.map(round) };
+  const res = await run(() => api.put(`/obstacles/${id}`, body), drawMsg);
+  if (res && what === "moved") drawMsg(`obstacle ${id} moved to (${body.center_mm.join(", ")}) mm`, "ok");
+  else if (res) drawMsg(`obstacle ${id}: velocity (${body.velocity_mm_per_s.join(", ")}) mm/s`, "ok");
+  syncPlan();
+}
+async function deleteObstacle(id) {
+  const res = await run(() => api.del(`/obstacles/${id}`), drawMsg);
+  if (res) drawMsg(`obstacle ${id} deleted`, "ok");
+  $("obstacle-edit").hidden = true;
+  syncPlan();
+}
+function showObstacleEditor(h) {
+  const box = $("obstacle-edit");
+  if (!h || h.kind !== "ob" || !canvas.obstacles[h.id]) {
+    box.hidden = true;
+    return;
+  }
+  const ob = canvas.obstacles[h.id];
+  box.hidden = false;
+  box.dataset.id = h.id;
+  $("ob-name").textContent = `${ob.name || h.id}: r ${ob.radius_mm.toFixed(1)} mm`;
+  $("ob-name").title = $("ob-name").textContent;
+  $("ob-vx").value = ob.velocity_mm_per_s[0];
+  $("ob-vz").value = ob.velocity_mm_per_s[1];
+}
+
+// The plan as the server holds it (every client sees the controller's trajectory and obstacles).
+export async function syncPlan(force = false) {
+  const [traj, obs] = await Promise.all([api.get("/trajectory").catch(() => null), api.get("/obstacles").catch(() => null)]);
+  if (!traj || !obs) return;
+  if (!canvas.drag) canvas.obstacles = structuredClone(obs.obstacles);
+  const editing = $("obstacle-edit").dataset.id;
+  if (!$("obstacle-edit").hidden && !(editing in obs.obstacles)) $("obstacle-edit").hidden = true; // its obstacle is gone
+  const key = JSON.stringify(traj.trajectory);
+  if (key !== ui.planKey || force) {
+    ui.planKey = key;
+    const t = traj.trajectory;
+    if (t) {
+      const res = await api
+        .post("/trajectory/preview", { waypoints_mm: t.waypoints_mm, kind: t.type, speed_mm_per_s: t.speed_mm_per_s, dwell_s: t.dwell_s })
+        .catch(() => null);
+      canvas.applied = res ? res.points_mm : t.waypoints_mm;
+      if (!iControl() || canvas.waypoints.length === 0) {
+        canvas.waypoints = t.waypoints_mm.map((p) => p.slice());
+        canvas.preview = null;
+        $("kind").value = t.type;
+        $("speed").value = t.speed_mm_per_s;
+      }
+    } else {
+      canvas.applied = null;
+    }
+  }
+  canvas.dirty = true;
+}
+
+for (const b of document.querySelectorAll("[data-tool]")) {
+  b.onclick = () => {
+    canvas.tool = b.dataset.tool;
+    for (const o of document.querySelectorAll("[data-tool]")) o.classList.toggle("on", o === b);
+  };
+}
+$("kind").onchange = $("speed").onchange = () => preview();
+$("apply").onclick = applyPath;
+$("clear").onclick = () => {
+  canvas.waypoints = [];
+  canvas.preview = null;
+  canvas.dirty = true;
+  drawMsg("click to add waypoints");
+};
+$("ob-apply").onclick = () => {
+  const id = $("obstacle-edit").dataset.id;
+  const ob = canvas.obstacles[id];
+  if (ob) moveObstacle(id, { ...ob, velocity_mm_per_s: [Number($("ob-vx").value), Number($("ob-vz").value)] }, "velocity");
+};
+$("ob-delete").onclick = () => deleteObstacle($("obstacle-edit").dataset.id);
+
+page.syncPlan = syncPlan;
