@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 from types import TracebackType
+from typing import Self
 
 from drivers.errors import DeviceFaultError
 
@@ -54,7 +55,7 @@ class Device:
     def closed(self) -> bool:
         return self._closed
 
-    def __enter__(self) -> Device:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(

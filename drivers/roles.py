@@ -21,7 +21,7 @@ from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable, Sequence
 from itertools import count
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -60,7 +60,7 @@ class StrainSource(Device, ABC):
         """Every sample since the last drain, oldest first (for recording)."""
 
     @abstractmethod
-    def statistics(self) -> dict[str, object]:
+    def statistics(self) -> dict[str, Any]:
         """Counts of the stream: received, gaps, duplicates, reordering, malformed by reason."""
 
     def latest_strain_ue(self) -> tuple[Sample, Array] | None:
@@ -151,7 +151,7 @@ class SyntheticStrainSource(StrainSource):
         self._buffer.clear()
         return out
 
-    def statistics(self) -> dict[str, object]:
+    def statistics(self) -> dict[str, Any]:
         return {
             "received": self._received,
             "missing": 0,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import httpx
 import playwright.sync_api as playwright_api
@@ -18,14 +19,14 @@ SHOTS = Path(__file__).resolve().parent.parent / "out" / "browser"
 
 
 @pytest.fixture(scope="module")
-def served(browser, tmp_path_factory):
+def served(browser: Any, tmp_path_factory: pytest.TempPathFactory) -> Any:
     srv = Served(tmp_path_factory.mktemp("console"), viser=True)
     yield srv
     srv.close()
 
 
 @pytest.fixture(scope="module")
-def browser():
+def browser() -> Any:
     assert CHROMIUM.exists(), "Debian's chromium is missing: ./dev test installs it (apt-get)"
     SHOTS.mkdir(parents=True, exist_ok=True)
     with playwright_api.sync_playwright() as p:
@@ -37,7 +38,9 @@ def browser():
 class Page:
     """One browser context on the console, with the page's errors collected."""
 
-    def __init__(self, browser, url: str, size=(1280, 800), query: str = "?view3d=0") -> None:
+    def __init__(
+        self, browser: Any, url: str, size: Any = (1280, 800), query: str = "?view3d=0"
+    ) -> None:
         self.ctx = browser.new_context(viewport={"width": size[0], "height": size[1]})
         self.page = self.ctx.new_page()
         self.errors: list[str] = []
@@ -46,7 +49,7 @@ class Page:
         self.page.wait_for_function("window.tendril && window.tendril.ui.me !== null")
         self.page.wait_for_function("window.tendril.ui.ready === true")
 
-    def js(self, expr: str, arg=None):
+    def js(self, expr: str, arg: Any = None) -> Any:
         return self.page.evaluate(expr, arg)
 
     def shot(self, name: str) -> None:
@@ -90,11 +93,13 @@ class Page:
 
 
 @pytest.fixture(scope="module")
-def operator(browser, served):  # Chromium starts first: its start-up is the heaviest load
+def operator(
+    browser: Any, served: Any
+) -> Any:  # Chromium starts first: its start-up is the heaviest load
     p = Page(browser, served.url)
     yield p
     p.close()
 
 
-def api(served: Served, path: str):
+def api(served: Served, path: str) -> Any:
     return httpx.get(served.url + "/api" + path, timeout=10).json()

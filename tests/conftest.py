@@ -61,7 +61,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     """Each test gets its module's kind as a marker; a module not in :data:`KINDS` is an
     error (a new test module says what it needs)."""
     for item in items:
-        module = item.module.__name__.rsplit(".", 1)[-1] if item.module else ""
+        mod = getattr(item, "module", None)
+        module = mod.__name__.rsplit(".", 1)[-1] if mod else ""
         kind = _KIND_OF.get(module)
         if kind is None:
             raise pytest.UsageError(

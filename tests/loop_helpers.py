@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -25,7 +26,7 @@ class LoopResult:
     fault_tick: int | None = None
 
 
-def wave_path(seconds: float):
+def wave_path(seconds: float) -> Any:
     """Back and forth through the workspace: 4 s per leg, repeated for ``seconds``."""
     pts = [[0, 0, 160.0], [-10, 0, 162.0], [0, 0, 158.0], [10, 0, 162.0]]
     legs = max(2, int(seconds / 4.0))
@@ -38,7 +39,7 @@ def run(
     dev: Devices,
     rate_hz: float,
     seconds: float,
-    on_tick=None,
+    on_tick: Any = None,
 ) -> LoopResult:
     ctl = Controller(manip, "cl", gain_per_s=30.0)
     sensor = LoopSensor(manip, planar=True)
@@ -57,7 +58,9 @@ def run(
         sys.setswitchinterval(switch)
 
 
-def _run(ctl, sensor, path, dev, dt, seconds, on_tick, out: LoopResult) -> LoopResult:
+def _run(
+    ctl: Any, sensor: Any, path: Any, dev: Any, dt: Any, seconds: Any, on_tick: Any, out: LoopResult
+) -> LoopResult:
     t0 = time.monotonic()
     tick = 0
     while tick * dt < seconds:

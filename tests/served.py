@@ -72,7 +72,7 @@ class Served:
             h.post("/api/heartbeat")
             time.sleep(0.2)
         assert h.get("/api/state").json()["state"] == "running"
-        return uid
+        return str(uid)
 
     def take_control(self) -> None:
         """Control for this client (``X-Tendril-Client: op``), its secret kept for the rest."""

@@ -4,6 +4,7 @@ its worker process, the simulated testbed behind it), and the helpers that drive
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
@@ -16,7 +17,7 @@ BASE = "http://127.0.0.1:8000"  # the Host a console on loopback is reached at
 
 
 @pytest.fixture(scope="module")
-def client(tmp_path_factory):
+def client(tmp_path_factory: pytest.TempPathFactory) -> Any:
     data = tmp_path_factory.mktemp("data")
     app = create_app(ServeSettings(viser_port=_free_port(), data_dir=data))
     with TestClient(app, base_url=BASE) as c:
@@ -28,7 +29,7 @@ def client(tmp_path_factory):
         yield c
 
 
-def _free_port():
+def _free_port() -> Any:
     import socket
 
     with socket.socket() as sock:
@@ -36,11 +37,11 @@ def _free_port():
         return sock.getsockname()[1]
 
 
-def state(c):
+def state(c: Any) -> Any:
     return c.get("/api/state").json()
 
 
-def wait_state(c, want, timeout=10.0, beat=True):
+def wait_state(c: Any, want: Any, timeout: Any = 10.0, beat: Any = True) -> Any:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         s = state(c)
@@ -52,7 +53,7 @@ def wait_state(c, want, timeout=10.0, beat=True):
     raise AssertionError(f"state {state(c)['state']} ({state(c)['reason']}), wanted {want}")
 
 
-def to_idle(c):
+def to_idle(c: Any) -> None:
     s = state(c)
     if s["state"] in ("armed", "running"):
         c.post("/api/stop", headers=OP)

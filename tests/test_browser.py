@@ -12,13 +12,16 @@ use ``?view3d=0`` and one test loads the embedded viser view on its own.
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import httpx
 
 from recordings.reader import read_session
 from tests.browser_page import SHOTS, Page, api, browser, operator, served  # noqa: F401
 
 
-def test_01_page_loads_connected_and_observing(operator):
+def test_01_page_loads_connected_and_observing(operator: Any) -> None:
     p = operator
     assert p.page.title() == "Tendril console"
     p.page.wait_for_function("window.tendril.ui.latest !== null")
@@ -34,7 +37,7 @@ def test_01_page_loads_connected_and_observing(operator):
     p.shot("01-loaded")
 
 
-def test_02_draw_a_trajectory_by_clicks(served, operator):
+def test_02_draw_a_trajectory_by_clicks(served: Any, operator: Any) -> None:
     p = operator
     p.page.click("#take")
     p.page.wait_for_function("window.tendril.ui.controller === window.tendril.ui.me")
@@ -63,7 +66,7 @@ def test_02_draw_a_trajectory_by_clicks(served, operator):
     p.shot("02-trajectory")
 
 
-def test_03_draw_an_obstacle_by_drag(served, operator):
+def test_03_draw_an_obstacle_by_drag(served: Any, operator: Any) -> None:
     p = operator
     p.page.click("[data-tool=obstacle]")
     p.drag_mm((35, 120), (35, 108))  # centre, then out to the radius: 12 mm
@@ -93,7 +96,7 @@ def test_03_draw_an_obstacle_by_drag(served, operator):
     )
 
 
-def test_03b_an_obstacle_closer_than_eps_is_cued_on_the_canvas(served, operator):
+def test_03b_an_obstacle_closer_than_eps_is_cued_on_the_canvas(served: Any, operator: Any) -> None:
     """Closer than ε to the shaft (idle, straight along z): a banner and a ring at the critical
     point, the distance in it; the cue goes with the obstacle."""
     p = operator
@@ -118,7 +121,7 @@ def test_03b_an_obstacle_closer_than_eps_is_cued_on_the_canvas(served, operator)
     p.page.wait_for_function("window.tendril.canvas.cue === null")
 
 
-def test_04_rejected_input_is_explained_not_silent(served, operator):
+def test_04_rejected_input_is_explained_not_silent(served: Any, operator: Any) -> None:
     p = operator
     # an obstacle over the manipulator's base
     p.drag_mm((0, 5), (0, 20))
@@ -143,7 +146,7 @@ def test_04_rejected_input_is_explained_not_silent(served, operator):
     p.page.wait_for_function("window.tendril.canvas.waypoints.length === 3")
 
 
-def test_05_closed_loop_run_updates_the_error_plot(served, operator):
+def test_05_closed_loop_run_updates_the_error_plot(served: Any, operator: Any) -> None:
     p = operator
     p.page.fill("#gain", "30")  # the paper's unit gain lags 5 mm at 5 mm/s; K = 30 as Case I
     p.page.click("#set-ctl")
@@ -179,7 +182,9 @@ def test_05_closed_loop_run_updates_the_error_plot(served, operator):
     p.shot("05-running")
 
 
-def test_05b_readouts_while_running_and_plots_held_scrolled_hovered(served, operator):
+def test_05b_readouts_while_running_and_plots_held_scrolled_hovered(
+    served: Any, operator: Any
+) -> None:
     """Running (left so by test 05): the run's phase beside its time; insertion, bends and the
     top tension against their ranges; the tension plot with its limit. Pause holds every plot
     while the rings fill; the wheel scrolls back; hovering shows a sample's values; Live
@@ -218,7 +223,7 @@ def test_05b_readouts_while_running_and_plots_held_scrolled_hovered(served, oper
     p.page.wait_for_function(f"window.tendril.plots.error.t1 > {t1} + 1")
 
 
-def test_06_space_stops_and_stop_stays_latched_until_reset(served, operator):
+def test_06_space_stops_and_stop_stays_latched_until_reset(served: Any, operator: Any) -> None:
     p = operator
     xz0 = p.page.locator("#xz").bounding_box()
     p.page.locator("#xz").focus()
@@ -241,7 +246,7 @@ def test_06_space_stops_and_stop_stays_latched_until_reset(served, operator):
     assert p.page.locator("#arm").is_enabled()
 
 
-def test_07_download_the_session_as_mcap(served, operator, tmp_path):
+def test_07_download_the_session_as_mcap(served: Any, operator: Any, tmp_path: Path) -> None:
     p = operator
     row = p.page.locator("#sessions tbody tr").first
     row.locator("button.download").wait_for()
@@ -264,7 +269,9 @@ def test_07_download_the_session_as_mcap(served, operator, tmp_path):
     assert "start" in ops and "stop" in ops
 
 
-def test_07b_a_run_completes_holds_its_pose_and_closes_its_session(served, operator):
+def test_07b_a_run_completes_holds_its_pose_and_closes_its_session(
+    served: Any, operator: Any
+) -> None:
     """At the end of the path and its last dwell the run is done: the pose is held, the page
     says so, and the session closes as completed (not left recording)."""
     p = operator
@@ -302,7 +309,9 @@ def test_07b_a_run_completes_holds_its_pose_and_closes_its_session(served, opera
     p.wait_state("idle", 10)
 
 
-def test_08_an_observer_sees_everything_and_cannot_command(served, browser, operator):
+def test_08_an_observer_sees_everything_and_cannot_command(
+    served: Any, browser: Any, operator: Any
+) -> None:
     obs = Page(browser, served.url)
     try:
         obs.page.wait_for_function("window.tendril.ui.latest !== null")
@@ -329,7 +338,7 @@ def test_08_an_observer_sees_everything_and_cannot_command(served, browser, oper
         obs.close()
 
 
-def test_09_replay_scrubs_plots_canvas_and_3d_view(served, operator):
+def test_09_replay_scrubs_plots_canvas_and_3d_view(served: Any, operator: Any) -> None:
     p = operator
     row = p.page.locator("#sessions tbody tr").first
     row.locator("button.replay").click()

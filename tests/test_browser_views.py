@@ -13,6 +13,8 @@ import json
 import re
 import threading
 import time
+from pathlib import Path
+from typing import Any
 
 import pytest
 import websockets
@@ -20,7 +22,7 @@ import websockets
 from tests.browser_page import SHOTS, Page, api, browser, operator, served  # noqa: F401
 
 
-def test_10_plots_keep_their_floor_with_three_clients(served, operator):
+def test_10_plots_keep_their_floor_with_three_clients(served: Any, operator: Any) -> None:
     """The page plus two more WebSocket clients taking every telemetry message: the page's plots
     redraw at least at their floor (15 a second; the target is 40) and the other clients get
     ≥ 30 telemetry messages a second. (The rates themselves, and three *rendering* browsers on
@@ -61,7 +63,7 @@ def test_10_plots_keep_their_floor_with_three_clients(served, operator):
 
 
 @pytest.mark.parametrize("size", [(1280, 800), (1920, 1080)])
-def test_11_layout_with_the_3d_view(served, browser, size):
+def test_11_layout_with_the_3d_view(served: Any, browser: Any, size: Any) -> None:
     p = Page(browser, served.url, size=size, query="")
     try:
         frame = p.page.frame_locator("#viser")
@@ -80,7 +82,7 @@ def test_11_layout_with_the_3d_view(served, browser, size):
         p.close()
 
 
-def test_12_no_growth_beyond_the_window(served, operator):
+def test_12_no_growth_beyond_the_window(served: Any, operator: Any) -> None:
     """The ring holds at most its capacity; after it fills, the sample count stays."""
     p = operator
     cap = p.js("window.tendril.plots.loop.capacity")
@@ -99,7 +101,7 @@ def test_12_no_growth_beyond_the_window(served, operator):
     p.page.select_option("#window", "10")
 
 
-def test_13_save_and_load_a_scenario_file(served, operator, tmp_path):
+def test_13_save_and_load_a_scenario_file(served: Any, operator: Any, tmp_path: Path) -> None:
     p = operator
     with p.page.expect_download() as dl:
         p.page.click("#save")
@@ -131,7 +133,9 @@ def test_13_save_and_load_a_scenario_file(served, operator, tmp_path):
     p.shot("13-loaded-file")
 
 
-def test_14_with_the_3d_view_on_every_region_draws_and_space_in_it_stops(served, browser):
+def test_14_with_the_3d_view_on_every_region_draws_and_space_in_it_stops(
+    served: Any, browser: Any
+) -> None:
     """The 3-D view on (the default): the x–z canvas, the plots and the status bar all redraw
     (the canvas got no turn at 11 page frames a second), the view's frames go through the page's
     cap, viser's software-rendering toast is hidden, and Space pressed inside the view's frame
@@ -159,7 +163,9 @@ def test_14_with_the_3d_view_on_every_region_draws_and_space_in_it_stops(served,
         p.close()
 
 
-def test_14b_a_starved_page_pauses_its_3d_view_and_a_click_brings_it_back(served, browser):
+def test_14b_a_starved_page_pauses_its_3d_view_and_a_click_brings_it_back(
+    served: Any, browser: Any
+) -> None:
     """The page starved (below 28 frames a second) with the view's cap at its 4 Hz floor for
     8 s: the view is unloaded (its viser client gone), its last frame stays as a still, the
     page says why; Resume 3-D loads it again. Not starved, or starved with the cap above its
@@ -202,7 +208,9 @@ def test_14b_a_starved_page_pauses_its_3d_view_and_a_click_brings_it_back(served
         p.close()
 
 
-def test_15_a_dropped_socket_resumes_control_and_a_lost_one_raises_an_alarm(served, browser):
+def test_15_a_dropped_socket_resumes_control_and_a_lost_one_raises_an_alarm(
+    served: Any, browser: Any
+) -> None:
     """The page's socket closed under it: the next socket resumes the same client, control
     kept (the server holds it 5 s for that). An outage longer than that: control is released,
     and the page that lost it raises an alarm saying so."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import can
 import canopen
@@ -43,11 +44,11 @@ STATUSWORDS = [
 
 
 @pytest.mark.parametrize(("sw", "state"), STATUSWORDS)
-def test_statusword_decodes_to_the_cia402_state(sw, state):
+def test_statusword_decodes_to_the_cia402_state(sw: Any, state: Any) -> None:
     assert decode_state(sw) is state
 
 
-def test_controlwords_walk_to_operation_enabled_as_the_standard_says():
+def test_controlwords_walk_to_operation_enabled_as_the_standard_says() -> None:
     walk = [State.SWITCH_ON_DISABLED, State.READY_TO_SWITCH_ON, State.SWITCHED_ON]
     cws = [controlword_towards(s, State.OPERATION_ENABLED) for s in walk]
     assert cws == [0x0006, 0x0007, 0x000F]  # shutdown, switch on, enable operation
@@ -55,7 +56,7 @@ def test_controlwords_walk_to_operation_enabled_as_the_standard_says():
     assert int(CW.FAULT_RESET) == 0x0080
 
 
-def test_pdo_and_emcy_payloads():
+def test_pdo_and_emcy_payloads() -> None:
     assert encode_rpdo1(0x000F, 2151).hex() == "0f0067080000"
     assert encode_rpdo1(0x000F, -1).hex() == "0f00ffffffff"
     assert decode_tpdo1(bytes.fromhex("3712 67080000 f4ff".replace(" ", ""))) == (0x1237, 2151, -12)
@@ -66,7 +67,7 @@ def test_pdo_and_emcy_payloads():
     assert emcy_text(0x4210) == "EMCY 0x4210 temperature"
 
 
-def test_axis_units_follow_the_spool_and_lead_screw():
+def test_axis_units_follow_the_spool_and_lead_screw() -> None:
     ax = AxisSettings("t", 1)  # 2048 counts/rev, 33:1, spool radius 5 mm
     assert ax.counts_per_mm == pytest.approx(2048 * 33 / (2 * math.pi * 5.0))
     assert ax.to_counts(1.0) == 2151 and ax.to_mm(2151) == pytest.approx(1.0, abs=1e-3)
@@ -80,15 +81,15 @@ def test_axis_units_follow_the_spool_and_lead_screw():
 
 
 class Recorder(can.Listener):
-    def __init__(self):
-        self.frames = []
+    def __init__(self) -> None:
+        self.frames: list[tuple[int, str]] = []
 
-    def on_message_received(self, msg):
+    def on_message_received(self, msg: Any) -> None:
         self.frames.append((msg.arbitration_id, bytes(msg.data).hex()))
 
 
 @pytest.fixture
-def one_drive():
+def one_drive() -> Any:
     """Master and one simulated drive (node 1) on a private virtual bus, every frame recorded."""
     channel = f"proto-{time.monotonic_ns()}"
     tap = can.Bus(interface="virtual", channel=channel)
@@ -111,7 +112,7 @@ def one_drive():
 
 # The master's start-up for node 1 with the default axis (2151.27 counts/mm): NMT, SDO (client
 # request 0x601 / server response 0x581, expedited, size indicated), PDO mapping, NMT start.
-def sdo_write(index, sub, value, size):
+def sdo_write(index: Any, sub: Any, value: Any, size: Any) -> Any:
     ccs = {1: 0x2F, 2: 0x2B, 4: 0x23}[size]
     req = bytes([ccs, index & 0xFF, index >> 8, sub]) + value.to_bytes(size, "little").ljust(
         4, b"\0"
@@ -150,11 +151,11 @@ EXPECTED_STARTUP = [
 ]
 
 
-def without_heartbeats(frames):
+def without_heartbeats(frames: Any) -> Any:
     return [f for f in frames if f[0] != 0x701]
 
 
-def test_startup_frames_byte_by_byte(one_drive):
+def test_startup_frames_byte_by_byte(one_drive: Any) -> None:
     net, _drive, rec = one_drive
     rec.frames.clear()
     net.configure()
@@ -168,7 +169,7 @@ def test_startup_frames_byte_by_byte(one_drive):
     assert frames[n + 2] == (0x181, "4006000000000000")  # … position 0, torque 0
 
 
-def test_tick_fault_and_heartbeat_frames(one_drive):
+def test_tick_fault_and_heartbeat_frames(one_drive: Any) -> None:
     net, drive, rec = one_drive
     net.configure()
     net.enable()
@@ -203,7 +204,7 @@ def test_tick_fault_and_heartbeat_frames(one_drive):
     assert (0x081, "0000000000000000") in rec.frames  # EMCY "error reset"
 
 
-def test_udp_pair_frames_are_as_documented():
+def test_udp_pair_frames_are_as_documented() -> None:
     msg = can.Message(
         arbitration_id=0x181, data=bytes.fromhex("3712670800000000"), is_extended_id=False
     )
@@ -211,16 +212,20 @@ def test_udp_pair_frames_are_as_documented():
     assert FRAME.size == 28
     assert raw.hex() == "5443414e0100080081010000e8030000000000003712670800000000"
     back = decode_frame(raw)
+    assert back is not None
     assert back.arbitration_id == 0x181 and bytes(back.data) == bytes(msg.data)
+    assert back is not None
     assert back.dlc == 8 and not back.is_extended_id
     ext = encode_frame(can.Message(arbitration_id=0x1ABCDE, data=b"\x01", is_extended_id=True), 0)
-    assert ext[5] == 0x01 and decode_frame(ext).is_extended_id
+    back_ext = decode_frame(ext)
+    assert back_ext is not None
+    assert ext[5] == 0x01 and back_ext.is_extended_id
     for bad in (b"", raw[:-1], b"XCAN" + raw[4:], raw[:4] + b"\x02" + raw[5:]):
         with pytest.raises(ValueError):
             decode_frame(bad)
 
 
-def test_udp_pair_bus_carries_frames_both_ways_and_counts_junk():
+def test_udp_pair_bus_carries_frames_both_ways_and_counts_junk() -> None:
     a = UdpPairBus()
     b = UdpPairBus(peer_port=a.address[1])
     try:
@@ -228,6 +233,7 @@ def test_udp_pair_bus_carries_frames_both_ways_and_counts_junk():
         b.send(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))
         a.send(can.Message(arbitration_id=0x181, data=b"\x01\x02", is_extended_id=False))
         got_b = b.recv(1.0)
+        assert got_b is not None
         assert got_b.arbitration_id == 0x181 and bytes(got_b.data) == b"\x01\x02"
         import socket
 
@@ -239,6 +245,7 @@ def test_udp_pair_bus_carries_frames_both_ways_and_counts_junk():
         s.sendto(encode_frame(emcy), a.address)  # a spoofed EMCY from a stranger: foreign
         s.close()
         got_a = a.recv(1.0)
+        assert got_a is not None
         assert got_a.arbitration_id == 0x80 and got_a.dlc == 0
         assert a.recv(0.3) is None and a.malformed == 1 and a.foreign == 1
     finally:
@@ -246,7 +253,7 @@ def test_udp_pair_bus_carries_frames_both_ways_and_counts_junk():
         b.shutdown()
 
 
-def test_udp_pair_bus_waiting_for_a_known_peer_ignores_anyone_else():
+def test_udp_pair_bus_waiting_for_a_known_peer_ignores_anyone_else() -> None:
     import socket
 
     from drivers.canbus.udp_bus import FRAME, MAGIC

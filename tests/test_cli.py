@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -26,7 +27,7 @@ def run(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
     return p
 
 
-def test_config_show_json_has_fbg_layout():
+def test_config_show_json_has_fbg_layout() -> None:
     d = json.loads(run("config", "show", "--json").stdout)
     assert d["fbg"]["stations_mm"] == [20.0, 60.0, 100.0, 140.0]
     assert [f["name"] for f in d["fbg"]["fibres"]] == ["a", "b", "c"]
@@ -36,7 +37,7 @@ def test_config_show_json_has_fbg_layout():
 
 
 @pytest.mark.parametrize("model", ["rigid", "cosserat"])
-def test_shape_json(model):
+def test_shape_json(model: Any) -> None:
     out = json.loads(
         run(
             "shape",
@@ -58,7 +59,7 @@ def test_shape_json(model):
         assert len(out["points_mm"]) == 21  # default 20 links
 
 
-def test_positive_y_moment_bends_toward_plus_x():
+def test_positive_y_moment_bends_toward_plus_x() -> None:
     out = json.loads(run("shape", "--model", "cc", "--moment", "160:0,50,0", "--json").stdout)
     assert out["tip_mm"][0] > 10.0
 
@@ -78,7 +79,7 @@ def test_positive_y_moment_bends_toward_plus_x():
         (["shape", "--model", "beam"], "--model"),
     ],
 )
-def test_bad_input_is_one_line_and_exit_2(args, needle):
+def test_bad_input_is_one_line_and_exit_2(args: Any, needle: Any) -> None:
     p = run(*args, check=False)
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()
@@ -87,7 +88,7 @@ def test_bad_input_is_one_line_and_exit_2(args, needle):
     assert "Traceback" not in p.stderr
 
 
-def test_bad_config_file_names_field(tmp_path):
+def test_bad_config_file_names_field(tmp_path: Path) -> None:
     f = tmp_path / "bad.toml"
     f.write_text("[[segments]]\nlength_mm = -1.0\ntendons = []\n")
     p = run("shape", "--config", str(f), check=False)
@@ -95,7 +96,7 @@ def test_bad_config_file_names_field(tmp_path):
     assert "segments[0].length_mm" in p.stderr
 
 
-def test_validate_json_and_plot(tmp_path):
+def test_validate_json_and_plot(tmp_path: Path) -> None:
     png = tmp_path / "fig9b.png"
     p = run("validate", "--json", "--max-links", "24", "--plot", str(png))
     d = json.loads(p.stdout)
@@ -108,7 +109,7 @@ def test_validate_json_and_plot(tmp_path):
     assert "rigid-link" in p.stderr  # progress is shown
 
 
-def test_bench_statics_json_keys():
+def test_bench_statics_json_keys() -> None:
     d = json.loads(run("bench", "statics", "--json", "--repeats", "20").stdout)
     assert {"links", "warm_ms", "cold_ms", "fsolve_ms", "ratio"} <= set(d)
     assert d["links"] == 20
@@ -135,7 +136,7 @@ def strain_rows(*kappas: tuple[float, float]) -> list[str]:
     return rows
 
 
-def test_reconstruct_reads_csv_with_header_and_comments(tmp_path):
+def test_reconstruct_reads_csv_with_header_and_comments(tmp_path: Path) -> None:
     f = tmp_path / "s.csv"
     header = "s1a,s1b,s1c,s2a,s2b,s2c,s3a,s3b,s3c,s4a,s4b,s4c"
     f.write_text("# two samples\n" + header + "\n" + "\n".join(strain_rows((0, 0), (0, 0.005))))
@@ -154,7 +155,7 @@ def test_reconstruct_reads_csv_with_header_and_comments(tmp_path):
     assert "points_mm" in text
 
 
-def test_reconstruct_model_prints_tip_force_and_sigma(tmp_path):
+def test_reconstruct_model_prints_tip_force_and_sigma(tmp_path: Path) -> None:
     f = tmp_path / "s.csv"
     f.write_text("\n".join(strain_rows((0.001, 0.004))))
     out = json.loads(run("reconstruct", "--strains", str(f), "--method", "model", "--json").stdout)
@@ -175,7 +176,9 @@ def test_reconstruct_model_prints_tip_force_and_sigma(tmp_path):
         ("# nothing\n", "holds no samples"),
     ],
 )
-def test_reconstruct_rejects_bad_rows_naming_them(tmp_path, content, message):
+def test_reconstruct_rejects_bad_rows_naming_them(
+    tmp_path: Path, content: Any, message: Any
+) -> None:
     f = tmp_path / "bad.csv"
     f.write_text(content)
     p = run("reconstruct", "--strains", str(f), check=False)
@@ -183,7 +186,7 @@ def test_reconstruct_rejects_bad_rows_naming_them(tmp_path, content, message):
     assert message in p.stderr and "Traceback" not in p.stderr
 
 
-def test_reconstruct_drops_a_dead_grating_with_a_warning(tmp_path):
+def test_reconstruct_drops_a_dead_grating_with_a_warning(tmp_path: Path) -> None:
     f = tmp_path / "s.csv"
     rows = strain_rows((0, 0.004), (0, 0.004))
     cells = rows[1].split(",")
@@ -196,12 +199,12 @@ def test_reconstruct_drops_a_dead_grating_with_a_warning(tmp_path):
     assert "warning: station 2 (60 mm) dropped in 1 of 2 samples" in p.stderr
 
 
-def test_reconstruct_missing_file_is_a_clear_error(tmp_path):
+def test_reconstruct_missing_file_is_a_clear_error(tmp_path: Path) -> None:
     p = run("reconstruct", "--strains", str(tmp_path / "none.csv"), check=False)
     assert p.returncode == 2 and "cannot read" in p.stderr
 
 
-def test_bench_fbg_json_reports_methods_and_baselines():
+def test_bench_fbg_json_reports_methods_and_baselines() -> None:
     out = json.loads(run("bench", "fbg", "--json", "--repeats", "1").stdout)
     for key in ("interp_per_s", "model_per_s", "paper_per_s"):
         assert out[key] > 0
@@ -210,7 +213,7 @@ def test_bench_fbg_json_reports_methods_and_baselines():
     assert out["ratio"]["interp"] > 3 and out["ratio"]["paper"] > 3
 
 
-def test_fbg_table_model_meets_its_bounds_on_representable_shapes():
+def test_fbg_table_model_meets_its_bounds_on_representable_shapes() -> None:
     rows = json.loads(run("fbg-table", "--draws", "20", "--json").stdout)
     model = [r for r in rows if r["method"] == "model"]
     assert {r["case"] for r in model} >= {"helix κ=1/200 mm, half a turn", "Fig. 9 unloaded"}
@@ -229,7 +232,7 @@ def test_fbg_table_model_meets_its_bounds_on_representable_shapes():
 @pytest.mark.parametrize(
     ("case", "mean_mm", "max_mm"), [("case1", 0.24, 1.37), ("case2", 0.09, 0.52)]
 )
-def test_experiment_meets_table_ii(case, mean_mm, max_mm, tmp_path):
+def test_experiment_meets_table_ii(case: Any, mean_mm: Any, max_mm: Any, tmp_path: Path) -> None:
     p = run("experiment", case, "--json", "--plot", str(tmp_path))
     modes = json.loads(p.stdout)["modes"]
     cl, ol, noa = modes["cl"], modes["ol"], modes["cl-noa"]
@@ -244,13 +247,13 @@ def test_experiment_meets_table_ii(case, mean_mm, max_mm, tmp_path):
 @pytest.mark.parametrize(
     ("case", "paper_mm"), [("validation-single", 6.51), ("validation-double", 6.34)]
 )
-def test_validation_runs_show_the_papers_open_loop_error(case, paper_mm):
+def test_validation_runs_show_the_papers_open_loop_error(case: Any, paper_mm: Any) -> None:
     modes = json.loads(run("experiment", case, "--json").stdout)["modes"]
     err = modes["validation"]["max_error_mm"]
     assert 0.85 * paper_mm <= err <= 1.15 * paper_mm
 
 
-def test_experiment_list_and_bad_input(tmp_path):
+def test_experiment_list_and_bad_input(tmp_path: Path) -> None:
     listed = run("experiment", "--list").stdout
     for name in ("case1", "case2", "validation-single", "validation-double"):
         assert name in listed
@@ -273,7 +276,7 @@ def test_experiment_list_and_bad_input(tmp_path):
     assert p.returncode == 2 and "neither a shipped scenario" in p.stderr
 
 
-def test_bench_control_json():
+def test_bench_control_json() -> None:
     out = json.loads(run("bench", "control", "--json", "--ticks", "300").stdout)
     assert out["links"] == 20
     assert 0 < out["tick_p50_ms"] <= out["tick_p99_ms"]

@@ -5,6 +5,7 @@ at display rate, and what the telemetry carries for the plots (strains, critical
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -22,7 +23,7 @@ BASE = "http://127.0.0.1:8000"  # the Host a console on loopback is reached at
 
 
 @pytest.fixture(scope="module")
-def client(tmp_path_factory):
+def client(tmp_path_factory: pytest.TempPathFactory) -> Any:
     data = tmp_path_factory.mktemp("data")
     app = create_app(ServeSettings(viser_port=None, data_dir=data))
     with TestClient(app, base_url=BASE) as c:
@@ -32,7 +33,7 @@ def client(tmp_path_factory):
         yield c
 
 
-def wait(c, pred, timeout=15.0):
+def wait(c: Any, pred: Any, timeout: Any = 15.0) -> Any:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         s = c.get("/api/state").json()
@@ -43,7 +44,7 @@ def wait(c, pred, timeout=15.0):
     raise AssertionError(f"timed out in state {s['state']} ({s['reason']})")
 
 
-def test_workspace_reaches_the_straight_and_fully_bent_poses():
+def test_workspace_reaches_the_straight_and_fully_bent_poses() -> None:
     m = testbed()
     P = workspace_xz(m, bends=9, insertions=2)
     L, q_max = m.length_mm, m.insertion.max_mm
@@ -58,14 +59,14 @@ def test_workspace_reaches_the_straight_and_fully_bent_poses():
         workspace_xz(m, bends=1)
 
 
-def test_workspace_endpoint(client):
+def test_workspace_endpoint(client: Any) -> None:
     ws = client.get("/api/workspace").json()
     assert len(ws["points_mm"]) == 3 * 17 * 17
     assert ws["segments"] == 2 and ws["gratings"] == 12 and len(ws["strain_order"]) == 12
     assert ws["avoidance_distance_mm"] == 5.0
 
 
-def test_preview_is_feasibility_without_applying(client):
+def test_preview_is_feasibility_without_applying(client: Any) -> None:
     before = client.get("/api/trajectory").json()
     ok = client.post(
         "/api/trajectory/preview", json={"waypoints_mm": [[0, 160], [-15, 170]], "kind": "spline"}
@@ -84,7 +85,7 @@ def test_preview_is_feasibility_without_applying(client):
     assert r.status_code == 422 and "waypoints_mm" in r.text
 
 
-def test_scenario_upload_and_export_round_trip(client):
+def test_scenario_upload_and_export_round_trip(client: Any) -> None:
     assert client.post("/api/scenarios/case1/load", headers=OP).status_code == 200
     sc = client.get("/api/scenario").json()
     assert sc["kind"] == "tracking" and len(sc["obstacles"]) == 1
@@ -104,7 +105,7 @@ def test_scenario_upload_and_export_round_trip(client):
     assert client.post("/api/scenarios/upload", json=sc, headers=OBS).status_code == 403
 
 
-def test_controller_settings(client):
+def test_controller_settings(client: Any) -> None:
     r = client.put("/api/controller", json={"gain_per_s": 12.5}, headers=OP)
     assert r.status_code == 200, r.text
     assert client.get("/api/controller").json()["gain_per_s"] == 12.5
@@ -116,7 +117,7 @@ def test_controller_settings(client):
     assert any(e["message"] == "control applied" for e in ev)
 
 
-def test_a_run_replays_at_display_rate_with_its_plan(client):
+def test_a_run_replays_at_display_rate_with_its_plan(client: Any) -> None:
     c = client
     assert c.post("/api/scenarios/case1/load", headers=OP).status_code == 200
     assert c.post("/api/mode", json={"mode": "cl"}, headers=OP).status_code == 200
@@ -166,7 +167,7 @@ def test_a_run_replays_at_display_rate_with_its_plan(client):
     ticks = read_session(f, topics={"/loop/tick"}).topic("/loop/tick")
 
     # no state is thinned away, however short (armed lasted a few ticks here)
-    def runs(xs):
+    def runs(xs: Any) -> Any:
         return [x for i, x in enumerate(xs) if i == 0 or x != xs[i - 1]]
 
     assert runs(states) == runs([t["state"] for t in ticks])
@@ -187,7 +188,7 @@ def test_a_run_replays_at_display_rate_with_its_plan(client):
     assert c.get(f"/api/sessions/{uid}/replay", params={"hz": 0}).status_code == 422
 
 
-def test_ui_settings(client):
+def test_ui_settings(client: Any) -> None:
     ui = client.get("/api/ui").json()
     states = ui.pop("op_states")
     assert ui == {"viser_port": None, "viser_path": None, "telemetry_hz": 60.0}
@@ -198,7 +199,7 @@ def test_ui_settings(client):
     assert states["arm"] == ["idle"] and states["start"] == ["armed"]
 
 
-def test_preview_predicts_the_run_and_names_where_a_path_breaks(client):
+def test_preview_predicts_the_run_and_names_where_a_path_breaks(client: Any) -> None:
     """The preview simulates the controller on the model: predicted tip path, joint margins,
     predicted max error, fast enough to follow a dragged waypoint; a path that no continuous
     motion follows is red from where it breaks."""
@@ -221,7 +222,7 @@ def test_preview_predicts_the_run_and_names_where_a_path_breaks(client):
     assert bad["fail_s_mm"] is not None and bad["fail_s_mm"] < 5.0
 
 
-def test_a_completed_run_closes_its_session_as_completed(client):
+def test_a_completed_run_closes_its_session_as_completed(client: Any) -> None:
     r = client.put(
         "/api/trajectory",
         json={
@@ -250,7 +251,7 @@ def test_a_completed_run_closes_its_session_as_completed(client):
     wait(client, lambda s: s["state"] == "idle")
 
 
-def test_a_scenario_keeps_its_trajectory_type(client):
+def test_a_scenario_keeps_its_trajectory_type(client: Any) -> None:
     """Case II is a polyline and stays one (the kind was guessed from the sample density, and a
     polyline with long legs came back as a spline); Case I is a spline."""
     client.post("/api/control", headers=OP)

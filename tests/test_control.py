@@ -4,6 +4,7 @@ closed forms, finite differences and the general 3-D code path."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from hypothesis import strategies as st
 
 from core.controller import Controller, dls_inverse
 from core.obstacles import Obstacle, critical_point
-from core.params import Segment, Tendon
+from core.params import Manipulator, Segment, Tendon
 from core.reduced import ReducedModel
 from core.rigid_link import reduced_jacobian, reduced_state
 from core.tendons import TendonModel
@@ -21,7 +22,7 @@ from core.trajectory import catmull_rom, timed_path
 # -- tendon model (eqs. 26–36) -------------------------------------------------------------------
 
 
-def test_bends_give_constant_curvature_through_the_tension_model(manip):
+def test_bends_give_constant_curvature_through_the_tension_model(manip: Manipulator) -> None:
     tm = TendonModel(manip)
     bends = np.radians([20.0, -35.0])
     sol = tm.for_bends(bends)
@@ -31,13 +32,13 @@ def test_bends_give_constant_curvature_through_the_tension_model(manip):
     assert np.allclose(kappa[:, 0], 0.0)
 
 
-def test_pulling_the_plus_x_tendon_bends_toward_plus_x(manip):
+def test_pulling_the_plus_x_tendon_bends_toward_plus_x(manip: Manipulator) -> None:
     tm = TendonModel(manip)
     T = np.array([5.0, 0.0, 0.0, 0.0])
     assert tm.curvature_for_tensions(T)[0, 1] > 0  # κ_y > 0 bends the tip toward +x
 
 
-def test_pull_in_is_the_path_shortening_plus_stretch(manip):
+def test_pull_in_is_the_path_shortening_plus_stretch(manip: Manipulator) -> None:
     """eq. 36 by hand for the distal +x tendon: it runs through both segments."""
     tm = TendonModel(manip)
     sol = tm.for_bends(np.radians([10.0, 30.0]))
@@ -49,7 +50,7 @@ def test_pull_in_is_the_path_shortening_plus_stretch(manip):
     assert sol.pull_in_mm[2] == pytest.approx(shortening + stretch, rel=1e-12)
 
 
-def test_pair_closed_form_matches_nnls_for_a_general_layout(manip):
+def test_pair_closed_form_matches_nnls_for_a_general_layout(manip: Manipulator) -> None:
     """Three tendons per segment at 120° use NNLS; they realise the same moments."""
     tri = tuple(Tendon(7.0, a, 5.0) for a in (0.0, 120.0, 240.0))
     m3 = dataclasses.replace(
@@ -63,14 +64,14 @@ def test_pair_closed_form_matches_nnls_for_a_general_layout(manip):
         assert np.allclose(tm.arm[3 * k : 3 * k + 3].T @ T[3 * k : 3 * k + 3], M[k], atol=1e-9)
 
 
-def test_segment_end_moments_invert_eq28(manip):
+def test_segment_end_moments_invert_eq28(manip: Manipulator) -> None:
     tm = TendonModel(manip)
     m = np.array([[1.0, 50.0], [-2.0, -30.0]])
     M = tm.segment_end_moments(m)
     assert np.allclose(np.cumsum(M[::-1], axis=0)[::-1], m)  # m_i = Σ_{j≥i} M_j
 
 
-def test_tensions_clip_at_the_limit_and_say_so(manip):
+def test_tensions_clip_at_the_limit_and_say_so(manip: Manipulator) -> None:
     tm = TendonModel(manip)
     T, sat = tm.tensions_for_moments(np.array([[0.0, 1000.0], [0.0, 0.0]]))
     assert sat and T.max() == tm.max_tension_N
@@ -86,7 +87,9 @@ def test_tensions_clip_at_the_limit_and_say_so(manip):
     b2=st.floats(-1.4, 1.4),
     s=st.floats(0.0, 160.0),
 )
-def test_planar_fast_path_matches_the_general_3d_chain(manip, q1, b1, b2, s):
+def test_planar_fast_path_matches_the_general_3d_chain(
+    manip: Manipulator, q1: Any, b1: Any, b2: Any, s: Any
+) -> None:
     model = ReducedModel(manip)
     q = np.array([q1, b1, b2])
     shape = model.shape(q)
@@ -97,7 +100,7 @@ def test_planar_fast_path_matches_the_general_3d_chain(manip, q1, b1, b2, s):
     assert np.allclose(J, J3, atol=1e-9)
 
 
-def test_reduced_jacobian_matches_finite_differences(manip):
+def test_reduced_jacobian_matches_finite_differences(manip: Manipulator) -> None:
     model = ReducedModel(manip)
     q = np.array([12.0, 0.4, -0.7])
     J = model.jacobian(model.shape(q), 123.0)
@@ -111,7 +114,7 @@ def test_reduced_jacobian_matches_finite_differences(manip):
         assert np.allclose(J[:, i], fd, rtol=1e-6, atol=1e-7)
 
 
-def test_constant_curvature_tip_closed_form(manip):
+def test_constant_curvature_tip_closed_form(manip: Manipulator) -> None:
     """One bend spread over a segment is an arc: the tip of a single 80 mm segment bent by θ."""
     fbg = dataclasses.replace(manip.fbg, stations_mm=(20.0, 60.0), reference_wavelengths_nm=())
     one = dataclasses.replace(manip, segments=(Segment(80.0, manip.segments[0].tendons),), fbg=fbg)
@@ -125,7 +128,7 @@ def test_constant_curvature_tip_closed_form(manip):
 # -- DLS and the controller ----------------------------------------------------------------------
 
 
-def test_dls_is_the_pseudoinverse_away_from_singularities_and_damped_near_them():
+def test_dls_is_the_pseudoinverse_away_from_singularities_and_damped_near_them() -> None:
     J = np.array([[1.0, 0.0, 50.0], [0.0, 1.0, 10.0]])
     inv, lam2 = dls_inverse(J, 0.5, 0.5)
     assert lam2 == 0.0 and np.allclose(inv, np.linalg.pinv(J))
@@ -135,7 +138,7 @@ def test_dls_is_the_pseudoinverse_away_from_singularities_and_damped_near_them()
     assert np.abs(inv).max() < 10.0  # bounded, where the pseudo-inverse blows up
 
 
-def test_avoidance_moves_only_in_the_null_space_of_the_tip(manip):
+def test_avoidance_moves_only_in_the_null_space_of_the_tip(manip: Manipulator) -> None:
     """eq. 20: the avoidance term changes the joints but not the tip velocity (first order),
     the avoidance along d₀'s normal row (eq. 41's speed) and the plan's pull beneath it."""
     q0 = np.array([5.0, -0.2, 0.1])
@@ -157,6 +160,7 @@ def test_avoidance_moves_only_in_the_null_space_of_the_tip(manip):
     assert a.task_scale == 1.0 and b.task_scale == 1.0
     # the law is evaluated at the joints read off the fed-back backbone: the bends fitted to
     # its tip, linearised (on a first tick) at the tangent turns
+    assert a.q_measured is not None and b.q_measured is not None
     assert np.allclose(a.q_measured, b.q_measured)
     assert np.allclose(a.q_measured, q0, atol=0.02)
     s_nodes = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(shape.p, axis=0), axis=1))])
@@ -167,7 +171,7 @@ def test_avoidance_moves_only_in_the_null_space_of_the_tip(manip):
     assert np.allclose(J @ a.q_dot, J @ b.q_dot, atol=1e-9)
 
 
-def test_open_loop_tracks_the_model_exactly(manip):
+def test_open_loop_tracks_the_model_exactly(manip: Manipulator) -> None:
     ctl = Controller(manip, "ol")
     path = timed_path("polyline", np.array([[0, 0, 160.0], [-20, 0, 170.0]]), 5.0, (0.5, 0.5))
     t = 0.0
@@ -179,7 +183,7 @@ def test_open_loop_tracks_the_model_exactly(manip):
     assert np.linalg.norm(tip - path.at(t)[0]) < 0.05
 
 
-def test_rate_limits_hold(manip):
+def test_rate_limits_hold(manip: Manipulator) -> None:
     ctl = Controller(manip, "cl")
     step = ctl.step(0.0, np.array([-60.0, 0.0, 150.0]), np.zeros(3), ctl.model.shape(ctl.q).p)
     assert step.limited
@@ -189,31 +193,37 @@ def test_rate_limits_hold(manip):
 # -- obstacles ---------------------------------------------------------------------------------
 
 
-def test_critical_point_of_a_circle_beside_a_straight_backbone():
+def test_critical_point_of_a_circle_beside_a_straight_backbone() -> None:
     pts = np.stack([np.zeros(17), np.zeros(17), np.linspace(0, 160, 17)], axis=1)
     ob = Obstacle("circle", (30.0, 5.0, 100.0), 10.0)  # y ignored for a circle
     cp = critical_point(pts, [ob], 0.0)
+    assert cp is not None
     assert cp.distance_mm == pytest.approx(20.0)
+    assert cp is not None
     assert cp.s_mm == pytest.approx(100.0)
+    assert cp is not None
     assert np.allclose(cp.d0_mm, [-20.0, 0.0, 0.0])  # from the obstacle toward the backbone
 
 
-def test_capsule_and_moving_sphere_distances():
+def test_capsule_and_moving_sphere_distances() -> None:
     pts = np.stack([np.zeros(3), np.zeros(3), np.array([0.0, 80.0, 160.0])], axis=1)
     cap = Obstacle("capsule", (10.0, -50.0, 120.0), 2.0, end_mm=(10.0, 50.0, 120.0))
-    assert critical_point(pts, [cap], 0.0).distance_mm == pytest.approx(8.0)
+    cp = critical_point(pts, [cap], 0.0)
+    assert cp is not None and cp.distance_mm == pytest.approx(8.0)
     sph = Obstacle("sphere", (40.0, 0.0, 50.0), 5.0, velocity_mm_per_s=(-10.0, 0.0, 0.0))
-    assert critical_point(pts, [sph], 2.0).distance_mm == pytest.approx(15.0)
+    cp = critical_point(pts, [sph], 2.0)
+    assert cp is not None and cp.distance_mm == pytest.approx(15.0)
     path = Obstacle(
         "sphere", (0, 0, 0), 1.0, path=((0.0, (50.0, 0.0, 60.0)), (4.0, (10.0, 0.0, 60.0)))
     )
-    assert critical_point(pts, [path], 2.0).distance_mm == pytest.approx(29.0)
+    cp = critical_point(pts, [path], 2.0)
+    assert cp is not None and cp.distance_mm == pytest.approx(29.0)
 
 
 # -- trajectories --------------------------------------------------------------------------------
 
 
-def test_timed_path_has_constant_speed_and_dwells():
+def test_timed_path_has_constant_speed_and_dwells() -> None:
     tp = timed_path(
         "polyline", np.array([[0, 0, 160.0], [30, 0, 160.0], [30, 0, 200.0]]), 5.0, (1.0, 2.0)
     )
@@ -226,7 +236,7 @@ def test_timed_path_has_constant_speed_and_dwells():
     assert np.allclose(tp.at(100.0)[0], [30, 0, 200])
 
 
-def test_catmull_rom_passes_through_every_waypoint():
+def test_catmull_rom_passes_through_every_waypoint() -> None:
     wp = np.array([[0, 0, 160.0], [-15, 0, 172.0], [-35, 0, 178.0], [-50, 0, 172.0]])
     curve = catmull_rom(wp)
     for p in wp:
@@ -240,7 +250,9 @@ def test_catmull_rom_passes_through_every_waypoint():
     mode=st.sampled_from(["ol", "cl", "cl-noa"]),
     ob_x=st.floats(-60.0, 60.0),
 )
-def test_fast_planar_tick_equals_the_array_path(manip, q, ref, mode, ob_x):
+def test_fast_planar_tick_equals_the_array_path(
+    manip: Manipulator, q: Any, ref: Any, mode: Any, ob_x: Any
+) -> None:
     """The loop's plain-float path and the array path compute the same tick."""
     ob = Obstacle("circle", (ob_x, 0.0, 100.0), 12.0, velocity_mm_per_s=(0.5, 0.0, 0.0))
     fast = Controller(manip, mode, [ob], fast=True)
@@ -265,7 +277,7 @@ def test_fast_planar_tick_equals_the_array_path(manip, q, ref, mode, ob_x):
     assert np.allclose(a.error_mm, b.error_mm, atol=1e-12)
 
 
-def test_spatial_controller_tracks_a_3d_reference_in_open_loop(manip):
+def test_spatial_controller_tracks_a_3d_reference_in_open_loop(manip: Manipulator) -> None:
     """Two bends per segment: the tip follows a path leaving the x–z plane."""
     ctl = Controller(manip, "ol", planar=False)
     assert ctl.model.n_q == 5

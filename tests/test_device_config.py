@@ -3,6 +3,9 @@ against the manipulator; the TOML's [devices] table sits beside the manipulator'
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import pytest
 
 from core.errors import ParameterError
@@ -38,13 +41,13 @@ from drivers.errors import DeviceFaultError
         ({"sim_stall_allowance_ms": 1.5}, "devices.sim_stall_allowance_ms"),
     ],
 )
-def test_bad_device_settings_are_named(data, path):
+def test_bad_device_settings_are_named(data: Any, path: Any) -> None:
     with pytest.raises(ParameterError) as err:
         devices_from_dict(data)
     assert err.value.field == path
 
 
-def test_only_simulated_devices_get_the_stall_allowance():
+def test_only_simulated_devices_get_the_stall_allowance() -> None:
     sim = devices_from_dict({"can": {"heartbeat_timeout_ms": 200}, "sim_stall_allowance_ms": 300})
     assert sim.drive_timing().heartbeat_timeout_ms == 500
     assert sim.drive_timing().feedback_timeout_ms == 40 + 300
@@ -57,7 +60,7 @@ def test_only_simulated_devices_get_the_stall_allowance():
     assert real.stall_allowance_ms() == 0
 
 
-def test_axes_must_cover_every_tendon_once():
+def test_axes_must_cover_every_tendon_once() -> None:
     manip = testbed()
     axes = default_axes(manip)
     assert [a.node_id for a in axes] == [1, 2, 3, 4, 5] and axes[-1].role == "insertion"
@@ -69,7 +72,7 @@ def test_axes_must_cover_every_tendon_once():
         missing.axes_for(manip)
 
 
-def test_config_file_with_a_devices_table(tmp_path):
+def test_config_file_with_a_devices_table(tmp_path: Path) -> None:
     f = tmp_path / "lab.toml"
     f.write_text(
         "[control]\nrate_hz = 1000.0\n\n[devices]\nsimulate = false\n"
@@ -83,7 +86,7 @@ def test_config_file_with_a_devices_table(tmp_path):
         load_config(f)
 
 
-def test_an_unavailable_can_interface_is_a_clear_error():
+def test_an_unavailable_can_interface_is_a_clear_error() -> None:
     from drivers.config import CanSettings
 
     with pytest.raises(

@@ -8,13 +8,16 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
 
 from core.params import testbed
+from drivers.cia402.roles import CanopenAxes
 from drivers.config import DeviceSettings, InterrogatorSettings
 from drivers.devices import open_devices
+from drivers.interrogator.udp import UdpInterrogator
 from tests.loop_helpers import run, wave_path
 
 SECONDS = 60.0
@@ -32,7 +35,7 @@ INJECT_AT = {
 
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("rate_hz", [100.0, 500.0])  # 500 Hz: 66 % of the 1 Mbit/s bus
-def test_closed_loop_over_udp_and_can_for_a_minute(rate_hz):
+def test_closed_loop_over_udp_and_can_for_a_minute(rate_hz: Any) -> None:
     manip = testbed()
     manip = replace(manip, control=replace(manip.control, rate_hz=rate_hz))
     settings = DeviceSettings(interrogator=InterrogatorSettings(sim_rate_hz=1000.0))
@@ -42,18 +45,21 @@ def test_closed_loop_over_udp_and_can_for_a_minute(rate_hz):
         injected = dict.fromkeys(("drop", "duplicate", "reorder"), 0)
         scale = rate_hz / 100.0  # spread the injections over the run at either rate
 
-        def on_tick(k):
+        def on_tick(k: Any) -> None:
             fault = INJECT_AT.get(int(k / scale)) if k % int(scale) == 0 else None
             if fault is not None:
+                assert dev.rig is not None
                 dev.rig.inject_fbg(fault)
                 injected[fault] += 1
 
         result = run(manip, dev, rate_hz, SECONDS, on_tick)
         assert result.fault is None
         assert result.ticks == int(SECONDS * rate_hz)
+        assert isinstance(dev.tendons, CanopenAxes)
         net = dev.tendons.network
         time.sleep(0.05)
-        status = dev.rig.status()
+        assert dev.rig is not None
+        status: dict[str, Any] = dev.rig.status()
         # no lost set-points: every RPDO and SYNC the master sent reached every drive
         for name, d in status["drives"].items():
             assert d["rpdo"] == net.sync_count, name
@@ -80,7 +86,7 @@ def test_closed_loop_over_udp_and_can_for_a_minute(rate_hz):
         )
 
 
-def test_a_rate_the_can_bus_cannot_carry_is_refused_with_the_figure():
+def test_a_rate_the_can_bus_cannot_carry_is_refused_with_the_figure() -> None:
     """5 axes at 1 kHz: each tick's RPDOs, SYNC and TPDOs take 1.3 ms of a 1 Mbit/s bus."""
     from core.errors import ParameterError
     from drivers.canbus.budget import frame_bits, tick_bits
@@ -103,7 +109,7 @@ def test_a_rate_the_can_bus_cannot_carry_is_refused_with_the_figure():
     check_bus_budget(fast, DeviceSettings(can=CanSettings(cycle_divider=2)))
 
 
-def test_a_simulated_testbed_that_cannot_bind_its_port_is_started_again(monkeypatch):
+def test_a_simulated_testbed_that_cannot_bind_its_port_is_started_again(monkeypatch: Any) -> None:
     """The ports the simulated devices send from are picked free in this process and bound in
     theirs; another socket can take one in between (CI: 'Address already in use', the
     process ended, a PUT /api/config answered 500). Such a start is tried again with new
@@ -115,7 +121,7 @@ def test_a_simulated_testbed_that_cannot_bind_its_port_is_started_again(monkeypa
     taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     taken.bind(("127.0.0.1", 0))
     busy = taken.getsockname()[1]
-    real, picked = devices._free_udp_port, []
+    real, picked = devices._free_udp_port, list[int]()
 
     def free_port(host: str) -> int:
         picked.append(busy if not picked else real(host))  # the first pick: already taken
@@ -129,6 +135,7 @@ def test_a_simulated_testbed_that_cannot_bind_its_port_is_started_again(monkeypa
             while dev.strain.latest() is None and time.monotonic() - t0 < 5.0:
                 time.sleep(0.02)
             assert dev.strain.latest() is not None  # samples from the trusted sender arrive
+            assert isinstance(dev.strain, UdpInterrogator) and dev.strain.sources is not None
             trusted = {port for _, port in dev.strain.sources}
             assert busy not in trusted and len(trusted) == 1 and len(picked) >= 3
         finally:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Any
 
 import pytest
 
@@ -19,7 +20,7 @@ TICK_S = 0.001
 
 
 @pytest.fixture
-def dev():
+def dev() -> Any:
     d = open_devices(testbed(), DeviceSettings(sim_process=False))
     d.tendons.home()
     d.tendons.enable()
@@ -28,7 +29,7 @@ def dev():
 
 
 @pytest.fixture
-def tight():
+def tight() -> Any:
     """As ``dev``, with the drives held to ``heartbeat_timeout_ms`` alone (no allowance for
     simulated drives)."""
     d = open_devices(testbed(), DeviceSettings(sim_process=False, sim_stall_allowance_ms=0))
@@ -42,12 +43,12 @@ class ReceiveStall:
     """Holds the master's CAN receive path (canopen's dispatch) while ``held``: frames wait in
     the bus's queue, as they do when the master's CPU is taken away."""
 
-    def __init__(self, net) -> None:
+    def __init__(self, net: Any) -> None:
         self.go = threading.Event()
         self.go.set()
         dispatch = net.network.notify
 
-        def held_dispatch(*args):
+        def held_dispatch(*args: Any) -> None:
             self.go.wait()
             dispatch(*args)
 
@@ -60,20 +61,20 @@ class ReceiveStall:
         self.go.set()
 
 
-def tick(d, pull, q1=0.0):
+def tick(d: Any, pull: Any, q1: Any = 0.0) -> None:
     d.tendons.feedback()
     d.stage.feedback()
     d.command(pull, q1)
 
 
-def ticks(d, n):
+def ticks(d: Any, n: Any) -> None:
     """``n`` ticks at 1 kHz, standing still."""
     for _ in range(n):
         tick(d, [0.0] * 4)
         time.sleep(TICK_S)
 
 
-def run_until_fault(d, drive, max_ticks, moving=False):
+def run_until_fault(d: Any, drive: Any, max_ticks: Any, moving: Any = False) -> Any:
     """Tick at 1 kHz; return (ticks after the drive-side fault, the error). The drive-side
     fault time is when the simulated drive entered FAULT (or, for the master-side checks, when
     the condition began)."""
@@ -90,7 +91,7 @@ def run_until_fault(d, drive, max_ticks, moving=False):
     raise AssertionError("no fault reached the loop")
 
 
-def rpdos_after(d, drive, ticks=20):
+def rpdos_after(d: Any, drive: Any, ticks: Any = 20) -> Any:
     """RPDOs the drive receives while the loop ticks on after a fault (the frames in flight
     when it was raised drained first)."""
     time.sleep(0.05)
@@ -102,7 +103,7 @@ def rpdos_after(d, drive, ticks=20):
     return drive.rpdo_count - before
 
 
-def test_emcy_is_a_fault_within_one_tick(dev):
+def test_emcy_is_a_fault_within_one_tick(dev: Any) -> None:
     for _ in range(5):
         tick(dev, [0.0] * 4)
         time.sleep(TICK_S)
@@ -114,7 +115,7 @@ def test_emcy_is_a_fault_within_one_tick(dev):
     assert rpdos_after(dev, drive) == 0  # set-points stopped
 
 
-def test_following_error_of_a_jammed_shaft(dev):
+def test_following_error_of_a_jammed_shaft(dev: Any) -> None:
     drive = dev.rig.drive("tendon2")
     drive.inject("jam")
     late, err = run_until_fault(dev, drive, 500, moving=True)
@@ -123,7 +124,7 @@ def test_following_error_of_a_jammed_shaft(dev):
     assert drive.following_error_flag
 
 
-def test_heartbeat_loss_is_a_fault_one_tick_after_the_consumer_time(dev):
+def test_heartbeat_loss_is_a_fault_one_tick_after_the_consumer_time(dev: Any) -> None:
     net = dev.tendons.network
     timeout_ms = net.settings.heartbeat_timeout_ms
     allowance = DeviceSettings().sim_stall_allowance_ms  # the simulated drives'
@@ -151,7 +152,7 @@ def test_heartbeat_loss_is_a_fault_one_tick_after_the_consumer_time(dev):
     assert age_ok_ms <= timeout_ms < age_fault_ms
 
 
-def test_a_stall_of_the_master_is_not_blamed_on_the_drives(tight):
+def test_a_stall_of_the_master_is_not_blamed_on_the_drives(tight: Any) -> None:
     """The master's CPU taken for 2 consumer times: the heartbeats sent meanwhile wait unread;
     the loop, which runs before the receiver, ticks first. No drive is in fault, then or after."""
     net = tight.tendons.network
@@ -168,7 +169,9 @@ def test_a_stall_of_the_master_is_not_blamed_on_the_drives(tight):
     assert net.away_ns / 1e6 >= 2 * limit_ms - net.settings.heartbeat_ms - 1
 
 
-def test_a_heartbeat_lost_while_the_master_was_away_is_found_within_a_consumer_time(tight):
+def test_a_heartbeat_lost_while_the_master_was_away_is_found_within_a_consumer_time(
+    tight: Any,
+) -> None:
     net = tight.tendons.network
     limit_ms = net.settings.heartbeat_timeout_ms
     stall = ReceiveStall(net)
@@ -184,7 +187,7 @@ def test_a_heartbeat_lost_while_the_master_was_away_is_found_within_a_consumer_t
     assert (time.monotonic() - back) * 1e3 <= limit_ms + 5
 
 
-def test_a_silent_node_is_a_fault_and_named(dev):
+def test_a_silent_node_is_a_fault_and_named(dev: Any) -> None:
     timeout_ms = dev.tendons.network.settings.feedback_timeout_ms
     allowance = DeviceSettings().sim_stall_allowance_ms  # the simulated drives'
     assert timeout_ms == CanSettings().feedback_timeout_ms + allowance
@@ -198,18 +201,21 @@ def test_a_silent_node_is_a_fault_and_named(dev):
     assert err.value.device == "tendon3"
 
 
-def test_fault_through_the_simulated_devices_process():
+def test_fault_through_the_simulated_devices_process() -> None:
     with open_devices(testbed(), DeviceSettings(sim_process=True)) as d:
         d.tendons.enable()
         for _ in range(5):
             tick(d, [0.0] * 4)
             time.sleep(TICK_S)
+        assert d.rig is not None
         d.rig.inject_drive("tendon0", "emcy", 0x3210)
         with pytest.raises(DeviceFaultError, match=r"tendon0: EMCY 0x3210 DC link over-voltage"):
             for _ in range(100):
                 tick(d, [0.0] * 4)
                 time.sleep(TICK_S)
-        status = d.rig.status()
+        assert d.rig is not None
+        status: dict[str, Any] = d.rig.status()
         assert status["drives"]["tendon0"]["state"] == "fault"
         with pytest.raises(DeviceFaultError, match="unknown fault"):
+            assert d.rig is not None
             d.rig.inject_drive("tendon0", "gremlins")

@@ -4,6 +4,7 @@ and against shapes made by the model itself (property test)."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
@@ -33,7 +34,7 @@ def force_ok(estimate: np.ndarray, truth: np.ndarray) -> bool:
 
 
 @pytest.fixture(scope="module")
-def fig9(manip):
+def fig9(manip: Manipulator) -> Any:
     rod = CosseratRod(manip, torsion="rigid")
     picked = [
         c
@@ -44,18 +45,25 @@ def fig9(manip):
     return {c.name: (c, rod.solve(c.loads)) for c in picked}
 
 
-def test_fig9_shapes_tip_within_0_1_mm_and_force_within_2_percent(manip, fig9):
+def test_fig9_shapes_tip_within_0_1_mm_and_force_within_2_percent(
+    manip: Manipulator, fig9: Any
+) -> None:
     rec = Reconstructor(manip, "model")
     for case, sol in fig9.values():
+        assert rec.model is not None
         rec.model.reset()
         eps = synthetic_strains_ue(manip.fbg, station_curvature_cosserat(sol, manip.fbg))
         out = rec.reconstruct(eps)
         assert np.linalg.norm(out.p_tip_mm[0] - sol.p_tip_mm) <= 0.1, case.name
+        assert out.tip_force_N is not None
         assert force_ok(out.tip_force_N[0], np.array(case.tip_force_N)), case.name
+        assert out.tip_force_sigma_N is not None
         assert (out.tip_force_sigma_N[0] > 0).all()
 
 
-def test_model_beats_interpolation_where_curvature_is_not_piecewise_linear(manip, fig9):
+def test_model_beats_interpolation_where_curvature_is_not_piecewise_linear(
+    manip: Manipulator, fig9: Any
+) -> None:
     """With a big tip force the curvature bends away from linear in s; the model knows the
     mechanics, the interpolation does not (the table in docs/measurements.md has every case)."""
     _case, sol = fig9["F=0.2 N at 270°"]  # compressive, along −z
@@ -75,7 +83,9 @@ def test_model_beats_interpolation_where_curvature_is_not_piecewise_linear(manip
 @example(m1=(0.0, 0.0), m2=(0.0, 0.0), f=(0.0, 0.0, 0.0625))  # straight, axial: unseen
 @example(m1=(1.0, 0.0), m2=(0.0, 0.0), f=(0.0, 0.0, 0.0625))  # barely bent: still unseen
 @example(m1=(30.0, 0.0), m2=(0.0, 0.0), f=(0.0, 0.0, 0.0625))  # bent: seen
-def test_random_loads_are_recovered_from_the_strains_they_make(manip, m1, m2, f):
+def test_random_loads_are_recovered_from_the_strains_they_make(
+    manip: Manipulator, m1: Any, m2: Any, f: Any
+) -> None:
     """Property: the loads of a random rigid-link shape (same discretisation as the fit) come
     back from its noise-free strains, and so does the shape. A force along a straight backbone
     bends nothing, so the strains cannot show it: there the estimator must say so (σ of that
@@ -106,7 +116,7 @@ def test_random_loads_are_recovered_from_the_strains_they_make(manip, m1, m2, f)
         assert sigma[2] >= 0.5
 
 
-def test_covariance_matches_the_scatter_of_noisy_estimates(manip, fig9):
+def test_covariance_matches_the_scatter_of_noisy_estimates(manip: Manipulator, fig9: Any) -> None:
     case, sol = fig9["F=0.2 N at 0°"]
     kappa = station_curvature_cosserat(sol, manip.fbg)
     rng = np.random.default_rng(11)
@@ -120,7 +130,7 @@ def test_covariance_matches_the_scatter_of_noisy_estimates(manip, fig9):
         assert abs(z[:, axis].mean()) < 0.25, axis
 
 
-def test_warm_start_needs_few_steps_and_matches_a_cold_fit(manip):
+def test_warm_start_needs_few_steps_and_matches_a_cold_fit(manip: Manipulator) -> None:
     chain = Chain.from_manipulator(manip, 60)
     ms = []
     for k in range(30):
@@ -158,7 +168,9 @@ def test_warm_start_needs_few_steps_and_matches_a_cold_fit(manip):
 
 
 @pytest.mark.parametrize("dead", [0, 1, 2, 3])
-def test_a_dead_station_widens_the_force_sigma_and_still_beats_interpolation(manip, fig9, dead):
+def test_a_dead_station_widens_the_force_sigma_and_still_beats_interpolation(
+    manip: Manipulator, fig9: Any, dead: Any
+) -> None:
     """With three stations the in-plane loads (two moments and two force components) meet
     three in-plane curvatures: the prior decides what the strains cannot, and the reported
     σ says so; the shape stays close where the interpolation loses millimetres."""
@@ -172,12 +184,16 @@ def test_a_dead_station_widens_the_force_sigma_and_still_beats_interpolation(man
     err = np.linalg.norm(out.p_tip_mm[0] - sol.p_tip_mm)
     assert err < 0.7
     assert err < 0.5 * np.linalg.norm(interp.p_tip_mm[0] - sol.p_tip_mm) or dead == 3
+    assert out.tip_force_sigma_N is not None
+    assert full.tip_force_sigma_N is not None
     assert out.tip_force_sigma_N[0, 0] > 20 * full.tip_force_sigma_N[0, 0]
+    assert out.tip_force_N is not None
     f_err = np.abs(out.tip_force_N[0] - np.array(case.tip_force_N))
+    assert out.tip_force_sigma_N is not None
     assert (f_err <= 2 * out.tip_force_sigma_N[0] + 1e-9).all()
 
 
-def test_planar_fit_leaves_out_of_plane_loads_alone(manip: Manipulator, fig9):
+def test_planar_fit_leaves_out_of_plane_loads_alone(manip: Manipulator, fig9: Any) -> None:
     planar = dataclasses.replace(
         manip, sensing=dataclasses.replace(manip.sensing, model_planar=True)
     )
@@ -185,5 +201,7 @@ def test_planar_fit_leaves_out_of_plane_loads_alone(manip: Manipulator, fig9):
     eps = synthetic_strains_ue(manip.fbg, station_curvature_cosserat(sol, manip.fbg))
     out = Reconstructor(planar, "model").reconstruct(eps)
     spatial = Reconstructor(manip, "model").reconstruct(eps)
+    assert out.tip_force_N is not None and spatial.tip_force_N is not None
     assert np.allclose(out.tip_force_N[0], spatial.tip_force_N[0], atol=1e-6)
+    assert out.tip_force_sigma_N is not None
     assert out.tip_force_N[0, 1] == 0.0 and out.tip_force_sigma_N[0, 1] == 0.0

@@ -4,6 +4,7 @@ independent integrators (scipy DOP853), with bad input and dead gratings."""
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
@@ -33,14 +34,14 @@ def arc_tip(kappa: np.ndarray, L: float) -> np.ndarray:
     return np.array([r * d[0], r * d[1], np.sin(k * L) / k])
 
 
-def with_fbg(manip: Manipulator, **changes: object) -> Manipulator:
+def with_fbg(manip: Manipulator, **changes: Any) -> Manipulator:
     return dataclasses.replace(manip, fbg=dataclasses.replace(manip.fbg, **changes))
 
 
 # -- wavelengths ↔ strain ----------------------------------------------------------------------
 
 
-def test_wavelength_strain_round_trip_uses_photoelastic_coefficient(manip):
+def test_wavelength_strain_round_trip_uses_photoelastic_coefficient(manip: Manipulator) -> None:
     rng = np.random.default_rng(3)
     eps = rng.normal(0, 2000, (5, 12))
     lam = strain_to_wavelengths_nm(eps, manip.fbg)
@@ -50,7 +51,7 @@ def test_wavelength_strain_round_trip_uses_photoelastic_coefficient(manip):
     assert np.allclose(wavelengths_to_strain_ue(lam, manip.fbg), eps, atol=1e-8)
 
 
-def test_temperature_reference_removes_thermal_strain_and_keeps_axial(manip):
+def test_temperature_reference_removes_thermal_strain_and_keeps_axial(manip: Manipulator) -> None:
     ref = with_fbg(manip, temperature_reference_nm=1580.0, temperature_compensation="reference")
     kappa = np.array([[0.002, 0.001]] * 4)
     eps = synthetic_strains_ue(ref.fbg, kappa, axial_ue=-40.0)
@@ -62,7 +63,7 @@ def test_temperature_reference_removes_thermal_strain_and_keeps_axial(manip):
     assert np.allclose(est.axial_ue, -40.0, atol=1e-8)
 
 
-def test_without_compensation_temperature_shows_in_axial_strain_only(manip):
+def test_without_compensation_temperature_shows_in_axial_strain_only(manip: Manipulator) -> None:
     kappa = np.array([[0.003, -0.002]] * 4)
     lam = strain_to_wavelengths_nm(synthetic_strains_ue(manip.fbg, kappa), manip.fbg, 5.0)
     est = StationFit(manip.fbg).fit(wavelengths_to_strain_ue(lam, manip.fbg))
@@ -71,7 +72,7 @@ def test_without_compensation_temperature_shows_in_axial_strain_only(manip):
     assert np.allclose(est.kappa_body_per_mm[0], kappa, atol=1e-12)
 
 
-def test_common_mode_removes_temperature_and_the_axial_force_signal(manip):
+def test_common_mode_removes_temperature_and_the_axial_force_signal(manip: Manipulator) -> None:
     cm = with_fbg(manip, temperature_compensation="common_mode")
     kappa = np.array([[0.003, -0.002]] * 4)
     eps = synthetic_strains_ue(cm.fbg, kappa, axial_ue=-60.0)
@@ -83,18 +84,18 @@ def test_common_mode_removes_temperature_and_the_axial_force_signal(manip):
     assert np.isnan(out.axial_force_N).all()
 
 
-def test_reference_mode_needs_a_reference_grating(manip):
+def test_reference_mode_needs_a_reference_grating(manip: Manipulator) -> None:
     with pytest.raises(ParameterError, match="temperature_reference_nm"):
         with_fbg(manip, temperature_compensation="reference")
 
 
-def test_no_reference_wavelengths_asks_for_a_tare(manip):
+def test_no_reference_wavelengths_asks_for_a_tare(manip: Manipulator) -> None:
     bare = with_fbg(manip, reference_wavelengths_nm=())
     with pytest.raises(ParameterError, match="tare"):
         wavelengths_to_strain_ue(np.full(12, 1550.0), bare.fbg)
 
 
-def test_bad_wavelengths_name_row_station_fibre(manip):
+def test_bad_wavelengths_name_row_station_fibre(manip: Manipulator) -> None:
     lam = strain_to_wavelengths_nm(np.zeros((3, 12)), manip.fbg)
     lam[2, 4] = np.inf
     with pytest.raises(StrainInputError) as e:
@@ -108,7 +109,7 @@ def test_bad_wavelengths_name_row_station_fibre(manip):
 # -- stations (eq. 37) -------------------------------------------------------------------------
 
 
-def test_station_fit_inverts_eq37_exactly(manip):
+def test_station_fit_inverts_eq37_exactly(manip: Manipulator) -> None:
     rng = np.random.default_rng(0)
     kappa = rng.normal(0, 0.01, (20, 4, 2))
     axial = rng.normal(0, 100, (20, 4))
@@ -119,7 +120,7 @@ def test_station_fit_inverts_eq37_exactly(manip):
     assert est.valid.all()
 
 
-def test_eq37_matches_the_papers_sinusoidal_form(manip):
+def test_eq37_matches_the_papers_sinusoidal_form(manip: Manipulator) -> None:
     """ε = κ r sin(φ + α) + ε₀ (eq. 37) with κ = |κ| and a fixed angle offset of φ."""
     kappa = np.array([0.004, -0.007])
     eps = synthetic_strains_ue(manip.fbg, np.tile(kappa, (4, 1)))[0, :3]
@@ -130,7 +131,7 @@ def test_eq37_matches_the_papers_sinusoidal_form(manip):
         assert e == pytest.approx(1e6 * k * f.radius_mm * np.sin(phi + alpha), rel=1e-12)
 
 
-def test_out_of_range_grating_drops_its_station_and_warns(manip):
+def test_out_of_range_grating_drops_its_station_and_warns(manip: Manipulator) -> None:
     eps = synthetic_strains_ue(manip.fbg, np.tile([0.003, 0.0], (4, 1)))
     eps = np.repeat(eps, 3, axis=0)
     eps[1, 4] = 25000.0  # station 2, fibre b: beyond 20000 µε
@@ -141,14 +142,14 @@ def test_out_of_range_grating_drops_its_station_and_warns(manip):
     assert "station 2 (60 mm)" in w and "1 of 3" in w and "sample 2" in w
 
 
-def test_a_grating_off_by_thousands_of_ue_is_caught_by_the_axial_check(manip):
+def test_a_grating_off_by_thousands_of_ue_is_caught_by_the_axial_check(manip: Manipulator) -> None:
     eps = synthetic_strains_ue(manip.fbg, np.tile([0.002, 0.001], (4, 1)), axial_ue=-30.0)
     eps[0, 9] += 4000.0  # station 4, fibre a, still in range
     est = StationFit(manip.fbg).fit(eps)
     assert est.reason[0].tolist() == [0, 0, 0, AXIAL_OUTLIER]
 
 
-def test_four_fibres_detect_a_bad_grating_by_residual(manip):
+def test_four_fibres_detect_a_bad_grating_by_residual(manip: Manipulator) -> None:
     four = with_fbg(
         manip,
         fibres=(*manip.fbg.fibres, Fibre("d", 0.45, 60.0)),
@@ -162,7 +163,7 @@ def test_four_fibres_detect_a_bad_grating_by_residual(manip):
     assert est.reason[0].tolist() == [0, RESIDUAL, 0, 0]
 
 
-def test_dropped_station_does_not_corrupt_the_shape(manip):
+def test_dropped_station_does_not_corrupt_the_shape(manip: Manipulator) -> None:
     kappa = np.array([[0.004, 0.0], [0.004, 0.0], [-0.006, 0.002], [-0.006, 0.002]])
     eps = synthetic_strains_ue(manip.fbg, kappa)
     rec = Reconstructor(manip, "interp")
@@ -174,7 +175,7 @@ def test_dropped_station_does_not_corrupt_the_shape(manip):
     assert np.linalg.norm(out.p_tip_mm[0] - good) < 1e-9
 
 
-def test_strain_rows_of_wrong_count_or_nonfinite_are_rejected(manip):
+def test_strain_rows_of_wrong_count_or_nonfinite_are_rejected(manip: Manipulator) -> None:
     fit = StationFit(manip.fbg)
     with pytest.raises(StrainInputError, match="expected 12 strain"):
         fit.fit(np.zeros((2, 11)))
@@ -186,7 +187,9 @@ def test_strain_rows_of_wrong_count_or_nonfinite_are_rejected(manip):
     assert "row 4, station 3, fibre c" in str(e.value)
 
 
-def test_a_missing_grating_drops_its_station_only_where_missing_is_allowed(manip):
+def test_a_missing_grating_drops_its_station_only_where_missing_is_allowed(
+    manip: Manipulator,
+) -> None:
     """NaN is a missing grating for the loop's fit (``missing_ok``: station MISSING, the
     shape from the others as for any dropped station, and the strain conversion passes it
     through); for everyone else it stays an input error naming the grating."""
@@ -218,7 +221,9 @@ def test_a_missing_grating_drops_its_station_only_where_missing_is_allowed(manip
     direction_deg=st.floats(0.0, 360.0),
     radius_mm=st.floats(60.0, 2000.0),
 )
-def test_constant_curvature_in_any_direction_is_exact(manip, direction_deg, radius_mm):
+def test_constant_curvature_in_any_direction_is_exact(
+    manip: Manipulator, direction_deg: Any, radius_mm: Any
+) -> None:
     b = np.radians(direction_deg)
     kappa = np.array([np.cos(b), np.sin(b)]) / radius_mm
     eps = synthetic_strains_ue(manip.fbg, np.tile(kappa, (4, 1)))
@@ -232,11 +237,11 @@ def test_constant_curvature_in_any_direction_is_exact(manip, direction_deg, radi
     assert np.linalg.norm(paper.p_tip_mm[0] - truth) < 1.01 * bound + 1e-9
 
 
-def test_frame_integration_matches_scipy_on_a_helix_and_is_second_order(manip):
+def test_frame_integration_matches_scipy_on_a_helix_and_is_second_order(manip: Manipulator) -> None:
     L = manip.length_mm
     tau = 2 * np.pi / L
 
-    def field(s):
+    def field(s: Any) -> Any:
         return 0.006 * np.array([np.cos(tau * s), np.sin(tau * s)])
 
     truth = curvature_field_shape(field, L)
@@ -253,7 +258,7 @@ def test_frame_integration_matches_scipy_on_a_helix_and_is_second_order(manip):
     assert np.linalg.norm(paper - truth) > 0.3
 
 
-def test_batched_and_scanned_integration_agree(manip):
+def test_batched_and_scanned_integration_agree(manip: Manipulator) -> None:
     grid = BackboneGrid(manip)
     rng = np.random.default_rng(5)
     kappa = rng.normal(0, 0.006, (200, grid.s_mid.size, 2))
@@ -266,7 +271,7 @@ def test_batched_and_scanned_integration_agree(manip):
     assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-12)
 
 
-def test_segment_interpolation_keeps_the_jump_at_the_segment_end(manip):
+def test_segment_interpolation_keeps_the_jump_at_the_segment_end(manip: Manipulator) -> None:
     kappa = np.array([[0.0, 0.005], [0.0, 0.005], [0.0, -0.008], [0.0, -0.008]])
     eps = synthetic_strains_ue(manip.fbg, kappa)
     truth = curvature_field_shape(lambda s: kappa[0] if s < 80 else kappa[2], 160.0, (80.0,))
@@ -281,7 +286,9 @@ def test_segment_interpolation_keeps_the_jump_at_the_segment_end(manip):
     k1=st.tuples(st.floats(-0.01, 0.01), st.floats(-0.01, 0.01)),
     k2=st.tuples(st.floats(-0.012, 0.012), st.floats(-0.012, 0.012)),
 )
-def test_random_two_segment_shapes_reconstruct_to_themselves(manip, k1, k2):
+def test_random_two_segment_shapes_reconstruct_to_themselves(
+    manip: Manipulator, k1: Any, k2: Any
+) -> None:
     """Property: strains synthesised from a piecewise-constant-curvature backbone (any
     directions) reconstruct to that backbone, tip and every node."""
     k1a, k2a = np.array(k1), np.array(k2)
@@ -293,14 +300,14 @@ def test_random_two_segment_shapes_reconstruct_to_themselves(manip, k1, k2):
         assert np.linalg.norm(p - truth) < 1e-7
 
 
-def test_all_stations_dropped_gives_no_shape_not_a_wrong_one(manip):
+def test_all_stations_dropped_gives_no_shape_not_a_wrong_one(manip: Manipulator) -> None:
     eps = np.full((1, 12), 50000.0)
     out = Reconstructor(manip, "interp").reconstruct(eps)
     assert not out.stations.valid.any()
     assert np.isnan(out.p_tip_mm).all()
 
 
-def test_axial_force_is_EA_times_distal_axial_strain(manip):
+def test_axial_force_is_EA_times_distal_axial_strain(manip: Manipulator) -> None:
     eps = synthetic_strains_ue(manip.fbg, np.zeros((4, 2)), axial_ue=-50.0)
     out = Reconstructor(manip, "interp").reconstruct(eps)
     assert out.axial_force_N[0] == pytest.approx(-50e-6 * manip.backbone_axial_stiffness_N)
@@ -308,7 +315,7 @@ def test_axial_force_is_EA_times_distal_axial_strain(manip):
     assert np.isnan(Reconstructor(manip, "interp").reconstruct(eps).axial_force_N[0])
 
 
-def test_natural_cubic_weights_match_scipy():
+def test_natural_cubic_weights_match_scipy() -> None:
     from scipy.interpolate import CubicSpline
 
     from core.fbg.integrate import _natural_cubic
@@ -319,7 +326,7 @@ def test_natural_cubic_weights_match_scipy():
     assert np.allclose(_natural_cubic(s, knots), ref, atol=1e-12)
 
 
-def test_loop_sensor_axial_force_matches_the_reconstructor(manip):
+def test_loop_sensor_axial_force_matches_the_reconstructor(manip: Manipulator) -> None:
     """The loop's E·A·ε₀ (§VI-D) is the full reconstruction's, on the fast path and on the
     fallback (a dropped station), and a uniform strain ε₀ gives E·A·ε₀."""
     from core.fbg import LoopSensor, Reconstructor

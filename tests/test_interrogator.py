@@ -7,11 +7,13 @@ import math
 import socket
 import struct
 import time
+from typing import Any
 
 import numpy as np
 import pytest
 
 from core.fbg import strain_to_wavelengths_nm
+from core.params import Manipulator
 from drivers.errors import DeviceFaultError, MalformedDatagramError
 from drivers.interrogator import (
     SequenceStats,
@@ -21,11 +23,25 @@ from drivers.interrogator import (
     WavelengthParser,
     encode,
 )
-from drivers.interrogator.datagram import REASONS
+from drivers.interrogator.datagram import REASONS, Sample
 from drivers.sim import SimTestbed
 
 
-def wait_for(cond, timeout=3.0):
+def newest(rx: UdpInterrogator) -> Sample:
+    """The receiver's newest sample (there is one)."""
+    s = rx.latest()
+    assert s is not None
+    return s
+
+
+def strain_of(rx: UdpInterrogator) -> tuple[Sample, Any]:
+    """The newest sample and its strains (there is one)."""
+    got = rx.latest_strain_ue()
+    assert got is not None
+    return got
+
+
+def wait_for(cond: Any, timeout: Any = 3.0) -> Any:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         if cond():
@@ -34,12 +50,12 @@ def wait_for(cond, timeout=3.0):
     return False
 
 
-def handled(rx):
+def handled(rx: Any) -> Any:
     st = rx.statistics()
     return st["received"] + st["malformed_total"]
 
 
-def test_datagram_bytes_are_as_documented():
+def test_datagram_bytes_are_as_documented() -> None:
     data = encode(7, 123456789, [1550.125, 1530.5])
     assert data.hex() == (
         "544e4452"  # b"TNDR"
@@ -67,13 +83,15 @@ def test_datagram_bytes_are_as_documented():
         (encode(1, 2, [1550.0] * 11 + [float("nan")]), "nonfinite"),
     ],
 )
-def test_malformed_datagrams_name_their_reason(data, reason):
+def test_malformed_datagrams_name_their_reason(data: Any, reason: Any) -> None:
     with pytest.raises(MalformedDatagramError) as e:
         TendrilParser(expected_count=12).parse(data)
     assert e.value.reason == reason
 
 
-def test_ten_thousand_random_and_malformed_datagrams_are_counted_not_fatal(manip):
+def test_ten_thousand_random_and_malformed_datagrams_are_counted_not_fatal(
+    manip: Manipulator,
+) -> None:
     rng = np.random.default_rng(0)
     good = encode(0, 0, [1550.0] * 12)
     kinds = []
@@ -117,7 +135,7 @@ def test_ten_thousand_random_and_malformed_datagrams_are_counted_not_fatal(manip
         assert rx.latest() is not None  # still running, still serving the loop
 
 
-def test_gaps_duplicates_and_reordering_are_counted_exactly(manip):
+def test_gaps_duplicates_and_reordering_are_counted_exactly(manip: Manipulator) -> None:
     lam = strain_to_wavelengths_nm(np.zeros(12), manip.fbg)[0].tolist()
     seqs = list(range(200))
     for lost in (17, 18, 19, 90, 150):  # 3 gap events: 17–19, 90, 150
@@ -137,18 +155,18 @@ def test_gaps_duplicates_and_reordering_are_counted_exactly(manip):
         assert st["reordered"] == 1
         assert st["gap_events"] == 4  # 17–19, 90, 150, and the swapped pair's jump
         assert st["missing"] == 5
-        assert rx.latest().sequence == 199
+        assert newest(rx).sequence == 199
         assert len(rx.drain()) == len(seqs) and rx.drain() == []
 
 
-def test_sequence_stats_fill_gaps_with_late_arrivals():
+def test_sequence_stats_fill_gaps_with_late_arrivals() -> None:
     st = SequenceStats()
     for s in (0, 1, 4, 2, 3, 3):
         st.add(s)
     assert (st.missing, st.reordered, st.duplicates, st.gap_events) == (0, 2, 1, 1)
 
 
-def test_sequence_stats_stay_exact_over_many_windows_in_fixed_memory():
+def test_sequence_stats_stay_exact_over_many_windows_in_fixed_memory() -> None:
     """The seen-set is a ring of ``window`` slots: after 5 windows of samples it is the same
     size, duplicates within the window are still caught and older ones age out."""
     st = SequenceStats(window=1000)
@@ -163,7 +181,7 @@ def test_sequence_stats_stay_exact_over_many_windows_in_fixed_memory():
         SequenceStats(window=0)
 
 
-def test_simulated_interrogator_streams_the_testbeds_strains(manip):
+def test_simulated_interrogator_streams_the_testbeds_strains(manip: Manipulator) -> None:
     sim = SimTestbed(manip, seed=1)
     with (
         UdpInterrogator(manip.fbg) as rx,
@@ -174,15 +192,15 @@ def test_simulated_interrogator_streams_the_testbeds_strains(manip):
         time.sleep(0.05)
         st = rx.statistics()
         assert st["missing"] == 0 and st["duplicates"] == 0 and st["malformed_total"] == 0
-        sample, strain = rx.latest_strain_ue()
+        sample, strain = strain_of(rx)
         # straight at rest: strains are the calibrated noise (2.6 µε rms) around zero
         assert np.abs(strain).max() < 6 * manip.sim.fbg_noise_ue
         assert sample.received_ns >= sample.stamp_ns
 
 
-def test_a_failing_receiver_thread_is_raised_on_the_next_call(manip):
+def test_a_failing_receiver_thread_is_raised_on_the_next_call(manip: Manipulator) -> None:
     class Broken(WavelengthParser):
-        def parse(self, data):
+        def parse(self, data: Any) -> Sample:
             raise RuntimeError("parser bug")
 
     rx = UdpInterrogator(manip.fbg, parser=Broken())
@@ -198,12 +216,12 @@ def test_a_failing_receiver_thread_is_raised_on_the_next_call(manip):
         rx.latest()
 
 
-def test_rate_is_validated(manip):
+def test_rate_is_validated(manip: Manipulator) -> None:
     with pytest.raises(ValueError, match="rate_hz"):
         SimInterrogator(manip.fbg, lambda: np.zeros(12), 9, rate_hz=50.0)
 
 
-def test_cli_sim_interrogator_sends_to_a_receiver(manip):
+def test_cli_sim_interrogator_sends_to_a_receiver(manip: Manipulator) -> None:
     import subprocess
     import sys
     from pathlib import Path
@@ -242,7 +260,7 @@ def test_cli_sim_interrogator_sends_to_a_receiver(manip):
     assert bad.returncode == 2 and "--rate: must be within 100" in bad.stderr
 
 
-def test_closed_loop_over_real_udp_at_100_hz(manip):
+def test_closed_loop_over_real_udp_at_100_hz(manip: Manipulator) -> None:
     """The loop's sense path over the wire: the simulated testbed streams at 1 kHz over UDP,
     the loop takes the newest sample each 10 ms tick, steers, and moves the testbed."""
     from core.controller import Controller
@@ -263,7 +281,7 @@ def test_closed_loop_over_real_udp_at_100_hz(manip):
         tick = 0
         while tick * ctl.dt_s < path.duration_s:
             t = tick * ctl.dt_s
-            _, strain = rx.latest_strain_ue()
+            _, strain = strain_of(rx)
             meas = sensor.points_xz(strain, float(ctl.q[0]))
             x, v = path.at(t)
             step = ctl.step_xz(t, x, v, meas, sensor.s_nodes_mm)
@@ -281,12 +299,12 @@ def test_closed_loop_over_real_udp_at_100_hz(manip):
 
 
 # --- what the receiver trusts (a spoofed sensor must not move the robot) -----------------------
-def _seen(rx):
+def _seen(rx: Any) -> Any:
     st = rx.statistics()
     return st["received"] + st["malformed_total"] + st["foreign"] + st["unused"]
 
 
-def test_datagrams_from_anyone_but_the_configured_sender_are_dropped(manip):
+def test_datagrams_from_anyone_but_the_configured_sender_are_dropped(manip: Manipulator) -> None:
     lam = strain_to_wavelengths_nm(np.zeros(12), manip.fbg)[0].tolist()
     good = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     good.bind(("127.0.0.1", 0))
@@ -298,18 +316,20 @@ def test_datagrams_from_anyone_but_the_configured_sender_are_dropped(manip):
         for seq in range(2, 50):
             evil.sendto(encode(seq, 0, bent), rx.address)
         assert wait_for(lambda: rx.statistics()["foreign"] == 48)
-        assert rx.latest().sequence == 1 and rx.latest().wavelengths_nm == tuple(lam)
+        assert newest(rx).sequence == 1 and newest(rx).wavelengths_nm == tuple(lam)
         assert rx.statistics()["received"] == 1
     good.close()
     evil.close()
 
 
-def test_a_sequence_jump_cannot_pin_the_stream_and_a_restart_is_taken_up(manip):
+def test_a_sequence_jump_cannot_pin_the_stream_and_a_restart_is_taken_up(
+    manip: Manipulator,
+) -> None:
     lam = strain_to_wavelengths_nm(np.zeros(12), manip.fbg)[0].tolist()
     with UdpInterrogator(manip.fbg) as rx:
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 
-        def send(seqs, n_before):
+        def send(seqs: Any, n_before: Any) -> Any:
             for s in seqs:
                 tx.sendto(encode(s, 0, lam), rx.address)
             assert wait_for(lambda: _seen(rx) >= n_before + len(seqs))
@@ -317,38 +337,38 @@ def test_a_sequence_jump_cannot_pin_the_stream_and_a_restart_is_taken_up(manip):
 
         n = send(range(1, 11), 0)
         n = send([10**9], n)  # one stray datagram far ahead
-        assert rx.latest().sequence == 10
+        assert newest(rx).sequence == 10
         n = send(range(11, 21), n)  # the real stream goes on, and is used
-        assert rx.latest().sequence == 20
+        assert newest(rx).sequence == 20
         n = send([2**64 - 2, 2**64 - 1], n)  # the u64 range's end: no overflow anywhere
-        assert rx.latest().sequence == 20
+        assert newest(rx).sequence == 20
         n = send(range(0, 4), n)  # the interrogator restarted: not yet confirmed
-        assert rx.latest().sequence == 20
+        assert newest(rx).sequence == 20
         n = send([4], n)  # the fifth consistent sample: taken up
-        assert rx.latest().sequence == 4 and rx.statistics()["resyncs"] == 1
+        assert newest(rx).sequence == 4 and rx.statistics()["resyncs"] == 1
         tx.close()
         rx.check()  # the receiver thread is alive
 
 
-def test_an_implausible_grating_drops_its_station_never_the_loop(manip):
+def test_an_implausible_grating_drops_its_station_never_the_loop(manip: Manipulator) -> None:
     """0 nm or 1e9 nm on one grating: the loop gets NaN there (that station dropped, the
     strains of the others exact); a bad grating at every station: the sample is not used."""
     lam = strain_to_wavelengths_nm(np.zeros(12), manip.fbg)[0].tolist()
     with UdpInterrogator(manip.fbg, plausible_nm=20.0) as rx:
         tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         tx.sendto(encode(1, 0, lam), rx.address)
-        assert wait_for(lambda: rx.latest() is not None and rx.latest().sequence == 1)
+        assert wait_for(lambda: rx.latest() is not None and newest(rx).sequence == 1)
         zero = [0.0, *lam[1:]]  # grating 0: station 1
         tx.sendto(encode(2, 0, zero), rx.address)
-        assert wait_for(lambda: rx.latest().sequence == 2)
-        sample, strain = rx.latest_strain_ue()
+        assert wait_for(lambda: newest(rx).sequence == 2)
+        sample, strain = strain_of(rx)
         assert math.isnan(sample.wavelengths_nm[0]) and math.isnan(strain[0])
         assert np.allclose(strain[1:], 0.0, atol=1e-9)
         huge = list(lam)
         huge[5] = 1e9  # station 2
         tx.sendto(encode(3, 0, huge), rx.address)
-        assert wait_for(lambda: rx.latest().sequence == 3)
-        assert np.isnan(rx.latest_strain_ue()[1]).tolist() == [k == 5 for k in range(12)]
+        assert wait_for(lambda: newest(rx).sequence == 3)
+        assert np.isnan(strain_of(rx)[1]).tolist() == [k == 5 for k in range(12)]
         every = list(lam)
         for k in (0, 4, 8, 11):  # one per station: nothing left
             every[k] = 1400.0
@@ -356,10 +376,10 @@ def test_an_implausible_grating_drops_its_station_never_the_loop(manip):
         assert wait_for(lambda: _seen(rx) >= 4)
         st = rx.statistics()
         assert st["implausible"] == 3 and st["unused"] == 1
-        assert rx.latest().sequence == 3  # the loop keeps the last usable sample (then stale)
+        assert newest(rx).sequence == 3  # the loop keeps the last usable sample (then stale)
         tx.sendto(encode(5, 0, lam), rx.address)
-        assert wait_for(lambda: rx.latest().sequence == 5)
-        assert not np.isnan(rx.latest_strain_ue()[1]).any()
+        assert wait_for(lambda: newest(rx).sequence == 5)
+        assert not np.isnan(strain_of(rx)[1]).any()
         # the recording keeps what came
         raw = [s.wavelengths_nm for s in rx.drain()]
         assert raw[1][0] == 0.0 and raw[2][5] == 1e9

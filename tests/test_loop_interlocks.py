@@ -7,15 +7,17 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 import pytest
 
 from core.params import testbed
 from drivers.cia402.protocol import State
+from drivers.cia402.roles import CanopenAxes
 from drivers.config import DeviceSettings
 from drivers.devices import open_devices
+from drivers.sim.rig import SimRig
 from server.rt.loop import RealtimeLoop
 from server.rt.protocol import Command, Heartbeat, LoopLimits, command_for
 from tests.loop_helpers import wave_path
@@ -27,11 +29,13 @@ PERIOD_S = 1.0 / RATE_HZ
 class Harness:
     """A :class:`RealtimeLoop` on the simulated devices, ticked by the test at its rate."""
 
-    def __init__(self, limits: LoopLimits | None = None, settings: DeviceSettings | None = None):
+    def __init__(
+        self, limits: LoopLimits | None = None, settings: DeviceSettings | None = None
+    ) -> None:
         self.manip = testbed()  # 100 Hz
         self.dev = open_devices(self.manip, settings or DeviceSettings(sim_process=False))
         self.dev.tendons.home()
-        self.out: list[tuple[str, dict]] = []
+        self.out: list[tuple[str, Any]] = []
         self.loop = RealtimeLoop(
             self.manip, self.dev, lambda kind, p: self.out.append((kind, p)), limits
         )
@@ -48,7 +52,7 @@ class Harness:
             else:
                 self.t_next = time.monotonic_ns()
 
-    def command(self, op: str, **kw) -> dict:
+    def command(self, op: str, **kw: Any) -> dict[str, Any]:
         """Command ``op``; its reply as a dict (``error``: the refusal's message or None)."""
         self._cid += 1
         self.loop.submit(command_for(op, **kw), self._cid)
@@ -56,7 +60,7 @@ class Harness:
         r = next(p for k, p in reversed(self.out) if k == "reply" and p.id == self._cid)
         return {"ok": r.ok, "error": r.message or None, "code": r.code, "state": r.state, **r.data}
 
-    def start(self, path=None) -> None:
+    def start(self, path: Any = None) -> None:
         """Idle → armed → (ramp to the start pose) → start on ``path`` (the wave path), as
         soon as the loop takes it (an interlock may stop the run from its first tick)."""
         self.tick(20)  # FBG samples arriving
@@ -72,16 +76,17 @@ class Harness:
         assert self.loop.state == "running", self.loop.reason
         self.tick(20)
 
-    def hold_fbg(self):
+    def hold_fbg(self) -> Any:
         """Freeze what the loop reads from the interrogator, as when its receiver has not run
         (the samples wait unread); returns a function that lets it go."""
         strain = self.dev.strain
         frozen = strain.latest()
-        strain.latest = lambda: frozen
+        strain.latest = lambda: frozen  # type: ignore[method-assign]  # the receiver held
         self.tick()  # the loop has read it: from here on, nothing new
         return lambda: vars(strain).pop("latest")
 
     def drives_enabled(self) -> list[bool]:
+        assert isinstance(self.dev.rig, SimRig)
         return [d.state == State.OPERATION_ENABLED for d in self.dev.rig.drives]
 
     def close(self) -> None:
@@ -89,13 +94,13 @@ class Harness:
 
 
 @pytest.fixture
-def rig():
+def rig() -> Any:
     h = Harness()
     yield h
     h.close()
 
 
-def test_stale_fbg_data_is_a_fault_within_its_bound(rig):
+def test_stale_fbg_data_is_a_fault_within_its_bound(rig: Any) -> None:
     """On the loop's own clock (``tick(now_ns)``, here a clock the test drives a period a tick,
     whatever the machine's load): the fault comes at the first tick past the bound."""
     rig.run()
@@ -121,7 +126,7 @@ def test_stale_fbg_data_is_a_fault_within_its_bound(rig):
     assert events and events[-1]["message"] == rig.loop.reason
 
 
-def test_a_stall_of_the_loop_is_not_blamed_on_the_sensor(rig):
+def test_a_stall_of_the_loop_is_not_blamed_on_the_sensor(rig: Any) -> None:
     """The loop's CPU taken for 3 stale bounds: the first tick back reads what the receiver
     had before (it has not run yet). The run goes on."""
     rig.run()
@@ -135,7 +140,7 @@ def test_a_stall_of_the_loop_is_not_blamed_on_the_sensor(rig):
     assert rig.loop.away_ns / 1e6 >= 3 * rig.loop.limits.stale_ms - PERIOD_S * 1e3
 
 
-def test_a_sensor_that_died_while_the_loop_was_away_is_found_within_the_bound(rig):
+def test_a_sensor_that_died_while_the_loop_was_away_is_found_within_the_bound(rig: Any) -> None:
     rig.run()
     rig.hold_fbg()  # and never let go: no new sample after this
     time.sleep(3 * rig.loop.limits.stale_ms / 1e3)
@@ -148,7 +153,7 @@ def test_a_sensor_that_died_while_the_loop_was_away_is_found_within_the_bound(ri
     assert (time.monotonic() - back) * 1e3 <= rig.loop.limits.stale_ms + 3 * PERIOD_S * 1e3
 
 
-def test_a_drive_fault_stops_motion_and_names_the_drive(rig):
+def test_a_drive_fault_stops_motion_and_names_the_drive(rig: Any) -> None:
     rig.run()
     rig.dev.rig.drive("tendon1").inject("emcy", 0x2310)
     for _ in range(20):
@@ -162,7 +167,7 @@ def test_a_drive_fault_stops_motion_and_names_the_drive(rig):
     assert rig.loop.state == "idle"
 
 
-def test_tracking_error_over_its_bound_is_a_fault():
+def test_tracking_error_over_its_bound_is_a_fault() -> None:
     h = Harness(LoopLimits(max_error_mm=0.02))
     try:
         h.start()
@@ -181,7 +186,7 @@ def test_tracking_error_over_its_bound_is_a_fault():
         h.close()
 
 
-def test_a_refused_command_says_what_kind_of_refusal_in_a_code(rig):
+def test_a_refused_command_says_what_kind_of_refusal_in_a_code(rig: Any) -> None:
     """The server decides on a reply's ``code``, never on its text: a command in the wrong
     state, a start while the arm ramp still moves, an unknown command."""
     rig.tick(20)
@@ -215,13 +220,13 @@ def test_a_refused_command_says_what_kind_of_refusal_in_a_code(rig):
     assert "still moving to the start pose" in r["error"]
 
 
-def _obstacle(x: float, z: float, r: float, vx: float = 0.0, name: str = "ob"):
+def _obstacle(x: float, z: float, r: float, vx: float = 0.0, name: str = "ob") -> Any:
     from core.obstacles import Obstacle
 
     return Obstacle("circle", (x, 0.0, z), r, velocity_mm_per_s=(vx, 0.0, 0.0), name=name)
 
 
-def test_a_run_ends_in_done_holding_its_pose(rig):
+def test_a_run_ends_in_done_holding_its_pose(rig: Any) -> None:
     """At the end of the path and its last dwell the run completes: ``done``, an event, the
     run's time (and the obstacles' timed motion) stops, the drives hold the pose."""
     from core.trajectory import timed_path
@@ -245,7 +250,7 @@ def test_a_run_ends_in_done_holding_its_pose(rig):
     assert rig.command("reset")["ok"] and rig.loop.state == "idle"
 
 
-def test_contact_with_a_moving_obstacle_stops_the_run_and_names_it(rig):
+def test_contact_with_a_moving_obstacle_stops_the_run_and_names_it(rig: Any) -> None:
     """Closed loop without avoidance, an obstacle driven into the shaft: a proximity warning
     within ε, then the contact interlock stops the run, naming the obstacle and the depth."""
     assert rig.command("mode", mode="cl-noa")["ok"]
@@ -263,7 +268,7 @@ def test_contact_with_a_moving_obstacle_stops_the_run_and_names_it(rig):
     assert kinds.index(("proximity", "warning")) < kinds.index(("stopped", "warning"))
 
 
-def test_arm_refuses_a_ramp_that_would_sweep_through_an_obstacle(rig):
+def test_arm_refuses_a_ramp_that_would_sweep_through_an_obstacle(rig: Any) -> None:
     """Left bent after a stop, the shaft would sweep through an obstacle placed between it and
     the straight start pose: arm is refused, naming it; moved away, arm goes."""
     from core.trajectory import timed_path
@@ -289,7 +294,7 @@ def test_arm_refuses_a_ramp_that_would_sweep_through_an_obstacle(rig):
     assert rig.command("arm")["ok"]
 
 
-def test_arm_takes_a_shaft_left_beside_an_obstacle_away_from_it(rig):
+def test_arm_takes_a_shaft_left_beside_an_obstacle_away_from_it(rig: Any) -> None:
     """Stopped within the clearance of an obstacle (here 1 mm into it), the shaft arms: the ramp
     to the straight start pose takes it away, which is the only way out. The ramp ends clear."""
     from core.trajectory import timed_path
@@ -317,14 +322,14 @@ def test_arm_takes_a_shaft_left_beside_an_obstacle_away_from_it(rig):
     assert abs(float(rig.loop._meas[-1].real)) < 3.0  # straight again, away from it
 
 
-def test_a_tare_refuses_stale_scattered_drifting_or_far_shifted_samples():
+def test_a_tare_refuses_stale_scattered_drifting_or_far_shifted_samples() -> None:
     h = Harness()
     try:
         h.tick(30)
         lam0 = h.loop.manip.fbg.reference_wavelengths_nm
         # stale: the receiver has had nothing new for longer than the bound
         h.loop._last_sample_ns = time.monotonic_ns() - int(1e9)
-        h.loop.dev.strain.latest_strain_ue = lambda: None  # nothing new arrives
+        h.loop.dev.strain.latest_strain_ue = lambda: None  # type: ignore[method-assign]
         r = h.command("tare")
         assert not r["ok"] and "stale" in r["error"]
         del h.loop.dev.strain.latest_strain_ue
@@ -360,13 +365,13 @@ def test_a_tare_refuses_stale_scattered_drifting_or_far_shifted_samples():
         h.close()
 
 
-def test_sequence_numbers_over_the_u64_range_reach_the_recording_unharmed():
+def test_sequence_numbers_over_the_u64_range_reach_the_recording_unharmed() -> None:
     from drivers.interrogator.datagram import Sample
 
     h = Harness()
     try:
         big = [Sample(2**64 - 20 + k, 2**64 - 5, (1530.0,) * 12, 0) for k in range(15)]
-        h.loop.dev.strain.drain = lambda: big  # as the receiver would hand them over
+        h.loop.dev.strain.drain = lambda: big  # type: ignore[method-assign]  # as received
         h.tick()  # more than 10: the numpy columns (were int64: OverflowError)
         raw = [p for k, p in h.out if k == "fbg"]
         assert [int(x) for m in raw for x in m["sequence"]] == [s.sequence for s in big]
@@ -375,7 +380,7 @@ def test_sequence_numbers_over_the_u64_range_reach_the_recording_unharmed():
         h.close()
 
 
-def test_a_tick_that_keeps_failing_publishes_the_fault_not_the_last_good_state():
+def test_a_tick_that_keeps_failing_publishes_the_fault_not_the_last_good_state() -> None:
     h = Harness()
     try:
         h.start()
@@ -388,7 +393,7 @@ def test_a_tick_that_keeps_failing_publishes_the_fault_not_the_last_good_state()
         h.close()
 
 
-def test_a_cycle_divider_sends_the_drives_every_nth_tick():
+def test_a_cycle_divider_sends_the_drives_every_nth_tick() -> None:
     """can.cycle_divider = 2: the loop senses and controls every tick, the RPDOs and SYNC go
     out every second one (what puts the testbed's 5 axes at 500 Hz under a 1 kHz loop)."""
     from drivers.config import CanSettings
@@ -396,6 +401,7 @@ def test_a_cycle_divider_sends_the_drives_every_nth_tick():
     h = Harness(settings=DeviceSettings(sim_process=False, can=CanSettings(cycle_divider=2)))
     try:
         h.start()
+        assert isinstance(h.dev.tendons, CanopenAxes)
         net = h.dev.tendons.network
         before, ticks = net.sync_count, 40
         h.tick(ticks)
@@ -405,7 +411,7 @@ def test_a_cycle_divider_sends_the_drives_every_nth_tick():
         h.close()
 
 
-def test_a_grating_outside_its_window_drops_its_station_and_the_run_goes_on(rig):
+def test_a_grating_outside_its_window_drops_its_station_and_the_run_goes_on(rig: Any) -> None:
     """A grating that reads outside its window (here: the receiver's λ₀ for grating 4 moved
     30 nm, as a wrong channel would look) is held back: station 2 is dropped, the loop senses
     the shape from the other three and keeps tracking; an event says so, and when the grating

@@ -1,5 +1,6 @@
 import math
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -7,7 +8,7 @@ from core.errors import ParameterError
 from core.params import load_manipulator, manipulator_from_dict, testbed
 
 
-def test_testbed_matches_table_1():
+def test_testbed_matches_table_1() -> None:
     m = testbed()
     assert m.length_mm == 160.0
     assert [s.length_mm for s in m.segments] == [80.0, 80.0]
@@ -22,7 +23,7 @@ def test_testbed_matches_table_1():
     assert m.default_links == 20
 
 
-def test_toml_overrides_preset(tmp_path: Path):
+def test_toml_overrides_preset(tmp_path: Path) -> None:
     f = tmp_path / "lab.toml"
     f.write_text(
         'name = "lab"\n[rigid_link]\nlinks_per_segment = 15\n'
@@ -74,14 +75,14 @@ def test_toml_overrides_preset(tmp_path: Path):
         ({"sensing": {"force_prior_N": -1.0}}, "sensing.force_prior_N"),
     ],
 )
-def test_bad_values_name_their_field(data, field):
+def test_bad_values_name_their_field(data: Any, field: Any) -> None:
     with pytest.raises(ParameterError) as e:
         manipulator_from_dict(data, testbed())
     assert e.value.field == field
     assert str(e.value).startswith(field + ":")
 
 
-def test_bad_toml_is_reported(tmp_path: Path):
+def test_bad_toml_is_reported(tmp_path: Path) -> None:
     f = tmp_path / "bad.toml"
     f.write_text("name = \n")
     with pytest.raises(ParameterError, match="invalid TOML"):
@@ -90,12 +91,12 @@ def test_bad_toml_is_reported(tmp_path: Path):
         load_manipulator(tmp_path / "missing.toml")
 
 
-def test_round_trip_through_dict():
+def test_round_trip_through_dict() -> None:
     m = testbed()
     assert manipulator_from_dict(m.to_dict()) == m
 
 
-def test_sensing_and_temperature_settings_load_from_toml(tmp_path: Path):
+def test_sensing_and_temperature_settings_load_from_toml(tmp_path: Path) -> None:
     f = tmp_path / "lab.toml"
     f.write_text(
         '[fbg]\ntemperature_reference_nm = 1585.0\ntemperature_compensation = "reference"\n'
@@ -106,7 +107,7 @@ def test_sensing_and_temperature_settings_load_from_toml(tmp_path: Path):
     assert m.sensing.interpolation == "cubic" and m.sensing.model_planar
 
 
-def test_a_new_array_layout_drops_the_presets_reference_wavelengths():
+def test_a_new_array_layout_drops_the_presets_reference_wavelengths() -> None:
     m = manipulator_from_dict({"fbg": {"stations_mm": [30.0, 90.0, 150.0]}}, testbed())
     assert m.fbg.reference_wavelengths_nm == ()  # to be tared, not silently mismatched
     assert m.fbg.strain_order[:4] == ("s1a", "s1b", "s1c", "s2a")

@@ -21,11 +21,11 @@ def mask(line: str) -> str:
     return re.sub(r"\d+(\.\d+)? ms", "<t> ms", line.rstrip())
 
 
-def test_readme_has_examples():
+def test_readme_has_examples() -> None:
     assert len(console_blocks()) >= 2
 
 
-def test_readme_console_examples_print_what_they_say(tmp_path):
+def test_readme_console_examples_print_what_they_say(tmp_path: Path) -> None:
     cli = f"{sys.executable} -m server.cli"
     for block in console_blocks():
         script, expected = [], []

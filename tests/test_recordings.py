@@ -14,10 +14,12 @@ import time
 import tomllib
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import pytest
 from pydantic import BaseModel
 
+from core.params import Manipulator
 from drivers.config import load_config
 from recordings.channels import ChannelSpec, json_channel
 from recordings.reader import read_session
@@ -32,7 +34,7 @@ from tests.viewer_checks import node_check, official_decode, rerun_entities
 FOXGLOVE_TOPICS = {"/scene", "/tip", "/log", "/backbone/measured"}
 
 
-def _walk(node, path=""):
+def _walk(node: Any, path: Any = "") -> Any:
     if isinstance(node, dict):
         yield path, node
         for k, v in node.items():
@@ -43,7 +45,7 @@ def _walk(node, path=""):
 
 
 # --- schemas the viewers read ----------------------------------------------------------------
-def test_telemetry_schema_is_plain_for_the_viewers():
+def test_telemetry_schema_is_plain_for_the_viewers() -> None:
     s = viewer_schema(Telemetry.model_json_schema(), ["measured_xz", "model_xz"])
     for path, node in _walk(s):
         assert "anyOf" not in node and "$ref" not in node, path
@@ -56,7 +58,7 @@ def test_telemetry_schema_is_plain_for_the_viewers():
     assert raw["properties"]["samples"]["items"]["properties"]["wavelengths_nm"]["type"] == "array"
 
 
-def test_a_schema_viewers_cannot_read_is_refused_naming_the_field():
+def test_a_schema_viewers_cannot_read_is_refused_naming_the_field() -> None:
     class Bad(BaseModel):
         grid: list[list[float]]
 
@@ -72,14 +74,14 @@ def test_a_schema_viewers_cannot_read_is_refused_naming_the_field():
         viewer_schema(Telemetry.model_json_schema(), ["nope"])
 
 
-def test_backbone_points_round_trip():
+def test_backbone_points_round_trip() -> None:
     m = {"measured_xz": [[1.0, 2.0], [3.0, 4.5]], "model_xz": None, "tick": 3}
     rec = points_to_objects(dict(m), ["measured_xz", "model_xz"])
     assert rec["measured_xz"] == [{"x": 1.0, "z": 2.0}, {"x": 3.0, "z": 4.5}]
     assert points_from_objects(rec, ["measured_xz", "model_xz"]) == m
 
 
-def _raw_json_channel(schema: dict) -> ChannelSpec:
+def _raw_json_channel(schema: dict[str, Any]) -> ChannelSpec:
     """A JSON channel that bypasses the checks of :func:`json_channel` (as the old writer)."""
     from recordings.jsonenc import json_bytes
 
@@ -88,7 +90,7 @@ def _raw_json_channel(schema: dict) -> ChannelSpec:
     )
 
 
-def test_the_viewer_check_rejects_what_the_viewers_reject(tmp_path):
+def test_the_viewer_check_rejects_what_the_viewers_reject(tmp_path: Path) -> None:
     """The checker can fail: the two channel faults Lichtblick reported on the old files, a
     null value, an undeclared field, and a file without its index."""
     f = tmp_path / "old.mcap"
@@ -119,14 +121,14 @@ def test_the_viewer_check_rejects_what_the_viewers_reject(tmp_path):
 
 # --- a headless experiment -------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def experiment_file(tmp_path_factory):
+def experiment_file(tmp_path_factory: pytest.TempPathFactory) -> Any:
     f = tmp_path_factory.mktemp("exp") / "case1.mcap"
     started = time.time_ns()
     run("experiment", "case1", "--mode", "cl", "--record", str(f))
     return f, started
 
 
-def test_headless_experiment_opens_in_every_viewer(experiment_file, tmp_path):
+def test_headless_experiment_opens_in_every_viewer(experiment_file: Any, tmp_path: Path) -> None:
     f, started_ns = experiment_file
     r = node_check(f)
     assert r["ok"], r
@@ -158,7 +160,9 @@ def test_headless_experiment_opens_in_every_viewer(experiment_file, tmp_path):
     assert "/scene" in ents
 
 
-def test_experiment_file_carries_its_configuration_as_toml(experiment_file, tmp_path, manip):
+def test_experiment_file_carries_its_configuration_as_toml(
+    experiment_file: Any, tmp_path: Path, manip: Manipulator
+) -> None:
     f, _ = experiment_file
     s = read_session(f)
     text = s.attachments["config.toml"].decode()
@@ -176,7 +180,7 @@ def test_experiment_file_carries_its_configuration_as_toml(experiment_file, tmp_
 
 
 # --- the writer's clock ----------------------------------------------------------------------
-def test_log_times_are_monotonic_stamps_on_the_epoch(tmp_path):
+def test_log_times_are_monotonic_stamps_on_the_epoch(tmp_path: Path) -> None:
     f = tmp_path / "t.mcap"
     ch = {"/x": json_channel("t.X", {"type": "object", "properties": {"k": {"type": "integer"}}})}
     rec = SessionRecorder(f, ch, {})
@@ -239,7 +243,7 @@ def _crashed_file(path: Path) -> None:
         p.wait(10)
 
 
-def test_a_crashed_file_is_finished_by_tendril_recover(tmp_path):
+def test_a_crashed_file_is_finished_by_tendril_recover(tmp_path: Path) -> None:
     f = tmp_path / "crash.mcap"
     _crashed_file(f)
     before = read_session(f)
@@ -266,7 +270,7 @@ def test_a_crashed_file_is_finished_by_tendril_recover(tmp_path):
     assert f.read_bytes() == data
 
 
-def test_recover_leaves_a_file_it_cannot_recover_untouched(tmp_path):
+def test_recover_leaves_a_file_it_cannot_recover_untouched(tmp_path: Path) -> None:
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 40)
     with pytest.raises(RecoverError, match="not a Tendril session"):

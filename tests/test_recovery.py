@@ -8,6 +8,7 @@ import os
 import signal
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
@@ -25,7 +26,7 @@ def _children(pid: int) -> list[int]:
 
 
 @pytest.fixture
-def client(tmp_path):
+def client(tmp_path: Path) -> Any:
     app = create_app(ServeSettings(viser_port=None, data_dir=tmp_path))
     with TestClient(app, base_url=BASE) as c:
         r = c.post("/api/control", headers={"X-Tendril-Client": "op"})
@@ -43,11 +44,11 @@ def _policies(pid: int) -> dict[int, int]:
     return out
 
 
-def _state(c):
+def _state(c: Any) -> Any:
     return c.get("/api/state").json()
 
 
-def _wait(c, want, timeout):
+def _wait(c: Any, want: Any, timeout: Any) -> Any:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         s = _state(c)
@@ -58,7 +59,7 @@ def _wait(c, want, timeout):
     raise AssertionError(f"state {_state(c)}, wanted {want}")
 
 
-def _run(c):
+def _run(c: Any) -> None:
     assert c.post("/api/scenarios/case1/load", headers=c.op).status_code == 200
     assert c.post("/api/arm", headers=c.op).status_code == 200
     r = c.post("/api/start", headers=c.op)
@@ -67,7 +68,7 @@ def _run(c):
 
 
 @pytest.mark.timeout(120)
-def test_device_death_is_a_fault_and_reset_brings_the_devices_back(client):
+def test_device_death_is_a_fault_and_reset_brings_the_devices_back(client: Any) -> None:
     c = client
     _run(c)
     worker = c.console.loop.proc.pid
@@ -100,7 +101,7 @@ def test_device_death_is_a_fault_and_reset_brings_the_devices_back(client):
 
 
 @pytest.mark.timeout(120)
-def test_worker_death_is_a_fault_and_reset_starts_a_new_worker(client):
+def test_worker_death_is_a_fault_and_reset_starts_a_new_worker(client: Any) -> None:
     c = client
     _run(c)
     uid = _state(c)["session"]
@@ -126,8 +127,8 @@ def test_worker_death_is_a_fault_and_reset_starts_a_new_worker(client):
 
 @pytest.mark.timeout(120)
 def test_a_loop_that_does_not_restart_after_a_configuration_change_is_a_fault_with_a_way_out(
-    client,
-):
+    client: Any,
+) -> None:
     """PUT /api/config restarts the loop; when the new one does not start (CI once: the
     simulated devices' port taken meanwhile) the answer is a 409 naming why (it was a 500),
     the state is fault with that reason, and reset starts a loop."""

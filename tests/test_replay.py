@@ -4,6 +4,8 @@ paper's Table II metrics from the file: they must equal the experiment's own sum
 from __future__ import annotations
 
 import json
+from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -14,7 +16,7 @@ from tests.test_cli import run
 
 
 @pytest.mark.timeout(240)
-def test_experiment_record_then_replay_gives_the_same_table_ii_row(tmp_path):
+def test_experiment_record_then_replay_gives_the_same_table_ii_row(tmp_path: Path) -> None:
     f = tmp_path / "case1.mcap"
     out = run("experiment", "case1", "--mode", "cl", "--json", "--record", str(f))
     row = json.loads(out.stdout)["modes"]["cl"]
@@ -35,7 +37,7 @@ def test_experiment_record_then_replay_gives_the_same_table_ii_row(tmp_path):
     assert "mean_error_mm" in text and "complete" in text
 
 
-def test_replay_refuses_what_is_not_a_session(tmp_path):
+def test_replay_refuses_what_is_not_a_session(tmp_path: Path) -> None:
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all")
     p = run("replay", str(junk), check=False)
@@ -44,7 +46,7 @@ def test_replay_refuses_what_is_not_a_session(tmp_path):
     assert p.returncode == 2 and "does not exist" in p.stderr
 
 
-def test_display_rate_replay_keeps_every_state_however_short(tmp_path):
+def test_display_rate_replay_keeps_every_state_however_short(tmp_path: Path) -> None:
     """Thinned to 10 frames a second from 1 kHz ticks, a state that lasted one tick (armed, a
     fault) is still a frame; the rest stay ≥ 100 ms apart."""
     from recordings.replay import replay_frames
@@ -74,7 +76,7 @@ def test_display_rate_replay_keeps_every_state_however_short(tmp_path):
     assert len(rep.frames) <= 19 + 4  # 1.8 s at 10 Hz, plus the four state changes
 
 
-def test_replay_places_each_event_at_its_frame_and_carries_no_stale_model(tmp_path):
+def test_replay_places_each_event_at_its_frame_and_carries_no_stale_model(tmp_path: Path) -> None:
     """The scrubber's markers: each ``/events`` message with the index of the first frame at or
     after it. A model backbone published while a controller ran is not carried into frames
     without one (armed again: the ramp has no controller, so no model)."""
@@ -90,7 +92,11 @@ def test_replay_places_each_event_at_its_frame_and_carries_no_stale_model(tmp_pa
     for k in range(300):  # 300 ms at 1 kHz: running (bends, model every 10 ticks), then armed
         running = k < 150
         stamp = t0 + k * 1_000_000
-        tick = {"tick": k, "stamp_ns": stamp, "state": "running" if running else "armed"}
+        tick: dict[str, Any] = {
+            "tick": k,
+            "stamp_ns": stamp,
+            "state": "running" if running else "armed",
+        }
         if running:
             tick["bend_deg"] = [1.0, 2.0]
             if k % 10 == 0:
@@ -103,9 +109,9 @@ def test_replay_places_each_event_at_its_frame_and_carries_no_stale_model(tmp_pa
     rep = replay_frames(f, hz=20)  # a frame every 50 ms, plus the state change
     assert [e["message"] for e in rep.events] == ["at 0", "at 149", "at 150", "at 299"]
     stamps = [fr["stamp_ns"] for fr in rep.frames]
-    for ev in rep.events:
-        i = ev["frame"]
-        assert stamps[i] >= ev["stamp_ns"] or i == len(stamps) - 1
-        assert i == 0 or stamps[i - 1] < ev["stamp_ns"]
+    for e in rep.events:
+        i = e["frame"]
+        assert stamps[i] >= e["stamp_ns"] or i == len(stamps) - 1
+        assert i == 0 or stamps[i - 1] < e["stamp_ns"]
     for fr in rep.frames:
         assert (fr["model_xz"] is not None) == (fr["state"] == "running"), fr["tick"]

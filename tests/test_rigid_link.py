@@ -1,5 +1,7 @@
 """Rigid-link kinematics, Jacobians and statics against closed forms and finite differences."""
 
+from typing import Any
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -7,6 +9,7 @@ from hypothesis import strategies as st
 
 from core.errors import ConvergenceError, ParameterError, SolverError
 from core.loads import Loads, PointForce, PointMoment
+from core.params import Manipulator
 from core.rigid_link import (
     Chain,
     angular_difference,
@@ -24,7 +27,7 @@ from core.statics import RigidLinkStatics
 RNG = np.random.default_rng(42)
 
 
-def _fd_point_jacobian(chain, a, s, h=1e-6):
+def _fd_point_jacobian(chain: Any, a: Any, s: Any, h: Any = 1e-6) -> Any:
     n = a.size
     J = np.zeros((6, n))
     for k in range(n):
@@ -38,19 +41,19 @@ def _fd_point_jacobian(chain, a, s, h=1e-6):
     return J
 
 
-def _rel(J, Jfd):
+def _rel(J: Any, Jfd: Any) -> Any:
     return np.max(np.abs(J - Jfd)) / np.max(np.abs(Jfd))
 
 
 @pytest.mark.parametrize("s_mm", [160.0, 80.0, 47.3, 12.0])
-def test_point_jacobian_matches_finite_differences(manip, s_mm):
+def test_point_jacobian_matches_finite_differences(manip: Manipulator, s_mm: Any) -> None:
     chain = Chain.from_manipulator(manip, 20)
     a = RNG.normal(scale=0.15, size=(chain.n_joints, 2))
     st_ = forward_kinematics(chain, a)
     assert _rel(point_jacobian(st_, s_mm), _fd_point_jacobian(chain, a, s_mm)) < 1e-6
 
 
-def test_paper_jacobian_matches_finite_differences_in_phi_theta(manip):
+def test_paper_jacobian_matches_finite_differences_in_phi_theta(manip: Manipulator) -> None:
     chain = Chain.from_manipulator(manip, 10)
     q = np.c_[RNG.uniform(-np.pi, np.pi, chain.n_joints), RNG.uniform(0.05, 0.3, chain.n_joints)]
     np.testing.assert_allclose(paper_angles(from_paper_angles(q)), q, atol=1e-12)
@@ -69,7 +72,9 @@ def test_paper_jacobian_matches_finite_differences_in_phi_theta(manip):
 
 @pytest.mark.parametrize("planar", [True, False])
 @pytest.mark.parametrize("s_mm", [160.0, 70.0])
-def test_reduced_jacobian_matches_finite_differences(manip, planar, s_mm):
+def test_reduced_jacobian_matches_finite_differences(
+    manip: Manipulator, planar: Any, s_mm: Any
+) -> None:
     chain = Chain.from_manipulator(manip, 20)
     q = np.r_[12.0, [0.4, -0.7]] if planar else np.r_[12.0, [0.3, 0.4, -0.2, -0.6]]
     J = reduced_jacobian(reduced_state(chain, q, planar), chain, s_mm, planar)
@@ -87,7 +92,7 @@ def test_reduced_jacobian_matches_finite_differences(manip, planar, s_mm):
     np.testing.assert_allclose(J[:, 0], [0, 0, 0, 0, 0, 1])
 
 
-def test_reduced_bend_angles_are_segment_tip_angles(manip):
+def test_reduced_bend_angles_are_segment_tip_angles(manip: Manipulator) -> None:
     chain = Chain.from_manipulator(manip, 20)
     st_ = reduced_state(chain, np.r_[0.0, 0.3, 0.5], planar=True)
     # Constant curvature per segment: the tangent at the tip turns by the sum of the bends.
@@ -95,7 +100,7 @@ def test_reduced_bend_angles_are_segment_tip_angles(manip):
     assert tip_angle == pytest.approx(0.8, abs=1e-12)
 
 
-def test_statics_jacobian_matches_finite_differences(manip):
+def test_statics_jacobian_matches_finite_differences(manip: Manipulator) -> None:
     chain = Chain.from_manipulator(manip, 12)
     loads = Loads(
         (
@@ -117,7 +122,7 @@ def test_statics_jacobian_matches_finite_differences(manip):
     assert _rel(J, Jfd) < 1e-6
 
 
-def test_zero_load_is_straight(manip):
+def test_zero_load_is_straight(manip: Manipulator) -> None:
     chain = Chain.from_manipulator(manip, 20)
     sol = RigidLinkStatics(chain, Loads()).solve()
     np.testing.assert_allclose(sol.state.p[:, :2], 0.0, atol=1e-15)
@@ -125,7 +130,7 @@ def test_zero_load_is_straight(manip):
 
 
 @pytest.mark.parametrize("n_links", [10, 20, 40])
-def test_pure_end_moment_gives_circular_arc(manip, n_links):
+def test_pure_end_moment_gives_circular_arc(manip: Manipulator, n_links: Any) -> None:
     """Joints of a chain bent by a tip moment lie on a circle tangent to z at the base, whose
     radius tends to EI/M at second order."""
     EI = manip.backbone_bending_stiffness_Nmm2
@@ -146,7 +151,7 @@ def test_pure_end_moment_gives_circular_arc(manip, n_links):
     assert np.arctan2(st_.R_tip[0, 2], st_.R_tip[2, 2]) == pytest.approx(kappa * 160.0, rel=1e-10)
 
 
-def test_small_tip_force_matches_cantilever(manip):
+def test_small_tip_force_matches_cantilever(manip: Manipulator) -> None:
     EI = manip.backbone_bending_stiffness_Nmm2
     F, L = 0.002, 160.0
     chain = Chain.from_manipulator(manip, 20)
@@ -157,7 +162,7 @@ def test_small_tip_force_matches_cantilever(manip):
 
 @settings(max_examples=15, deadline=None)
 @given(st.floats(-np.pi, np.pi))
-def test_rotated_loads_give_rotated_shape(beta):
+def test_rotated_loads_give_rotated_shape(beta: Any) -> None:
     from core.params import testbed
 
     chain = Chain.from_manipulator(testbed(), 10)
@@ -175,7 +180,7 @@ def test_rotated_loads_give_rotated_shape(beta):
     np.testing.assert_allclose(p1, p0 @ Rz.T, atol=1e-5)
 
 
-def test_mirrored_loads_give_mirrored_shape(manip):
+def test_mirrored_loads_give_mirrored_shape(manip: Manipulator) -> None:
     chain = Chain.from_manipulator(manip, 20)
     base = Loads((PointMoment(80.0, (60.0, 100.0, 0.0)),), (PointForce(160.0, (0.0, 0.1, 0.0)),))
     # Mirror y → −y: a polar vector flips y; an axial vector (moment) flips x and z.
@@ -186,7 +191,7 @@ def test_mirrored_loads_give_mirrored_shape(manip):
     assert np.max(np.abs(p0[:, 1])) > 1.0  # the case is really out of plane
 
 
-def test_warm_start_reaches_same_solution_faster(manip):
+def test_warm_start_reaches_same_solution_faster(manip: Manipulator) -> None:
     chain = Chain.from_manipulator(manip, 20)
     loads = Loads(
         (PointMoment(80.0, (0.0, 150.0, 0.0)), PointMoment(160.0, (0.0, -125.0, 0.0))),
@@ -204,7 +209,7 @@ def test_warm_start_reaches_same_solution_faster(manip):
     assert warm.iterations < ref.iterations
 
 
-def test_bad_loads_are_rejected_with_their_field(manip):
+def test_bad_loads_are_rejected_with_their_field(manip: Manipulator) -> None:
     chain = Chain.from_manipulator(manip, 20)
     with pytest.raises(ParameterError, match=r"moments\[0\]\.s_mm"):
         RigidLinkStatics(chain, Loads((PointMoment(170.0, (0, 1, 0)),)))
@@ -214,7 +219,7 @@ def test_bad_loads_are_rejected_with_their_field(manip):
         Chain.from_manipulator(manip, 0)
 
 
-def test_loads_beyond_the_model_raise(manip):
+def test_loads_beyond_the_model_raise(manip: Manipulator) -> None:
     chain = Chain.from_manipulator(manip, 4)
     with pytest.raises(SolverError):
         RigidLinkStatics(chain, Loads((PointMoment(160.0, (0, 5000.0, 0)),))).solve()

@@ -7,6 +7,7 @@ and ``ideal``. Strain source: ``udp`` (simulated interrogator → receiver) and 
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -24,7 +25,7 @@ DRIVE_BACKENDS = {
 }
 
 
-def wait_for(cond, timeout=3.0):
+def wait_for(cond: Any, timeout: Any = 3.0) -> Any:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         if cond():
@@ -34,13 +35,13 @@ def wait_for(cond, timeout=3.0):
 
 
 @pytest.fixture(params=list(DRIVE_BACKENDS), scope="module")
-def devices(request):
+def devices(request: Any) -> Any:
     dev = open_devices(testbed(), DRIVE_BACKENDS[request.param])
     yield request.param, dev
     dev.close()
 
 
-def inject(backend, dev, axis_name):
+def inject(backend: Any, dev: Any, axis_name: Any) -> None:
     if backend == "ideal":
         tendons: IdealAxes = dev.tendons
         tendons.inject(tendons.names.index(axis_name), "EMCY 0x2310 continuous over-current")
@@ -48,7 +49,9 @@ def inject(backend, dev, axis_name):
         dev.rig.inject_drive(axis_name, "emcy", 0x2310)
 
 
-def follow(dev, pull, q1, seconds=0.4, period=0.002, speed=10.0):
+def follow(
+    dev: Any, pull: Any, q1: Any, seconds: Any = 0.4, period: Any = 0.002, speed: Any = 10.0
+) -> None:
     """Ramp to the targets at ``speed`` mm/s (a CSP drive faults on a step beyond its
     following-error window, as a real one does), then hold them, one set-point per tick."""
     start = np.concatenate([dev.tendons.positions_mm(), dev.stage.positions_mm()])
@@ -62,7 +65,7 @@ def follow(dev, pull, q1, seconds=0.4, period=0.002, speed=10.0):
         time.sleep(period)
 
 
-def test_drives_home_enable_follow_and_report(devices):
+def test_drives_home_enable_follow_and_report(devices: Any) -> None:
     backend, dev = devices
     dev.tendons.disable()
     dev.stage.disable()
@@ -84,7 +87,7 @@ def test_drives_home_enable_follow_and_report(devices):
     follow(dev, [0, 0, 0, 0], 0.0)
 
 
-def test_one_roles_set_points_go_out_at_the_ticks_commit(devices):
+def test_one_roles_set_points_go_out_at_the_ticks_commit(devices: Any) -> None:
     """The tendon drives commanded, the stage not (a tick that has no stage set-point): the
     tendons still move, at the commit (on CAN: one SYNC, not held for the other role)."""
     _, dev = devices
@@ -104,14 +107,14 @@ def test_one_roles_set_points_go_out_at_the_ticks_commit(devices):
     follow(dev, [0.0, 0, 0, 0], 0.0, seconds=0.1)
 
 
-def test_bad_set_points_are_refused_with_a_clear_error(devices):
+def test_bad_set_points_are_refused_with_a_clear_error(devices: Any) -> None:
     _, dev = devices
     dev.tendons.enable()
     with pytest.raises(ValueError, match="4"):
         dev.tendons.command([1.0, 2.0])
 
 
-def test_a_drive_fault_names_the_drive_and_stops_set_points(devices):
+def test_a_drive_fault_names_the_drive_and_stops_set_points(devices: Any) -> None:
     backend, dev = devices
     dev.tendons.enable()
     dev.stage.enable()
@@ -133,7 +136,7 @@ def test_a_drive_fault_names_the_drive_and_stops_set_points(devices):
     assert np.allclose(dev.tendons.positions_mm(), 0.0, atol=1e-3)
 
 
-def test_close_is_idempotent_and_a_closed_role_says_so():
+def test_close_is_idempotent_and_a_closed_role_says_so() -> None:
     for settings in DRIVE_BACKENDS.values():
         dev = open_devices(testbed(), settings)
         with dev:
@@ -146,18 +149,21 @@ def test_close_is_idempotent_and_a_closed_role_says_so():
 
 
 @pytest.mark.parametrize("backend", ["udp", "synthetic"])
-def test_strain_source_contract(backend):
+def test_strain_source_contract(backend: Any) -> None:
     settings = DeviceSettings(drives="ideal", strain_source=backend)
     with open_devices(testbed(), settings) as dev:
         assert wait_for(lambda: dev.strain.latest() is not None)
         s1 = dev.strain.latest()
+        assert s1 is not None
         assert len(s1.wavelengths_nm) == testbed().fbg.wavelength_count
-        assert wait_for(lambda: dev.strain.latest().sequence > s1.sequence)
-        _sample, strain = dev.strain.latest_strain_ue()
+        assert wait_for(lambda: (s := dev.strain.latest()) is not None and s.sequence > s1.sequence)
+        got = dev.strain.latest_strain_ue()
+        assert got is not None
+        _sample, strain = got
         assert strain.shape == (12,) and np.all(np.abs(strain) < 50)  # straight: noise only
         drained = dev.strain.drain()
         assert drained and [d.sequence for d in drained] == sorted(d.sequence for d in drained)
-        st = dev.strain.statistics()
+        st: dict[str, Any] = dev.strain.statistics()
         assert st["received"] >= len(drained) and st["missing"] == 0
     with pytest.raises(DeviceFaultError, match="closed"):
         dev.strain.latest()

@@ -3,6 +3,8 @@ the WebSocket with the same answer, and ``allowed_ops`` names what the console t
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 from fastapi.testclient import TestClient
 
@@ -13,20 +15,20 @@ BASE = "http://127.0.0.1:8000"
 
 
 @pytest.fixture(scope="module")
-def client(tmp_path_factory):
+def client(tmp_path_factory: pytest.TempPathFactory) -> Any:
     app = create_app(ServeSettings(viser_port=None, data_dir=tmp_path_factory.mktemp("data")))
     with TestClient(app, base_url=BASE) as c:
         yield c
 
 
-def _ws_reply(ws, msg):
+def _ws_reply(ws: Any, msg: Any) -> Any:
     ws.send_json(msg)
     while (m := ws.receive_json())["type"] not in ("reply", "error"):
         pass
     return m
 
 
-def test_every_operation_has_its_rest_route_and_nothing_else_commands(client):
+def test_every_operation_has_its_rest_route_and_nothing_else_commands(client: Any) -> None:
     routes = {
         (m.upper(), path)
         for path, ops in client.app.openapi()["paths"].items()
@@ -49,7 +51,7 @@ def test_every_operation_has_its_rest_route_and_nothing_else_commands(client):
     }, rest
 
 
-def test_rest_and_websocket_answer_an_operation_alike(client):
+def test_rest_and_websocket_answer_an_operation_alike(client: Any) -> None:
     """The same refusal on both ways in (409, the loop's code), the same validation (422)."""
     with client.websocket_connect("ws://127.0.0.1:8000/ws") as ws:
         hello = ws.receive_json()
@@ -93,7 +95,7 @@ def test_rest_and_websocket_answer_an_operation_alike(client):
         assert w["code"] == 422 and "name must be a string" in w["error"], w
 
 
-def test_allowed_ops_follow_the_state_and_the_plan(client):
+def test_allowed_ops_follow_the_state_and_the_plan(client: Any) -> None:
     s = client.get("/api/state").json()
     assert s["state"] == "idle"
     allowed = set(s["allowed_ops"])
@@ -110,7 +112,7 @@ def test_allowed_ops_follow_the_state_and_the_plan(client):
         assert "arm" in r.json()["allowed_ops"]  # a reply carries them too
         # the telemetry the page enables its buttons by carries the same list (the first
         # frames may have been queued before the load)
-        seen = []
+        seen: list[list[str]] = []
         while len(seen) < 60 and not (seen and "arm" in seen[-1]):
             if (m := ws.receive_json())["type"] == "telemetry":
                 seen.append(m["allowed_ops"])

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from core.errors import ParameterError
+from core.params import Manipulator
 from core.scenario import check_feasible, list_scenarios, load_scenario, scenario_from_dict
 from core.tendons import TendonModel
 from drivers.sim import SimTestbed
@@ -22,7 +25,7 @@ CASE = {
 }
 
 
-def edit(**changes):
+def edit(**changes: Any) -> Any:
     d = json.loads(json.dumps(CASE))
     for path, value in changes.items():
         node = d
@@ -37,7 +40,7 @@ def edit(**changes):
     return d
 
 
-def test_shipped_scenarios_load_and_are_feasible(manip):
+def test_shipped_scenarios_load_and_are_feasible(manip: Manipulator) -> None:
     names = list_scenarios()
     assert {"case1", "case2", "validation-single", "validation-double"} <= set(names)
     for name in names:
@@ -46,12 +49,14 @@ def test_shipped_scenarios_load_and_are_feasible(manip):
         assert sc.duration_s > 5.0
 
 
-def test_shipped_cases_use_the_papers_parameters(manip):
+def test_shipped_cases_use_the_papers_parameters(manip: Manipulator) -> None:
     for name in ("case1", "case2"):
         sc = load_scenario(name, manip)
         assert sc.control.avoidance_speed_mm_per_s == 500.0
         assert sc.control.avoidance_distance_mm == 5.0
+        assert sc.path is not None
         assert sc.path.speed_mm_per_s == 5.0
+        assert sc.path is not None
         assert np.allclose(sc.path.points_mm[0], [0, 0, 160])
     r = {n: load_scenario(n, manip).obstacles[0].radius_mm for n in ("case1", "case2")}
     assert r == {"case1": 35.0, "case2": 20.0}
@@ -73,13 +78,13 @@ def test_shipped_cases_use_the_papers_parameters(manip):
         (edit(controller={"gains": 1}), "controller.gains"),
     ],
 )
-def test_bad_scenarios_name_the_field(manip, data, field):
+def test_bad_scenarios_name_the_field(manip: Manipulator, data: Any, field: Any) -> None:
     with pytest.raises(ParameterError) as e:
         scenario_from_dict(data, manip)
     assert e.value.field == field, str(e.value)
 
 
-def test_unreachable_waypoint_is_named_before_any_motion(manip):
+def test_unreachable_waypoint_is_named_before_any_motion(manip: Manipulator) -> None:
     sc = scenario_from_dict(edit(trajectory__waypoints_mm=[[0, 160], [-20, 170], [0, 300]]), manip)
     with pytest.raises(ParameterError) as e:
         check_feasible(sc, manip)
@@ -87,14 +92,14 @@ def test_unreachable_waypoint_is_named_before_any_motion(manip):
     assert "not reachable" in str(e.value)
 
 
-def test_obstacle_over_the_base_is_rejected(manip):
+def test_obstacle_over_the_base_is_rejected(manip: Manipulator) -> None:
     sc = scenario_from_dict(edit(obstacles__0__center_mm=[5, 30]), manip)
     with pytest.raises(ParameterError, match="overlaps the manipulator") as e:
         check_feasible(sc, manip)
     assert e.value.field == "obstacles[0]"
 
 
-def test_malformed_json_names_line_and_column(tmp_path, manip):
+def test_malformed_json_names_line_and_column(tmp_path: Path, manip: Manipulator) -> None:
     f = tmp_path / "bad.json"
     f.write_text('{"name": "x",\n "kind": }')
     with pytest.raises(ParameterError, match="line 2, column 10"):
@@ -106,11 +111,11 @@ def test_malformed_json_names_line_and_column(tmp_path, manip):
 # -- simulated testbed -------------------------------------------------------------------------
 
 
-def no_friction(manip):
+def no_friction(manip: Manipulator) -> Any:
     return dataclasses.replace(manip, sim=dataclasses.replace(manip.sim, friction_coefficient=0.0))
 
 
-def test_without_friction_the_testbed_does_what_the_tendon_model_says(manip):
+def test_without_friction_the_testbed_does_what_the_tendon_model_says(manip: Manipulator) -> None:
     m = no_friction(manip)
     sim = SimTestbed(m)
     tm = TendonModel(m)
@@ -128,7 +133,7 @@ def test_without_friction_the_testbed_does_what_the_tendon_model_says(manip):
     assert shape.p_tip_mm[[0, 2]] == pytest.approx(tip, abs=1e-7)  # solver: 10 nm of pull-in
 
 
-def test_friction_makes_hysteresis(manip):
+def test_friction_makes_hysteresis(manip: Manipulator) -> None:
     """Going out and coming back through the same set-point, the tip is not where it was."""
     sim = SimTestbed(manip)
     tm = TendonModel(manip)
@@ -140,7 +145,7 @@ def test_friction_makes_hysteresis(manip):
     assert not sim.unconverged and sim.worst_misfit_mm < 1e-6
 
 
-def test_a_paid_out_tendon_goes_slack_not_negative(manip):
+def test_a_paid_out_tendon_goes_slack_not_negative(manip: Manipulator) -> None:
     sim = SimTestbed(no_friction(manip))
     u = np.array([0.0, -5.0, 0.0, 0.0])  # pay tendon 2 out by 5 mm, nothing else
     shape = sim.apply(u, 0.0)
@@ -148,7 +153,7 @@ def test_a_paid_out_tendon_goes_slack_not_negative(manip):
     assert shape.tension_motor_N[1] == 0.0
 
 
-def test_fbg_noise_calibration_gives_the_papers_rest_jitter(manip):
+def test_fbg_noise_calibration_gives_the_papers_rest_jitter(manip: Manipulator) -> None:
     """§VI-C: the closed-loop error floor is FBG noise; calibrated to ≈ 0.05 mm rms at rest."""
     jitter = rest_jitter_mm(manip, samples=3000)
     assert 0.04 < jitter < 0.06

@@ -5,6 +5,7 @@ Stop stays open to anyone, with no identity."""
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
@@ -18,20 +19,20 @@ EVIL = {"Origin": "http://evil.example"}
 
 
 @pytest.fixture(scope="module")
-def client(tmp_path_factory):
+def client(tmp_path_factory: pytest.TempPathFactory) -> Any:
     data = tmp_path_factory.mktemp("data")
     app = create_app(ServeSettings(viser_port=None, data_dir=data))
     with TestClient(app, base_url=BASE) as c:
         yield c
 
 
-def _take(c, cid, **params):
+def _take(c: Any, cid: Any, **params: Any) -> Any:
     r = c.post("/api/control", headers={"X-Tendril-Client": cid}, params=params)
     assert r.status_code == 200, r.text
     return {"X-Tendril-Client": cid, "X-Tendril-Secret": r.json()["secret"]}
 
 
-def test_a_socket_from_another_page_is_refused_before_it_can_do_anything(client):
+def test_a_socket_from_another_page_is_refused_before_it_can_do_anything(client: Any) -> None:
     with (
         pytest.raises(WebSocketDisconnect) as closed,
         client.websocket_connect("ws://127.0.0.1:8000/ws", headers=EVIL) as ws,
@@ -45,7 +46,7 @@ def test_a_socket_from_another_page_is_refused_before_it_can_do_anything(client)
         assert hello["type"] == "hello" and len(hello["secret"]) >= 24
 
 
-def test_state_changing_requests_from_another_origin_are_refused(client):
+def test_state_changing_requests_from_another_origin_are_refused(client: Any) -> None:
     r = client.post("/api/control", headers={"X-Tendril-Client": "page", **EVIL})
     assert r.status_code == 403 and "evil.example" in r.json()["detail"]
     assert client.get("/api/state").json()["controller"] != "page"
@@ -59,7 +60,7 @@ def test_state_changing_requests_from_another_origin_are_refused(client):
     )
 
 
-def test_a_foreign_host_header_is_refused_dns_rebinding(client):
+def test_a_foreign_host_header_is_refused_dns_rebinding(client: Any) -> None:
     r = client.get("/api/state", headers={"Host": "evil.example:8000"})
     assert r.status_code == 400 and "evil.example" in r.json()["detail"]
     with (
@@ -70,7 +71,7 @@ def test_a_foreign_host_header_is_refused_dns_rebinding(client):
     assert client.get("/api/state", headers={"Host": "localhost:8000"}).status_code == 200
 
 
-def test_a_copied_client_id_cannot_command(client):
+def test_a_copied_client_id_cannot_command(client: Any) -> None:
     op = _take(client, "op-a", name="Alice")
     st = client.get("/api/state").json()
     assert st["controller"] == "op-a" and st["controller_name"] == "Alice (op-a)"  # public
@@ -88,7 +89,7 @@ def test_a_copied_client_id_cannot_command(client):
     client.delete("/api/control", headers=op)
 
 
-def test_force_must_be_a_real_boolean(client):
+def test_force_must_be_a_real_boolean(client: Any) -> None:
     op = _take(client, "op-b")
     with client.websocket_connect("ws://127.0.0.1:8000/ws", headers=OWN) as ws:
         ws.receive_json()
@@ -111,7 +112,7 @@ def test_force_must_be_a_real_boolean(client):
     client.delete("/api/control", headers=op)
 
 
-def test_stop_needs_no_identity(client):
+def test_stop_needs_no_identity(client: Any) -> None:
     op = _take(client, "op-c")
     assert client.post("/api/scenarios/case1/load", headers=op).status_code == 200
     r = client.post("/api/arm", headers=op)
@@ -122,7 +123,7 @@ def test_stop_needs_no_identity(client):
     client.delete("/api/control", headers=op)
 
 
-def test_a_known_id_needs_its_secret_to_take_control_again(client):
+def test_a_known_id_needs_its_secret_to_take_control_again(client: Any) -> None:
     op = _take(client, "op-d")
     client.delete("/api/control", headers=op)
     r = client.post("/api/control", headers={"X-Tendril-Client": "op-d"})
@@ -134,7 +135,7 @@ def test_a_known_id_needs_its_secret_to_take_control_again(client):
 
 
 # --- input at the edge ---------------------------------------------------------------------------
-def test_non_finite_numbers_are_refused_naming_the_field(client):
+def test_non_finite_numbers_are_refused_naming_the_field(client: Any) -> None:
     op = _take(client, "op-e")
     body = '{"waypoints_mm": [[0, 160], [NaN, 150]], "kind": "polyline"}'
     r = client.put(
@@ -150,7 +151,7 @@ def test_non_finite_numbers_are_refused_naming_the_field(client):
     client.delete("/api/control", headers=op)
 
 
-def test_ids_and_names_are_checked_before_use(client):
+def test_ids_and_names_are_checked_before_use(client: Any) -> None:
     op = _take(client, "op-f")
     assert client.get("/api/sessions/" + "a" * 300 + "/download").status_code == 404
     assert client.get("/api/sessions/..%2F..%2Fetc/download").status_code == 404
@@ -164,7 +165,7 @@ def test_ids_and_names_are_checked_before_use(client):
     client.delete("/api/control", headers=op)
 
 
-def test_a_huge_body_is_refused_before_it_is_read(client):
+def test_a_huge_body_is_refused_before_it_is_read(client: Any) -> None:
     op = _take(client, "op-g")
     wp = [[0.0, 150.0 + (k % 10)] for k in range(2_000_000 // 16)]
     import json
@@ -182,11 +183,11 @@ def test_a_huge_body_is_refused_before_it_is_read(client):
     client.delete("/api/control", headers=op)
 
 
-def test_bad_websocket_frames_get_a_reply_and_the_socket_stays(client):
+def test_bad_websocket_frames_get_a_reply_and_the_socket_stays(client: Any) -> None:
     with client.websocket_connect("ws://127.0.0.1:8000/ws", headers=OWN) as ws:
         assert ws.receive_json()["type"] == "hello"
 
-        def answer():
+        def answer() -> Any:
             while (m := ws.receive_json())["type"] not in ("reply", "error"):
                 pass
             return m
@@ -202,7 +203,7 @@ def test_bad_websocket_frames_get_a_reply_and_the_socket_stays(client):
         assert m["type"] == "reply" and m["controller"].startswith("c-")
 
 
-def test_a_dropped_socket_is_resumed_with_its_secret_within_the_grace_only(client):
+def test_a_dropped_socket_is_resumed_with_its_secret_within_the_grace_only(client: Any) -> None:
     """Reconnecting, a socket takes up the client it was (id and secret from before the drop),
     control kept; not with a wrong secret, not while the old socket is still there, not after
     the grace (5 s): then control was released."""

@@ -9,6 +9,7 @@ import json
 import time
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -25,7 +26,7 @@ from tests.server_client import BASE, OBS, OP, _free_port, client, state, to_idl
 from tests.viewer_checks import node_check, official_decode
 
 
-def test_a_closed_loop_session_from_arm_to_stop_is_recorded(client):
+def test_a_closed_loop_session_from_arm_to_stop_is_recorded(client: Any) -> None:
     c = client
     assert c.post("/api/control", headers=OP).json()["controller"] == "op"
     r = c.post("/api/scenarios/case1/load", headers=OP)
@@ -122,7 +123,7 @@ def test_a_closed_loop_session_from_arm_to_stop_is_recorded(client):
     assert metrics["min_obstacle_distance_mm"] > 0.0 and not metrics["collided"]
 
 
-def test_observers_cannot_command_but_can_stop(client):
+def test_observers_cannot_command_but_can_stop(client: Any) -> None:
     c = client
     c.post("/api/control", headers=OP)
     for path, body in (
@@ -143,7 +144,7 @@ def test_observers_cannot_command_but_can_stop(client):
     to_idle(c)
 
 
-def test_losing_the_operators_heartbeat_stops_motion(client):
+def test_losing_the_operators_heartbeat_stops_motion(client: Any) -> None:
     c = client
     c.post("/api/control", headers=OP)
     c.post("/api/scenarios/case1/load", headers=OP)
@@ -154,7 +155,7 @@ def test_losing_the_operators_heartbeat_stops_motion(client):
     to_idle(c)
 
 
-def test_bad_input_is_refused_with_a_clear_message(client):
+def test_bad_input_is_refused_with_a_clear_message(client: Any) -> None:
     c = client
     c.post("/api/control", headers=OP)
     r = c.put("/api/trajectory", json={"waypoints_mm": [[0, 160], [300, 10]]}, headers=OP)
@@ -188,7 +189,7 @@ def test_bad_input_is_refused_with_a_clear_message(client):
     assert state(c)["loop_alive"]
 
 
-def test_websocket_telemetry_control_and_malformed_messages(client):
+def test_websocket_telemetry_control_and_malformed_messages(client: Any) -> None:
     c = client
     c.delete("/api/control", headers=OP)
     with (
@@ -200,7 +201,7 @@ def test_websocket_telemetry_control_and_malformed_messages(client):
         a.send_text("{not json")
         a.send_text(json.dumps([1, 2]))
         a.send_text(json.dumps({"type": "command", "op": "mode", "mode": "ol"}))
-        errors = []
+        errors: list[dict[str, Any]] = []
         while len(errors) < 3:
             m = a.receive_json()
             if m["type"] == "error":
@@ -243,7 +244,7 @@ def test_websocket_telemetry_control_and_malformed_messages(client):
     c.post("/api/mode", json={"mode": "cl"}, headers=OP)
 
 
-def test_a_token_is_required_off_loopback_and_checked(tmp_path):
+def test_a_token_is_required_off_loopback_and_checked(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="without an access token"):
         create_app(ServeSettings(host="0.0.0.0", viser_port=None, data_dir=tmp_path))
     app = create_app(ServeSettings(viser_port=None, data_dir=tmp_path, token="s3cret"))

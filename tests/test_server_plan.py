@@ -7,17 +7,19 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from websockets.typing import Subprotocol
 
 from recordings.reader import read_session
 from server.app import ServeSettings, create_app
 from tests.server_client import BASE, OBS, OP, _free_port, client, state, to_idle, wait_state  # noqa: F401
 
 
-def straighten(c):
+def straighten(c: Any) -> None:
     """The operator's way to a straight shaft: arm (the drives ramp to the straight start
     pose), start (which waits for the ramp), stop and reset."""
     to_idle(c)
@@ -30,10 +32,10 @@ def straighten(c):
     to_idle(c)
 
 
-def settle_shape(c, tol_mm=0.05, timeout_s=8.0):
+def settle_shape(c: Any, tol_mm: Any = 0.05, timeout_s: Any = 8.0) -> Any:
     """Wait until the measured tip's 0.5-s mean moves less than ``tol_mm``."""
 
-    def mean_x():
+    def mean_x() -> Any:
         xs = []
         for _ in range(5):
             xs.append(state(c)["telemetry"]["measured_xz"][-1][0])
@@ -48,7 +50,7 @@ def settle_shape(c, tol_mm=0.05, timeout_s=8.0):
         last = now
 
 
-def test_calibration_is_applied_recorded_and_stored(client):
+def test_calibration_is_applied_recorded_and_stored(client: Any) -> None:
     c = client
     straighten(c)
     c.post("/api/control", headers=OP)
@@ -97,7 +99,7 @@ def test_calibration_is_applied_recorded_and_stored(client):
     assert json.loads(meta["config"])["manipulator"]["fbg"]["reference_wavelengths_nm"] == lam
 
 
-def test_configuration_edits_are_validated_and_applied_only_when_idle(client):
+def test_configuration_edits_are_validated_and_applied_only_when_idle(client: Any) -> None:
     c = client
     c.post("/api/control", headers=OP)
     r = c.put("/api/config", json={"control": {"gain_per_s": "fast"}}, headers=OP)
@@ -113,7 +115,7 @@ def test_configuration_edits_are_validated_and_applied_only_when_idle(client):
     to_idle(c)
 
 
-def test_the_3d_view_follows_and_its_gizmos_go_through_the_api(client):
+def test_the_3d_view_follows_and_its_gizmos_go_through_the_api(client: Any) -> None:
     from server.scene import Scene3D
 
     c, live = client, client.scene
@@ -157,18 +159,20 @@ def test_the_3d_view_follows_and_its_gizmos_go_through_the_api(client):
 
     from tests.viser_helpers import camera_message
 
-    def drag_from(client_id, x_m):
+    def drag_from(client_id: Any, x_m: Any) -> Any:
         class FromClient:
             phase = "end"
 
-        FromClient.client_id = client_id
+        FromClient.client_id = client_id  # type: ignore[attr-defined]  # viser's event's
         gizmo.position = (x_m, 0.0, 0.110)
         for cb in gizmo._impl_aux.update_cb:
             cb(FromClient())
         return c.get("/api/obstacles").json()["obstacles"][oid]["center_mm"]
 
     assert drag_from(7, 0.060) == pytest.approx([50, 110])  # a client viser does not know
-    with connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"]) as ws:
+    with connect(
+        f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol(f"viser-v{viser.__version__}")]
+    ) as ws:
         ws.send(camera_message())  # as viser's client does
         t0 = time.monotonic()
         while not scene.server.get_clients() and time.monotonic() - t0 < 5:
@@ -182,7 +186,7 @@ def test_the_3d_view_follows_and_its_gizmos_go_through_the_api(client):
     c.delete(f"/api/obstacles/{oid}", headers=OP)
 
 
-def test_the_run_phase_and_the_3d_view_follow_the_run_and_its_replay(client):
+def test_the_run_phase_and_the_3d_view_follow_the_run_and_its_replay(client: Any) -> None:
     """Telemetry names the phase (ramp or ready, then the first dwell, the path, the last dwell,
     done); the 3-D view draws the obstacles where they are at the run's time (a moving one
     moves), no model backbone before the run, and a replayed frame's recorded obstacles."""
@@ -244,7 +248,7 @@ def test_the_run_phase_and_the_3d_view_follow_the_run_and_its_replay(client):
     c.delete(f"/api/obstacles/{oid}", headers=OP)
 
 
-def test_the_interrogators_stale_bound_is_the_loops(tmp_path):
+def test_the_interrogators_stale_bound_is_the_loops(tmp_path: Path) -> None:
     """``[devices.interrogator] stale_ms`` is the loop's FBG staleness interlock (it was
     validated and documented, and nothing read it): in the loop's setup and in the limits
     each session records."""
@@ -258,7 +262,7 @@ def test_the_interrogators_stale_bound_is_the_loops(tmp_path):
         assert console.loop.setup["limits"]["stale_ms"] == 120.0  # what the worker got
 
 
-def test_a_scenario_is_loaded_whole_or_not_at_all(client):
+def test_a_scenario_is_loaded_whole_or_not_at_all(client: Any) -> None:
     """Stopped, a scenario load is refused before anything is sent: it sets the controller
     (taken when stopped) and the start insertion (taken only when idle), and used to leave
     the controller changed and the rest refused."""

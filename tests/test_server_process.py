@@ -35,7 +35,7 @@ def alive(pid: int) -> bool:
     return state != "Z"
 
 
-def test_sigterm_finishes_the_session_and_stops(tmp_path):
+def test_sigterm_finishes_the_session_and_stops(tmp_path: Path) -> None:
     srv = Served(tmp_path)
     try:
         uid = srv.run_case1(2.0)
@@ -49,7 +49,7 @@ def test_sigterm_finishes_the_session_and_stops(tmp_path):
     assert "while running" in s.metadata["session"]["reason"]
 
 
-def test_kill_9_mid_session_leaves_a_recoverable_file(tmp_path):
+def test_kill_9_mid_session_leaves_a_recoverable_file(tmp_path: Path) -> None:
     srv = Served(tmp_path)
     try:
         uid = srv.run_case1(8.0)
@@ -97,7 +97,7 @@ def test_kill_9_mid_session_leaves_a_recoverable_file(tmp_path):
 
 
 @pytest.mark.timeout(600)
-def test_schemathesis_all_checks_pass_on_every_endpoint(tmp_path):
+def test_schemathesis_all_checks_pass_on_every_endpoint(tmp_path: Path) -> None:
     """Fuzz every operation of the OpenAPI schema with every check schemathesis has (as the
     controlling client, so commands reach the loop; one stated exception in
     tests/schemathesis.toml): no 5xx, every status, content type, header and response body

@@ -1,3 +1,5 @@
+from typing import Any
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -18,7 +20,7 @@ vec3 = arrays(np.float64, (3,), elements=st.floats(-3.0, 3.0))
 
 
 @given(vec2)
-def test_inplane_matches_general_and_is_orthonormal(a):
+def test_inplane_matches_general_and_is_orthonormal(a: Any) -> None:
     a3 = np.c_[a, np.zeros(len(a))]
     R = inplane_exp(a)
     np.testing.assert_allclose(R, exp_so3(a3), atol=1e-13)
@@ -30,27 +32,27 @@ def test_inplane_matches_general_and_is_orthonormal(a):
 
 
 @given(vec3)
-def test_log_inverts_exp(phi):
+def test_log_inverts_exp(phi: Any) -> None:
     if np.linalg.norm(phi) < np.pi - 1e-3:
         np.testing.assert_allclose(log_so3(exp_so3(phi)), phi, atol=1e-9)
 
 
 @settings(max_examples=30)
 @given(vec3, vec3)
-def test_right_jacobian_by_finite_differences(phi, d):
+def test_right_jacobian_by_finite_differences(phi: Any, d: Any) -> None:
     h = 1e-6
     d = d / (np.linalg.norm(d) + 1e-12)
     lhs = log_so3(exp_so3(phi).T @ exp_so3(phi + h * d)) / h
     np.testing.assert_allclose(lhs, right_jacobian(phi) @ d, atol=1e-5)
 
 
-def test_hat_is_cross_product():
+def test_hat_is_cross_product() -> None:
     rng = np.random.default_rng(0)
     u, v = rng.normal(size=(2, 4, 3))
     np.testing.assert_allclose((hat(u) @ v[:, :, None])[:, :, 0], np.cross(u, v), atol=1e-15)
 
 
-def test_cumulative_product_is_prefix_product():
+def test_cumulative_product_is_prefix_product() -> None:
     R = exp_so3(np.random.default_rng(1).normal(size=(13, 3)))
     P = cumulative_product(R)
     acc = np.eye(3)

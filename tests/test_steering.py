@@ -4,6 +4,7 @@ joint-space plan, the preview on the model, and runs on the simulated testbed (h
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from hypothesis import strategies as st
 
 from core.controller import Controller, sns_solve
 from core.errors import ParameterError
-from core.params import testbed
+from core.params import Manipulator, testbed
 from core.planner import PlanError, planner_for
 from core.preview import preview_run
 from core.reduced import ReducedModel
@@ -21,11 +22,18 @@ from lab.experiment import run_scenario
 
 
 @pytest.fixture(scope="module")
-def manip():
+def manip() -> Any:
     return testbed()
 
 
-def _scenario(manip, waypoints, q1=0.0, speed=3.0, kind="spline", obstacles=()):
+def _scenario(
+    manip: Manipulator,
+    waypoints: Any,
+    q1: Any = 0.0,
+    speed: Any = 3.0,
+    kind: Any = "spline",
+    obstacles: Any = (),
+) -> Any:
     return scenario_from_dict(
         {
             "name": "drawn",
@@ -52,7 +60,9 @@ def _scenario(manip, waypoints, q1=0.0, speed=3.0, kind="spline", obstacles=()):
     q0=st.tuples(st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.floats(-2.0, 2.0)),
     cap=st.floats(0.05, 1.0),
 )
-def test_sns_keeps_every_joint_within_its_bounds_and_does_the_task_when_it_can(th, u, q0, cap):
+def test_sns_keeps_every_joint_within_its_bounds_and_does_the_task_when_it_can(
+    th: Any, u: Any, q0: Any, cap: Any
+) -> None:
     manip = testbed()
     model = ReducedModel(manip, 20)
     q = np.array([10.0, *th])
@@ -66,7 +76,7 @@ def test_sns_keeps_every_joint_within_its_bounds_and_does_the_task_when_it_can(t
         assert np.allclose(task, u, atol=1e-6), (task, u)
 
 
-def test_sns_hands_the_task_to_the_free_joints_when_one_saturates(manip):
+def test_sns_hands_the_task_to_the_free_joints_when_one_saturates(manip: Manipulator) -> None:
     """A task the proximal bend alone would do at twice its rate: it is held at its bound and
     the distal bend and insertion take over; the tip still moves as asked."""
     model = ReducedModel(manip, 20)
@@ -80,7 +90,7 @@ def test_sns_hands_the_task_to_the_free_joints_when_one_saturates(manip):
     assert np.allclose(np.array(J) @ np.array(tight[0]), u, atol=1e-6)
 
 
-def test_measured_bends_put_the_model_tip_on_the_fbg_tip(manip):
+def test_measured_bends_put_the_model_tip_on_the_fbg_tip(manip: Manipulator) -> None:
     """The fit's bends reproduce the fed-back tip (what the Jacobian and self-motion need);
     on a model backbone they are its own bends."""
     model = ReducedModel(manip, 20)
@@ -90,6 +100,7 @@ def test_measured_bends_put_the_model_tip_on_the_fbg_tip(manip):
     fit = None
     for _ in range(5):  # one Gauss–Newton step a tick, warm-started
         fit, _, _ = model.fit_bends_xz(5.0, complex(Z[-1]), bends, fit)
+    assert fit is not None
     tip = model.planar_xz(np.array([5.0, *fit]))[-1]
     # the tangent turns of 8 mm chords are off by ~1°: the fit moves the tip back onto the
     # measured one, up to the weak pull of that prior (w = 5 mm/rad)
@@ -101,7 +112,7 @@ def test_measured_bends_put_the_model_tip_on_the_fbg_tip(manip):
 # -- the plan ----------------------------------------------------------------------------------
 
 
-def test_the_plan_is_continuous_within_the_limits_and_on_the_path(manip):
+def test_the_plan_is_continuous_within_the_limits_and_on_the_path(manip: Manipulator) -> None:
     sc = _scenario(manip, [[0, 170], [-20, 172], [-40, 165], [-30, 155]], q1=10.0)
     planner = planner_for(manip)
     plan = planner.plan(sc.path, [10.0, 0.0, 0.0])
@@ -118,7 +129,7 @@ def test_the_plan_is_continuous_within_the_limits_and_on_the_path(manip):
         assert abs(tip - complex(p[0], p[2])) < 1.5
 
 
-def test_a_path_no_continuous_motion_follows_is_refused_where_it_breaks(manip):
+def test_a_path_no_continuous_motion_follows_is_refused_where_it_breaks(manip: Manipulator) -> None:
     """Straight down from the straight start at the stage's lower end: every point has an IK
     solution (the old point-wise check accepted it), but no motion within the rate limits
     leaves the straight pose downward: refused before motion, naming where and why."""
@@ -138,14 +149,14 @@ def test_a_path_no_continuous_motion_follows_is_refused_where_it_breaks(manip):
     )
 
 
-def test_a_path_through_an_obstacle_is_refused_with_a_collision_reason(manip):
+def test_a_path_through_an_obstacle_is_refused_with_a_collision_reason(manip: Manipulator) -> None:
     ob = {"shape": "circle", "center_mm": [-30.0, 150.0], "radius_mm": 8.0, "name": "wall"}
     sc = _scenario(manip, [[0, 160], [-20, 155], [-45, 145]], q1=5.0, obstacles=[ob])
     with pytest.raises(ParameterError, match=r"no collision-free motion|not reachable"):
         check_feasible(sc, manip)
 
 
-def test_a_drawn_path_that_needs_a_lead_in_starts_at_the_tip(manip):
+def test_a_drawn_path_that_needs_a_lead_in_starts_at_the_tip(manip: Manipulator) -> None:
     """A path drawn away from the tip is reached by a straight lead-in from the start tip."""
     sc = _scenario(manip, [[-10, 160], [-20, 165]], q1=0.0, kind="polyline")
     assert np.allclose(sc.path.points_mm[0], [0.0, 0.0, 160.0])
@@ -155,7 +166,7 @@ def test_a_drawn_path_that_needs_a_lead_in_starts_at_the_tip(manip):
 # -- the preview and runs on the simulated testbed -----------------------------------------------
 
 
-def test_preview_predicts_the_closed_loop_run(manip):
+def test_preview_predicts_the_closed_loop_run(manip: Manipulator) -> None:
     sc = _scenario(manip, [[0, 165], [20, 166], [35, 158]], q1=5.0)
     pv = preview_run(manip, sc.path, sc.insertion_mm)
     assert pv.ok and pv.plan is not None and len(pv.tip_xz_mm) > 100
@@ -167,7 +178,9 @@ def test_preview_predicts_the_closed_loop_run(manip):
     assert not tight.ok and "control.preview_max_error_mm" in (tight.error or "")
 
 
-def test_a_path_that_drives_the_commanded_distal_bend_past_its_range_is_tracked(manip):
+def test_a_path_that_drives_the_commanded_distal_bend_past_its_range_is_tracked(
+    manip: Manipulator,
+) -> None:
     """Friction makes the command lead the shape by tens of degrees: here the commanded distal
     bend goes 30° past ±90° while the manipulator's stays inside its range, and the tip
     follows within the paper's closed-loop error. (Limits on the command wound this up.)"""
@@ -176,25 +189,28 @@ def test_a_path_that_drives_the_commanded_distal_bend_past_its_range_is_tracked(
     seen: list[tuple[float, float]] = []
     step = ctl_mod.Controller.step_xz
 
-    def spy(self, *a, **k):
+    def spy(self: Any, *a: Any, **k: Any) -> Any:
         s = step(self, *a, **k)
+        assert s.q_measured is not None
         seen.append((float(s.q[2]), float(s.q_measured[2])))
         return s
 
     sc = _scenario(manip, [[0, 160], [39.1, 150.8], [68.6, 126.2]], q1=0.0)
     check_feasible(sc, manip)
-    ctl_mod.Controller.step_xz = spy
+    ctl_mod.Controller.step_xz = spy  # type: ignore[method-assign]  # a spy on every tick
     try:
         res = run_scenario(manip, sc, "cl", seed=0).metrics()
     finally:
-        ctl_mod.Controller.step_xz = step
+        ctl_mod.Controller.step_xz = step  # type: ignore[method-assign]
     cmd, meas = np.degrees(np.array(seen)).T
     assert np.abs(cmd).max() > manip.control.max_bend_deg + 10.0  # the command is far past
     assert np.abs(meas).max() < manip.control.max_bend_deg  # the manipulator is not
     assert res["mean_error_mm"] <= 0.3 and res["max_error_mm"] <= 1.5, res
 
 
-def test_without_avoidance_the_plan_ignores_obstacles_and_the_shaft_hits_them(manip):
+def test_without_avoidance_the_plan_ignores_obstacles_and_the_shaft_hits_them(
+    manip: Manipulator,
+) -> None:
     """cl-noa is the paper's control without avoidance: nothing steers clear (the plan too)."""
     from core.scenario import load_scenario
 
@@ -206,7 +222,7 @@ def test_without_avoidance_the_plan_ignores_obstacles_and_the_shaft_hits_them(ma
     assert cl["min_obstacle_distance_mm"] > 1.0
 
 
-def test_controller_without_a_plan_keeps_the_bends_off_their_range(manip):
+def test_controller_without_a_plan_keeps_the_bends_off_their_range(manip: Manipulator) -> None:
     """No plan (another layout): the null space pulls the bends toward straight."""
     c = Controller(manip, "ol")
     c.reset(np.array([10.0, 0.8, -0.8]))

@@ -16,13 +16,13 @@ ROOT = Path(__file__).resolve().parents[1]
 FIELDS = set(Telemetry.model_fields)
 
 
-def test_the_pages_typedef_is_generated_from_the_model():
+def test_the_pages_typedef_is_generated_from_the_model() -> None:
     assert TYPEDEF_PATH.read_text(encoding="utf-8") == jsdoc(), (
         "web/js/telemetry.js is stale: run `.venv/bin/python -m server.typedefs`"
     )
 
 
-def test_the_generated_typedef_names_every_field_and_its_optionality():
+def test_the_generated_typedef_names_every_field_and_its_optionality() -> None:
     text = jsdoc()
     for name, info in Telemetry.model_fields.items():
         ref = name if info.is_required() else f"[{name}]"
@@ -34,7 +34,7 @@ def test_the_generated_typedef_names_every_field_and_its_optionality():
     assert "@property {LoopState} state" in text  # the enum by its name
 
 
-def test_the_snapshot_model_is_the_loops_typed_dict():
+def test_the_snapshot_model_is_the_loops_typed_dict() -> None:
     """The model's fields, their optionality and their order are the TypedDict's."""
     from server.rt.protocol import Snapshot
 
@@ -43,11 +43,11 @@ def test_the_snapshot_model_is_the_loops_typed_dict():
     assert required == set(Snapshot.__required_keys__)
 
 
-def test_the_replay_keeps_only_telemetry_fields():
+def test_the_replay_keeps_only_telemetry_fields() -> None:
     assert set(REPLAY_KEYS) <= FIELDS, sorted(set(REPLAY_KEYS) - FIELDS)
 
 
-def test_the_pages_plots_read_only_telemetry_fields():
+def test_the_pages_plots_read_only_telemetry_fields() -> None:
     js = (ROOT / "web" / "js" / "liveplots.js").read_text(encoding="utf-8")
     body = re.search(r"function plotRows\(f\) \{(.*?)\n\}", js, re.S)
     assert body, "plotRows(f) not found in web/js/liveplots.js"

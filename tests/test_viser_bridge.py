@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import socket
 import time
+from typing import Any
 
 import pytest
 import viser
@@ -26,7 +27,7 @@ def _free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def client(tmp_path_factory):
+def client(tmp_path_factory: pytest.TempPathFactory) -> Any:
     port = _free_port()
     app = create_app(
         ServeSettings(viser_port=port, data_dir=tmp_path_factory.mktemp("d"), token="s3cret")
@@ -36,7 +37,9 @@ def client(tmp_path_factory):
         yield c
 
 
-def test_the_page_is_told_to_use_the_bridge_and_its_client_page_comes_through_it(client):
+def test_the_page_is_told_to_use_the_bridge_and_its_client_page_comes_through_it(
+    client: Any,
+) -> None:
     ui = client.get("/api/ui", headers={"Authorization": "Bearer s3cret"}).json()
     assert ui["viser_path"] == "/viser/"
     r = client.get("/viser/")
@@ -45,7 +48,7 @@ def test_the_page_is_told_to_use_the_bridge_and_its_client_page_comes_through_it
     assert client.get("/viser/../api/state").status_code in (401, 404)  # no walking out
 
 
-def test_the_bridged_socket_needs_the_pages_origin_and_the_token(client):
+def test_the_bridged_socket_needs_the_pages_origin_and_the_token(client: Any) -> None:
     for url, headers, code in (
         (WS + "?token=s3cret", {"Origin": "http://evil.example"}, 4403),
         (WS, {"Origin": BASE}, 4401),
@@ -65,7 +68,7 @@ def test_the_bridged_socket_needs_the_pages_origin_and_the_token(client):
     assert closed.value.code == 4400
 
 
-def test_with_the_token_the_scene_streams_through_the_bridge(client):
+def test_with_the_token_the_scene_streams_through_the_bridge(client: Any) -> None:
     with client.websocket_connect(
         WS + "?token=s3cret", headers={"Origin": BASE}, subprotocols=PROTO
     ) as ws:
@@ -79,7 +82,7 @@ def test_with_the_token_the_scene_streams_through_the_bridge(client):
         assert len(scene.server.get_clients()) == scene.bridged() == 1  # edits possible
 
 
-def test_viser_itself_listens_on_loopback_only(client):
+def test_viser_itself_listens_on_loopback_only(client: Any) -> None:
     with socket.socket() as s:
         assert s.connect_ex(("127.0.0.1", client.viser_port)) == 0
     addr = client.app.state.scene.server.get_host()

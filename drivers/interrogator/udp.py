@@ -24,6 +24,7 @@ import time
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import replace
+from typing import Any
 
 from core.params import FBGLayout
 from drivers.errors import MalformedDatagramError
@@ -178,7 +179,7 @@ class UdpInterrogator(StrainSource):
             self._buffer.clear()
         return out
 
-    def statistics(self) -> dict[str, object]:
+    def statistics(self) -> dict[str, Any]:
         with self._data_lock:
             return self.stats.as_dict()
 
