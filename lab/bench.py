@@ -143,6 +143,16 @@ def _model_baseline(manip: Any, strains: Any) -> float:
     return est.count / (time.perf_counter() - t0)
 
 
+def _per_s(run: Any, items: int, repeats: int) -> float:
+    """The median over ``repeats`` of ``items`` per second of ``run()``."""
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        run()
+        rates.append(items / (time.perf_counter() - t0))
+    return float(np.median(rates))
+
+
 def bench_fbg(
     samples: int = 1000, batch: int = 20000, repeats: int = 3, noise_ue: float = 10.0
 ) -> dict[str, Any]:
@@ -171,28 +181,17 @@ def bench_fbg(
         for method in ("interp", "paper"):
             rec = Reconstructor(manip, method)
             rec.reconstruct(stream[:10])
-            runs = []
-            for _ in range(repeats):
-                t0 = time.perf_counter()
-                rec.reconstruct(big)
-                runs.append(batch / (time.perf_counter() - t0))
-            out[f"{method}_per_s"] = float(np.median(runs))
+            out[f"{method}_per_s"] = _per_s(lambda r=rec: r.reconstruct(big), batch, repeats)
             n_loop = min(samples, 500)
-            loop = []
-            for _ in range(repeats):
-                t0 = time.perf_counter()
-                for row in stream[:n_loop]:
-                    rec.reconstruct(row)
-                loop.append(n_loop / (time.perf_counter() - t0))
-            base[method] = float(np.median(loop))
+
+            def one_by_one(r: Any = rec, n: int = n_loop) -> None:
+                for row in stream[:n]:
+                    r.reconstruct(row)
+
+            base[method] = _per_s(one_by_one, n_loop, repeats)
         rec = Reconstructor(manip, "model")
         rec.reconstruct(stream[:10])
-        runs = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            rec.reconstruct(stream)
-            runs.append(samples / (time.perf_counter() - t0))
-        out["model_per_s"] = float(np.median(runs))
+        out["model_per_s"] = _per_s(lambda: rec.reconstruct(stream), samples, repeats)
         base["model"] = _model_baseline(manip, stream[:30])
         out["baseline_per_s"] = base
         out["ratio"] = {m: out[f"{m}_per_s"] / base[m] for m in ("interp", "paper", "model")}

@@ -1,31 +1,29 @@
-"""The console's state between the web side and the real-time loop: the plan (trajectory,
-obstacles, start insertion) checked against the manipulator, who holds control, the session
-recording, the newest telemetry and the event log. No HTTP here (``app.py`` has the routes)."""
+"""The console's facade between the web side and the real-time loop: the loop, the plan
+(:mod:`server.plan`), who holds control (:mod:`server.lease`), the sessions
+(:mod:`server.sessions`), the newest telemetry and the event log. No HTTP here."""
 
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
-import platform
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from core.errors import ParameterError
 from core.params import Manipulator
-from core.planner import planner_for
-from core.workspace import workspace_xz
-from drivers.config import DeviceSettings, config_toml
+from drivers.config import DeviceSettings
+from server.calibration import store_calibration, with_stored_calibration
 from server.errors import Forbidden, Refused
 from server.lease import Caller, ControlLease
 from server.plan import (
     empty_plan,
+    joint_plan,
     named_scenario,
     obstacle_tables,
     preview_answer,
@@ -35,6 +33,7 @@ from server.plan import (
     trajectory_of,
     trajectory_table,
     uploaded_scenario,
+    workspace_answer,
 )
 from server.rt.protocol import (
     OP_STATES,
@@ -46,8 +45,7 @@ from server.rt.protocol import (
     command_for,
 )
 from server.rt.supervisor import LOOP_EXIT, CommandError, LoopProcess
-from server.sessions import SessionStore
-from server.software import software_metadata
+from server.sessions import SessionStore, interlock_limits, session_start
 
 __all__ = ["Caller", "Console", "ConsoleSettings", "Forbidden", "Refused"]
 
@@ -89,13 +87,13 @@ class Console:
         #: why no continuous (collision-free) joint motion follows the applied path from the
         #: start with the present obstacles; arm is refused while it is set
         self.plan_error: str | None = None
-        self._workspace: tuple[Manipulator, list[list[float]]] | None = None
+        self._workspace: tuple[Manipulator, dict[str, Any]] | None = None
         # shown in the 3-D view while set and refreshed (a page that went away leaves it)
         self.replay_frame: dict[str, Any] | None = None
         self.replay_frame_at = 0.0
         self._lock = threading.RLock()
         self.calibration_file = Path(settings.data_dir) / "calibration.json"
-        self._apply_stored_calibration()
+        self.manip = with_stored_calibration(self.manip, self.calibration_file)
         self.store.recover_unfinished()
         #: why no loop runs, when one failed to start (the state then reads fault with it)
         self.loop_error: str | None = None
@@ -112,19 +110,6 @@ class Console:
         return self.store.uid
 
     # --- configuration and calibration -----------------------------------------------------------
-
-    def _apply_stored_calibration(self) -> None:
-        """λ₀ from the last tare (``<data-dir>/calibration.json``), if it fits this layout."""
-        try:
-            cal = json.loads(self.calibration_file.read_text())
-        except (OSError, json.JSONDecodeError):
-            return
-        lam = cal.get("reference_wavelengths_nm", [])
-        if len(lam) == self.manip.fbg.grating_count:
-            fbg = replace(self.manip.fbg, reference_wavelengths_nm=tuple(float(x) for x in lam))
-            if cal.get("temperature_reference_nm") is not None:
-                fbg = replace(fbg, temperature_reference_nm=float(cal["temperature_reference_nm"]))
-            self.manip = replace(self.manip, fbg=fbg)
 
     def apply_config(self, client: Caller | None, patch: dict[str, Any]) -> dict[str, Any]:
         """Validate a partial manipulator configuration against the current one and, only when
@@ -171,7 +156,7 @@ class Console:
             self.latest = None
             self.plan = empty_plan(self.manip)
             self._path, self.plan_error = None, None
-        self._finish_session("fault", "the real-time loop process ended")
+        self.store.finish("fault", "the real-time loop process ended")
         self._event("reset", "a new real-time loop started; plan cleared (load it again)")
         return {"state": "idle"}
 
@@ -191,9 +176,7 @@ class Console:
         )
 
     def _on_fbg(self, raw: dict[str, Any]) -> None:
-        rec = self.store.recorder
-        if rec is not None:
-            rec.put("/fbg/raw", raw["stamp_ns"], raw)
+        self.store.record("/fbg/raw", raw["stamp_ns"], raw)
 
     def _on_tick(self, snap: dict[str, Any]) -> None:
         self.latest = snap
@@ -208,14 +191,11 @@ class Console:
         # recorded first: an event that closes the session (completed, the loop gone) is
         # still in it (the closing thread below raced it and won, seen in a replay)
         self.events.append(ev)
-        rec = self.store.recorder  # once: a closing thread may let go of it meanwhile
-        if rec is not None:
-            rec.put("/events", ev["stamp_ns"], ev)
-            rec.put("/log", ev["stamp_ns"], ev)
+        self.store.record_event(ev)
         if ev.get("kind") == "completed":
             # the run is done (the pose held): its session closes as completed
             threading.Thread(
-                target=self._finish_session, args=("completed", ev["message"]), daemon=True
+                target=self.store.finish, args=("completed", ev["message"]), daemon=True
             ).start()
         if ev.get("cause") == LOOP_EXIT:
             # the loop is gone: motion has stopped with it; the state says so (not the last
@@ -223,7 +203,7 @@ class Console:
             if self.latest is not None:
                 self.latest = {**self.latest, "state": "fault", "reason": ev["message"]}
             threading.Thread(
-                target=self._finish_session, args=("fault", ev["message"]), daemon=True
+                target=self.store.finish, args=("fault", ev["message"]), daemon=True
             ).start()
         for fn in list(self.listeners):
             fn("event", ev)
@@ -290,12 +270,10 @@ class Console:
                 raise Refused(str(e), refusal=e.code) from e
         data = {**answer.data, "state": str(answer.state)}
         if op == "tare":
-            self.calibration_file.write_text(
-                json.dumps({**data, "stamp": datetime.now(UTC).isoformat()})
-            )
+            store_calibration(self.calibration_file, answer.data)
             # the console's manipulator takes the tare too: a later configuration change
             # (the loop restarted with self.manip) and every session's metadata keep it
-            self._apply_stored_calibration()
+            self.manip = with_stored_calibration(self.manip, self.calibration_file)
             self._event("calibration", "FBG reference wavelengths tared and stored")
         elif op == "home":
             self._event("calibration", "drives homed: positions zeroed")
@@ -307,7 +285,7 @@ class Console:
             self._start_session()
             data["session"] = self.store.uid
         elif op == "reset":
-            self._finish_session("completed" if before == "done" else before, reason_before)
+            self.store.finish("completed" if before == "done" else before, reason_before)
         return data
 
     def set_controller(self, client: Caller | None, body: dict[str, Any]) -> dict[str, Any]:
@@ -322,12 +300,9 @@ class Console:
         return data
 
     def controller_settings(self) -> dict[str, Any]:
-        c = self.manip.control
-        return {
-            "gain_per_s": c.gain_per_s,
-            "avoidance_speed_mm_per_s": c.avoidance_speed_mm_per_s,
-            "avoidance_distance_mm": c.avoidance_distance_mm,
-        }
+        """K, v_m and ε (``GET /api/controller``), as a scenario file gives them."""
+        settings: dict[str, Any] = scenario_file(self.plan, self.manip.control)["controller"]
+        return settings
 
     def _last_reason(self) -> str:
         return str(self.latest.get("reason", "")) if self.latest else ""
@@ -369,19 +344,10 @@ class Console:
         except Refused as e:  # e.g. a new start insertion puts an obstacle over the shaft
             self.plan_error = str(e)
             return
-        q0 = [self.plan["insertion_mm"]] + [0.0] * len(self.manip.segments)
-        plan = None
-        planner = planner_for(self.manip)
-        if planner.supported:
-            try:
-                plan = planner.plan(
-                    self._path, q0, obstacles, clearance_mm=self.manip.control.min_clearance_mm
-                )
-                self.plan_error = None
-            except ParameterError as e:
-                if self.plan_error != str(e):
-                    self._event("plan", f"the applied path cannot be run: {e}", "warning")
-                self.plan_error = str(e)
+        plan, error = joint_plan(self.manip, self._path, self.plan["insertion_mm"], obstacles)
+        if error is not None and error != self.plan_error:
+            self._event("plan", f"the applied path cannot be run: {error}", "warning")
+        self.plan_error = error
         with contextlib.suppress(CommandError):
             self.loop.command(SetPlan(plan))
 
@@ -482,54 +448,19 @@ class Console:
 
     def interlock_limits(self) -> dict[str, Any]:
         """Every bound the loop stops motion at (recorded with each session)."""
-        c, ins = self.manip.control, self.manip.insertion
-        return {
-            **asdict(self.limits()),
-            "max_tension_N": c.max_tension_N,
-            "max_bend_deg": c.max_bend_deg,
-            "min_clearance_mm": c.min_clearance_mm,
-            "insertion_mm": [ins.min_mm, ins.max_mm],
-        }
+        return interlock_limits(self.manip, self.limits())
 
     def _start_session(self) -> None:
-        """Open the session of the run being armed, with the whole configuration, the loop's
-        limits and the plan in its metadata (and the configuration as attachments)."""
-        meta = {
-            "operator": self.settings.operator,
-            "start_time": datetime.now(UTC).isoformat(timespec="milliseconds"),
-            **software_metadata(),
-            "host": platform.node(),
-            "rate_hz": str(self.manip.control.rate_hz),
-            "config": json.dumps(
-                {"manipulator": self.manip.to_dict(), "devices": asdict(self.devices)}
-            ),
-            "interlock_limits": json.dumps(self.interlock_limits()),
-            "plan": json.dumps(self.plan),
-        }
-
-        def attachments(uid: str) -> list[tuple[str, str, bytes]]:
-            out = [
-                (
-                    "config.toml",
-                    "application/toml",
-                    config_toml(
-                        self.manip,
-                        self.devices,
-                        f"Tendril session {uid}: the whole configuration (manipulator and\n"
-                        "devices); `tendril serve --config config.toml` runs with it again.\n"
-                        "The loop's interlock limits are in the metadata (interlock_limits).",
-                    ).encode(),
-                )
-            ]
-            if self.settings.config_text:
-                given = self.settings.config_text.encode()
-                out.append(("config-given.toml", "application/toml", given))
-            return out
-
+        """Open the session of the run being armed (:func:`server.sessions.session_start`)."""
+        meta, attachments = session_start(
+            self.manip,
+            self.devices,
+            self.limits(),
+            self.plan,
+            self.settings.operator,
+            self.settings.config_text,
+        )
         self.store.start(meta, attachments)
-
-    def _finish_session(self, exit_status: str, reason: str) -> None:
-        self.store.finish(exit_status, reason)
 
     def delete_session(self, client: Caller | None, uid: str) -> None:
         self.lease.require(client)
@@ -548,37 +479,20 @@ class Console:
         return self.replay_frame
 
     def workspace(self) -> dict[str, Any]:
-        """The tip's reachable x–z points under the controller's joint limits (cached)."""
+        """The tip's reachable x–z points and the figures the canvas needs (cached)."""
         if self._workspace is None or self._workspace[0] is not self.manip:
-            pts = workspace_xz(self.manip)
-            self._workspace = (self.manip, [[round(x, 2), round(z, 2)] for x, z in pts])
-        return {
-            "points_mm": self._workspace[1],
-            "length_mm": self.manip.segment_ends_mm[-1],
-            "insertion_mm": [self.manip.insertion.min_mm, self.manip.insertion.max_mm],
-            "avoidance_distance_mm": self.manip.control.avoidance_distance_mm,
-            "max_bend_deg": self.manip.control.max_bend_deg,
-            "max_tension_N": self.manip.control.max_tension_N,
-            "segments": len(self.manip.segments),
-            # each tendon's segment (1-based), in the order of the tensions in the telemetry
-            "tendon_segments": [
-                i + 1 for i, seg in enumerate(self.manip.segments) for _ in seg.tendons
-            ],
-            "gratings": self.manip.fbg.grating_count,
-            "strain_order": list(self.manip.fbg.strain_order),
-        }
+            self._workspace = (self.manip, workspace_answer(self.manip))
+        return self._workspace[1]
 
     # --- shutdown --------------------------------------------------------------------------------
 
     def close(self) -> None:
         state = self.latest["state"] if self.latest else "idle"
-        try:
-            if self.loop.alive and state in ("armed", "running"):
+        if self.loop.alive and state in ("armed", "running"):
+            with contextlib.suppress(CommandError):
                 self.loop.command(Stop("server shutdown"))
-        except CommandError:
-            pass
         self.loop.close()
-        self._finish_session("shutdown", f"server shut down while {state}")
+        self.store.finish("shutdown", f"server shut down while {state}")
 
 
 def _plain(args: dict[str, Any]) -> dict[str, Any]:

@@ -12,8 +12,9 @@ from typing import Any
 import numpy as np
 
 from core.errors import ParameterError
+from core.obstacles import Obstacle
 from core.params import ControlSettings, Manipulator
-from core.planner import PlanError
+from core.planner import JointPlan, PlanError, planner_for
 from core.preview import Preview, preview_run
 from core.scenario import (
     Scenario,
@@ -22,12 +23,15 @@ from core.scenario import (
     load_scenario,
     scenario_from_dict,
 )
+from core.trajectory import TimedPath
+from core.workspace import workspace_xz
 from server.errors import Refused
 from server.sessions import ID_PATTERN
 
 __all__ = [
     "MAX_WAYPOINTS",
     "empty_plan",
+    "joint_plan",
     "named_scenario",
     "obstacle_tables",
     "preview_answer",
@@ -37,6 +41,7 @@ __all__ = [
     "trajectory_of",
     "trajectory_table",
     "uploaded_scenario",
+    "workspace_answer",
 ]
 
 #: waypoints of one trajectory (as the API's TrajectoryBody)
@@ -220,3 +225,41 @@ def trajectory_of(sc: Scenario) -> dict[str, Any]:
             "dwell_s": (sc.path.dwell_start_s, sc.path.dwell_end_s),
         }
     )
+
+
+def workspace_answer(manip: Manipulator) -> dict[str, Any]:
+    """The tip's reachable x–z points under the controller's joint limits (``GET
+    /api/workspace``) and the figures the drawing canvas needs."""
+    pts = workspace_xz(manip)
+    return {
+        "points_mm": [[round(x, 2), round(z, 2)] for x, z in pts],
+        "length_mm": manip.segment_ends_mm[-1],
+        "insertion_mm": [manip.insertion.min_mm, manip.insertion.max_mm],
+        "avoidance_distance_mm": manip.control.avoidance_distance_mm,
+        "max_bend_deg": manip.control.max_bend_deg,
+        "max_tension_N": manip.control.max_tension_N,
+        "segments": len(manip.segments),
+        # each tendon's segment (1-based), in the order of the tensions in the telemetry
+        "tendon_segments": [i + 1 for i, seg in enumerate(manip.segments) for _ in seg.tendons],
+        "gratings": manip.fbg.grating_count,
+        "strain_order": list(manip.fbg.strain_order),
+    }
+
+
+def joint_plan(
+    manip: Manipulator, path: TimedPath, insertion_mm: float, obstacles: tuple[Obstacle, ...]
+) -> tuple[JointPlan | None, str | None]:
+    """The planned joints of ``path`` from the straight start at ``insertion_mm`` clear of
+    ``obstacles`` (core/planner.py), or why no continuous motion follows it; (None, None)
+    where the planner does not apply (not the planar testbed)."""
+    planner = planner_for(manip)
+    if not planner.supported:
+        return None, None
+    q0 = [insertion_mm] + [0.0] * len(manip.segments)
+    try:
+        return (
+            planner.plan(path, q0, obstacles, clearance_mm=manip.control.min_clearance_mm),
+            None,
+        )
+    except ParameterError as e:
+        return None, str(e)

@@ -7,14 +7,18 @@ from __future__ import annotations
 
 import json
 import logging
+import platform
 import re
 import threading
 import uuid
 from collections.abc import Callable
+from dataclasses import asdict
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from core.params import Manipulator
+from drivers.config import DeviceSettings, config_toml
 from recordings.foxglove import Scene
 from recordings.recover import RecoverError, is_finished, recover, snapshot
 from recordings.replay import Replay, replay_frames
@@ -22,8 +26,10 @@ from recordings.writer import SessionRecorder
 from server.channels import CHANNELS
 from server.errors import Refused
 from server.messages import SessionInfo
+from server.rt.protocol import LoopLimits
+from server.software import software_metadata
 
-__all__ = ["ID_PATTERN", "SessionStore"]
+__all__ = ["ID_PATTERN", "SessionStore", "interlock_limits", "session_start"]
 
 log = logging.getLogger(__name__)
 #: a session file's attachments: (name, media type, bytes)
@@ -175,6 +181,19 @@ class SessionStore:
             self._replay_cache = (key, rep)
         return rep
 
+    def record(self, topic: str, stamp_ns: int, message: Any) -> None:
+        """A message into the open session, if any."""
+        rec = self.recorder  # once: a closing thread may let go of it meanwhile
+        if rec is not None:
+            rec.put(topic, stamp_ns, message)
+
+    def record_event(self, ev: dict[str, Any]) -> None:
+        """An event into the open session: on ``/events`` and as Foxglove's log."""
+        rec = self.recorder
+        if rec is not None:
+            rec.put("/events", ev["stamp_ns"], ev)
+            rec.put("/log", ev["stamp_ns"], ev)
+
     def record_tick(self, snap: dict[str, Any], obstacles: dict[str, Any]) -> None:
         """A tick into the open session (if any): the snapshot, its timing, and at the
         scene's rate the 3-D scene, the backbones and the tip."""
@@ -202,3 +221,50 @@ class SessionStore:
             )
             if tip is not None:
                 rec.put("/tip", t, tip)
+
+
+def interlock_limits(manip: Manipulator, limits: LoopLimits) -> dict[str, Any]:
+    """Every bound the loop stops motion at (recorded with each session)."""
+    c, ins = manip.control, manip.insertion
+    return {
+        **asdict(limits),
+        "max_tension_N": c.max_tension_N,
+        "max_bend_deg": c.max_bend_deg,
+        "min_clearance_mm": c.min_clearance_mm,
+        "insertion_mm": [ins.min_mm, ins.max_mm],
+    }
+
+
+def session_start(
+    manip: Manipulator,
+    devices: DeviceSettings,
+    limits: LoopLimits,
+    plan: dict[str, Any],
+    operator: str,
+    config_text: str,
+) -> tuple[dict[str, Any], Callable[[str], _Attachments]]:
+    """A session's opening metadata (the whole configuration, the loop's limits, the plan, the
+    software) and its attachments (the configuration as TOML, and the file given, if any)."""
+    meta = {
+        "operator": operator,
+        "start_time": datetime.now(UTC).isoformat(timespec="milliseconds"),
+        **software_metadata(),
+        "host": platform.node(),
+        "rate_hz": str(manip.control.rate_hz),
+        "config": json.dumps({"manipulator": manip.to_dict(), "devices": asdict(devices)}),
+        "interlock_limits": json.dumps(interlock_limits(manip, limits)),
+        "plan": json.dumps(plan),
+    }
+
+    def attachments(uid: str) -> _Attachments:
+        header = (
+            f"Tendril session {uid}: the whole configuration (manipulator and\n"
+            "devices); `tendril serve --config config.toml` runs with it again.\n"
+            "The loop's interlock limits are in the metadata (interlock_limits)."
+        )
+        out = [("config.toml", "application/toml", config_toml(manip, devices, header).encode())]
+        if config_text:
+            out.append(("config-given.toml", "application/toml", config_text.encode()))
+        return out
+
+    return meta, attachments

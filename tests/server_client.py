@@ -4,6 +4,7 @@ its worker process, the simulated testbed behind it), and the helpers that drive
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import pytest
@@ -16,17 +17,28 @@ OBS = {"X-Tendril-Client": "observer"}
 BASE = "http://127.0.0.1:8000"  # the Host a console on loopback is reached at
 
 
-@pytest.fixture(scope="module")
-def client(tmp_path_factory: pytest.TempPathFactory) -> Any:
+def console_client(
+    tmp_path_factory: pytest.TempPathFactory, viser: bool = True, keep_control: bool = False
+) -> Iterator[Any]:
+    """A console (the 3-D view on a free port, or none) in a TestClient; ``op`` registered
+    (its secret in :data:`OP`) and holding control if ``keep_control``."""
     data = tmp_path_factory.mktemp("data")
-    app = create_app(ServeSettings(viser_port=_free_port(), data_dir=data))
+    app = create_app(ServeSettings(viser_port=_free_port() if viser else None, data_dir=data))
+    OP.pop("X-Tendril-Secret", None)  # a new console: op is registered anew
     with TestClient(app, base_url=BASE) as c:
         r = c.post("/api/control", headers=OP)  # op's secret, kept for the module's tests
+        assert r.status_code == 200, r.text
         OP["X-Tendril-Secret"] = r.json()["secret"]
-        c.delete("/api/control", headers=OP)
+        if not keep_control:
+            c.delete("/api/control", headers=OP)
         c.data_dir = data
         c.scene = app.state.scene
         yield c
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    yield from console_client(tmp_path_factory)
 
 
 def _free_port() -> Any:

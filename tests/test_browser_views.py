@@ -103,6 +103,14 @@ def test_12_no_growth_beyond_the_window(served: Any, operator: Any) -> None:
 
 def test_13_save_and_load_a_scenario_file(served: Any, operator: Any, tmp_path: Path) -> None:
     p = operator
+    if p.js("window.tendril.ui.controller !== window.tendril.ui.me"):
+        p.page.click("#take")
+        p.page.wait_for_function("window.tendril.ui.controller === window.tendril.ui.me")
+    for x, z in ((0, 160), (-12, 168), (-25, 165)):  # a path of three waypoints, applied
+        p.click_mm(x, z)
+    p.page.wait_for_function("window.tendril.canvas.preview?.ok === true")
+    p.page.click("#apply")
+    p.wait_applied()
     with p.page.expect_download() as dl:
         p.page.click("#save")
     f = tmp_path / "plan.json"

@@ -5,32 +5,23 @@ at display rate, and what the telemetry carries for the plots (strains, critical
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pytest
-from fastapi.testclient import TestClient
 
 from core.params import testbed
 from core.workspace import workspace_xz
 from recordings.reader import read_session
 from recordings.replay import replay_frames
-from server.app import ServeSettings, create_app
-
-OP = {"X-Tendril-Client": "op"}
-OBS = {"X-Tendril-Client": "observer"}
-BASE = "http://127.0.0.1:8000"  # the Host a console on loopback is reached at
+from tests.server_client import OBS, OP, console_client
 
 
 @pytest.fixture(scope="module")
-def client(tmp_path_factory: pytest.TempPathFactory) -> Any:
-    data = tmp_path_factory.mktemp("data")
-    app = create_app(ServeSettings(viser_port=None, data_dir=data))
-    with TestClient(app, base_url=BASE) as c:
-        r = c.post("/api/control", headers=OP)
-        assert r.status_code == 200
-        OP["X-Tendril-Secret"] = r.json()["secret"]
-        yield c
+def client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    """A console without the 3-D view, ``op`` holding control for the module's tests."""
+    yield from console_client(tmp_path_factory, viser=False, keep_control=True)
 
 
 def wait(c: Any, pred: Any, timeout: Any = 15.0) -> Any:

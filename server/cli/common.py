@@ -4,6 +4,7 @@ that name what is wrong, and the progress bar."""
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 from pathlib import Path
@@ -78,3 +79,19 @@ def steps(stage: str, k: int, total: int) -> None:
     bar(f"{stage} {k}/{total}", k / total if total else 1.0)
     if k >= total:
         sys.stderr.write("\n")
+
+
+def json_out(args: argparse.Namespace, result: object) -> bool:
+    """With ``--json``: print ``result`` as JSON (and the caller is done)."""
+    if getattr(args, "json", False):
+        print(json.dumps(result))
+        return True
+    return False
+
+
+def at_least(args: argparse.Namespace, name: str, minimum: int) -> int:
+    """The integer argument ``--name``, refused below ``minimum``."""
+    value = int(getattr(args, name.replace("-", "_")))
+    if value < minimum:
+        raise CliError(f"--{name}: must be >= {minimum}, got {value}")
+    return value

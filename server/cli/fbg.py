@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from server.cli.common import CliError, Parser, manipulator_of, steps
+from server.cli.common import CliError, Parser, at_least, manipulator_of, steps
 
 
 def _read_strain_csv(path: Path, count: int) -> tuple[list[int], list[list[float]]]:
@@ -124,8 +124,7 @@ def cmd_fbg_table(args: argparse.Namespace) -> int:
     from core.fbg.validation import accuracy_table
 
     manip = manipulator_of(args)
-    if args.draws < 2:
-        raise CliError(f"--draws: must be >= 2, got {args.draws}")
+    at_least(args, "draws", 2)
     if not (args.noise_ue >= 0.0 and math.isfinite(args.noise_ue)):
         raise CliError(f"--noise-ue: must be a finite number >= 0, got {args.noise_ue}")
 

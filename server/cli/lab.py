@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from server.cli.common import CliError, Parser, bar, manipulator_of
+from server.cli.common import CliError, Parser, at_least, bar, json_out, manipulator_of
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -22,8 +22,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         return 0
     if not args.scenario:
         raise CliError("SCENARIO: give a shipped scenario's name or a file (see --list)")
-    if args.repeat < 1:
-        raise CliError(f"--repeat: must be >= 1, got {args.repeat}")
+    at_least(args, "repeat", 1)
     manip = manipulator_of(args)
     sc = load_scenario(args.scenario, manip)
     check_feasible(sc, sc.manipulator(manip))
@@ -122,11 +121,9 @@ def cmd_bench_statics(args: argparse.Namespace) -> int:
 def cmd_bench_fbg(args: argparse.Namespace) -> int:
     from lab.bench import bench_fbg
 
-    if args.repeats < 1:
-        raise CliError(f"--repeats: must be >= 1, got {args.repeats}")
+    at_least(args, "repeats", 1)
     res = bench_fbg(repeats=args.repeats)
-    if args.json:
-        print(json.dumps(res))
+    if json_out(args, res):
         return 0
     print(
         f"FBG reconstruction on {res['cpus']} core, {res['noise_ue']:g} µε noise "
@@ -144,11 +141,9 @@ def cmd_bench_fbg(args: argparse.Namespace) -> int:
 def cmd_bench_control(args: argparse.Namespace) -> int:
     from lab.bench import bench_control
 
-    if args.ticks < 100:
-        raise CliError(f"--ticks: must be >= 100, got {args.ticks}")
+    at_least(args, "ticks", 100)
     res = bench_control(ticks=args.ticks)
-    if args.json:
-        print(json.dumps(res))
+    if json_out(args, res):
         return 0
     print(
         f"control tick (sense + control + tendon model), {res['links']} links, {res['ticks']} ticks"
@@ -162,8 +157,7 @@ def cmd_bench_control(args: argparse.Namespace) -> int:
 def cmd_bench_steering(args: argparse.Namespace) -> int:
     from lab.bench_steering import OBSTACLE_SETTINGS, bench_steering
 
-    if args.paths < 1:
-        raise CliError(f"--paths: must be >= 1, got {args.paths}")
+    at_least(args, "paths", 1)
     if args.obstacles not in OBSTACLE_SETTINGS:
         raise CliError(f"--obstacles: must be one of {', '.join(OBSTACLE_SETTINGS)}")
     res = bench_steering(
@@ -174,8 +168,7 @@ def cmd_bench_steering(args: argparse.Namespace) -> int:
         progress=lambda f: bar(f"{args.obstacles} paths", f),
     )
     sys.stderr.write("\n")
-    if args.json:
-        print(json.dumps(res))
+    if json_out(args, res):
         return 0
     n, ran = res["paths"], res["ran"]
 

@@ -8,7 +8,16 @@ import time
 from pathlib import Path
 from typing import Any
 
-from server.cli.common import CliError, Parser, links_of, manipulator_of, moment, steps, vector
+from server.cli.common import (
+    CliError,
+    Parser,
+    at_least,
+    links_of,
+    manipulator_of,
+    moment,
+    steps,
+    vector,
+)
 
 
 def cmd_config_show(args: argparse.Namespace) -> int:
@@ -91,8 +100,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from core.validation import fig9_sweep
 
     manip = manipulator_of(args)
-    if args.max_links < 2:
-        raise CliError(f"--max-links: must be >= 2, got {args.max_links}")
+    at_least(args, "max-links", 2)
 
     res = fig9_sweep(manip, tuple(range(2, args.max_links + 1)), steps)
     err = res.tip_error_mm

@@ -2,30 +2,16 @@
 interlocks (docs/architecture.md "Lifecycle"). Pure logic over the device roles; the worker
 process runs it.
 
-Lifecycle (as ros2_control)::
-
-    idle ──arm──► armed ──start──► running ──pause──► armed (trajectory time kept)
-    running ──the path and its last dwell done──► done (the final pose held) ──reset──► idle
-
+The lifecycle (``protocol.LoopState`` and its ``TRANSITIONS``), the commands and the states
+each is taken in (``protocol.OP_STATES``) are the loop's contract in :mod:`server.rt.protocol`.
 Armed, the set-points ramp from where the drives stand to the start pose (straight, at the
-plan's insertion) at ``approach_mm_per_s``; start is refused until they are there.
-    running / armed ──stop──► stopped (latched: set-points frozen, drives hold) ──reset──► idle
-    any ──interlock or device fault──► fault (drives disabled) ──reset──► idle
-
-Arm is refused when the ramp would sweep the backbone through an obstacle (the bends read off
-the measured backbone, interpolated to straight), naming it.
-
-Interlocks (checked every tick, in this order): a device fault; stale FBG data (no new sample
-for ``stale_ms``, not counting time the loop itself was away: a tick more than two periods
-after the last one means the loop's CPU was taken, the receiver's with it, and the samples sent
-meanwhile are still unread) while armed or running; tracking error above ``max_error_mm``; a tendon
-tension above ``max_tension_N``; a bend angle at its range (the *measured* bends in closed loop:
-the command leads them by the friction offset); insertion outside its range; contact (the
-fed-back backbone within ``control.min_clearance_mm`` of an obstacle, → stopped, naming the
-obstacle and the depth); the operator's heartbeat older than ``heartbeat_timeout_s`` while
-running. Each stops motion and says why (an ``event`` and the snapshot's ``reason``). Closer
-than ε to an obstacle raises a ``proximity`` warning (once per approach), and an obstacle over
-the shaft while idle an ``overlap`` warning.
+plan's insertion) at ``approach_mm_per_s``; start is refused until they are there, and arm when
+that ramp would sweep the backbone through an obstacle. The interlocks, checked every tick in
+the order of :func:`server.rt.checks.interlock`: a device fault; stale FBG data (no new sample
+for ``stale_ms``, not counting time the loop itself was away: the samples sent meanwhile are
+still unread) while armed or running; then, running, tracking error, tendon tension, a bend at
+its range (the *measured* bends in closed loop), insertion range, contact, the operator's
+heartbeat. Each stops motion and says why (an ``event`` and the snapshot's ``reason``).
 
 Commands are queued and applied at the next tick boundary; a bad command is answered with an
 error, never raised into the loop.
@@ -46,7 +32,6 @@ import numpy as np
 from core.controller import MODES, Controller
 from core.errors import TendrilError
 from core.fbg import LoopSensor
-from core.fbg.stations import REASON_TEXT
 from core.obstacles import Obstacle
 from core.params import Manipulator
 from core.planner import JointPlan
@@ -340,23 +325,6 @@ class RealtimeLoop(LoopTelemetry):
                 else None
             ),
         }
-
-    def _say_dropped(self) -> None:
-        """Once a second: an event when the FBG stations dropped within it (a grating held
-        back, out of range, a misfit) differ from what the last one said."""
-        now, self._dropped = self._dropped, {}
-        if now == self._dropped_said:
-            return
-        self._dropped_said = now
-        if not now:
-            self._event("sensing", "every FBG station reads again")
-            return
-        st = self.manip.fbg.stations_mm
-        text = "; ".join(
-            f"station {k + 1} ({st[k]:g} mm): {REASON_TEXT.get(r, 'dropped')}"
-            for k, r in sorted(now.items())
-        )
-        self._event("sensing", f"FBG stations dropped (shape from the others): {text}", "warning")
 
     def _check_model(self) -> ReducedModel:
         """The controller's rigid-link model for checks outside a run (built when first asked)."""

@@ -12,6 +12,7 @@ import numpy as np
 
 from core.controller import Controller
 from core.fbg import LoopSensor
+from core.fbg.stations import REASON_TEXT
 from core.obstacles import CriticalPoint, Obstacle, critical_point_xz
 from core.params import Manipulator
 from core.trajectory import TimedPath
@@ -62,6 +63,8 @@ class LoopTelemetry:
     _last_snap: Snapshot | None
     _model_every: int
     _near: set[str]
+    _dropped: dict[int, int]
+    _dropped_said: dict[int, int]
 
     def _event(self, kind: str, message: str, severity: str = "info") -> None:
         raise NotImplementedError
@@ -200,6 +203,23 @@ class LoopTelemetry:
             out["critical_mm"] = [float(cp.point_mm[0]), float(cp.point_mm[2])]
             out["d0_mm"] = [float(cp.d0_mm[0]), float(cp.d0_mm[2])]  # surface → backbone
         return out
+
+    def _say_dropped(self) -> None:
+        """Once a second: an event when the FBG stations dropped within it (a grating held
+        back, out of range, a misfit) differ from what the last one said."""
+        now, self._dropped = self._dropped, {}
+        if now == self._dropped_said:
+            return
+        self._dropped_said = now
+        if not now:
+            self._event("sensing", "every FBG station reads again")
+            return
+        st = self.manip.fbg.stations_mm
+        text = "; ".join(
+            f"station {k + 1} ({st[k]:g} mm): {REASON_TEXT.get(r, 'dropped')}"
+            for k, r in sorted(now.items())
+        )
+        self._event("sensing", f"FBG stations dropped (shape from the others): {text}", "warning")
 
     def _warn_proximity(self, cp: CriticalPoint) -> None:
         """A warning once per approach closer than ε (armed, running, done), and once per
