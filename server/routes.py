@@ -6,6 +6,7 @@ the two cannot drift apart (docs/protocols.md "The console's API").
 
 from __future__ import annotations
 
+import functools
 import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -160,14 +161,20 @@ def allowed(console: Console, state: str) -> list[str]:
     """The operations taken now (the state's ``allowed_ops``): those whose loop commands the
     loop takes in ``state`` (``OP_STATES``), and arm only with a path the plan accepted. The
     page enables its controls by this list; it keeps no copy of the rules."""
+    return list(_allowed(str(state), console.plan_error is None and console.has_path()))
+
+
+@functools.cache
+def _allowed(state: str, can_arm: bool) -> tuple[str, ...]:
+    """:func:`allowed` by what it depends on (every telemetry message asks)."""
     out = []
     for o in _OPS:
         if not all(op not in OP_STATES or state in OP_STATES[op] for op in o.loop_ops):
             continue
-        if o.op == "arm" and (console.plan_error is not None or not console.has_path()):
+        if o.op == "arm" and not can_arm:
             continue
         out.append(o.op)
-    return out
+    return tuple(out)
 
 
 def reply(console: Console, data: dict[str, Any] | None = None) -> CommandReply:
