@@ -184,6 +184,11 @@ class EventMessage(BaseModel):
     severity: Literal["info", "warning", "error"] = "info"
     stamp_ns: int = 0
     utc: str = Field("", description="when, UTC (ISO 8601, ms)")
+    cause: str = Field(
+        "",
+        description="a stop's or fault's cause, for software (server.rt.protocol.InterlockCause;"
+        " loop_exit: the loop process ended)",
+    )
 
 
 class SessionInfo(BaseModel):

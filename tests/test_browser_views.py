@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import re
 import threading
 import time
 from pathlib import Path
@@ -183,27 +182,28 @@ def test_14b_a_starved_page_pauses_its_3d_view_and_a_click_brings_it_back(
         p.page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=30_000)
         p.page.wait_for_function("window.tendril.view3d.win !== null", timeout=15_000)
         p.page.wait_for_timeout(1500)  # a few frames drawn
-        # the trigger, fed measured rates as regionRates() does each second
+        # the trigger, fed measured rates as regionRates() does each second; the page's own
+        # measurement is held meanwhile (its adapt() a no-op): it raced the fed rates, and a
+        # second of it above 28 frames took half a second off the starved time (seen on CI)
         p.js(
-            "(() => { const v = window.tendril.view3d;"
-            " v.graceUntil = 0; v.capHz = 30; v.starvedS = 0; })()"
+            "(() => { const v = window.tendril.view3d; window.__adapt3d = v.adapt.bind(v);"
+            " v.adapt = () => {}; v.graceUntil = 0; v.capHz = 30; v.starvedS = 0; })()"
         )
         for _ in range(12):
-            p.js("window.tendril.view3d.adapt(60, 1)")  # not starved
+            p.js("window.__adapt3d(60, 1)")  # not starved
         assert not p.js("window.tendril.stats.view3dSuspended")
         p.js("window.tendril.view3d.capHz = 4")
         for _ in range(7):
-            p.js("window.tendril.view3d.adapt(12, 1)")  # starved 7 s: not yet
+            p.js("window.__adapt3d(12, 1)")  # starved 7 s: not yet
         assert not p.js("window.tendril.stats.view3dSuspended")
-        p.js("window.tendril.view3d.adapt(12, 1)")  # 8 s
+        p.js("window.__adapt3d(12, 1)")  # 8 s
         p.page.wait_for_function("window.tendril.stats.view3dSuspended === true", timeout=5000)
+        p.js("window.tendril.view3d.adapt = window.__adapt3d")  # the page measures again
         assert p.js("document.querySelector('#viser').getAttribute('src')") is None
         assert p.page.locator("#paused3d").is_visible()
-        # why, with the rate that tripped it: the 12 fed here, or the page's own measured
-        # rate (regionRates() feeds it every second too, and on CI it got there first, at 16)
+        # why, with the rate that tripped it (the 12 fed here)
         why = p.page.locator("#paused3d-why").inner_text()
-        m = re.search(r"the page had (\d+) frames a second for 8 s with the 3-D view at 4 Hz", why)
-        assert m and int(m.group(1)) < 28, why  # below the starvation threshold
+        assert "the page had 12 frames a second for 8 s with the 3-D view at 4 Hz" in why, why
         still = p.js("document.querySelector('#still3d').src")
         assert still.startswith("data:image/jpeg"), still[:40]
         p.shot("14b-3d-view-paused")

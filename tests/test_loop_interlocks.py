@@ -124,6 +124,7 @@ def test_stale_fbg_data_is_a_fault_within_its_bound(rig: Any) -> None:
     assert not any(rig.drives_enabled())  # a fault disables the drives
     events = [p for k, p in rig.out if k == "event" and p["kind"] == "fault"]
     assert events and events[-1]["message"] == rig.loop.reason
+    assert events[-1]["cause"] == "stale_fbg"  # for software: the cause, not the text
 
 
 def test_a_stall_of_the_loop_is_not_blamed_on_the_sensor(rig: Any) -> None:
@@ -162,6 +163,8 @@ def test_a_drive_fault_stops_motion_and_names_the_drive(rig: Any) -> None:
             break
     assert rig.loop.state == "fault"
     assert rig.loop.reason.startswith("tendon1: EMCY 0x2310"), rig.loop.reason
+    fault = [p for k, p in rig.out if k == "event" and p["kind"] == "fault"][-1]
+    assert fault["cause"] == "device" and fault["severity"] == "error"
     # reset clears it, the loop is idle again and the drives can be armed anew
     assert rig.command("reset")["ok"]
     assert rig.loop.state == "idle"
@@ -184,6 +187,20 @@ def test_tracking_error_over_its_bound_is_a_fault() -> None:
         )
     finally:
         h.close()
+
+
+def test_the_lifecycle_changes_only_along_its_transitions(rig: Any) -> None:
+    """Every change of state goes through the table (``protocol.TRANSITIONS``): one it does not
+    have is a bug, raised (the worker turns it into a fault); the runs of these tests take the
+    table's own way (arm, start, pause, stop, reset, done, faults)."""
+    from server.rt.protocol import TRANSITIONS, LoopState
+
+    assert set(TRANSITIONS) == set(LoopState)
+    assert LoopState.IDLE in TRANSITIONS[LoopState.FAULT]  # reset: every stop has a way out
+    assert all(LoopState.FAULT in t for s, t in TRANSITIONS.items() if s != LoopState.FAULT)
+    with pytest.raises(RuntimeError, match="no transition idle → running"):
+        rig.loop._go(LoopState.RUNNING)
+    assert rig.loop.state == "idle"
 
 
 def test_a_refused_command_says_what_kind_of_refusal_in_a_code(rig: Any) -> None:
@@ -266,6 +283,8 @@ def test_contact_with_a_moving_obstacle_stops_the_run_and_names_it(rig: Any) -> 
     kinds = [(p["kind"], p["severity"]) for k, p in rig.out if k == "event"]
     assert ("proximity", "warning") in kinds
     assert kinds.index(("proximity", "warning")) < kinds.index(("stopped", "warning"))
+    stop = next(p for k, p in rig.out if k == "event" and p["kind"] == "stopped")
+    assert stop["cause"] == "contact" and stop["message"] == rig.loop.reason
 
 
 def test_arm_refuses_a_ramp_that_would_sweep_through_an_obstacle(rig: Any) -> None:

@@ -52,6 +52,8 @@ from server.rt.protocol import (
     Command,
     Heartbeat,
     Home,
+    Interlock,
+    InterlockCause,
     LoopLimits,
     LoopState,
     Mode,
@@ -145,16 +147,11 @@ class RealtimeLoop(LoopTelemetry):
         """Queue ``cmd``; the loop answers with a :class:`Reply` for ``cid``."""
         self.commands.append((cid, cmd))
 
-    def _event(self, kind: str, message: str, severity: str = "info") -> None:
-        self.emit(
-            "event",
-            {
-                "kind": kind,
-                "message": message,
-                "severity": severity,
-                "stamp_ns": time.monotonic_ns(),
-            },
-        )
+    def _event(self, kind: str, message: str, severity: str = "info", cause: str = "") -> None:
+        ev = {"kind": kind, "message": message, "severity": severity}
+        if cause:
+            ev["cause"] = str(cause)
+        self.emit("event", {**ev, "stamp_ns": time.monotonic_ns()})
 
     def _go(self, state: LoopState, reason: str = "") -> None:
         """The lifecycle's one way to change state (checked against ``TRANSITIONS``)."""
@@ -279,7 +276,7 @@ class RealtimeLoop(LoopTelemetry):
 
     def _cmd_stop(self, cmd: Stop) -> None:
         if self.state in (LoopState.ARMED, LoopState.RUNNING, LoopState.DONE):
-            self._stop(LoopState.STOPPED, cmd.reason or "operator stop")
+            self._stop(Interlock(InterlockCause.OPERATOR, cmd.reason or "operator stop"))
 
     def _cmd_reset(self, cmd: Reset) -> None:
         try:
@@ -338,10 +335,13 @@ class RealtimeLoop(LoopTelemetry):
             raise Refused(f"FBG data stale ({age_ms:.0f} ms old)")
 
     # --- lifecycle -----------------------------------------------------------------------------
-    def _stop(self, state: LoopState, reason: str) -> None:
-        """Stop motion: ``stopped`` holds the last set-points; ``fault`` disables the drives."""
+    def _stop(self, why: Interlock) -> None:
+        """Stop motion: ``stopped`` holds the last set-points; ``fault`` disables the drives.
+        The event carries the interlock's ``cause`` (for software) beside its message."""
+        state, reason = why.state, why.message
         self._go(state, reason)
-        self._event(state, reason, "warning" if state == LoopState.STOPPED else "error")
+        severity = "warning" if state == LoopState.STOPPED else "error"
+        self._event(state, reason, severity, cause=why.cause)
         if state == LoopState.FAULT:
             for role in (self.dev.tendons, self.dev.stage):
                 with contextlib.suppress(DeviceFaultError):  # already off; the fault is reported
@@ -350,7 +350,7 @@ class RealtimeLoop(LoopTelemetry):
     def fault(self, reason: str) -> None:
         """Stop motion with the drives disabled (the worker's, when a tick itself failed)."""
         if self.state != LoopState.FAULT:
-            self._stop(LoopState.FAULT, reason)
+            self._stop(Interlock(InterlockCause.INTERNAL, reason))
 
     def _approach(self) -> None:
         """Armed: one tick's step of the set-points toward the start pose."""
@@ -387,7 +387,7 @@ class RealtimeLoop(LoopTelemetry):
                 self.recent_wavelengths.append(sample.wavelengths_nm)
         except DeviceFaultError as e:
             if self.state != LoopState.FAULT:
-                self._stop(LoopState.FAULT, str(e))
+                self._stop(Interlock(InterlockCause.DEVICE, str(e)))
         t1 = time.monotonic_ns()
         meas = None
         if strain is not None:
@@ -407,7 +407,7 @@ class RealtimeLoop(LoopTelemetry):
         if moving and stale_ms - away_ms > self.limits.stale_ms:
             stale = f"FBG data stale ({stale_ms:.0f} ms without a new sample"
             stale += f", {away_ms:.0f} ms of it the loop away)" if away_ms else ")"
-            self._stop(LoopState.FAULT, stale)
+            self._stop(Interlock(InterlockCause.STALE_FBG, stale))
         step = None
         if self.state == LoopState.RUNNING and self.ctl is not None and self.path is not None:
             x, v = self.path.at(self.t_run_s)
@@ -416,7 +416,7 @@ class RealtimeLoop(LoopTelemetry):
             hb_s = (self.now_ns - self.last_heartbeat_ns) / 1e9
             why = interlock(step, self.limits, self.manip, self.obstacles, hb_s)
             if why is not None:
-                self._stop(why.state, why.message)
+                self._stop(why)
             else:
                 self.pull_in_mm = step.tendons.pull_in_mm
                 self.insertion_mm = float(step.q[0])
@@ -441,7 +441,7 @@ class RealtimeLoop(LoopTelemetry):
             try:
                 self.dev.command(self.pull_in_mm.tolist(), self.insertion_mm)
             except DeviceFaultError as e:
-                self._stop(LoopState.FAULT, str(e))
+                self._stop(Interlock(InterlockCause.DEVICE, str(e)))
         t4 = time.monotonic_ns()
         self.phase_ns = {"read": t1 - t0, "sense": t2 - t1, "control": t3 - t2, "write": t4 - t3}
         period = now_ns - self._last_start_ns if self._last_start_ns else self.period_ns

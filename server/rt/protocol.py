@@ -87,6 +87,9 @@ class Refusal(StrEnum):
 
 
 class InterlockCause(StrEnum):
+    """Why the loop stopped motion (the stop event's ``cause``)."""
+
+    OPERATOR = "operator"  # a stop command (→ stopped)
     TRACKING_ERROR = "tracking_error"
     TENSION = "tension"
     BEND_RANGE = "bend_range"
@@ -94,12 +97,13 @@ class InterlockCause(StrEnum):
     CONTACT = "contact"
     HEARTBEAT = "heartbeat"
     STALE_FBG = "stale_fbg"
-    DEVICE = "device"
+    DEVICE = "device"  # a drive, the bus or the interrogator in fault
+    INTERNAL = "internal"  # a tick that failed (a bug, not input)
 
 
-#: the interlocks that leave the drives on with the set-points held (a lost operator, a
-#: contact to back out of); every other one disables them
-_HOLDING = frozenset({InterlockCause.HEARTBEAT, InterlockCause.CONTACT})
+#: the causes that leave the drives on with the set-points held (the operator's stop, a lost
+#: operator, a contact to back out of); every other one disables them
+_HOLDING = frozenset({InterlockCause.OPERATOR, InterlockCause.HEARTBEAT, InterlockCause.CONTACT})
 
 
 @dataclass(frozen=True)

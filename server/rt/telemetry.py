@@ -66,7 +66,7 @@ class LoopTelemetry:
     _dropped: dict[int, int]
     _dropped_said: dict[int, int]
 
-    def _event(self, kind: str, message: str, severity: str = "info") -> None:
+    def _event(self, kind: str, message: str, severity: str = "info", cause: str = "") -> None:
         raise NotImplementedError
 
     def _ramp_gap_mm(self) -> float:
