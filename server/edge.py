@@ -129,9 +129,9 @@ class _Detail(BaseModel):
     detail: Any
     refusal: str | None = Field(
         None,
-        description="a refused command's kind, for software (409): wrong_state, still_moving, "
-        "settling (a tare while the readings drift), unknown_command, refused, no_loop, "
-        "no_answer",
+        description="a refusal's kind, for software (server.rt.protocol.Refusal): 409 "
+        "wrong_state, still_moving, settling (a tare while the readings drift), "
+        "unknown_command, refused, no_loop, no_answer; 404 not_found",
     )
 
 

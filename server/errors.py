@@ -20,9 +20,10 @@ class Refused(Exception):  # noqa: N818 - maps to HTTP 409 / 422
         self.status = status
         #: a path's refusal: how far along it the plan broke (the page draws it red from there)
         self.fail_s_mm = fail_s_mm
-        #: what kind of refusal, for software (the loop's codes: wrong_state, still_moving,
-        #: settling, unknown_command, refused; no_loop, no_answer), in the answer's ``refusal``
-        self.refusal = refusal
+        #: what kind of refusal, for software (``server.rt.protocol.Refusal``: the loop's
+        #: codes, ``no_loop`` / ``no_answer``, and ``not_found`` for every 404), in the
+        #: answer's ``refusal``
+        self.refusal = refusal or ("not_found" if status == 404 else None)
 
 
 class Forbidden(Exception):  # noqa: N818 - maps to HTTP 403

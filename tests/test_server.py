@@ -168,7 +168,8 @@ def test_bad_input_is_refused_with_a_clear_message(client: Any) -> None:
     assert r.status_code == 422
     r = c.post("/api/obstacles", json={"center_mm": [40, 100], "radius_mm": -1}, headers=OP)
     assert r.status_code == 422
-    assert c.post("/api/scenarios/nope/load", headers=OP).status_code == 404
+    missing = c.post("/api/scenarios/nope/load", headers=OP)
+    assert missing.status_code == 404 and missing.json()["refusal"] == "not_found", missing.text
     assert c.post("/api/start", headers=OP).status_code == 409
     assert c.get("/api/sessions/../../etc/download").status_code == 404
     # obstacles: create, move, delete through the same validation

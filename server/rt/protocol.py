@@ -84,6 +84,7 @@ class Refusal(StrEnum):
     UNKNOWN_COMMAND = "unknown_command"
     NO_LOOP = "no_loop"  # the loop process is not running (the server's own)
     NO_ANSWER = "no_answer"  # the loop did not answer in time (the server's own)
+    NOT_FOUND = "not_found"  # no such session, scenario or obstacle (the console's, 404)
 
 
 class InterlockCause(StrEnum):
