@@ -22,6 +22,7 @@ from server.calibration import store_calibration, with_stored_calibration
 from server.errors import Forbidden, Refused
 from server.lease import Caller, ControlLease
 from server.plan import (
+    controller_table,
     empty_plan,
     joint_plan,
     named_scenario,
@@ -301,8 +302,7 @@ class Console:
 
     def controller_settings(self) -> dict[str, Any]:
         """K, v_m and ε (``GET /api/controller``), as a scenario file gives them."""
-        settings: dict[str, Any] = scenario_file(self.plan, self.manip.control)["controller"]
-        return settings
+        return controller_table(self.manip.control)
 
     def _last_reason(self) -> str:
         return str(self.latest.get("reason", "")) if self.latest else ""

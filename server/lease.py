@@ -41,6 +41,7 @@ class ControlLease:
         self._away: dict[str, float] = {}
 
     def known(self, client_id: str) -> bool:
+        """Whether ``client_id`` is registered (issued a secret, not forgotten)."""
         return client_id in self._secrets
 
     def register(self, client_id: str, name: str = "") -> Caller:

@@ -30,6 +30,7 @@ from server.sessions import ID_PATTERN
 
 __all__ = [
     "MAX_WAYPOINTS",
+    "controller_table",
     "empty_plan",
     "joint_plan",
     "named_scenario",
@@ -147,6 +148,15 @@ def preview_answer(
     return out
 
 
+def controller_table(ctl: ControlSettings) -> dict[str, Any]:
+    """K, v_m and ε as a scenario file's ``controller`` table (``GET /api/controller``)."""
+    return {
+        "gain_per_s": ctl.gain_per_s,
+        "avoidance_speed_mm_per_s": ctl.avoidance_speed_mm_per_s,
+        "avoidance_distance_mm": ctl.avoidance_distance_mm,
+    }
+
+
 def scenario_file(plan: dict[str, Any], ctl: ControlSettings) -> dict[str, Any]:
     """The plan as a scenario file (the format an upload reads)."""
     traj = plan["trajectory"]
@@ -154,11 +164,7 @@ def scenario_file(plan: dict[str, Any], ctl: ControlSettings) -> dict[str, Any]:
         "name": "console-plan",
         "description": f"saved from the console on {datetime.now(UTC).isoformat()[:19]}",
         "kind": "tracking",
-        "controller": {
-            "gain_per_s": ctl.gain_per_s,
-            "avoidance_speed_mm_per_s": ctl.avoidance_speed_mm_per_s,
-            "avoidance_distance_mm": ctl.avoidance_distance_mm,
-        },
+        "controller": controller_table(ctl),
         "start": {"insertion_mm": plan["insertion_mm"]},
         **({"trajectory": traj} if traj is not None else {}),
         "obstacles": [scenario_obstacle(oid, o) for oid, o in plan["obstacles"].items()],

@@ -234,7 +234,7 @@ def test_a_dropped_socket_is_resumed_with_its_secret_within_the_grace_only(clien
         assert m["type"] == "resumed" and m["client_id"] == old["client_id"]
         assert m["controller"] == old["client_id"]
         assert client.get("/api/state").json()["controller"] == old["client_id"]
-        assert fresh["client_id"] not in client.app.state.console.lease._secrets  # forgotten
+        assert not client.app.state.console.lease.known(fresh["client_id"])  # forgotten
     # closed again, and nobody resumes it: after the grace control is released
     time.sleep(5.5)
     assert client.get("/api/state").json()["controller"] is None

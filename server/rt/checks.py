@@ -14,7 +14,7 @@ from core.obstacles import CriticalPoint, Obstacle, critical_point_xz
 from core.params import FBGLayout, Manipulator
 from core.reduced import ReducedModel
 from core.trajectory import TimedPath
-from server.rt.protocol import Interlock, LoopLimits, Phase, Refusal, Refused
+from server.rt.protocol import Interlock, LoopLimits, LoopRefused, Phase, Refusal
 from server.rt.protocol import InterlockCause as C
 
 __all__ = [
@@ -45,11 +45,11 @@ _RAMP_SLACK_MM = 0.25
 
 def tared_layout(recent: Any, fbg0: FBGLayout) -> FBGLayout:
     """The layout with reference wavelengths λ₀ := the mean of the ``recent`` samples (the
-    manipulator straight), or :class:`Refused` naming why the window cannot be trusted."""
+    manipulator straight), or :class:`LoopRefused` naming why the window cannot be trusted."""
     samples = np.array(recent)
     gone = np.flatnonzero(np.isnan(samples).any(axis=0))
     if gone.size:
-        raise Refused(
+        raise LoopRefused(
             f"grating {int(gone[0])} has readings held back as implausible (outside its "
             "window around λ₀): a tare needs every grating"
         )
@@ -62,21 +62,21 @@ def tared_layout(recent: Any, fbg0: FBGLayout) -> FBGLayout:
         shift = np.abs(lam[: len(old)] - old)
         k = int(np.argmax(shift))
         if shift[k] > TARE_MAX_SHIFT_NM:
-            raise Refused(
+            raise LoopRefused(
                 f"grating {k} reads {lam[k]:.3f} nm, {shift[k]:.2f} nm from its λ₀ "
                 f"{old[k]:.3f} (more than {TARE_MAX_SHIFT_NM:g} nm: not straight, or not "
                 "this fibre)"
             )
     spread = float(np.max(np.std(samples, axis=0)))
     if spread > TARE_MAX_SPREAD_NM:
-        raise Refused(
+        raise LoopRefused(
             f"the samples scatter by {spread * 1000:.0f} pm (more than "
             f"{TARE_MAX_SPREAD_NM * 1000:.0f} pm): the shaft is moving"
         )
     drift = _trend_nm(samples)
     k = int(np.argmax(np.abs(drift)))
     if abs(drift[k]) > TARE_MAX_DRIFT_NM:
-        raise Refused(
+        raise LoopRefused(
             f"grating {k} drifts by {drift[k] * 1000:+.0f} pm over the last "
             f"{len(samples)} samples (more than {TARE_MAX_DRIFT_NM * 1000:.0f} pm): the "
             "shaft is still settling; tare when it is at rest",
@@ -119,7 +119,7 @@ def refuse_sweeping_ramp(
         if f == 0.0:
             start_mm = cp.distance_mm
         if cp.distance_mm < min(clearance, start_mm - _RAMP_SLACK_MM):
-            raise Refused(
+            raise LoopRefused(
                 f"the ramp to the start pose would sweep the backbone through obstacle "
                 f"{obstacle_name(obstacles, cp)} ({-cp.distance_mm:.1f} mm deep, {100 * f:.0f} % "
                 "of the way): move the obstacle first"

@@ -46,6 +46,7 @@ from server.rt.checks import (
     tared_layout,
 )
 from server.rt.protocol import (
+    COMMANDS,
     OP_STATES,
     TRANSITIONS,
     Arm,
@@ -55,11 +56,11 @@ from server.rt.protocol import (
     Interlock,
     InterlockCause,
     LoopLimits,
+    LoopRefused,
     LoopState,
     Mode,
     Pause,
     Refusal,
-    Refused,
     Reply,
     Reset,
     SetControl,
@@ -164,13 +165,13 @@ class RealtimeLoop(LoopTelemetry):
         try:
             handler = self._HANDLERS.get(type(cmd))
             if handler is None:
-                raise Refused(f"unknown command {op!r}", Refusal.UNKNOWN_COMMAND)
+                raise LoopRefused(f"unknown command {op!r}", Refusal.UNKNOWN_COMMAND)
             if op in OP_STATES and self.state not in OP_STATES[op]:
                 need = " or ".join(OP_STATES[op])
-                raise Refused(f"needs state {need} (now {self.state})", Refusal.WRONG_STATE)
+                raise LoopRefused(f"needs state {need} (now {self.state})", Refusal.WRONG_STATE)
             data = handler(self, cmd) or {}
-        except (Refused, TendrilError, ValueError) as e:
-            code = e.code if isinstance(e, Refused) else Refusal.REFUSED
+        except (LoopRefused, TendrilError, ValueError) as e:
+            code = e.code if isinstance(e, LoopRefused) else Refusal.REFUSED
             self.emit("reply", Reply(cid, False, self.state, code, str(e)))
             return
         self.emit("reply", Reply(cid, True, self.state, data=data))
@@ -182,7 +183,7 @@ class RealtimeLoop(LoopTelemetry):
 
     def _cmd_mode(self, cmd: SetMode) -> None:
         if cmd.mode not in MODES:
-            raise Refused(f"mode must be one of {', '.join(MODES)}")
+            raise LoopRefused(f"mode must be one of {', '.join(MODES)}")
         self.mode = cast(Mode, cmd.mode)
         self.ctl = None
 
@@ -205,7 +206,7 @@ class RealtimeLoop(LoopTelemetry):
     def _cmd_control(self, cmd: SetControl) -> None:
         new = cmd.control
         if new.rate_hz != self.manip.control.rate_hz:
-            raise Refused("the loop rate is fixed while the loop runs (edit the configuration)")
+            raise LoopRefused("the loop rate is fixed while the loop runs (edit the configuration)")
         self.manip = replace(self.manip, control=new)
         self._tendon_model = TendonModel(self.manip)
         self._model = None  # the links may have changed
@@ -215,12 +216,12 @@ class RealtimeLoop(LoopTelemetry):
         ins = self.manip.insertion
         q1 = float(cmd.insertion_mm)
         if not ins.min_mm <= q1 <= ins.max_mm:
-            raise Refused(f"insertion_mm must be within {ins.min_mm} … {ins.max_mm}")
+            raise LoopRefused(f"insertion_mm must be within {ins.min_mm} … {ins.max_mm}")
         self.insertion_mm = self._start_insertion_mm = q1
 
     def _cmd_arm(self, cmd: Arm) -> None:
         if self.path is None:
-            raise Refused("no trajectory: send one before arming")
+            raise LoopRefused("no trajectory: send one before arming")
         self._fresh_or_refuse()
         if self.obstacles and self._meas is not None:
             refuse_sweeping_ramp(
@@ -259,7 +260,7 @@ class RealtimeLoop(LoopTelemetry):
         if self.ctl is None:
             gap = self._ramp_gap_mm()
             if gap > AT_START_MM:
-                raise Refused(
+                raise LoopRefused(
                     f"still moving to the start pose ({gap:.2f} mm to go)", Refusal.STILL_MOVING
                 )
             assert self.path is not None
@@ -308,7 +309,7 @@ class RealtimeLoop(LoopTelemetry):
     def _cmd_tare(self, cmd: Tare) -> dict[str, Any]:
         """Reference wavelengths λ₀ := the mean of the last samples (manipulator straight)."""
         if len(self.recent_wavelengths) < 10:
-            raise Refused("tare needs at least 10 recent FBG samples")
+            raise LoopRefused("tare needs at least 10 recent FBG samples")
         self._fresh_or_refuse()
         new = tared_layout(self.recent_wavelengths, self.manip.fbg)
         self.manip = replace(self.manip, fbg=new)
@@ -332,7 +333,7 @@ class RealtimeLoop(LoopTelemetry):
     def _fresh_or_refuse(self) -> None:
         age_ms = (self.now_ns - self._last_sample_ns) / 1e6
         if age_ms > self.limits.stale_ms:
-            raise Refused(f"FBG data stale ({age_ms:.0f} ms old)")
+            raise LoopRefused(f"FBG data stale ({age_ms:.0f} ms old)")
 
     # --- lifecycle -----------------------------------------------------------------------------
     def _stop(self, why: Interlock) -> None:
@@ -461,9 +462,7 @@ class RealtimeLoop(LoopTelemetry):
         self._busy_ns = time.monotonic_ns() - now_ns
 
     #: each command's handler (the loop's one dispatch: by the command's type)
-    _HANDLERS: ClassVar[
-        dict[type[Command], Callable[[RealtimeLoop, Any], dict[str, Any] | None]]
-    ] = {
+    _HANDLERS: ClassVar[dict[type[Command], _Handler]] = {
         Heartbeat: _cmd_heartbeat,
         SetMode: _cmd_mode,
         SetTrajectory: _cmd_trajectory,
@@ -479,3 +478,6 @@ class RealtimeLoop(LoopTelemetry):
         Home: _cmd_home,
         Tare: _cmd_tare,
     }
+
+
+assert set(RealtimeLoop._HANDLERS) == set(COMMANDS.values()), "a command without a handler"

@@ -230,25 +230,9 @@ class Shutdown(Command):
     op: ClassVar[str] = "shutdown"
 
 
-#: every command the loop takes, by its ``op``
+#: every command the loop takes, by its ``op`` (every class above but the worker's own)
 COMMANDS: dict[str, type[Command]] = {
-    c.op: c
-    for c in (
-        Heartbeat,
-        SetMode,
-        SetTrajectory,
-        SetPlan,
-        SetObstacles,
-        SetControl,
-        SetInsertion,
-        Arm,
-        Start,
-        Pause,
-        Stop,
-        Reset,
-        Home,
-        Tare,
-    )
+    c.op: c for c in Command.__subclasses__() if c is not Shutdown
 }
 
 
@@ -281,11 +265,6 @@ OP_STATES: dict[str, tuple[LoopState, ...]] = {
     "tare": (S.IDLE,),
 }
 assert set(OP_STATES) <= set(COMMANDS), set(OP_STATES) - set(COMMANDS)
-
-
-def allowed_ops(state: LoopState | str) -> list[str]:
-    """The operator commands taken in ``state`` (the state's ``allowed_ops``)."""
-    return sorted(op for op in COMMANDS if op not in OP_STATES or state in OP_STATES[op])
 
 
 @dataclass(frozen=True)
@@ -390,7 +369,7 @@ class Snapshot(TypedDict):
     trust: NotRequired[TrustCounters]
 
 
-class Refused(Exception):  # noqa: N818 - a command refused, with its code
+class LoopRefused(Exception):  # noqa: N818 - a command refused, with its code
     """A command the loop does not apply: ``str(e)`` for people, :attr:`code` decided on."""
 
     def __init__(self, message: str, code: Refusal = Refusal.REFUSED) -> None:

@@ -76,22 +76,7 @@ class LoopTelemetry:
         """A snapshot of the lifecycle alone (the last whole one with the state, reason and
         stamp of now): what the worker sends when a tick itself failed, so that the server
         never shows a state the loop has left."""
-        base: Snapshot = self._last_snap or {
-            "tick": 0,
-            "stamp_ns": now_ns,
-            "state": self.state,
-            "reason": self.reason,
-            "mode": self.mode,
-            "t_run_s": self.t_run_s,
-            "period_ms": self.period_ns / 1e6,
-            "exec_ms": _ms(self.phase_ns),
-            "overruns": self.overruns,
-            "fbg_age_ms": 0.0,
-            "pull_in_mm": [float(x) for x in self.pull_in_mm],
-            "insertion_mm": self.insertion_mm,
-            "feedback_mm": [],
-            "tension_feedback_N": [],
-        }
+        base = self._last_snap or self._required(now_ns, self.period_ns, 0.0, [], [])
         self.tick_count += 1
         snap = base.copy()
         snap["tick"], snap["stamp_ns"] = self.tick_count, now_ns
@@ -129,19 +114,16 @@ class LoopTelemetry:
                 },
             )
 
-    def _snapshot(
+    def _required(
         self,
         now_ns: int,
-        meas: Any,
-        step: Any,
-        feedback_mm: list[float],
-        tension_fb: list[float],
         period_ns: int,
         stale_ms: float,
+        feedback_mm: list[float],
+        tension_fb: list[float],
     ) -> Snapshot:
-        """The tick's snapshot (the fields and their units: :class:`Snapshot`)."""
-        ctl = self.ctl
-        out: Snapshot = {
+        """The snapshot's required fields: the lifecycle, the timing, the set-points."""
+        return {
             "tick": self.tick_count,
             "stamp_ns": now_ns,
             "state": self.state,
@@ -157,6 +139,20 @@ class LoopTelemetry:
             "feedback_mm": feedback_mm,
             "tension_feedback_N": tension_fb,
         }
+
+    def _snapshot(
+        self,
+        now_ns: int,
+        meas: Any,
+        step: Any,
+        feedback_mm: list[float],
+        tension_fb: list[float],
+        period_ns: int,
+        stale_ms: float,
+    ) -> Snapshot:
+        """The tick's snapshot (the fields and their units: :class:`Snapshot`)."""
+        ctl = self.ctl
+        out = self._required(now_ns, period_ns, stale_ms, feedback_mm, tension_fb)
         if meas is not None:
             out["measured_xz"] = np.column_stack([meas.real, meas.imag]).tolist()
             force = self.sensor.axial_force_N()  # E·A·ε₀ at the distal station (§VI-D)
