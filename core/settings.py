@@ -112,6 +112,9 @@ class ControlSettings:
             raise ParameterError("links", f"must be an integer >= 2, got {self.links!r}")
 
 
+FRICTION_MODELS = ("distributed", "lumped")
+
+
 @dataclass(frozen=True)
 class SimSettings:
     """The simulated testbed's physics (drivers/sim): what differs from the controller's model.
@@ -126,7 +129,13 @@ class SimSettings:
     entry_wrap_deg: float = 110.0
     #: free tendon length from the motor to the base (its stretch carries the motor tension), mm
     routing_length_mm: float = 300.0
-    #: motor travel over which the friction reverses (Dahl model), mm
+    #: how the guides' friction remembers the motion: "lumped" (one Dahl slip state per tendon
+    #: for every guide at once: the calibration above) or "distributed" (each guide sticks or
+    #: slips on its own, Coulomb, the tension profile kept between ticks: Kaneko's
+    #: tendon-sheath model; calibrated with friction_coefficient 0.60 and routing_length_mm
+    #: 100, docs/measurements.md "Friction models")
+    friction_model: str = "lumped"
+    #: motor travel over which the friction reverses (Dahl model, "lumped" only), mm
     friction_reversal_mm: float = 6.0
     #: true tendon stiffness relative to the configured one
     tendon_stiffness_scale: float = 1.0
@@ -140,6 +149,11 @@ class SimSettings:
         non_negative("entry_wrap_deg", self.entry_wrap_deg)
         non_negative("routing_length_mm", self.routing_length_mm)
         positive("friction_reversal_mm", self.friction_reversal_mm)
+        if self.friction_model not in FRICTION_MODELS:
+            raise ParameterError(
+                "friction_model",
+                f"must be one of {', '.join(FRICTION_MODELS)}, got {self.friction_model!r}",
+            )
         positive("tendon_stiffness_scale", self.tendon_stiffness_scale)
         non_negative("fbg_noise_ue", self.fbg_noise_ue)
         non_negative("fbg_bias_ue", self.fbg_bias_ue)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from core.errors import ParameterError
-from core.params import Manipulator
+from core.params import Manipulator, manipulator_from_config
 from core.scenario import check_feasible, list_scenarios, load_scenario, scenario_from_dict
 from core.tendons import TendonModel
 from drivers.sim import SimTestbed
@@ -145,6 +145,75 @@ def test_friction_makes_hysteresis(manip: Manipulator) -> None:
     assert not sim.unconverged and sim.worst_misfit_mm < 1e-6
 
 
+def _tip_bend_deg(shape: Any) -> float:
+    d = shape.points_mm[-1] - shape.points_mm[-3]
+    return float(np.degrees(np.arctan2(d[0], d[2])))
+
+
+def friction(manip: Manipulator, model: str) -> Any:
+    return dataclasses.replace(manip, sim=dataclasses.replace(manip.sim, friction_model=model))
+
+
+def test_a_reversal_holds_the_tip_then_turns_it_never_the_old_way(manip: Manipulator) -> None:
+    """Coulomb friction at each guide (Kaneko's tendon-sheath model): reversing a strongly bent
+    distal segment, the tip holds while the slip front runs toward it (the dead band), then
+    moves the new way. It never moves the old way: no guide's tension can rise on a release.
+    The lumped Dahl model (one slip state for the whole tendon) does move it the old way."""
+    tm = TendonModel(manip)
+    out_deg = list(np.linspace(0.0, 80.0, 81))
+    back_deg = list(np.linspace(80.0, 40.0, 81))
+
+    def run(model: str) -> tuple[float, list[float]]:
+        sim = SimTestbed(friction(manip, model))
+        for b in out_deg:
+            sim.apply(tm.for_planar_bends([0.0, float(np.radians(b))]).pull_in_mm, 0.0)
+        at_turn = _tip_bend_deg(sim.shape)
+        back = []
+        for b in back_deg:
+            sim.apply(tm.for_planar_bends([0.0, float(np.radians(b))]).pull_in_mm, 0.0)
+            back.append(_tip_bend_deg(sim.shape))
+        assert not sim.unconverged
+        return at_turn, back
+
+    at_turn, back = run("distributed")
+    assert max(back) <= at_turn + 1e-6  # never the old way
+    assert abs(back[4] - at_turn) < 1e-6  # 2° of command back: still stuck
+    assert back[-1] < at_turn - 5.0  # and then it turns
+    assert np.all(np.diff(back) <= 1e-6)  # monotone: the way it is commanded, or held
+    lumped_turn, lumped_back = run("lumped")
+    assert max(lumped_back) > lumped_turn + 1.0  # the lumped model's jolt the old way
+
+
+def test_a_release_leaves_kanekos_tension_profile(manip: Manipulator) -> None:
+    """Closed form of a release (Kaneko et al. 1991): paying a pulled tendon out, its tension
+    is T(s) = min(T_old(s), T_m e^(µΘ(s))), Θ the wrap from the motor to s: the motor end slips
+    back, the rest of the tendon keeps the profile it had."""
+    m = friction(manip, "distributed")
+    sim = SimTestbed(m)
+    tm = TendonModel(m)
+    sim.apply(tm.for_planar_bends([0.5, 0.8]).pull_in_mm, 0.0)
+    old = np.array(sim._profile)  # (intervals, tendons)
+    u = sim.u.copy()
+    t = int(np.argmax(u))  # the most pulled tendon
+    # pay it out until its motor end slips back past the routing's stick zone (the entry wrap)
+    for _ in range(200):
+        u[t] -= 0.02  # mm
+        shape = sim.apply(u, 0.0)
+        new = np.array(sim._profile)
+        if new[0, t] < old[0, t] - 1e-9:
+            break
+    assert new[0, t] < old[0, t]  # the motor end slipped back
+    wrap = np.radians(m.sim.entry_wrap_deg) + np.concatenate(
+        [[0.0], np.cumsum(np.hypot(*shape.kappa_intervals.T) * sim.h)[:-1]]
+    )
+    end = int(np.sum(sim.active[:, t]))  # the intervals the tendon runs through
+    slip = shape.tension_motor_N[t] * np.exp(m.sim.friction_coefficient * wrap[:end])
+    expect = np.minimum(old[:end, t], slip)
+    # the stuck part's wrap changes a little as the shape relaxes (its capstan bound with it)
+    assert new[:end, t] == pytest.approx(expect, rel=2e-3)
+    assert new[end - 1, t] == pytest.approx(old[end - 1, t], rel=2e-3)  # the tip end held
+
+
 def test_a_paid_out_tendon_goes_slack_not_negative(manip: Manipulator) -> None:
     sim = SimTestbed(no_friction(manip))
     u = np.array([0.0, -5.0, 0.0, 0.0])  # pay tendon 2 out by 5 mm, nothing else
@@ -157,3 +226,9 @@ def test_fbg_noise_calibration_gives_the_papers_rest_jitter(manip: Manipulator) 
     """§VI-C: the closed-loop error floor is FBG noise; calibrated to ≈ 0.05 mm rms at rest."""
     jitter = rest_jitter_mm(manip, samples=3000)
     assert 0.04 < jitter < 0.06
+
+
+def test_an_unknown_friction_model_is_named() -> None:
+    with pytest.raises(ParameterError, match="friction_model") as e:
+        manipulator_from_config({"sim": {"friction_model": "wet"}})
+    assert "distributed" in str(e.value) and "lumped" in str(e.value)

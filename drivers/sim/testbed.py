@@ -3,11 +3,25 @@
 It differs from the controller's model where the paper says the real one does (§VI-B, §VI-C):
 
 * **tendon friction** at the routing into the base (a lumped capstan wrap, ``entry_wrap_deg``)
-  and along the guides: along each tendon the tension drops at every guide (every
-  ``guide_spacing_mm``) by the capstan law T₂ = T₁ exp(−µ β z), β the wrap angle there (the
-  backbone's bend over one guide spacing) and z ∈ [−1, 1] the direction of slip, which follows
-  the motor travel by a Dahl model (dz/du = (1 − z sgn u̇)/δ): pulling in loses tension toward
-  the tip, paying out gains it, and reversing passes through a stick zone — hysteresis;
+  and along the guides (every ``guide_spacing_mm``, β the wrap angle there: the backbone's bend
+  over one guide spacing). Coulomb's capstan law bounds the tension ratio across each guide,
+  T₁ e^(−µβ) ≤ T₂ ≤ T₁ e^(µβ): pulling in loses tension toward the tip, paying out gains it.
+  ``sim.friction_model`` says how the guides remember the motion:
+
+  - ``"lumped"`` (the default, the calibration the shipped figures were measured on): one
+    slip direction z ∈ [−1, 1] per tendon for all its guides at once, which follows the motor
+    travel by a Dahl model (dz/du = (1 − z sgn u̇)/δ, δ ``friction_reversal_mm``),
+    T₂ = T₁ exp(−µ β z). On a reversal z turns at the tip guides as soon as at the motor,
+    which moves a strongly bent tip 3–4° the *old* way before it turns (the stuck part's
+    tension rises with nothing to raise it): an artefact of lumping;
+  - ``"distributed"``: each guide sticks or slips on its own. A guide whose old tension lies
+    inside the bounds its neighbour toward the motor sets sticks and keeps it; one outside
+    slips to the bound: T₂ = clamp(T₂_old, T₁ e^(−µβ), T₁ e^(µβ)), marched from the motor, the
+    profile kept from tick to tick. That is the tendon-sheath model of Kaneko et al. (1991;
+    Do et al., Mechatronics 2014): on a reversal the slip front runs from the motor toward
+    the tip, the tip holds until it arrives (the backlash, a dead band) and then moves the new
+    way, never the old way. Not the default: with it the closed loop is worse on drawn paths
+    (docs/measurements.md, "Friction models");
 * **curvature from the local tension**: the bending moment at a cross-section is Σ d × T(s) of
   the tendons through it (eqs. 26–28 with the local tension), so curvature varies guide to guide
   instead of being constant per segment;
@@ -59,6 +73,7 @@ class SimTestbed:
         sim = manip.sim
         self.mu = sim.friction_coefficient
         self.reversal_mm = sim.friction_reversal_mm
+        self.distributed = sim.friction_model == "distributed"
         self.entry_wrap_rad = math.radians(sim.entry_wrap_deg)
         self.routing_mm = sim.routing_length_mm
         self.tendon_model = TendonModel(manip)
@@ -110,6 +125,10 @@ class SimTestbed:
         self.noise_ue = sim.fbg_noise_ue
         self.u = np.zeros(self.p)
         self.z = np.ones(self.p)  # pretensioning pulled every tendon in
+        # "distributed": each interval's tension per tendon as the last tick left it (zero: the
+        # pretensioning pulled every tendon in from slack, so every guide slips the pulling way)
+        self._profile = [[0.0] * self.p for _ in range(len(self.h))]
+        self._march_profile: list[list[float]] = self._profile
         self.q1_mm = 0.0
         self._T_motor = np.full(self.p, self.pretension_N)
         self._Jg: Array | None = None  # ∂(pull-in)/∂(motor tension) of the last solve
@@ -122,29 +141,55 @@ class SimTestbed:
     def _march(self, T_motor: Array) -> tuple[Array, Array, Array]:
         """Tension profile and curvature base → tip for motor-side tensions: (pull-in per tendon
         implied by them, curvature per interval (n_int, 2), tension at each termination)."""
-        # the routing from the motor into the base: one lumped capstan wrap
-        z = self.z.tolist()
         mu = self.mu
         T_mot = [max(float(x), 0.0) for x in T_motor]
-        T = [x * math.exp(-mu * self.entry_wrap_rad * z[t]) for t, x in enumerate(T_mot)]
         ax, ay = self._arm_x, self._arm_y
         p = self.p
         bend = [0.0] * p
         stretch = [0.0] * p
         kap = []
-        for h, EI, act, guide in self._intervals:
-            mx = my = 0.0
-            for t in act:
-                mx += ax[t] * T[t]
-                my += ay[t] * T[t]
-            kx, ky = mx / EI, my / EI
-            kap.append((kx, ky))
-            beta = math.hypot(kx, ky) * h  # wrap angle over this guide spacing
-            for t in act:
-                bend[t] += h * (ax[t] * kx + ay[t] * ky)
-                stretch[t] += h * T[t]
-                if guide[t]:  # a guide, not the tendon's end
-                    T[t] *= math.exp(-mu * beta * z[t])
+        if self.distributed:
+            # each guide sticks (keeps its old tension) or slips to the capstan bound its
+            # neighbour toward the motor sets; the routing into the base is the first guide
+            old = self._profile
+            wrap = math.exp(mu * self.entry_wrap_rad)
+            T = [min(max(old[0][t], x / wrap), x * wrap) for t, x in enumerate(T_mot)]
+            profile = [T]
+            for i, (h, EI, act, guide) in enumerate(self._intervals):
+                mx = my = 0.0
+                for t in act:
+                    mx += ax[t] * T[t]
+                    my += ay[t] * T[t]
+                kx, ky = mx / EI, my / EI
+                kap.append((kx, ky))
+                g = math.exp(mu * math.hypot(kx, ky) * h)  # capstan ratio over this guide
+                nxt = T.copy()
+                for t in act:
+                    bend[t] += h * (ax[t] * kx + ay[t] * ky)
+                    stretch[t] += h * T[t]
+                    if guide[t]:  # a guide, not the tendon's end
+                        nxt[t] = min(max(old[i + 1][t], T[t] / g), T[t] * g)
+                T = nxt
+                if i + 1 < len(old):
+                    profile.append(T)
+            self._march_profile = profile
+        else:
+            # one Dahl slip direction per tendon for every guide
+            z = self.z.tolist()
+            T = [x * math.exp(-mu * self.entry_wrap_rad * z[t]) for t, x in enumerate(T_mot)]
+            for h, EI, act, guide in self._intervals:
+                mx = my = 0.0
+                for t in act:
+                    mx += ax[t] * T[t]
+                    my += ay[t] * T[t]
+                kx, ky = mx / EI, my / EI
+                kap.append((kx, ky))
+                beta = math.hypot(kx, ky) * h  # wrap angle over this guide spacing
+                for t in act:
+                    bend[t] += h * (ax[t] * kx + ay[t] * ky)
+                    stretch[t] += h * T[t]
+                    if guide[t]:  # a guide, not the tendon's end
+                        T[t] *= math.exp(-mu * beta * z[t])
         kappa = np.array(kap)
         # K_t is the whole tendon's (routing + path): mean tension over its length
         pull = np.array(
@@ -220,6 +265,7 @@ class SimTestbed:
         self.worst_misfit_mm = max(self.worst_misfit_mm, norm)
         self._T_motor = T
         _, kappa, T_tip = self._march(T)
+        self._profile = self._march_profile  # what the guides hold until the next tick
         return self._shape(kappa, T, T_tip)
 
     def _shape(self, kappa: Array, T_motor: Array, T_tip: Array) -> TrueShape:
