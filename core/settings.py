@@ -61,6 +61,10 @@ class ControlSettings:
     min_clearance_mm: float = 0.0
     #: a path whose previewed max tracking error exceeds this is refused, mm
     preview_max_error_mm: float = 2.0
+    #: Apply also previews the run on the simulated testbed's physics (its tendon friction,
+    #: the ``sim`` calibration; drivers/sim/closed_loop.py), which predicts the friction's jolts
+    #: the model preview cannot; 1–3 s for a 20 s path
+    preview_on_testbed: bool = True
     #: antagonistic pretension of every tendon, N
     pretension_N: float = 3.0
     #: largest tendon tension allowed, N
@@ -107,6 +111,10 @@ class ControlSettings:
                 "gain_per_s",
                 f"{self.gain_per_s:g}/s exceeds rate_hz ({self.rate_hz:g}): K·Δt above 1 "
                 "overshoots every tick (and is unstable above 2)",
+            )
+        if not isinstance(self.preview_on_testbed, bool):
+            raise ParameterError(
+                "preview_on_testbed", f"must be true or false, got {self.preview_on_testbed!r}"
             )
         if isinstance(self.links, bool) or not isinstance(self.links, int) or self.links < 2:
             raise ParameterError("links", f"must be an integer >= 2, got {self.links!r}")

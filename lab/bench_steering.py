@@ -2,16 +2,19 @@
 
 What an operator does in the page, N times over: a start insertion, 3–6 waypoints inside the
 reachable workspace (spline or polyline), a speed of 2–8 mm/s, the console's default gains
-(``ControlSettings``: K = 30/s, v_m = 500 mm/s, ε = 5 mm), optionally one obstacle near the
+(``ControlSettings``: K = 50/s, v_m = 500 mm/s, ε = 5 mm), optionally one obstacle near the
 motion (``static``) or one moving toward the shaft (``moving``). Each path is checked and
 previewed as the console does before Apply (core/preview.py: plan + the controller on the
-model); a rejected path is counted with its reason; every accepted one runs closed loop
-(``cl``) on the simulated testbed (tendon friction, FBG noise) headless, faster than real time.
+model; then, with ``control.preview_on_testbed``, the run on the testbed's friction model
+without FBG noise, drivers/sim/closed_loop.py); a rejected path is counted with its reason;
+every accepted one runs closed loop (``cl``) on the simulated testbed (tendon friction, FBG
+noise) headless, faster than real time.
 
 Reported (``--json``): paths, within_paper (mean ≤ 0.3 mm and max ≤ 1.5 mm, the paper's
 Table II closed-loop level), diverged (max > 5 mm), collided (the simulation's true backbone
 inside an obstacle), rejected with their reasons, the error percentiles over the runs, and how
-well the preview predicted each run's max error and how long it took.
+well the preview Apply decides by predicted each run's max error (the testbed's when on; the
+model's alone beside it) and how long each took.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from core.planner import planner_for
 from core.preview import preview_run
 from core.reduced import ReducedModel
 from core.scenario import Scenario, check_feasible, scenario_from_dict
+from drivers.sim.closed_loop import testbed_preview
 from lab.experiment import run_scenario
 
 __all__ = ["OBSTACLE_SETTINGS", "bench_steering", "random_scenario"]
@@ -148,6 +152,14 @@ def bench_steering(
             row["preview_ms"] = 1000.0 * (time.perf_counter() - t0)
             if not pv.ok:
                 raise ParameterError("trajectory", (pv.error or "").split(": ", 1)[-1])
+            row["model_preview_max_error_mm"] = pv.max_error_mm
+            predicted = pv.max_error_mm
+            if m.control.preview_on_testbed:  # as the console's Apply does
+                tp = testbed_preview(m, sc.path, sc.insertion_mm, sc.obstacles, "cl", pv.plan)
+                row["testbed_preview_ms"] = tp.elapsed_ms
+                if not tp.ok:
+                    raise ParameterError("trajectory", (tp.error or "").split(": ", 1)[-1])
+                predicted = tp.max_error_mm
         except ParameterError as e:
             row["rejected"] = str(e)
             reasons[_reason_kind(str(e))] += 1
@@ -157,7 +169,7 @@ def bench_steering(
             continue
         res = run_scenario(manip, sc, "cl", seed=k).metrics()
         row.update(res)
-        row["preview_max_error_mm"] = pv.max_error_mm
+        row["preview_max_error_mm"] = predicted
         rows.append(row)
         if progress:
             progress((k + 1) / paths)
@@ -168,6 +180,8 @@ def _reason_kind(msg: str) -> str:
     """A rejection's reason without its numbers (for counting)."""
     for key in (
         "predicted tracking error",
+        "friction model the tracking error",
+        "friction model the shaft touches",
         "no collision-free motion",
         "no continuous motion",
         "not reachable",
@@ -185,7 +199,9 @@ def summarize_steering(
     mean = np.array([r["mean_error_mm"] for r in ran]) if ran else np.zeros(0)
     mx = np.array([r["max_error_mm"] for r in ran]) if ran else np.zeros(0)
     pdiff = np.array([abs(r["preview_max_error_mm"] - r["max_error_mm"]) for r in ran])
+    mdiff = np.array([abs(r["model_preview_max_error_mm"] - r["max_error_mm"]) for r in ran])
     pms = np.array([r["preview_ms"] for r in rows if "preview_ms" in r])
+    tms = np.array([r["testbed_preview_ms"] for r in rows if "testbed_preview_ms" in r])
 
     def pct(a: np.ndarray, p: float) -> float | None:
         return float(np.percentile(a, p)) if a.size else None
@@ -202,6 +218,9 @@ def summarize_steering(
         "max_error_mm_p95": pct(mx, 95),
         "preview_max_error_diff_mm_p95": pct(pdiff, 95),
         "preview_ms_p95": pct(pms, 95),
+        # the preview Apply decides by is the testbed's (when on); the model's alone, to compare
+        "model_preview_max_error_diff_mm_p95": pct(mdiff, 95),
+        "testbed_preview_ms_p95": pct(tms, 95),
         "runs": [
             {
                 "scenario": r["scenario"]["name"],

@@ -17,16 +17,15 @@ from typing import Any
 
 import numpy as np
 
-from core.controller import Controller
 from core.fbg import LoopSensor, Reconstructor
-from core.obstacles import critical_point
 from core.params import Manipulator
 from core.planner import JointPlan, planner_for
 from core.reduced import ReducedModel
 from core.scenario import Scenario
 from core.so3 import Array
 from core.tendons import TendonModel
-from drivers.sim import SimTestbed
+from drivers.sim import SimTestbed, TrueShape
+from drivers.sim.closed_loop import track
 
 __all__ = ["RunResult", "run_scenario", "summarize"]
 
@@ -122,30 +121,27 @@ def run_scenario(
     q0[0] = scenario.insertion_mm
     assert scenario.path is not None
     plan = plan_for(manip, scenario, q0, mode)
-    ctl = Controller(manip, mode, scenario.obstacles, plan=plan)
-    ctl.reset(q0)
-    assert scenario.path is not None
-    shape = sim.apply(np.zeros(sim.p), scenario.insertion_mm)
-    for k in range(n):
-        t = k * dt
-        x_ref, v_ref = scenario.path.at(t)
-        meas_xz = sensor.points_xz(sim.strains_ue(), shape.q1_mm)
-        step = ctl.step_xz(t, x_ref, v_ref, meas_xz, sensor.s_nodes_mm)
-        cp = critical_point(shape.points_mm, scenario.obstacles, t)
+    model = ReducedModel(manip, manip.control.links)
+    last: TrueShape | None = None
+    ticks = track(manip, scenario.path, scenario.insertion_mm, scenario.obstacles, mode, plan, seed)
+    for k, tick in enumerate(ticks):
+        t, last = tick.t_s, tick.shape
         result.t_s.append(t)
-        result.reference_mm.append(x_ref)
-        result.measured_tip_mm.append(np.array([meas_xz[-1].real, 0.0, meas_xz[-1].imag]))
-        result.true_tip_mm.append(shape.p_tip_mm)
-        result.model_tip_mm.append(ctl.model.shape(ctl.q).p_tip_mm)
-        result.q.append(step.q)
-        result.obstacle_distance_mm.append(cp.distance_mm if cp is not None else float("nan"))
+        result.reference_mm.append(tick.reference_mm)
+        z = tick.measured_tip_xz
+        result.measured_tip_mm.append(np.array([z.real, 0.0, z.imag]))
+        result.true_tip_mm.append(last.p_tip_mm)
+        result.model_tip_mm.append(model.shape(tick.step.q).p_tip_mm)
+        result.q.append(tick.step.q)
+        d = tick.obstacle_distance_mm
+        result.obstacle_distance_mm.append(d if d is not None else float("nan"))
         if t >= next_snap - 1e-9:
-            result.shapes[t] = shape.points_mm
+            result.shapes[t] = last.points_mm
             next_snap += snapshot_every_s
-        shape = sim.apply(step.tendons.pull_in_mm, float(step.q[0]))
         if progress and k % 50 == 0:
             progress(k / n)
-    result.shapes[result.t_s[-1]] = shape.points_mm
+    if last is not None:
+        result.shapes[result.t_s[-1]] = last.points_mm
     return result
 
 

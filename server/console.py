@@ -31,6 +31,7 @@ from server.plan import (
     preview_of,
     scenario_file,
     scenario_of,
+    testbed_preview_of,
     trajectory_of,
     trajectory_table,
     uploaded_scenario,
@@ -316,19 +317,27 @@ class Console:
         self.lease.require(client)
         traj = trajectory_table(body)
         sc = scenario_of(self.manip, traj, self.plan["obstacles"], self.plan["insertion_mm"])
-        pv = preview_of(self.manip, sc, self._mode())
+        mode = self._mode()
+        pv = preview_of(self.manip, sc, mode)
         if not pv.ok:
             raise Refused(pv.error or "trajectory: the preview failed", 422)
+        tp = testbed_preview_of(self.manip, sc, mode, pv.plan)
+        if tp is not None and not tp.ok:
+            raise Refused(tp.error or "trajectory: the testbed preview failed", 422, tp.fail_s_mm)
         self.command(client, "trajectory", path=sc.path, plan=pv.plan)
         self.plan["trajectory"] = traj
         path = sc.path
         assert path is not None  # a trajectory was given
         self._path, self.plan_error = path, None
-        return {
+        out: dict[str, Any] = {
             "duration_s": path.duration_s,
             "length_mm": path.length_mm,
-            "predicted_max_error_mm": pv.max_error_mm,
+            "predicted_max_error_mm": pv.max_error_mm if tp is None else tp.max_error_mm,
+            "model_predicted_max_error_mm": pv.max_error_mm,
         }
+        if tp is not None:
+            out["testbed_preview"] = tp.to_dict()
+        return out
 
     def _mode(self) -> str:
         return str((self.latest or {}).get("mode", "cl"))

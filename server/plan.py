@@ -25,6 +25,7 @@ from core.scenario import (
 )
 from core.trajectory import TimedPath
 from core.workspace import workspace_xz
+from drivers.sim.closed_loop import TestbedPreview, testbed_preview
 from server.errors import Refused
 from server.sessions import ID_PATTERN
 
@@ -39,6 +40,7 @@ __all__ = [
     "preview_of",
     "scenario_file",
     "scenario_of",
+    "testbed_preview_of",
     "trajectory_of",
     "trajectory_table",
     "uploaded_scenario",
@@ -106,6 +108,16 @@ def preview_of(manip: Manipulator, sc: Scenario, mode: str) -> Preview:
     """The run of ``sc``'s path previewed on the model (plan + controller)."""
     assert sc.path is not None
     return preview_run(manip, sc.path, sc.insertion_mm, sc.obstacles, mode)
+
+
+def testbed_preview_of(
+    manip: Manipulator, sc: Scenario, mode: str, plan: JointPlan | None
+) -> TestbedPreview | None:
+    """The run of ``sc``'s path on the simulated testbed's physics (its tendon friction), or
+    None when ``control.preview_on_testbed`` is off."""
+    if not manip.control.preview_on_testbed or sc.path is None:
+        return None
+    return testbed_preview(manip, sc.path, sc.insertion_mm, sc.obstacles, mode, plan)
 
 
 def preview_answer(

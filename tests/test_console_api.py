@@ -16,6 +16,7 @@ from core.workspace import workspace_xz
 from recordings.reader import read_session
 from recordings.replay import replay_frames
 from tests.server_client import OBS, OP, console_client
+from tests.test_steering import JOLTING
 
 
 @pytest.fixture(scope="module")
@@ -240,6 +241,18 @@ def test_a_completed_run_closes_its_session_as_completed(client: Any) -> None:
     assert "completed" in events
     assert client.post("/api/reset", headers=OP).status_code == 200
     wait(client, lambda s: s["state"] == "idle")
+
+
+def test_apply_refuses_a_path_the_testbed_preview_sees_jolt(client: Any) -> None:
+    """The model preview passes it; the run on the testbed's friction model does not."""
+    before = client.get("/api/trajectory").json()
+    body = {"waypoints_mm": JOLTING, "kind": "spline", "speed_mm_per_s": 3.0}
+    assert client.post("/api/trajectory/preview", json=body).json()["ok"]  # interactive: model
+    r = client.put("/api/trajectory", json=body, headers=OP)
+    assert r.status_code == 422, r.text
+    detail = r.json()["detail"]
+    assert "friction model" in detail and "mm along the path" in detail
+    assert client.get("/api/trajectory").json() == before  # nothing applied
 
 
 def test_a_scenario_keeps_its_trajectory_type(client: Any) -> None:

@@ -18,6 +18,7 @@ from core.planner import PlanError, planner_for
 from core.preview import preview_run
 from core.reduced import ReducedModel
 from core.scenario import _check_points, check_feasible, scenario_from_dict
+from drivers.sim.closed_loop import testbed_preview
 from lab.experiment import run_scenario
 
 
@@ -176,6 +177,33 @@ def test_preview_predicts_the_closed_loop_run(manip: Manipulator) -> None:
     # a bound below what the run needs refuses it, naming the bound
     tight = preview_run(manip, sc.path, sc.insertion_mm, max_error_mm=1e-4)
     assert not tight.ok and "control.preview_max_error_mm" in (tight.error or "")
+
+
+#: a path the model preview passes (0.2 mm predicted) whose run on the simulated testbed jolts
+#: 6 mm when the tendon friction turns over (tendril bench steering, seed 0, path 3)
+JOLTING = [[0.0, 160.0], [10.1, 155.0], [19.2, 157.6], [34.2, 151.8], [66.1, 152.3], [57.6, 144.6]]
+
+
+def test_the_testbed_preview_predicts_a_friction_jolt_the_model_cannot(manip: Manipulator) -> None:
+    sc = _scenario(manip, JOLTING, q1=0.0, speed=3.0)
+    pv = preview_run(manip, sc.path, sc.insertion_mm)
+    assert pv.ok and pv.max_error_mm < 1.0  # the friction-free model sees nothing wrong
+    tp = testbed_preview(manip, sc.path, sc.insertion_mm, plan=pv.plan)
+    run = run_scenario(manip, sc, "cl", seed=3).metrics()
+    assert run["max_error_mm"] > manip.control.preview_max_error_mm  # the run does jolt
+    assert abs(tp.max_error_mm - run["max_error_mm"]) < 1.0  # and the testbed preview says so
+    assert not tp.ok and tp.fail_s_mm is not None
+    assert "friction model" in (tp.error or "") and "mm along the path" in (tp.error or "")
+    assert 0.0 < tp.fail_s_mm <= sc.path.length_mm
+
+
+def test_the_testbed_preview_passes_a_path_the_run_tracks(manip: Manipulator) -> None:
+    sc = _scenario(manip, [[0, 165], [20, 166], [35, 158]], q1=5.0)
+    pv = preview_run(manip, sc.path, sc.insertion_mm)
+    tp = testbed_preview(manip, sc.path, sc.insertion_mm, plan=pv.plan)
+    run = run_scenario(manip, sc, "cl", seed=1).metrics()
+    assert tp.ok and tp.error is None and not tp.collided
+    assert abs(tp.max_error_mm - run["max_error_mm"]) < 0.5
 
 
 def test_a_path_that_drives_the_commanded_distal_bend_past_its_range_is_tracked(

@@ -1,0 +1,174 @@
+"""The closed loop on the simulated testbed's physics, headless and faster than real time.
+
+Each tick, as the console's loop does it: the simulated manipulator's strains → the loop's FBG
+reconstruction (``LoopSensor``) → the controller (eq. 20, core/controller.py) → tendon
+set-points → the simulated manipulator moves (tendon friction, elasticity). :func:`track` is
+that loop as a generator (``lab.experiment`` records a run from it); :func:`testbed_preview`
+runs it once before a path is applied, noise-free, to predict what the run will do through
+the tendon friction the model-only preview (core/preview.py) does not have.
+
+Why a second preview: on the simulated testbed the friction turning over on a reversal of a
+strongly bent segment jolts the shape by 4–20 mm at the tip (docs/measurements.md, "What still
+fails"); the friction-free model predicts none of it. Run on the testbed's friction model (the
+``sim.*`` calibration), the preview predicts those runs, and the console refuses them before
+motion. On hardware the same model stands for the real friction only as far as its calibration
+does (it was fitted to the paper's §VI-B open-loop errors).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from core.controller import Controller, ControlStep
+from core.fbg import LoopSensor
+from core.obstacles import Obstacle, critical_point
+from core.params import Manipulator
+from core.planner import JointPlan
+from core.so3 import Array
+from core.trajectory import TimedPath
+from drivers.sim.testbed import SimTestbed, TrueShape
+
+__all__ = ["TestbedPreview", "Tick", "testbed_preview", "track"]
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One tick of :func:`track`: what the loop saw and decided, and the truth before the move."""
+
+    t_s: float
+    reference_mm: Array  # (3,)
+    measured_tip_xz: complex  # the FBG-reconstructed tip, x + i z, mm
+    shape: TrueShape  # the simulated manipulator's true shape the tick sensed
+    step: ControlStep
+    obstacle_distance_mm: float | None  # the true backbone's, signed (< 0: inside)
+    obstacle_index: int | None  # the obstacle nearest to it
+
+
+def track(
+    manip: Manipulator,
+    path: TimedPath,
+    insertion_mm: float,
+    obstacles: Sequence[Obstacle] = (),
+    mode: str = "cl",
+    plan: JointPlan | None = None,
+    seed: int = 0,
+) -> Iterator[Tick]:
+    """The closed (or open) loop over the whole path and its dwells, tick by tick."""
+    dt = 1.0 / manip.control.rate_hz
+    sim = SimTestbed(manip, seed=seed)
+    sensor = LoopSensor(manip, planar=True)  # the loop's sense phase
+    ctl = Controller(manip, mode, obstacles, plan=plan)
+    q0 = np.zeros(ctl.model.n_q)
+    q0[0] = insertion_mm
+    ctl.reset(q0)
+    shape = sim.apply(np.zeros(sim.p), insertion_mm)
+    n = round(path.duration_s / dt) + 1
+    for k in range(n):
+        t = k * dt
+        x_ref, v_ref = path.at(t)
+        meas_xz = sensor.points_xz(sim.strains_ue(), shape.q1_mm)
+        step = ctl.step_xz(t, x_ref, v_ref, meas_xz, sensor.s_nodes_mm)
+        cp = critical_point(shape.points_mm, obstacles, t)
+        d, i = (None, None) if cp is None else (cp.distance_mm, cp.index)
+        yield Tick(t, x_ref, complex(meas_xz[-1]), shape, step, d, i)
+        shape = sim.apply(step.tendons.pull_in_mm, float(step.q[0]))
+
+
+@dataclass
+class TestbedPreview:
+    """What :func:`testbed_preview` predicts (errors from the FBG tip, as a run measures them)."""
+
+    ok: bool
+    error: str | None
+    max_error_mm: float
+    mean_error_mm: float
+    #: arc length along the path where the error peaks (or the shaft first touches an obstacle)
+    fail_s_mm: float | None
+    min_obstacle_distance_mm: float | None
+    collided: bool
+    elapsed_ms: float
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "ok": self.ok,
+            "error": self.error,
+            "predicted_max_error_mm": self.max_error_mm,
+            "predicted_mean_error_mm": self.mean_error_mm,
+            "fail_s_mm": self.fail_s_mm,
+            "min_obstacle_distance_mm": self.min_obstacle_distance_mm,
+            "collided": self.collided,
+            "elapsed_ms": round(self.elapsed_ms, 1),
+        }
+
+
+def testbed_preview(
+    manip: Manipulator,
+    path: TimedPath,
+    insertion_mm: float,
+    obstacles: Sequence[Obstacle] = (),
+    mode: str = "cl",
+    plan: JointPlan | None = None,
+    max_error_mm: float | None = None,
+) -> TestbedPreview:
+    """The run of ``path`` predicted on the testbed's friction model, without FBG noise.
+
+    Not ok when the predicted max tracking error exceeds ``max_error_mm`` (default
+    ``control.preview_max_error_mm``), or, with avoidance, when the true backbone is predicted
+    to touch an obstacle; the reason names where along the path."""
+    t0 = time.perf_counter()
+    bound = manip.control.preview_max_error_mm if max_error_mm is None else max_error_mm
+    quiet = dataclasses.replace(
+        manip, sim=dataclasses.replace(manip.sim, fbg_noise_ue=0.0, fbg_bias_ue=0.0)
+    )
+    err_max, err_sum, n = 0.0, 0.0, 0
+    s_at_max = 0.0
+    d_min = math.inf
+    touch_s: float | None = None
+    touched = ""
+    for tick in track(quiet, path, insertion_mm, obstacles, mode, plan):
+        e = math.hypot(
+            tick.reference_mm[0] - tick.measured_tip_xz.real,
+            tick.reference_mm[2] - tick.measured_tip_xz.imag,
+        )
+        err_sum += e
+        n += 1
+        if e > err_max:
+            err_max, s_at_max = e, path.s_at(tick.t_s)
+        d = tick.obstacle_distance_mm
+        if d is not None:
+            if d < 0.0 and touch_s is None:
+                touch_s = path.s_at(tick.t_s)
+                i = tick.obstacle_index or 0
+                touched = f" {obstacles[i].name!r}" if obstacles[i].name else f" #{i}"
+            d_min = min(d_min, d)
+    collided = touch_s is not None
+    out = TestbedPreview(
+        True,
+        None,
+        err_max,
+        err_sum / max(n, 1),
+        None,
+        d_min if math.isfinite(d_min) else None,
+        collided,
+        1000.0 * (time.perf_counter() - t0),
+    )
+    if collided and mode != "cl-noa":
+        out.ok, out.fail_s_mm = False, touch_s
+        out.error = (
+            f"trajectory: on the testbed's friction model the shaft touches the obstacle"
+            f"{touched} {touch_s:.0f} mm along the path"
+        )
+    elif err_max > bound:
+        out.ok, out.fail_s_mm = False, s_at_max
+        out.error = (
+            f"trajectory: on the testbed's friction model the tracking error reaches "
+            f"{err_max:.1f} mm {s_at_max:.0f} mm along the path (at most {bound:g} mm: "
+            "control.preview_max_error_mm)"
+        )
+    return out
