@@ -195,6 +195,9 @@ def test_the_testbed_preview_predicts_a_friction_jolt_the_model_cannot(manip: Ma
     assert not tp.ok and tp.fail_s_mm is not None
     assert "friction model" in (tp.error or "") and "mm along the path" in (tp.error or "")
     assert 0.0 < tp.fail_s_mm <= sc.path.length_mm
+    # open loop's error is the friction's by definition: predicted, not refused
+    ol = testbed_preview(manip, sc.path, sc.insertion_mm, mode="ol", plan=pv.plan)
+    assert ol.ok and ol.max_error_mm > manip.control.preview_max_error_mm
 
 
 def test_the_testbed_preview_passes_a_path_the_run_tracks(manip: Manipulator) -> None:

@@ -118,9 +118,10 @@ def testbed_preview(
 ) -> TestbedPreview:
     """The run of ``path`` predicted on the testbed's friction model, without FBG noise.
 
-    Not ok when the predicted max tracking error exceeds ``max_error_mm`` (default
-    ``control.preview_max_error_mm``), or, with avoidance, when the true backbone is predicted
-    to touch an obstacle; the reason names where along the path."""
+    Not ok when, in closed loop, the predicted max tracking error exceeds ``max_error_mm``
+    (default ``control.preview_max_error_mm``), or, with avoidance (``cl``, ``ol``), when the
+    true backbone is predicted to touch an obstacle; the reason names where along the path.
+    Open loop's error is the friction's by definition (Table II): predicted, not refused."""
     t0 = time.perf_counter()
     bound = manip.control.preview_max_error_mm if max_error_mm is None else max_error_mm
     quiet = dataclasses.replace(
@@ -164,7 +165,7 @@ def testbed_preview(
             f"trajectory: on the testbed's friction model the shaft touches the obstacle"
             f"{touched} {touch_s:.0f} mm along the path"
         )
-    elif err_max > bound:
+    elif err_max > bound and mode != "ol":
         out.ok, out.fail_s_mm = False, s_at_max
         out.error = (
             f"trajectory: on the testbed's friction model the tracking error reaches "

@@ -54,11 +54,15 @@ async function preview() {
 async function applyPath() {
   if (canvas.waypoints.length < 2) return drawMsg("draw at least two waypoints first", "error");
   const seq = ++drawSeq;
+  // Apply runs the path once on the testbed's friction model (1–3 s): say so while it does
+  drawMsg("checking the run on the testbed's friction model…");
   const res = await run(() => api.put("/trajectory", trajectoryBody()), (text) => seq === drawSeq && drawMsg(text, "error"));
   if (!res || seq !== drawSeq) return;
   canvas.applied = canvas.preview?.points_mm ?? canvas.waypoints.slice();
   page.refreshButtons(); // Arm is possible now
-  drawMsg(`path applied: ${res.data.length_mm.toFixed(1)} mm, ${res.data.duration_s.toFixed(1)} s`, "ok");
+  const pred = res.data.predicted_max_error_mm;
+  const predText = pred == null ? "" : `, predicted max error ${pred.toFixed(2)} mm`;
+  drawMsg(`path applied: ${res.data.length_mm.toFixed(1)} mm, ${res.data.duration_s.toFixed(1)} s${predText}`, "ok");
   syncPlan(true);
 }
 
