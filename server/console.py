@@ -22,16 +22,18 @@ from server.calibration import store_calibration, with_stored_calibration
 from server.errors import Forbidden, Refused
 from server.lease import Caller, ControlLease
 from server.plan import (
+    apply_answer,
+    check_key,
     controller_table,
     empty_plan,
     joint_plan,
     named_scenario,
     obstacle_tables,
     preview_answer,
-    preview_of,
+    previews_to_apply,
     scenario_file,
     scenario_of,
-    testbed_preview_of,
+    testbed_check,
     trajectory_of,
     trajectory_table,
     uploaded_scenario,
@@ -86,6 +88,7 @@ class Console:
         self.plan: dict[str, Any] = empty_plan(manip)
         self._next_obstacle = 1
         self._path: Any = None  # the applied TimedPath
+        self._checked: str | None = None  # what the last testbed preview passed (check_key)
         #: why no continuous (collision-free) joint motion follows the applied path from the
         #: start with the present obstacles; arm is refused while it is set
         self.plan_error: str | None = None
@@ -236,20 +239,13 @@ class Console:
         """A lifecycle command from ``client``. Stop is accepted from anyone (a safety command)."""
         if op != "stop":
             self.lease.require(client)
-        if (rec := self.store.recorder) is not None:
-            who = client.id if client is not None and client.id else ""
-            rec.put("/commands", time.monotonic_ns(), (op, who, _plain(args)))
+        self.store.record_command(op, client.id if client is not None else "", args)
         if op == "stop" and "reason" not in args:
-            # who pressed it, in the stop's reason (the event, the session, the page's alarm)
-            if client is not None and self.lease.authentic(client):
-                who = self.lease.display_name(client.id)
-            elif client is not None:
-                who = f"unverified client {client.id!r}"  # stop needs no identity: not proven
-            else:
-                who = "a client without identity"
-            args = {**args, "reason": f"operator stop by {who}"}
+            args = {**args, "reason": self.lease.stop_reason(client)}
         if op == "arm" and self.plan_error is not None:
             raise Refused(f"arm: {self.plan_error}")
+        if op == "arm":
+            self._testbed_check()
         if op == "reset" and not self.loop.alive:
             return self._restart_loop()
         before = self.latest["state"] if self.latest else "idle"
@@ -318,26 +314,23 @@ class Console:
         traj = trajectory_table(body)
         sc = scenario_of(self.manip, traj, self.plan["obstacles"], self.plan["insertion_mm"])
         mode = self._mode()
-        pv = preview_of(self.manip, sc, mode)
-        if not pv.ok:
-            raise Refused(pv.error or "trajectory: the preview failed", 422)
-        tp = testbed_preview_of(self.manip, sc, mode, pv.plan)
-        if tp is not None and not tp.ok:
-            raise Refused(tp.error or "trajectory: the testbed preview failed", 422, tp.fail_s_mm)
+        pv, tp = previews_to_apply(self.manip, sc, mode)
         self.command(client, "trajectory", path=sc.path, plan=pv.plan)
         self.plan["trajectory"] = traj
+        self._checked = None if tp is None else check_key(self.plan, mode)
         path = sc.path
         assert path is not None  # a trajectory was given
         self._path, self.plan_error = path, None
-        out: dict[str, Any] = {
-            "duration_s": path.duration_s,
-            "length_mm": path.length_mm,
-            "predicted_max_error_mm": pv.max_error_mm if tp is None else tp.max_error_mm,
-            "model_predicted_max_error_mm": pv.max_error_mm,
-        }
-        if tp is not None:
-            out["testbed_preview"] = tp.to_dict()
-        return out
+        return apply_answer(path, pv, tp)
+
+    def _testbed_check(self) -> None:
+        """Arm after a change since Apply's testbed preview (obstacles, start insertion, mode,
+        a loaded scenario) previews the run on the testbed again, and refuses what it finds."""
+        key, path = check_key(self.plan, self._mode()), self._path
+        if path is not None and self.manip.control.preview_on_testbed and key != self._checked:
+            if error := testbed_check(self.manip, path, self.plan, self._mode()):
+                raise Refused(f"arm: {error}")
+            self._checked = key
 
     def _mode(self) -> str:
         return str((self.latest or {}).get("mode", "cl"))
@@ -502,7 +495,3 @@ class Console:
                 self.loop.command(Stop("server shutdown"))
         self.loop.close()
         self.store.finish("shutdown", f"server shut down while {state}")
-
-
-def _plain(args: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in args.items() if isinstance(v, str | int | float | bool | list | dict)}

@@ -75,6 +75,17 @@ class ControlLease:
         name = self.names.get(client_id)
         return f"{name} ({client_id})" if name else client_id
 
+    def stop_reason(self, client: Caller | None) -> str:
+        """Who pressed stop, for its reason (the event, the session, the page's alarm): stop
+        needs no identity, so one not proven is said to be so."""
+        if client is not None and self.authentic(client):
+            who = self.display_name(client.id)
+        elif client is not None:
+            who = f"unverified client {client.id!r}"
+        else:
+            who = "a client without identity"
+        return f"operator stop by {who}"
+
     def holder(self) -> Caller | None:
         """The controlling client with its secret, for the server's own edits on its behalf
         (the 3-D view's gizmos when enabled); never sent to anyone."""

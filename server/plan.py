@@ -4,6 +4,7 @@ and the preview of a drawn path. Pure functions over plain data (the console hol
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -31,6 +32,8 @@ from server.sessions import ID_PATTERN
 
 __all__ = [
     "MAX_WAYPOINTS",
+    "apply_answer",
+    "check_key",
     "controller_table",
     "empty_plan",
     "joint_plan",
@@ -38,8 +41,10 @@ __all__ = [
     "obstacle_tables",
     "preview_answer",
     "preview_of",
+    "previews_to_apply",
     "scenario_file",
     "scenario_of",
+    "testbed_check",
     "testbed_preview_of",
     "trajectory_of",
     "trajectory_table",
@@ -118,6 +123,54 @@ def testbed_preview_of(
     if not manip.control.preview_on_testbed or sc.path is None:
         return None
     return testbed_preview(manip, sc.path, sc.insertion_mm, sc.obstacles, mode, plan)
+
+
+def previews_to_apply(
+    manip: Manipulator, sc: Scenario, mode: str
+) -> tuple[Preview, TestbedPreview | None]:
+    """Apply's two previews of ``sc``'s path, the model's then the testbed's; ``Refused``
+    (422) with the first one's reason that fails."""
+    pv = preview_of(manip, sc, mode)
+    if not pv.ok:
+        raise Refused(pv.error or "trajectory: the preview failed", 422)
+    tp = testbed_preview_of(manip, sc, mode, pv.plan)
+    if tp is not None and not tp.ok:
+        raise Refused(tp.error or "trajectory: the testbed preview failed", 422, tp.fail_s_mm)
+    return pv, tp
+
+
+def apply_answer(path: TimedPath, pv: Preview, tp: TestbedPreview | None) -> dict[str, Any]:
+    """Apply's answer: the path's length and duration, the predictions it was accepted on."""
+    out: dict[str, Any] = {
+        "duration_s": path.duration_s,
+        "length_mm": path.length_mm,
+        "predicted_max_error_mm": pv.max_error_mm if tp is None else tp.max_error_mm,
+        "model_predicted_max_error_mm": pv.max_error_mm,
+    }
+    if tp is not None:
+        out["testbed_preview"] = tp.to_dict()
+    return out
+
+
+def check_key(plan: dict[str, Any], mode: str) -> str:
+    """What a testbed preview was made for: the path, the obstacles, the start insertion, the
+    mode (a change of any makes the last one stale)."""
+    parts = (plan["trajectory"], plan["obstacles"], plan["insertion_mm"], mode)
+    return json.dumps(parts, sort_keys=True, default=str)
+
+
+def testbed_check(
+    manip: Manipulator, path: TimedPath, plan: dict[str, Any], mode: str
+) -> str | None:
+    """The applied ``path`` previewed again on the testbed for the plan as it stands (the
+    obstacles and start insertion now): why it would fail, or None."""
+    sc = scenario_of(manip, None, plan["obstacles"], plan["insertion_mm"])
+    keep_clear = () if mode == "cl-noa" else sc.obstacles
+    jp, error = joint_plan(manip, path, sc.insertion_mm, tuple(keep_clear))
+    if error is not None:
+        return error
+    tp = testbed_preview(manip, path, sc.insertion_mm, sc.obstacles, mode, jp)
+    return tp.error
 
 
 def preview_answer(

@@ -10,6 +10,7 @@ import logging
 import platform
 import re
 import threading
+import time
 import uuid
 from collections.abc import Callable
 from dataclasses import asdict
@@ -186,6 +187,13 @@ class SessionStore:
         rec = self.recorder  # once: a closing thread may let go of it meanwhile
         if rec is not None:
             rec.put(topic, stamp_ns, message)
+
+    def record_command(self, op: str, client_id: str, args: dict[str, Any]) -> None:
+        """An operator command into the open session (its plain-data arguments)."""
+        plain = {
+            k: v for k, v in args.items() if isinstance(v, str | int | float | bool | list | dict)
+        }
+        self.record("/commands", time.monotonic_ns(), (op, client_id, plain))
 
     def record_event(self, ev: dict[str, Any]) -> None:
         """An event into the open session: on ``/events`` and as Foxglove's log."""

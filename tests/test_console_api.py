@@ -255,6 +255,22 @@ def test_apply_refuses_a_path_the_testbed_preview_sees_jolt(client: Any) -> None
     assert client.get("/api/trajectory").json() == before  # nothing applied
 
 
+def test_arm_previews_a_loaded_scenario_on_the_testbed(client: Any) -> None:
+    """A scenario file is loaded without Apply's previews: arm makes the testbed's, and
+    refuses a path it sees jolt; nothing moves."""
+    sc = {
+        "name": "jolting",
+        "kind": "tracking",
+        "trajectory": {"type": "spline", "waypoints_mm": JOLTING, "speed_mm_per_s": 3.0},
+        "obstacles": [],
+    }
+    assert client.post("/api/scenarios/upload", json=sc, headers=OP).status_code == 200
+    r = client.post("/api/arm", headers=OP)
+    assert r.status_code == 409, r.text
+    assert r.json()["detail"].startswith("arm: trajectory: on the testbed's friction model")
+    assert client.get("/api/state").json()["state"] == "idle"
+
+
 def test_a_scenario_keeps_its_trajectory_type(client: Any) -> None:
     """Case II is a polyline and stays one (the kind was guessed from the sample density, and a
     polyline with long legs came back as a spline); Case I is a spline."""
