@@ -71,18 +71,19 @@ def preview_run(
     mode: str = "cl",
     planner: Planner | None = None,
     max_error_mm: float | None = None,
+    plan: JointPlan | None = None,
 ) -> Preview:
     """Plan and simulate a run of ``path`` from the straight pose at ``insertion_mm``.
     ``max_error_mm`` (default ``control.preview_max_error_mm``): a predicted max error above it
-    makes the preview not ok, with the reason."""
+    makes the preview not ok, with the reason. ``plan``: one already made for this path, start
+    and obstacles (check_feasible's), not made again."""
     ctl = manip.control
     bound = ctl.preview_max_error_mm if max_error_mm is None else max_error_mm
     planner = planner or planner_for(manip)
     n_seg = len(manip.segments)
     q0 = np.zeros(1 + n_seg)
     q0[0] = insertion_mm
-    plan: JointPlan | None = None
-    if planner.supported:
+    if plan is None and planner.supported:
         try:
             keep_clear = () if mode == "cl-noa" else obstacles  # no avoidance: nor the plan
             plan = planner.plan(path, q0.tolist(), keep_clear, clearance_mm=ctl.min_clearance_mm)

@@ -43,7 +43,7 @@ import numpy as np
 from core.errors import ParameterError
 from core.obstacles import Obstacle, critical_point
 from core.params import ControlSettings, Manipulator
-from core.planner import planner_for
+from core.planner import JointPlan, planner_for
 from core.reduced import ReducedModel
 from core.so3 import Array
 from core.trajectory import KINDS, TimedPath, arc_points, timed_path, with_lead_in
@@ -320,8 +320,11 @@ def _ik_distance(
     return best
 
 
-def check_feasible(scenario: Scenario, manip: Manipulator, tolerance_mm: float = 0.5) -> None:
-    """Reject, before any motion, what the manipulator cannot do; names the offending field."""
+def check_feasible(
+    scenario: Scenario, manip: Manipulator, tolerance_mm: float = 0.5
+) -> JointPlan | None:
+    """Reject, before any motion, what the manipulator cannot do; names the offending field.
+    Returns the joint-space plan the check made (clear of the obstacles), None without one."""
     model = ReducedModel(manip, scenario.control.links)
     ctl = scenario.control
     n_b = model.n_q - 1
@@ -345,11 +348,11 @@ def check_feasible(scenario: Scenario, manip: Manipulator, tolerance_mm: float =
                 "backbone)",
             )
     if scenario.path is None or scenario.waypoints_mm is None:
-        return
+        return None
     planner = planner_for(replace(manip, control=ctl))
     if not planner.supported:  # no joint-space plan for this layout: point-wise IK only
         _check_points(scenario, model, q_lo, q_hi, q_start, tolerance_mm)
-        return
+        return None
     for i, wp in enumerate(scenario.waypoints_mm):
         if planner.solutions(float(wp[0]), float(wp[2]))[0].size == 0:
             raise ParameterError(
@@ -359,7 +362,7 @@ def check_feasible(scenario: Scenario, manip: Manipulator, tolerance_mm: float =
                 f"every bend {planner.margin_deg:g}° inside its range)",
             )
     # a continuous joint motion along the whole path (core/planner.py), or where it breaks
-    planner.plan(
+    return planner.plan(
         scenario.path, q_start.tolist(), scenario.obstacles, clearance_mm=ctl.min_clearance_mm
     )
 

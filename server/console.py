@@ -24,6 +24,7 @@ from server.lease import Caller, ControlLease
 from server.plan import (
     apply_answer,
     check_key,
+    checked_scenario,
     controller_table,
     empty_plan,
     joint_plan,
@@ -312,9 +313,10 @@ class Console:
         exceeds ``control.preview_max_error_mm``."""
         self.lease.require(client)
         traj = trajectory_table(body)
-        sc = scenario_of(self.manip, traj, self.plan["obstacles"], self.plan["insertion_mm"])
+        obstacles, q1 = self.plan["obstacles"], self.plan["insertion_mm"]
+        sc, made = checked_scenario(self.manip, traj, obstacles, q1)
         mode = self._mode()
-        pv, tp = previews_to_apply(self.manip, sc, mode)
+        pv, tp = previews_to_apply(self.manip, sc, mode, made)
         self.command(client, "trajectory", path=sc.path, plan=pv.plan)
         self.plan["trajectory"] = traj
         self._checked = None if tp is None else check_key(self.plan, mode)

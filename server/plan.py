@@ -34,6 +34,7 @@ __all__ = [
     "MAX_WAYPOINTS",
     "apply_answer",
     "check_key",
+    "checked_scenario",
     "controller_table",
     "empty_plan",
     "joint_plan",
@@ -90,6 +91,16 @@ def scenario_of(
 ) -> Scenario:
     """The plan's parts as a checked scenario (a continuous joint motion within the limits,
     clear of the obstacles); no trajectory: the obstacles alone."""
+    return checked_scenario(manip, trajectory, obstacles, insertion_mm)[0]
+
+
+def checked_scenario(
+    manip: Manipulator,
+    trajectory: dict[str, Any] | None,
+    obstacles: dict[str, Any],
+    insertion_mm: float,
+) -> tuple[Scenario, JointPlan | None]:
+    """:func:`scenario_of`, with the joint plan its check made (clear of the obstacles)."""
     data: dict[str, Any] = {
         "name": "console",
         "kind": "tracking",
@@ -101,18 +112,22 @@ def scenario_of(
         sc = scenario_from_dict(data, manip)
         if trajectory is None:
             sc = replace(sc, path=None, waypoints_mm=None)
-        check_feasible(sc, manip)
+        plan = check_feasible(sc, manip)
     except PlanError as e:
         raise Refused(str(e), 422, fail_s_mm=e.s_mm) from e
     except ParameterError as e:
         raise Refused(str(e), 422) from e
-    return sc
+    return sc, plan
 
 
-def preview_of(manip: Manipulator, sc: Scenario, mode: str) -> Preview:
-    """The run of ``sc``'s path previewed on the model (plan + controller)."""
+def preview_of(
+    manip: Manipulator, sc: Scenario, mode: str, plan: JointPlan | None = None
+) -> Preview:
+    """The run of ``sc``'s path previewed on the model (plan + controller); ``plan``: the
+    check's, clear of the obstacles (planned again without them in ``cl-noa``)."""
     assert sc.path is not None
-    return preview_run(manip, sc.path, sc.insertion_mm, sc.obstacles, mode)
+    made = plan if mode != "cl-noa" else None
+    return preview_run(manip, sc.path, sc.insertion_mm, sc.obstacles, mode, plan=made)
 
 
 def testbed_preview_of(
@@ -126,11 +141,11 @@ def testbed_preview_of(
 
 
 def previews_to_apply(
-    manip: Manipulator, sc: Scenario, mode: str
+    manip: Manipulator, sc: Scenario, mode: str, plan: JointPlan | None = None
 ) -> tuple[Preview, TestbedPreview | None]:
     """Apply's two previews of ``sc``'s path, the model's then the testbed's; ``Refused``
     (422) with the first one's reason that fails."""
-    pv = preview_of(manip, sc, mode)
+    pv = preview_of(manip, sc, mode, plan)
     if not pv.ok:
         raise Refused(pv.error or "trajectory: the preview failed", 422)
     tp = testbed_preview_of(manip, sc, mode, pv.plan)
@@ -184,8 +199,9 @@ def preview_answer(
     traj = trajectory_table(body)
     error: str | None = None
     fail_s: float | None = None
+    made: JointPlan | None = None
     try:
-        sc = scenario_of(manip, traj, plan["obstacles"], plan["insertion_mm"])
+        sc, made = checked_scenario(manip, traj, plan["obstacles"], plan["insertion_mm"])
     except Refused as e:
         sc, error, fail_s = None, str(e), e.fail_s_mm
     if sc is None:
@@ -206,7 +222,7 @@ def preview_answer(
         "duration_s": path.duration_s,
     }
     if error is None:
-        pv = preview_of(manip, sc, mode)
+        pv = preview_of(manip, sc, mode, made)
         out.update(pv.to_dict())
     else:
         out["fail_s_mm"] = fail_s
