@@ -95,11 +95,16 @@ class Controller:
         fast: bool = True,
         plan: JointPlan | None = None,
         tendons: bool = True,
+        skip_far_obstacles: bool = False,
     ) -> None:
         """``fast``: the planar task's Jacobians from complex points (:meth:`step_xz`);
         ``False`` computes them with the array routines (the reference the fast path is tested
         against). ``plan``: the planned joints, the null-space attractor. ``tendons`` False
-        skips the tendon model (a preview on the model needs no set-points)."""
+        skips the tendon model (a preview on the model needs no set-points).
+        ``skip_far_obstacles`` (the preview, whose plant is the model): after a critical point
+        farther than ε + 1 mm, none is sought again until the backbone could have closed the
+        gap (every joint at its rate limit, the obstacles at their fastest); the law is the
+        same (avoidance acts only within ε), the ticks in between report no critical point."""
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         ctl = manip.control
@@ -131,11 +136,33 @@ class Controller:
         self.q[0] = np.clip(0.0, self.q_min[0], self.q_max[0])
         self._pairs = self.tendons.planar_pairs
         self._with_tendons = tendons
+        self._skip_far = skip_far_obstacles
+        L = self.model.chain.length_mm
+        # how fast any backbone point can approach any obstacle, mm/s
+        self._sweep_mm_per_s = (
+            float(self.rate_max[0])
+            + float(np.sum(self.rate_max[1:])) * L
+            + max((ob.max_speed_mm_per_s() for ob in self.obstacles), default=0.0)
+        )
+        self._far_until_s = -math.inf
         self._no_tendons = TendonSolution(np.zeros(0), np.zeros(0), np.zeros((0, 2)), False)
 
     def reset(self, q: Array | None = None) -> None:
         self.q = np.zeros(self.model.n_q) if q is None else np.asarray(q, dtype=float).copy()
         self._fit = None
+        self._far_until_s = -math.inf
+
+    def _critical_xz(self, Zb: CArray, s_nodes: Array, t_s: float) -> CriticalPoint | None:
+        """The critical point of the backbone (``skip_far_obstacles``: not while it cannot be
+        within ε + 1 mm yet)."""
+        if self._skip_far and t_s < self._far_until_s:
+            return None
+        cp = critical_point_xz(Zb, s_nodes, self.obstacles, t_s)
+        if self._skip_far and cp is not None:
+            gap = cp.distance_mm - self.manip.control.avoidance_distance_mm - 1.0
+            if gap > 0.0:
+                self._far_until_s = t_s + gap / self._sweep_mm_per_s
+        return cp
 
     # -- the law, shared by both paths ----------------------------------------------------------
     def _bounds(self, q_m: list[float]) -> tuple[list[float], list[float]]:
@@ -331,8 +358,8 @@ class Controller:
         L: float,
     ) -> ControlStep:
         tip = complex(Zb[-1])
-        rx, _, rz = (float(v) for v in reference_mm)
-        vx, _, vz = (float(v) for v in reference_velocity_mm_per_s)
+        rx, rz = float(reference_mm[0]), float(reference_mm[2])
+        vx, vz = float(reference_velocity_mm_per_s[0]), float(reference_velocity_mm_per_s[2])
         ex, ez = rx - tip.real, rz - tip.imag
         qm_arr = np.array(q_m)
         if closed and self._J_fit:
@@ -347,7 +374,7 @@ class Controller:
         else:
             J = self.model.jacobian_xz(self.model.shape(qm_arr), L).tolist()
         u = [vx + self.gain * ex, vz + self.gain * ez]
-        cp = critical_point_xz(Zb, s_nodes, self.obstacles, t_s) if self.obstacles else None
+        cp = self._critical_xz(Zb, s_nodes, t_s) if self.obstacles else None
         terms = self._avoid_terms(cp)
         avoid = None
         if terms is not None and cp is not None:

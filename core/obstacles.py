@@ -66,6 +66,13 @@ class Obstacle:
         cs = np.array([p for _, p in self.path], dtype=float)
         return np.array([np.interp(t_s, t, cs[:, i]) for i in range(3)])
 
+    def max_speed_mm_per_s(self) -> float:
+        """The fastest its centre ever moves (its velocity, or its timed path's fastest leg)."""
+        if not self.path:
+            return math.hypot(*self.velocity_mm_per_s)
+        legs = itertools.pairwise(self.path)
+        return max((math.dist(a, b) / (tb - ta) for (ta, a), (tb, b) in legs), default=0.0)
+
     def velocity_at(self, t_s: float, dt_s: float = 1e-3) -> Array:
         return (self.center_at(t_s + dt_s) - self.center_at(t_s)) / dt_s
 

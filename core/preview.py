@@ -90,7 +90,12 @@ def preview_run(
         except PlanError as e:
             return Preview(False, str(e), None, fail_s_mm=e.s_mm)
     c = Controller(
-        manip, "cl-noa" if mode == "cl-noa" else "cl", obstacles, plan=plan, tendons=False
+        manip,
+        "cl-noa" if mode == "cl-noa" else "cl",
+        obstacles,
+        plan=plan,
+        tendons=False,
+        skip_far_obstacles=True,  # the smallest distance is exact within ε + 1 mm only
     )
     c.reset(q0)
     dt = 1.0 / ctl.rate_hz

@@ -184,6 +184,33 @@ def test_preview_predicts_the_closed_loop_run(manip: Manipulator) -> None:
 JOLTING = [[0.0, 160.0], [10.1, 155.0], [19.2, 157.6], [34.2, 151.8], [66.1, 152.3], [57.6, 144.6]]
 
 
+def test_skipping_far_obstacles_changes_nothing_the_law_uses(manip: Manipulator) -> None:
+    """The preview seeks no critical point while the backbone cannot be within ε + 1 mm yet:
+    the commands and what is reported near the obstacle are those of the full search."""
+    ob = {"shape": "circle", "center_mm": [-40, 120], "radius_mm": 25, "velocity_mm_per_s": [1, 0]}
+    sc = _scenario(manip, [[0, 160], [-15, 165], [-30, 160]], obstacles=[ob])
+    assert sc.path is not None
+    plan = planner_for(manip).plan(sc.path, [0.0, 0.0, 0.0], sc.obstacles)
+    runs = []
+    for skip in (False, True):
+        c = Controller(manip, "cl", sc.obstacles, plan=plan, tendons=False, skip_far_obstacles=skip)
+        c.reset(np.zeros(3))
+        steps = []
+        for k in range(round(sc.path.duration_s * manip.control.rate_hz)):
+            x, v = sc.path.at(k / manip.control.rate_hz)
+            steps.append(c.step_xz(k / manip.control.rate_hz, x, v))
+        runs.append(steps)
+    full, lazy = runs
+    assert all(np.array_equal(a.q, b.q) for a, b in zip(full, lazy, strict=True))
+    eps = manip.control.avoidance_distance_mm
+    near = [a for a in full if a.critical is not None and a.critical.distance_mm <= eps + 1.0]
+    assert near  # the path does come within ε + 1 mm of it
+    for a, b in zip(full, lazy, strict=True):
+        if a.critical is not None and a.critical.distance_mm <= eps + 1.0:
+            assert b.critical is not None and b.critical.distance_mm == a.critical.distance_mm
+    assert sum(b.critical is None for b in lazy) > len(lazy) // 10  # and it did skip
+
+
 def test_the_testbed_preview_predicts_a_friction_jolt_the_model_cannot(manip: Manipulator) -> None:
     sc = _scenario(manip, JOLTING, q1=0.0, speed=3.0)
     pv = preview_run(manip, sc.path, sc.insertion_mm)
