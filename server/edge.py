@@ -133,6 +133,9 @@ class _Detail(BaseModel):
         "wrong_state, still_moving, settling (a tare while the readings drift), "
         "unknown_command, refused, no_loop, no_answer; 404 not_found",
     )
+    fail_s_mm: float | None = Field(
+        None, description="a refused path: how far along it (mm) it fails, the page draws it red"
+    )
 
 
 ERRORS: dict[int | str, dict[str, Any]] = {
@@ -271,6 +274,8 @@ def install_guards(app: FastAPI, api: APIRouter, settings: ServeSettings) -> Non
         body: dict[str, Any] = {"detail": str(exc)}
         if exc.refusal:
             body["refusal"] = exc.refusal
+        if exc.fail_s_mm is not None:
+            body["fail_s_mm"] = exc.fail_s_mm
         return JSONResponse(body, status_code=exc.status)
 
     @app.exception_handler(Forbidden)

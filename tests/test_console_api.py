@@ -243,6 +243,10 @@ def test_a_completed_run_closes_its_session_as_completed(client: Any) -> None:
     wait(client, lambda s: s["state"] == "idle")
 
 
+def body_length_mm(client: Any, body: Any) -> float:
+    return float(client.post("/api/trajectory/preview", json=body).json()["length_mm"])
+
+
 def test_apply_refuses_a_path_the_testbed_preview_sees_jolt(client: Any) -> None:
     """The model preview passes it; the run on the testbed's friction model does not."""
     before = client.get("/api/trajectory").json()
@@ -252,6 +256,7 @@ def test_apply_refuses_a_path_the_testbed_preview_sees_jolt(client: Any) -> None
     assert r.status_code == 422, r.text
     detail = r.json()["detail"]
     assert "friction model" in detail and "mm along the path" in detail
+    assert 0.0 < r.json()["fail_s_mm"] <= body_length_mm(client, body)  # the page draws it red
     assert client.get("/api/trajectory").json() == before  # nothing applied
 
 

@@ -13,9 +13,10 @@ export function viserUrl(path) {
 }
 
 export class ApiError extends Error {
-  constructor(status, message) {
+  constructor(status, message, data = null) {
     super(message);
     this.status = status;
+    this.data = data; // the error's body (e.g. a refused path's fail_s_mm)
   }
 }
 
@@ -64,7 +65,7 @@ export class Api {
     } catch {
       data = null;
     }
-    if (!r.ok) throw new ApiError(r.status, describe(data, text));
+    if (!r.ok) throw new ApiError(r.status, describe(data, text), data);
     return data;
   }
 

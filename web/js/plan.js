@@ -56,7 +56,19 @@ async function applyPath() {
   const seq = ++drawSeq;
   // Apply runs the path once on the testbed's friction model (1–3 s): say so while it does
   drawMsg("checking the run on the testbed's friction model…");
-  const res = await run(() => api.put("/trajectory", trajectoryBody()), (text) => seq === drawSeq && drawMsg(text, "error"));
+  const res = await run(async () => {
+    try {
+      return await api.put("/trajectory", trajectoryBody());
+    } catch (e) {
+      // refused where along the path: draw it red from there, as a failed preview is
+      const failS = e?.data?.fail_s_mm;
+      if (seq === drawSeq && failS != null && canvas.preview) {
+        canvas.preview = { ...canvas.preview, ok: false, fail_s_mm: failS };
+        canvas.dirty = true;
+      }
+      throw e;
+    }
+  }, (text) => seq === drawSeq && drawMsg(text, "error"));
   if (!res || seq !== drawSeq) return;
   canvas.applied = canvas.preview?.points_mm ?? canvas.waypoints.slice();
   page.refreshButtons(); // Arm is possible now
