@@ -232,3 +232,10 @@ def test_an_unknown_friction_model_is_named() -> None:
     with pytest.raises(ParameterError, match="friction_model") as e:
         manipulator_from_config({"sim": {"friction_model": "wet"}})
     assert "distributed" in str(e.value) and "lumped" in str(e.value)
+
+
+def test_the_testbed_preview_is_a_setting_true_or_false() -> None:
+    off = manipulator_from_config({"control": {"preview_on_testbed": False}})
+    assert off.control.preview_on_testbed is False
+    with pytest.raises(ParameterError, match="control.preview_on_testbed: must be true or false"):
+        manipulator_from_config({"control": {"preview_on_testbed": "no"}})
