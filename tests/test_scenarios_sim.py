@@ -237,5 +237,5 @@ def test_an_unknown_friction_model_is_named() -> None:
 def test_the_testbed_preview_is_a_setting_true_or_false() -> None:
     off = manipulator_from_config({"control": {"preview_on_testbed": False}})
     assert off.control.preview_on_testbed is False
-    with pytest.raises(ParameterError, match="control.preview_on_testbed: must be true or false"):
+    with pytest.raises(ParameterError, match=r"control\.preview_on_testbed: must be true or false"):
         manipulator_from_config({"control": {"preview_on_testbed": "no"}})
