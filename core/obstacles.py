@@ -21,7 +21,7 @@ import numpy as np
 from core.errors import ParameterError
 from core.so3 import Array, CArray
 
-__all__ = ["CriticalPoint", "Obstacle", "critical_point", "critical_point_xz"]
+__all__ = ["CriticalPoint", "Obstacle", "critical_point", "critical_point_xz", "obstacle_name"]
 
 SHAPES = ("circle", "sphere", "capsule")
 
@@ -97,6 +97,12 @@ class CriticalPoint:
     d0_mm: Array  # (3,) from the obstacle surface to the backbone point (eq. 41)
     s_mm: float  # arc length of the critical point
     point_mm: Array  # (3,) the critical point on the backbone
+
+
+def obstacle_name(obstacles: Sequence[Obstacle], cp: CriticalPoint) -> str:
+    """An obstacle's name for a message (its index when it has none)."""
+    ob = obstacles[cp.index] if 0 <= cp.index < len(obstacles) else None
+    return repr(ob.name) if ob is not None and ob.name else f"#{cp.index}"
 
 
 #: below this distance (mm) from an obstacle's core the direction to it is rounding noise (the

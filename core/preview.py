@@ -76,13 +76,16 @@ def preview_run(
     """Plan and simulate a run of ``path`` from the straight pose at ``insertion_mm``.
     ``max_error_mm`` (default ``control.preview_max_error_mm``): a predicted max error above it
     makes the preview not ok, with the reason. ``plan``: one already made for this path, start
-    and obstacles (check_feasible's), not made again."""
+    and obstacles (check_feasible's), not made again; in ``cl-noa`` it is made again without
+    the obstacles (no avoidance: nor the plan)."""
     ctl = manip.control
     bound = ctl.preview_max_error_mm if max_error_mm is None else max_error_mm
     planner = planner or planner_for(manip)
     n_seg = len(manip.segments)
     q0 = np.zeros(1 + n_seg)
     q0[0] = insertion_mm
+    if mode == "cl-noa":
+        plan = None
     if plan is None and planner.supported:
         try:
             keep_clear = () if mode == "cl-noa" else obstacles  # no avoidance: nor the plan

@@ -29,10 +29,9 @@ import numpy as np
 from core.errors import ParameterError
 from core.params import Manipulator
 from core.planner import planner_for
-from core.preview import preview_run
 from core.reduced import ReducedModel
 from core.scenario import Scenario, check_feasible, scenario_from_dict
-from drivers.sim.closed_loop import testbed_preview
+from drivers.sim.closed_loop import apply_previews
 from lab.experiment import run_scenario
 
 __all__ = ["OBSTACLE_SETTINGS", "bench_steering", "random_scenario"]
@@ -146,20 +145,17 @@ def bench_steering(
         m = sc.manipulator(manip)
         t0 = time.perf_counter()
         try:
-            check_feasible(sc, m)
+            plan = check_feasible(sc, m)
             assert sc.path is not None
-            pv = preview_run(m, sc.path, sc.insertion_mm, sc.obstacles)
-            row["preview_ms"] = 1000.0 * (time.perf_counter() - t0)
-            if not pv.ok:
-                raise ParameterError("trajectory", (pv.error or "").split(": ", 1)[-1])
-            row["model_preview_max_error_mm"] = pv.max_error_mm
-            predicted = pv.max_error_mm
-            if m.control.preview_on_testbed:  # as the console's Apply does
-                tp = testbed_preview(m, sc.path, sc.insertion_mm, sc.obstacles, "cl", pv.plan)
-                row["testbed_preview_ms"] = tp.elapsed_ms
-                if not tp.ok:
-                    raise ParameterError("trajectory", (tp.error or "").split(": ", 1)[-1])
-                predicted = tp.max_error_mm
+            # as the console's Apply decides: the model's preview, then the testbed's
+            pvs = apply_previews(m, sc.path, sc.insertion_mm, sc.obstacles, "cl", plan)
+            testbed_ms = pvs.testbed.elapsed_ms if pvs.testbed is not None else 0.0
+            row["preview_ms"] = 1000.0 * (time.perf_counter() - t0) - testbed_ms
+            if pvs.testbed is not None:
+                row["testbed_preview_ms"] = testbed_ms
+            if (failed := pvs.failed) is not None:
+                raise ParameterError("trajectory", (failed.error or "").split(": ", 1)[-1])
+            row["model_preview_max_error_mm"] = pvs.model.max_error_mm
         except ParameterError as e:
             row["rejected"] = str(e)
             reasons[_reason_kind(str(e))] += 1
@@ -169,7 +165,7 @@ def bench_steering(
             continue
         res = run_scenario(manip, sc, "cl", seed=k).metrics()
         row.update(res)
-        row["preview_max_error_mm"] = predicted
+        row["preview_max_error_mm"] = pvs.predicted_max_error_mm
         rows.append(row)
         if progress:
             progress((k + 1) / paths)

@@ -88,12 +88,12 @@ def run_scenario(
     open loop by definition (``mode`` is then recorded as ``validation``)."""
     manip = scenario.manipulator(manip)
     dt = 1.0 / manip.control.rate_hz
-    sim = SimTestbed(manip, seed=seed)
-    sensor = LoopSensor(manip, planar=True)  # the loop's sense phase
     n = round(scenario.duration_s / dt) + 1
     result = RunResult(scenario.name, "validation" if scenario.validation else mode, seed)
     next_snap = 0.0
     if scenario.validation is not None:
+        sim = SimTestbed(manip, seed=seed)
+        sensor = LoopSensor(manip, planar=True)  # the loop's sense phase
         model = ReducedModel(manip, manip.control.links)
         tendon = TendonModel(manip)
         n_seg = len(manip.segments)
@@ -117,11 +117,11 @@ def run_scenario(
             if progress and k % 50 == 0:
                 progress(k / n)
         return result
-    q0 = np.zeros(ReducedModel(manip, manip.control.links).n_q)
+    model = ReducedModel(manip, manip.control.links)
+    q0 = np.zeros(model.n_q)
     q0[0] = scenario.insertion_mm
     assert scenario.path is not None
     plan = plan_for(manip, scenario, q0, mode)
-    model = ReducedModel(manip, manip.control.links)
     last: TrueShape | None = None
     ticks = track(manip, scenario.path, scenario.insertion_mm, scenario.obstacles, mode, plan, seed)
     for k, tick in enumerate(ticks):
@@ -133,8 +133,8 @@ def run_scenario(
         result.true_tip_mm.append(last.p_tip_mm)
         result.model_tip_mm.append(model.shape(tick.step.q).p_tip_mm)
         result.q.append(tick.step.q)
-        d = tick.obstacle_distance_mm
-        result.obstacle_distance_mm.append(d if d is not None else float("nan"))
+        cp = tick.critical
+        result.obstacle_distance_mm.append(cp.distance_mm if cp is not None else float("nan"))
         if t >= next_snap - 1e-9:
             result.shapes[t] = last.points_mm
             next_snap += snapshot_every_s

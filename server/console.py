@@ -316,14 +316,14 @@ class Console:
         obstacles, q1 = self.plan["obstacles"], self.plan["insertion_mm"]
         sc, made = checked_scenario(self.manip, traj, obstacles, q1)
         mode = self._mode()
-        pv, tp = previews_to_apply(self.manip, sc, mode, made)
-        self.command(client, "trajectory", path=sc.path, plan=pv.plan)
+        pvs = previews_to_apply(self.manip, sc, mode, made)
+        self.command(client, "trajectory", path=sc.path, plan=pvs.model.plan)
         self.plan["trajectory"] = traj
-        self._checked = None if tp is None else check_key(self.plan, mode)
+        self._checked = None if pvs.testbed is None else check_key(self.plan, mode)
         path = sc.path
         assert path is not None  # a trajectory was given
         self._path, self.plan_error = path, None
-        return apply_answer(path, pv, tp)
+        return apply_answer(path, pvs)
 
     def _testbed_check(self) -> None:
         """Arm after a change since Apply's testbed preview (obstacles, start insertion, mode,

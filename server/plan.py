@@ -26,7 +26,7 @@ from core.scenario import (
 )
 from core.trajectory import TimedPath
 from core.workspace import workspace_xz
-from drivers.sim.closed_loop import TestbedPreview, testbed_preview
+from drivers.sim.closed_loop import ApplyPreviews, apply_previews, testbed_preview
 from server.errors import Refused
 from server.sessions import ID_PATTERN
 
@@ -46,7 +46,6 @@ __all__ = [
     "scenario_file",
     "scenario_of",
     "testbed_check",
-    "testbed_preview_of",
     "trajectory_of",
     "trajectory_table",
     "uploaded_scenario",
@@ -124,46 +123,33 @@ def preview_of(
     manip: Manipulator, sc: Scenario, mode: str, plan: JointPlan | None = None
 ) -> Preview:
     """The run of ``sc``'s path previewed on the model (plan + controller); ``plan``: the
-    check's, clear of the obstacles (planned again without them in ``cl-noa``)."""
+    check's, clear of the obstacles."""
     assert sc.path is not None
-    made = plan if mode != "cl-noa" else None
-    return preview_run(manip, sc.path, sc.insertion_mm, sc.obstacles, mode, plan=made)
-
-
-def testbed_preview_of(
-    manip: Manipulator, sc: Scenario, mode: str, plan: JointPlan | None
-) -> TestbedPreview | None:
-    """The run of ``sc``'s path on the simulated testbed's physics (its tendon friction), or
-    None when ``control.preview_on_testbed`` is off."""
-    if not manip.control.preview_on_testbed or sc.path is None:
-        return None
-    return testbed_preview(manip, sc.path, sc.insertion_mm, sc.obstacles, mode, plan)
+    return preview_run(manip, sc.path, sc.insertion_mm, sc.obstacles, mode, plan=plan)
 
 
 def previews_to_apply(
     manip: Manipulator, sc: Scenario, mode: str, plan: JointPlan | None = None
-) -> tuple[Preview, TestbedPreview | None]:
-    """Apply's two previews of ``sc``'s path, the model's then the testbed's; ``Refused``
-    (422) with the first one's reason that fails."""
-    pv = preview_of(manip, sc, mode, plan)
-    if not pv.ok:
-        raise Refused(pv.error or "trajectory: the preview failed", 422)
-    tp = testbed_preview_of(manip, sc, mode, pv.plan)
-    if tp is not None and not tp.ok:
-        raise Refused(tp.error or "trajectory: the testbed preview failed", 422, tp.fail_s_mm)
-    return pv, tp
+) -> ApplyPreviews:
+    """Apply's two previews of ``sc``'s path (drivers/sim/closed_loop.py: the model's, then
+    the testbed's); ``Refused`` (422) with the first one's reason that fails."""
+    assert sc.path is not None
+    pvs = apply_previews(manip, sc.path, sc.insertion_mm, sc.obstacles, mode, plan)
+    if (failed := pvs.failed) is not None:
+        raise Refused(failed.error or "trajectory: the preview failed", 422, failed.fail_s_mm)
+    return pvs
 
 
-def apply_answer(path: TimedPath, pv: Preview, tp: TestbedPreview | None) -> dict[str, Any]:
+def apply_answer(path: TimedPath, pvs: ApplyPreviews) -> dict[str, Any]:
     """Apply's answer: the path's length and duration, the predictions it was accepted on."""
     out: dict[str, Any] = {
         "duration_s": path.duration_s,
         "length_mm": path.length_mm,
-        "predicted_max_error_mm": pv.max_error_mm if tp is None else tp.max_error_mm,
-        "model_predicted_max_error_mm": pv.max_error_mm,
+        "predicted_max_error_mm": pvs.predicted_max_error_mm,
+        "model_predicted_max_error_mm": pvs.model.max_error_mm,
     }
-    if tp is not None:
-        out["testbed_preview"] = tp.to_dict()
+    if pvs.testbed is not None:
+        out["testbed_preview"] = pvs.testbed.to_dict()
     return out
 
 

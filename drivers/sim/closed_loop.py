@@ -27,14 +27,15 @@ import numpy as np
 
 from core.controller import Controller, ControlStep
 from core.fbg import LoopSensor
-from core.obstacles import Obstacle, critical_point
+from core.obstacles import CriticalPoint, Obstacle, critical_point, obstacle_name
 from core.params import Manipulator
 from core.planner import JointPlan
+from core.preview import Preview, preview_run
 from core.so3 import Array
 from core.trajectory import TimedPath
 from drivers.sim.testbed import SimTestbed, TrueShape
 
-__all__ = ["TestbedPreview", "Tick", "testbed_preview", "track"]
+__all__ = ["ApplyPreviews", "TestbedPreview", "Tick", "apply_previews", "testbed_preview", "track"]
 
 
 @dataclass(frozen=True)
@@ -46,8 +47,8 @@ class Tick:
     measured_tip_xz: complex  # the FBG-reconstructed tip, x + i z, mm
     shape: TrueShape  # the simulated manipulator's true shape the tick sensed
     step: ControlStep
-    obstacle_distance_mm: float | None  # the true backbone's, signed (< 0: inside)
-    obstacle_index: int | None  # the obstacle nearest to it
+    #: the true backbone's critical point (its distance signed: < 0 inside the obstacle)
+    critical: CriticalPoint | None
 
 
 def track(
@@ -75,8 +76,7 @@ def track(
         meas_xz = sensor.points_xz(sim.strains_ue(), shape.q1_mm)
         step = ctl.step_xz(t, x_ref, v_ref, meas_xz, sensor.s_nodes_mm)
         cp = critical_point(shape.points_mm, obstacles, t)
-        d, i = (None, None) if cp is None else (cp.distance_mm, cp.index)
-        yield Tick(t, x_ref, complex(meas_xz[-1]), shape, step, d, i)
+        yield Tick(t, x_ref, complex(meas_xz[-1]), shape, step, cp)
         shape = sim.apply(step.tendons.pull_in_mm, float(step.q[0]))
 
 
@@ -141,13 +141,11 @@ def testbed_preview(
         n += 1
         if e > err_max:
             err_max, s_at_max = e, path.s_at(tick.t_s)
-        d = tick.obstacle_distance_mm
-        if d is not None:
-            if d < 0.0 and touch_s is None:
-                touch_s = path.s_at(tick.t_s)
-                i = tick.obstacle_index or 0
-                touched = f" {obstacles[i].name!r}" if obstacles[i].name else f" #{i}"
-            d_min = min(d_min, d)
+        cp = tick.critical
+        if cp is not None:
+            if cp.distance_mm < 0.0 and touch_s is None:
+                touch_s, touched = path.s_at(tick.t_s), obstacle_name(obstacles, cp)
+            d_min = min(d_min, cp.distance_mm)
     collided = touch_s is not None
     out = TestbedPreview(
         True,
@@ -162,7 +160,7 @@ def testbed_preview(
     if collided and mode != "cl-noa":
         out.ok, out.fail_s_mm = False, touch_s
         out.error = (
-            f"trajectory: on the testbed's friction model the shaft touches the obstacle"
+            f"trajectory: on the testbed's friction model the shaft touches the obstacle "
             f"{touched} {touch_s:.0f} mm along the path"
         )
     elif err_max > bound and mode != "ol":
@@ -173,3 +171,42 @@ def testbed_preview(
             "control.preview_max_error_mm)"
         )
     return out
+
+
+@dataclass(frozen=True)
+class ApplyPreviews:
+    """What Apply decides by: the model's preview, the testbed's (None when not made), and
+    the first one's refusal."""
+
+    model: Preview
+    testbed: TestbedPreview | None
+
+    @property
+    def failed(self) -> Preview | TestbedPreview | None:
+        """The first preview that refuses the path (its ``error`` and ``fail_s_mm``)."""
+        for pv in (self.model, self.testbed):
+            if pv is not None and not pv.ok:
+                return pv
+        return None
+
+    @property
+    def predicted_max_error_mm(self) -> float:
+        """The prediction Apply accepts on: the testbed's when made."""
+        return (self.testbed or self.model).max_error_mm
+
+
+def apply_previews(
+    manip: Manipulator,
+    path: TimedPath,
+    insertion_mm: float,
+    obstacles: Sequence[Obstacle],
+    mode: str,
+    plan: JointPlan | None = None,
+) -> ApplyPreviews:
+    """The preview on the model (core/preview.py; ``plan``, the feasibility check's, is not
+    made again), then, when it passed and ``control.preview_on_testbed`` is on, the run on
+    the testbed."""
+    pv = preview_run(manip, path, insertion_mm, obstacles, mode, plan=plan)
+    if not pv.ok or not manip.control.preview_on_testbed:
+        return ApplyPreviews(pv, None)
+    return ApplyPreviews(pv, testbed_preview(manip, path, insertion_mm, obstacles, mode, pv.plan))

@@ -148,48 +148,38 @@ class SimTestbed:
         bend = [0.0] * p
         stretch = [0.0] * p
         kap = []
-        if self.distributed:
+        distributed = self.distributed
+        old = self._profile
+        z = self.z.tolist()
+        if distributed:
             # each guide sticks (keeps its old tension) or slips to the capstan bound its
             # neighbour toward the motor sets; the routing into the base is the first guide
-            old = self._profile
             wrap = math.exp(mu * self.entry_wrap_rad)
             T = [min(max(old[0][t], x / wrap), x * wrap) for t, x in enumerate(T_mot)]
-            profile = [T]
-            for i, (h, EI, act, guide) in enumerate(self._intervals):
-                mx = my = 0.0
-                for t in act:
-                    mx += ax[t] * T[t]
-                    my += ay[t] * T[t]
-                kx, ky = mx / EI, my / EI
-                kap.append((kx, ky))
-                g = math.exp(mu * math.hypot(kx, ky) * h)  # capstan ratio over this guide
-                nxt = T.copy()
-                for t in act:
-                    bend[t] += h * (ax[t] * kx + ay[t] * ky)
-                    stretch[t] += h * T[t]
-                    if guide[t]:  # a guide, not the tendon's end
-                        nxt[t] = min(max(old[i + 1][t], T[t] / g), T[t] * g)
-                T = nxt
-                if i + 1 < len(old):
-                    profile.append(T)
-            self._march_profile = profile
-        else:
-            # one Dahl slip direction per tendon for every guide
-            z = self.z.tolist()
+        else:  # one Dahl slip direction per tendon for every guide
             T = [x * math.exp(-mu * self.entry_wrap_rad * z[t]) for t, x in enumerate(T_mot)]
-            for h, EI, act, guide in self._intervals:
-                mx = my = 0.0
-                for t in act:
-                    mx += ax[t] * T[t]
-                    my += ay[t] * T[t]
-                kx, ky = mx / EI, my / EI
-                kap.append((kx, ky))
-                beta = math.hypot(kx, ky) * h  # wrap angle over this guide spacing
-                for t in act:
-                    bend[t] += h * (ax[t] * kx + ay[t] * ky)
-                    stretch[t] += h * T[t]
-                    if guide[t]:  # a guide, not the tendon's end
-                        T[t] *= math.exp(-mu * beta * z[t])
+        profile = [T.copy()] if distributed else old
+        for i, (h, EI, act, guide) in enumerate(self._intervals):
+            mx = my = 0.0
+            for t in act:
+                mx += ax[t] * T[t]
+                my += ay[t] * T[t]
+            kx, ky = mx / EI, my / EI
+            kap.append((kx, ky))
+            beta = math.hypot(kx, ky) * h  # wrap angle over this guide spacing
+            g = math.exp(mu * beta) if distributed else 0.0  # capstan ratio over this guide
+            for t in act:
+                bend[t] += h * (ax[t] * kx + ay[t] * ky)
+                stretch[t] += h * T[t]
+                if not guide[t]:  # the tendon's end, not a guide
+                    continue
+                if distributed:
+                    T[t] = min(max(old[i + 1][t], T[t] / g), T[t] * g)
+                else:
+                    T[t] *= math.exp(-mu * beta * z[t])
+            if distributed and i + 1 < len(old):
+                profile.append(T.copy())
+        self._march_profile = profile
         kappa = np.array(kap)
         # K_t is the whole tendon's (routing + path): mean tension over its length
         pull = np.array(

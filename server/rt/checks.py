@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from core.obstacles import CriticalPoint, Obstacle, critical_point_xz
+from core.obstacles import Obstacle, critical_point_xz, obstacle_name
 from core.params import FBGLayout, Manipulator
 from core.reduced import ReducedModel
 from core.trajectory import TimedPath
@@ -22,7 +22,6 @@ __all__ = [
     "TARE_MAX_SHIFT_NM",
     "TARE_MAX_SPREAD_NM",
     "interlock",
-    "obstacle_name",
     "refuse_sweeping_ramp",
     "run_phase",
     "tared_layout",
@@ -168,12 +167,6 @@ def interlock(
     if heartbeat_age_s is not None and heartbeat_age_s > lim.heartbeat_timeout_s:
         return Interlock(C.HEARTBEAT, f"operator heartbeat lost ({heartbeat_age_s:.1f} s)")
     return None
-
-
-def obstacle_name(obstacles: tuple[Obstacle, ...], cp: CriticalPoint) -> str:
-    """An obstacle's name for a message (its index when it has none)."""
-    ob = obstacles[cp.index] if 0 <= cp.index < len(obstacles) else None
-    return repr(ob.name) if ob is not None and ob.name else f"#{cp.index}"
 
 
 def run_phase(path: TimedPath, t_s: float) -> Phase:

@@ -13,11 +13,11 @@ import numpy as np
 from core.controller import Controller
 from core.fbg import LoopSensor
 from core.fbg.stations import REASON_TEXT
-from core.obstacles import CriticalPoint, Obstacle, critical_point_xz
+from core.obstacles import CriticalPoint, Obstacle, critical_point_xz, obstacle_name
 from core.params import Manipulator
 from core.trajectory import TimedPath
 from drivers.devices import Devices
-from server.rt.checks import obstacle_name, run_phase
+from server.rt.checks import run_phase
 from server.rt.protocol import LoopState, Mode, PhaseTimes, Snapshot, TrustCounters
 
 __all__ = ["FBG_RAW_BYTES", "LoopTelemetry"]
