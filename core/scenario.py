@@ -18,7 +18,17 @@ Schema (units in the names; 2-D points are (x, z) in the x–z plane, 3-D points
                      "speed_mm_per_s": 5, "dwell_s": [2, 2]},
       "obstacles": [{"shape": "circle" | "sphere" | "capsule", "center_mm": [x, z],
                      "radius_mm": r, "end_mm": […] (capsule),
-                     "velocity_mm_per_s": [vx, vz] | "path": [{"t_s": t, "center_mm": […]}]}],
+                     "velocity_mm_per_s": [vx, vz] | "path": [{"t_s": t, "center_mm": […]}],
+                     "stiffness_N_per_mm": k, "damping_N_s_per_mm": c}],  (k: the simulated
+                                         testbed's shaft is pushed out, a contact: circle, sphere)
+      "environment": [{"shape": "plane", "point_mm": [x, z], "normal": [nx, nz]   (out of it)
+                       | "shape": "circle", "center_mm": [x, z], "radius_mm": r,
+                       "stiffness_N_per_mm": k, "damping_N_s_per_mm": c (optional),
+                       "velocity_mm_per_s": [vx, vz] (optional),
+                       "half_width_mm": w (plane, optional: a plate of that half extent),
+                       "name": "…"}],
+      "tip_loads": [{"t_s": t, "force_N": [fx, fz]}, …],  (base frame; linear between knots,
+                                         zero before the first, held after the last)
       # validation (§VI-B, open loop):
       "validation": {"pattern": "single" | "double", "amplitude_deg": 25,
                      "frequency_hz": 0.1, "cycles": 2}
@@ -33,13 +43,14 @@ gain beyond the configured limits.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from core.contact import Environment, ExternalLoads, TipLoads
 from core.errors import ParameterError
 from core.obstacles import Obstacle, critical_point
 from core.params import ControlSettings, Manipulator
@@ -66,6 +77,8 @@ _TOP = {
     "trajectory",
     "obstacles",
     "validation",
+    "environment",
+    "tip_loads",
 }
 
 
@@ -101,6 +114,8 @@ class Scenario:
     validation: ValidationMotion | None
     #: the trajectory's type as given ("polyline", "spline", "arc"; "" for validation)
     trajectory_type: str = ""
+    #: what the simulated testbed's shaft can touch: environments, stiff obstacles, tip loads
+    loads: ExternalLoads = field(default_factory=ExternalLoads)
 
     @property
     def duration_s(self) -> float:
@@ -143,9 +158,104 @@ def _table(path: str, v: Any, known: set[str]) -> dict[str, Any]:
     return v
 
 
-def _obstacle(path: str, v: Any) -> Obstacle:
+def _xz(path: str, v: Any) -> tuple[float, float]:
+    if not isinstance(v, list | tuple) or len(v) != 2:
+        raise ParameterError(path, f"must be [x, z], got {v!r}")
+    return (_num(f"{path}[0]", v[0]), _num(f"{path}[1]", v[1]))
+
+
+def _environment(path: str, v: Any) -> Environment:
     d = _table(
-        path, v, {"shape", "center_mm", "radius_mm", "end_mm", "velocity_mm_per_s", "path", "name"}
+        path,
+        v,
+        {
+            "shape",
+            "point_mm",
+            "normal",
+            "center_mm",
+            "radius_mm",
+            "stiffness_N_per_mm",
+            "damping_N_s_per_mm",
+            "velocity_mm_per_s",
+            "half_width_mm",
+            "name",
+        },
+    )
+    shape = d.get("shape")
+    if shape not in ("plane", "circle"):
+        raise ParameterError(f"{path}.shape", f"must be plane or circle, got {shape!r}")
+    need = ("point_mm", "normal") if shape == "plane" else ("center_mm", "radius_mm")
+    for req in (*need, "stiffness_N_per_mm"):
+        if req not in d:
+            raise ParameterError(f"{path}.{req}", f"is required for a {shape}")
+    wrong = "center_mm" if shape == "plane" and "center_mm" in d else None
+    if shape == "circle" and ("point_mm" in d or "normal" in d):
+        wrong = "point_mm" if "point_mm" in d else "normal"
+    if wrong:
+        raise ParameterError(f"{path}.{wrong}", f"does not apply to a {shape}")
+    if shape == "plane" and "radius_mm" in d:
+        raise ParameterError(f"{path}.radius_mm", "does not apply to a plane")
+    if shape == "circle" and "half_width_mm" in d:
+        raise ParameterError(f"{path}.half_width_mm", "does not apply to a circle")
+    try:
+        return Environment(
+            shape,
+            _xz(f"{path}.{need[0]}", d[need[0]]),
+            _num(f"{path}.stiffness_N_per_mm", d["stiffness_N_per_mm"], positive=True),
+            normal=_xz(f"{path}.normal", d["normal"]) if shape == "plane" else (0.0, -1.0),
+            radius_mm=_num(f"{path}.radius_mm", d["radius_mm"], positive=True)
+            if shape == "circle"
+            else 0.0,
+            damping_N_s_per_mm=_num(
+                f"{path}.damping_N_s_per_mm", d.get("damping_N_s_per_mm", 0.0), non_negative=True
+            ),
+            velocity_mm_per_s=_xz(f"{path}.velocity_mm_per_s", d["velocity_mm_per_s"])
+            if "velocity_mm_per_s" in d
+            else (0.0, 0.0),
+            name=str(d.get("name", "")),
+            half_width_mm=_num(
+                f"{path}.half_width_mm", d.get("half_width_mm", 0.0), non_negative=True
+            ),
+        )
+    except ParameterError as e:
+        if e.field.startswith(path):
+            raise
+        raise ParameterError(f"{path}.{e.field}", str(e).split(": ", 1)[1]) from e
+
+
+def _tip_loads(v: Any) -> TipLoads:
+    if not isinstance(v, list):
+        raise ParameterError("tip_loads", "must be a list of {t_s, force_N}")
+    knots = []
+    for i, k in enumerate(v):
+        kk = _table(f"tip_loads[{i}]", k, {"t_s", "force_N"})
+        for req in ("t_s", "force_N"):
+            if req not in kk:
+                raise ParameterError(f"tip_loads[{i}].{req}", "is required")
+        knots.append(
+            (
+                _num(f"tip_loads[{i}].t_s", kk["t_s"], non_negative=True),
+                _xz(f"tip_loads[{i}].force_N", kk["force_N"]),
+            )
+        )
+    return TipLoads(tuple(knots))
+
+
+def _obstacle(path: str, v: Any) -> tuple[Obstacle, Environment | None]:
+    d = _table(
+        path,
+        v,
+        {
+            "shape",
+            "center_mm",
+            "radius_mm",
+            "end_mm",
+            "velocity_mm_per_s",
+            "path",
+            "name",
+            "stiffness_N_per_mm",
+            "damping_N_s_per_mm",
+        },
     )
     for req in ("shape", "center_mm", "radius_mm"):
         if req not in d:
@@ -163,7 +273,7 @@ def _obstacle(path: str, v: Any) -> Obstacle:
                 )
             )
     try:
-        return Obstacle(
+        o = Obstacle(
             shape=str(d["shape"]),
             center_mm=_point(f"{path}.center_mm", d["center_mm"]),
             radius_mm=_num(f"{path}.radius_mm", d["radius_mm"], positive=True),
@@ -174,6 +284,13 @@ def _obstacle(path: str, v: Any) -> Obstacle:
             path=tuple(traj),
             name=str(d.get("name", "")),
         )
+        if "stiffness_N_per_mm" not in d:
+            if "damping_N_s_per_mm" in d:
+                raise ParameterError("damping_N_s_per_mm", "needs stiffness_N_per_mm")
+            return o, None
+        k = _num(f"{path}.stiffness_N_per_mm", d["stiffness_N_per_mm"], positive=True)
+        c = _num(f"{path}.damping_N_s_per_mm", d.get("damping_N_s_per_mm", 0.0), non_negative=True)
+        return o, Environment.from_obstacle(o, k, c)
     except ParameterError as e:
         if e.field.startswith(path):
             raise
@@ -205,7 +322,14 @@ def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
     obstacles_raw = d.get("obstacles", [])
     if not isinstance(obstacles_raw, list):
         raise ParameterError("obstacles", "must be a list")
-    obstacles = tuple(_obstacle(f"obstacles[{i}]", o) for i, o in enumerate(obstacles_raw))
+    parsed = [_obstacle(f"obstacles[{i}]", o) for i, o in enumerate(obstacles_raw)]
+    obstacles = tuple(o for o, _ in parsed)
+    env_raw = d.get("environment", [])
+    if not isinstance(env_raw, list):
+        raise ParameterError("environment", "must be a list")
+    envs = [_environment(f"environment[{i}]", e) for i, e in enumerate(env_raw)]
+    envs += [e for _, e in parsed if e is not None]
+    loads = ExternalLoads(tuple(envs), _tip_loads(d.get("tip_loads", [])))
     path = None
     waypoints = None
     validation = None
@@ -296,6 +420,7 @@ def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
         obstacles,
         validation,
         ttype if path is not None else "",
+        loads,
     )
 
 

@@ -183,8 +183,32 @@ class ShapeSensing:
     force_prior_N: float = 1.0
     #: fit only in-plane (x–z) loads: one moment per segment, tip force (x, z)
     model_planar: bool = False
+    # -- the loop's tip-force estimate (core/force.py) --
+    #: strain noise rms its σ assumes, µε (measured at rest on the testbed: sim.fbg_noise_ue)
+    force_noise_ue: float = 2.6
+    #: 1σ of a tendon tension from the drives' torque feedback, N (a torque count is
+    #: 0.066 N of tension on the shipped drives: 0.019 N rms of rounding)
+    force_tension_sigma_N: float = 0.02
+    #: 1σ model error of the actuation moment and of the tendons' compression at a station
+    #: (0 on the simulated testbed, whose friction the estimate's model is; on hardware set
+    #: them from a free-motion run until its ±2σ covers 90–99 % of the samples)
+    force_model_sigma_Nmm: float = 0.0
+    force_model_sigma_N: float = 0.0
+    #: the Kalman filter's random walk of the tip force, N/√s (larger: faster, noisier)
+    force_filter_N_per_sqrt_s: float = 0.03
+    #: a tip force this large (and significant at 3σ) is a contact, N
+    force_contact_N: float = 0.02
 
     def __post_init__(self) -> None:
+        for name in (
+            "force_noise_ue",
+            "force_tension_sigma_N",
+            "force_filter_N_per_sqrt_s",
+            "force_contact_N",
+        ):
+            positive(name, getattr(self, name))
+        non_negative("force_model_sigma_Nmm", self.force_model_sigma_Nmm)
+        non_negative("force_model_sigma_N", self.force_model_sigma_N)
         kinds = ("segment", "linear", "cubic")
         if self.interpolation not in kinds:
             raise ParameterError(

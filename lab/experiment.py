@@ -26,6 +26,7 @@ from core.so3 import Array
 from core.tendons import TendonModel
 from drivers.sim import SimTestbed, TrueShape
 from drivers.sim.closed_loop import track
+from lab.force_metrics import ForceTrace, force_metrics
 
 __all__ = ["RunResult", "run_scenario", "summarize"]
 
@@ -46,6 +47,8 @@ class RunResult:
     #: the wall clock when the run began (ns since the epoch): its recording's time anchor
     started_wall_ns: int = field(default_factory=time.time_ns)
     model_shapes: dict[float, Array] = field(default_factory=dict)
+    #: the loop's tip-force estimate against the simulated force sensor (tracking runs)
+    force: ForceTrace = field(default_factory=ForceTrace)
 
     def arrays(self) -> dict[str, Array]:
         return {
@@ -73,6 +76,8 @@ class RunResult:
         else:
             out["min_obstacle_distance_mm"] = None
             out["collided"] = False
+        if self.force.t_s:
+            out["force"] = force_metrics(self.force)
         return out
 
 
@@ -123,9 +128,20 @@ def run_scenario(
     assert scenario.path is not None
     plan = plan_for(manip, scenario, q0, mode)
     last: TrueShape | None = None
-    ticks = track(manip, scenario.path, scenario.insertion_mm, scenario.obstacles, mode, plan, seed)
+    ticks = track(
+        manip,
+        scenario.path,
+        scenario.insertion_mm,
+        scenario.obstacles,
+        mode,
+        plan,
+        seed,
+        loads=scenario.loads,
+        force=True,
+    )
     for k, tick in enumerate(ticks):
         t, last = tick.t_s, tick.shape
+        result.force.add(tick)
         result.t_s.append(t)
         result.reference_mm.append(tick.reference_mm)
         z = tick.measured_tip_xz
@@ -173,6 +189,16 @@ def summarize(runs: list[RunResult]) -> dict[str, Any]:
         if len(runs) > 1:
             out[f"{key}_std"] = float(np.std(vals, ddof=1))
     out["collided"] = any(m["collided"] for m in ms)
+    forces = [m["force"] for m in ms if "force" in m]
+    if forces:
+        out["force"] = {
+            k: (
+                float(np.mean([f[k] for f in forces]))
+                if all(f[k] is not None for f in forces)
+                else None
+            )
+            for k in forces[0]
+        }
     if len(runs) > 1:
         out["collided_runs"] = sum(m["collided"] for m in ms)
     out["repeats"] = len(runs)

@@ -159,6 +159,10 @@ class LoopSensor:
         self.last_dropped: tuple[int, ...] = ()
         self.last_reasons: tuple[int, ...] = ()
         self.last_axial_ue = math.nan  # ε₀ of the distal station in the last sample
+        #: the last sample's stations: body κ_y (1/mm), ε₀ (µε), valid (the force estimate's)
+        self.last_kappa_y = np.zeros(S)
+        self.last_station_axial_ue = np.zeros(S)
+        self.last_valid = np.ones(S, dtype=bool)
         self._EA_N = manip.backbone_axial_stiffness_N
         self._axial_ok = manip.fbg.temperature_compensation != "common_mode"
 
@@ -208,11 +212,18 @@ class LoopSensor:
         if not ok:
             est = self._full.reconstruct(e, base_z_mm)
             self.last_axial_ue = float(est.axial_force_N[0]) / self._EA_N * 1e6
+            st = est.stations
+            self.last_kappa_y = np.nan_to_num(st.kappa_body_per_mm[0, :, 1])
+            self.last_station_axial_ue = np.nan_to_num(st.axial_ue[0])
+            self.last_valid = np.asarray(st.valid[0], dtype=bool)
             self.last_dropped = tuple(int(k) for k in np.flatnonzero(~est.stations.valid[0]))
             self.last_reasons = tuple(int(est.stations.reason[0, k]) for k in self.last_dropped)
             return np.asarray(est.points_mm[0], dtype=float)
         self.last_dropped = self.last_reasons = ()
         self.last_axial_ue = xl[-1][2]
+        self.last_kappa_y = x[:, 1] * 1e-6
+        self.last_station_axial_ue = x[:, 2]
+        self.last_valid = np.ones(self.S, dtype=bool)
         # ∫|κ_x| ds ≤ max_k |κ_x,k| · Σ|W h| (the interpolation is linear in the stations)
         if self.planar and max(abs(r[0]) for r in xl) * self._oop_gain < self.out_of_plane_rad:
             # the largest step turn is bounded the same way (max_g Σ_k |W h|)

@@ -25,8 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.contact import ExternalLoads
 from core.controller import Controller, ControlStep
 from core.fbg import LoopSensor
+from core.force import ForceEstimate, TipForceEstimator
 from core.obstacles import CriticalPoint, Obstacle, critical_point, obstacle_name
 from core.params import Manipulator
 from core.planner import JointPlan
@@ -49,6 +51,8 @@ class Tick:
     step: ControlStep
     #: the true backbone's critical point (its distance signed: < 0 inside the obstacle)
     critical: CriticalPoint | None
+    #: the loop's tip-force estimate this tick (``track(force=True)``)
+    force: ForceEstimate | None = None
 
 
 def track(
@@ -59,25 +63,50 @@ def track(
     mode: str = "cl",
     plan: JointPlan | None = None,
     seed: int = 0,
+    loads: ExternalLoads | None = None,
+    force: bool = False,
 ) -> Iterator[Tick]:
-    """The closed (or open) loop over the whole path and its dwells, tick by tick."""
+    """The closed (or open) loop over the whole path and its dwells, tick by tick.
+
+    ``loads``: what the simulated shaft touches (core/contact.py); ``force``: run the loop's
+    tip-force estimate (core/force.py) on the drives' tension feedback as the console's loop
+    does (rounded to a torque count of the shipped drives)."""
     dt = 1.0 / manip.control.rate_hz
-    sim = SimTestbed(manip, seed=seed)
+    sim = SimTestbed(manip, seed=seed, loads=loads)
     sensor = LoopSensor(manip, planar=True)  # the loop's sense phase
+    estimator = TipForceEstimator(manip) if force else None
+    if estimator is not None:
+        from drivers.config import AxisSettings
+
+        axis = AxisSettings("tendon", 1)  # the shipped drives' torque scale
     ctl = Controller(manip, mode, obstacles, plan=plan)
     q0 = np.zeros(ctl.model.n_q)
     q0[0] = insertion_mm
     ctl.reset(q0)
-    shape = sim.apply(np.zeros(sim.p), insertion_mm)
+    shape = sim.apply(np.zeros(sim.p), insertion_mm, 0.0)
     n = round(path.duration_s / dt) + 1
     for k in range(n):
         t = k * dt
         x_ref, v_ref = path.at(t)
         meas_xz = sensor.points_xz(sim.strains_ue(), shape.q1_mm)
+        fe = None
+        if estimator is not None:
+            tension = [
+                axis.torque_to_tension_N(axis.tension_to_torque(x)) for x in shape.tension_motor_N
+            ]
+            fe = estimator.update(
+                sensor.last_kappa_y,
+                sensor.last_station_axial_ue,
+                sensor.last_valid,
+                meas_xz,
+                sensor.s_nodes_mm,
+                np.array(tension),
+                sim.u,
+            )
         step = ctl.step_xz(t, x_ref, v_ref, meas_xz, sensor.s_nodes_mm)
         cp = critical_point(shape.points_mm, obstacles, t)
-        yield Tick(t, x_ref, complex(meas_xz[-1]), shape, step, cp)
-        shape = sim.apply(step.tendons.pull_in_mm, float(step.q[0]))
+        yield Tick(t, x_ref, complex(meas_xz[-1]), shape, step, cp, fe)
+        shape = sim.apply(step.tendons.pull_in_mm, float(step.q[0]), t + dt)
 
 
 @dataclass

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.contact import Contact, ExternalLoads
 from core.fbg import StationFit
 from core.fbg.integrate import arc_chain
 from core.params import Manipulator
@@ -59,16 +60,38 @@ class TrueShape:
     tension_motor_N: Array  # (p,)
     tension_tip_N: Array  # (p,) at each tendon's termination
     q1_mm: float
+    station_kappa: Array  # (S, 2) body curvature at the FBG stations, 1/mm
+    #: (S,) axial strain at the stations, µε: N / E·A, N = n·t − Σ T (the tendons compress it)
+    station_axial_ue: Array
+    #: the external forces on it (the simulated force sensor's truth), base frame
+    contacts: tuple[Contact, ...] = ()
 
     @property
     def p_tip_mm(self) -> Array:
         return np.asarray(self.points_mm[-1], dtype=float)
 
+    @property
+    def contact_force_N(self) -> Array:
+        """(3,) the sum of the external forces on the backbone (base frame, N)."""
+        f = np.zeros(3)
+        for c in self.contacts:
+            f[0] += c.force_N[0]
+            f[2] += c.force_N[1]
+        return f
+
 
 class SimTestbed:
     """The true manipulator for one configuration; step it with motor pull-ins and insertion."""
 
-    def __init__(self, manip: Manipulator, seed: int = 0, points_step_mm: float = 2.0) -> None:
+    def __init__(
+        self,
+        manip: Manipulator,
+        seed: int = 0,
+        points_step_mm: float = 2.0,
+        loads: ExternalLoads | None = None,
+    ) -> None:
+        """``loads``: compliant environments and tip probe loads (drivers/sim/loaded.py); with
+        none, the free-space statics below."""
         self.manip = manip
         sim = manip.sim
         self.mu = sim.friction_coefficient
@@ -119,6 +142,12 @@ class SimTestbed:
         self._sub_h = np.repeat(self.h / n_sub, n_sub)
         self._sub_s = np.concatenate([[0.0], np.cumsum(self._sub_h)])
         self._fit = StationFit(manip.fbg)
+        self._EA_N = manip.backbone_axial_stiffness_N
+        self.station_sub = np.minimum(
+            np.searchsorted(self._sub_s, self.stations_mm, side="right") - 1, self._sub_h.size - 1
+        )
+        self._tsum: list[float] = []
+        self.t_s = 0.0
         self.rng = np.random.default_rng(seed)
         g = manip.fbg.grating_count
         self.bias_ue = self.rng.normal(0.0, sim.fbg_bias_ue, g) if sim.fbg_bias_ue else np.zeros(g)
@@ -134,13 +163,19 @@ class SimTestbed:
         self._Jg: Array | None = None  # ∂(pull-in)/∂(motor tension) of the last solve
         self.unconverged = False
         self.worst_misfit_mm = 0.0  # largest pull-in misfit left by the solver so far
+        self._loaded = None
+        if loads is not None and not loads.empty:
+            from drivers.sim.loaded import LoadedSolver
+
+            self._loaded = LoadedSolver(self, loads)
         self.shape = self._solve()
 
     # -- physics -------------------------------------------------------------------------------
 
-    def _march(self, T_motor: Array) -> tuple[Array, Array, Array]:
+    def _march(self, T_motor: Array, keep: bool = False) -> tuple[Array, Array, Array]:
         """Tension profile and curvature base → tip for motor-side tensions: (pull-in per tendon
-        implied by them, curvature per interval (n_int, 2), tension at each termination)."""
+        implied by them, curvature per interval (n_int, 2), tension at each termination).
+        ``keep``: also keep Σ tension through each interval (``_tsum``: the shaft's compression)."""
         mu = self.mu
         T_mot = [max(float(x), 0.0) for x in T_motor]
         ax, ay = self._arm_x, self._arm_y
@@ -159,7 +194,10 @@ class SimTestbed:
         else:  # one Dahl slip direction per tendon for every guide
             T = [x * math.exp(-mu * self.entry_wrap_rad * z[t]) for t, x in enumerate(T_mot)]
         profile = [T.copy()] if distributed else old
+        tsum: list[float] = []
         for i, (h, EI, act, guide) in enumerate(self._intervals):
+            if keep:
+                tsum.append(sum(T[t] for t in act))
             mx = my = 0.0
             for t in act:
                 mx += ax[t] * T[t]
@@ -180,6 +218,8 @@ class SimTestbed:
             if distributed and i + 1 < len(old):
                 profile.append(T.copy())
         self._march_profile = profile
+        if keep:
+            self._tsum = tsum
         kappa = np.array(kap)
         # K_t is the whole tendon's (routing + path): mean tension over its length
         pull = np.array(
@@ -203,7 +243,10 @@ class SimTestbed:
         slack (T = 0, g ≥ 0: the motor paid out more than the path needs): the complementarity
         min(T, g) = 0, solved by semismooth Newton (finite-difference Jacobian, backtracking).
         The last solve's Jacobian is tried first (chord steps: the state moves little from one
-        tick to the next); a fresh one is taken as soon as a chord step does not contract."""
+        tick to the next); a fresh one is taken as soon as a chord step does not contract.
+        Under external loads the solve is :class:`~drivers.sim.loaded.LoadedSolver`'s."""
+        if self._loaded is not None:
+            return self._solve_loaded()
         T = self._T_motor.copy()
 
         def phi(x: Array) -> tuple[Array, Array]:
@@ -254,9 +297,42 @@ class SimTestbed:
         self.unconverged = norm >= 1e-6
         self.worst_misfit_mm = max(self.worst_misfit_mm, norm)
         self._T_motor = T
-        _, kappa, T_tip = self._march(T)
+        _, kappa, T_tip = self._march(T, keep=True)
         self._profile = self._march_profile  # what the guides hold until the next tick
         return self._shape(kappa, T, T_tip)
+
+    def _solve_loaded(self) -> TrueShape:
+        """The equilibrium under the external loads (drivers/sim/loaded.py)."""
+        assert self._loaded is not None
+        T, m = self._loaded.solve(self._T_motor, self.t_s)
+        self._T_motor = T
+        self._profile = self._march_profile
+        pts = np.zeros((m.x_mm.size, 3))
+        pts[:, 0] = m.x_mm
+        pts[:, 2] = m.z_mm + self.q1_mm
+        kh = m.kappa_sub * self._sub_h
+        kappa = np.zeros((self.h.size, 2))
+        kappa[:, 1] = np.bincount(self._sub_interval, kh, minlength=self.h.size) / self.h
+        # at the stations themselves: the sub-steps' midpoint values interpolated (a station
+        # lies inside a guide interval, where the moment is linear in s)
+        j = self.station_sub
+        mid = self._sub_s[:-1] + 0.5 * self._sub_h
+        st_kappa = np.zeros((j.size, 2))
+        st_kappa[:, 1] = np.interp(self.stations_mm, mid, m.kappa_sub)
+        head = np.interp(self.stations_mm, mid, m.heading_mid)
+        N = m.n_sub[j, 0] * np.sin(head) + m.n_sub[j, 1] * np.cos(head)
+        N = N - m.tension_sum_int[self.station_interval]
+        return TrueShape(
+            self._sub_s,
+            pts,
+            kappa,
+            T,
+            m.tension_tip_N,
+            self.q1_mm,
+            st_kappa,
+            N / self._EA_N * 1e6,
+            self._loaded.contacts,
+        )
 
     def _shape(self, kappa: Array, T_motor: Array, T_tip: Array) -> TrueShape:
         """Exact arcs between guides, sub-stepped for the output points (batched)."""
@@ -266,7 +342,17 @@ class SimTestbed:
             w = kappa[self._sub_interval] * self._sub_h[:, None]  # rotation vector per sub-step
             pts = arc_chain(w[None], self._sub_h)[0][0]
         pts[:, 2] += self.q1_mm
-        return TrueShape(self._sub_s, pts, kappa, T_motor, T_tip, self.q1_mm)
+        compression = np.array(self._tsum)[self.station_interval]
+        return TrueShape(
+            self._sub_s,
+            pts,
+            kappa,
+            T_motor,
+            T_tip,
+            self.q1_mm,
+            kappa[self.station_interval],
+            -compression / self._EA_N * 1e6,
+        )
 
     def _planar_points(self, kappa_y: Array) -> Array:
         """The same exact arcs when every bend is about the body y axis (the x–z plane): each
@@ -286,8 +372,11 @@ class SimTestbed:
 
     # -- stepping --------------------------------------------------------------------------------
 
-    def apply(self, pull_in_mm: Array, insertion_mm: float) -> TrueShape:
-        """New motor pull-ins (mm, per tendon) and stage position; returns the new shape."""
+    def apply(self, pull_in_mm: Array, insertion_mm: float, t_s: float | None = None) -> TrueShape:
+        """New motor pull-ins (mm, per tendon) and stage position; returns the new shape.
+        ``t_s``: the time (s) the external loads move and vary by (default: unchanged)."""
+        if t_s is not None:
+            self.t_s = float(t_s)
         u = np.asarray(pull_in_mm, dtype=float)
         du = u - self.u
         step = np.abs(du) / self.reversal_mm
@@ -302,12 +391,14 @@ class SimTestbed:
 
     def station_curvature(self) -> Array:
         """(S, 2) body curvature at the FBG stations (the interval each lies in)."""
-        return np.asarray(self.shape.kappa_intervals[self.station_interval], dtype=float)
+        return np.asarray(self.shape.station_kappa, dtype=float)
 
     def strains_ue(self) -> Array:
-        """What the interrogator would report now (µε, station-major), with noise and bias."""
-        S = self.stations_mm.shape[0]
-        eps = self._fit.strains_from_curvature_ue(self.station_curvature()[None], np.zeros((1, S)))
+        """What the interrogator would report now (µε, station-major), with noise and bias:
+        bending (eq. 37) and the axial strain of the shaft's compression."""
+        eps = self._fit.strains_from_curvature_ue(
+            self.station_curvature()[None], self.shape.station_axial_ue[None]
+        )
         eps = eps[0] + self.bias_ue
         if self.noise_ue > 0.0:
             eps = eps + self.rng.normal(0.0, self.noise_ue, eps.shape)
