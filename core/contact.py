@@ -9,9 +9,9 @@ by a depth δ (its centre line within the shaft's outer radius of the surface) i
 
 A plane may be a plate: ``half_width_mm`` bounds its face (and how deep behind it a point
 still counts as inside). The contact is frictionless (the force is normal to the surface): a
-tip on a plane slides freely along it. Each environment touches the backbone at one point, its deepest (the force of
-a line contact is lumped there). An obstacle with a stiffness is an environment of its own
-shape and motion (:meth:`Environment.from_obstacle`).
+tip on a plane slides freely along it. Each environment touches the backbone at one point,
+its deepest (the force of a line contact is lumped there). An obstacle with a stiffness is an
+environment of its own shape and motion (:meth:`Environment.from_obstacle`).
 
 :class:`TipLoads` is a timed probe force at the tip (base frame, a dead load), linear between
 its knots, zero before the first and held after the last (two knots at one time: a step).
