@@ -19,10 +19,13 @@ squares per sample, with the actuation taken out (planar: bends about body y, lo
   with p_k, t_k from the reconstructed shape, weighted by their variance: the strain noise
   through eq. 37 (white from sample to sample), and the tension feedback's rounding through the
   profile and a model term (both slowly varying: a bias, not noise);
+* the load's point: the tip, unless a force at another backbone node explains the stations
+  clearly better (``LOCATE_CHI2``): stations distal of a load see none of it, so a contact on
+  the shaft's side is located between stations and its force estimated there;
 * a Kalman filter on F (random walk, ``force_filter_N_per_sqrt_s``) that averages the white
   part; the covariance it reports adds the bias part back, which no filter averages down. That
   is the estimate the console shows; contact when F is significant (its Mahalanobis norm beyond
-  the χ² bound) and above ``force_contact_N``.
+  the χ² bound) and above ``force_contact_N`` for ``CONTACT_SAMPLES`` samples in a row.
 """
 
 from __future__ import annotations
@@ -38,8 +41,12 @@ from core.tendons import TendonModel
 
 __all__ = ["ForceEstimate", "TipForceEstimator", "guide_bounds_mm"]
 
-#: χ² (2 dof) bound of the contact test: 99.7 % of free-space samples stay under it
-CHI2_CONTACT = 11.6
+#: χ² (2 dof) bound of the contact test: 99.9 % of free-space samples stay under it
+CHI2_CONTACT = 13.8
+#: samples in a row the test must pass to raise (or fail to clear) the contact alarm
+CONTACT_SAMPLES = 3
+#: how much better (in χ²) a load on the shaft's side must fit than one at the tip to be taken
+LOCATE_CHI2 = 16.0
 
 
 def guide_bounds_mm(manip: Manipulator) -> Array:
@@ -69,7 +76,9 @@ class ForceEstimate:
     #: the tendons' compression at the distal station that the axial estimate takes out, N
     tendon_compression_N: float
     in_contact: bool
-    chi2_per_dof: float  # misfit of the sample's equations (≫ 1: a load not at the tip)
+    chi2_per_dof: float  # misfit of the sample's equations at the chosen point
+    #: arc length of the load's point: the tip, or a point on the shaft's side that fits better
+    load_s_mm: float
 
     @property
     def magnitude_N(self) -> float:
@@ -133,7 +142,9 @@ class TipForceEstimator:
         self.F = np.zeros(2)
         self.P = np.eye(2) * 1.0  # N²: know nothing at first
         self._R_bias = np.zeros((2, 2))
+        self._load_s = self.L
         self._contact = False
+        self._flips = 0
 
     def _friction_state(self, pull_in_mm: Array) -> None:
         """The Dahl slip direction per tendon from the motor travel (as the testbed's)."""
@@ -184,46 +195,39 @@ class TipForceEstimator:
         self._friction_state(pull_in_mm)
         nodes = np.asarray(nodes_xz, dtype=complex)
         s = np.asarray(s_nodes_mm, dtype=float)
-        tip = nodes[-1]
-        # the last estimate's moment about y at each interval's middle (planar: M = Δz Fx − Δx Fz)
+        # the last estimate's moment about y at each interval's middle (planar: M = Δz Fx − Δx
+        # Fz, from the load's point; none beyond it)
         pm = np.interp(self.mid_mm, s, nodes.real) + 1j * np.interp(self.mid_mm, s, nodes.imag)
-        d = tip - pm
-        ext = (d.imag * self.F[0] - d.real * self.F[1]).tolist()
-        T_int, g_int = self._profile(tension_motor_N, ext)
-        rows: list[tuple[float, float]] = []
-        ys: list[float] = []
-        var: list[float] = []  # the strain noise's: white, the filter averages it
-        bias: list[float] = []  # the tension feedback's rounding and the model's: it does not
-        compression_distal = math.nan
-        paper = math.nan
+        load_s = min(self._load_s, float(s[-1]))
+        d = complex(np.interp(load_s, s, nodes.real), np.interp(load_s, s, nodes.imag)) - pm
+        ext = np.where(self.mid_mm < load_s, d.imag * self.F[0] - d.real * self.F[1], 0.0)
+        T_int, g_int = self._profile(tension_motor_N, ext.tolist())
         ok = np.asarray(valid, dtype=bool)
         kap = np.asarray(kappa_y_per_mm, dtype=float)
         eps = np.asarray(axial_ue, dtype=float)
+        sk_list, xk, tk, y_b, y_a, vw_b, vw_a, vb_b, vb_a = ([] for _ in range(9))
+        compression_distal = paper = math.nan
         for k, sk in enumerate(self.stations_mm.tolist()):
             if not ok[k]:
                 continue
             i = self.station_interval[k]
             act = self.active[i]
             T, gk = T_int[i], g_int[i]
-            x_k = complex(np.interp(sk, s, nodes.real), np.interp(sk, s, nodes.imag))
             j = min(max(int(np.searchsorted(s, sk)), 1), s.size - 1)
             tang = nodes[j] - nodes[j - 1]
-            tang /= abs(tang)
-            dk = tip - x_k
-            m_t = sum(self.arm[t] * T[t] for t in act)
-            c_t = sum(T[t] for t in act)
-            v_t = sum((gk[t] * self.sigma_T) ** 2 for t in act)
-            v_m = sum((self.arm[t] * gk[t] * self.sigma_T) ** 2 for t in act)
             EI = self.EI_station[k]
-            rows.append((dk.imag, -dk.real))
-            ys.append(EI * float(kap[k]) - m_t)
-            var.append((EI * self.sigma_kappa) ** 2)
-            bias.append(v_m + self.sigma_model_Nmm**2)
-            rows.append((tang.real, tang.imag))
             N_meas = self.EA_N * float(eps[k]) * 1e-6
-            ys.append(N_meas + c_t)
-            var.append((self.EA_N * self.sigma_eps0) ** 2)
-            bias.append(v_t + self.sigma_model_N**2)
+            c_t = sum(T[t] for t in act)
+            sk_list.append(sk)
+            xk.append(complex(np.interp(sk, s, nodes.real), np.interp(sk, s, nodes.imag)))
+            tk.append(tang / abs(tang))
+            y_b.append(EI * float(kap[k]) - sum(self.arm[t] * T[t] for t in act))
+            y_a.append(N_meas + c_t)
+            vw_b.append((EI * self.sigma_kappa) ** 2)
+            vw_a.append((self.EA_N * self.sigma_eps0) ** 2)
+            vb_b.append(sum((self.arm[t] * gk[t] * self.sigma_T) ** 2 for t in act))
+            vb_b[-1] += self.sigma_model_Nmm**2
+            vb_a.append(sum((gk[t] * self.sigma_T) ** 2 for t in act) + self.sigma_model_N**2)
             compression_distal, paper = c_t, N_meas
         # the tip's frame: tangent from the last step, normal toward +x
         t_tip = nodes[-1] - nodes[-2]
@@ -233,15 +237,11 @@ class TipForceEstimator:
         P = self.P + np.eye(2) * (self.q2 * self.dt)
         raw = np.full(2, math.nan)
         chi2 = math.nan
-        if len(rows) >= 4:
-            A = np.array(rows)
-            v_white, v_bias = np.array(var), np.array(bias)
-            w = 1.0 / (v_white + v_bias)
-            y = np.array(ys)
-            G = np.linalg.solve((A.T * w) @ A, A.T * w)  # (2, 2S): y → this sample's F
-            raw = G @ y
-            r = y - A @ raw
-            chi2 = float(np.sum(w * r * r)) / max(1, len(ys) - 2)
+        if len(sk_list) >= 2:
+            G, raw, chi2, v_white, v_bias = self._locate(
+                nodes, s, np.array(sk_list), np.array(xk), np.array(tk), y_b + y_a,
+                vw_b + vw_a, vb_b + vb_a,
+            )
             R = (G * v_white) @ G.T  # what the filter averages down
             self._R_bias = (G * v_bias) @ G.T  # what it cannot: added to what it reports
             K = P @ np.linalg.inv(P + R)
@@ -253,10 +253,14 @@ class TipForceEstimator:
         na = np.array([n_tip.real, n_tip.imag])
         m2 = float(F @ np.linalg.solve(P, F))
         mag = float(np.hypot(*F))
+        # debounced: CONTACT_SAMPLES samples in a row to raise the alarm, or to clear it
         if self._contact:
-            self._contact = m2 > 0.25 * CHI2_CONTACT and mag > 0.5 * self.contact_N
+            flip = not (m2 > 0.25 * CHI2_CONTACT and mag > 0.5 * self.contact_N)
         else:
-            self._contact = m2 > CHI2_CONTACT and mag > self.contact_N
+            flip = m2 > CHI2_CONTACT and mag > self.contact_N
+        self._flips = self._flips + 1 if flip else 0
+        if self._flips >= CONTACT_SAMPLES:
+            self._contact, self._flips = not self._contact, 0
         cov3 = np.zeros((3, 3))
         cov3[np.ix_([0, 2], [0, 2])] = P
         return ForceEstimate(
@@ -271,4 +275,47 @@ class TipForceEstimator:
             compression_distal,
             self._contact,
             chi2,
+            self._load_s,
         )
+
+    def _locate(
+        self,
+        nodes: CArray,
+        s: Array,
+        s_k: Array,
+        x_k: CArray,
+        t_k: CArray,
+        y: list[float],
+        v_white: list[float],
+        v_bias: list[float],
+    ) -> tuple[Array, Array, float, Array, Array]:
+        """The load's point and its force: the weighted least squares for a force at every
+        backbone node (the stations proximal of it see it, the distal ones do not), the tip
+        kept unless another point fits better by ``LOCATE_CHI2`` (a load on the shaft's side).
+        Returns the chosen fit's gain y → F, F, χ²/dof and the two variance vectors."""
+        K = s_k.size
+        vw, vb = np.array(v_white), np.array(v_bias)
+        w = 1.0 / (vw + vb)
+        yv = np.array(y)
+        cand = np.flatnonzero(s > s_k[0] + 1e-9)  # a node beyond at least one station
+        Pc = nodes[cand]
+        near = s[cand][:, None] > s_k[None, :] + 1e-9  # (C, K): station k sees the load
+        d = Pc[:, None] - x_k[None, :]  # (C, K) arm from each station to the load
+        A = np.zeros((cand.size, 2 * K, 2))
+        A[:, :K, 0] = np.where(near, d.imag, 0.0)
+        A[:, :K, 1] = np.where(near, -d.real, 0.0)
+        A[:, K:, 0] = np.where(near, t_k.real[None, :], 0.0)
+        A[:, K:, 1] = np.where(near, t_k.imag[None, :], 0.0)
+        Aw = A * w[None, :, None]
+        N = np.einsum("cki,ckj->cij", Aw, A) + np.eye(2) * 1e-12
+        b = np.einsum("cki,k->ci", Aw, yv)
+        Fc = np.linalg.solve(N, b[..., None])[..., 0]
+        chi2 = float(yv @ (w * yv)) - np.einsum("ci,ci->c", b, Fc)
+        best = int(np.argmin(chi2))
+        pick = cand.size - 1  # the tip
+        if chi2[pick] - chi2[best] > LOCATE_CHI2:
+            pick = best
+        self._load_s = float(s[cand[pick]])
+        G = np.linalg.solve(N[pick], Aw[pick].T)
+        dof = max(1, 2 * K - 2)
+        return G, Fc[pick], max(0.0, float(chi2[pick])) / dof, vw, vb

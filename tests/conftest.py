@@ -33,6 +33,7 @@ KINDS = {
         "test_cia402_protocol",
         "test_devices_closed_loop",
         "test_drive_faults",
+        "test_force",
         "test_interrogator",
         "test_loop_interlocks",
         "test_roles_contract",
