@@ -26,6 +26,7 @@ from core.tendons import TendonModel
 from drivers.sim.testbed import SimTestbed
 from lab.experiment import run_scenario
 
+
 @pytest.fixture(scope="module")
 def manip() -> Manipulator:
     return testbed()
