@@ -239,8 +239,14 @@ class TipForceEstimator:
         chi2 = math.nan
         if len(sk_list) >= 2:
             G, raw, chi2, v_white, v_bias = self._locate(
-                nodes, s, np.array(sk_list), np.array(xk), np.array(tk), y_b + y_a,
-                vw_b + vw_a, vb_b + vb_a,
+                nodes,
+                s,
+                np.array(sk_list),
+                np.array(xk),
+                np.array(tk),
+                y_b + y_a,
+                vw_b + vw_a,
+                vb_b + vb_a,
             )
             R = (G * v_white) @ G.T  # what the filter averages down
             self._R_bias = (G * v_bias) @ G.T  # what it cannot: added to what it reports

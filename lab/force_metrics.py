@@ -73,7 +73,7 @@ class ForceTrace:
         k = np.arange(f.size)
         lo = np.maximum(0, k + 1 - n)
         out = (c[k + 1] - c[lo]) / (k + 1 - lo)  # causal: the last n samples (fewer at first)
-        return out
+        return np.asarray(out, dtype=float)
 
 
 def _rmse(e: Array) -> float:

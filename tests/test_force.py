@@ -53,7 +53,9 @@ def test_small_lateral_tip_load_deflects_as_the_cantilever(manip: Manipulator) -
 
 
 @pytest.mark.parametrize("f_xz", [(0.2, 0.0), (0.1, -0.15)])
-def test_large_tip_load_matches_the_cosserat_rod(manip: Manipulator, f_xz) -> None:
+def test_large_tip_load_matches_the_cosserat_rod(
+    manip: Manipulator, f_xz: tuple[float, float]
+) -> None:
     """0.2 N: FL³/3EI would say 50.6 mm; the large-deflection rod deflects 46.2 mm."""
     sim = SimTestbed(_free_shaft(manip), loads=_tip_load(f_xz))
     tip = sim.apply(np.zeros(sim.p), 0.0, 0.0).p_tip_mm
@@ -120,7 +122,9 @@ def test_axial_spring_load_is_k_delta_and_compresses_the_stations(manip: Manipul
     ("bends", "f_xz"),
     [((0.0, 0.0), (0.2, 0.0)), ((0.3, 0.3), (0.0, -0.2)), ((0.2, -0.4), (0.1, -0.1))],
 )
-def test_estimate_recovers_a_tip_load_from_true_strains(manip: Manipulator, bends, f_xz) -> None:
+def test_estimate_recovers_a_tip_load_from_true_strains(
+    manip: Manipulator, bends: tuple[float, float], f_xz: tuple[float, float]
+) -> None:
     """Bent by the tendons (friction on), loaded at the tip: the estimate from noise-free
     strains, the exact shape and the motor tensions is the load to 2 mN."""
     sim = SimTestbed(manip, loads=_tip_load(f_xz))
@@ -258,7 +262,9 @@ BASE = {
         ),
     ],
 )
-def test_bad_environment_field_is_named(manip: Manipulator, extra, field) -> None:
+def test_bad_environment_field_is_named(
+    manip: Manipulator, extra: dict[str, object], field: str
+) -> None:
     data = {**copy.deepcopy(BASE), **extra}
     with pytest.raises(ParameterError) as e:
         scenario_from_dict(data, manip)
