@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -119,6 +120,16 @@ class TipForceEstimator:
             np.searchsorted(self.bounds, self.stations_mm, side="right") - 1, len(self.h) - 1
         ).tolist()
         self.EI_station = [self.EI[i] for i in self.station_interval]
+        self._station_intervals = set(self.station_interval)
+        self._intervals = [
+            (
+                self.h[i],
+                self.EI[i],
+                [(t, self.arm[t]) for t in self.active[i]],
+                [t for t in self.active[i] if self.guide[i][t]],
+            )
+            for i in range(len(self.h))
+        ]
         self.EA_N = manip.backbone_axial_stiffness_N
         # the station fit's covariance of (κ_x, κ_y, ε₀) for the strain noise the force assumes
         from core.fbg.stations import StationFit
@@ -140,9 +151,11 @@ class TipForceEstimator:
         self.z = [1.0] * self.p
         self.u_last: list[float] | None = None
         self.F = np.zeros(2)
-        self.P = np.eye(2) * 1.0  # N²: know nothing at first
-        self._R_bias = np.zeros((2, 2))
+        self._P = (1.0, 0.0, 1.0)  # N² (11, 12, 22): know nothing at first
+        self._Rb = (0.0, 0.0, 0.0)  # the bias part of the last sample's covariance
         self._load_s = self.L
+        self._vb_axial: list[float] = []
+        self._grid_key: tuple[int, float, float] | None = None
         self._contact = False
         self._flips = 0
 
@@ -159,25 +172,42 @@ class TipForceEstimator:
 
     def _profile(
         self, T_motor: Array, ext_Nmm: list[float]
-    ) -> tuple[list[list[float]], list[list[float]]]:
-        """Tension of every tendon through every interval, and ∂T/∂T_motor (the profile's
-        factor), marched base → tip with the curvature of the tensions and ``ext_Nmm``."""
+    ) -> tuple[list[float], list[list[float]]]:
+        """The profile factor g (T = g T_motor, the tension ∂T/∂T_motor) of every tendon through
+        each station's interval, marched base → tip with the curvature of the tensions and
+        ``ext_Nmm``; and the motor tensions (≥ 0)."""
         mu, z = self.mu, self.z
         Tm = [max(float(x), 0.0) for x in T_motor]
         g = [math.exp(-mu * self.wrap_rad * z[t]) for t in range(self.p)]
-        T_int, g_int = [], []
-        for i, h in enumerate(self.h):
-            T = [Tm[t] * g[t] for t in range(self.p)]
-            T_int.append(T)
-            g_int.append(g.copy())
+        at_station: dict[int, list[float]] = {}
+        for i, (h, EI, arms, guides) in enumerate(self._intervals):
+            if i in self._station_intervals:
+                at_station[i] = g.copy()
             m = ext_Nmm[i]
-            for t in self.active[i]:
-                m += self.arm[t] * T[t]
-            beta = abs(m / self.EI[i]) * h
-            for t in self.active[i]:
-                if self.guide[i][t]:
-                    g[t] *= math.exp(-mu * beta * z[t])
-        return T_int, g_int
+            for t, a in arms:
+                m += a * Tm[t] * g[t]
+            mub = mu * abs(m / EI) * h
+            for t in guides:
+                g[t] *= math.exp(-mub * z[t])
+        return Tm, [at_station[i] for i in self.station_interval]
+
+    def _at(self, s: Array, q: float) -> tuple[int, int, float]:
+        """Where ``q`` lies on the node grid ``s``: (node below, node above, weight above)."""
+        j = min(max(int(np.searchsorted(s, q)), 1), s.size - 1)
+        w = (q - float(s[j - 1])) / float(s[j] - s[j - 1])
+        return j - 1, j, min(max(w, 0.0), 1.0)
+
+    def _grid(self, s: Array) -> None:
+        """The stations' and the intervals' places on the reconstruction's grid (cached)."""
+        key = (s.size, float(s[0]), float(s[-1]))
+        if key == self._grid_key:
+            return
+        self._grid_key = key
+        self._st_at = [self._at(s, q) for q in self.stations_mm.tolist()]
+        self._st_tan = [
+            min(max(int(np.searchsorted(s, q)), 1), s.size - 1) for q in self.stations_mm
+        ]
+        self._mid_at = [self._at(s, q) for q in self.mid_mm.tolist()]
 
     def update(
         self,
@@ -191,74 +221,111 @@ class TipForceEstimator:
     ) -> ForceEstimate:
         """One sample: station κ_y (S,) and ε₀ (S,) from eq. 37, which stations are valid, the
         reconstructed backbone (x + i z nodes at ``s_nodes_mm``, base frame), the drives'
-        motor-side tensions and pull-ins."""
+        motor-side tensions and pull-ins. Plain floats on the per-sample path (≈ 0.1 ms)."""
         self._friction_state(pull_in_mm)
         nodes = np.asarray(nodes_xz, dtype=complex)
         s = np.asarray(s_nodes_mm, dtype=float)
+        self._grid(s)
+        X, Z = nodes.real.tolist(), nodes.imag.tolist()
+
+        def pos(at: tuple[int, int, float]) -> tuple[float, float]:
+            a, b, w = at
+            return X[a] + w * (X[b] - X[a]), Z[a] + w * (Z[b] - Z[a])
+
         # the last estimate's moment about y at each interval's middle (planar: M = Δz Fx − Δx
         # Fz, from the load's point; none beyond it)
-        pm = np.interp(self.mid_mm, s, nodes.real) + 1j * np.interp(self.mid_mm, s, nodes.imag)
         load_s = min(self._load_s, float(s[-1]))
-        d = complex(np.interp(load_s, s, nodes.real), np.interp(load_s, s, nodes.imag)) - pm
-        ext = np.where(self.mid_mm < load_s, d.imag * self.F[0] - d.real * self.F[1], 0.0)
-        T_int, g_int = self._profile(tension_motor_N, ext.tolist())
-        ok = np.asarray(valid, dtype=bool)
-        kap = np.asarray(kappa_y_per_mm, dtype=float)
-        eps = np.asarray(axial_ue, dtype=float)
-        sk_list, xk, tk, y_b, y_a, vw_b, vw_a, vb_b, vb_a = ([] for _ in range(9))
+        lx, lz = pos(self._at(s, load_s))
+        fx, fz = float(self.F[0]), float(self.F[1])
+        ext = []
+        for q, at in zip(self.mid_mm.tolist(), self._mid_at, strict=True):
+            if q < load_s:
+                px, pz = pos(at)
+                ext.append((lz - pz) * fx - (lx - px) * fz)
+            else:
+                ext.append(0.0)
+        Tm, g_st = self._profile(tension_motor_N, ext)
+        ok = np.asarray(valid, dtype=bool).tolist()
+        kap = np.asarray(kappa_y_per_mm, dtype=float).tolist()
+        eps = np.asarray(axial_ue, dtype=float).tolist()
+        st: list[tuple[float, float, float, float, float, float, float, float, float, float]] = []
         compression_distal = paper = math.nan
+        sT2 = self.sigma_T**2
         for k, sk in enumerate(self.stations_mm.tolist()):
             if not ok[k]:
                 continue
-            i = self.station_interval[k]
-            act = self.active[i]
-            T, gk = T_int[i], g_int[i]
-            j = min(max(int(np.searchsorted(s, sk)), 1), s.size - 1)
-            tang = nodes[j] - nodes[j - 1]
+            act = self.active[self.station_interval[k]]
+            gk = g_st[k]
+            j = self._st_tan[k]
+            tx, tz = X[j] - X[j - 1], Z[j] - Z[j - 1]
+            nt = math.hypot(tx, tz)
+            xk, zk = pos(self._st_at[k])
             EI = self.EI_station[k]
-            N_meas = self.EA_N * float(eps[k]) * 1e-6
-            c_t = sum(T[t] for t in act)
-            sk_list.append(sk)
-            xk.append(complex(np.interp(sk, s, nodes.real), np.interp(sk, s, nodes.imag)))
-            tk.append(tang / abs(tang))
-            y_b.append(EI * float(kap[k]) - sum(self.arm[t] * T[t] for t in act))
-            y_a.append(N_meas + c_t)
-            vw_b.append((EI * self.sigma_kappa) ** 2)
-            vw_a.append((self.EA_N * self.sigma_eps0) ** 2)
-            vb_b.append(sum((self.arm[t] * gk[t] * self.sigma_T) ** 2 for t in act))
-            vb_b[-1] += self.sigma_model_Nmm**2
-            vb_a.append(sum((gk[t] * self.sigma_T) ** 2 for t in act) + self.sigma_model_N**2)
-            compression_distal, paper = c_t, N_meas
-        # the tip's frame: tangent from the last step, normal toward +x
-        t_tip = nodes[-1] - nodes[-2]
-        t_tip /= abs(t_tip)
-        n_tip = complex(t_tip.imag, -t_tip.real)
-        # predict (random walk), then update with this sample's least squares
-        P = self.P + np.eye(2) * (self.q2 * self.dt)
-        raw = np.full(2, math.nan)
-        chi2 = math.nan
-        if len(sk_list) >= 2:
-            G, raw, chi2, v_white, v_bias = self._locate(
-                nodes,
-                s,
-                np.array(sk_list),
-                np.array(xk),
-                np.array(tk),
-                y_b + y_a,
-                vw_b + vw_a,
-                vb_b + vb_a,
+            N_meas = self.EA_N * eps[k] * 1e-6
+            c_t = m_t = v_t = v_m = 0.0
+            for t in act:
+                T = Tm[t] * gk[t]
+                c_t += T
+                m_t += self.arm[t] * T
+                g2 = gk[t] * gk[t] * sT2
+                v_t += g2
+                v_m += self.arm[t] ** 2 * g2
+            st.append(
+                (
+                    sk,
+                    xk,
+                    zk,
+                    tx / nt,
+                    tz / nt,
+                    EI * kap[k] - m_t,  # the moment the load leaves at the station
+                    N_meas + c_t,  # the axial force it leaves
+                    (EI * self.sigma_kappa) ** 2,
+                    (self.EA_N * self.sigma_eps0) ** 2,
+                    v_m + self.sigma_model_Nmm**2,
+                )
             )
-            R = (G * v_white) @ G.T  # what the filter averages down
-            self._R_bias = (G * v_bias) @ G.T  # what it cannot: added to what it reports
-            K = P @ np.linalg.inv(P + R)
-            self.F = self.F + K @ (raw - self.F)
-            P = (np.eye(2) - K) @ P
-        self.P = 0.5 * (P + P.T)
-        F, P = self.F, self.P + self._R_bias
-        ta = np.array([t_tip.real, t_tip.imag])
-        na = np.array([n_tip.real, n_tip.imag])
-        m2 = float(F @ np.linalg.solve(P, F))
-        mag = float(np.hypot(*F))
+            self._vb_axial.append(v_t + self.sigma_model_N**2)
+            compression_distal, paper = c_t, N_meas
+        vb_axial, self._vb_axial = self._vb_axial, []
+        # the tip's frame: tangent from the last step, normal toward +x
+        ttx, ttz = X[-1] - X[-2], Z[-1] - Z[-2]
+        nt = math.hypot(ttx, ttz)
+        ttx, ttz = ttx / nt, ttz / nt
+        # predict (random walk), then update with this sample's least squares
+        q = self.q2 * self.dt
+        p11, p12, p22 = self._P[0] + q, self._P[1], self._P[2] + q
+        raw = (math.nan, math.nan)
+        chi2 = math.nan
+        if len(st) >= 2:
+            fit = self._fit_at(st, vb_axial, X[-1], Z[-1], self.L)
+            if fit[3] > LOCATE_CHI2 or self._load_s < self.L:
+                fit = self._locate(nodes, s, st, vb_axial, fit)
+            else:
+                self._load_s = self.L
+            raw, Rw, Rb, chi2 = fit[0], fit[1], fit[2], fit[4]
+            self._Rb = Rb
+            # K = P (P + R)⁻¹; F += K (raw − F); P = (I − K) P
+            a11, a12, a22 = p11 + Rw[0], p12 + Rw[1], p22 + Rw[2]
+            det = a11 * a22 - a12 * a12
+            i11, i12, i22 = a22 / det, -a12 / det, a11 / det
+            k11 = p11 * i11 + p12 * i12
+            k12 = p11 * i12 + p12 * i22
+            k21 = p12 * i11 + p22 * i12
+            k22 = p12 * i12 + p22 * i22
+            e1, e2 = raw[0] - fx, raw[1] - fz
+            fx += k11 * e1 + k12 * e2
+            fz += k21 * e1 + k22 * e2
+            n11 = (1 - k11) * p11 - k12 * p12
+            n12 = (1 - k11) * p12 - k12 * p22
+            n22 = -k21 * p12 + (1 - k22) * p22
+            p11, p12, p22 = n11, n12, n22
+        self._P = (p11, p12, p22)
+        self.F = np.array([fx, fz])
+        rb = self._Rb
+        c11, c12, c22 = p11 + rb[0], p12 + rb[1], p22 + rb[2]
+        det = c11 * c22 - c12 * c12
+        m2 = (c22 * fx * fx - 2 * c12 * fx * fz + c11 * fz * fz) / det
+        mag = math.hypot(fx, fz)
         # debounced: CONTACT_SAMPLES samples in a row to raise the alarm, or to clear it
         if self._contact:
             flip = not (m2 > 0.25 * CHI2_CONTACT and mag > 0.5 * self.contact_N)
@@ -267,16 +334,19 @@ class TipForceEstimator:
         self._flips = self._flips + 1 if flip else 0
         if self._flips >= CONTACT_SAMPLES:
             self._contact, self._flips = not self._contact, 0
+        nnx, nnz = ttz, -ttx
         cov3 = np.zeros((3, 3))
-        cov3[np.ix_([0, 2], [0, 2])] = P
+        cov3[0, 0], cov3[0, 2], cov3[2, 0], cov3[2, 2] = c11, c12, c12, c22
+        va = ttx * ttx * c11 + 2 * ttx * ttz * c12 + ttz * ttz * c22
+        vl = nnx * nnx * c11 + 2 * nnx * nnz * c12 + nnz * nnz * c22
         return ForceEstimate(
-            np.array([F[0], 0.0, F[1]]),
+            np.array([fx, 0.0, fz]),
             cov3,
             np.array([raw[0], 0.0, raw[1]]),
-            float(-F @ ta),
-            float(math.sqrt(ta @ P @ ta)),
-            float(F @ na),
-            float(math.sqrt(na @ P @ na)),
+            -(fx * ttx + fz * ttz),
+            math.sqrt(va),
+            fx * nnx + fz * nnz,
+            math.sqrt(vl),
             paper,
             compression_distal,
             self._contact,
@@ -284,44 +354,105 @@ class TipForceEstimator:
             self._load_s,
         )
 
+    @staticmethod
+    def _fit_at(
+        st: list[tuple[float, ...]], vb_axial: list[float], px: float, pz: float, s_load: float
+    ) -> tuple[
+        tuple[float, float],
+        tuple[float, float, float],
+        tuple[float, float, float],
+        float,
+        float,
+    ]:
+        """The weighted least squares for a force at (px, pz), arc length ``s_load``: the
+        stations proximal of it see it. Returns F, its white and bias covariances (11, 12,
+        22), χ² and χ²/dof."""
+        n11 = n12 = n22 = b1 = b2 = yy = 0.0
+        w11 = w12 = w22 = q11 = q12 = q22 = 0.0
+        rows = 0
+        for (sk, xk, zk, tx, tz, yb, ya, vwb, vwa, vbb), vba in zip(st, vb_axial, strict=True):
+            for a1, a2, y, vw, vb in (
+                ((pz - zk), -(px - xk), yb, vwb, vbb),
+                (tx, tz, ya, vwa, vba),
+            ):
+                if sk >= s_load - 1e-9:
+                    a1 = a2 = 0.0
+                w = 1.0 / (vw + vb)
+                n11 += w * a1 * a1
+                n12 += w * a1 * a2
+                n22 += w * a2 * a2
+                b1 += w * a1 * y
+                b2 += w * a2 * y
+                yy += w * y * y
+                ww = w * w
+                w11 += ww * vw * a1 * a1
+                w12 += ww * vw * a1 * a2
+                w22 += ww * vw * a2 * a2
+                q11 += ww * vb * a1 * a1
+                q12 += ww * vb * a1 * a2
+                q22 += ww * vb * a2 * a2
+                rows += 1
+        n11 += 1e-12
+        n22 += 1e-12
+        det = n11 * n22 - n12 * n12
+        i11, i12, i22 = n22 / det, -n12 / det, n11 / det
+        f1, f2 = i11 * b1 + i12 * b2, i12 * b1 + i22 * b2
+
+        def sandwich(m11: float, m12: float, m22: float) -> tuple[float, float, float]:
+            # N⁻¹ M N⁻¹ for symmetric 2 × 2
+            a11, a12 = i11 * m11 + i12 * m12, i11 * m12 + i12 * m22
+            a21, a22 = i12 * m11 + i22 * m12, i12 * m12 + i22 * m22
+            return a11 * i11 + a12 * i12, a11 * i12 + a12 * i22, a21 * i12 + a22 * i22
+
+        chi2 = max(0.0, yy - (b1 * f1 + b2 * f2))
+        return (
+            (f1, f2),
+            sandwich(w11, w12, w22),
+            sandwich(q11, q12, q22),
+            chi2,
+            chi2 / max(1, rows - 2),
+        )
+
     def _locate(
         self,
         nodes: CArray,
         s: Array,
-        s_k: Array,
-        x_k: CArray,
-        t_k: CArray,
-        y: list[float],
-        v_white: list[float],
-        v_bias: list[float],
-    ) -> tuple[Array, Array, float, Array, Array]:
-        """The load's point and its force: the weighted least squares for a force at every
-        backbone node (the stations proximal of it see it, the distal ones do not), the tip
-        kept unless another point fits better by ``LOCATE_CHI2`` (a load on the shaft's side).
-        Returns the chosen fit's gain y → F, F, χ²/dof and the two variance vectors."""
-        K = s_k.size
-        vw, vb = np.array(v_white), np.array(v_bias)
+        st: list[tuple[float, ...]],
+        vb_axial: list[float],
+        tip_fit: tuple[Any, ...],
+    ) -> tuple[Any, ...]:
+        """The load's point: the fit of a force at every backbone node beyond the first valid
+        station (stations distal of it see none of it), the tip kept unless another point fits
+        better by ``LOCATE_CHI2`` (a load on the shaft's side). Taken only when the tip's fit
+        is that poor, or the load was elsewhere the sample before."""
+        sk = np.array([r[0] for r in st])
+        xk = np.array([r[1] + 1j * r[2] for r in st])
+        tk = np.array([r[3] + 1j * r[4] for r in st])
+        yv = np.array([r[5] for r in st] + [r[6] for r in st])
+        vw = np.array([r[7] for r in st] + [r[8] for r in st])
+        vb = np.array([r[9] for r in st] + list(vb_axial))
         w = 1.0 / (vw + vb)
-        yv = np.array(y)
-        cand = np.flatnonzero(s > s_k[0] + 1e-9)  # a node beyond at least one station
-        Pc = nodes[cand]
-        near = s[cand][:, None] > s_k[None, :] + 1e-9  # (C, K): station k sees the load
-        d = Pc[:, None] - x_k[None, :]  # (C, K) arm from each station to the load
+        K = sk.size
+        cand = np.flatnonzero(s > sk[0] + 1e-9)[:-1]  # the tip is ``tip_fit``
+        if cand.size == 0:
+            self._load_s = self.L
+            return tip_fit
+        near = s[cand][:, None] > sk[None, :] + 1e-9  # (C, K): station k sees the load
+        d = nodes[cand][:, None] - xk[None, :]  # (C, K) arm from each station to the load
         A = np.zeros((cand.size, 2 * K, 2))
         A[:, :K, 0] = np.where(near, d.imag, 0.0)
         A[:, :K, 1] = np.where(near, -d.real, 0.0)
-        A[:, K:, 0] = np.where(near, t_k.real[None, :], 0.0)
-        A[:, K:, 1] = np.where(near, t_k.imag[None, :], 0.0)
+        A[:, K:, 0] = np.where(near, tk.real[None, :], 0.0)
+        A[:, K:, 1] = np.where(near, tk.imag[None, :], 0.0)
         Aw = A * w[None, :, None]
         N = np.einsum("cki,ckj->cij", Aw, A) + np.eye(2) * 1e-12
         b = np.einsum("cki,k->ci", Aw, yv)
         Fc = np.linalg.solve(N, b[..., None])[..., 0]
         chi2 = float(yv @ (w * yv)) - np.einsum("ci,ci->c", b, Fc)
         best = int(np.argmin(chi2))
-        pick = cand.size - 1  # the tip
-        if chi2[pick] - chi2[best] > LOCATE_CHI2:
-            pick = best
-        self._load_s = float(s[cand[pick]])
-        G = np.linalg.solve(N[pick], Aw[pick].T)
-        dof = max(1, 2 * K - 2)
-        return G, Fc[pick], max(0.0, float(chi2[pick])) / dof, vw, vb
+        if tip_fit[3] - chi2[best] <= LOCATE_CHI2:
+            self._load_s = self.L
+            return tip_fit
+        c = int(cand[best])
+        self._load_s = float(s[c])
+        return self._fit_at(st, vb_axial, float(nodes[c].real), float(nodes[c].imag), float(s[c]))
