@@ -25,6 +25,7 @@ import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -174,6 +175,58 @@ class ExternalLoads:
     @property
     def empty(self) -> bool:
         return not self.environments and not self.tip_loads.knots
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scenario format (``core.scenario.loads_from_dict`` reads it back): plain
+        environments, the stiff obstacles as obstacles, the tip loads."""
+        envs: list[dict[str, Any]] = []
+        obstacles: list[dict[str, Any]] = []
+        for e in self.environments:
+            common: dict[str, Any] = {
+                "stiffness_N_per_mm": e.stiffness_N_per_mm,
+                "damping_N_s_per_mm": e.damping_N_s_per_mm,
+                "name": e.name,
+            }
+            o = e.obstacle
+            if o is not None:
+                obstacles.append(
+                    {
+                        "shape": o.shape,
+                        "center_mm": list(o.center_mm),
+                        "radius_mm": o.radius_mm,
+                        "velocity_mm_per_s": list(o.velocity_mm_per_s),
+                        **(
+                            {"path": [{"t_s": t, "center_mm": list(c)} for t, c in o.path]}
+                            if o.path
+                            else {}
+                        ),
+                        **common,
+                        "name": o.name,
+                    }
+                )
+            elif e.shape == "plane":
+                envs.append(
+                    {
+                        "shape": "plane",
+                        "point_mm": list(e.point_mm),
+                        "normal": list(e.normal),
+                        "half_width_mm": e.half_width_mm,
+                        "velocity_mm_per_s": list(e.velocity_mm_per_s),
+                        **common,
+                    }
+                )
+            else:
+                envs.append(
+                    {
+                        "shape": "circle",
+                        "center_mm": list(e.point_mm),
+                        "radius_mm": e.radius_mm,
+                        "velocity_mm_per_s": list(e.velocity_mm_per_s),
+                        **common,
+                    }
+                )
+        tips = [{"t_s": t, "force_N": list(f)} for t, f in self.tip_loads.knots]
+        return {"environment": envs, "obstacles": obstacles, "tip_loads": tips}
 
 
 @dataclass(frozen=True)

@@ -156,8 +156,16 @@ class TipForceEstimator:
         self._load_s = self.L
         self._vb_axial: list[float] = []
         self._grid_key: tuple[int, float, float] | None = None
+        S = self.stations_mm.size
+        self._last_ct = [0.0] * S  # each station's tendon compression in the last sample
+        self._ct_tare = [0.0] * S  # … when the FBG references were last set (tare)
         self._contact = False
         self._flips = 0
+
+    def tare(self) -> None:
+        """The FBG references were just reset (ε₀ := 0 now): the tendons' compression of the
+        last sample is the axial zero from now on (its stations' compression is added back)."""
+        self._ct_tare = list(self._last_ct)
 
     def _friction_state(self, pull_in_mm: Array) -> None:
         """The Dahl slip direction per tendon from the motor travel (as the testbed's)."""
@@ -248,7 +256,7 @@ class TipForceEstimator:
         ok = np.asarray(valid, dtype=bool).tolist()
         kap = np.asarray(kappa_y_per_mm, dtype=float).tolist()
         eps = np.asarray(axial_ue, dtype=float).tolist()
-        st: list[tuple[float, float, float, float, float, float, float, float, float, float]] = []
+        st: list[tuple[float, ...]] = []  # per valid station: s, x, z, t, y, variances
         compression_distal = paper = math.nan
         sT2 = self.sigma_T**2
         for k, sk in enumerate(self.stations_mm.tolist()):
@@ -278,14 +286,15 @@ class TipForceEstimator:
                     tx / nt,
                     tz / nt,
                     EI * kap[k] - m_t,  # the moment the load leaves at the station
-                    N_meas + c_t,  # the axial force it leaves
+                    N_meas + c_t - self._ct_tare[k],  # the axial force it leaves
                     (EI * self.sigma_kappa) ** 2,
                     (self.EA_N * self.sigma_eps0) ** 2,
                     v_m + self.sigma_model_Nmm**2,
                 )
             )
             self._vb_axial.append(v_t + self.sigma_model_N**2)
-            compression_distal, paper = c_t, N_meas
+            self._last_ct[k] = c_t
+            compression_distal, paper = c_t - self._ct_tare[k], N_meas
         vb_axial, self._vb_axial = self._vb_axial, []
         # the tip's frame: tangent from the last step, normal toward +x
         ttx, ttz = X[-1] - X[-2], Z[-1] - Z[-2]

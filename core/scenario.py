@@ -65,8 +65,13 @@ __all__ = [
     "check_feasible",
     "list_scenarios",
     "load_scenario",
+    "loads_from_dict",
     "scenario_from_dict",
 ]
+
+#: the simulated testbed solves one contact force per body each tick: a bound on its work
+MAX_CONTACT_BODIES = 8
+MAX_TIP_KNOTS = 1000
 
 _TOP = {
     "name",
@@ -241,6 +246,35 @@ def _tip_loads(v: Any) -> TipLoads:
     return TipLoads(tuple(knots))
 
 
+def _loads(d: dict[str, Any], stiff_obstacles: list[Environment]) -> ExternalLoads:
+    env_raw = d.get("environment", [])
+    if not isinstance(env_raw, list):
+        raise ParameterError("environment", "must be a list")
+    envs = [_environment(f"environment[{i}]", e) for i, e in enumerate(env_raw)]
+    if len(envs) + len(stiff_obstacles) > MAX_CONTACT_BODIES:
+        raise ParameterError(
+            "environment",
+            f"at most {MAX_CONTACT_BODIES} bodies with a stiffness (environments and stiff "
+            f"obstacles), got {len(envs) + len(stiff_obstacles)}",
+        )
+    tips = d.get("tip_loads", [])
+    if isinstance(tips, list) and len(tips) > MAX_TIP_KNOTS:
+        raise ParameterError("tip_loads", f"at most {MAX_TIP_KNOTS} knots, got {len(tips)}")
+    return ExternalLoads(tuple(envs + stiff_obstacles), _tip_loads(d.get("tip_loads", [])))
+
+
+def loads_from_dict(data: Any) -> ExternalLoads:
+    """What the simulated testbed's shaft can touch, from a scenario's ``environment``,
+    ``tip_loads`` and the ``obstacles`` that carry a stiffness (the rest of a scenario is not
+    read; every bad field is named as in a scenario)."""
+    d = _table("", data, {"environment", "tip_loads", "obstacles"})
+    raw = d.get("obstacles", [])
+    if not isinstance(raw, list):
+        raise ParameterError("obstacles", "must be a list")
+    stiff = [e for _, e in (_obstacle(f"obstacles[{i}]", o) for i, o in enumerate(raw))]
+    return _loads(d, [e for e in stiff if e is not None])
+
+
 def _obstacle(path: str, v: Any) -> tuple[Obstacle, Environment | None]:
     d = _table(
         path,
@@ -324,12 +358,7 @@ def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
         raise ParameterError("obstacles", "must be a list")
     parsed = [_obstacle(f"obstacles[{i}]", o) for i, o in enumerate(obstacles_raw)]
     obstacles = tuple(o for o, _ in parsed)
-    env_raw = d.get("environment", [])
-    if not isinstance(env_raw, list):
-        raise ParameterError("environment", "must be a list")
-    envs = [_environment(f"environment[{i}]", e) for i, e in enumerate(env_raw)]
-    envs += [e for _, e in parsed if e is not None]
-    loads = ExternalLoads(tuple(envs), _tip_loads(d.get("tip_loads", [])))
+    loads = _loads(d, [e for _, e in parsed if e is not None])
     path = None
     waypoints = None
     validation = None

@@ -69,6 +69,9 @@ class ControlSettings:
     pretension_N: float = 3.0
     #: largest tendon tension allowed, N
     max_tension_N: float = 30.0
+    #: a tip-force estimate (core/force.py, filtered) above this stops a run, set-points held
+    #: to back out of the contact, N
+    max_tip_force_N: float = 0.5
     #: fastest reference speed a scenario may ask for, mm/s
     max_reference_speed_mm_per_s: float = 20.0
     #: links of the controller's rigid-link model (paper: 20)
@@ -85,6 +88,7 @@ class ControlSettings:
             "max_bend_deg",
             "max_bend_rate_deg_per_s",
             "max_tension_N",
+            "max_tip_force_N",
             "max_reference_speed_mm_per_s",
             "limit_braking_s",
             "max_command_offset_deg",

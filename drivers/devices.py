@@ -13,6 +13,7 @@ from typing import Any
 import can
 import numpy as np
 
+from core.contact import ExternalLoads
 from core.errors import ParameterError
 from core.params import Manipulator
 from drivers.canbus import UdpPairBus
@@ -126,6 +127,17 @@ class Devices:
         self.stage.command([insertion_mm])
         self.tendons.commit()
         self.stage.commit()
+
+    def set_sim_loads(self, loads: ExternalLoads) -> bool:
+        """Put environments and probe loads into the simulated testbed (their time starts
+        now); False on hardware (nothing to do: the world is real)."""
+        if isinstance(self.rig, SimRig):
+            self.rig.set_loads(loads)
+            return True
+        if isinstance(self.rig, SimProcess):
+            self.rig.set_loads(loads.to_dict())
+            return True
+        return False
 
     def trust_counters(self) -> dict[str, int]:
         """What the receivers dropped as not to be trusted, since they opened: FBG datagrams

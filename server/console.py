@@ -439,6 +439,9 @@ class Console:
         self.command(client, "trajectory", path=sc.path)
         self.plan["trajectory"] = trajectory_of(sc)
         self._path = sc.path
+        # what the simulated shaft can touch (none: free space again); on hardware, nothing
+        self.command(client, "environment", loads=sc.loads)
+        self.plan["environment"] = sc.loads.to_dict()
         self._replan(client)
         return {
             "scenario": sc.name,

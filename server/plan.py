@@ -235,6 +235,11 @@ def scenario_file(plan: dict[str, Any], ctl: ControlSettings) -> dict[str, Any]:
         "start": {"insertion_mm": plan["insertion_mm"]},
         **({"trajectory": traj} if traj is not None else {}),
         "obstacles": [scenario_obstacle(oid, o) for oid, o in plan["obstacles"].items()],
+        **{
+            k: v
+            for k, v in (plan.get("environment") or {}).items()
+            if k in ("environment", "tip_loads") and v
+        },
     }
 
 
@@ -311,6 +316,10 @@ def workspace_answer(manip: Manipulator) -> dict[str, Any]:
         "avoidance_distance_mm": manip.control.avoidance_distance_mm,
         "max_bend_deg": manip.control.max_bend_deg,
         "max_tension_N": manip.control.max_tension_N,
+        "max_tip_force_N": manip.control.max_tip_force_N,
+        # the tip-force estimate's filter, as the force panel states it
+        "force_filter": (f"Kalman, random walk {manip.sensing.force_filter_N_per_sqrt_s:g} N/√s"),
+        "force_contact_N": manip.sensing.force_contact_N,
         "segments": len(manip.segments),
         # each tendon's segment (1-based), in the order of the tensions in the telemetry
         "tendon_segments": [i + 1 for i, seg in enumerate(manip.segments) for _ in seg.tendons],

@@ -23,6 +23,8 @@ __all__ = ["Scene3D"]
 
 log = logging.getLogger(__name__)
 M = 1e-3  # mm → m
+#: the tip-force arrow's length per newton of force, mm/N (0.2 N: 10 mm)
+FORCE_MM_PER_N = 50.0
 
 
 def _xz3(points_xz: Any) -> np.ndarray:
@@ -114,9 +116,23 @@ class Scene3D:
             "/proximity/collision", radius=0.006, color=(255, 40, 40), opacity=0.4, visible=False
         )
         self.near_label = s.add_label("/proximity/label", "", position=(0.0, 0.0, 0.0))
-        self.force = s.add_line_segments(
-            "/tip_force", np.zeros((1, 2, 3)), (250, 220, 40), thickness=0.0015, visible=False
+        self.force = s.add_arrows(
+            "/tip_force",
+            np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, 0.001]]], dtype=np.float32),
+            (250, 220, 40),
+            shaft_radius=0.0006,
+            head_radius=0.0015,
+            head_length=0.003,
+            visible=False,
         )
+        self.force_sigma = s.add_line_segments(
+            "/tip_force/2sigma",
+            np.zeros((1, 2, 3)),
+            (250, 220, 40),
+            thickness=0.0005,
+            visible=False,
+        )
+        self.force_label = s.add_label("/tip_force/label", "", position=(0.0, 0.0, 0.0))
         self.replay_label = s.add_label("/replay_label", "", position=(0.0, 0.0, 0.2))
         stations = [st for st in console.manip.fbg.stations_mm]
         self.stations = [
@@ -280,22 +296,36 @@ class Scene3D:
         )
 
     def _tip_force(self, snap: dict[str, Any]) -> None:
-        """The axial tip-force estimate (tension positive) as an arrow along the tip's
-        tangent, 10 mm per N: outward for tension, back toward the base for compression."""
-        f, pts = snap.get("axial_force_N"), snap.get("measured_xz")
-        if f is None or not pts or len(pts) < 2:
-            self.force.visible = False
+        """The tip-force estimate (core/force.py) as an arrow ending at its load's point (the
+        tip, or where on the shaft it was located), ``FORCE_MM_PER_N`` long per N, with its
+        2σ ellipse around the arrow's tail (where the arrow may start, given the estimate's
+        covariance); red with its magnitude beside it while the contact alarm is up."""
+        f, pts = snap.get("tip_force_N"), snap.get("measured_xz")
+        cov = snap.get("tip_force_cov_N2")
+        if f is None or cov is None or not pts or len(pts) < 2:
+            self.force.visible = self.force_sigma.visible = False
+            self.force_label.text = ""
             return
-        tip, before = np.asarray(pts[-1]), np.asarray(pts[-2])
-        t = tip - before
-        n = float(np.linalg.norm(t))
-        if n == 0.0:
-            self.force.visible = False
-            return
-        end = tip + t / n * 10.0 * float(f)
-        a, b = np.array([tip[0], 0.0, tip[1]]) * M, np.array([end[0], 0.0, end[1]]) * M
-        self.force.points = np.stack([a, b])[None].astype(np.float32)
-        self.force.visible = True
+        P = np.asarray(pts, dtype=float)
+        L = self.console.manip.segment_ends_mm[-1]
+        s_load = float(snap.get("contact_s_mm") or L)
+        k = min(round(s_load / L * (len(P) - 1)), len(P) - 1)
+        at = P[k]
+        F = np.asarray(f, dtype=float)
+        tail = at - F * FORCE_MM_PER_N
+        self.force.points = _xz3(np.stack([tail, at]))[None].astype(np.float32)
+        c = np.array([[cov[0], cov[1]], [cov[1], cov[2]]])
+        vals, vecs = np.linalg.eigh(c)
+        ang = np.linspace(0.0, 2 * np.pi, 33)
+        circle = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        ring = tail + (circle * 2.0 * np.sqrt(np.maximum(vals, 0.0))) @ vecs.T * FORCE_MM_PER_N
+        self.force_sigma.points = _strip(_xz3(ring))
+        contact = bool(snap.get("contact"))
+        colour = (255, 60, 60) if contact else (250, 220, 40)
+        self.force.colors = np.array(colour, dtype=np.uint8)
+        self.force.visible = self.force_sigma.visible = True
+        self.force_label.position = tuple(_xz3([tail])[0])
+        self.force_label.text = f"{float(np.hypot(*F)):.2f} N" if contact else ""
 
     def close(self) -> None:
         self._stop.set()

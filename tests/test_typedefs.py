@@ -49,7 +49,8 @@ def test_the_replay_keeps_only_telemetry_fields() -> None:
 
 def test_the_pages_plots_read_only_telemetry_fields() -> None:
     js = (ROOT / "web" / "js" / "liveplots.js").read_text(encoding="utf-8")
-    body = re.search(r"function plotRows\(f\) \{(.*?)\n\}", js, re.S)
-    assert body, "plotRows(f) not found in web/js/liveplots.js"
-    used = set(re.findall(r"\bf\.([A-Za-z_]\w*)", body.group(1)))
-    assert used and used <= FIELDS, sorted(used - FIELDS)
+    for fn in ("plotRows", "forceRows"):
+        body = re.search(rf"function {fn}\(f\) \{{(.*?)\n\}}", js, re.S)
+        assert body, f"{fn}(f) not found in web/js/liveplots.js"
+        used = set(re.findall(r"\bf\.([A-Za-z_]\w*)", body.group(1)))
+        assert used and used <= FIELDS, (fn, sorted(used - FIELDS))

@@ -9,7 +9,9 @@ over UDP, both on 127.0.0.1.
 Protocol with the parent, one JSON object per line: the parent writes the set-up on stdin
 (``{"manipulator": …, "devices": …, "can_port": A, "fbg_port": P}``); the child answers
 ``{"ready": true}`` once its drives listen, then takes commands (``{"inject_drive": name,
-"fault": f, "code": c}``, ``{"inject_fbg": f}``, ``{"status": true}``) and answers each with
+"fault": f, "code": c}``, ``{"inject_fbg": f}``, ``{"loads": {environment, tip_loads,
+obstacles}}`` (what the shaft can touch: core.scenario.loads_from_dict), ``{"status": true}``)
+and answers each with
 one line (``{"ok": …}`` or ``{"error": "…"}``). End of stdin (the parent closed it, or died)
 or SIGTERM stops the child.
 """
@@ -124,6 +126,11 @@ class SimProcess(Device):
     def inject_fbg(self, fault: str) -> None:
         self._call({"inject_fbg": fault})
 
+    def set_loads(self, loads: dict[str, Any]) -> None:
+        """What the shaft can touch (a scenario's ``environment``, ``tip_loads`` and stiff
+        ``obstacles``; validated in the child, a bad field refused with its name)."""
+        self._call({"loads": loads})
+
     def status(self) -> dict[str, Any]:
         return self._call({"status": True})["ok"]  # type: ignore[no-any-return]
 
@@ -204,6 +211,11 @@ def main() -> int:
                     say({"ok": True})
                 elif "inject_fbg" in cmd:
                     rig.inject_fbg(cmd["inject_fbg"])
+                    say({"ok": True})
+                elif "loads" in cmd:
+                    from core.scenario import loads_from_dict
+
+                    rig.set_loads(loads_from_dict(cmd["loads"]))
                     say({"ok": True})
                 elif "status" in cmd:
                     say({"ok": rig.status()})

@@ -21,6 +21,7 @@ import can
 import canopen
 import numpy as np
 
+from core.contact import ExternalLoads
 from core.params import Manipulator
 from core.so3 import Array
 from drivers.base import Device
@@ -85,6 +86,7 @@ class SimRig(Device):
         self.interrogator: SimInterrogator | None = None
         self.physics_period_s = 1.0 / physics_rate_hz
         self.steps = 0  # physics solves
+        self._t0 = time.monotonic()  # the external loads' time zero (set_loads)
         self._last_shafts: Array | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"{name}-physics", daemon=True)
@@ -112,11 +114,14 @@ class SimRig(Device):
         # Quasi-static: the true shape is a function of the shafts (and the friction state,
         # which moves only with them), so unchanged shafts leave it as it is. The drives move
         # on SYNC, so this solves at most at the loop's rate (at 100 Hz, a fifth of the steps).
-        if self._last_shafts is not None and np.array_equal(x, self._last_shafts):
+        # Under external loads the shape moves with time too (a moving body, a timed probe).
+        loaded = self.testbed.loaded
+        if not loaded and self._last_shafts is not None and np.array_equal(x, self._last_shafts):
             return
         self._last_shafts = x
         pull = x[self.tendon_axes]
-        shape = self.testbed.apply(pull, float(x[self.stage_axis]))
+        t_s = time.monotonic() - self._t0 if loaded else None
+        shape = self.testbed.apply(pull, float(x[self.stage_axis]), t_s)
         for k, i in enumerate(self.tendon_axes):
             if self.drives:
                 self.drives[i].torque_permille = self.axes[i].tension_to_torque(
@@ -134,6 +139,12 @@ class SimRig(Device):
         except BaseException as e:  # stored, raised by check(): never swallowed
             log.exception("simulated testbed physics failed")
             self._fail(e)
+
+    def set_loads(self, loads: ExternalLoads | None) -> None:
+        """Put environments and probe loads into the simulated world (their time starts now)."""
+        self._t0 = time.monotonic()
+        self.testbed.set_loads(loads, solve=False)
+        self._last_shafts = None  # solve again at the next step
 
     def strains_ue(self) -> Array:
         """The true shape's strains (µε), fresh noise each call (the interrogator's source)."""

@@ -46,6 +46,7 @@ from core.fbg.integrate import arc_chain
 from core.params import Manipulator
 from core.so3 import Array
 from core.tendons import TendonModel
+from drivers.sim.loaded import LoadedSolver
 
 __all__ = ["SimTestbed", "TrueShape"]
 
@@ -163,12 +164,21 @@ class SimTestbed:
         self._Jg: Array | None = None  # ∂(pull-in)/∂(motor tension) of the last solve
         self.unconverged = False
         self.worst_misfit_mm = 0.0  # largest pull-in misfit left by the solver so far
-        self._loaded = None
-        if loads is not None and not loads.empty:
-            from drivers.sim.loaded import LoadedSolver
-
-            self._loaded = LoadedSolver(self, loads)
+        self._loaded: LoadedSolver | None = None
+        self.set_loads(loads, solve=False)
         self.shape = self._solve()
+
+    def set_loads(self, loads: ExternalLoads | None, solve: bool = True) -> None:
+        """What the shaft can touch from now on (None or empty: free space again)."""
+        self._loaded = LoadedSolver(self, loads) if loads is not None and not loads.empty else None
+        if solve:
+            self.shape = self._solve()
+
+    @property
+    def loaded(self) -> bool:
+        """Whether external loads are set (the shape then moves with time, not only the
+        motors)."""
+        return self._loaded is not None
 
     # -- physics -------------------------------------------------------------------------------
 

@@ -131,9 +131,11 @@ def interlock(
     manip: Manipulator,
     obstacles: tuple[Obstacle, ...],
     heartbeat_age_s: float | None,
+    tip_force_N: float | None = None,
 ) -> Interlock | None:
     """The first interlock a running tick's control ``step`` trips, in the module's order
-    (``heartbeat_age_s``: the operator's, while running; None otherwise)."""
+    (``heartbeat_age_s``: the operator's, while running; None otherwise; ``tip_force_N``: the
+    magnitude of the filtered tip-force estimate, None when there is none)."""
     lim, ctl = limits, manip.control
     err = float(np.hypot(step.error_mm[0], step.error_mm[2]))
     if err > lim.max_error_mm:
@@ -163,6 +165,12 @@ def interlock(
             f"contact: the backbone is {-cp.distance_mm:.1f} mm inside obstacle "
             f"{obstacle_name(obstacles, cp)} (s = {cp.s_mm:.0f} mm; clearance "
             f"{ctl.min_clearance_mm:g} mm)",
+        )
+    if tip_force_N is not None and tip_force_N > ctl.max_tip_force_N:
+        return Interlock(
+            C.TIP_FORCE,
+            f"tip force {tip_force_N:.2f} N above {ctl.max_tip_force_N:g} N "
+            "(control.max_tip_force_N)",
         )
     if heartbeat_age_s is not None and heartbeat_age_s > lim.heartbeat_timeout_s:
         return Interlock(C.HEARTBEAT, f"operator heartbeat lost ({heartbeat_age_s:.1f} s)")

@@ -32,6 +32,7 @@ import numpy as np
 from core.controller import MODES, Controller
 from core.errors import TendrilError
 from core.fbg import LoopSensor
+from core.force import ForceEstimate, TipForceEstimator
 from core.obstacles import Obstacle
 from core.params import Manipulator
 from core.planner import JointPlan
@@ -64,6 +65,7 @@ from server.rt.protocol import (
     Reply,
     Reset,
     SetControl,
+    SetEnvironment,
     SetInsertion,
     SetMode,
     SetObstacles,
@@ -109,6 +111,12 @@ class RealtimeLoop(LoopTelemetry):
         self.rate_hz = manip.control.rate_hz
         self.period_ns = int(1e9 / self.rate_hz)
         self.sensor = LoopSensor(manip, planar=True)
+        # the tip-force estimate: every tick up to 100 Hz, every n-th tick above (core/force.py)
+        self._force_every = max(1, round(self.rate_hz / 100.0))
+        self.force_estimator = TipForceEstimator(manip, self.rate_hz / self._force_every)
+        self.force: ForceEstimate | None = None
+        self._contact_said = False
+        self._n_tendons = TendonModel(manip).arm.shape[0]
         self.state = LoopState.IDLE
         self.reason = ""
         self.mode: Mode = "cl"
@@ -301,6 +309,14 @@ class RealtimeLoop(LoopTelemetry):
         self.t_run_s = 0.0
         self._go(LoopState.IDLE)
 
+    def _cmd_environment(self, cmd: SetEnvironment) -> dict[str, Any]:
+        """The simulated world's environments and probe loads (core/contact.py)."""
+        try:
+            simulated = self.dev.set_sim_loads(cmd.loads)
+        except DeviceFaultError as e:
+            raise LoopRefused(f"environment: {e}") from e
+        return {"simulated": simulated, "environments": len(cmd.loads.environments)}
+
     def _cmd_home(self, cmd: Home) -> dict[str, Any]:
         self.dev.tendons.home()
         self.dev.stage.home()
@@ -315,6 +331,8 @@ class RealtimeLoop(LoopTelemetry):
         self.manip = replace(self.manip, fbg=new)
         self.dev.strain.layout = new
         self.sensor = LoopSensor(self.manip, planar=True)
+        # ε₀ := 0 now: the tendons' compression at this moment becomes the axial zero
+        self.force_estimator.tare()
         return {
             "reference_wavelengths_nm": list(new.reference_wavelengths_nm),
             "temperature_reference_nm": (
@@ -399,6 +417,16 @@ class RealtimeLoop(LoopTelemetry):
             sensor = self.sensor
             if sensor.last_dropped:
                 self._dropped.update(zip(sensor.last_dropped, sensor.last_reasons, strict=True))
+            if self.tick_count % self._force_every == 0 and len(tension_fb) == self._n_tendons:
+                self.force = self.force_estimator.update(
+                    sensor.last_kappa_y,
+                    sensor.last_station_axial_ue,
+                    sensor.last_valid,
+                    meas,
+                    sensor.s_nodes_mm,
+                    np.asarray(tension_fb),
+                    np.asarray(feedback_mm[:-1]),
+                )
         if self.tick_count % max(1, round(self.rate_hz)) == 0:
             self._say_dropped()
         t2 = time.monotonic_ns()
@@ -415,7 +443,8 @@ class RealtimeLoop(LoopTelemetry):
             feed = None if self.mode == "ol" else meas
             step = self.ctl.step_xz(self.t_run_s, x, v, feed, self.sensor.s_nodes_mm)
             hb_s = (self.now_ns - self.last_heartbeat_ns) / 1e9
-            why = interlock(step, self.limits, self.manip, self.obstacles, hb_s)
+            f_tip = self.force.magnitude_N if self.force is not None else None
+            why = interlock(step, self.limits, self.manip, self.obstacles, hb_s, f_tip)
             if why is not None:
                 self._stop(why)
             else:
@@ -476,6 +505,7 @@ class RealtimeLoop(LoopTelemetry):
         Stop: _cmd_stop,
         Reset: _cmd_reset,
         Home: _cmd_home,
+        SetEnvironment: _cmd_environment,
         Tare: _cmd_tare,
     }
 

@@ -20,6 +20,7 @@ from typing import Annotated, Any, ClassVar, Literal, NotRequired
 from pydantic import Field
 from typing_extensions import TypedDict
 
+from core.contact import ExternalLoads
 from core.obstacles import Obstacle
 from core.params import ControlSettings
 from core.planner import JointPlan
@@ -96,6 +97,7 @@ class InterlockCause(StrEnum):
     BEND_RANGE = "bend_range"
     INSERTION_RANGE = "insertion_range"
     CONTACT = "contact"
+    TIP_FORCE = "tip_force"  # the tip-force estimate above control.max_tip_force_N
     HEARTBEAT = "heartbeat"
     STALE_FBG = "stale_fbg"
     DEVICE = "device"  # a drive, the bus or the interrogator in fault
@@ -104,7 +106,14 @@ class InterlockCause(StrEnum):
 
 #: the causes that leave the drives on with the set-points held (the operator's stop, a lost
 #: operator, a contact to back out of); every other one disables them
-_HOLDING = frozenset({InterlockCause.OPERATOR, InterlockCause.HEARTBEAT, InterlockCause.CONTACT})
+_HOLDING = frozenset(
+    {
+        InterlockCause.OPERATOR,
+        InterlockCause.HEARTBEAT,
+        InterlockCause.CONTACT,
+        InterlockCause.TIP_FORCE,
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -221,6 +230,15 @@ class Home(Command):
 @dataclass(frozen=True)
 class Tare(Command):
     op: ClassVar[str] = "tare"
+
+
+@dataclass(frozen=True)
+class SetEnvironment(Command):
+    """What the simulated testbed's shaft can touch (any state: the world is not the loop's);
+    on hardware it changes nothing and says so."""
+
+    op: ClassVar[str] = "environment"
+    loads: ExternalLoads
 
 
 @dataclass(frozen=True)
@@ -361,7 +379,35 @@ class Snapshot(TypedDict):
     obstacle_distance_mm: NotRequired[float]
     fbg_stamp_ns: NotRequired[int]
     busy_ms: NotRequired[float]
-    axial_force_N: NotRequired[float | None]
+    axial_force_N: NotRequired[
+        Annotated[float | None, _d("the paper's E·A·ε₀ at the distal station, uncorrected, N")]
+    ]
+    tip_force_N: NotRequired[
+        Annotated[
+            list[float],
+            _d(
+                "the tip-force estimate (core/force.py, Kalman-filtered): (f_x, f_z), base frame, N"
+            ),
+        ]
+    ]
+    tip_force_cov_N2: NotRequired[
+        Annotated[list[float], _d("its covariance (xx, xz, zz), N², the bias part included")]
+    ]
+    tip_force_axial_N: NotRequired[
+        Annotated[float, _d("its compressive component along the tip's tangent, N")]
+    ]
+    tip_force_axial_sigma_N: NotRequired[float]
+    tip_force_lateral_N: NotRequired[
+        Annotated[float, _d("its component along the tip's in-plane normal (toward +x), N")]
+    ]
+    tip_force_lateral_sigma_N: NotRequired[float]
+    tendon_compression_N: NotRequired[
+        Annotated[float, _d("the tendons' compression at the distal station, taken out, N")]
+    ]
+    contact: NotRequired[Annotated[bool, _d("the estimate says the manipulator touches")]]
+    contact_s_mm: NotRequired[
+        Annotated[float, _d("arc length of the estimated load's point (the tip, or a side)")]
+    ]
     strain_ue: NotRequired[list[float]]
     wavelengths_nm: NotRequired[list[float]]
     critical_mm: NotRequired[list[float]]

@@ -13,6 +13,7 @@ import numpy as np
 from core.controller import Controller
 from core.fbg import LoopSensor
 from core.fbg.stations import REASON_TEXT
+from core.force import ForceEstimate
 from core.obstacles import CriticalPoint, Obstacle, critical_point_xz, obstacle_name
 from core.params import Manipulator
 from core.trajectory import TimedPath
@@ -65,6 +66,8 @@ class LoopTelemetry:
     _near: set[str]
     _dropped: dict[int, int]
     _dropped_said: dict[int, int]
+    force: ForceEstimate | None
+    _contact_said: bool
 
     def _event(self, kind: str, message: str, severity: str = "info", cause: str = "") -> None:
         raise NotImplementedError
@@ -157,6 +160,20 @@ class LoopTelemetry:
             out["measured_xz"] = np.column_stack([meas.real, meas.imag]).tolist()
             force = self.sensor.axial_force_N()  # E·A·ε₀ at the distal station (§VI-D)
             out["axial_force_N"] = force if math.isfinite(force) else None
+        fe = self.force
+        if fe is not None:
+            c = fe.covariance_N2
+            out["tip_force_N"] = [float(fe.force_N[0]), float(fe.force_N[2])]
+            out["tip_force_cov_N2"] = [float(c[0, 0]), float(c[0, 2]), float(c[2, 2])]
+            out["tip_force_axial_N"] = fe.axial_N
+            out["tip_force_axial_sigma_N"] = fe.axial_sigma_N
+            out["tip_force_lateral_N"] = fe.lateral_N
+            out["tip_force_lateral_sigma_N"] = fe.lateral_sigma_N
+            if math.isfinite(fe.tendon_compression_N):
+                out["tendon_compression_N"] = fe.tendon_compression_N
+            out["contact"] = fe.in_contact
+            out["contact_s_mm"] = fe.load_s_mm
+            self._say_contact(fe)
         if ctl is not None:
             out["bend_deg"] = np.degrees(ctl.q[1:]).tolist()
             # the model backbone at ≤ 100 Hz (one more forward kinematics per tick otherwise)
@@ -216,6 +233,23 @@ class LoopTelemetry:
             for k, r in sorted(now.items())
         )
         self._event("sensing", f"FBG stations dropped (shape from the others): {text}", "warning")
+
+    def _say_contact(self, fe: ForceEstimate) -> None:
+        """An event when the tip-force estimate's contact alarm rises or clears."""
+        if fe.in_contact == self._contact_said:
+            return
+        self._contact_said = fe.in_contact
+        if not fe.in_contact:
+            self._event("contact", "contact released: the tip-force estimate reads free space")
+            return
+        at_tip = fe.load_s_mm >= self.manip.length_mm - 1e-6
+        where = "at the tip" if at_tip else f"{fe.load_s_mm:.0f} mm along the shaft"
+        two_sigma = 2.0 * max(fe.axial_sigma_N, fe.lateral_sigma_N)
+        self._event(
+            "contact",
+            f"contact: {fe.magnitude_N:.2f} N {where} (±{two_sigma:.2f} N at 2σ)",
+            "warning",
+        )
 
     def _warn_proximity(self, cp: CriticalPoint) -> None:
         """A warning once per approach closer than ε (armed, running, done), and once per

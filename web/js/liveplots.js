@@ -16,9 +16,7 @@ export const plots = {
   }),
   bend: null,
   tension: null,
-  force: new LivePlot($("p-force"), {
-    title: "tip force (axial, E·A·ε₀)", unit: "N", series: [{ label: "F", color: "#f2c94c" }], minSpan: 0.2, decimals: 3,
-  }),
+  force: null,
   strain: null,
   loop: new LivePlot($("p-loop"), {
     title: "loop", unit: "ms",
@@ -26,6 +24,20 @@ export const plots = {
   }),
 };
 export function makeShapePlots(ws) {
+  // the tip-force estimate (core/force.py): axial (pushing on the tip) and lateral, each with
+  // its ±2σ band; the interlock's bound red dashed
+  const maxF = ws.max_tip_force_N;
+  const band = () => ({ label: "", color: "rgba(0,0,0,0)", width: 0 });
+  plots.force = new LivePlot($("p-force"), {
+    title: "tip force", unit: `N (${ws.force_filter || "filtered"}; ±2σ shaded; limit ${maxF} N)`,
+    series: [
+      { label: "axial", color: "#f2c94c" }, { label: "lateral", color: "#4cc9f0" },
+      band(), band(), band(), band(),
+    ],
+    bands: [[3, 4, "rgba(242, 201, 76, 0.22)"], [5, 6, "rgba(76, 201, 240, 0.22)"]],
+    minSpan: 0.1, decimals: 3, hideValuesAfter: 2,
+    limits: () => [maxF, -maxF],
+  });
   const maxBend = ws.max_bend_deg;
   plots.bend = new LivePlot($("p-bend"), {
     title: "bend angle per segment", unit: `deg (range ±${maxBend}°)`,
@@ -61,10 +73,17 @@ export function plotRows(f) {
     dist: [f.obstacle_distance_mm ?? null],
     bend: f.bend_deg || [],
     tension: [...(f.tension_feedback_N || []), ...(f.tension_N || [])],
-    force: [f.axial_force_N ?? null],
+    force: forceRows(f),
     strain: f.strain_ue || [],
     loop: [f.period_ms ?? null, f.busy_ms ?? null],
   };
+}
+/** The force panel's row: axial, lateral, then each one's ±2σ (null where there is none). */
+function forceRows(f) {
+  const a = f.tip_force_axial_N, l = f.tip_force_lateral_N;
+  if (a == null || l == null) return [null, null, null, null, null, null];
+  const sa = 2 * (f.tip_force_axial_sigma_N ?? 0), sl = 2 * (f.tip_force_lateral_sigma_N ?? 0);
+  return [a, l, a + sa, a - sa, l + sl, l - sl];
 }
 export function pushFrame(f, t_s) {
   const rows = plotRows(f);

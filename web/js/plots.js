@@ -92,6 +92,7 @@ export class LivePlot {
    *          minSpan?: number, band?: () => number|null, decimals?: number,
    *          limits?: () => number[], rangeWith?: () => number[]}} spec
    *   ``limits``: values drawn as red dashed lines (a bound the loop enforces) when in view;
+   *   ``bands``: [upper, lower, fill] series pairs (1-based) shaded between (a ±2σ band);
    *   ``rangeWith``: values the y range always includes (0 and a limit, say).
    */
   constructor(el, spec) {
@@ -152,7 +153,9 @@ export class LivePlot {
       },
       // times relative to the newest sample (at the redraw): a plot scrolled back reads −12 s … −2 s
       axes: [{ ...AXIS, size: 22, values: (u, v) => v.map((x) => `${Math.round(x - this.tDrawn) || 0}s`) }, { ...AXIS, size: yAxisSize }],
-      series: [{}, ...spec.series.map((s) => ({ label: s.label, stroke: s.color, width: 1, dash: s.dash, points: { show: false } }))],
+      series: [{}, ...spec.series.map((s) => ({ label: s.label, stroke: s.color, width: s.width ?? 1, dash: s.dash, points: { show: false } }))],
+      // ``bands``: [upper, lower, fill] series (1-based) shaded between (a ±2σ band)
+      bands: (spec.bands ?? []).map(([hi, lo, fill]) => ({ series: [hi, lo], fill })),
       hooks: {
         drawClear: spec.band ? [(u) => this.drawBand(u)] : [],
         draw: spec.limits ? [(u) => this.drawLimits(u)] : [],

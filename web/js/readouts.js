@@ -62,5 +62,16 @@ export function renderReadouts(m, ws) {
   setMeter("tension", "tension", top, 0, maxT * 1.05,
     top == null ? "—" : `max ${top.toFixed(1)} N (T${k + 1}${Tfb[k] != null && m.tension_N ? `, measured ${Tfb[k].toFixed(1)}` : ""}) / ${maxT} N`,
     { lims: [maxT], mark: m.tension_N && Tfb[k] != null ? Tfb[k] : null });
+  // the tip-force estimate's magnitude against the interlock's bound; CONTACT while the
+  // estimate's alarm is up (and where: the tip, or along the shaft)
+  const fa = m.tip_force_axial_N, fl = m.tip_force_lateral_N;
+  const maxF = ws.max_tip_force_N;
+  if (fa != null && fl != null && maxF) {
+    const mag = Math.hypot(fa, fl);
+    const where = m.contact_s_mm != null && m.contact_s_mm < ws.length_mm - 1e-6 ? ` at ${m.contact_s_mm.toFixed(0)} mm` : " at the tip";
+    setMeter("force", "tip force", mag, 0, maxF * 1.05,
+      `${mag.toFixed(3)} N${m.contact ? ` · CONTACT${where}` : ""} / ${maxF} N`, { lims: [maxF] });
+    meters.force.val.classList.toggle("alarm", !!m.contact);
+  }
 }
 

@@ -59,7 +59,16 @@
  * @property {number} [obstacle_distance_mm]
  * @property {number} [fbg_stamp_ns]
  * @property {number} [busy_ms]
- * @property {number} [axial_force_N]
+ * @property {number} [axial_force_N] the paper's E·A·ε₀ at the distal station, uncorrected, N
+ * @property {number[]} [tip_force_N] the tip-force estimate (core/force.py, Kalman-filtered): (f_x, f_z), base frame, N
+ * @property {number[]} [tip_force_cov_N2] its covariance (xx, xz, zz), N², the bias part included
+ * @property {number} [tip_force_axial_N] its compressive component along the tip's tangent, N
+ * @property {number} [tip_force_axial_sigma_N]
+ * @property {number} [tip_force_lateral_N] its component along the tip's in-plane normal (toward +x), N
+ * @property {number} [tip_force_lateral_sigma_N]
+ * @property {number} [tendon_compression_N] the tendons' compression at the distal station, taken out, N
+ * @property {boolean} [contact] the estimate says the manipulator touches
+ * @property {number} [contact_s_mm] arc length of the estimated load's point (the tip, or a side)
  * @property {number[]} [strain_ue]
  * @property {number[]} [wavelengths_nm]
  * @property {number[]} [critical_mm]
@@ -68,4 +77,4 @@
  */
 
 /** The fields of a Telemetry message, in the model's order. */
-export const TELEMETRY_FIELDS = Object.freeze(["tick", "stamp_ns", "state", "reason", "mode", "t_run_s", "period_ms", "exec_ms", "overruns", "fbg_age_ms", "pull_in_mm", "insertion_mm", "feedback_mm", "tension_feedback_N", "measured_xz", "model_xz", "bend_deg", "bend_measured_deg", "duration_s", "ramp_mm_to_go", "paused", "phase", "reference_mm", "tip_mm", "error_mm", "tension_N", "avoidance", "obstacle_distance_mm", "fbg_stamp_ns", "busy_ms", "axial_force_N", "strain_ue", "wavelengths_nm", "critical_mm", "d0_mm", "trust"]);
+export const TELEMETRY_FIELDS = Object.freeze(["tick", "stamp_ns", "state", "reason", "mode", "t_run_s", "period_ms", "exec_ms", "overruns", "fbg_age_ms", "pull_in_mm", "insertion_mm", "feedback_mm", "tension_feedback_N", "measured_xz", "model_xz", "bend_deg", "bend_measured_deg", "duration_s", "ramp_mm_to_go", "paused", "phase", "reference_mm", "tip_mm", "error_mm", "tension_N", "avoidance", "obstacle_distance_mm", "fbg_stamp_ns", "busy_ms", "axial_force_N", "tip_force_N", "tip_force_cov_N2", "tip_force_axial_N", "tip_force_axial_sigma_N", "tip_force_lateral_N", "tip_force_lateral_sigma_N", "tendon_compression_N", "contact", "contact_s_mm", "strain_ue", "wavelengths_nm", "critical_mm", "d0_mm", "trust"]);
