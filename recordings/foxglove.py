@@ -14,6 +14,7 @@ recorder's thread by the channel's ``encode``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -56,6 +57,13 @@ class Scene:
     model_xz: Sequence[Sequence[float]] | None = None
     obstacles: Sequence[tuple[Sequence[float], float]] = field(default_factory=tuple)
     reference_xz: Sequence[float] | None = None
+    #: the tip-force estimate as an arrow: its tail and its head (the load's point), x–z mm,
+    #: and whether the contact alarm is up (red) or not (yellow)
+    force_arrow: tuple[Sequence[float], Sequence[float], bool] | None = None
+
+
+_FORCE_RGBA = (0.98, 0.86, 0.16, 1.0)
+_CONTACT_RGBA = (1.0, 0.24, 0.24, 1.0)
 
 
 def _channel(cls: Any, encode: Any) -> ChannelSpec:
@@ -114,6 +122,20 @@ def scene_update(log_time_ns: int, scene: Scene) -> SceneUpdate:
         s.pose.orientation.w = 1.0
         s.size.x = s.size.y = s.size.z = 0.002
         _set_rgba(s.color, _REFERENCE_RGBA)
+    if scene.force_arrow is not None:
+        tail, head, contact = scene.force_arrow
+        dx, dz = (head[0] - tail[0]) / 1000.0, (head[1] - tail[1]) / 1000.0
+        length = math.hypot(dx, dz)
+        if length > 1e-9:
+            a = entity("tip_force").arrows.add()
+            _set_xz(a.pose.position, tail)
+            # an arrow points along its pose's +x: turn +x about y onto (dx, 0, dz)
+            half = 0.5 * math.atan2(-dz, dx)
+            a.pose.orientation.w, a.pose.orientation.y = math.cos(half), math.sin(half)
+            a.head_length = min(0.003, 0.4 * length)
+            a.shaft_length = length - a.head_length
+            a.shaft_diameter, a.head_diameter = 0.0012, 0.003
+            _set_rgba(a.color, _CONTACT_RGBA if contact else _FORCE_RGBA)
     return msg
 
 

@@ -5,8 +5,10 @@ left open."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
+import math
 import platform
 import re
 import threading
@@ -215,7 +217,11 @@ class SessionStore:
             self._last_scene_ns = t
             obs = [(o["center_mm"], o["radius_mm"]) for o in obstacles.values()]
             scene = Scene(
-                snap.get("measured_xz"), snap.get("model_xz"), obs, snap.get("reference_mm")
+                snap.get("measured_xz"),
+                snap.get("model_xz"),
+                obs,
+                snap.get("reference_mm"),
+                force_arrow(snap),
             )
             rec.put("/scene", t, scene)
             for topic, pts in (
@@ -229,6 +235,30 @@ class SessionStore:
             )
             if tip is not None:
                 rec.put("/tip", t, tip)
+
+
+#: the recorded tip-force arrow's length per newton, mm/N (as the 3-D view's)
+FORCE_MM_PER_N = 50.0
+
+
+def force_arrow(snap: dict[str, Any]) -> tuple[list[float], list[float], bool] | None:
+    """The tip-force estimate of a snapshot as the scene's arrow: ending at the load's point on
+    the measured backbone (the tip, or the located side contact), ``FORCE_MM_PER_N`` long."""
+    f, pts = snap.get("tip_force_N"), snap.get("measured_xz")
+    if f is None or not pts:
+        return None
+    s_load = snap.get("contact_s_mm")
+    k = len(pts) - 1
+    if s_load is not None:
+        L = _backbone_length(pts)
+        k = min(round(float(s_load) / L * (len(pts) - 1)), len(pts) - 1) if L > 0 else k
+    head = [float(pts[k][0]), float(pts[k][1])]
+    tail = [head[0] - FORCE_MM_PER_N * float(f[0]), head[1] - FORCE_MM_PER_N * float(f[1])]
+    return tail, head, bool(snap.get("contact"))
+
+
+def _backbone_length(pts: list[list[float]]) -> float:
+    return float(sum(math.dist(a, b) for a, b in itertools.pairwise(pts)))
 
 
 def interlock_limits(manip: Manipulator, limits: LoopLimits) -> dict[str, Any]:
