@@ -48,6 +48,9 @@ CHI2_CONTACT = 13.8
 CONTACT_SAMPLES = 3
 #: how much better (in χ²) a load on the shaft's side must fit than one at the tip to be taken
 LOCATE_CHI2 = 16.0
+#: while the tip does not explain the strains, the whole shaft is searched every this many
+#: samples (the point found is kept in between: a contact moves little in 0.1 s)
+LOCATE_EVERY = 10
 
 
 def guide_bounds_mm(manip: Manipulator) -> Array:
@@ -154,6 +157,7 @@ class TipForceEstimator:
         self._P = (1.0, 0.0, 1.0)  # N² (11, 12, 22): know nothing at first
         self._Rb = (0.0, 0.0, 0.0)  # the bias part of the last sample's covariance
         self._load_s = self.L
+        self._search_in = 0  # samples until the next search along the shaft
         self._vb_axial: list[float] = []
         self._grid_key: tuple[int, float, float] | None = None
         S = self.stations_mm.size
@@ -307,10 +311,21 @@ class TipForceEstimator:
         chi2 = math.nan
         if len(st) >= 2:
             fit = self._fit_at(st, vb_axial, X[-1], Z[-1], self.L)
-            if fit[3] > LOCATE_CHI2 or self._load_s < self.L:
+            if fit[3] <= LOCATE_CHI2:
+                self._load_s = self.L  # the tip explains it: no search
+            elif self._search_in <= 0:
                 fit = self._locate(nodes, s, st, vb_axial, fit)
+                self._search_in = LOCATE_EVERY
             else:
-                self._load_s = self.L
+                # between searches: the last point found, if it still fits clearly better
+                self._search_in -= 1
+                if self._load_s < self.L:
+                    j = int(np.clip(np.searchsorted(s, self._load_s), 0, s.size - 1))
+                    side = self._fit_at(st, vb_axial, X[j], Z[j], float(s[j]))
+                    if fit[3] - side[3] > LOCATE_CHI2:
+                        fit = side
+                    else:
+                        self._load_s = self.L
             raw, Rw, Rb, chi2 = fit[0], fit[1], fit[2], fit[4]
             self._Rb = Rb
             # K = P (P + R)⁻¹; F += K (raw − F); P = (I − K) P

@@ -153,6 +153,43 @@ def _per_s(run: Any, items: int, repeats: int) -> float:
     return float(np.median(rates))
 
 
+def _force_per_s(samples: int, repeats: int) -> float:
+    """Samples/s of the actuation-aware tip-force estimate (core/force.py) alone, on a stream
+    of the simulated testbed bending (tendon friction, FBG noise), the station fits and the
+    reconstructed shapes computed beforehand (the loop's sense phase makes them anyway)."""
+    from core.fbg import LoopSensor
+    from core.force import TipForceEstimator
+    from core.tendons import TendonModel
+    from drivers.sim.testbed import SimTestbed
+
+    manip = testbed()
+    sim, sensor, tm = SimTestbed(manip, seed=2), LoopSensor(manip, planar=True), TendonModel(manip)
+    rows = []
+    for k in range(samples):
+        t = k / 100.0
+        bends = np.radians(25.0) * np.sin(2 * np.pi * 0.1 * t) * np.array([1.0, -1.0])
+        shape = sim.apply(tm.for_bends(bends).pull_in_mm, 0.0)
+        nodes = sensor.points_xz(sim.strains_ue())
+        rows.append(
+            (
+                sensor.last_kappa_y.copy(),
+                sensor.last_station_axial_ue.copy(),
+                sensor.last_valid.copy(),
+                nodes,
+                shape.tension_motor_N.copy(),
+                sim.u.copy(),
+            )
+        )
+    s_nodes = sensor.s_nodes_mm
+
+    def run() -> None:
+        est = TipForceEstimator(manip)
+        for kap, ax, ok, nodes, T, u in rows:
+            est.update(kap, ax, ok, nodes, s_nodes, T, u)
+
+    return _per_s(run, samples, repeats)
+
+
 def bench_fbg(
     samples: int = 1000, batch: int = 20000, repeats: int = 3, noise_ue: float = 10.0
 ) -> dict[str, Any]:
@@ -193,12 +230,16 @@ def bench_fbg(
         rec.reconstruct(stream[:10])
         out["model_per_s"] = _per_s(lambda: rec.reconstruct(stream), samples, repeats)
         base["model"] = _model_baseline(manip, stream[:30])
+        out["force_per_s"] = _force_per_s(samples, repeats)
         out["baseline_per_s"] = base
         out["ratio"] = {m: out[f"{m}_per_s"] / base[m] for m in ("interp", "paper", "model")}
+        # the loop's tip-force estimate against today's model fit (its loads: a tip force)
+        out["ratio"]["force_vs_model"] = out["force_per_s"] / out["model_per_s"]
         out["baseline_names"] = {
             "interp": "interp, one sample per call in a Python loop",
             "paper": "paper, one sample per call in a Python loop",
             "model": "scipy least_squares (FD Jacobian) around a warm rigid-link statics solve",
+            "force_vs_model": "the loop's tip-force estimate against the model method's fit",
         }
         out["cpus"] = 1 if affinity else os.cpu_count()
         return out
@@ -269,6 +310,32 @@ def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
             ctl.step_xz(8.0, ref, vel, meas, rec.s_nodes_mm)
             if k >= 50:
                 times.append((time.perf_counter() - t0) * 1e3)
+        # the same tick with the tip-force estimate (core/force.py) after the sense: every
+        # tick (the loop up to 100 Hz) and every 10th (the loop at 1 kHz: 100 Hz estimates)
+        from core.force import TipForceEstimator
+
+        est = TipForceEstimator(manip)
+        T_fb = np.full(ctl.tendons.arm.shape[0], ctl.tendons.pretension_N)
+        u_fb = np.zeros(ctl.tendons.arm.shape[0])
+        with_force: dict[int, list[float]] = {1: [], 10: []}
+        for every, out_t in with_force.items():
+            for k in range(ticks + 50):
+                ctl.reset(q0)
+                t0 = time.perf_counter()
+                meas = rec.points_xz(strains[k % len(strains)], q0[0])
+                if k % every == 0:
+                    est.update(
+                        rec.last_kappa_y,
+                        rec.last_station_axial_ue,
+                        rec.last_valid,
+                        meas,
+                        rec.s_nodes_mm,
+                        T_fb,
+                        u_fb,
+                    )
+                ctl.step_xz(8.0, ref, vel, meas, rec.s_nodes_mm)
+                if k >= 50:
+                    out_t.append((time.perf_counter() - t0) * 1e3)
         if gc_was_enabled:
             gc.enable()
         from core.fbg import Reconstructor
@@ -325,6 +392,9 @@ def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
             "baseline_p50_ms": b50,
             "baseline_p99_ms": float(np.percentile(base, 99)),
             "ratio": b50 / p50,
+            "tick_with_force_p50_ms": float(np.percentile(with_force[1], 50)),
+            "tick_with_force_p99_ms": float(np.percentile(with_force[1], 99)),
+            "tick_force_every_10th_p99_ms": float(np.percentile(with_force[10], 99)),
             "baseline_name": "full 3-D FBG reconstruction (2 mm), scipy svd DLS, general 3-D "
             "Jacobian, scipy nnls tensions",
         }

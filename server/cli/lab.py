@@ -135,6 +135,10 @@ def cmd_bench_fbg(args: argparse.Namespace) -> int:
             f"{res['baseline_per_s'][m]:9.0f}/s ({res['baseline_names'][m]})  "
             f"ratio {res['ratio'][m]:.1f}x"
         )
+    print(
+        f"  tip force (actuation-aware, core/force.py) {res['force_per_s']:10.0f} samples/s   "
+        f"{res['ratio']['force_vs_model']:.1f}x the model method's fit"
+    )
     return 0
 
 
@@ -151,6 +155,14 @@ def cmd_bench_control(args: argparse.Namespace) -> int:
     print(f"  Tendril   p50 {res['tick_p50_ms']:.3f} ms   p99 {res['tick_p99_ms']:.3f} ms")
     print(f"  baseline  p50 {res['baseline_p50_ms']:.3f} ms   ({res['baseline_name']})")
     print(f"  ratio     {res['ratio']:.1f}x")
+    print(
+        f"  with the tip-force estimate every tick (≤ 100 Hz)  p50 "
+        f"{res['tick_with_force_p50_ms']:.3f} ms   p99 {res['tick_with_force_p99_ms']:.3f} ms"
+    )
+    print(
+        f"  … every 10th tick (the loop at 1 kHz)           p99 "
+        f"{res['tick_force_every_10th_p99_ms']:.3f} ms"
+    )
     return 0
 
 
