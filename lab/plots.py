@@ -155,3 +155,68 @@ def plot_validation(run: object, folder: Path) -> list[Path]:
     fig.savefig(path)
     plt.close(fig)
     return [path]
+
+
+def plot_force(runs: dict[str, Any], name: str, folder: Path) -> list[Path]:
+    """Fig. 14-style panels per mode: the simulated force sensor's truth against the tip-force
+    estimate with its ±2σ band, axial (pushing on the tip) and lateral; the paper's tared
+    E·A·ε₀ (uncorrected, 0.2 s moving average) beside the axial for comparison."""
+    plt = _pyplot()
+
+    paths = []
+    for mode, run in runs.items():
+        a = run.force.arrays()
+        if a["t_s"].size == 0:
+            continue
+        t = a["t_s"]
+        fig, axes = plt.subplots(2, 1, figsize=(7.2, 5.6), dpi=120, sharex=True)
+        for ax, key, label in (
+            (axes[0], "axial", "axial (pushing on the tip)"),
+            (axes[1], "lateral", "lateral (in-plane normal, +x side)"),
+        ):
+            est, sig = a[f"{key}_N"], a[f"{key}_sigma_N"]
+            ax.fill_between(
+                t,
+                est - 2 * sig,
+                est + 2 * sig,
+                color="tab:blue",
+                alpha=0.25,
+                lw=0,
+                label="estimate ± 2σ",
+            )
+            ax.plot(t, est, color="tab:blue", lw=1, label="estimate (Kalman-filtered)")
+            ax.plot(t, a[f"true_{key}_N"], "k--", lw=1.2, label="force sensor (simulated truth)")
+            if key == "axial":
+                ax.plot(
+                    t,
+                    run.force.uncompensated_axial_N(),
+                    color="tab:orange",
+                    lw=0.8,
+                    alpha=0.8,
+                    label="E·A·ε₀, tared (the paper's, uncorrected)",
+                )
+            contact = a["in_contact"] > 0.5
+            if contact.any():
+                ax.fill_between(
+                    t,
+                    0,
+                    1,
+                    where=contact,
+                    transform=ax.get_xaxis_transform(),
+                    color="tab:red",
+                    alpha=0.08,
+                    lw=0,
+                    label="contact alarm",
+                )
+            ax.set_ylabel(f"{label} (N)")
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize=7, loc="upper left")
+        axes[1].set_xlabel("time (s)")
+        axes[0].set_title(f"{name}, {mode}: tip force, estimate vs truth (cf. Fig. 14)")
+        fig.tight_layout()
+        path = folder / f"{name}-{mode}-force.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path)
+        plt.close(fig)
+        paths.append(path)
+    return paths

@@ -71,6 +71,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             paths = plot_tracking(
                 {m: r[0] for m, r in runs.items()}, sc, sc.control.avoidance_distance_mm, folder
             )
+            if not sc.loads.empty:  # a scenario the shaft can touch: Fig. 14-style panels
+                from lab.plots import plot_force
+
+                paths += plot_force({m: r[0] for m, r in runs.items()}, sc.name, folder)
         for p in paths:
             print(f"figure written to {p}", file=sys.stderr)
     if args.json:
