@@ -24,8 +24,8 @@ squares per sample, with the actuation taken out (planar: bends about body y, lo
   the shaft's side is located between stations and its force estimated there;
 * a Kalman filter on F (random walk, ``force_filter_N_per_sqrt_s``) that averages the white
   part; the covariance it reports adds the bias part back, which no filter averages down. That
-  is the estimate the console shows; contact when F is significant (its Mahalanobis norm beyond
-  the χ² bound) and above ``force_contact_N`` for ``CONTACT_SAMPLES`` samples in a row.
+  is the estimate the console shows; contact when F is significant along its own direction
+  (``Z_CONTACT`` σ) and above ``force_contact_N`` for ``CONTACT_SAMPLES`` samples in a row.
 """
 
 from __future__ import annotations
@@ -42,8 +42,10 @@ from core.tendons import TendonModel
 
 __all__ = ["ForceEstimate", "TipForceEstimator", "guide_bounds_mm"]
 
-#: χ² (2 dof) bound of the contact test: 99.9 % of free-space samples stay under it
-CHI2_CONTACT = 13.8
+#: the contact test: the force's magnitude over its σ along its own direction beyond this
+#: (3.3σ: 99.95 % of free-space samples stay under it, one-sided), and below Z_RELEASE to clear
+Z_CONTACT = 3.3
+Z_RELEASE = 1.65
 #: samples in a row the test must pass to raise (or fail to clear) the contact alarm
 CONTACT_SAMPLES = 3
 #: how much better (in χ²) a load on the shaft's side must fit than one at the tip to be taken
@@ -347,14 +349,19 @@ class TipForceEstimator:
         self.F = np.array([fx, fz])
         rb = self._Rb
         c11, c12, c22 = p11 + rb[0], p12 + rb[1], p22 + rb[2]
-        det = c11 * c22 - c12 * c12
-        m2 = (c22 * fx * fx - 2 * c12 * fx * fz + c11 * fz * fz) / det
         mag = math.hypot(fx, fz)
+        # significance along the force's own direction (a vector test would let a tiny but
+        # sharply known lateral part carry a noisy axial one over the floor)
+        if mag > 0.0:
+            ux, uz = fx / mag, fz / mag
+            z_dir = mag / math.sqrt(ux * ux * c11 + 2 * ux * uz * c12 + uz * uz * c22)
+        else:
+            z_dir = 0.0
         # debounced: CONTACT_SAMPLES samples in a row to raise the alarm, or to clear it
         if self._contact:
-            flip = not (m2 > 0.25 * CHI2_CONTACT and mag > 0.5 * self.contact_N)
+            flip = not (z_dir > Z_RELEASE and mag > 0.5 * self.contact_N)
         else:
-            flip = m2 > CHI2_CONTACT and mag > self.contact_N
+            flip = z_dir > Z_CONTACT and mag > self.contact_N
         self._flips = self._flips + 1 if flip else 0
         if self._flips >= CONTACT_SAMPLES:
             self._contact, self._flips = not self._contact, 0

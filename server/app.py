@@ -226,7 +226,10 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
 
     @api.get("/obstacles")
     def get_obstacles(console: C) -> dict[str, Any]:
-        return {"obstacles": console.plan["obstacles"]}
+        """The plan's obstacles, and the compliant bodies a loaded scenario put in the
+        simulated testbed's world (``environment``: planes and circles, core/contact.py)."""
+        env = (console.plan.get("environment") or {}).get("environment", [])
+        return {"obstacles": console.plan["obstacles"], "environment": env}
 
     @api.get("/scenarios")
     def scenarios() -> dict[str, list[str]]:

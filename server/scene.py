@@ -133,6 +133,10 @@ class Scene3D:
             visible=False,
         )
         self.force_label = s.add_label("/tip_force/label", "", position=(0.0, 0.0, 0.0))
+        self.env = s.add_line_segments(
+            "/environment", np.zeros((1, 2, 3)), (143, 209, 158), thickness=0.0008, visible=False
+        )
+        self._env_drawn: Any = None
         self.replay_label = s.add_label("/replay_label", "", position=(0.0, 0.0, 0.2))
         stations = [st for st in console.manip.fbg.stations_mm]
         self.stations = [
@@ -239,6 +243,7 @@ class Scene3D:
                     if (live or {}).get("state") == "idle":
                         t = 0.0  # idle: the plan's positions (a reset puts them back)
                     self._sync_obstacles(self.console.plan["obstacles"], t, False)
+                self._environment(self.console.plan.get("environment") or {})
                 traj = self.console.plan["trajectory"]
                 if traj is not None and traj is not last_traj and len(traj["waypoints_mm"]) >= 2:
                     self.path.points = _strip(_xz3(traj["waypoints_mm"]))
@@ -294,6 +299,31 @@ class Scene3D:
             if close
             else ""
         )
+
+    def _environment(self, env: dict[str, Any]) -> None:
+        """A loaded scenario's compliant bodies (a spring's face, a disc) as green outlines."""
+        bodies = env.get("environment", [])
+        if bodies is self._env_drawn:
+            return
+        self._env_drawn = bodies
+        segs = []
+        for b in bodies:
+            if b["shape"] == "circle":
+                c, r = np.asarray(b["center_mm"], float), float(b["radius_mm"])
+                a = np.linspace(0.0, 2 * np.pi, 49)
+                ring = c + r * np.stack([np.cos(a), np.sin(a)], axis=1)
+                segs.append(_strip(_xz3(ring)))
+            else:
+                p, n = np.asarray(b["point_mm"], float), np.asarray(b["normal"], float)
+                w = float(b.get("half_width_mm") or 0.0) or 100.0
+                along = np.array([n[1], -n[0]])
+                face = np.stack([p + w * along, p - w * along])
+                back = face - 6.0 * n
+                segs.append(_strip(_xz3(np.concatenate([face, back[::-1], face[:1]]))))
+        self.env.points = (
+            np.concatenate(segs).astype(np.float32) if segs else np.zeros((1, 2, 3), np.float32)
+        )
+        self.env.visible = bool(segs)
 
     def _tip_force(self, snap: dict[str, Any]) -> None:
         """The tip-force estimate (core/force.py) as an arrow ending at its load's point (the

@@ -15,6 +15,7 @@ export class XZCanvas {
     this.preview = null; // {points_mm, ok}
     this.applied = null; // points of the applied path
     this.obstacles = {}; // id → {center_mm, radius_mm, velocity_mm_per_s, name}
+    this.environment = []; // a scenario's compliant bodies (plane | circle): drawn, not edited
     this.frame = null; // newest telemetry or replay frame
     this.workspace = [];
     this.eps = 5;
@@ -211,6 +212,7 @@ export class XZCanvas {
     // obstacles move with the run's time and stay where the run ended or stopped (a replayed
     // frame too: where the obstacle was then)
     const t = f ? f.t_run_s || 0 : 0;
+    for (const env of this.environment) this.body(env);
     for (const [id, ob] of Object.entries(this.obstacles)) this.obstacle(id, ob, t);
     if (this.drag && this.drag.kind === "new-ob") {
       this.obstacle(null, { center_mm: this.drag.center, radius_mm: this.drag.radius, velocity_mm_per_s: [0, 0] }, 0);
@@ -285,6 +287,45 @@ export class XZCanvas {
     }
     this.ctx = main;
     return layer;
+  }
+
+  /** A compliant body the shaft can touch (a spring's face, a disc): green-grey, hatched on
+   * its inside, with its stiffness. */
+  body(env) {
+    const g = this.ctx;
+    g.save();
+    g.strokeStyle = "#8fd19e";
+    g.fillStyle = "rgba(143, 209, 158, 0.16)";
+    g.lineWidth = 2;
+    let label;
+    if (env.shape === "circle") {
+      const [x, y] = this.toPx(env.center_mm);
+      g.beginPath();
+      g.arc(x, y, env.radius_mm * this.scale, 0, 2 * Math.PI);
+      g.fill();
+      g.stroke();
+      label = [x, y];
+    } else {
+      const [px, pz] = env.point_mm, [nx, nz] = env.normal;
+      const w = env.half_width_mm > 0 ? env.half_width_mm : 400;
+      const a = [px + nz * w, pz - nx * w], b = [px - nz * w, pz + nx * w];
+      const depth = Math.min(w, 6);
+      const back = (p) => [p[0] - nx * depth, p[1] - nz * depth];
+      const pts = [a, b, back(b), back(a)].map((p) => this.toPx(p));
+      g.beginPath();
+      pts.forEach(([x, y], i) => (i ? g.lineTo(x, y) : g.moveTo(x, y)));
+      g.closePath();
+      g.fill();
+      g.beginPath();
+      g.moveTo(...pts[0]);
+      g.lineTo(...pts[1]);
+      g.stroke();
+      label = this.toPx([px - nx * depth, pz - nz * depth]);
+    }
+    g.fillStyle = "#bfe8c8";
+    g.font = "10px system-ui";
+    g.fillText(`${env.stiffness_N_per_mm} N/mm`, label[0] + 4, label[1] + 3);
+    g.restore();
   }
 
   obstacle(id, ob, t) {

@@ -117,6 +117,7 @@ export async function syncPlan(force = false) {
   const [traj, obs] = await Promise.all([api.get("/trajectory").catch(() => null), api.get("/obstacles").catch(() => null)]);
   if (!traj || !obs) return;
   if (!canvas.drag) canvas.obstacles = structuredClone(obs.obstacles);
+  canvas.environment = obs.environment || [];
   const editing = $("obstacle-edit").dataset.id;
   if (!$("obstacle-edit").hidden && !(editing in obs.obstacles)) $("obstacle-edit").hidden = true; // its obstacle is gone
   const key = JSON.stringify(traj.trajectory);
