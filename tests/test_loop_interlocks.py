@@ -287,6 +287,56 @@ def test_contact_with_a_moving_obstacle_stops_the_run_and_names_it(rig: Any) -> 
     assert stop["cause"] == "contact" and stop["message"] == rig.loop.reason
 
 
+def test_pushing_into_a_spring_raises_the_contact_alarm_and_the_tip_force_interlock(
+    rig: Any,
+) -> None:
+    """A spring's face 1 mm beyond the shaft's reach put into the simulated world, the tip
+    driven into it by insertion: the loop's tip-force estimate reads free space first, then
+    a contact event, then the tip-force interlock stops the run with the set-points held."""
+    from core.contact import Environment, ExternalLoads
+    from core.trajectory import timed_path
+
+    face = Environment("plane", (0.0, 162.0), 1.0, normal=(0.0, -1.0), name="spring")
+    assert rig.command("environment", loads=ExternalLoads((face,)))["simulated"] is True
+    path = timed_path("polyline", np.array([[0, 0, 160.0], [0, 0, 170.0]]), 2.0, (0.5, 0.5))
+    rig.start(path)
+    ticks: list[Any] = []
+    for _ in range(600):
+        if rig.loop.state != "running":
+            break
+        rig.tick()
+        ticks.append(next(p for k, p in reversed(rig.out) if k == "tick"))
+    assert rig.loop.state == "stopped", rig.loop.reason
+    assert rig.loop.reason.startswith("tip force "), rig.loop.reason
+    assert "control.max_tip_force_N" in rig.loop.reason
+    stop = next(p for k, p in rig.out if k == "event" and p["kind"] == "stopped")
+    assert stop["cause"] == "tip_force"
+    assert all(rig.drives_enabled())  # held, to back out of the contact
+    early = [t for t in ticks if t["t_run_s"] < 0.4]  # the dwell: free space
+    assert early and all(not t["contact"] for t in early)
+    assert all(abs(t["tip_force_axial_N"]) < 4 * t["tip_force_axial_sigma_N"] + 0.01 for t in early)
+    events = [p for k, p in rig.out if k == "event" and p["kind"] == "contact"]
+    assert (
+        events
+        and events[0]["message"].startswith("contact: ")
+        and "at the tip" in events[0]["message"]
+    )
+    last = ticks[-1]
+    assert last["contact"] and last["tip_force_axial_N"] > 0.4  # pushing on the tip
+    assert abs(last["tip_force_lateral_N"]) < 0.05
+
+
+def test_the_environment_command_names_a_bad_body() -> None:
+    """The loop's environment command takes parsed loads; a scenario's bad body is refused
+    where it is parsed, naming its field (core/scenario.loads_from_dict)."""
+    from core.errors import ParameterError
+    from core.scenario import loads_from_dict
+
+    with pytest.raises(ParameterError) as e:
+        loads_from_dict({"environment": [{"shape": "plane", "point_mm": [0, 1]}]})
+    assert e.value.field == "environment[0].normal"
+
+
 def test_arm_refuses_a_ramp_that_would_sweep_through_an_obstacle(rig: Any) -> None:
     """Left bent after a stop, the shaft would sweep through an obstacle placed between it and
     the straight start pose: arm is refused, naming it; moved away, arm goes."""

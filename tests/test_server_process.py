@@ -137,3 +137,76 @@ def test_schemathesis_all_checks_pass_on_every_endpoint(tmp_path: Path) -> None:
         srv.proc.send_signal(signal.SIGTERM)
         srv.proc.wait(30)
         srv.close()
+
+
+def test_a_spring_in_an_uploaded_scenario_is_felt_stops_the_run_and_is_recorded(
+    tmp_path: Path,
+) -> None:
+    """The simulated devices in their own process take a scenario's environment: the tip
+    driven into a spring raises the contact alarm and the tip-force interlock; the session
+    carries the estimate in ``/loop/tick`` and its arrow in ``/scene``, and reads as
+    Lichtblick reads it."""
+    srv = Served(tmp_path)
+    try:
+        srv.take_control()
+        h = srv.http
+        scenario = {
+            "name": "spring-ahead",
+            "trajectory": {
+                "type": "polyline",
+                "waypoints_mm": [[0, 160], [0, 170]],
+                "speed_mm_per_s": 2,
+                "dwell_s": [0.5, 0.5],
+            },
+            "environment": [
+                {
+                    "shape": "plane",
+                    "point_mm": [0, 162],
+                    "normal": [0, -1],
+                    "stiffness_N_per_mm": 1.0,
+                    "name": "spring",
+                }
+            ],
+        }
+        r = h.post("/api/scenarios/upload", json=scenario)
+        assert r.status_code == 200, r.text
+        bad = {**scenario, "environment": [{"shape": "plane", "point_mm": [0, 162]}]}
+        r = h.post("/api/scenarios/upload", json=bad)
+        assert r.status_code == 422 and "environment[0].normal" in r.text, r.text
+        uid = h.post("/api/arm").json()["data"]["session"]
+        for _ in range(100):
+            if h.post("/api/start").status_code == 200:
+                break
+            time.sleep(0.1)
+        state: dict = {}
+        for _ in range(150):
+            h.post("/api/heartbeat")
+            state = h.get("/api/state").json()
+            if state["state"] != "running":
+                break
+            time.sleep(0.1)
+        assert state["state"] == "stopped", state
+        assert state["reason"].startswith("tip force "), state["reason"]
+        assert h.post("/api/reset").status_code == 200  # the session is finished
+        blob = h.get(f"/api/sessions/{uid}/download")
+        got = tmp_path / "spring.mcap"
+        got.write_bytes(blob.content)
+        assert node_check(got)["ok"]
+        ses = read_session(got)
+        ticks = [m for m in ses.topic("/loop/tick") if m.get("tip_force_N") is not None]
+        assert ticks and any(m["contact"] for m in ticks)
+        assert max(m["tip_force_axial_N"] for m in ticks) > 0.4
+        events = [m for m in ses.topic("/events") if m.get("kind") == "contact"]
+        assert events, "no contact event recorded"
+        from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+        from mcap.reader import make_reader
+
+        arrows = []
+        with got.open("rb") as fh:
+            for _, _, msg in make_reader(fh).iter_messages(topics=["/scene"]):
+                for e in SceneUpdate.FromString(msg.data).entities:
+                    if e.id == "tip_force":
+                        arrows += list(e.arrows)
+        assert arrows and max(a.shaft_length + a.head_length for a in arrows) > 0.02  # m
+    finally:
+        srv.close()
