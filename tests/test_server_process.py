@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -178,7 +179,7 @@ def test_a_spring_in_an_uploaded_scenario_is_felt_stops_the_run_and_is_recorded(
             if h.post("/api/start").status_code == 200:
                 break
             time.sleep(0.1)
-        state: dict = {}
+        state: dict[str, Any] = {}
         for _ in range(150):
             h.post("/api/heartbeat")
             state = h.get("/api/state").json()
