@@ -101,6 +101,7 @@ def force_metrics(trace: ForceTrace) -> dict[str, Any]:
         "free_space_mean_abs_N": float(np.mean(a["magnitude_N"][free])) if free.any() else None,
         "coverage_2sigma": float(np.mean(inside)),
         "contact_detect_delay_ms": None,
+        "force_at_detection_N": None,
         "false_contact_ms": 0.0,
         "axial_uncompensated_rmse_N": _rmse(trace.uncompensated_axial_N() - a["true_axial_N"]),
         "peak_true_force_N": float(np.max(np.hypot(a["true_axial_N"], a["true_lateral_N"]))),
@@ -113,6 +114,12 @@ def force_metrics(trace: ForceTrace) -> dict[str, Any]:
         alarm = np.flatnonzero(a["in_contact"][first:] > 0.5)
         out["contact_detect_delay_ms"] = (
             round(1000.0 * float(t[first + alarm[0]] - t[first]), 1) if alarm.size else None
+        )
+        # the true force when the alarm rose: what the estimate could resolve
+        out["force_at_detection_N"] = (
+            float(np.hypot(a["true_axial_N"], a["true_lateral_N"])[first + alarm[0]])
+            if alarm.size
+            else None
         )
     out["false_contact_ms"] = round(1000.0 * dt * float(np.sum((a["in_contact"] > 0.5) & free)), 1)
     return out
