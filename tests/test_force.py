@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import json
-from importlib import resources
 
 import numpy as np
 import pytest
@@ -162,9 +160,8 @@ def test_a_stiff_obstacle_deflects_the_shaft_and_shows_as_contact(manip: Manipul
     """Case I without avoidance: geometry only, the shaft goes 2.7 mm into the obstacle; with a
     stiffness it is pushed aside (the centre line stays within the shaft's radius of the
     surface), and the estimate finds the contact on the shaft's side."""
-    data = json.loads((resources.files("core") / "scenarios" / "case1.json").read_text())
-    data["obstacles"][0]["stiffness_N_per_mm"] = 1.0
-    sc = scenario_from_dict(data, manip)
+    sc = load_scenario("case1-stiff", manip)  # case1's obstacle at 1 N/mm
+    assert len(sc.loads.environments) == 1 and sc.loads.environments[0].obstacle is not None
     run = run_scenario(manip, sc, "cl-noa", seed=0)
     m = run.metrics()
     assert m["min_obstacle_distance_mm"] > -0.5
