@@ -176,6 +176,20 @@ class ExternalLoads:
     def empty(self) -> bool:
         return not self.environments and not self.tip_loads.knots
 
+    @property
+    def time_varying(self) -> bool:
+        """Whether the loads change with time alone (a moving body, a damper, a timed probe):
+        a still shaft's equilibrium must then be solved again."""
+        if self.tip_loads.knots:
+            return True
+        for e in self.environments:
+            moving = any(e.velocity_mm_per_s) or (
+                e.obstacle is not None and e.obstacle.max_speed_mm_per_s() > 0.0
+            )
+            if moving or e.damping_N_s_per_mm > 0.0:
+                return True
+        return False
+
     def to_dict(self) -> dict[str, Any]:
         """The scenario format (``core.scenario.loads_from_dict`` reads it back): plain
         environments, the stiff obstacles as obstacles, the tip loads."""

@@ -149,6 +149,7 @@ class TipForceEstimator:
         self.contact_N = sens.force_contact_N
         self.dt = 1.0 / (rate_hz or manip.control.rate_hz)
         self.L = manip.length_mm
+        self._axial_zero = sens.force_axial_zero_N
         self.reset()
 
     def reset(self) -> None:
@@ -164,14 +165,23 @@ class TipForceEstimator:
         self._grid_key: tuple[int, float, float] | None = None
         S = self.stations_mm.size
         self._last_ct = [0.0] * S  # each station's tendon compression in the last sample
-        self._ct_tare = [0.0] * S  # … when the FBG references were last set (tare)
+        # … when the FBG references were last set (a tare; sensing.force_axial_zero_N)
+        zero = list(self._axial_zero)
+        self._ct_tare = zero if len(zero) == S else [0.0] * S
         self._contact = False
         self._flips = 0
 
-    def tare(self) -> None:
+    def rehome(self) -> None:
+        """The motors' positions were zeroed (homing) without the shafts moving: the next
+        sample's positions are a new reference, not travel (the slip state is kept)."""
+        self.u_last = None
+
+    def tare(self) -> tuple[float, ...]:
         """The FBG references were just reset (ε₀ := 0 now): the tendons' compression of the
-        last sample is the axial zero from now on (its stations' compression is added back)."""
+        last sample is the axial zero from now on (its stations' compression is added back).
+        Returns it, per station (N): ``sensing.force_axial_zero_N``, to store with the tare."""
         self._ct_tare = list(self._last_ct)
+        return tuple(self._ct_tare)
 
     def _friction_state(self, pull_in_mm: Array) -> None:
         """The Dahl slip direction per tendon from the motor travel (as the testbed's)."""

@@ -181,6 +181,11 @@ class FBGLayout:
     max_axial_deviation_ue: float = 1000.0
     #: strain noise rms assumed for weights and covariances, µε
     noise_ue: float = 10.0
+    #: the gratings' own unstrained λ₀ as made (what a simulated fibre reflects at zero
+    #: strain): kept from the first reference wavelengths when a tare replaces them, so the
+    #: simulated testbed's physics does not move with the console's calibration; empty: the
+    #: reference wavelengths
+    unstrained_wavelengths_nm: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.stations_mm) < 1:
@@ -206,6 +211,14 @@ class FBGLayout:
                 )
             for i, w in enumerate(self.reference_wavelengths_nm):
                 positive(f"reference_wavelengths_nm[{i}]", w)
+        if self.unstrained_wavelengths_nm:
+            if len(self.unstrained_wavelengths_nm) != self.grating_count:
+                raise ParameterError(
+                    "unstrained_wavelengths_nm",
+                    f"needs {self.grating_count} values, got {len(self.unstrained_wavelengths_nm)}",
+                )
+            for i, w in enumerate(self.unstrained_wavelengths_nm):
+                positive(f"unstrained_wavelengths_nm[{i}]", w)
         if self.temperature_reference_nm is not None:
             positive("temperature_reference_nm", self.temperature_reference_nm)
         modes = ("reference", "common_mode", "none")
@@ -222,6 +235,15 @@ class FBGLayout:
         finite("thermal_sensitivity_per_K", self.thermal_sensitivity_per_K)
         for name in ("max_strain_ue", "max_residual_ue", "max_axial_deviation_ue", "noise_ue"):
             positive(name, getattr(self, name))
+
+    def with_reference(self, reference_wavelengths_nm: tuple[float, ...]) -> FBGLayout:
+        """New reference wavelengths (a tare), the unstrained ones kept from before."""
+        own = self.unstrained_wavelengths_nm or self.reference_wavelengths_nm
+        return replace(
+            self,
+            reference_wavelengths_nm=tuple(reference_wavelengths_nm),
+            unstrained_wavelengths_nm=tuple(own),
+        )
 
     @property
     def grating_count(self) -> int:

@@ -202,6 +202,9 @@ class ShapeSensing:
     force_filter_N_per_sqrt_s: float = 0.03
     #: a tip force this large (and significant at 3σ) is a contact, N
     force_contact_N: float = 0.02
+    #: the tendons' compression at each station when the FBG references were tared (ε₀ := 0
+    #: then), N; empty: never tared (λ₀ of an unstrained fibre). Set by a tare, stored with it
+    force_axial_zero_N: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         for name in (
@@ -211,6 +214,8 @@ class ShapeSensing:
             "force_contact_N",
         ):
             positive(name, getattr(self, name))
+        for i, v in enumerate(self.force_axial_zero_N):
+            finite(f"force_axial_zero_N[{i}]", v)
         non_negative("force_model_sigma_Nmm", self.force_model_sigma_Nmm)
         non_negative("force_model_sigma_N", self.force_model_sigma_N)
         kinds = ("segment", "linear", "cubic")

@@ -1,5 +1,6 @@
 """The FBG calibration, owned here once: the tare's reference wavelengths λ₀ (and the
-temperature grating's) stored in ``<data-dir>/calibration.json`` when the loop tares, and
+temperature grating's, and the tendons' compression at that moment: the tip-force estimate's
+axial zero) stored in ``<data-dir>/calibration.json`` when the loop tares, and
 applied to the manipulator every new loop starts with and every session records."""
 
 from __future__ import annotations
@@ -24,10 +25,14 @@ def with_stored_calibration(manip: Manipulator, path: Path) -> Manipulator:
     lam = cal.get("reference_wavelengths_nm", [])
     if len(lam) != manip.fbg.grating_count:
         return manip
-    fbg = replace(manip.fbg, reference_wavelengths_nm=tuple(float(x) for x in lam))
+    fbg = manip.fbg.with_reference(tuple(float(x) for x in lam))
     if cal.get("temperature_reference_nm") is not None:
         fbg = replace(fbg, temperature_reference_nm=float(cal["temperature_reference_nm"]))
-    return replace(manip, fbg=fbg)
+    zero = cal.get("force_axial_zero_N", [])
+    sensing = manip.sensing
+    if len(zero) == len(manip.fbg.stations_mm):  # the tendons' compression at the tare
+        sensing = replace(sensing, force_axial_zero_N=tuple(float(x) for x in zero))
+    return replace(manip, fbg=fbg, sensing=sensing)
 
 
 def store_calibration(path: Path, tare: dict[str, Any]) -> None:

@@ -287,3 +287,40 @@ def test_stiff_obstacle_and_environment_become_loads(manip: Manipulator) -> None
     assert sc.loads.tip_loads.at(0.5) == (0.0, 0.0)
     assert sc.loads.tip_loads.at(2.0) == pytest.approx((0.2, 0.0))
     assert sc.loads.tip_loads.at(9.0) == (0.3, 0.0)
+
+
+def test_a_tare_makes_the_tendons_compression_the_axial_zero(manip: Manipulator) -> None:
+    """A tare sets λ₀ at rest, where the pretension already compresses the shaft (ε₀ ≈ −77 µε
+    at the proximal stations): the tared strains read ε₀ = 0 there. Without being told, the
+    estimate would take the compression it adds back for a pull on the tip; told, it reads
+    zero, and then a push as a push."""
+    k, face = 0.1, 165.0
+    env = Environment("plane", (0.0, face), k, normal=(0.0, -1.0))
+    sim = SimTestbed(manip, loads=ExternalLoads((env,)))
+    rest = sim.apply(np.zeros(sim.p), 0.0, 0.0)
+    assert rest.station_axial_ue[0] < -50.0  # the pretension's compression
+    tare = rest.station_axial_ue.copy()
+
+    def read(est: TipForceEstimator, q1: float, n: int = 300) -> float:
+        sh = sim.apply(np.zeros(sim.p), q1, q1)
+        nodes = sh.points_mm[:, 0] + 1j * sh.points_mm[:, 2]
+        for _ in range(n):
+            fe = est.update(
+                sh.station_kappa[:, 1],
+                sh.station_axial_ue - tare,  # as the tared interrogator reports them
+                np.ones(4, bool),
+                nodes,
+                sh.s_mm,
+                sh.tension_motor_N,
+                sim.u,
+            )
+        return fe.axial_N
+
+    untold = TipForceEstimator(manip)
+    assert read(untold, 0.0) < -3.0  # the compression read as a pull on the tip
+    told = TipForceEstimator(manip)
+    read(told, 0.0, n=1)
+    told.tare()
+    assert abs(read(told, 0.0)) < 2e-3
+    q1 = 7.0  # 2.9 mm into the spring
+    assert read(told, q1) == pytest.approx(k * (q1 - (face - manip.length_mm - 0.9)), abs=3e-3)

@@ -82,11 +82,24 @@ def test_calibration_is_applied_recorded_and_stored(client: Any) -> None:
         xs.append(state(c)["telemetry"]["measured_xz"][-1][0])
         time.sleep(0.05)
     assert abs(sum(xs) / len(xs)) < 0.5, xs
+    # the tare zeroed ε₀ where the pretension compresses the shaft: the tip-force estimate
+    # keeps that compression as its axial zero, stored with λ₀, and reads no force
+    zero = stored["force_axial_zero_N"]
+    assert len(zero) == 4 and all(2.0 < z < 20.0 for z in zero), zero
+
+    def axial_after(seconds: float = 1.0) -> float:
+        time.sleep(seconds)
+        return float(state(c)["telemetry"]["tip_force_axial_N"])
+
+    assert abs(axial_after()) < 0.05
     # the tare survives a configuration change (the loop restarts with the console's copy)
     assert c.get("/api/config").json()["manipulator"]["fbg"]["reference_wavelengths_nm"] == lam
     r = c.put("/api/config", json={"control": {"gain_per_s": 25.0}}, headers=OP)
     assert r.status_code == 200, r.text
     assert c.get("/api/config").json()["manipulator"]["fbg"]["reference_wavelengths_nm"] == lam
+    sensing = c.get("/api/config").json()["manipulator"]["sensing"]
+    assert sensing["force_axial_zero_N"] == zero
+    assert abs(axial_after(2.0)) < 0.05  # a new loop: its estimate starts from the stored zero
     # … and each session records it: the next one's metadata
     assert c.post("/api/scenarios/case1/load", headers=OP).status_code == 200
     r = c.post("/api/arm", headers=OP)

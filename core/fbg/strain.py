@@ -121,12 +121,15 @@ def strain_to_wavelengths_nm(
     strain_ue: Array, layout: FBGLayout, temperature_K: float | Array = 0.0
 ) -> Array:
     """The wavelengths an interrogator would report (inverse of
-    :func:`wavelengths_to_strain_ue` without compensation): mechanical strain (N, gratings) in
+    :func:`wavelengths_to_strain_ue` without compensation, for the gratings' own unstrained λ₀
+    ``unstrained_wavelengths_nm`` when the layout has them): mechanical strain (N, gratings) in
     µε plus a temperature rise ``temperature_K`` (scalar or (N,)) seen by every grating and by
     the reference grating, if the layout has one."""
     eps = np.atleast_2d(np.asarray(strain_ue, dtype=float)) * 1e-6
     dT = np.broadcast_to(np.asarray(temperature_K, dtype=float), (eps.shape[0],))[:, None]
-    lam0 = reference_wavelengths(layout)
+    # the fibre's own λ₀ (a tare moves the reference, not the grating)
+    own = layout.unstrained_wavelengths_nm
+    lam0 = np.asarray(own, dtype=float) if own else reference_wavelengths(layout)
     k = layout.thermal_sensitivity_per_K
     lam = lam0 * (1.0 + (1.0 - layout.photoelastic_coefficient) * eps + k * dT)
     if layout.temperature_reference_nm is not None:

@@ -114,13 +114,13 @@ class SimRig(Device):
         # Quasi-static: the true shape is a function of the shafts (and the friction state,
         # which moves only with them), so unchanged shafts leave it as it is. The drives move
         # on SYNC, so this solves at most at the loop's rate (at 100 Hz, a fifth of the steps).
-        # Under external loads the shape moves with time too (a moving body, a timed probe).
-        loaded = self.testbed.loaded
-        if not loaded and self._last_shafts is not None and np.array_equal(x, self._last_shafts):
+        # Under time-varying loads the shape moves with time too (a moving body, a probe).
+        timed = self.testbed.time_varying
+        if not timed and self._last_shafts is not None and np.array_equal(x, self._last_shafts):
             return
         self._last_shafts = x
         pull = x[self.tendon_axes]
-        t_s = time.monotonic() - self._t0 if loaded else None
+        t_s = time.monotonic() - self._t0 if self.testbed.loaded else None
         shape = self.testbed.apply(pull, float(x[self.stage_axis]), t_s)
         for k, i in enumerate(self.tendon_axes):
             if self.drives:

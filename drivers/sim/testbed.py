@@ -176,9 +176,13 @@ class SimTestbed:
 
     @property
     def loaded(self) -> bool:
-        """Whether external loads are set (the shape then moves with time, not only the
-        motors)."""
+        """Whether external loads are set."""
         return self._loaded is not None
+
+    @property
+    def time_varying(self) -> bool:
+        """Whether the shape moves with time, not only with the motors (core/contact.py)."""
+        return self._loaded is not None and self._loaded.loads.time_varying
 
     # -- physics -------------------------------------------------------------------------------
 

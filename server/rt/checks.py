@@ -82,7 +82,7 @@ def tared_layout(recent: Any, fbg0: FBGLayout) -> FBGLayout:
             Refusal.SETTLING,
         )
     n = fbg.grating_count
-    new = replace(fbg, reference_wavelengths_nm=tuple(float(x) for x in lam[:n]))
+    new = fbg.with_reference(tuple(float(x) for x in lam[:n]))
     if len(lam) > n:
         new = replace(new, temperature_reference_nm=float(lam[n]))
     return new

@@ -320,6 +320,7 @@ class RealtimeLoop(LoopTelemetry):
     def _cmd_home(self, cmd: Home) -> dict[str, Any]:
         self.dev.tendons.home()
         self.dev.stage.home()
+        self.force_estimator.rehome()  # the positions jump to 0: no travel of the motors
         return {"positions_mm": self.dev.tendons.positions_mm().tolist()}
 
     def _cmd_tare(self, cmd: Tare) -> dict[str, Any]:
@@ -332,8 +333,12 @@ class RealtimeLoop(LoopTelemetry):
         self.dev.strain.layout = new
         self.sensor = LoopSensor(self.manip, planar=True)
         # ε₀ := 0 now: the tendons' compression at this moment becomes the axial zero
-        self.force_estimator.tare()
+        zero = self.force_estimator.tare()
+        self.manip = replace(
+            self.manip, sensing=replace(self.manip.sensing, force_axial_zero_N=zero)
+        )
         return {
+            "force_axial_zero_N": list(zero),
             "reference_wavelengths_nm": list(new.reference_wavelengths_nm),
             "temperature_reference_nm": (
                 new.temperature_reference_nm
