@@ -32,26 +32,17 @@ import numpy as np
 from core.errors import ParameterError
 from core.obstacles import Obstacle
 from core.so3 import Array
+from core.tables import finite, non_negative, positive
 
 __all__ = ["ENV_SHAPES", "Contact", "Environment", "ExternalLoads", "TipLoads"]
 
 ENV_SHAPES = ("plane", "circle")
 
 
-def _finite(name: str, v: float, positive: bool = False, non_negative: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise ParameterError(name, f"must be a finite number, got {v!r}")
-    if positive and v <= 0:
-        raise ParameterError(name, f"must be > 0, got {v!r}")
-    if non_negative and v < 0:
-        raise ParameterError(name, f"must be >= 0, got {v!r}")
-    return float(v)
-
-
 def _pair(name: str, v: Sequence[float]) -> tuple[float, float]:
     if not isinstance(v, list | tuple) or len(v) != 2:
         raise ParameterError(name, f"must be [x, z], got {v!r}")
-    return (_finite(f"{name}[0]", v[0]), _finite(f"{name}[1]", v[1]))
+    return (finite(f"{name}[0]", v[0]), finite(f"{name}[1]", v[1]))
 
 
 @dataclass(frozen=True)
@@ -80,17 +71,17 @@ class Environment:
             )
         _pair("point_mm", self.point_mm)
         _pair("velocity_mm_per_s", self.velocity_mm_per_s)
-        _finite("stiffness_N_per_mm", self.stiffness_N_per_mm, positive=True)
-        _finite("damping_N_s_per_mm", self.damping_N_s_per_mm, non_negative=True)
+        positive("stiffness_N_per_mm", self.stiffness_N_per_mm)
+        non_negative("damping_N_s_per_mm", self.damping_N_s_per_mm)
         if self.shape == "plane":
             nx, nz = _pair("normal", self.normal)
             norm = math.hypot(nx, nz)
             if norm < 1e-9:
                 raise ParameterError("normal", f"must not be zero, got {self.normal!r}")
             object.__setattr__(self, "normal", (nx / norm, nz / norm))
-            _finite("half_width_mm", self.half_width_mm, non_negative=True)
+            non_negative("half_width_mm", self.half_width_mm)
         else:
-            _finite("radius_mm", self.radius_mm, positive=True)
+            positive("radius_mm", self.radius_mm)
 
     @staticmethod
     def from_obstacle(o: Obstacle, stiffness_N_per_mm: float, damping: float = 0.0) -> Environment:
@@ -147,7 +138,7 @@ class TipLoads:
 
     def __post_init__(self) -> None:
         for i, (t, f) in enumerate(self.knots):
-            _finite(f"tip_loads[{i}].t_s", t, non_negative=True)
+            non_negative(f"tip_loads[{i}].t_s", t)
             _pair(f"tip_loads[{i}].force_N", f)
         for i, ((a, _), (b, _)) in enumerate(itertools.pairwise(self.knots)):
             if b < a:

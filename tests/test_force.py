@@ -15,13 +15,13 @@ import pytest
 from core.contact import Environment, ExternalLoads, TipLoads
 from core.cosserat import CosseratRod
 from core.errors import ParameterError
-from core.force import TipForceEstimator
+from core.force import ForceEstimate, TipForceEstimator
 from core.loads import Loads
 from core.obstacles import Obstacle
 from core.params import Manipulator, testbed
 from core.scenario import load_scenario, scenario_from_dict
 from core.tendons import TendonModel
-from drivers.sim.testbed import SimTestbed
+from drivers.sim.testbed import SimTestbed, TrueShape
 from lab.experiment import run_scenario
 
 
@@ -36,6 +36,18 @@ def _free_shaft(m: Manipulator) -> Manipulator:
         m.sim, friction_coefficient=0.0, tendon_stiffness_scale=1e-6, fbg_noise_ue=0.0
     )
     return dataclasses.replace(m, sim=sim)
+
+
+def _true_update(
+    est: TipForceEstimator, sim: SimTestbed, sh: TrueShape, tare: np.ndarray | None = None
+) -> ForceEstimate:
+    """One estimate from the simulated shaft's noise-free station strains (minus ``tare``: as
+    a tared interrogator reports them), its exact shape and its motor tensions."""
+    axial = sh.station_axial_ue if tare is None else sh.station_axial_ue - tare
+    nodes = sh.points_mm[:, 0] + 1j * sh.points_mm[:, 2]
+    return est.update(
+        sh.station_kappa[:, 1], axial, np.ones(4, bool), nodes, sh.s_mm, sh.tension_motor_N, sim.u
+    )
 
 
 def _tip_load(f_xz: tuple[float, float]) -> ExternalLoads:
@@ -84,16 +96,7 @@ def test_axial_spring_load_is_k_delta_and_compresses_the_stations(manip: Manipul
     EA = manip.backbone_axial_stiffness_N
     for q1 in np.arange(0.0, 9.01, 0.25):
         sh = sim.apply(np.zeros(sim.p), float(q1), float(q1))
-        nodes = sh.points_mm[:, 0] + 1j * sh.points_mm[:, 2]
-        fe = est.update(
-            sh.station_kappa[:, 1],
-            sh.station_axial_ue,
-            np.ones(4, bool),
-            nodes,
-            sh.s_mm,
-            sh.tension_motor_N,
-            sim.u,
-        )
+        fe = _true_update(est, sim, sh)
     expected = k * (q1 - (face - manip.length_mm - r))
     assert -sh.contact_force_N[2] == pytest.approx(expected, rel=1e-6)
     # straight: no wrap at the guides, the distal pair's tension the same all along
@@ -103,15 +106,7 @@ def test_axial_spring_load_is_k_delta_and_compresses_the_stations(manip: Manipul
     # this sample's least squares at once; the filtered estimate once it has settled
     assert -fe.raw_force_N[2] == pytest.approx(expected, abs=1e-3)
     for _ in range(200):  # 2 s held
-        fe = est.update(
-            sh.station_kappa[:, 1],
-            sh.station_axial_ue,
-            np.ones(4, bool),
-            nodes,
-            sh.s_mm,
-            sh.tension_motor_N,
-            sim.u,
-        )
+        fe = _true_update(est, sim, sh)
     assert fe.axial_N == pytest.approx(expected, abs=2e-3)
     assert abs(fe.lateral_N) < 1e-3
 
@@ -130,16 +125,7 @@ def test_estimate_recovers_a_tip_load_from_true_strains(
     u = TendonModel(manip).for_bends(np.array(bends)).pull_in_mm
     for k in range(40):
         sh = sim.apply(u * min(1.0, k / 20), 0.0, 0.01 * k)
-        nodes = sh.points_mm[:, 0] + 1j * sh.points_mm[:, 2]
-        fe = est.update(
-            sh.station_kappa[:, 1],
-            sh.station_axial_ue,
-            np.ones(4, bool),
-            nodes,
-            sh.s_mm,
-            sh.tension_motor_N,
-            sim.u,
-        )
+        fe = _true_update(est, sim, sh)
     assert np.abs(fe.force_N[[0, 2]] - np.array(f_xz)).max() < 2e-3
     assert fe.load_s_mm == manip.length_mm
 
@@ -303,17 +289,8 @@ def test_a_tare_makes_the_tendons_compression_the_axial_zero(manip: Manipulator)
 
     def read(est: TipForceEstimator, q1: float, n: int = 300) -> float:
         sh = sim.apply(np.zeros(sim.p), q1, q1)
-        nodes = sh.points_mm[:, 0] + 1j * sh.points_mm[:, 2]
         for _ in range(n):
-            fe = est.update(
-                sh.station_kappa[:, 1],
-                sh.station_axial_ue - tare,  # as the tared interrogator reports them
-                np.ones(4, bool),
-                nodes,
-                sh.s_mm,
-                sh.tension_motor_N,
-                sim.u,
-            )
+            fe = _true_update(est, sim, sh, tare)
         return fe.axial_N
 
     untold = TipForceEstimator(manip)

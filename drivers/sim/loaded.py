@@ -143,30 +143,12 @@ class LoadedSolver:
                     nx -= f[0]
                     nz -= f[1]
             # the tendon's path shortening over the interval is ∫ d κ ds = d Σ κ h of its subs
-            g = math.exp(mu * beta) if distributed else 0.0
             for t in act:
                 bend[t] += ay[t] * ksum
                 stretch[t] += h_int * T[t]
-                if not guide[t]:
-                    continue
-                if distributed:
-                    T[t] = min(max(old[i + 1][t], T[t] / g), T[t] * g)
-                else:
-                    T[t] *= math.exp(-mu * beta * z[t])
-            if distributed and i + 1 < len(old):
-                profile.append(T.copy())
+            tb._past_guide(i, act, guide, T, beta, z, profile)
         tb._march_profile = profile
-        pull = np.array(
-            [
-                bend[t]
-                + (
-                    (stretch[t] + tb.routing_mm * T_mot[t]) / (tb.tendon_end_mm[t] + tb.routing_mm)
-                    - tb.pretension_N
-                )
-                / tb.k_true[t]
-                for t in range(p)
-            ]
-        )
+        pull = tb._pull_in(bend, stretch, T_mot)
         return LoadedMarch(
             pull,
             M,

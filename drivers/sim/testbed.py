@@ -219,24 +219,47 @@ class SimTestbed:
             kx, ky = mx / EI, my / EI
             kap.append((kx, ky))
             beta = math.hypot(kx, ky) * h  # wrap angle over this guide spacing
-            g = math.exp(mu * beta) if distributed else 0.0  # capstan ratio over this guide
             for t in act:
                 bend[t] += h * (ax[t] * kx + ay[t] * ky)
                 stretch[t] += h * T[t]
-                if not guide[t]:  # the tendon's end, not a guide
-                    continue
-                if distributed:
-                    T[t] = min(max(old[i + 1][t], T[t] / g), T[t] * g)
-                else:
-                    T[t] *= math.exp(-mu * beta * z[t])
-            if distributed and i + 1 < len(old):
-                profile.append(T.copy())
+            self._past_guide(i, act, guide, T, beta, z, profile)
         self._march_profile = profile
         if keep:
             self._tsum = tsum
         kappa = np.array(kap)
-        # K_t is the whole tendon's (routing + path): mean tension over its length
-        pull = np.array(
+        return self._pull_in(bend, stretch, T_mot), kappa, np.array(T)
+
+    def _past_guide(
+        self,
+        i: int,
+        act: list[int],
+        guide: list[bool],
+        T: list[float],
+        beta: float,
+        z: list[float],
+        profile: list[list[float]],
+    ) -> None:
+        """The tensions ``T`` of interval ``i``'s tendons past the guide at its end, in place
+        (β the wrap over the interval): slip or stick (``distributed``, the new profile kept in
+        ``profile``) or the Dahl-weighted capstan ratio (``lumped``)."""
+        mu, old = self.mu, self._profile
+        if self.distributed:
+            g = math.exp(mu * beta)  # capstan ratio over this guide
+            for t in act:
+                if guide[t]:  # else the tendon's end, not a guide
+                    T[t] = min(max(old[i + 1][t], T[t] / g), T[t] * g)
+            if i + 1 < len(old):
+                profile.append(T.copy())
+        else:
+            for t in act:
+                if guide[t]:
+                    T[t] *= math.exp(-mu * beta * z[t])
+
+    def _pull_in(self, bend: list[float], stretch: list[float], T_mot: list[float]) -> Array:
+        """Each tendon's pull-in implied by its path shortening ``bend`` and its stretch
+        (∫ T ds over the path ``stretch``, the routing at the motor tension): K_t is the whole
+        tendon's (routing + path), so the stretch is its mean tension's."""
+        return np.array(
             [
                 bend[t]
                 + (
@@ -245,10 +268,9 @@ class SimTestbed:
                     - self.pretension_N
                 )
                 / self.k_true[t]
-                for t in range(p)
+                for t in range(self.p)
             ]
         )
-        return pull, kappa, np.array(T)
 
     def _solve(self) -> TrueShape:
         """Motor-side tensions whose profile gives each tendon its commanded pull-in.
