@@ -23,7 +23,7 @@ squares per sample, with the actuation taken out (planar: bends about body y, lo
   clearly better (``LOCATE_CHI2``): stations distal of a load see none of it, so a contact on
   the shaft's side is located between stations and its force estimated there;
 * a Kalman filter on F (random walk, ``force_filter_N_per_sqrt_s``) that averages the white
-  part; the covariance it reports adds the bias part back, which no filter averages down. That
+  part, and opens when the innovations say the force moves faster than that (``NIS_JUMP``); the covariance it reports adds the bias part back, which no filter averages down. That
   is the estimate the console shows; contact when F is significant along its own direction
   (``Z_CONTACT`` σ) and above ``force_contact_N`` for ``CONTACT_SAMPLES`` samples in a row.
 """
@@ -48,6 +48,11 @@ Z_CONTACT = 3.3
 Z_RELEASE = 1.65
 #: samples in a row the test must pass to raise (or fail to clear) the contact alarm
 CONTACT_SAMPLES = 3
+#: the filter opens (its covariance widened, the gain near 1 for one sample) after this many
+#: samples in a row with a normalised innovation beyond NIS_JUMP (χ², 2 dof, 99.7 %): a force
+#: stepping or ramping faster than the random walk, which would otherwise lag by 0.2 s
+NIS_JUMP = 11.6
+JUMP_SAMPLES = 2
 #: how much better (in χ²) a load on the shaft's side must fit than one at the tip to be taken
 LOCATE_CHI2 = 16.0
 #: while the tip does not explain the strains, the whole shaft is searched every this many
@@ -170,6 +175,7 @@ class TipForceEstimator:
         self._ct_tare = zero if len(zero) == S else [0.0] * S
         self._contact = False
         self._flips = 0
+        self._jumps = 0
 
     def rehome(self) -> None:
         """The motors' positions were zeroed (homing) without the shafts moving: the next
@@ -341,14 +347,23 @@ class TipForceEstimator:
             raw, Rw, Rb, chi2 = fit[0], fit[1], fit[2], fit[4]
             self._Rb = Rb
             # K = P (P + R)⁻¹; F += K (raw − F); P = (I − K) P
+            e1, e2 = raw[0] - fx, raw[1] - fz
             a11, a12, a22 = p11 + Rw[0], p12 + Rw[1], p22 + Rw[2]
             det = a11 * a22 - a12 * a12
             i11, i12, i22 = a22 / det, -a12 / det, a11 / det
+            # a force that changes faster than the random walk allows (a contact's onset):
+            # innovations beyond NIS_JUMP for JUMP_SAMPLES samples in a row open the filter
+            nis = i11 * e1 * e1 + 2 * i12 * e1 * e2 + i22 * e2 * e2
+            self._jumps = self._jumps + 1 if nis > NIS_JUMP else 0
+            if self._jumps >= JUMP_SAMPLES:
+                p11, p12, p22 = p11 + 9 * Rw[0], p12 + 9 * Rw[1], p22 + 9 * Rw[2]
+                a11, a12, a22 = p11 + Rw[0], p12 + Rw[1], p22 + Rw[2]
+                det = a11 * a22 - a12 * a12
+                i11, i12, i22 = a22 / det, -a12 / det, a11 / det
             k11 = p11 * i11 + p12 * i12
             k12 = p11 * i12 + p12 * i22
             k21 = p12 * i11 + p22 * i12
             k22 = p12 * i12 + p22 * i22
-            e1, e2 = raw[0] - fx, raw[1] - fz
             fx += k11 * e1 + k12 * e2
             fz += k21 * e1 + k22 * e2
             n11 = (1 - k11) * p11 - k12 * p12

@@ -175,7 +175,8 @@ class SimRig(Device):
         self.interrogator.inject(fault)
 
     def status(self) -> dict[str, object]:
-        """True tip (mm), physics steps, per-drive RPDO and SYNC counts, FBG injections."""
+        """True tip (mm), physics steps, per-drive RPDO and SYNC counts, FBG injections, and
+        the contact forces (the force sensor's truth)."""
         self.check()
         return {
             "tip_mm": self.testbed.shape.p_tip_mm.tolist(),
@@ -185,6 +186,17 @@ class SimRig(Device):
                 for a, d in zip(self.axes, self.drives, strict=True)
             },
             "fbg_sent": self.interrogator.sent if self.interrogator else 0,
+            # the simulated force sensor: each body's force on the shaft and where (base frame)
+            "contacts": [
+                {
+                    "name": c.name,
+                    "s_mm": c.s_mm,
+                    "point_mm": list(c.point_mm),
+                    "force_N": list(c.force_N),
+                    "depth_mm": c.depth_mm,
+                }
+                for c in self.testbed.shape.contacts
+            ],
             "fbg_injected": dict(self.interrogator.injected) if self.interrogator else {},
         }
 
