@@ -23,8 +23,9 @@ squares per sample, with the actuation taken out (planar: bends about body y, lo
   clearly better (``LOCATE_CHI2``): stations distal of a load see none of it, so a contact on
   the shaft's side is located between stations and its force estimated there;
 * a Kalman filter on F (random walk, ``force_filter_N_per_sqrt_s``) that averages the white
-  part, and opens when the innovations say the force moves faster than that (``NIS_JUMP``); the covariance it reports adds the bias part back, which no filter averages down. That
-  is the estimate the console shows; contact when F is significant along its own direction
+  part, and opens when the innovations say the force moves faster than that (``NIS_JUMP``);
+  the covariance it reports adds the bias part back, which no filter averages down. That is
+  the estimate the console shows; contact when F is significant along its own direction
   (``Z_CONTACT`` σ) and above ``force_contact_N`` for ``CONTACT_SAMPLES`` samples in a row.
 """
 
