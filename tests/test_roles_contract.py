@@ -160,7 +160,14 @@ def test_strain_source_contract(backend: Any) -> None:
         got = dev.strain.latest_strain_ue()
         assert got is not None
         _sample, strain = got
-        assert strain.shape == (12,) and np.all(np.abs(strain) < 50)  # straight: noise only
+        assert strain.shape == (12,)
+        # straight: no bending beyond noise; each station's mean is the shaft's axial strain,
+        # the tendons' pretension compressing it (four tendons at the proximal stations, two
+        # at the distal ones: about −77 and −40 µε)
+        per_station = strain.reshape(4, 3)
+        eps0 = per_station.mean(axis=1)
+        assert np.all(np.abs(per_station - eps0[:, None]) < 50)
+        assert np.all((-150 < eps0) & (eps0 < -20)) and eps0[0] < eps0[3]
         drained = dev.strain.drain()
         assert drained and [d.sequence for d in drained] == sorted(d.sequence for d in drained)
         st: dict[str, Any] = dev.strain.statistics()
