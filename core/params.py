@@ -431,6 +431,7 @@ def manipulator_from_dict(data: Mapping[str, Any], base: Manipulator | None = No
                 "stations_mm": lambda q, s: tuple_from_list(q, s, _num),
                 "fibres": lambda q, f: tuple_from_list(q, f, fibre),
                 "reference_wavelengths_nm": lambda q, w: tuple_from_list(q, w, _num),
+                "unstrained_wavelengths_nm": lambda q, w: tuple_from_list(q, w, _num),
             },
         )
 
@@ -444,7 +445,12 @@ def manipulator_from_dict(data: Mapping[str, Any], base: Manipulator | None = No
             "fbg": fbg,
             "insertion": lambda q, v: dataclass_from_table(q, v, InsertionStage),
             "rigid_link": lambda q, v: dataclass_from_table(q, v, RigidLinkSettings),
-            "sensing": lambda q, v: dataclass_from_table(q, v, ShapeSensing),
+            "sensing": lambda q, v: dataclass_from_table(
+                q,
+                v,
+                ShapeSensing,
+                {"force_axial_zero_N": lambda q2, z: tuple_from_list(q2, z, _num)},
+            ),
             "control": lambda q, v: dataclass_from_table(q, v, ControlSettings),
             "sim": lambda q, v: dataclass_from_table(q, v, SimSettings),
         },

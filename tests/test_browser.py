@@ -195,11 +195,21 @@ def test_05b_readouts_while_running_and_plots_held_scrolled_hovered(
     progress = p.page.locator("#progress").inner_text()
     assert " / " in progress and ("on the path" in progress or "dwell" in progress), progress
     rows = p.page.locator("#readouts .k").all_inner_texts()
-    assert rows[0] == "insertion" and rows[-1] == "tension", rows
+    assert rows[0] == "insertion" and rows[-2:] == ["tension", "tip force"], rows
     assert len([r for r in rows if r.startswith("θ")]) == ws["segments"]
     vals = p.page.locator("#readouts .val").all_inner_texts()
     assert f"±{ws['max_bend_deg']:g}°" in vals[1] and "FBG" in vals[1], vals  # closed loop
-    assert vals[-1].startswith("max ") and f"/ {ws['max_tension_N']:g} N" in vals[-1], vals
+    assert vals[-2].startswith("max ") and f"/ {ws['max_tension_N']:g} N" in vals[-2], vals
+    # free space: the tip-force estimate, well under its bound, and no contact
+    assert vals[-1].endswith(f" N / {ws['max_tip_force_N']:g} N"), vals
+    assert "CONTACT" not in vals[-1] and float(vals[-1].split(" N")[0]) < 0.05, vals
+    force = p.js("window.tendril.plots.force.last")  # axial, lateral and their ±2σ
+    assert len(force) == 6 and all(v is not None for v in force), force
+    assert force[2] > force[0] > force[3] and force[4] > force[1] > force[5], force
+    assert p.js("window.tendril.plots.force.spec.limits()") == [
+        ws["max_tip_force_N"],
+        -ws["max_tip_force_N"],
+    ]
     tension = p.js("window.tendril.plots.tension.last")
     assert len(tension) == 2 * len(ws["tendon_segments"]) and all(v is not None for v in tension)
     assert p.js("window.tendril.plots.tension.spec.limits()") == [ws["max_tension_N"]]

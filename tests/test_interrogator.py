@@ -193,8 +193,13 @@ def test_simulated_interrogator_streams_the_testbeds_strains(manip: Manipulator)
         st = rx.statistics()
         assert st["missing"] == 0 and st["duplicates"] == 0 and st["malformed_total"] == 0
         sample, strain = strain_of(rx)
-        # straight at rest: strains are the calibrated noise (2.6 µε rms) around zero
-        assert np.abs(strain).max() < 6 * manip.sim.fbg_noise_ue
+        # straight at rest: the bending part is the calibrated noise (2.6 µε rms); each
+        # station's mean is the shaft's axial strain, the pretension's compression: the
+        # testbed's own, exactly (the noise averaged over three fibres)
+        per_station = strain.reshape(4, 3)
+        eps0 = per_station.mean(axis=1)
+        assert np.abs(per_station - eps0[:, None]).max() < 6 * manip.sim.fbg_noise_ue
+        assert np.abs(eps0 - sim.shape.station_axial_ue).max() < 6 * manip.sim.fbg_noise_ue
         assert sample.received_ns >= sample.stamp_ns
 
 

@@ -167,7 +167,7 @@ def test_strain_source_contract(backend: Any) -> None:
         per_station = strain.reshape(4, 3)
         eps0 = per_station.mean(axis=1)
         assert np.all(np.abs(per_station - eps0[:, None]) < 50)
-        assert np.all((-150 < eps0) & (eps0 < -20)) and eps0[0] < eps0[3]
+        assert np.all((eps0 > -150) & (eps0 < -20)) and eps0[0] < eps0[3]
         drained = dev.strain.drain()
         assert drained and [d.sequence for d in drained] == sorted(d.sequence for d in drained)
         st: dict[str, Any] = dev.strain.statistics()

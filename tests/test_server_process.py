@@ -208,6 +208,7 @@ def test_a_spring_in_an_uploaded_scenario_is_felt_stops_the_run_and_is_recorded(
                 for e in SceneUpdate.FromString(msg.data).entities:
                     if e.id == "tip_force":
                         arrows += list(e.arrows)
-        assert arrows and max(a.shaft_length + a.head_length for a in arrows) > 0.02  # m
+        # 50 mm per N: an arrow of a push over 0.2 N
+        assert arrows and max(a.shaft_length + a.head_length for a in arrows) > 0.01  # m
     finally:
         srv.close()
