@@ -271,7 +271,12 @@ def _control_setup(links: int) -> tuple[Any, Any, Any, Any, Any]:
     sim = SimTestbed(manip, seed=3)
     sim.apply(ctl.tendons.for_bends(ctl.q[1:]).pull_in_mm, 10.0)
     strains = np.array([sim.strains_ue() for _ in range(64)])
+    global _CONTROL_SIM
+    _CONTROL_SIM = sim  # the tensions and friction state behind the strains (bench_control)
     return manip, sc, ctl, LoopSensor(manip, planar=True), strains
+
+
+_CONTROL_SIM: Any = None
 
 
 def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
@@ -298,44 +303,55 @@ def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
         q0 = ctl.q.copy()
         ref, vel = sc.path.at(8.0)
         base_z = np.array([0.0, 0.0, q0[0]])
-        times = []
+        times: list[float] = []
         # as the real-time loop runs: no cyclic-garbage collection pauses inside ticks
         gc_was_enabled = gc.isenabled()
         gc.collect()
         gc.disable()
-        for k in range(ticks + 50):
+        # Interleaved, tick by tick, so that the machine's drift (it is shared) falls on all
+        # alike: the tick alone; with the tip-force estimate (core/force.py) after the sense
+        # every tick (the loop up to 100 Hz); and every 10th tick (the loop at 1 kHz).
+        from core.force import TipForceEstimator
+
+        # the drives' feedback behind the strains, and the friction state the loop's estimate
+        # would have tracked there (the sim's)
+        sim = _CONTROL_SIM
+        ests = {}
+        for every in (1, 10):
+            ests[every] = TipForceEstimator(manip)
+            ests[every].z, ests[every].u_last = sim.z.tolist(), sim.u.tolist()
+        T_fb, u_fb = sim.shape.tension_motor_N.copy(), sim.u.copy()
+        with_force: dict[int, list[float]] = {1: [], 10: []}
+        force_ms: list[float] = []
+        seen = {1: 0, 10: 0}
+        for k in range(3 * (ticks + 50)):
+            variant = (0, 1, 10)[k % 3]
             ctl.reset(q0)
             t0 = time.perf_counter()
             meas = rec.points_xz(strains[k % len(strains)], q0[0])
             ctl.step_xz(8.0, ref, vel, meas, rec.s_nodes_mm)
-            if k >= 50:
-                times.append((time.perf_counter() - t0) * 1e3)
-        # the same tick with the tip-force estimate (core/force.py) after the sense: every
-        # tick (the loop up to 100 Hz) and every 10th (the loop at 1 kHz: 100 Hz estimates)
-        from core.force import TipForceEstimator
-
-        est = TipForceEstimator(manip)
-        T_fb = np.full(ctl.tendons.arm.shape[0], ctl.tendons.pretension_N)
-        u_fb = np.zeros(ctl.tendons.arm.shape[0])
-        with_force: dict[int, list[float]] = {1: [], 10: []}
-        for every, out_t in with_force.items():
-            for k in range(ticks + 50):
-                ctl.reset(q0)
-                t0 = time.perf_counter()
-                meas = rec.points_xz(strains[k % len(strains)], q0[0])
-                if k % every == 0:
-                    est.update(
-                        rec.last_kappa_y,
-                        rec.last_station_axial_ue,
-                        rec.last_valid,
-                        meas,
-                        rec.s_nodes_mm,
-                        T_fb,
-                        u_fb,
-                    )
-                ctl.step_xz(8.0, ref, vel, meas, rec.s_nodes_mm)
-                if k >= 50:
-                    out_t.append((time.perf_counter() - t0) * 1e3)
+            t1 = time.perf_counter()
+            # as the loop does it: after the set-points went out (off the read → write path)
+            if variant and seen[variant] % variant == 0:
+                ests[variant].update(
+                    rec.last_kappa_y,
+                    rec.last_station_axial_ue,
+                    rec.last_valid,
+                    meas,
+                    rec.s_nodes_mm,
+                    T_fb,
+                    u_fb,
+                )
+                if variant == 1 and k >= 150:
+                    force_ms.append((time.perf_counter() - t1) * 1e3)
+            t2 = time.perf_counter()
+            if k >= 150:
+                if variant:
+                    with_force[variant].append((t2 - t0) * 1e3)
+                else:
+                    times.append((t1 - t0) * 1e3)
+            if variant:
+                seen[variant] += 1
         if gc_was_enabled:
             gc.enable()
         from core.fbg import Reconstructor
@@ -392,9 +408,12 @@ def bench_control(ticks: int = 3000, links: int = 20) -> dict[str, Any]:
             "baseline_p50_ms": b50,
             "baseline_p99_ms": float(np.percentile(base, 99)),
             "ratio": b50 / p50,
-            "tick_with_force_p50_ms": float(np.percentile(with_force[1], 50)),
-            "tick_with_force_p99_ms": float(np.percentile(with_force[1], 99)),
-            "tick_force_every_10th_p99_ms": float(np.percentile(with_force[10], 99)),
+            # the tip-force estimate alone, and the tick's busy time with it (every tick: the
+            # loop up to 100 Hz; every 10th: at 1 kHz); the read → write path is the tick's
+            "force_p50_ms": float(np.percentile(force_ms, 50)),
+            "force_p99_ms": float(np.percentile(force_ms, 99)),
+            "busy_with_force_p99_ms": float(np.percentile(with_force[1], 99)),
+            "busy_force_every_10th_p99_ms": float(np.percentile(with_force[10], 99)),
             "baseline_name": "full 3-D FBG reconstruction (2 mm), scipy svd DLS, general 3-D "
             "Jacobian, scipy nnls tensions",
         }

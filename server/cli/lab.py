@@ -160,12 +160,10 @@ def cmd_bench_control(args: argparse.Namespace) -> int:
     print(f"  baseline  p50 {res['baseline_p50_ms']:.3f} ms   ({res['baseline_name']})")
     print(f"  ratio     {res['ratio']:.1f}x")
     print(
-        f"  with the tip-force estimate every tick (≤ 100 Hz)  p50 "
-        f"{res['tick_with_force_p50_ms']:.3f} ms   p99 {res['tick_with_force_p99_ms']:.3f} ms"
-    )
-    print(
-        f"  … every 10th tick (the loop at 1 kHz)           p99 "
-        f"{res['tick_force_every_10th_p99_ms']:.3f} ms"
+        f"  tip-force estimate (after the write)  p50 {res['force_p50_ms']:.3f} ms   p99 "
+        f"{res['force_p99_ms']:.3f} ms; busy with it p99: every tick (≤ 100 Hz) "
+        f"{res['busy_with_force_p99_ms']:.3f} ms, every 10th (1 kHz) "
+        f"{res['busy_force_every_10th_p99_ms']:.3f} ms"
     )
     return 0
 

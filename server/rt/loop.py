@@ -111,7 +111,8 @@ class RealtimeLoop(LoopTelemetry):
         self.rate_hz = manip.control.rate_hz
         self.period_ns = int(1e9 / self.rate_hz)
         self.sensor = LoopSensor(manip, planar=True)
-        # the tip-force estimate: every tick up to 100 Hz, every n-th tick above (core/force.py)
+        # the tip-force estimate (core/force.py): every tick up to 100 Hz, every n-th above,
+        # after the write phase
         self._force_every = max(1, round(self.rate_hz / 100.0))
         self.force_estimator = TipForceEstimator(manip, self.rate_hz / self._force_every)
         self.force: ForceEstimate | None = None
@@ -422,16 +423,6 @@ class RealtimeLoop(LoopTelemetry):
             sensor = self.sensor
             if sensor.last_dropped:
                 self._dropped.update(zip(sensor.last_dropped, sensor.last_reasons, strict=True))
-            if self.tick_count % self._force_every == 0 and len(tension_fb) == self._n_tendons:
-                self.force = self.force_estimator.update(
-                    sensor.last_kappa_y,
-                    sensor.last_station_axial_ue,
-                    sensor.last_valid,
-                    meas,
-                    sensor.s_nodes_mm,
-                    np.asarray(tension_fb),
-                    np.asarray(feedback_mm[:-1]),
-                )
         if self.tick_count % max(1, round(self.rate_hz)) == 0:
             self._say_dropped()
         t2 = time.monotonic_ns()
@@ -479,6 +470,24 @@ class RealtimeLoop(LoopTelemetry):
                 self._stop(Interlock(InterlockCause.DEVICE, str(e)))
         t4 = time.monotonic_ns()
         self.phase_ns = {"read": t1 - t0, "sense": t2 - t1, "control": t3 - t2, "write": t4 - t3}
+        # the tip-force estimate after the set-points went out: off the read → write path (the
+        # interlock reads the last estimate, ≤ one estimate period old), in the tick's busy
+        # time; every tick up to 100 Hz, every n-th above
+        if (
+            meas is not None
+            and self.tick_count % self._force_every == 0
+            and len(tension_fb) == self._n_tendons
+        ):
+            sensor = self.sensor
+            self.force = self.force_estimator.update(
+                sensor.last_kappa_y,
+                sensor.last_station_axial_ue,
+                sensor.last_valid,
+                meas,
+                sensor.s_nodes_mm,
+                np.asarray(tension_fb),
+                np.asarray(feedback_mm[:-1]),
+            )
         period = now_ns - self._last_start_ns if self._last_start_ns else self.period_ns
         self._last_start_ns = now_ns
         if period > 1.5 * self.period_ns:
