@@ -17,8 +17,9 @@ squares per sample, with the actuation taken out (planar: bends about body y, lo
       E·A ε₀,k + Σ_t T_t(s_k)     = F · t_k                      (axial: the tendons compress)
 
   with p_k, t_k from the reconstructed shape, weighted by their variance: the strain noise
-  through eq. 37 (white from sample to sample), and the tension feedback's rounding through the
-  profile and a model term (both slowly varying: a bias, not noise);
+  through eq. 37 (white from sample to sample), and the tension feedback's rounding and lag
+  (its rate × ``force_tension_lag_s``) through the profile and a model term (all slowly
+  varying: a bias, not noise);
 * the load's point: the tip, unless a force at another backbone node explains the stations
   clearly better (``LOCATE_CHI2``): stations distal of a load see none of it, so a contact on
   the shaft's side is located between stations and its force estimated there;
@@ -88,6 +89,8 @@ class ForceEstimate:
     #: the tendons' compression at the distal station that the axial estimate takes out, N
     tendon_compression_N: float
     in_contact: bool
+    #: the force's magnitude over its σ along its own direction (its significance)
+    z_score: float
     chi2_per_dof: float  # misfit of the sample's equations at the chosen point
     #: arc length of the load's point: the tip, or a point on the shaft's side that fits better
     load_s_mm: float
@@ -156,6 +159,7 @@ class TipForceEstimator:
         self.dt = 1.0 / (rate_hz or manip.control.rate_hz)
         self.L = manip.length_mm
         self._axial_zero = sens.force_axial_zero_N
+        self.lag_s = sens.force_tension_lag_s
         self.reset()
 
     def reset(self) -> None:
@@ -167,6 +171,7 @@ class TipForceEstimator:
         self._Rb = (0.0, 0.0, 0.0)  # the bias part of the last sample's covariance
         self._load_s = self.L
         self._search_in = 0  # samples until the next search along the shaft
+        self._T_hist: list[list[float]] = []  # the last motor tensions (their rate)
         self._vb_axial: list[float] = []
         self._grid_key: tuple[int, float, float] | None = None
         S = self.stations_mm.size
@@ -276,6 +281,15 @@ class TipForceEstimator:
             else:
                 ext.append(0.0)
         Tm, g_st = self._profile(tension_motor_N, ext)
+        # the tension feedback lags the strains (a drive's torque comes with the next SYNC's
+        # answer): while a tension changes, its value now is uncertain by its rate × the lag
+        hist = self._T_hist
+        hist.append(Tm)
+        if len(hist) > 4:
+            del hist[0]
+        span = (len(hist) - 1) * self.dt
+        rate = [(hist[-1][t] - hist[0][t]) / span if span > 0 else 0.0 for t in range(self.p)]
+        v_lag = [(r * self.lag_s) ** 2 for r in rate]
         ok = np.asarray(valid, dtype=bool).tolist()
         kap = np.asarray(kappa_y_per_mm, dtype=float).tolist()
         eps = np.asarray(axial_ue, dtype=float).tolist()
@@ -298,7 +312,7 @@ class TipForceEstimator:
                 T = Tm[t] * gk[t]
                 c_t += T
                 m_t += self.arm[t] * T
-                g2 = gk[t] * gk[t] * sT2
+                g2 = gk[t] * gk[t] * (sT2 + v_lag[t])
                 v_t += g2
                 v_m += self.arm[t] ** 2 * g2
             st.append(
@@ -407,6 +421,7 @@ class TipForceEstimator:
             paper,
             compression_distal,
             self._contact,
+            z_dir,
             chi2,
             self._load_s,
         )

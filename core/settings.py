@@ -193,6 +193,10 @@ class ShapeSensing:
     #: 1σ of a tendon tension from the drives' torque feedback, N (a torque count is
     #: 0.066 N of tension on the shipped drives: 0.019 N rms of rounding)
     force_tension_sigma_N: float = 0.02
+    #: how far the drives' tension feedback lags the FBG sample, s (the torque comes with the
+    #: next SYNC's answer; 2 ticks at 100 Hz measured on the simulated drives): a changing
+    #: tension is uncertain by its rate times this
+    force_tension_lag_s: float = 0.02
     #: 1σ model error of the actuation moment and of the tendons' compression at a station
     #: (0 on the simulated testbed, whose friction the estimate's model is; on hardware set
     #: them from a free-motion run until its ±2σ covers 90–99 % of the samples)
@@ -216,6 +220,7 @@ class ShapeSensing:
             positive(name, getattr(self, name))
         for i, v in enumerate(self.force_axial_zero_N):
             finite(f"force_axial_zero_N[{i}]", v)
+        non_negative("force_tension_lag_s", self.force_tension_lag_s)
         non_negative("force_model_sigma_Nmm", self.force_model_sigma_Nmm)
         non_negative("force_model_sigma_N", self.force_model_sigma_N)
         kinds = ("segment", "linear", "cubic")

@@ -79,6 +79,8 @@ def track(
         from drivers.config import AxisSettings
 
         axis = AxisSettings("tendon", 1)  # the shipped drives' torque scale
+        lag_ticks = round(manip.sensing.force_tension_lag_s * manip.control.rate_hz)
+        late: list[list[float]] = []
     ctl = Controller(manip, mode, obstacles, plan=plan)
     q0 = np.zeros(ctl.model.n_q)
     q0[0] = insertion_mm
@@ -91,9 +93,12 @@ def track(
         meas_xz = sensor.points_xz(sim.strains_ue(), shape.q1_mm)
         fe = None
         if estimator is not None:
-            tension = [
-                axis.torque_to_tension_N(axis.tension_to_torque(x)) for x in shape.tension_motor_N
-            ]
+            # the drives' torque feedback as the console gets it: in torque counts, and late
+            # by sensing.force_tension_lag_s (the next SYNCs' answers)
+            late.append(
+                [axis.torque_to_tension_N(axis.tension_to_torque(x)) for x in shape.tension_motor_N]
+            )
+            tension = late.pop(0) if len(late) > lag_ticks else late[0]
             fe = estimator.update(
                 sensor.last_kappa_y,
                 sensor.last_station_axial_ue,

@@ -32,7 +32,7 @@ import numpy as np
 from core.controller import MODES, Controller
 from core.errors import TendrilError
 from core.fbg import LoopSensor
-from core.force import ForceEstimate, TipForceEstimator
+from core.force import Z_CONTACT, ForceEstimate, TipForceEstimator
 from core.obstacles import Obstacle
 from core.params import Manipulator
 from core.planner import JointPlan
@@ -439,7 +439,10 @@ class RealtimeLoop(LoopTelemetry):
             feed = None if self.mode == "ol" else meas
             step = self.ctl.step_xz(self.t_run_s, x, v, feed, self.sensor.s_nodes_mm)
             hb_s = (self.now_ns - self.last_heartbeat_ns) / 1e9
-            f_tip = self.force.magnitude_N if self.force is not None else None
+            # the tip-force interlock on a force the estimate is sure of (significant along its
+            # own direction, as the contact alarm), not on a wide σ while tensions swing
+            fe = self.force
+            f_tip = fe.magnitude_N if fe is not None and fe.z_score > Z_CONTACT else None
             why = interlock(step, self.limits, self.manip, self.obstacles, hb_s, f_tip)
             if why is not None:
                 self._stop(why)
@@ -473,8 +476,11 @@ class RealtimeLoop(LoopTelemetry):
         # the tip-force estimate after the set-points went out: off the read → write path (the
         # interlock reads the last estimate, ≤ one estimate period old), in the tick's busy
         # time; every tick up to 100 Hz, every n-th above
+        # only on a new FBG sample: a held one (the receiver behind) says nothing new, and
+        # against moving tensions it would read their change as a force
         if (
             meas is not None
+            and new_sample is not None
             and self.tick_count % self._force_every == 0
             and len(tension_fb) == self._n_tendons
         ):
