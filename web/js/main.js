@@ -378,9 +378,12 @@ async function init() {
   canvas.setWorkspace(ws);
   makeShapePlots(ws);
   const box = $("presets");
-  for (const name of scen.scenarios.filter((n) => n.startsWith("case"))) {
+  // the paper's runs: Case I and II (§VI-C), Case I with its obstacle given a stiffness, and the
+  // two force runs of Fig. 14 (§VI-D)
+  const PRESETS = { case1: "Case I", "case1-stiff": "Case I, stiff", case2: "Case II", "force-indent": "Fig. 14a", "force-steer": "Fig. 14b" };
+  for (const name of scen.scenarios.filter((n) => n in PRESETS)) {
     const b = document.createElement("button");
-    b.textContent = name.replace("case", "Case ").replace(/ 1$/, " I").replace(/ 2$/, " II");
+    b.textContent = PRESETS[name];
     b.dataset.scenario = name;
     b.onclick = async () => {
       const res = await run(() => api.post(`/scenarios/${name}/load`), drawMsg);
