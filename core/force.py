@@ -40,9 +40,9 @@ import numpy as np
 
 from core.params import Manipulator
 from core.so3 import Array, CArray
-from core.tendons import TendonModel
+from core.tendons import TendonModel, dahl_slip, guide_bounds_mm
 
-__all__ = ["ForceEstimate", "TipForceEstimator", "guide_bounds_mm"]
+__all__ = ["ForceEstimate", "TipForceEstimator"]
 
 #: the contact test: the force's magnitude over its σ along its own direction beyond this
 #: (3.3σ: 99.95 % of free-space samples stay under it, one-sided), and below Z_RELEASE to clear
@@ -60,17 +60,6 @@ LOCATE_CHI2 = 16.0
 #: while the tip does not explain the strains, the whole shaft is searched every this many
 #: samples (the point found is kept in between: a contact moves little in 0.1 s)
 LOCATE_EVERY = 10
-
-
-def guide_bounds_mm(manip: Manipulator) -> Array:
-    """Arc lengths of the base, every tendon guide and every segment end (sorted, unique)."""
-    bounds = {0.0}
-    start = 0.0
-    for seg, end in zip(manip.segments, manip.segment_ends_mm, strict=True):
-        n = max(1, round((end - start) / seg.guide_spacing_mm))
-        bounds.update(np.linspace(start, end, n + 1).tolist())
-        start = end
-    return np.array(sorted(bounds))
 
 
 @dataclass(frozen=True)
@@ -172,7 +161,6 @@ class TipForceEstimator:
         self._load_s = self.L
         self._search_in = 0  # samples until the next search along the shaft
         self._T_hist: list[list[float]] = []  # the last motor tensions (their rate)
-        self._vb_axial: list[float] = []
         self._grid_key: tuple[int, float, float] | None = None
         S = self.stations_mm.size
         self._last_ct = [0.0] * S  # each station's tendon compression in the last sample
@@ -196,14 +184,11 @@ class TipForceEstimator:
         return tuple(self._ct_tare)
 
     def _friction_state(self, pull_in_mm: Array) -> None:
-        """The Dahl slip direction per tendon from the motor travel (as the testbed's)."""
+        """The slip direction per tendon from the motors' travel, by the testbed's Dahl law."""
         u = [float(x) for x in pull_in_mm]
         if self.u_last is not None:
-            for t in range(self.p):
-                du = u[t] - self.u_last[t]
-                if du != 0.0:
-                    sg = 1.0 if du > 0 else -1.0
-                    self.z[t] = sg - (sg - self.z[t]) * math.exp(-abs(du) / self.reversal_mm)
+            du = [a - b for a, b in zip(u, self.u_last, strict=True)]
+            self.z = dahl_slip(np.array(self.z), np.array(du), self.reversal_mm).tolist()
         self.u_last = u
 
     def _profile(
@@ -293,7 +278,8 @@ class TipForceEstimator:
         ok = np.asarray(valid, dtype=bool).tolist()
         kap = np.asarray(kappa_y_per_mm, dtype=float).tolist()
         eps = np.asarray(axial_ue, dtype=float).tolist()
-        st: list[tuple[float, ...]] = []  # per valid station: s, x, z, t, y, variances
+        # per valid station: s, x, z, tangent, the two y's, their white and bias variances
+        st: list[tuple[float, ...]] = []
         compression_distal = paper = math.nan
         sT2 = self.sigma_T**2
         for k, sk in enumerate(self.stations_mm.tolist()):
@@ -327,12 +313,11 @@ class TipForceEstimator:
                     (EI * self.sigma_kappa) ** 2,
                     (self.EA_N * self.sigma_eps0) ** 2,
                     v_m + self.sigma_model_Nmm**2,
+                    v_t + self.sigma_model_N**2,
                 )
             )
-            self._vb_axial.append(v_t + self.sigma_model_N**2)
             self._last_ct[k] = c_t
             compression_distal, paper = c_t - self._ct_tare[k], N_meas
-        vb_axial, self._vb_axial = self._vb_axial, []
         # the tip's frame: tangent from the last step, normal toward +x
         ttx, ttz = X[-1] - X[-2], Z[-1] - Z[-2]
         nt = math.hypot(ttx, ttz)
@@ -343,18 +328,18 @@ class TipForceEstimator:
         raw = (math.nan, math.nan)
         chi2 = math.nan
         if len(st) >= 2:
-            fit = self._fit_at(st, vb_axial, X[-1], Z[-1], self.L)
+            fit = self._fit_at(st, X[-1], Z[-1], self.L)
             if fit[3] <= LOCATE_CHI2:
                 self._load_s = self.L  # the tip explains it: no search
             elif self._search_in <= 0:
-                fit = self._locate(nodes, s, st, vb_axial, fit)
+                fit = self._locate(nodes, s, st, fit)
                 self._search_in = LOCATE_EVERY
             else:
                 # between searches: the last point found, if it still fits clearly better
                 self._search_in -= 1
                 if self._load_s < self.L:
                     j = int(np.clip(np.searchsorted(s, self._load_s), 0, s.size - 1))
-                    side = self._fit_at(st, vb_axial, X[j], Z[j], float(s[j]))
+                    side = self._fit_at(st, X[j], Z[j], float(s[j]))
                     if fit[3] - side[3] > LOCATE_CHI2:
                         fit = side
                     else:
@@ -428,7 +413,7 @@ class TipForceEstimator:
 
     @staticmethod
     def _fit_at(
-        st: list[tuple[float, ...]], vb_axial: list[float], px: float, pz: float, s_load: float
+        st: list[tuple[float, ...]], px: float, pz: float, s_load: float
     ) -> tuple[
         tuple[float, float],
         tuple[float, float, float],
@@ -442,7 +427,7 @@ class TipForceEstimator:
         n11 = n12 = n22 = b1 = b2 = yy = 0.0
         w11 = w12 = w22 = q11 = q12 = q22 = 0.0
         rows = 0
-        for (sk, xk, zk, tx, tz, yb, ya, vwb, vwa, vbb), vba in zip(st, vb_axial, strict=True):
+        for sk, xk, zk, tx, tz, yb, ya, vwb, vwa, vbb, vba in st:
             for a1, a2, y, vw, vb in (
                 ((pz - zk), -(px - xk), yb, vwb, vbb),
                 (tx, tz, ya, vwa, vba),
@@ -490,7 +475,6 @@ class TipForceEstimator:
         nodes: CArray,
         s: Array,
         st: list[tuple[float, ...]],
-        vb_axial: list[float],
         tip_fit: tuple[Any, ...],
     ) -> tuple[Any, ...]:
         """The load's point: the fit of a force at every backbone node beyond the first valid
@@ -502,7 +486,7 @@ class TipForceEstimator:
         tk = np.array([r[3] + 1j * r[4] for r in st])
         yv = np.array([r[5] for r in st] + [r[6] for r in st])
         vw = np.array([r[7] for r in st] + [r[8] for r in st])
-        vb = np.array([r[9] for r in st] + list(vb_axial))
+        vb = np.array([r[9] for r in st] + [r[10] for r in st])
         w = 1.0 / (vw + vb)
         K = sk.size
         cand = np.flatnonzero(s > sk[0] + 1e-9)[:-1]  # the tip is ``tip_fit``
@@ -527,4 +511,4 @@ class TipForceEstimator:
             return tip_fit
         c = int(cand[best])
         self._load_s = float(s[c])
-        return self._fit_at(st, vb_axial, float(nodes[c].real), float(nodes[c].imag), float(s[c]))
+        return self._fit_at(st, float(nodes[c].real), float(nodes[c].imag), float(s[c]))

@@ -30,7 +30,7 @@ from core.errors import ParameterError
 from core.params import Manipulator
 from core.so3 import Array
 
-__all__ = ["TendonModel", "TendonSolution"]
+__all__ = ["TendonModel", "TendonSolution", "dahl_slip", "guide_bounds_mm"]
 
 
 @dataclass(frozen=True)
@@ -214,3 +214,25 @@ class TendonModel:
         """Constant curvature per segment (n_seg, 2) from tensions (eqs. 29, 35)."""
         m = (self.D_full @ np.asarray(tension_N, dtype=float)).reshape(self.n_seg, 2)
         return np.asarray(m / self.EI_Nmm2[:, None], dtype=float)
+
+
+def guide_bounds_mm(manip: Manipulator) -> Array:
+    """Arc lengths of the base, every tendon guide and every segment end (sorted, unique):
+    the intervals the tendon friction acts over (``guide_spacing_mm`` per segment)."""
+    bounds = {0.0}
+    start = 0.0
+    for seg, end in zip(manip.segments, manip.segment_ends_mm, strict=True):
+        n = max(1, round((end - start) / seg.guide_spacing_mm))
+        bounds.update(np.linspace(start, end, n + 1).tolist())
+        start = end
+    return np.array(sorted(bounds))
+
+
+def dahl_slip(z: Array, du_mm: Array, reversal_mm: float) -> Array:
+    """The tendons' slip direction z ∈ [−1, 1] after motor travel ``du_mm`` (Dahl:
+    dz/du = (1 − z sgn u̇)/δ, exact for a piecewise-constant direction: z → sgn − (sgn − z)
+    e^(−|du|/δ)); unchanged where a motor did not move."""
+    du = np.asarray(du_mm, dtype=float)
+    sign = np.sign(du)
+    moved = sign - (sign - np.asarray(z, dtype=float)) * np.exp(-np.abs(du) / reversal_mm)
+    return np.asarray(np.where(sign != 0.0, moved, z), dtype=float)

@@ -18,13 +18,12 @@ from typing import Any
 import numpy as np
 
 from server.console import Console, Forbidden, Refused
+from server.sessions import FORCE_MM_PER_N, force_arrow
 
 __all__ = ["Scene3D"]
 
 log = logging.getLogger(__name__)
 M = 1e-3  # mm → m
-#: the tip-force arrow's length per newton of force, mm/N (0.2 N: 10 mm)
-FORCE_MM_PER_N = 50.0
 
 
 def _xz3(points_xz: Any) -> np.ndarray:
@@ -327,22 +326,16 @@ class Scene3D:
 
     def _tip_force(self, snap: dict[str, Any]) -> None:
         """The tip-force estimate (core/force.py) as an arrow ending at its load's point (the
-        tip, or where on the shaft it was located), ``FORCE_MM_PER_N`` long per N, with its
+        tip, or where on the shaft it was located; :func:`server.sessions.force_arrow`, as the
+        recording's), ``FORCE_MM_PER_N`` long per N, with its
         2σ ellipse around the arrow's tail (where the arrow may start, given the estimate's
         covariance); red with its magnitude beside it while the contact alarm is up."""
-        f, pts = snap.get("tip_force_N"), snap.get("measured_xz")
-        cov = snap.get("tip_force_cov_N2")
-        if f is None or cov is None or not pts or len(pts) < 2:
+        arrow, cov = force_arrow(snap), snap.get("tip_force_cov_N2")
+        if arrow is None or cov is None:
             self.force.visible = self.force_sigma.visible = False
             self.force_label.text = ""
             return
-        P = np.asarray(pts, dtype=float)
-        L = self.console.manip.segment_ends_mm[-1]
-        s_load = float(snap.get("contact_s_mm") or L)
-        k = min(round(s_load / L * (len(P) - 1)), len(P) - 1)
-        at = P[k]
-        F = np.asarray(f, dtype=float)
-        tail = at - F * FORCE_MM_PER_N
+        tail, at, contact = np.asarray(arrow[0]), np.asarray(arrow[1]), arrow[2]
         self.force.points = _xz3(np.stack([tail, at]))[None].astype(np.float32)
         c = np.array([[cov[0], cov[1]], [cov[1], cov[2]]])
         vals, vecs = np.linalg.eigh(c)
@@ -350,11 +343,11 @@ class Scene3D:
         circle = np.stack([np.cos(ang), np.sin(ang)], axis=1)
         ring = tail + (circle * 2.0 * np.sqrt(np.maximum(vals, 0.0))) @ vecs.T * FORCE_MM_PER_N
         self.force_sigma.points = _strip(_xz3(ring))
-        contact = bool(snap.get("contact"))
         colour = (255, 60, 60) if contact else (250, 220, 40)
         self.force.colors = np.array(colour, dtype=np.uint8)
         self.force.visible = self.force_sigma.visible = True
         self.force_label.position = tuple(_xz3([tail])[0])
+        F = np.asarray(snap["tip_force_N"], dtype=float)
         self.force_label.text = f"{float(np.hypot(*F)):.2f} N" if contact else ""
 
     def close(self) -> None:

@@ -237,13 +237,14 @@ class SessionStore:
                 rec.put("/tip", t, tip)
 
 
-#: the recorded tip-force arrow's length per newton, mm/N (as the 3-D view's)
+#: the tip-force arrow's length per newton (the recording's and the 3-D view's), mm/N
 FORCE_MM_PER_N = 50.0
 
 
 def force_arrow(snap: dict[str, Any]) -> tuple[list[float], list[float], bool] | None:
-    """The tip-force estimate of a snapshot as the scene's arrow: ending at the load's point on
-    the measured backbone (the tip, or the located side contact), ``FORCE_MM_PER_N`` long."""
+    """The tip-force estimate of a snapshot as an arrow (tail, head at the load's point on the
+    measured backbone: the tip, or the located side contact; x–z mm) and whether the contact
+    alarm is up; ``FORCE_MM_PER_N`` long. The recording's ``/scene`` and the 3-D view draw it."""
     f, pts = snap.get("tip_force_N"), snap.get("measured_xz")
     if f is None or not pts:
         return None

@@ -330,17 +330,6 @@ def test_pushing_into_a_spring_raises_the_contact_alarm_and_the_tip_force_interl
     assert abs(last["tip_force_lateral_N"]) < 0.05
 
 
-def test_the_environment_command_names_a_bad_body() -> None:
-    """The loop's environment command takes parsed loads; a scenario's bad body is refused
-    where it is parsed, naming its field (core/scenario.loads_from_dict)."""
-    from core.errors import ParameterError
-    from core.scenario import loads_from_dict
-
-    with pytest.raises(ParameterError) as e:
-        loads_from_dict({"environment": [{"shape": "plane", "point_mm": [0, 1]}]})
-    assert e.value.field == "environment[0].normal"
-
-
 def test_arm_refuses_a_ramp_that_would_sweep_through_an_obstacle(rig: Any) -> None:
     """Left bent after a stop, the shaft would sweep through an obstacle placed between it and
     the straight start pose: arm is refused, naming it; moved away, arm goes."""

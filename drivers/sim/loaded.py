@@ -64,7 +64,6 @@ class LoadedSolver:
         self.tb = tb
         self.loads = loads
         self.shaft_radius_mm = 0.5 * max(layer.outer_diameter_mm for layer in tb.manip.backbone)
-        self.EA_N = tb.manip.backbone_axial_stiffness_N
         n_int = len(tb.h)
         self._subs: list[list[float]] = [[] for _ in range(n_int)]
         for i, h in zip(tb._sub_interval.tolist(), tb._sub_h.tolist(), strict=True):

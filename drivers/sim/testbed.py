@@ -45,7 +45,7 @@ from core.fbg import StationFit
 from core.fbg.integrate import arc_chain
 from core.params import Manipulator
 from core.so3 import Array
-from core.tendons import TendonModel
+from core.tendons import TendonModel, dahl_slip, guide_bounds_mm
 from drivers.sim.loaded import LoadedSolver
 
 __all__ = ["SimTestbed", "TrueShape"]
@@ -109,13 +109,7 @@ class SimTestbed:
         self.pretension_N = tm.pretension_N
         ends = manip.segment_ends_mm
         self.tendon_end_mm = np.array([ends[k] for k in tm.seg_of_tendon])
-        bounds = {0.0}
-        start = 0.0
-        for seg, end in zip(manip.segments, ends, strict=True):
-            n = max(1, round((end - start) / seg.guide_spacing_mm))
-            bounds.update(np.linspace(start, end, n + 1).tolist())
-            start = end
-        self.bounds = np.array(sorted(bounds))
+        self.bounds = guide_bounds_mm(manip)
         self.h = np.diff(self.bounds)
         mids = 0.5 * (self.bounds[1:] + self.bounds[:-1])
         seg_of_int = np.minimum(np.searchsorted(np.array(ends), mids), len(ends) - 1)
@@ -414,12 +408,7 @@ class SimTestbed:
         if t_s is not None:
             self.t_s = float(t_s)
         u = np.asarray(pull_in_mm, dtype=float)
-        du = u - self.u
-        step = np.abs(du) / self.reversal_mm
-        sign = np.sign(du)
-        # Dahl: z moves toward sgn(u̇) by |du|/δ of the remaining way (exact for piecewise
-        # constant direction: z → sgn − (sgn − z) e^(−|du|/δ))
-        self.z = np.where(sign != 0.0, sign - (sign - self.z) * np.exp(-step), self.z)
+        self.z = dahl_slip(self.z, u - self.u, self.reversal_mm)
         self.u = u
         self.q1_mm = float(insertion_mm)
         self.shape = self._solve()
