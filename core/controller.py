@@ -25,10 +25,14 @@ joints (the redundant one takes over); only when those cannot do the task is it 
 **The command runs ahead of the shape by the friction offset.** The command integrates q̇
 (q_cmd ← q_cmd + q̇ Δt) and, in closed loop, may lead q_m by at most ``max_command_offset_deg``
 (anti-windup: the integrator stops at that bound) and never asks for a tendon tension above
-``max_tension_N`` (the bends that would are held). No bound is applied to the command as if it
-were the manipulator's bend: that wound the loop up against a limit the manipulator was 40°
-away from. At rest (the dwells) errors under ``rest_deadband_mm`` are held, not corrected:
-each correction reverses a tendon, whose friction turning over jolts the shape.
+``max_tension_N`` (the bends that would are held): neither in the tendon model's tensions nor
+in the *measured* ones (:attr:`Controller.measured_tension_N`, the drives' feedback, which the
+plant's friction and elasticity put above the model's: Case I's distal tendon read 32.6 N
+against a model tension clipped at 30 N): a tendon measured at its limit is pulled no
+further. No bound is applied to the command as if it were the manipulator's bend: that wound
+the loop up against a limit the manipulator was 40° away from. At rest (the dwells) errors
+under ``rest_deadband_mm`` are held, not corrected: each correction reverses a tendon, whose
+friction turning over jolts the shape.
 
 **Priorities** (docs/measurements.md, "Steering"): tracking, then avoidance (eq. 41, along d₀'s
 normal row), then the planned joints in the null space of both. Within ``avoidance_priority_mm``
@@ -136,6 +140,10 @@ class Controller:
         self.q[0] = np.clip(0.0, self.q_min[0], self.q_max[0])
         self._pairs = self.tendons.planar_pairs
         self._with_tendons = tendons
+        #: the tendons' measured tensions (N, the drives' feedback), set by the loop each tick
+        #: before :meth:`step_xz`; None: not known (the model's tensions alone are limited)
+        self.measured_tension_N: Sequence[float] | None = None
+        self._last_pull: list[float] | None = None
         self._skip_far = skip_far_obstacles
         L = self.model.chain.length_mm
         # how fast any backbone point can approach any obstacle, mm/s
@@ -151,6 +159,7 @@ class Controller:
         self.q = np.zeros(self.model.n_q) if q is None else np.asarray(q, dtype=float).copy()
         self._fit = None
         self._far_until_s = -math.inf
+        self._last_pull = None
 
     def _critical_xz(self, Zb: CArray, s_nodes: Array, t_s: float) -> CriticalPoint | None:
         """The critical point of the backbone (``skip_far_obstacles``: not while it cannot be
@@ -282,8 +291,24 @@ class Controller:
             t_held = self._tendons(held)
             if not t_held.saturated or max(t_held.tension_N) <= max(tendons.tension_N):
                 q, tendons, limited = held, t_held, True
+        if self._pulls_a_tendon_at_its_limit(tendons):
+            held = [q[0], *q_old[1:]]
+            q, tendons, limited = held, self._tendons(held), True
         self.q = np.array(q)
+        self._last_pull = tendons.pull_in_mm.tolist()
         return limited, tendons
+
+    def _pulls_a_tendon_at_its_limit(self, tendons: TendonSolution) -> bool:
+        """Whether ``tendons`` pulls in further a tendon whose *measured* tension is at
+        ``max_tension_N`` already (the bends are then held, as for a model tension at it)."""
+        measured, last = self.measured_tension_N, self._last_pull
+        if measured is None or last is None or len(measured) != len(last):
+            return False
+        limit = self.manip.control.max_tension_N
+        new = tendons.pull_in_mm.tolist()
+        return any(
+            t >= limit and u > u0 + 1e-9 for t, u, u0 in zip(measured, new, last, strict=True)
+        )
 
     def _tendons(self, q: list[float]) -> TendonSolution:
         if self.model.planar and self._pairs:

@@ -99,6 +99,13 @@ class TipForceEstimator:
         sim, sens = manip.sim, manip.sensing
         self.mu = sim.friction_coefficient
         self.wrap_rad = math.radians(sim.entry_wrap_deg)
+        # the capstan law's largest factor: over the entry wrap and the whole bend range of
+        # every segment. The march takes the curvature from the tensions it marches, which for
+        # a slackening tendon (z < 0) under a large tension feeds back on itself without this
+        # bound (exp overflowed: the loop's tick failed, a drive set beyond the FBG's bend)
+        total_rad = self.wrap_rad + len(manip.segments) * math.radians(manip.control.max_bend_deg)
+        self._g_max = math.exp(self.mu * total_rad)
+        self._mub_max = self.mu * total_rad
         self.reversal_mm = sim.friction_reversal_mm
         self.p = tm.arm.shape[0]
         self.arm = tm.arm[:, 1].tolist()
@@ -181,6 +188,9 @@ class TipForceEstimator:
         last sample is the axial zero from now on (its stations' compression is added back).
         Returns it, per station (N): ``sensing.force_axial_zero_N``, to store with the tare."""
         self._ct_tare = list(self._last_ct)
+        # kept for :meth:`reset` too (a reset after the devices were opened anew lost it, and
+        # the estimate read the tendons' whole compression, 1.9–6.5 N, as a tip force)
+        self._axial_zero = tuple(self._ct_tare)
         return tuple(self._ct_tare)
 
     def _friction_state(self, pull_in_mm: Array) -> None:
@@ -207,9 +217,9 @@ class TipForceEstimator:
             m = ext_Nmm[i]
             for t, a in arms:
                 m += a * Tm[t] * g[t]
-            mub = mu * abs(m / EI) * h
+            mub = min(mu * abs(m / EI) * h, self._mub_max)
             for t in guides:
-                g[t] *= math.exp(-mub * z[t])
+                g[t] = min(g[t] * math.exp(-mub * z[t]), self._g_max)
         return Tm, [at_station[i] for i in self.station_interval]
 
     def _at(self, s: Array, q: float) -> tuple[int, int, float]:

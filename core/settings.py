@@ -67,8 +67,16 @@ class ControlSettings:
     preview_on_testbed: bool = True
     #: antagonistic pretension of every tendon, N
     pretension_N: float = 3.0
-    #: largest tendon tension allowed, N
+    #: largest tendon tension allowed, N (the model's tensions are clipped at it, and a tendon
+    #: *measured* at it is pulled no further)
     max_tension_N: float = 30.0
+    #: a tendon *measured* above max_tension_N + this stops a run (set-points held); with the
+    #: drives enabled in any state a tendon measured above max_tension_N is relaxed toward
+    #: pretension until it reads this much below it, N
+    tension_margin_N: float = 1.0
+    #: Home and a tare are taken only when every segment's bend read off the FBG shape is
+    #: within ±this of straight; Straighten brings the FBG bends within half of it, deg
+    straight_bound_deg: float = 2.0
     #: a tip-force estimate (core/force.py, filtered) above this stops a run, set-points held
     #: to back out of the contact, N
     max_tip_force_N: float = 0.5
@@ -89,6 +97,7 @@ class ControlSettings:
             "max_bend_rate_deg_per_s",
             "max_tension_N",
             "max_tip_force_N",
+            "straight_bound_deg",
             "max_reference_speed_mm_per_s",
             "limit_braking_s",
             "max_command_offset_deg",
@@ -103,6 +112,7 @@ class ControlSettings:
             "avoidance_priority_mm",
             "min_clearance_mm",
             "rest_deadband_mm",
+            "tension_margin_N",
         ):
             non_negative(name, getattr(self, name))
         if self.bend_soft_margin_deg >= self.max_bend_deg:

@@ -210,6 +210,16 @@ class TendonModel:
         M[:, 1] = Ml
         return TendonSolution(np.array(T), np.array(u), M, saturated)
 
+    def planar_bends_for_pull_in(self, pull_in_mm: Array) -> Array:
+        """The planar bends (rad, about body y, one per segment) whose tendon solution has the
+        motor set-points ``pull_in_mm``: eq. 36 inverted (T = C_m⁻¹ (u + T_pre / K_t)), then
+        eqs. 29 and 35 (θ_i = κ_i L_i). What the drives' positions say the shape is, as far as
+        the model goes (the plant's friction holds it off by up to the command offset)."""
+        u = np.asarray(pull_in_mm, dtype=np.float64)
+        T = np.linalg.solve(self.C_m, u + self.pretension_N / self.stiffness_N_per_mm)
+        kappa = self.curvature_for_tensions(np.asarray(T, dtype=np.float64))
+        return np.asarray(kappa[:, 1] * self.length_mm, dtype=np.float64)
+
     def curvature_for_tensions(self, tension_N: Array) -> Array:
         """Constant curvature per segment (n_seg, 2) from tensions (eqs. 29, 35)."""
         m = (self.D_full @ np.asarray(tension_N, dtype=float)).reshape(self.n_seg, 2)

@@ -84,8 +84,8 @@ class Replay:
 
 def replay_frames(path: str | Path, hz: float = 30.0) -> Replay:
     """Frames at most ``hz`` a second (by log time) from ``/loop/tick``; ``ticks`` counts all."""
-    if not 0 < hz <= 1000:
-        raise ValueError("replay hz must be within 0 … 1000")
+    if not 0.01 <= hz <= 1000:
+        raise ValueError("replay hz must be within 0.01 … 1000")
     step_ns = int(1e9 / hz)
     out = Replay()
     tick_channel: int | None = None

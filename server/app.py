@@ -27,7 +27,7 @@ from core.scenario import list_scenarios
 from recordings.jsonenc import json_text
 from recordings.replay import Replay
 from server.channels import STATS_KEYS
-from server.console import Console, ConsoleSettings
+from server.console import Console, ConsoleSettings, check_runnable
 from server.edge import (
     NAME_PATTERN,
     C,
@@ -38,6 +38,7 @@ from server.edge import (
     origin_problem,
 )
 from server.messages import (
+    REPLAY_HZ_MIN,
     CommandReply,
     ReplayFrameBody,
     SessionInfo,
@@ -63,9 +64,8 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
         manip, devices = load_config(settings.config)
     if settings.rate_hz is not None:
         manip = replace(manip, control=replace(manip.control, rate_hz=float(settings.rate_hz)))
-    from drivers.devices import check_bus_budget
-
-    check_bus_budget(manip, devices)  # refused here, with the figure, not in the worker
+    # refused here (the rate, the bus budget with its figure), as a configuration change is
+    check_runnable(manip, devices)
     config_text = settings.config.read_text() if settings.config else ""
     clients: dict[str, asyncio.Queue[str]] = {}
 
@@ -147,7 +147,11 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
     @api.get("/state", response_model=StateResponse)
     def get_state(console: C) -> StateResponse:
         snap = console.latest
-        down = console.loop_error if not console.loop.alive else None
+        down = (
+            (console.loop_error or "the real-time loop is not running")
+            if not console.loop.alive
+            else None
+        )
         return StateResponse(
             state="fault" if down else snap["state"] if snap else "idle",
             reason=down or (snap.get("reason", "") if snap else ""),
@@ -159,7 +163,8 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
             else None,
             session=console.session_uid,
             rate_hz=console.manip.control.rate_hz,
-            allowed_ops=[] if down else allowed(console, snap["state"] if snap else "idle"),
+            # the loop gone: reset starts a new one (and stop is always taken)
+            allowed_ops=allowed(console, "fault" if down else snap["state"] if snap else "idle"),
             telemetry=cast(Snapshot, snap) if snap else None,
         )
 
@@ -270,7 +275,9 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
 
     @api.get("/sessions/{uid}/replay")
     def replay(
-        uid: str, console: C, hz: Annotated[float, Query(gt=0, le=100)] = 30.0
+        uid: str,
+        console: C,
+        hz: Annotated[float, Query(ge=REPLAY_HZ_MIN, le=100, description="frames a second")] = 30.0,
     ) -> dict[str, Any]:
         """The session's snapshots thinned to ``hz`` frames a second, with its plan."""
         rep = console.store.replay(uid, hz)
@@ -306,7 +313,18 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
     def sessions(console: C) -> list[SessionInfo]:
         return console.store.list()
 
-    @api.get("/sessions/{uid}/download")
+    @api.get(
+        "/sessions/{uid}/download",
+        response_class=FileResponse,
+        responses={
+            200: {
+                "description": "the session's MCAP file",
+                "content": {
+                    "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}
+                },
+            }
+        },
+    )
     def download(uid: str, console: C) -> FileResponse:
         """The session's MCAP file, always finished and indexed (the session still
         recording: a snapshot of what it holds so far)."""

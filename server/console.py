@@ -42,6 +42,7 @@ from server.plan import (
 )
 from server.rt.protocol import (
     OP_STATES,
+    RATE_RANGE_HZ,
     Heartbeat,
     LoopLimits,
     Refusal,
@@ -52,9 +53,22 @@ from server.rt.protocol import (
 from server.rt.supervisor import LOOP_EXIT, CommandError, LoopProcess
 from server.sessions import SessionStore, interlock_limits, session_start
 
-__all__ = ["Caller", "Console", "ConsoleSettings", "Forbidden", "Refused"]
+__all__ = ["Caller", "Console", "ConsoleSettings", "Forbidden", "Refused", "check_runnable"]
 
 log = logging.getLogger(__name__)
+
+
+def check_runnable(manip: Manipulator, devices: DeviceSettings) -> None:
+    """What start-up and every configuration change check before a loop is started with
+    ``manip`` and ``devices``: the loop's rate within :data:`RATE_RANGE_HZ`, the drives'
+    cyclic traffic within the bus budget; ``ParameterError`` naming the field otherwise."""
+    from drivers.devices import check_bus_budget
+
+    lo, hi = RATE_RANGE_HZ
+    rate = manip.control.rate_hz
+    if not lo <= rate <= hi:
+        raise ParameterError("control.rate_hz", f"must be within {lo:g} … {hi:g} Hz, got {rate:g}")
+    check_bus_budget(manip, devices)
 
 
 @dataclass(frozen=True)
@@ -103,6 +117,9 @@ class Console:
         self.store.recover_unfinished()
         #: why no loop runs, when one failed to start (the state then reads fault with it)
         self.loop_error: str | None = None
+        #: counts the stops, losses of control and faults: a command in flight when it
+        #: changes (an Arm's preview, an Apply, a Home, a configuration) applies nothing
+        self._stops = 0
         self.loop = self._start_loop()
 
     @property
@@ -118,30 +135,46 @@ class Console:
     # --- configuration and calibration -----------------------------------------------------------
 
     def apply_config(self, client: Caller | None, patch: dict[str, Any]) -> dict[str, Any]:
-        """Validate a partial manipulator configuration against the current one and, only when
-        idle, restart the loop with it (devices reopened)."""
+        """Validate a partial manipulator configuration against the current one, whole, as
+        start-up does (:func:`check_runnable`: 422 naming the field), and, only when idle,
+        restart the loop with it (devices reopened). A configuration whose loop still fails to
+        start is rolled back: the last good one runs again, and the answer (409) says so."""
         from core.params import manipulator_from_dict
 
         self.lease.require(client)
+        epoch = self._epoch()
         if (self.latest or {}).get("state", "idle") != "idle":
             raise Refused("the configuration can change only when idle", refusal="wrong_state")
         try:
             new = manipulator_from_dict(patch, self.manip)
+            check_runnable(new, self.devices)
         except ParameterError as e:
             raise Refused(str(e), 422) from e
         with self._lock:
+            self._still_wanted("config", epoch, client)
+            old = self.manip
             self.loop.close()
-            self.manip = new
             self.latest = None
-            self.plan = empty_plan(new)
             try:
+                self.manip = new
                 self.loop = self._start_loop()
             except RuntimeError as e:
-                # the configuration stands; the loop is not running (state: fault, with
-                # this reason), and reset tries to start it again
-                self.loop_error = f"the real-time loop did not start: {e}"
-                self._event("fault", self.loop_error, "error")
-                raise Refused(f"configuration applied, but {self.loop_error}; reset") from e
+                self.manip = old
+                why = f"the real-time loop did not start with the new configuration: {e}"
+                try:
+                    self.loop = self._start_loop()
+                except RuntimeError as e2:
+                    self.loop_error = f"{why}; nor with the last good one: {e2}"
+                    self._event("fault", self.loop_error, "error")
+                    raise Refused(f"configuration refused: {self.loop_error}; reset") from e2
+                self.loop_error = None
+                self._event("config", f"{why}; rolled back to the last good one", "warning")
+                raise Refused(
+                    f"configuration refused: {why}; the last good configuration runs again"
+                ) from e
+            self.loop_error = None
+            self.plan = empty_plan(new)
+            self._path, self.plan_error, self._checked = None, None, None
         self._event("config", "configuration applied; loop restarted; plan cleared")
         return {"manipulator": new.to_dict()}
 
@@ -198,6 +231,8 @@ class Console:
         # still in it (the closing thread below raced it and won, seen in a replay)
         self.events.append(ev)
         self.store.record_event(ev)
+        if ev.get("kind") in ("stopped", "fault") or ev.get("cause") == LOOP_EXIT:
+            self._stops += 1  # motion stopped: whatever was in flight applies nothing
         if ev.get("kind") == "completed":
             # the run is done (the pose held): its session closes as completed
             threading.Thread(
@@ -205,7 +240,9 @@ class Console:
             ).start()
         if ev.get("cause") == LOOP_EXIT:
             # the loop is gone: motion has stopped with it; the state says so (not the last
-            # tick's "running"), the session closes as a fault, reset starts a new loop
+            # tick's "running"), with this cause (not an older one), the session closes as a
+            # fault, reset starts a new loop
+            self.loop_error = str(ev["message"])
             if self.latest is not None:
                 self.latest = {**self.latest, "state": "fault", "reason": ev["message"]}
             threading.Thread(
@@ -223,12 +260,12 @@ class Console:
         """``client`` takes control (:meth:`ControlLease.take`); the loop's heartbeat starts
         from now."""
         taken = self.lease.take(client, force, name)
-        self.loop.send(Heartbeat())
+        self.loop.send(Heartbeat(time.monotonic_ns()))
         return taken
 
     def heartbeat(self, client: Caller) -> None:
         if client.id == self.lease.controller and self.lease.authentic(client):
-            self.loop.send(Heartbeat())
+            self.loop.send(Heartbeat(time.monotonic_ns()))
 
     def has_path(self) -> bool:
         """Whether the loop has a path the plan accepted (arm needs one)."""
@@ -236,17 +273,41 @@ class Console:
 
     # --- commands --------------------------------------------------------------------------------
 
-    def command(self, client: Caller | None, op: str, **args: Any) -> dict[str, Any]:
-        """A lifecycle command from ``client``. Stop is accepted from anyone (a safety command)."""
-        if op != "stop":
+    def _epoch(self) -> int:
+        """A mark for a command about to take time: :meth:`_still_wanted` refuses it once a
+        stop, a loss of control or a fault came after the mark."""
+        return self._stops
+
+    def _still_wanted(self, op: str, epoch: int, client: Caller | None) -> None:
+        """Refuse ``op`` (409 ``cancelled``) when a stop or a fault came after ``epoch``, or
+        ``client`` no longer holds control: a stop wins over anything in flight."""
+        if self._stops != epoch:
+            raise Refused(
+                f"{op}: cancelled (a stop or a fault came while it was in flight)",
+                refusal=Refusal.CANCELLED,
+            )
+        self.lease.require(client)
+
+    def command(
+        self, client: Caller | None, op: str, epoch: int | None = None, **args: Any
+    ) -> dict[str, Any]:
+        """A lifecycle command from ``client``. Stop is accepted from anyone (a safety command)
+        and cancels every command in flight; ``epoch``: the outer operation's mark (a scenario
+        load's), else taken now."""
+        if op == "stop":
+            self._stops += 1
+        else:
             self.lease.require(client)
+        epoch = self._stops if epoch is None else epoch
         self.store.record_command(op, client.id if client is not None else "", args)
         if op == "stop" and "reason" not in args:
             args = {**args, "reason": self.lease.stop_reason(client)}
         if op == "arm" and self.plan_error is not None:
             raise Refused(f"arm: {self.plan_error}")
         if op == "arm":
-            self._testbed_check()
+            self._testbed_check(epoch)
+        if op != "stop":
+            self._still_wanted(op, epoch, client)
         if op == "reset" and not self.loop.alive:
             return self._restart_loop()
         before = self.latest["state"] if self.latest else "idle"
@@ -312,12 +373,13 @@ class Console:
         obstacles) and previewed on the model; refused when the predicted max tracking error
         exceeds ``control.preview_max_error_mm``."""
         self.lease.require(client)
+        epoch = self._epoch()
         traj = trajectory_table(body)
         obstacles, q1 = self.plan["obstacles"], self.plan["insertion_mm"]
         sc, made = checked_scenario(self.manip, traj, obstacles, q1)
         mode = self._mode()
-        pvs = previews_to_apply(self.manip, sc, mode, made)
-        self.command(client, "trajectory", path=sc.path, plan=pvs.model.plan)
+        pvs = previews_to_apply(self.manip, sc, mode, made, lambda: self._stops != epoch)
+        self.command(client, "trajectory", epoch, path=sc.path, plan=pvs.model.plan)
         self.plan["trajectory"] = traj
         self._checked = None if pvs.testbed is None else check_key(self.plan, mode)
         path = sc.path
@@ -325,12 +387,14 @@ class Console:
         self._path, self.plan_error = path, None
         return apply_answer(path, pvs)
 
-    def _testbed_check(self) -> None:
+    def _testbed_check(self, epoch: int) -> None:
         """Arm after a change since Apply's testbed preview (obstacles, start insertion, mode,
-        a loaded scenario) previews the run on the testbed again, and refuses what it finds."""
+        a loaded scenario) previews the run on the testbed again, and refuses what it finds;
+        a stop meanwhile cancels it (and the arm)."""
         key, path = check_key(self.plan, self._mode()), self._path
         if path is not None and self.manip.control.preview_on_testbed and key != self._checked:
-            if error := testbed_check(self.manip, path, self.plan, self._mode()):
+            stopped = lambda: self._stops != epoch  # noqa: E731
+            if error := testbed_check(self.manip, path, self.plan, self._mode(), stopped):
                 raise Refused(f"arm: {error}")
             self._checked = key
 
@@ -362,9 +426,11 @@ class Console:
             ).obstacles
         )
 
-    def _send_obstacles(self, client: Caller | None, obstacles: dict[str, Any]) -> None:
+    def _send_obstacles(
+        self, client: Caller | None, obstacles: dict[str, Any], epoch: int | None = None
+    ) -> None:
         sc = scenario_of(self.manip, None, obstacles, self.plan["insertion_mm"])
-        self.command(client, "obstacles", obstacles=list(sc.obstacles))
+        self.command(client, "obstacles", epoch, obstacles=list(sc.obstacles))
         self.plan["obstacles"] = obstacles
         self._replan(client)
 
@@ -428,19 +494,20 @@ class Console:
                 f"loading a scenario needs state {' or '.join(needs)} (now {state})",
                 refusal="wrong_state",
             )
+        epoch = self._epoch()
         control = replace(sc.control, rate_hz=self.manip.control.rate_hz)
-        self.command(client, "control", control=control)
+        self.command(client, "control", epoch, control=control)
         self.manip = replace(self.manip, control=control)
-        self.command(client, "insertion", insertion_mm=sc.insertion_mm)
+        self.command(client, "insertion", epoch, insertion_mm=sc.insertion_mm)
         self.plan["insertion_mm"] = sc.insertion_mm
         obstacles = obstacle_tables(sc, self._next_obstacle)
         self._next_obstacle += len(obstacles)
-        self._send_obstacles(client, obstacles)
-        self.command(client, "trajectory", path=sc.path)
+        self._send_obstacles(client, obstacles, epoch)
+        self.command(client, "trajectory", epoch, path=sc.path)
         self.plan["trajectory"] = trajectory_of(sc)
         self._path = sc.path
         # what the simulated shaft can touch (none: free space again); on hardware, nothing
-        self.command(client, "environment", loads=sc.loads)
+        self.command(client, "environment", epoch, loads=sc.loads)
         self.plan["environment"] = sc.loads.to_dict()
         self._replan(client)
         return {

@@ -15,6 +15,7 @@ non-loopback address without one is refused at start-up.
 from __future__ import annotations
 
 import ipaddress
+import re
 import secrets
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +30,7 @@ from starlette.routing import Match
 
 from recordings.jsonenc import json_text
 from server.console import Caller, Console, Forbidden, Refused
+from server.hostnames import machine_names
 
 __all__ = [
     "CLIENT_ID_PATTERN",
@@ -65,9 +67,23 @@ class ServeSettings:
     viser_edits: bool = False
 
     def host_names(self) -> set[str]:
-        """What the ``Host`` header may name (lower case, no port)."""
+        """What the ``Host`` header may name (lower case, no port): loopback's names and the
+        bound host; bound off loopback (an address, or ``0.0.0.0`` / ``::``), also this
+        machine's host names and addresses (:func:`server.hostnames.machine_names`: another
+        computer reaches it by one of them); and the names of ``hosts`` (``--allow-host``: a
+        reverse proxy's, a DNS alias)."""
         names = {"127.0.0.1", "localhost", "::1", self.host.lower()}
+        if not self.loopback:
+            names |= machine_names()
         return names | {h.lower() for h in self.hosts}
+
+    @property
+    def loopback(self) -> bool:
+        """Bound to loopback only (127.0.0.0/8, ::1, ``localhost``)."""
+        try:
+            return ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            return self.host == "localhost"
 
     def allowed_origins(self) -> set[str]:
         own = {
@@ -75,13 +91,21 @@ class ServeSettings:
             for h in self.host_names()
             for scheme in ("http", "https")
         }
-        return own | {o.rstrip("/").lower() for o in self.origins}
+        # a reverse proxy's name (``--allow-host``) is reached on its own port, often the
+        # scheme's default: its origin has none
+        proxied = {
+            f"{scheme}://{_bracket(h.lower())}" for h in self.hosts for scheme in ("http", "https")
+        }
+        return own | proxied | {o.rstrip("/").lower() for o in self.origins}
 
     def check(self) -> None:
-        try:
-            loopback = ipaddress.ip_address(self.host).is_loopback
-        except ValueError:
-            loopback = self.host == "localhost"
+        loopback = self.loopback
+        for h in self.hosts:
+            if not _HOST_NAME.fullmatch(h):
+                raise ValueError(
+                    f"--allow-host: {h[:80]!r} is not a host name or address (letters, digits, "
+                    "'.', '-', ':' ; no port, no scheme)"
+                )
         if not loopback and not self.token:
             raise ValueError(
                 f"refusing to bind {self.host} without an access token "
@@ -96,6 +120,10 @@ class ServeSettings:
                 "viser_edits: the 3-D view's port has no access token; obstacle edits there are "
                 "for a console on loopback without one"
             )
+
+
+#: a host name or address as ``--allow-host`` takes it (no port, no scheme, no path)
+_HOST_NAME = re.compile(r"[A-Za-z0-9]([A-Za-z0-9.:-]{0,252})")
 
 
 def _bracket(host: str) -> str:

@@ -25,6 +25,7 @@ from pydantic.fields import FieldInfo
 from server.rt.protocol import PhaseTimes, Snapshot, TrustCounters
 
 __all__ = [
+    "REPLAY_HZ_MIN",
     "CommandRecord",
     "CommandReply",
     "ControllerBody",
@@ -46,6 +47,9 @@ __all__ = [
 
 # strict: a JSON number only (false is not 0.0, "3" is not 3.0; an integer is a number)
 Finite = Annotated[float, Field(allow_inf_nan=False, strict=True)]
+#: the slowest replay asked for (frames a second): a frame every 100 s (a rate of 5e-324 Hz
+#: overflowed the frame step, a 500)
+REPLAY_HZ_MIN = 0.01
 Dwell = Annotated[
     float, Field(allow_inf_nan=False, strict=True, ge=0, le=60, description="s, 0 … 60")
 ]
@@ -99,7 +103,7 @@ class InsertionBody(_Strict):
 class ReplayFrameBody(_Strict):
     uid: str = Field(min_length=1, max_length=64)
     index: int | None = Field(default=None, ge=0)
-    hz: Finite = Field(default=30.0, gt=0, le=100)
+    hz: Finite = Field(default=30.0, ge=REPLAY_HZ_MIN, le=100)
 
 
 class CommandReply(BaseModel):

@@ -5,10 +5,11 @@ and the preview of a drawn path. Pure functions over plain data (the console hol
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -26,9 +27,16 @@ from core.scenario import (
 )
 from core.trajectory import TimedPath
 from core.workspace import workspace_xz
-from drivers.sim.closed_loop import ApplyPreviews, apply_previews, testbed_preview
+from drivers.sim.closed_loop import (
+    ApplyPreviews,
+    PreviewCancelled,
+    apply_previews,
+    testbed_preview,
+)
 from server.errors import Refused
 from server.sessions import ID_PATTERN
+
+T = TypeVar("T")
 
 __all__ = [
     "MAX_WAYPOINTS",
@@ -128,13 +136,32 @@ def preview_of(
     return preview_run(manip, sc.path, sc.insertion_mm, sc.obstacles, mode, plan=plan)
 
 
+def _cancellable(what: str, run: Callable[[], T]) -> T:
+    """``run()``; a :class:`PreviewCancelled` becomes a refusal (409, ``cancelled``)."""
+    try:
+        return run()
+    except PreviewCancelled as e:
+        raise Refused(f"{what}: cancelled by a stop ({e})", refusal="cancelled") from e
+
+
 def previews_to_apply(
-    manip: Manipulator, sc: Scenario, mode: str, plan: JointPlan | None = None
+    manip: Manipulator,
+    sc: Scenario,
+    mode: str,
+    plan: JointPlan | None = None,
+    cancelled: Callable[[], bool] | None = None,
 ) -> ApplyPreviews:
     """Apply's two previews of ``sc``'s path (drivers/sim/closed_loop.py: the model's, then
-    the testbed's); ``Refused`` (422) with the first one's reason that fails."""
-    assert sc.path is not None
-    pvs = apply_previews(manip, sc.path, sc.insertion_mm, sc.obstacles, mode, plan)
+    the testbed's); ``Refused`` (422) with the first one's reason that fails, (409,
+    ``cancelled``) when ``cancelled()`` turned true meanwhile."""
+    path = sc.path
+    assert path is not None
+    pvs = _cancellable(
+        "trajectory",
+        lambda: apply_previews(
+            manip, path, sc.insertion_mm, sc.obstacles, mode, plan, cancelled=cancelled
+        ),
+    )
     if (failed := pvs.failed) is not None:
         raise Refused(failed.error or "trajectory: the preview failed", 422, failed.fail_s_mm)
     return pvs
@@ -161,16 +188,26 @@ def check_key(plan: dict[str, Any], mode: str) -> str:
 
 
 def testbed_check(
-    manip: Manipulator, path: TimedPath, plan: dict[str, Any], mode: str
+    manip: Manipulator,
+    path: TimedPath,
+    plan: dict[str, Any],
+    mode: str,
+    cancelled: Callable[[], bool] | None = None,
 ) -> str | None:
     """The applied ``path`` previewed again on the testbed for the plan as it stands (the
-    obstacles and start insertion now): why it would fail, or None."""
+    obstacles and start insertion now): why it would fail, or None; ``Refused`` (409,
+    ``cancelled``) when ``cancelled()`` turned true meanwhile."""
     sc = scenario_of(manip, None, plan["obstacles"], plan["insertion_mm"])
     keep_clear = () if mode == "cl-noa" else sc.obstacles
     jp, error = joint_plan(manip, path, sc.insertion_mm, tuple(keep_clear))
     if error is not None:
         return error
-    tp = testbed_preview(manip, path, sc.insertion_mm, sc.obstacles, mode, jp)
+    tp = _cancellable(
+        "arm",
+        lambda: testbed_preview(
+            manip, path, sc.insertion_mm, sc.obstacles, mode, jp, cancelled=cancelled
+        ),
+    )
     return tp.error
 
 

@@ -36,6 +36,7 @@ KINDS = {
         "test_force",
         "test_interrogator",
         "test_loop_interlocks",
+        "test_operations",
         "test_roles_contract",
         "test_scenarios_sim",
         "test_steering",

@@ -126,12 +126,41 @@ def test_worker_death_is_a_fault_and_reset_starts_a_new_worker(client: Any) -> N
 
 
 @pytest.mark.timeout(120)
-def test_a_loop_that_does_not_restart_after_a_configuration_change_is_a_fault_with_a_way_out(
+def test_a_configuration_whose_loop_does_not_start_is_rolled_back(client: Any) -> None:
+    """PUT /api/config restarts the loop; when the new one does not start (CI once: the
+    simulated devices' port taken meanwhile) the answer is a 409 naming why, and the last good
+    configuration runs again: idle, the loop alive, the old gain."""
+    c = client
+    real = c.console._start_loop
+    calls = {"n": 0}
+
+    def fail_once() -> Any:
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise RuntimeError("devices did not open: sim-testbed: ended before it was ready")
+        return real()
+
+    gain = c.get("/api/config").json()["manipulator"]["control"]["gain_per_s"]
+    c.console._start_loop = fail_once
+    try:
+        r = c.put("/api/config", json={"control": {"gain_per_s": 25.0}}, headers=c.op)
+    finally:
+        c.console._start_loop = real
+    assert r.status_code == 409, r.text
+    body = r.json()["detail"]
+    assert "did not start with the new configuration: devices did not open" in body
+    assert "the last good configuration runs again" in body
+    s = _wait(c, "idle", 10)
+    assert s["loop_alive"] and s["reason"] == ""
+    assert c.get("/api/config").json()["manipulator"]["control"]["gain_per_s"] == gain
+
+
+@pytest.mark.timeout(120)
+def test_a_loop_that_starts_with_neither_configuration_is_a_fault_with_a_way_out(
     client: Any,
 ) -> None:
-    """PUT /api/config restarts the loop; when the new one does not start (CI once: the
-    simulated devices' port taken meanwhile) the answer is a 409 naming why (it was a 500),
-    the state is fault with that reason, and reset starts a loop."""
+    """Neither the new configuration's loop nor the old one's starts: fault with that reason,
+    ``reset`` among the allowed operations, and reset starts a loop."""
     c = client
     real = c.console._start_loop
 
@@ -144,13 +173,56 @@ def test_a_loop_that_does_not_restart_after_a_configuration_change_is_a_fault_wi
     finally:
         c.console._start_loop = real
     assert r.status_code == 409, r.text
-    assert "the real-time loop did not start: devices did not open" in r.json()["detail"]
+    assert "nor with the last good one" in r.json()["detail"]
     s = _state(c)
-    assert s["state"] == "fault" and not s["loop_alive"]
+    assert s["state"] == "fault" and not s["loop_alive"] and "reset" in s["allowed_ops"]
     assert "sim-testbed: ended before it was ready" in s["reason"]
-    assert c.get("/api/config").json()["manipulator"]["control"]["gain_per_s"] == 25.0
     t0 = time.monotonic()
     r = c.post("/api/reset", headers=c.op)
     assert r.status_code == 200, r.text
     s = _wait(c, "idle", 10)
     assert s["loop_alive"] and time.monotonic() - t0 <= 10.0
+
+
+@pytest.mark.timeout(120)
+def test_a_configuration_the_loop_cannot_run_is_refused_whole(client: Any) -> None:
+    """The start-up checks, before anything is applied: a rate the loop does not run, one the
+    bus budget does not carry → 422 naming the field; the loop untouched (it was applied, and
+    the state was fault with nothing allowed, needing another PUT)."""
+    c = client
+    before = c.get("/api/config").json()
+    for rate, field in ((1e308, "control.rate_hz"), (2000.0, "can")):
+        r = c.put("/api/config", json={"control": {"rate_hz": rate}}, headers=c.op)
+        assert r.status_code == 422, r.text
+        assert r.json()["detail"].startswith(f"{field}:"), r.text
+    assert c.get("/api/config").json() == before
+    s = _state(c)
+    assert s["state"] == "idle" and s["loop_alive"] and "arm" not in s["allowed_ops"]
+
+
+@pytest.mark.timeout(120)
+def test_the_state_reason_is_the_present_cause(client: Any) -> None:
+    """A failed configuration, then a good one, then the worker killed: the state's reason is
+    the worker's end, not the configuration's old text."""
+    c = client
+    real = c.console._start_loop
+
+    def fail() -> None:
+        raise RuntimeError("OLD REASON")
+
+    c.console._start_loop = fail
+    try:
+        c.put("/api/config", json={"control": {"gain_per_s": 25.0}}, headers=c.op)
+    finally:
+        c.console._start_loop = real
+    assert c.post("/api/reset", headers=c.op).status_code == 200
+    _wait(c, "idle", 10)
+    r = c.put("/api/config", json={"control": {"gain_per_s": 30.0}}, headers=c.op)
+    assert r.status_code == 200, r.text
+    os.kill(c.console.loop.proc.pid, signal.SIGKILL)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 5 and _state(c)["loop_alive"]:
+        time.sleep(0.05)
+    s = _state(c)
+    assert s["state"] == "fault" and "process ended" in s["reason"], s
+    assert "OLD REASON" not in s["reason"]

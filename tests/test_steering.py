@@ -236,21 +236,24 @@ def test_the_testbed_preview_passes_a_path_the_run_tracks(manip: Manipulator) ->
     assert abs(tp.max_error_mm - run["max_error_mm"]) < 0.5
 
 
-def test_a_path_that_drives_the_commanded_distal_bend_past_its_range_is_tracked(
+def test_a_path_the_plant_needs_too_much_tension_for_is_held_at_the_limit_and_refused(
     manip: Manipulator,
 ) -> None:
-    """Friction makes the command lead the shape by tens of degrees: here the commanded distal
-    bend goes 30° past ±90° while the manipulator's stays inside its range, and the tip
-    follows within the paper's closed-loop error. (Limits on the command wound this up.)"""
+    """Friction makes the command lead the shape by tens of degrees, and the tendon's motor
+    side carry more than the model's tension: this path's last leg took the distal tendon to
+    66 N measured against the 30 N limit (the model's tension clipped at 30 N, the measured one
+    not looked at). Now a tendon *measured* at its limit is pulled no further: the run's
+    measured tensions stay within the limit and its margin, the tip falls short, and Apply's
+    testbed preview refuses the path before any motion."""
     from core import controller as ctl_mod
 
-    seen: list[tuple[float, float]] = []
+    seen: list[float] = []
     step = ctl_mod.Controller.step_xz
 
     def spy(self: Any, *a: Any, **k: Any) -> Any:
         s = step(self, *a, **k)
-        assert s.q_measured is not None
-        seen.append((float(s.q[2]), float(s.q_measured[2])))
+        assert self.measured_tension_N is not None
+        seen.append(float(np.max(self.measured_tension_N)))
         return s
 
     sc = _scenario(manip, [[0, 160], [39.1, 150.8], [68.6, 126.2]], q1=0.0)
@@ -260,10 +263,13 @@ def test_a_path_that_drives_the_commanded_distal_bend_past_its_range_is_tracked(
         res = run_scenario(manip, sc, "cl", seed=0).metrics()
     finally:
         ctl_mod.Controller.step_xz = step  # type: ignore[method-assign]
-    cmd, meas = np.degrees(np.array(seen)).T
-    assert np.abs(cmd).max() > manip.control.max_bend_deg + 10.0  # the command is far past
-    assert np.abs(meas).max() < manip.control.max_bend_deg  # the manipulator is not
-    assert res["mean_error_mm"] <= 0.3 and res["max_error_mm"] <= 1.5, res
+    ctl = manip.control
+    assert max(seen) <= ctl.max_tension_N + ctl.tension_margin_N  # measured, on the plant
+    assert max(seen) > ctl.max_tension_N - 1.0  # it did reach the limit
+    assert res["max_error_mm"] > 15.0  # the tip cannot follow within the limit …
+    pv = preview_run(manip, sc.path, sc.insertion_mm)
+    tp = testbed_preview(manip, sc.path, sc.insertion_mm, plan=pv.plan)
+    assert not tp.ok and tp.error is not None and "tracking error" in tp.error  # … refused
 
 
 def test_without_avoidance_the_plan_ignores_obstacles_and_the_shaft_hits_them(

@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,7 +37,23 @@ from core.so3 import Array
 from core.trajectory import TimedPath
 from drivers.sim.testbed import SimTestbed, TrueShape
 
-__all__ = ["ApplyPreviews", "TestbedPreview", "Tick", "apply_previews", "testbed_preview", "track"]
+__all__ = [
+    "ApplyPreviews",
+    "PreviewCancelled",
+    "TestbedPreview",
+    "Tick",
+    "apply_previews",
+    "testbed_preview",
+    "track",
+]
+
+
+class PreviewCancelled(Exception):  # noqa: N818 - a preview given up on request
+    """A preview stopped because its ``cancelled`` callback said so (a stop came first)."""
+
+
+#: how often (ticks) a preview asks whether it was cancelled
+_CANCEL_EVERY = 50
 
 
 @dataclass(frozen=True)
@@ -65,12 +81,14 @@ def track(
     seed: int = 0,
     loads: ExternalLoads | None = None,
     force: bool = False,
+    cancelled: Callable[[], bool] | None = None,
 ) -> Iterator[Tick]:
     """The closed (or open) loop over the whole path and its dwells, tick by tick.
 
     ``loads``: what the simulated shaft touches (core/contact.py); ``force``: run the loop's
     tip-force estimate (core/force.py) on the drives' tension feedback as the console's loop
-    does (rounded to a torque count of the shipped drives)."""
+    does (rounded to a torque count of the shipped drives); ``cancelled``: asked every
+    ``_CANCEL_EVERY`` ticks, :class:`PreviewCancelled` when it answers true."""
     dt = 1.0 / manip.control.rate_hz
     sim = SimTestbed(manip, seed=seed, loads=loads)
     sensor = LoopSensor(manip, planar=True)  # the loop's sense phase
@@ -88,6 +106,8 @@ def track(
     shape = sim.apply(np.zeros(sim.p), insertion_mm, 0.0)
     n = round(path.duration_s / dt) + 1
     for k in range(n):
+        if cancelled is not None and k % _CANCEL_EVERY == 0 and cancelled():
+            raise PreviewCancelled(f"cancelled at t = {k * dt:.1f} s of {path.duration_s:.1f} s")
         t = k * dt
         x_ref, v_ref = path.at(t)
         meas_xz = sensor.points_xz(sim.strains_ue(), shape.q1_mm)
@@ -108,6 +128,8 @@ def track(
                 np.array(tension),
                 sim.u,
             )
+        # the drives' tension feedback: a tendon measured at its limit is pulled no further
+        ctl.measured_tension_N = shape.tension_motor_N.tolist()
         step = ctl.step_xz(t, x_ref, v_ref, meas_xz, sensor.s_nodes_mm)
         cp = critical_point(shape.points_mm, obstacles, t)
         yield Tick(t, x_ref, complex(meas_xz[-1]), shape, step, cp, fe)
@@ -149,6 +171,7 @@ def testbed_preview(
     mode: str = "cl",
     plan: JointPlan | None = None,
     max_error_mm: float | None = None,
+    cancelled: Callable[[], bool] | None = None,
 ) -> TestbedPreview:
     """The run of ``path`` predicted on the testbed's friction model, without FBG noise.
 
@@ -166,7 +189,7 @@ def testbed_preview(
     d_min = math.inf
     touch_s: float | None = None
     touched = ""
-    for tick in track(quiet, path, insertion_mm, obstacles, mode, plan):
+    for tick in track(quiet, path, insertion_mm, obstacles, mode, plan, cancelled=cancelled):
         e = math.hypot(
             tick.reference_mm[0] - tick.measured_tip_xz.real,
             tick.reference_mm[2] - tick.measured_tip_xz.imag,
@@ -236,6 +259,7 @@ def apply_previews(
     obstacles: Sequence[Obstacle],
     mode: str,
     plan: JointPlan | None = None,
+    cancelled: Callable[[], bool] | None = None,
 ) -> ApplyPreviews:
     """The preview on the model (core/preview.py; ``plan``, the feasibility check's, is not
     made again), then, when it passed and ``control.preview_on_testbed`` is on, the run on
@@ -243,4 +267,5 @@ def apply_previews(
     pv = preview_run(manip, path, insertion_mm, obstacles, mode, plan=plan)
     if not pv.ok or not manip.control.preview_on_testbed:
         return ApplyPreviews(pv, None)
-    return ApplyPreviews(pv, testbed_preview(manip, path, insertion_mm, obstacles, mode, pv.plan))
+    tp = testbed_preview(manip, path, insertion_mm, obstacles, mode, pv.plan, cancelled=cancelled)
+    return ApplyPreviews(pv, tp)

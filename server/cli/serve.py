@@ -35,6 +35,7 @@ def _settings(args: argparse.Namespace) -> Any:
         token=args.token or os.environ.get("TENDRIL_TOKEN") or None,
         operator=args.operator,
         rate_hz=getattr(args, "rate", None),
+        hosts=tuple(getattr(args, "allow_host", None) or ()),
     )
 
 
@@ -44,6 +45,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from server.app import create_app
 
     settings = _settings(args)
+    for f, what in ((args.ssl_certfile, "--ssl-certfile"), (args.ssl_keyfile, "--ssl-keyfile")):
+        if f is not None and not Path(f).is_file():
+            raise ServeError(f"{what}: {f} is not a file")
+    if (args.ssl_certfile is None) != (args.ssl_keyfile is None):
+        raise ServeError("--ssl-certfile and --ssl-keyfile go together")
     for port, what in ((settings.port, "--port"), (settings.viser_port, "--viser-port")):
         if port is not None and not _port_free(settings.host, port):
             raise ServeError(f"{what}: {settings.host}:{port} is in use")
@@ -51,8 +57,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         app = create_app(settings)
     except ValueError as e:
         raise ServeError(str(e)) from e
+    scheme = "https" if args.ssl_certfile else "http"
     print(
-        f"Tendril console: http://{settings.host}:{settings.port}/  (API docs: /docs)", flush=True
+        f"Tendril console: {scheme}://{settings.host}:{settings.port}/  (API docs: /docs)",
+        flush=True,
     )
     if settings.viser_port:
         print(
@@ -78,6 +86,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         port=settings.port,
         log_level="warning",
         ws_per_message_deflate=False,
+        ssl_certfile=args.ssl_certfile,
+        ssl_keyfile=args.ssl_keyfile,
     )
     return 0
 
@@ -253,6 +263,16 @@ def add_commands(sub: Any) -> None:
     sv.add_argument("--token", default=None, help="access token (needed off loopback)")
     sv.add_argument("--operator", default=os.environ.get("USER", "operator"))
     sv.add_argument("--rate", type=float, default=None, help="loop rate, Hz (overrides the config)")
+    sv.add_argument(
+        "--allow-host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="another name the Host header may carry (a reverse proxy's, a DNS alias); "
+        "repeatable. Off loopback this machine's own names and addresses are served already",
+    )
+    sv.add_argument("--ssl-certfile", default=None, metavar="PEM", help="serve HTTPS (uvicorn)")
+    sv.add_argument("--ssl-keyfile", default=None, metavar="PEM", help="its private key")
     sv.set_defaults(func=cmd_serve)
     rp = sub.add_parser("replay", help="Table II metrics of a recorded session (.mcap)")
     rp.add_argument("file", metavar="FILE")

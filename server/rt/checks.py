@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from core.obstacles import Obstacle, critical_point_xz, obstacle_name
-from core.params import FBGLayout, Manipulator
+from core.params import ControlSettings, FBGLayout, Manipulator
 from core.reduced import ReducedModel
 from core.trajectory import TimedPath
 from server.rt.protocol import Interlock, LoopLimits, LoopRefused, Phase, Refusal
@@ -22,7 +22,9 @@ __all__ = [
     "TARE_MAX_SHIFT_NM",
     "TARE_MAX_SPREAD_NM",
     "interlock",
+    "refuse_disagreeing_drives",
     "refuse_sweeping_ramp",
+    "refuse_unless_straight",
     "run_phase",
     "tared_layout",
 ]
@@ -88,6 +90,39 @@ def tared_layout(recent: Any, fbg0: FBGLayout) -> FBGLayout:
     return new
 
 
+def _degrees(bends_rad: Any) -> str:
+    return ", ".join(f"{math.degrees(float(b)):.1f}°" for b in bends_rad)
+
+
+def refuse_unless_straight(what: str, measured_rad: Any, ctl: ControlSettings) -> None:
+    """Refuse ``what`` (home) unless every bend read off the FBG is within
+    ``straight_bound_deg`` of straight: a zero taken on a bent shaft is a lie every later
+    command inherits (homed bent, the straight set-points pulled the old bend back in)."""
+    worst = float(np.degrees(np.max(np.abs(measured_rad))))
+    if worst > ctl.straight_bound_deg:
+        raise LoopRefused(
+            f"{what}: the FBG reads the bends {_degrees(measured_rad)} (more than "
+            f"±{ctl.straight_bound_deg:g}° from straight, control.straight_bound_deg): "
+            f"straighten first, then {what}"
+        )
+
+
+def refuse_disagreeing_drives(drives_rad: Any, measured_rad: Any, ctl: ControlSettings) -> None:
+    """Refuse to arm when the bends the drives' positions give (through the tendon model)
+    and the bends read off the FBG differ by more than the loop's friction allowance
+    (``max_command_offset_deg``, the most the command may lead the shape) plus
+    ``straight_bound_deg``: the drives' zero is not the shaft's (homed bent, a drive that lost
+    its position), and the ramp to the start pose would pull to a pose the shaft is not at."""
+    diff = np.degrees(np.abs(np.asarray(drives_rad) - np.asarray(measured_rad)))
+    bound = ctl.max_command_offset_deg + ctl.straight_bound_deg
+    if float(np.max(diff)) > bound:
+        raise LoopRefused(
+            f"the drives' positions give the bends {_degrees(drives_rad)} and the FBG reads "
+            f"{_degrees(measured_rad)} (more than {bound:g}° apart): the drives' zero is not "
+            "the shaft's; straighten, then home"
+        )
+
+
 def refuse_sweeping_ramp(
     model: ReducedModel,
     measured_xz: np.ndarray,
@@ -142,9 +177,6 @@ def interlock(
         return Interlock(
             C.TRACKING_ERROR, f"tracking error {err:.1f} mm above {lim.max_error_mm:g} mm"
         )
-    t_max = float(np.max(step.tendons.tension_N))
-    if t_max > ctl.max_tension_N + 1e-9:
-        return Interlock(C.TENSION, f"tendon tension {t_max:.1f} N above {ctl.max_tension_N:g} N")
     q_meas = step.q if step.q_measured is None else step.q_measured
     bends = np.degrees(np.abs(q_meas[1:]))
     if np.any(bends >= ctl.max_bend_deg - lim.bend_margin_deg):

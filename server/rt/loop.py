@@ -21,10 +21,11 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar, cast
 
 import numpy as np
@@ -32,7 +33,7 @@ import numpy as np
 from core.controller import MODES, Controller
 from core.errors import TendrilError
 from core.fbg import LoopSensor
-from core.force import Z_CONTACT, ForceEstimate, TipForceEstimator
+from core.force import CONTACT_SAMPLES, Z_CONTACT, ForceEstimate, TipForceEstimator
 from core.obstacles import Obstacle
 from core.params import Manipulator
 from core.planner import JointPlan
@@ -43,7 +44,9 @@ from drivers.devices import Devices
 from drivers.errors import DeviceFaultError
 from server.rt.checks import (
     interlock,
+    refuse_disagreeing_drives,
     refuse_sweeping_ramp,
+    refuse_unless_straight,
     tared_layout,
 )
 from server.rt.protocol import (
@@ -74,6 +77,7 @@ from server.rt.protocol import (
     Snapshot,
     Start,
     Stop,
+    Straighten,
     Tare,
 )
 from server.rt.telemetry import AT_START_MM, FBG_RAW_BYTES, LoopTelemetry
@@ -83,6 +87,19 @@ log = logging.getLogger(__name__)
 __all__ = ["FBG_RAW_BYTES", "PHASES", "RealtimeLoop"]
 
 PHASES = ("read", "sense", "control", "write")
+
+
+#: straighten's gain: the commanded bends move toward straight at this × the measured bend, 1/s
+_STRAIGHTEN_GAIN_PER_S = 2.0
+
+
+@dataclass
+class _Straightening:
+    """Straighten in progress: the commanded bends (rad), when it began, straight ticks."""
+
+    q_cmd: np.ndarray
+    started_ns: int
+    straight_ticks: int = 0
 
 
 #: a command handler: the loop, the command → its reply's data
@@ -116,6 +133,8 @@ class RealtimeLoop(LoopTelemetry):
         self._force_every = max(1, round(self.rate_hz / 100.0))
         self.force_estimator = TipForceEstimator(manip, self.rate_hz / self._force_every)
         self.force: ForceEstimate | None = None
+        #: estimates in a row whose force exceeds control.max_tip_force_N by Z_CONTACT σ
+        self._force_over = 0
         self._contact_said = False
         self._n_tendons = TendonModel(manip).arm.shape[0]
         self.state = LoopState.IDLE
@@ -151,6 +170,11 @@ class RealtimeLoop(LoopTelemetry):
         self._model: ReducedModel | None = None
         self._dropped: dict[int, int] = {}  # station → reason, dropped within this second
         self._dropped_said: dict[int, int] = {}  # what the last ``sensing`` event said
+        #: tendons being relaxed toward pretension (measured over the limit, pose held)
+        self._relaxing: set[int] = set()
+        self._tension_said = False  # drives off: the over-tension alarm raised once
+        #: straighten in progress: the commanded bends (rad), when it began, straight ticks
+        self._straight: _Straightening | None = None
 
     # --- commands (applied at tick boundaries) -------------------------------------------------
     def submit(self, cmd: Command, cid: int = 0) -> None:
@@ -188,7 +212,8 @@ class RealtimeLoop(LoopTelemetry):
             self._event("command", f"{op} applied")
 
     def _cmd_heartbeat(self, cmd: Heartbeat) -> None:
-        self.last_heartbeat_ns = self.now_ns
+        stamp = cmd.stamp_ns if 0 < cmd.stamp_ns <= self.now_ns else self.now_ns
+        self.last_heartbeat_ns = max(self.last_heartbeat_ns, stamp)
 
     def _cmd_mode(self, cmd: SetMode) -> None:
         if cmd.mode not in MODES:
@@ -232,6 +257,12 @@ class RealtimeLoop(LoopTelemetry):
         if self.path is None:
             raise LoopRefused("no trajectory: send one before arming")
         self._fresh_or_refuse()
+        if self._meas is not None:
+            refuse_disagreeing_drives(
+                self._tendon_model.planar_bends_for_pull_in(self.dev.tendons.positions_mm()),
+                self._measured_bends(),
+                self.manip.control,
+            )
         if self.obstacles and self._meas is not None:
             refuse_sweeping_ramp(
                 self._check_model(),
@@ -266,6 +297,8 @@ class RealtimeLoop(LoopTelemetry):
         return max(float(np.max(np.abs(self.pull_in_mm - pull))), abs(self.insertion_mm - q1))
 
     def _cmd_start(self, cmd: Start) -> None:
+        if self._straight is not None:
+            raise LoopRefused("straightening: the loop returns to idle when straight")
         if self.ctl is None:
             gap = self._ramp_gap_mm()
             if gap > AT_START_MM:
@@ -304,9 +337,15 @@ class RealtimeLoop(LoopTelemetry):
                 self.dev.close()
             self.dev = self._reopen()
             self.dev.strain.layout = self.manip.fbg  # the tare's λ₀ stays
+            # the new drives' positions start again from their own zero, the testbed from
+            # rest: the estimate's friction state and filter belong to the old ones (kept, they
+            # read the jump in position as tendon travel: a phantom 1.9–6.5 N at rest)
+            self.force_estimator.reset()
+            self.force, self._force_over = None, 0
             self._last_sample_ns = self.now_ns
             self._event("devices", f"devices reopened after: {e}", "warning")
         self.ctl = None
+        self._straight = None
         self.t_run_s = 0.0
         self._go(LoopState.IDLE)
 
@@ -319,6 +358,12 @@ class RealtimeLoop(LoopTelemetry):
         return {"simulated": simulated, "environments": len(cmd.loads.environments)}
 
     def _cmd_home(self, cmd: Home) -> dict[str, Any]:
+        """Zero the drives where they stand: only with the shaft straight on the FBG (its zero
+        is the straight pose's), else refused with the measured bends."""
+        self._fresh_or_refuse()
+        if self._meas is None:
+            raise LoopRefused("home: no FBG shape yet (home needs the shaft straight on it)")
+        refuse_unless_straight("home", self._measured_bends(), self.manip.control)
         self.dev.tendons.home()
         self.dev.stage.home()
         self.force_estimator.rehome()  # the positions jump to 0: no travel of the motors
@@ -348,6 +393,126 @@ class RealtimeLoop(LoopTelemetry):
             ),
         }
 
+    def _cmd_straighten(self, cmd: Straighten) -> None:
+        """Drives enabled; the bends read off the FBG driven to straight (see
+        :meth:`_straighten_step`), the insertion held; back to idle once straight."""
+        self._fresh_or_refuse()
+        if self._meas is None:
+            raise LoopRefused("straighten: no FBG shape yet")
+        self.dev.tendons.enable()
+        self.dev.stage.enable()
+        self.pull_in_mm = self.dev.tendons.positions_mm()
+        self.insertion_mm = float(self.dev.stage.positions_mm()[0])
+        q_cmd = self._tendon_model.planar_bends_for_pull_in(self.pull_in_mm)
+        self._straight = _Straightening(q_cmd, self.now_ns)
+        self.ctl = None
+        self._go(LoopState.ARMED)
+
+    def _straighten_step(self) -> None:
+        """One tick of straighten: the commanded bends move toward straight by the measured
+        ones (q_cmd ← q_cmd − k q_m Δt, at most the bend rate limit, within the command offset of
+        q_m, as the controller's law), their tendon set-points sent; idle once every measured
+        bend has been within half of ``straight_bound_deg`` for 0.5 s; stopped after
+        ``straighten_timeout_s``."""
+        st, ctl = self._straight, self.manip.control
+        assert st is not None
+        q_m = self._measured_bends()
+        dt = 1.0 / self.rate_hz
+        rate = np.radians(ctl.max_bend_rate_deg_per_s) * dt
+        step = np.clip(-_STRAIGHTEN_GAIN_PER_S * q_m * dt, -rate, rate)
+        off = np.radians(ctl.max_command_offset_deg)
+        st.q_cmd = np.clip(st.q_cmd + step, q_m - off, q_m + off)
+        self.pull_in_mm = np.asarray(
+            self._tendon_model.for_planar_bends(st.q_cmd.tolist()).pull_in_mm, dtype=float
+        )
+        worst = float(np.degrees(np.max(np.abs(q_m))))
+        st.straight_ticks = st.straight_ticks + 1 if worst <= ctl.straight_bound_deg / 2 else 0
+        if st.straight_ticks >= max(1, round(0.5 * self.rate_hz)):
+            self._straight = None
+            for role in (self.dev.tendons, self.dev.stage):
+                role.disable()
+            self._go(LoopState.IDLE)
+            bends = ", ".join(f"{b:.2f}°" for b in np.degrees(q_m))
+            self._event("straightened", f"straight on the FBG (bends {bends}): home may be taken")
+        elif (self.now_ns - st.started_ns) / 1e9 > self.limits.straighten_timeout_s:
+            self._straight = None
+            self._stop(
+                Interlock(
+                    InterlockCause.OPERATOR,
+                    f"straighten: the FBG still reads {worst:.1f}° after "
+                    f"{self.limits.straighten_timeout_s:g} s (set-points held; reset)",
+                )
+            )
+
+    def _measured_bends(self) -> np.ndarray:
+        """Each segment's bend (rad) read off the newest FBG backbone."""
+        return np.asarray(
+            self._check_model().bends_from_xz(self._meas, self.sensor.s_nodes_mm), dtype=float
+        )
+
+    def _tension_invariant(self, tension_fb: list[float]) -> None:
+        """The measured tensions against ``control.max_tension_N``, every tick in every state:
+        running, above it by ``tension_margin_N`` stops the run (held, so that it can be
+        relaxed); with the drives enabled and the pose held (armed, stopped, done, paused,
+        straighten), each tendon above it has its set-point moved toward its straight-pose
+        pull-in (pretension) at ``approach_mm_per_s`` until it reads ``tension_margin_N``
+        below it: the least motion that releases it, the others held; with the drives off
+        (idle, fault) an alarm, once per excursion."""
+        ctl = self.manip.control
+        limit, margin = ctl.max_tension_N, ctl.tension_margin_N
+        k = int(np.argmax(tension_fb))
+        t = tension_fb[k]
+        if self.state == LoopState.RUNNING:
+            if t > limit + margin:
+                self._stop(
+                    Interlock(
+                        InterlockCause.TENSION,
+                        f"tendon T{k + 1} measured {t:.1f} N above {limit:g} N "
+                        f"(control.max_tension_N + {margin:g} N): stopped, relaxing it",
+                    )
+                )
+            else:
+                return
+        if self.state in (LoopState.IDLE, LoopState.FAULT):
+            self._relaxing.clear()
+            if t > limit and not self._tension_said:
+                self._tension_said = True
+                self._event(
+                    "tension",
+                    f"tendon T{k + 1} reads {t:.1f} N above {limit:g} N with the drives off: "
+                    "straighten relaxes it",
+                    "warning",
+                )
+            elif t <= limit - margin:
+                self._tension_said = False
+            return
+        if self.state == LoopState.ARMED and self.ctl is None and self._straight is None:
+            return  # the arm ramp is taking every tendon to pretension already
+        over = {
+            i
+            for i, x in enumerate(tension_fb)
+            if x > limit or (i in self._relaxing and x > limit - margin)
+        }
+        if over:
+            pull, _ = self._start_pose()
+            step = self.limits.approach_mm_per_s / self.rate_hz
+            u = np.array(self.pull_in_mm, dtype=float)
+            for i in over:
+                u[i] += float(np.clip(pull[i] - u[i], -step, step))
+            self.pull_in_mm = u
+        if over - self._relaxing:
+            names = ", ".join(f"T{i + 1} {tension_fb[i]:.1f} N" for i in sorted(over))
+            self._event(
+                "tension",
+                f"{names} above {limit:g} N with the pose held ({self.state}): relaxing toward "
+                "pretension",
+                "warning",
+            )
+        elif self._relaxing and not over:
+            names = ", ".join(f"T{i + 1} {tension_fb[i]:.1f} N" for i in sorted(self._relaxing))
+            self._event("tension", f"tendons relaxed: {names} (limit {limit:g} N)")
+        self._relaxing = over
+
     def _check_model(self) -> ReducedModel:
         """The controller's rigid-link model for checks outside a run (built when first asked)."""
         if self._model is None:
@@ -364,6 +529,7 @@ class RealtimeLoop(LoopTelemetry):
         """Stop motion: ``stopped`` holds the last set-points; ``fault`` disables the drives.
         The event carries the interlock's ``cause`` (for software) beside its message."""
         state, reason = why.state, why.message
+        self._straight = None
         self._go(state, reason)
         severity = "warning" if state == LoopState.STOPPED else "error"
         self._event(state, reason, severity, cause=why.cause)
@@ -433,16 +599,21 @@ class RealtimeLoop(LoopTelemetry):
             stale = f"FBG data stale ({stale_ms:.0f} ms without a new sample"
             stale += f", {away_ms:.0f} ms of it the loop away)" if away_ms else ")"
             self._stop(Interlock(InterlockCause.STALE_FBG, stale))
+        if len(tension_fb) == self._n_tendons:
+            self._tension_invariant(tension_fb)
         step = None
         if self.state == LoopState.RUNNING and self.ctl is not None and self.path is not None:
             x, v = self.path.at(self.t_run_s)
             feed = None if self.mode == "ol" else meas
+            self.ctl.measured_tension_N = tension_fb or None
             step = self.ctl.step_xz(self.t_run_s, x, v, feed, self.sensor.s_nodes_mm)
             hb_s = (self.now_ns - self.last_heartbeat_ns) / 1e9
-            # the tip-force interlock on a force the estimate is sure of (significant along its
-            # own direction, as the contact alarm), not on a wide σ while tensions swing
+            # the tip-force interlock on a force the estimate is sure exceeds the bound (by
+            # Z_CONTACT σ along its own direction, the σ with the tensions' lag in it, for
+            # CONTACT_SAMPLES estimates in a row), not on a bare estimate over it
             fe = self.force
-            f_tip = fe.magnitude_N if fe is not None and fe.z_score > Z_CONTACT else None
+            confirmed = fe is not None and self._force_over >= CONTACT_SAMPLES
+            f_tip = fe.magnitude_N if confirmed and fe is not None else None
             why = interlock(step, self.limits, self.manip, self.obstacles, hb_s, f_tip)
             if why is not None:
                 self._stop(why)
@@ -459,7 +630,10 @@ class RealtimeLoop(LoopTelemetry):
                     )
                 else:
                     self.t_run_s += 1.0 / self.rate_hz
-        if self.state == LoopState.ARMED and self.ctl is None:
+        if self.state == LoopState.ARMED and self._straight is not None:
+            if meas is not None:
+                self._straighten_step()
+        elif self.state == LoopState.ARMED and self.ctl is None:
             self._approach()
         t3 = time.monotonic_ns()
         # the drives' cycle (can.cycle_divider): set-points every cycle_every ticks
@@ -485,15 +659,27 @@ class RealtimeLoop(LoopTelemetry):
             and len(tension_fb) == self._n_tendons
         ):
             sensor = self.sensor
-            self.force = self.force_estimator.update(
-                sensor.last_kappa_y,
-                sensor.last_station_axial_ue,
-                sensor.last_valid,
-                meas,
-                sensor.s_nodes_mm,
-                np.asarray(tension_fb),
-                np.asarray(feedback_mm[:-1]),
-            )
+            try:
+                self.force = fe = self.force_estimator.update(
+                    sensor.last_kappa_y,
+                    sensor.last_station_axial_ue,
+                    sensor.last_valid,
+                    meas,
+                    sensor.s_nodes_mm,
+                    np.asarray(tension_fb),
+                    np.asarray(feedback_mm[:-1]),
+                )
+            except (ArithmeticError, ValueError) as e:
+                # the estimate is a monitor: its failure loses the estimate, not the loop
+                if self.force is not None:
+                    self._event("force", f"tip-force estimate failed: {e!r}; reset", "warning")
+                self.force_estimator.reset()
+                self.force, self._force_over = None, 0
+            else:
+                mag = fe.magnitude_N
+                sigma = mag / fe.z_score if fe.z_score > 0.0 else math.inf
+                over = mag - Z_CONTACT * sigma > self.manip.control.max_tip_force_N
+                self._force_over = self._force_over + 1 if over else 0
         period = now_ns - self._last_start_ns if self._last_start_ns else self.period_ns
         self._last_start_ns = now_ns
         if period > 1.5 * self.period_ns:
@@ -525,6 +711,7 @@ class RealtimeLoop(LoopTelemetry):
         Stop: _cmd_stop,
         Reset: _cmd_reset,
         Home: _cmd_home,
+        Straighten: _cmd_straighten,
         SetEnvironment: _cmd_environment,
         Tare: _cmd_tare,
     }

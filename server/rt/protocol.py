@@ -29,6 +29,7 @@ from core.trajectory import TimedPath
 __all__ = [
     "COMMANDS",
     "OP_STATES",
+    "RATE_RANGE_HZ",
     "TRANSITIONS",
     "Arm",
     "Command",
@@ -41,6 +42,7 @@ __all__ = [
     "Refusal",
     "Reply",
     "Snapshot",
+    "Straighten",
     "TrustCounters",
     "command_for",
 ]
@@ -61,13 +63,14 @@ S = LoopState
 #: every state the loop may go to from each (the loop checks each change against this)::
 #:
 #:     idle ──arm──► armed ──start──► running ──pause──► armed (trajectory time kept)
+#:     idle ──straighten──► armed (phase straighten) ──the FBG straight──► idle
 #:     running ──the path and its last dwell done──► done (the final pose held)
 #:     armed / running / done ──stop or a heartbeat/contact interlock──► stopped
 #:     any ──an interlock or a device fault──► fault (drives disabled)
 #:     stopped / fault / done ──reset──► idle
 TRANSITIONS: dict[LoopState, frozenset[LoopState]] = {
     S.IDLE: frozenset({S.ARMED, S.FAULT}),
-    S.ARMED: frozenset({S.RUNNING, S.STOPPED, S.FAULT}),
+    S.ARMED: frozenset({S.IDLE, S.RUNNING, S.STOPPED, S.FAULT}),
     S.RUNNING: frozenset({S.ARMED, S.DONE, S.STOPPED, S.FAULT}),
     S.DONE: frozenset({S.IDLE, S.STOPPED, S.FAULT}),
     S.STOPPED: frozenset({S.IDLE, S.FAULT}),
@@ -86,6 +89,7 @@ class Refusal(StrEnum):
     NO_LOOP = "no_loop"  # the loop process is not running (the server's own)
     NO_ANSWER = "no_answer"  # the loop did not answer in time (the server's own)
     NOT_FOUND = "not_found"  # no such session, scenario or obstacle (the console's, 404)
+    CANCELLED = "cancelled"  # a stop (or a fault) came while it was in flight (the console's)
 
 
 class InterlockCause(StrEnum):
@@ -93,7 +97,7 @@ class InterlockCause(StrEnum):
 
     OPERATOR = "operator"  # a stop command (→ stopped)
     TRACKING_ERROR = "tracking_error"
-    TENSION = "tension"
+    TENSION = "tension"  # a tendon *measured* over control.max_tension_N + tension_margin_N
     BEND_RANGE = "bend_range"
     INSERTION_RANGE = "insertion_range"
     CONTACT = "contact"
@@ -112,6 +116,8 @@ _HOLDING = frozenset(
         InterlockCause.HEARTBEAT,
         InterlockCause.CONTACT,
         InterlockCause.TIP_FORCE,
+        # held, so that the over-tensioned tendon can be relaxed (drives off would keep it)
+        InterlockCause.TENSION,
     }
 )
 
@@ -130,6 +136,11 @@ class Interlock:
         return LoopState.STOPPED if self.cause in _HOLDING else LoopState.FAULT
 
 
+#: the loop rates the worker runs (Hz): below, the interlocks' bounds are coarser than a
+#: tick; above, a tick's work does not fit its period on this machine class
+RATE_RANGE_HZ = (10.0, 2000.0)
+
+
 @dataclass(frozen=True)
 class LoopLimits:
     """The loop's interlock bounds (the manipulator's own limits come from its config)."""
@@ -139,6 +150,7 @@ class LoopLimits:
     heartbeat_timeout_s: float = 2.0
     bend_margin_deg: float = 0.5  # at max_bend_deg − margin a bend counts as at its range
     approach_mm_per_s: float = 5.0  # armed: tendon and stage set-points to the start pose
+    straighten_timeout_s: float = 30.0  # straighten: stopped when not straight by then
 
 
 # --- commands --------------------------------------------------------------------------------
@@ -152,7 +164,12 @@ class Command:
 
 @dataclass(frozen=True)
 class Heartbeat(Command):
+    """The operator is there. ``stamp_ns``: when the server took it (``time.monotonic_ns``,
+    one clock for every process of the machine), so that the time the command spent queued
+    does not lengthen the 2 s timeout; 0: when the loop applies it."""
+
     op: ClassVar[str] = "heartbeat"
+    stamp_ns: int = 0
 
 
 @dataclass(frozen=True)
@@ -228,6 +245,15 @@ class Home(Command):
 
 
 @dataclass(frozen=True)
+class Straighten(Command):
+    """Idle: bring the shaft straight on the FBG (drives enabled, the bends read off the FBG
+    shape driven to zero, insertion held), then back to idle with the drives off: what Home
+    needs first."""
+
+    op: ClassVar[str] = "straighten"
+
+
+@dataclass(frozen=True)
 class Tare(Command):
     op: ClassVar[str] = "tare"
 
@@ -280,6 +306,7 @@ OP_STATES: dict[str, tuple[LoopState, ...]] = {
     "pause": (S.RUNNING,),
     "reset": (S.STOPPED, S.FAULT, S.DONE),
     "home": (S.IDLE,),
+    "straighten": (S.IDLE,),
     "tare": (S.IDLE,),
 }
 assert set(OP_STATES) <= set(COMMANDS), set(OP_STATES) - set(COMMANDS)
@@ -329,7 +356,7 @@ class TrustCounters(TypedDict):
 
 
 Mode = Literal["ol", "cl", "cl-noa"]
-Phase = Literal["ramp", "ready", "paused", "dwell", "path", "done"]
+Phase = Literal["ramp", "ready", "paused", "dwell", "path", "done", "straighten"]
 
 
 class Snapshot(TypedDict):

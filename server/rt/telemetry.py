@@ -68,6 +68,7 @@ class LoopTelemetry:
     _dropped_said: dict[int, int]
     force: ForceEstimate | None
     _contact_said: bool
+    _straight: Any
 
     def _event(self, kind: str, message: str, severity: str = "info", cause: str = "") -> None:
         raise NotImplementedError
@@ -183,7 +184,9 @@ class LoopTelemetry:
         if self.path is not None:
             out["duration_s"] = self.path.duration_s
         if self.state == LoopState.ARMED:
-            if self.ctl is None:  # the arm ramp: how far the set-points are from the start pose
+            if self._straight is not None:
+                out["phase"] = "straighten"
+            elif self.ctl is None:  # the arm ramp: how far the set-points are from the start pose
                 out["ramp_mm_to_go"] = togo = self._ramp_gap_mm()
                 out["phase"] = "ramp" if togo > AT_START_MM else "ready"
             else:

@@ -1,0 +1,266 @@
+"""What an operator does at a rig, tick by tick at 100 Hz over the simulated devices (in
+process): a run that ends with a tendon over its limit, Home on a bent shaft, Straighten, arm
+with drives whose zero is not the shaft's, a reset that reopens the devices, a heartbeat that
+waited in the queue. Each was a finding of issue 26 that failed before its fix."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from core.scenario import load_scenario
+from drivers.config import DeviceSettings
+from drivers.devices import open_devices
+from server.rt.protocol import LoopLimits
+from tests.loop_helpers import wave_path
+from tests.test_loop_interlocks import Harness
+
+
+@pytest.fixture
+def rig() -> Any:
+    # the FBG staleness bound the worker uses with simulated devices (their stall allowance:
+    # the in-process simulator shares the loop's CPU and GIL; a busy machine took 71 ms)
+    settings = DeviceSettings(sim_process=False)
+    h = Harness(LoopLimits(stale_ms=50.0 + settings.stall_allowance_ms()))
+    h.loop._reopen = lambda: open_devices(h.manip, DeviceSettings(sim_process=False))
+    yield h
+    h.loop.dev.close()
+
+
+def _events(h: Any, kind: str) -> list[dict[str, Any]]:
+    return [p for k, p in h.out if k == "event" and p["kind"] == kind]
+
+
+def _run_case1_to_done(h: Any) -> float:
+    """Case I to ``done``; the largest tension the drives measured on the way (N)."""
+    sc = load_scenario("case1", h.manip)
+    h.tick(20)
+    for op, kw in (
+        ("control", {"control": sc.control}),
+        ("insertion", {"insertion_mm": sc.insertion_mm}),
+        ("obstacles", {"obstacles": list(sc.obstacles)}),
+        ("trajectory", {"path": sc.path}),
+        ("arm", {}),
+    ):
+        r = h.command(op, **kw)
+        assert r["ok"], (op, r)
+    for _ in range(2000):
+        if h.command("start")["ok"]:
+            break
+    t_max = 0.0
+    while h.loop.state == "running":
+        h.command("heartbeat")
+        h.tick(5)
+        t_max = max(t_max, max(h.loop._last_snap["tension_feedback_N"]))
+    assert h.loop.state == "done", h.loop.reason
+    return t_max
+
+
+@pytest.mark.timeout(120)
+def test_case1_keeps_its_measured_tensions_within_the_limit_and_ends_bent(rig: Any) -> None:
+    """Case I's distal tendon read 32.6 N measured against the 30 N limit at done, held there
+    silently. Now the law pulls no further a tendon measured at its limit: within the limit
+    and its margin all the way, and a held pose over the limit is relaxed, with an alarm."""
+    h, ctl = rig, rig.manip.control
+    t_max = _run_case1_to_done(h)
+    assert t_max <= ctl.max_tension_N + ctl.tension_margin_N
+    h.tick(100)  # held at done: nothing above the limit stays there
+    assert max(h.loop._last_snap["tension_feedback_N"]) <= ctl.max_tension_N + 0.5
+    for ev in _events(h, "tension"):
+        assert ev["severity"] in ("warning", "info") and "T" in ev["message"]
+
+
+@pytest.mark.timeout(120)
+def test_a_held_pose_over_the_limit_is_relaxed_toward_pretension_in_every_held_state(
+    rig: Any,
+) -> None:
+    """Done, stopped, paused: a tendon measured over the limit has its set-point moved toward
+    the straight pose's until it reads the margin below; an alarm names it; the other tendons'
+    set-points stay where they were."""
+    h, ctl = rig, rig.manip.control
+    for held in ("stopped", "armed"):
+        h.tick(20)
+        assert h.command("trajectory", path=wave_path(20.0))["ok"]
+        h.start()
+        h.command("heartbeat")
+        h.tick(100)
+        assert h.loop.state == "running", h.loop.reason
+        assert h.command("stop" if held == "stopped" else "pause")["ok"]
+        assert h.loop.state == held
+        # the drives read the most pulled tendon over the limit while the pose is held
+        real = h.dev.tendons.feedback
+        over = ctl.max_tension_N + 4.0
+        pull0 = h.loop.pull_in_mm.copy()
+        k = int(np.argmax(pull0 - h.loop._start_pose()[0]))
+        assert pull0[k] - h.loop._start_pose()[0][k] > 0.2
+
+        def heavy(real: Any = real, k: int = k, over: float = over, pull0: Any = pull0) -> Any:
+            fb = real()
+            # Tk reads over the limit, and 50 N less for each mm its set-point comes back
+            t = over - 50.0 * (pull0[k] - h.loop.pull_in_mm[k])
+            return [*fb[:k], replace(fb[k], tension_N=t), *fb[k + 1 :]]
+
+        h.dev.tendons.feedback = heavy
+        try:
+            h.tick(100)
+        finally:
+            vars(h.dev.tendons).pop("feedback")
+        u = h.loop.pull_in_mm
+        assert u[k] < pull0[k] - 0.05  # Tk moved toward pretension …
+        # just as far as it took: 4 N over the limit + the 1 N margin, 50 N/mm → 0.1 mm
+        assert abs(u[k] - pull0[k]) <= 0.1 + h.loop.limits.approach_mm_per_s / 100.0 + 1e-9
+        assert np.allclose(np.delete(u, k), np.delete(pull0, k))  # … alone
+        msgs = [e["message"] for e in _events(h, "tension")]
+        name = f"T{k + 1}"
+        assert any(name in m and f"({held})" in m and "relaxing" in m for m in msgs), msgs
+        assert any(m.startswith(f"tendons relaxed: {name}") for m in msgs), msgs
+        h.out.clear()
+        if held == "armed":
+            assert h.command("stop")["ok"]
+        assert h.command("reset")["ok"]
+
+
+@pytest.mark.timeout(60)
+def test_a_measured_tension_over_limit_and_margin_stops_a_run_held(rig: Any) -> None:
+    h, ctl = rig, rig.manip.control
+    h.run()
+    real = h.dev.tendons.feedback
+    bad = ctl.max_tension_N + ctl.tension_margin_N + 0.5
+
+    def heavy() -> Any:
+        fb = real()
+        return [*fb[:3], replace(fb[3], tension_N=bad), *fb[4:]]
+
+    h.dev.tendons.feedback = heavy
+    h.tick(2)
+    vars(h.dev.tendons).pop("feedback")
+    assert h.loop.state == "stopped"  # held: drives on, so that it can be relaxed
+    assert h.loop.reason.startswith(f"tendon T4 measured {bad:.1f} N above")
+    ev = _events(h, "stopped")[-1]
+    assert ev["cause"] == "tension"
+    assert all(h.drives_enabled())
+
+
+@pytest.mark.timeout(120)
+def test_home_on_a_bent_shaft_is_refused_and_straighten_then_home_works(rig: Any) -> None:
+    """Home zeroed the drives at a bent pose ("drives homed"), and every run after it faulted
+    on tracking error until a server restart. Now Home is refused with the measured bends;
+    Straighten drives the FBG bends to straight and returns to idle; then Home is taken."""
+    h, ctl = rig, rig.manip.control
+    _run_case1_to_done(h)
+    assert h.command("reset")["ok"]
+    h.tick(20)
+    r = h.command("home")
+    assert not r["ok"] and r["error"].startswith("home: the FBG reads the bends")
+    assert "straighten first" in r["error"]
+    assert h.loop.dev.tendons.positions_mm().max() > 1.0  # not zeroed
+    assert h.command("straighten")["ok"] and h.loop.state == "armed"
+    assert not h.command("start")["ok"]  # straighten is not a run
+    t0 = time.monotonic()
+    while h.loop.state == "armed" and time.monotonic() - t0 < 30:
+        h.tick(10)
+        assert h.loop._last_snap.get("phase") in ("straighten", None)
+    assert h.loop.state == "idle", h.loop.reason
+    bends = np.degrees(h.loop._measured_bends())
+    assert np.abs(bends).max() <= ctl.straight_bound_deg / 2 + 0.1
+    assert not any(h.drives_enabled())
+    assert _events(h, "straightened")
+    assert h.command("home")["ok"]
+    # and a run after it tracks (the zero is the shaft's)
+    h.out.clear()
+    assert h.command("trajectory", path=wave_path(20.0))["ok"]
+    h.start()
+    h.command("heartbeat")
+    h.tick(150)
+    assert h.loop.state == "running", h.loop.reason
+
+
+@pytest.mark.timeout(120)
+def test_a_stop_during_straighten_holds_and_reset_leaves(rig: Any) -> None:
+    h = rig
+    _run_case1_to_done(h)
+    assert h.command("reset")["ok"]
+    assert h.command("straighten")["ok"]
+    h.tick(20)
+    assert h.command("stop")["ok"] and h.loop.state == "stopped"
+    assert h.command("reset")["ok"] and h.loop.state == "idle"
+    assert h.command("straighten")["ok"]  # it can be taken again
+
+
+@pytest.mark.timeout(120)
+def test_arm_refuses_drives_whose_zero_is_not_the_shafts(rig: Any) -> None:
+    """The drives homed at a bent pose by someone else (a drive's own panel, a lost
+    position): the bends their positions give and the FBG's differ by more than the
+    friction allowance, and arm says so with both."""
+    h = rig
+    sc = load_scenario("case1", h.manip)
+    h.tick(20)
+    h.command("insertion", insertion_mm=sc.insertion_mm)
+    path = wave_path(20.0)
+    assert h.command("trajectory", path=path)["ok"]
+    # bent far on the FBG, then the drives zeroed there behind the loop's back
+    tm = h.loop._tendon_model
+    u = tm.for_planar_bends([np.radians(80.0), -np.radians(80.0)]).pull_in_mm
+    h.dev.tendons.enable()
+    h.dev.stage.enable()
+    q1 = float(h.dev.stage.positions_mm()[0])
+    for f in np.linspace(0.0, 1.0, 400):  # at ≤ 5 mm/s, as the arm ramp moves them
+        h.dev.command(list(f * u), q1)
+        h.tick()
+    h.tick(50)
+    h.dev.tendons.disable()
+    h.dev.stage.disable()
+    h.dev.tendons.home()  # (disabled, as homing needs)
+    h.tick(20)
+    r = h.command("arm")
+    assert not r["ok"], r
+    assert r["error"].startswith(
+        "the drives' positions give the bends 0.0°, 0.0° and the FBG reads"
+    )
+    assert "straighten, then home" in r["error"]
+    assert h.loop.state == "idle" and not any(h.drives_enabled())
+
+
+@pytest.mark.timeout(120)
+def test_the_tip_force_zero_survives_a_reset_that_reopens_the_devices(rig: Any) -> None:
+    """After a tare, a run, the devices dying mid-run and a reset that opened them anew, the
+    estimate read −1.9 N (the old friction state) or −3.9 N (the tare's zero lost) at rest,
+    and the next run stopped on the tip-force interlock. Now it reads zero within its σ."""
+    h = rig
+    h.tick(250)
+    assert h.command("tare")["ok"]
+    h.run()
+    h.command("heartbeat")
+    h.tick(100)
+    h.loop.dev.close()  # the devices die mid-run
+    h.tick(3)
+    assert h.loop.state == "fault"
+    assert h.command("reset")["ok"]
+    h.dev = h.loop.dev
+    h.tick(200)
+    s = h.loop._last_snap
+    assert abs(s["tip_force_axial_N"]) <= 3 * s["tip_force_axial_sigma_N"] + 0.02, s
+    assert not s["contact"]
+    assert h.command("trajectory", path=wave_path(20.0))["ok"]
+    h.start()
+    for _ in range(20):
+        h.command("heartbeat")
+        h.tick(10)
+    assert h.loop.state == "running", h.loop.reason
+
+
+def test_a_heartbeat_counts_from_when_the_server_took_it(rig: Any) -> None:
+    """A heartbeat that waited in the queue does not lengthen the timeout: the stop came 3.4 s
+    after the last beat with "2.0 s" in its reason."""
+    h = rig
+    h.run()
+    now = h.loop.now_ns
+    h.loop.last_heartbeat_ns = now - int(3e9)  # (as if the last one applied were older)
+    h.command("heartbeat", stamp_ns=now - int(1.5e9))  # taken 1.5 s ago, applied now
+    assert h.loop.last_heartbeat_ns == now - int(1.5e9)
+    h.command("heartbeat", stamp_ns=now + int(60e9))  # from the future: now
+    assert h.loop.last_heartbeat_ns <= h.loop.now_ns
