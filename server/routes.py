@@ -144,6 +144,14 @@ _OPS = (
     Operation("tare", "POST", "/calibration/tare", _loop("tare")),
     Operation("home", "POST", "/calibration/home", _loop("home")),
     Operation(
+        "straighten",
+        "POST",
+        "/straighten",
+        _loop("straighten"),
+        doc="Idle: drives enabled, the bends read off the FBG driven to straight, then idle "
+        "again with the drives off (what Home needs first).",
+    ),
+    Operation(
         "scenario",
         "POST",
         "/scenarios/{name}/load",

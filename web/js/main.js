@@ -62,6 +62,7 @@ function refreshButtons(stateOverride) {
     reset: can && allows("reset"),
     tare: can && allows("tare"),
     home: can && allows("home"),
+    straighten: can && allows("straighten"),
     apply: can && allows("trajectory"),
     clear: can,
     "ob-apply": can,
@@ -278,6 +279,7 @@ async function backfill() {
 for (const op of ["arm", "start", "pause", "reset"]) $(op).onclick = () => command(op);
 $("tare").onclick = () => command("calibration/tare");
 $("home").onclick = () => command("calibration/home");
+$("straighten").onclick = () => command("straighten");
 $("stop").onclick = stop;
 for (const b of document.querySelectorAll("[data-mode]")) b.onclick = () => setMode(b.dataset.mode);
 $("take").onclick = () =>
