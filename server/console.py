@@ -310,6 +310,9 @@ class Console:
             self._still_wanted(op, epoch, client)
         if op == "reset" and not self.loop.alive:
             return self._restart_loop()
+        if op == "stop" and not self.loop.alive:
+            # no loop, no motion (its drives were disabled as it ended): a stop is never refused
+            return {"state": "fault", "stopped": "the real-time loop is not running"}
         before = self.latest["state"] if self.latest else "idle"
         reason_before = self._last_reason()
         try:

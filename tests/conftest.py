@@ -44,6 +44,7 @@ KINDS = {
     "server": (
         "test_cli",
         "test_console_api",
+        "test_fuzz_operations",
         "test_operations_api",
         "test_readme",
         "test_recordings",
