@@ -71,8 +71,8 @@ class ControlSettings:
     #: *measured* at it is pulled no further)
     max_tension_N: float = 30.0
     #: a tendon *measured* above max_tension_N + this stops a run (set-points held); with the
-    #: drives enabled in any state a tendon measured above max_tension_N is relaxed toward
-    #: pretension until it reads this much below it, N
+    #: drives enabled and the pose held it is relaxed toward pretension until it reads
+    #: max_tension_N again, N
     tension_margin_N: float = 1.0
     #: Home and a tare are taken only when every segment's bend read off the FBG shape is
     #: within ±this of straight; Straighten brings the FBG bends within half of it, deg

@@ -188,10 +188,11 @@ class Operator(RuleBasedStateMachine):
 
     @rule(gain=st.floats(10.0, 60.0), bad=st.booleans())
     def config(self, gain: float, bad: bool) -> None:
+        idle = self.r.state()["state"] == "idle"
         patch = {"control": {"rate_hz": 1e308}} if bad else {"control": {"gain_per_s": gain}}
         r = self.r.call("PUT", "/api/config", json=patch)
-        if bad:
-            assert r.status_code == 422, r.text
+        if bad:  # refused whole: by its field when idle (else by the state, first)
+            assert r.status_code == (422 if idle else 409), r.text
         TALLY["config"] += 1
 
     # --- the lifecycle -------------------------------------------------------------------------

@@ -69,7 +69,7 @@ def test_case1_keeps_its_measured_tensions_within_the_limit_and_ends_bent(rig: A
     t_max = _run_case1_to_done(h)
     assert t_max <= ctl.max_tension_N + ctl.tension_margin_N
     h.tick(100)  # held at done: nothing above the limit stays there
-    assert max(h.loop._last_snap["tension_feedback_N"]) <= ctl.max_tension_N + 0.5
+    assert max(h.loop._last_snap["tension_feedback_N"]) <= ctl.max_tension_N + ctl.tension_margin_N
     for ev in _events(h, "tension"):
         assert ev["severity"] in ("warning", "info") and "T" in ev["message"]
 
@@ -111,8 +111,8 @@ def test_a_held_pose_over_the_limit_is_relaxed_toward_pretension_in_every_held_s
             vars(h.dev.tendons).pop("feedback")
         u = h.loop.pull_in_mm
         assert u[k] < pull0[k] - 0.05  # Tk moved toward pretension …
-        # just as far as it took: 4 N over the limit + the 1 N margin, 50 N/mm → 0.1 mm
-        assert abs(u[k] - pull0[k]) <= 0.1 + h.loop.limits.approach_mm_per_s / 100.0 + 1e-9
+        # just as far as it took: 4 N over the limit, 50 N/mm → 0.08 mm
+        assert abs(u[k] - pull0[k]) <= 0.08 + h.loop.limits.approach_mm_per_s / 100.0 + 1e-9
         assert np.allclose(np.delete(u, k), np.delete(pull0, k))  # … alone
         msgs = [e["message"] for e in _events(h, "tension")]
         name = f"T{k + 1}"

@@ -218,6 +218,12 @@ def _loop_cli(args: argparse.Namespace) -> int:
     return bench_loop.cmd_bench_loop(args)
 
 
+def _alarms_cli(args: argparse.Namespace) -> int:
+    from lab import bench_alarms
+
+    return bench_alarms.cmd_bench_alarms(args)
+
+
 def add_commands(sub: Any) -> None:
     """This area's subcommands, on the ``tendril`` parser's ``sub``."""
     ex = sub.add_parser("experiment", help="run a scenario on the simulated testbed (Table II)")
@@ -262,6 +268,18 @@ def add_commands(sub: Any) -> None:
     bl.add_argument("--config", metavar="FILE")
     bl.add_argument("--json", action="store_true")
     bl.set_defaults(func=_loop_cli)
+    ba = be_sub.add_parser(
+        "alarms", help="tip-force false alarms in free space on the served console, busy machine"
+    )
+    ba.add_argument("--runs", type=int, default=20, help="runs each of Case I and Case II")
+    ba.add_argument("--paths", type=int, default=10, help="drawn paths (applied ones)")
+    ba.add_argument("--busy", type=int, default=2, help="busy loops beside the console")
+    ba.add_argument("--seed", type=int, default=0)
+    ba.add_argument(
+        "--no-indent", dest="indent", action="store_false", help="skip force-indent's delay"
+    )
+    ba.add_argument("--json", action="store_true")
+    ba.set_defaults(func=_alarms_cli)
     bp = be_sub.add_parser("page", help="the console page's plot rate and memory in Chromium")
     bp.add_argument("--clients", type=int, default=3)
     bp.add_argument("--seconds", type=float, default=60.0)

@@ -454,10 +454,11 @@ class RealtimeLoop(LoopTelemetry):
         """The measured tensions against ``control.max_tension_N``, every tick in every state:
         running, above it by ``tension_margin_N`` stops the run (held, so that it can be
         relaxed); with the drives enabled and the pose held (armed, stopped, done, paused,
-        straighten), each tendon above it has its set-point moved toward its straight-pose
-        pull-in (pretension) at ``approach_mm_per_s`` until it reads ``tension_margin_N``
-        below it: the least motion that releases it, the others held; with the drives off
-        (idle, fault) an alarm, once per excursion."""
+        straighten), each tendon above it by the margin has its set-point moved toward its
+        straight-pose pull-in (pretension) at ``approach_mm_per_s`` until it reads the limit
+        again: the least motion that releases it, the others held; with the drives off (idle,
+        fault) an alarm, once per excursion. One invariant in every state: no tendon measured
+        above ``max_tension_N + tension_margin_N`` for longer than the release takes."""
         ctl = self.manip.control
         limit, margin = ctl.max_tension_N, ctl.tension_margin_N
         k = int(np.argmax(tension_fb))
@@ -475,7 +476,7 @@ class RealtimeLoop(LoopTelemetry):
                 return
         if self.state in (LoopState.IDLE, LoopState.FAULT):
             self._relaxing.clear()
-            if t > limit and not self._tension_said:
+            if t > limit + margin and not self._tension_said:
                 self._tension_said = True
                 self._event(
                     "tension",
@@ -483,7 +484,7 @@ class RealtimeLoop(LoopTelemetry):
                     "straighten relaxes it",
                     "warning",
                 )
-            elif t <= limit - margin:
+            elif t <= limit:
                 self._tension_said = False
             return
         if self.state == LoopState.ARMED and self.ctl is None and self._straight is None:
@@ -491,7 +492,7 @@ class RealtimeLoop(LoopTelemetry):
         over = {
             i
             for i, x in enumerate(tension_fb)
-            if x > limit or (i in self._relaxing and x > limit - margin)
+            if x > limit + margin or (i in self._relaxing and x > limit)
         }
         if over:
             pull, _ = self._start_pose()
