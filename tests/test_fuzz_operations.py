@@ -229,7 +229,16 @@ class Operator(RuleBasedStateMachine):
         t.join(120)
         assert done.is_set()
         s = self.r.state()
-        assert s["state"] not in ("armed", "running"), s
+        if s["state"] in ("armed", "running"):
+            # only when the stop reached the loop first (the two requests race: then the arm
+            # is a command after the stop, and is the operator's to make)
+            evs = self.r.call("GET", "/api/events", params={"limit": 50}).json()
+            order = [e["message"] for e in evs if e["kind"] == "command"]
+            assert "arm applied" in order and "stop applied" in order, (s, order)
+            last_stop = max(i for i, m in enumerate(order) if m == "stop applied")
+            last_arm = max(i for i, m in enumerate(order) if m == "arm applied")
+            assert last_stop < last_arm, (s, order)
+            TALLY["stop_before_arm"] += 1
         TALLY["arm_then_stop"] += 1
 
     @rule(seconds=st.floats(0.1, 1.5))

@@ -264,3 +264,21 @@ def test_a_heartbeat_counts_from_when_the_server_took_it(rig: Any) -> None:
     assert h.loop.last_heartbeat_ns == now - int(1.5e9)
     h.command("heartbeat", stamp_ns=now + int(60e9))  # from the future: now
     assert h.loop.last_heartbeat_ns <= h.loop.now_ns
+
+
+def test_the_heartbeat_stop_comes_at_the_first_tick_past_its_timeout(rig: Any) -> None:
+    """The stop at 2 s plus at most a tick after the last beat the server took: the tick
+    before the stop was within the timeout, the stop's tick past it."""
+    h = rig
+    h.run()
+    h.command("heartbeat", stamp_ns=h.loop.now_ns)
+    beat = h.loop.last_heartbeat_ns
+    seen = []
+    while h.loop.state == "running" and h.loop.now_ns - beat < int(5e9):
+        h.tick()
+        seen.append((h.loop.now_ns, h.loop.state))
+    assert h.loop.state == "stopped", h.loop.reason
+    assert h.loop.reason.startswith("operator heartbeat lost")
+    timeout_ns = int(h.loop.limits.heartbeat_timeout_s * 1e9)
+    assert seen[-1][0] - beat > timeout_ns  # the stop's tick: past the timeout …
+    assert seen[-2][0] - beat <= timeout_ns and seen[-2][1] == "running"  # … the one before not
