@@ -24,8 +24,12 @@ _MAX_LENGTH_MM = 10_000.0  # 10 m: any longer is an input error, not a trajector
 
 def catmull_rom(waypoints: Array, samples_per_span: int = 200) -> Array:
     """Centripetal Catmull–Rom spline through every waypoint (no cusps or self-loops), the ends
-    extended by mirrored points."""
+    extended by mirrored points. A waypoint repeated in a row counts once (a span of zero
+    length has no parameter: its division made NaN points, found by the operator fuzz)."""
     P = np.asarray(waypoints, dtype=float)
+    if len(P) > 1:
+        keep = np.concatenate([[True], np.linalg.norm(np.diff(P, axis=0), axis=1) > 1e-9])
+        P = P[keep]
     if len(P) < 3:
         return P
     ext = np.vstack([2 * P[0] - P[1], P, 2 * P[-1] - P[-2]])

@@ -299,3 +299,17 @@ def test_spatial_controller_tracks_a_3d_reference_in_open_loop(manip: Manipulato
     )
     sol = TendonModel(m3).for_bends(np.array([[0.1, -0.2], [-0.15, 0.3]]))
     assert sol.feasible and sol.tension_N.min() >= TendonModel(m3).pretension_N - 1e-9
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+def test_a_spline_through_a_repeated_waypoint_is_finite() -> None:
+    """A waypoint repeated in a row (a double click; the operator fuzz drew one) made the
+    spline's span of zero length divide by zero: NaN points. It counts once now."""
+    from core.trajectory import timed_path
+
+    twice = np.array([[0, 0, 160.0], [0, 0, 160.0], [10, 0, 165.0], [10, 0, 165.0], [20, 0, 162.0]])
+    once = twice[[0, 2, 4]]
+    a = timed_path("spline", twice, 5.0, (1.0, 1.0))
+    b = timed_path("spline", once, 5.0, (1.0, 1.0))
+    assert np.isfinite(a.points_mm).all()
+    assert a.length_mm == pytest.approx(b.length_mm)
