@@ -35,6 +35,25 @@ def client(tmp_path: Path) -> Any:
         yield c
 
 
+def _put_config_failing(c: Any, patch: dict[str, Any], fail_first: int, why: str) -> Any:
+    """``PUT /api/config`` with the first ``fail_first`` loop starts failing with ``why``
+    (the devices' port taken meanwhile, as CI once saw); the answer."""
+    real = c.console._start_loop
+    calls = {"n": 0}
+
+    def start() -> Any:
+        calls["n"] += 1
+        if calls["n"] <= fail_first:
+            raise RuntimeError(why)
+        return real()
+
+    c.console._start_loop = start
+    try:
+        return c.put("/api/config", json=patch, headers=c.op)
+    finally:
+        c.console._start_loop = real
+
+
 def _policies(pid: int) -> dict[int, int]:
     """Each thread of ``pid``: its scheduling policy."""
     out = {}
@@ -131,21 +150,9 @@ def test_a_configuration_whose_loop_does_not_start_is_rolled_back(client: Any) -
     simulated devices' port taken meanwhile) the answer is a 409 naming why, and the last good
     configuration runs again: idle, the loop alive, the old gain."""
     c = client
-    real = c.console._start_loop
-    calls = {"n": 0}
-
-    def fail_once() -> Any:
-        calls["n"] += 1
-        if calls["n"] == 1:
-            raise RuntimeError("devices did not open: sim-testbed: ended before it was ready")
-        return real()
-
     gain = c.get("/api/config").json()["manipulator"]["control"]["gain_per_s"]
-    c.console._start_loop = fail_once
-    try:
-        r = c.put("/api/config", json={"control": {"gain_per_s": 25.0}}, headers=c.op)
-    finally:
-        c.console._start_loop = real
+    why = "devices did not open: sim-testbed: ended before it was ready"
+    r = _put_config_failing(c, {"control": {"gain_per_s": 25.0}}, 1, why)
     assert r.status_code == 409, r.text
     body = r.json()["detail"]
     assert "did not start with the new configuration: devices did not open" in body
@@ -162,16 +169,8 @@ def test_a_loop_that_starts_with_neither_configuration_is_a_fault_with_a_way_out
     """Neither the new configuration's loop nor the old one's starts: fault with that reason,
     ``reset`` among the allowed operations, and reset starts a loop."""
     c = client
-    real = c.console._start_loop
-
-    def fail() -> None:
-        raise RuntimeError("devices did not open: sim-testbed: ended before it was ready")
-
-    c.console._start_loop = fail
-    try:
-        r = c.put("/api/config", json={"control": {"gain_per_s": 25.0}}, headers=c.op)
-    finally:
-        c.console._start_loop = real
+    why = "devices did not open: sim-testbed: ended before it was ready"
+    r = _put_config_failing(c, {"control": {"gain_per_s": 25.0}}, 2, why)
     assert r.status_code == 409, r.text
     assert "nor with the last good one" in r.json()["detail"]
     s = _state(c)
@@ -205,16 +204,7 @@ def test_the_state_reason_is_the_present_cause(client: Any) -> None:
     """A failed configuration, then a good one, then the worker killed: the state's reason is
     the worker's end, not the configuration's old text."""
     c = client
-    real = c.console._start_loop
-
-    def fail() -> None:
-        raise RuntimeError("OLD REASON")
-
-    c.console._start_loop = fail
-    try:
-        c.put("/api/config", json={"control": {"gain_per_s": 25.0}}, headers=c.op)
-    finally:
-        c.console._start_loop = real
+    _put_config_failing(c, {"control": {"gain_per_s": 25.0}}, 2, "OLD REASON")
     assert c.post("/api/reset", headers=c.op).status_code == 200
     _wait(c, "idle", 10)
     r = c.put("/api/config", json={"control": {"gain_per_s": 30.0}}, headers=c.op)
