@@ -44,9 +44,21 @@ def _drawn_path(rng: np.random.Generator) -> dict[str, Any]:
     }
 
 
+def _since(http: Any, mark: str) -> list[dict[str, Any]]:
+    """The console's events after the one stamped ``mark`` (its log keeps the last 500)."""
+    evs: list[dict[str, Any]] = http.get("/api/events", params={"limit": 500}).json()
+    return [e for e in evs if e.get("utc", "") > mark]
+
+
+def _mark(http: Any) -> str:
+    """The newest event's stamp (UTC, ms): what :func:`_since` counts from."""
+    evs = http.get("/api/events", params={"limit": 1}).json()
+    return str(evs[-1].get("utc", "")) if evs else ""
+
+
 def _run(http: Any, timeout_s: float = 600.0) -> dict[str, Any]:
     """Arm, start, heartbeat until the run ends; what ended it and the alarms on the way."""
-    n0 = len(http.get("/api/events", params={"limit": 500}).json())
+    mark = _mark(http)
     r = http.post("/api/arm")
     if r.status_code != 200:
         return {"end": "arm refused", "reason": r.json().get("detail", "")}
@@ -62,7 +74,7 @@ def _run(http: Any, timeout_s: float = 600.0) -> dict[str, Any]:
         if s["state"] in ("done", "stopped", "fault", "idle"):
             break
         time.sleep(0.2)
-    evs = http.get("/api/events", params={"limit": 500}).json()[n0 - 500 if n0 > 500 else 0 :]
+    evs = _since(http, mark)
     contact = [e for e in evs if e["kind"] == "contact" and e["severity"] == "warning"]
     stops = [e for e in evs if e["kind"] in ("stopped", "fault")]
     end = s["state"]
@@ -104,12 +116,12 @@ def _indent_delay(http: Any) -> tuple[float | None, float | None]:
     while http.post("/api/start").status_code != 200:
         time.sleep(0.1)
     t_start = time.monotonic()
-    n0 = len(http.get("/api/events", params={"limit": 500}).json())
+    mark = _mark(http)
     alarm = None
     limit = (sc.path.duration_s if sc.path else 30.0) + 5.0
     while time.monotonic() - t_start < limit:
         http.post("/api/heartbeat")
-        evs = http.get("/api/events", params={"limit": 500}).json()[n0:]
+        evs = _since(http, mark)
         if any(e["kind"] == "contact" and e["severity"] == "warning" for e in evs):
             alarm = time.monotonic() - t_start
             break
