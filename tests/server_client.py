@@ -36,6 +36,18 @@ def console_client(
         yield c
 
 
+def operated_console(data_dir: Any) -> Iterator[Any]:
+    """A console without the 3-D view, its own ``op`` holding control: ``c.op`` the headers
+    to command with, ``c.console`` the console itself (for the tests that reach into it)."""
+    app = create_app(ServeSettings(viser_port=None, data_dir=data_dir))
+    with TestClient(app, base_url=BASE) as c:
+        r = c.post("/api/control", headers={"X-Tendril-Client": "op"})
+        assert r.status_code == 200, r.text
+        c.op = {"X-Tendril-Client": "op", "X-Tendril-Secret": r.json()["secret"]}
+        c.console = app.state.console
+        yield c
+
+
 @pytest.fixture(scope="module")
 def client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
     yield from console_client(tmp_path_factory)

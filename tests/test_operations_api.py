@@ -17,17 +17,12 @@ import pytest
 from fastapi.testclient import TestClient
 
 from server.app import ServeSettings, create_app
-from tests.server_client import BASE, state
+from tests.server_client import BASE, operated_console, state
 
 
 @pytest.fixture
 def client(tmp_path: Path) -> Iterator[Any]:
-    app = create_app(ServeSettings(viser_port=None, data_dir=tmp_path))
-    with TestClient(app, base_url=BASE) as c:
-        r = c.post("/api/control", headers={"X-Tendril-Client": "op"})
-        c.op = {"X-Tendril-Client": "op", "X-Tendril-Secret": r.json()["secret"]}
-        c.console = app.state.console
-        yield c
+    yield from operated_console(tmp_path)
 
 
 def _long_case1() -> dict[str, Any]:

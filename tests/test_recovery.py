@@ -7,15 +7,13 @@ import contextlib
 import os
 import signal
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from fastapi.testclient import TestClient
 
-from server.app import ServeSettings, create_app
-
-BASE = "http://127.0.0.1:8000"
+from tests.server_client import operated_console
 
 
 def _children(pid: int) -> list[int]:
@@ -26,13 +24,8 @@ def _children(pid: int) -> list[int]:
 
 
 @pytest.fixture
-def client(tmp_path: Path) -> Any:
-    app = create_app(ServeSettings(viser_port=None, data_dir=tmp_path))
-    with TestClient(app, base_url=BASE) as c:
-        r = c.post("/api/control", headers={"X-Tendril-Client": "op"})
-        c.op = {"X-Tendril-Client": "op", "X-Tendril-Secret": r.json()["secret"]}
-        c.console = app.state.console
-        yield c
+def client(tmp_path: Path) -> Iterator[Any]:
+    yield from operated_console(tmp_path)
 
 
 def _put_config_failing(c: Any, patch: dict[str, Any], fail_first: int, why: str) -> Any:
