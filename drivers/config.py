@@ -169,12 +169,33 @@ class CanSettings:
             raise ParameterError("sdo_timeout_s", "must be within (0, 10] s")
 
 
+INTERROGATOR_PROTOCOLS = ("tendril", "hyperion")
+
+
 @dataclass(frozen=True)
 class InterrogatorSettings:
-    """Where the FBG interrogator's datagrams arrive (and, simulated, how fast they are sent)."""
+    """The FBG interrogator: its protocol, where its data arrive (and, simulated, how fast
+    they are sent).
 
+    ``protocol = "tendril"``: Tendril's UDP datagram (docs/protocols.md), received on
+    ``host:port``. ``protocol = "hyperion"``: a Luna Hyperion instrument (si155, si255, x55 on
+    Hyperion firmware) at ``host``, commands on ``command_port``, peaks on ``stream_port``
+    (simulated: the simulated instrument listens on free ports of ``host`` instead). Either way
+    peaks are assigned to gratings by window (``channels``, ``peak_window_nm``)."""
+
+    protocol: str = "tendril"
     host: str = "127.0.0.1"
     port: int = 0  # 0: any free port (the simulated interrogator is told which)
+    command_port: int = 51971  # hyperion: the instrument's command port
+    stream_port: int = 51972  # hyperion: the instrument's peak stream
+    #: the instrument's channel (1-based) of each fibre, in the layout's fibre order; empty:
+    #: fibre a on 1, b on 2, …
+    channels: tuple[int, ...] = ()
+    #: the temperature reference grating's channel (0: the first fibre's)
+    reference_channel: int = 0
+    #: half-width of each grating's window around λ₀ for its peak, nm; 0: 0.45 × the closest
+    #: two λ₀ on one channel (windows never overlap), at most ``plausible_nm``
+    peak_window_nm: float = 0.0
     sim_rate_hz: float = 1000.0
     stale_ms: float = 50.0  # no new sample for this long → stale (an interlock in the loop)
     #: the interrogator's address, "host" or "host:port": datagrams from anyone else are
@@ -185,8 +206,23 @@ class InterrogatorSettings:
     plausible_nm: float = 20.0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.port, int) or not 0 <= self.port <= 65535:
-            raise ParameterError("port", f"must be 0 … 65535, got {self.port!r}")
+        if self.protocol not in INTERROGATOR_PROTOCOLS:
+            raise ParameterError(
+                "protocol", f"unknown protocol {self.protocol!r} (known: tendril, hyperion)"
+            )
+        for k in ("port", "command_port", "stream_port"):
+            v = getattr(self, k)
+            if not isinstance(v, int) or isinstance(v, bool) or not 0 <= v <= 65535:
+                raise ParameterError(k, f"must be 0 … 65535, got {v!r}")
+        for i, c in enumerate(self.channels):
+            if not isinstance(c, int) or isinstance(c, bool) or not 1 <= c <= 64:
+                raise ParameterError(f"channels[{i}]", f"must be a channel 1 … 64, got {c!r}")
+        if not isinstance(self.reference_channel, int) or not 0 <= self.reference_channel <= 64:
+            raise ParameterError("reference_channel", "must be a channel 1 … 64 (0: the first)")
+        if not isinstance(self.peak_window_nm, int | float) or not (
+            0 <= self.peak_window_nm <= 200
+        ):
+            raise ParameterError("peak_window_nm", "must be within 0 … 200 nm (0: automatic)")
         if not isinstance(self.sim_rate_hz, int | float) or not 100 <= self.sim_rate_hz <= 20000:
             raise ParameterError("sim_rate_hz", "must be within 100 … 20000 Hz")
         if not isinstance(self.stale_ms, int | float) or not self.stale_ms > 0:
@@ -310,6 +346,12 @@ def default_axes(manip: Manipulator) -> tuple[AxisSettings, ...]:
     return tuple(axes)
 
 
+def _int_tuple(path: str, v: Any) -> tuple[int, ...]:
+    if not isinstance(v, list | tuple):
+        raise ParameterError(path, f"must be a list of channels, got {v!r}")
+    return tuple(v)
+
+
 def devices_from_dict(data: Mapping[str, Any], path: str = "devices") -> DeviceSettings:
     def axis(p: str, v: Any) -> AxisSettings:
         return dataclass_from_table(p, v, AxisSettings)  # type: ignore[no-any-return]
@@ -319,7 +361,9 @@ def devices_from_dict(data: Mapping[str, Any], path: str = "devices") -> DeviceS
         data,
         DeviceSettings,
         {
-            "interrogator": lambda p, v: dataclass_from_table(p, v, InterrogatorSettings),
+            "interrogator": lambda p, v: dataclass_from_table(
+                p, v, InterrogatorSettings, {"channels": _int_tuple}
+            ),
             "can": lambda p, v: dataclass_from_table(p, v, CanSettings),
             "axes": lambda p, v: tuple_from_list(p, v, axis),
         },

@@ -28,6 +28,8 @@ from drivers.config import (
     DeviceSettings,
 )
 from drivers.errors import DeviceFaultError
+from drivers.interrogator.hyperion import HyperionInterrogator
+from drivers.interrogator.peaks import PeakAssigner
 from drivers.interrogator.udp import UdpInterrogator
 from drivers.roles import (
     IdealAxes,
@@ -150,6 +152,10 @@ class Devices:
             "fbg_unused": 0,
             "fbg_resyncs": 0,
             "fbg_malformed": 0,
+            "fbg_peaks_missing": 0,
+            "fbg_peaks_extra": 0,
+            "fbg_peaks_ambiguous": 0,
+            "fbg_reconnects": 0,
         }
         stats = getattr(self.strain, "statistics", None)
         if stats is not None:
@@ -160,9 +166,25 @@ class Devices:
                 fbg_unused=int(st.get("unused", 0)),
                 fbg_resyncs=int(st.get("resyncs", 0)),
                 fbg_malformed=int(st.get("malformed_total", 0)),
+                fbg_peaks_missing=int(st.get("peaks_missing", 0)),
+                fbg_peaks_extra=int(st.get("peaks_extra", 0)),
+                fbg_peaks_ambiguous=int(st.get("peaks_ambiguous", 0)),
+                fbg_reconnects=int(st.get("reconnects", 0)),
             )
         out["can_foreign"] = int(getattr(self.bus, "foreign", 0))
         return out
+
+    def info(self) -> dict[str, Any]:
+        """What the devices said of themselves at open (plain data, for the status and the
+        recording's metadata): the interrogator's protocol and handshake (a Hyperion's ready,
+        serial number, channel count, scan speed, firmware), the drive buses."""
+        ic: dict[str, Any] = dict(getattr(self.strain, "info", None) or {})
+        if not ic:
+            ic = {"protocol": "tendril" if hasattr(self.strain, "address") else "synthetic"}
+            addr = getattr(self.strain, "address", None)
+            if addr is not None:
+                ic["address"] = f"{addr[0]}:{addr[1]}"
+        return {"interrogator": ic, "simulated": self.rig is not None}
 
     def close(self) -> None:
         """Disable and close everything (safe twice, safe after a fault)."""
@@ -228,6 +250,8 @@ class _Opening:
     rig: SimRig | SimProcess | None = None
     bus: can.BusABC | None = None
     opened: list[Any] = field(default_factory=list)
+    #: the interrogator is a Hyperion (TCP, connected to after the drives)
+    hyperion: bool = False
 
 
 def _canopen_drives(o: _Opening) -> tuple[TendonDrives, InsertionStage]:
@@ -303,10 +327,24 @@ DRIVES: dict[str, Callable[[_Opening], tuple[TendonDrives, InsertionStage]]] = {
 assert set(DRIVES) == set(DRIVE_BACKENDS)
 
 
+def _assigner(o: _Opening) -> PeakAssigner:
+    ic = o.settings.interrogator
+    try:
+        return PeakAssigner(
+            o.manip.fbg, ic.channels, ic.reference_channel, ic.peak_window_nm, ic.plausible_nm
+        )
+    except ParameterError as e:
+        raise DeviceFaultError("interrogator", f"devices.interrogator.{e}") from e
+
+
 def _udp_receiver(o: _Opening) -> None:
     """The interrogator's datagrams on UDP (opened before the drives: the simulated devices
-    send to its port)."""
+    send to its port). A Hyperion is a TCP server: it is connected to after the drives
+    (:func:`_hyperion_strain`)."""
     ic = o.settings.interrogator
+    if ic.protocol == "hyperion":
+        o.hyperion = True
+        return
     src = ic.source_address()
     o.rx = UdpInterrogator(
         o.manip.fbg,
@@ -314,6 +352,7 @@ def _udp_receiver(o: _Opening) -> None:
         ic.port,
         sources=[src] if src is not None else None,
         plausible_nm=ic.plausible_nm,
+        assigner=_assigner(o),
     )
     o.opened.append(o.rx)
     if o.settings.simulate and src is None:
@@ -325,8 +364,26 @@ def _udp_receiver(o: _Opening) -> None:
         )
 
 
+def _hyperion_strain(o: _Opening) -> StrainSource:
+    """A Hyperion instrument: the simulated testbed's (started with the simulated devices,
+    on free ports) or the configured one."""
+    ic = o.settings.interrogator
+    host, ports = ic.host, (ic.command_port, ic.stream_port)
+    if isinstance(o.rig, SimRig):
+        sim = o.rig.start_hyperion(ic.host, ic.sim_rate_hz, ic.channels)
+        ports = sim.ports
+    elif isinstance(o.rig, SimProcess):
+        assert o.rig.hyperion_ports is not None
+        ports = o.rig.hyperion_ports
+    rx = HyperionInterrogator(o.manip.fbg, host, ports[0], ports[1], _assigner(o), ic.plausible_nm)
+    o.opened.append(rx)
+    return rx
+
+
 def _udp_strain(o: _Opening) -> StrainSource:
     """The receiver, and the in-process simulated interrogator sending to it."""
+    if o.hyperion:
+        return _hyperion_strain(o)
     assert o.rx is not None
     ic = o.settings.interrogator
     if isinstance(o.rig, SimRig):

@@ -188,6 +188,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
         return {k: s.get(k) for k in STATS_KEYS} | {
             "recording_drops": rec.drops if rec else 0,
             "trust": console.trust,
+            "devices": getattr(console.loop, "device_info", {}),
         }
 
     @api.post("/control")

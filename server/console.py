@@ -536,6 +536,7 @@ class Console:
             self.plan,
             self.settings.operator,
             self.settings.config_text,
+            getattr(self.loop, "device_info", {}),
         )
         self.store.start(meta, attachments)
 

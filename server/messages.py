@@ -131,9 +131,10 @@ class FbgSample(BaseModel):
 
     sequence: int = Field(description="the interrogator's sample sequence number")
     stamp_ns: int = Field(description="the interrogator's stamp (ns)")
-    wavelengths_nm: list[float] = Field(
+    wavelengths_nm: list[float | None] = Field(
         description="every grating's Bragg wavelength (nm), then the temperature reference"
-        " grating's if there is one"
+        " grating's if there is one; null: an interrogator's peaks gave the grating none"
+        " (no peak in its window, or two)"
     )
 
 

@@ -281,6 +281,7 @@ def session_start(
     plan: dict[str, Any],
     operator: str,
     config_text: str,
+    device_info: dict[str, Any] | None = None,
 ) -> tuple[dict[str, Any], Callable[[str], _Attachments]]:
     """A session's opening metadata (the whole configuration, the loop's limits, the plan, the
     software) and its attachments (the configuration as TOML, and the file given, if any)."""
@@ -293,6 +294,8 @@ def session_start(
         "config": json.dumps({"manipulator": manip.to_dict(), "devices": asdict(devices)}),
         "interlock_limits": json.dumps(interlock_limits(manip, limits)),
         "plan": json.dumps(plan),
+        # what the devices said at open: the interrogator's protocol and handshake
+        "devices_info": json.dumps(device_info or {}),
     }
 
     def attachments(uid: str) -> _Attachments:

@@ -34,6 +34,7 @@ KINDS = {
         "test_devices_closed_loop",
         "test_drive_faults",
         "test_force",
+        "test_hyperion",
         "test_interrogator",
         "test_loop_interlocks",
         "test_operations",

@@ -112,6 +112,8 @@ class DriveNetwork(Device):
         self._waiting_since: dict[int, int] = {}
         self.checked_ns = 0  # when the last supervision call (fault()) ran (monotonic ns)
         self.away_ns = 0  # total time the master was away: gaps between calls beyond heartbeat_ms
+        # before the subscriptions: a frame can arrive as soon as the first is made
+        self._by_id = {ax.s.node_id: ax for ax in self.axes}
         for ax in self.axes:
             nid = ax.s.node_id
             node = canopen.RemoteNode(nid, make_object_dictionary(nid))
@@ -121,7 +123,6 @@ class DriveNetwork(Device):
             self.network.subscribe(cob_tpdo1(nid), self._on_tpdo)
             self.network.subscribe(cob_emcy(nid), self._on_emcy)
             self.network.subscribe(cob_heartbeat(nid), self._on_heartbeat)
-        self._by_id = {ax.s.node_id: ax for ax in self.axes}
 
     # --- bus callbacks (notifier thread) ------------------------------------------------------
     def _on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:

@@ -7,6 +7,8 @@ What it trusts (docs/protocols.md "What the receivers trust"):
   any sender, and the device settings say so) are parsed; the rest are counted (``foreign``);
 * the newest sample is chosen through :class:`~drivers.interrogator.stats.NewestGate`: a
   sequence jump (a restart, a stray number) is taken up only after a few consistent samples;
+* a sample of peaks (flag PEAKS) has them assigned to gratings by wavelength window
+  (:mod:`drivers.interrogator.peaks`: missing, extra and ambiguous peaks counted);
 * a wavelength outside ``plausible_nm`` of its grating's λ₀ (0 nm, 1e9 nm, NaN, a wrong
   channel) is held back: the loop gets NaN for that grating and drops its station (the
   shape is interpolated over the others), the sample counted (``implausible``). A sample with
@@ -17,25 +19,22 @@ What it trusts (docs/protocols.md "What the receivers trust"):
 
 from __future__ import annotations
 
-import math
 import socket
 import threading
 import time
-from collections import deque
 from collections.abc import Iterable
 from dataclasses import replace
-from typing import Any
 
 from core.params import FBGLayout
 from drivers.errors import MalformedDatagramError
-from drivers.interrogator.datagram import Sample, TendrilParser, WavelengthParser
-from drivers.interrogator.stats import NewestGate, SequenceStats
-from drivers.roles import StrainSource
+from drivers.interrogator.datagram import TendrilParser, WavelengthParser
+from drivers.interrogator.peaks import PeakAssigner
+from drivers.interrogator.receiver import SampleReceiver
 
 __all__ = ["UdpInterrogator"]
 
 
-class UdpInterrogator(StrainSource):
+class UdpInterrogator(SampleReceiver):
     """Receives interrogator datagrams on ``(host, port)`` (port 0: any free one, see
     :attr:`address`). The loop calls :meth:`latest` (never blocks); the recorder drains
     :meth:`drain`. A datagram that does not parse is counted under its reason and dropped;
@@ -51,18 +50,12 @@ class UdpInterrogator(StrainSource):
         name: str = "interrogator",
         sources: Iterable[tuple[str, int | None]] | None = None,
         plausible_nm: float = 20.0,
+        assigner: PeakAssigner | None = None,
     ) -> None:
-        super().__init__(name)
-        self.layout = layout
+        super().__init__(layout, name, buffer_samples, plausible_nm, assigner)
         self.parser = parser or TendrilParser(layout.wavelength_count)
-        self.stats = SequenceStats()
-        self.gate = NewestGate()
         #: (host, port or None for any port) a datagram may come from; None: any sender
         self.sources: set[tuple[str, int | None]] | None = None if sources is None else set(sources)
-        self.plausible_nm = float(plausible_nm)
-        self._newest: Sample | None = None
-        self._buffer: deque[Sample] = deque(maxlen=buffer_samples)
-        self._data_lock = threading.Lock()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self._sock.bind((host, port))
@@ -94,40 +87,9 @@ class UdpInterrogator(StrainSource):
                     with self._data_lock:
                         self.stats.bad(e.reason)
                     continue
-                sample = Sample(s.sequence, s.stamp_ns, s.wavelengths_nm, now)
-                screened, held = self._screen(sample.wavelengths_nm)
-                with self._data_lock:
-                    if held:
-                        self.stats.implausible += 1
-                    if screened is None:
-                        self.stats.unused += 1
-                    else:
-                        # the gate first: a restarted stream reuses numbers the statistics
-                        # have seen (they would read as duplicates until the ring wrapped)
-                        take, resync = self.gate.offer(sample.sequence)
-                        if resync:
-                            self.stats.rebase()
-                            self.stats.resyncs += 1
-                        self.stats.add(sample.sequence)
-                        if take:
-                            self._newest = (
-                                replace(sample, wavelengths_nm=screened) if held else sample
-                            )
-                    self._buffer.append(sample)
+                self._take(replace(s, received_ns=now))
         except BaseException as e:  # stored, raised on the next call: never swallowed
             self._fail(e)
-
-    @property
-    def layout(self) -> FBGLayout:
-        return self._layout
-
-    @layout.setter
-    def layout(self, value: FBGLayout) -> None:
-        """A new layout (a tare's λ₀): the plausibility windows follow it."""
-        self._layout = value
-        self._lambda0 = tuple(value.reference_wavelengths_nm)
-        self._fibres = len(value.fibres)
-        self._stations = len(value.stations_mm)
 
     def accept_from(self, host: str, port: int | None = None) -> None:
         """Datagrams are taken only from ``host`` (and ``port``, if given) from now on (more
@@ -144,44 +106,6 @@ class UdpInterrogator(StrainSource):
     def _trusted(self, sender: tuple[str, int]) -> bool:
         src = self.sources
         return src is None or (sender[0], sender[1]) in src or (sender[0], None) in src
-
-    def _screen(self, lam: tuple[float, ...]) -> tuple[tuple[float, ...] | None, int]:
-        """The wavelengths with every grating outside ``plausible_nm`` of its λ₀ (or not
-        finite) replaced by NaN, and how many; None for the wavelengths when no station is
-        left or the temperature reference (past the gratings; finite and > 0 only) is bad."""
-        w, ref = self.plausible_nm, self._lambda0
-        n = len(ref)
-        held = [k for k, x in enumerate(lam[:n]) if not abs(x - ref[k]) <= w]  # NaN: held
-        bad_ref = any(not (math.isfinite(x) and x > 0.0) for x in lam[n:])
-        if not held and not bad_ref:
-            return lam, 0
-        stations = {k // self._fibres for k in held}
-        if bad_ref or len(stations) == self._stations:
-            return None, len(held)
-        out = list(lam)
-        for k in held:
-            out[k] = math.nan
-        return tuple(out), len(held)
-
-    # -- the loop's side -----------------------------------------------------------------------
-
-    def latest(self) -> Sample | None:
-        """The newest sample (by sequence number), or None before the first."""
-        self.check()
-        with self._data_lock:
-            return self._newest
-
-    def drain(self) -> list[Sample]:
-        """Every sample received since the last drain (oldest first), for recording."""
-        self.check()
-        with self._data_lock:
-            out = list(self._buffer)
-            self._buffer.clear()
-        return out
-
-    def statistics(self) -> dict[str, Any]:
-        with self._data_lock:
-            return self.stats.as_dict()
 
     def _shutdown(self) -> None:
         self._stop.set()

@@ -96,6 +96,9 @@ class SimProcess(Device):
             ) from e
         if not reply.get("ready"):
             raise DeviceFaultError(self.name, f"did not start: {reply}")
+        #: the simulated Hyperion's (command, stream) ports, when the interrogator is one
+        hp = reply.get("hyperion_ports")
+        self.hyperion_ports: tuple[int, int] | None = (int(hp[0]), int(hp[1])) if hp else None
 
     def _call(self, msg: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
         with self._lock:
@@ -123,8 +126,8 @@ class SimProcess(Device):
     def inject_drive(self, name: str, fault: str, code: int = 0x2310) -> None:
         self._call({"inject_drive": name, "fault": fault, "code": code})
 
-    def inject_fbg(self, fault: str) -> None:
-        self._call({"inject_fbg": fault})
+    def inject_fbg(self, fault: str, index: int = 0, scans: int = 1) -> None:
+        self._call({"inject_fbg": fault, "index": index, "scans": scans})
 
     def set_loads(self, loads: dict[str, Any]) -> None:
         """What the shaft can touch (a scenario's ``environment``, ``tip_loads`` and stiff
@@ -187,7 +190,15 @@ def main() -> int:
         bitrate=settings.can.bitrate,
     )
     rig = SimRig(manip, axes, bus=bus, seed=settings.seed, physics_rate_hz=settings.physics_rate_hz)
-    if setup.get("fbg_port"):
+    ready: dict[str, Any] = {"ready": True}
+    if settings.interrogator.protocol == "hyperion" and settings.strain_source == "udp":
+        sim = rig.start_hyperion(
+            settings.interrogator.host,
+            settings.interrogator.sim_rate_hz,
+            settings.interrogator.channels,
+        )
+        ready["hyperion_ports"] = list(sim.ports)
+    elif setup.get("fbg_port"):
         rig.start_interrogator(
             int(setup["fbg_port"]),
             settings.interrogator.host,
@@ -199,7 +210,7 @@ def main() -> int:
     # simulated device of this process waits meanwhile (their heartbeats among them).
     gc.collect()
     gc.freeze()
-    say({"ready": True})
+    say(ready)
     try:
         for raw in sys.stdin:
             try:
@@ -210,7 +221,9 @@ def main() -> int:
                     )
                     say({"ok": True})
                 elif "inject_fbg" in cmd:
-                    rig.inject_fbg(cmd["inject_fbg"])
+                    rig.inject_fbg(
+                        cmd["inject_fbg"], int(cmd.get("index", 0)), int(cmd.get("scans", 1))
+                    )
                     say({"ok": True})
                 elif "loads" in cmd:
                     from core.scenario import loads_from_dict

@@ -28,6 +28,7 @@ from drivers.base import Device
 from drivers.cia402.sim_drive import SimDrive
 from drivers.config import AxisSettings
 from drivers.interrogator.sim import SimInterrogator
+from drivers.interrogator.sim_hyperion import SimHyperion
 from drivers.sim.testbed import SimTestbed
 
 __all__ = ["SimRig"]
@@ -83,7 +84,7 @@ class SimRig(Device):
             if batch is not None:
                 self.network.subscribe(0x080, flush)  # after every drive's SYNC handler
         self._shafts = shafts_mm
-        self.interrogator: SimInterrogator | None = None
+        self.interrogator: SimInterrogator | SimHyperion | None = None
         self.physics_period_s = 1.0 / physics_rate_hz
         self.steps = 0  # physics solves
         self._t0 = time.monotonic()  # the external loads' time zero (set_loads)
@@ -165,14 +166,34 @@ class SimRig(Device):
         )
         return self.interrogator
 
+    def start_hyperion(
+        self, host: str = "127.0.0.1", rate_hz: float = 1000.0, channels: Sequence[int] = ()
+    ) -> SimHyperion:
+        """A simulated Hyperion instrument serving this testbed's gratings on free ports of
+        ``host`` (:attr:`SimHyperion.ports`)."""
+        self.interrogator = SimHyperion(
+            self.manip.fbg,
+            self.strains_ue,
+            host=host,
+            rate_hz=int(min(5000, max(100, round(rate_hz)))),
+            channels=channels,
+        )
+        return self.interrogator
+
     # --- the same small control surface as the simulated devices' own process ------------------
     def inject_drive(self, name: str, fault: str, code: int = 0x2310) -> None:
         self.drive(name).inject(fault, code)
 
-    def inject_fbg(self, fault: str) -> None:
+    def inject_fbg(self, fault: str, index: int = 0, scans: int = 1) -> None:
+        """A datagram fault (``drop``, ``duplicate``, ``reorder``) of the simulated UDP
+        interrogator, or an instrument's (``dropout`` of grating ``index``, a ``spurious`` peak
+        on channel ``index``, for ``scans`` scans; ``disconnect``) of the simulated Hyperion."""
         if self.interrogator is None:
             raise KeyError("no simulated interrogator running")
-        self.interrogator.inject(fault)
+        if isinstance(self.interrogator, SimHyperion):
+            self.interrogator.inject(fault, index, scans)
+        else:
+            self.interrogator.inject(fault)
 
     def status(self) -> dict[str, object]:
         """True tip (mm), physics steps, per-drive RPDO and SYNC counts, FBG injections, and

@@ -158,16 +158,70 @@ def cmd_fbg_table(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sim_hyperion(args: argparse.Namespace) -> int:
+    """A simulated Hyperion instrument (the testbed at rest, with noise) until Ctrl-C."""
+    from drivers.interrogator.sim_hyperion import SCAN_SPEEDS_HZ, SimHyperion
+    from drivers.sim import SimTestbed
+
+    if args.port is not None:
+        raise CliError(
+            "--port: Tendril's datagram only; a Hyperion has --command-port and --stream-port"
+        )
+    if args.rate not in SCAN_SPEEDS_HZ:
+        raise CliError(
+            f"--rate: a Hyperion scans at {', '.join(map(str, SCAN_SPEEDS_HZ))} Hz, "
+            f"got {args.rate:g}"
+        )
+    for flag, v in (("--command-port", args.command_port), ("--stream-port", args.stream_port)):
+        if not 0 <= v <= 65535:
+            raise CliError(f"{flag}: must be 0 … 65535 (0: any free port), got {v}")
+    manip = manipulator_of(args)
+    sim = SimTestbed(manip, seed=args.seed)
+    try:
+        h = SimHyperion(
+            manip.fbg,
+            sim.strains_ue,
+            args.host,
+            args.command_port,
+            args.stream_port,
+            int(args.rate),
+        )
+    except OSError as e:
+        raise CliError(f"--command-port/--stream-port: cannot listen on {args.host}: {e}") from e
+    print(
+        f"simulated Hyperion on {args.host}: commands on port {h.ports[0]}, peaks on port "
+        f"{h.ports[1]}, {args.rate:g} scans/s ({manip.fbg.grating_count} gratings on "
+        f"{len(manip.fbg.fibres)} channels); Ctrl-C stops",
+        file=sys.stderr,
+        flush=True,
+    )
+    t0 = time.monotonic()
+    try:
+        while args.duration is None or time.monotonic() - t0 < args.duration:
+            time.sleep(0.1)
+            h.check()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        h.close()
+    print(f"made {h.scans} scans, answered {h.commands} commands", file=sys.stderr)
+    return 0
+
+
 def cmd_sim_interrogator(args: argparse.Namespace) -> int:
     from drivers.interrogator import SimInterrogator
     from drivers.sim import SimTestbed
 
+    if args.duration is not None and not args.duration > 0:
+        raise CliError(f"--duration: must be > 0 s, got {args.duration:g}")
+    if args.protocol == "hyperion":
+        return _sim_hyperion(args)
+    if args.port is None:
+        raise CliError("--port: required for Tendril's datagram (the receiver's UDP port)")
     if not 100.0 <= args.rate <= 20_000.0:
         raise CliError(f"--rate: must be within 100 … 20000 Hz, got {args.rate:g}")
     if not 1 <= args.port <= 65535:
         raise CliError(f"--port: must be 1 … 65535, got {args.port}")
-    if args.duration is not None and not args.duration > 0:
-        raise CliError(f"--duration: must be > 0 s, got {args.duration:g}")
     manip = manipulator_of(args)
     sim = SimTestbed(manip, seed=args.seed)
     print(
@@ -217,9 +271,19 @@ def add_commands(sub: Any) -> None:
     ft.set_defaults(func=cmd_fbg_table)
     si = sub.add_parser("sim", help="simulated devices, standalone")
     si_sub = si.add_subparsers(dest="device", required=True, parser_class=Parser)
-    sint = si_sub.add_parser("interrogator", help="send interrogator datagrams over UDP")
+    sint = si_sub.add_parser(
+        "interrogator",
+        help="an interrogator: Tendril datagrams over UDP, or a Hyperion instrument over TCP",
+    )
+    sint.add_argument("--protocol", choices=("tendril", "hyperion"), default="tendril")
     sint.add_argument("--rate", type=float, default=1000.0, help="samples per second")
-    sint.add_argument("--port", type=int, required=True)
+    sint.add_argument("--port", type=int, default=None, help="tendril: the receiver's UDP port")
+    sint.add_argument(
+        "--command-port", type=int, default=51971, help="hyperion: commands (0: any free)"
+    )
+    sint.add_argument(
+        "--stream-port", type=int, default=51972, help="hyperion: the peak stream (0: any free)"
+    )
     sint.add_argument("--host", default="127.0.0.1")
     sint.add_argument("--duration", type=float, default=None, help="seconds (default: forever)")
     sint.add_argument("--seed", type=int, default=0)

@@ -344,6 +344,7 @@ class RealtimeLoop(LoopTelemetry):
             self.force, self._force_over = None, 0
             self._last_sample_ns = self.now_ns
             self._event("devices", f"devices reopened after: {e}", "warning")
+            self.emit("devices", self.dev.info())
         self.ctl = None
         self._straight = None
         self.t_run_s = 0.0

@@ -352,6 +352,14 @@ class TrustCounters(TypedDict):
     ]
     fbg_resyncs: Annotated[int, _d("sequence jumps taken up after consistent samples")]
     fbg_malformed: Annotated[int, _d("datagrams that did not parse")]
+    fbg_peaks_missing: Annotated[
+        int, _d("gratings with no interrogator peak in their window (a dropout)")
+    ]
+    fbg_peaks_extra: Annotated[int, _d("interrogator peaks in no grating's window")]
+    fbg_peaks_ambiguous: Annotated[
+        int, _d("gratings with two or more peaks in their window (dropped)")
+    ]
+    fbg_reconnects: Annotated[int, _d("the interrogator's stream opened again after a drop")]
     can_foreign: Annotated[int, _d("CAN frames from another sender than the bus peer")]
 
 

@@ -64,6 +64,8 @@ class LoopProcess:
         self._lock = threading.Lock()
         self.alive = False
         self.exit_info: dict[str, Any] = {}
+        #: what the devices said of themselves at open (``Devices.info``)
+        self.device_info: dict[str, Any] = {}
         self.fatal: str | None = None
         self._ready = threading.Event()
         self._got_ready = False
@@ -103,7 +105,10 @@ class LoopProcess:
                     waiter[0].set()
             elif kind == "event":
                 self.on_event(payload)
+            elif kind == "devices":
+                self.device_info = payload
             elif kind == "ready":
+                self.device_info = payload.get("devices", {})
                 self._got_ready = True
                 self._ready.set()
             elif kind == "fatal":

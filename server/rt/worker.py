@@ -151,7 +151,7 @@ def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
 
     loop = RealtimeLoop(manip, devices, emit, limits, reopen=reopen)
     _helpers_realtime()
-    emit("ready", {"rate_hz": loop.rate_hz})
+    emit("ready", {"rate_hz": loop.rate_hz, "devices": devices.info()})
     # Background threads (UDP receiver, CAN notifier) get the GIL within the switch interval.
     sys.setswitchinterval(float(os.environ.get("TENDRIL_SWITCH_S", "0.0005")))
     gc.collect()

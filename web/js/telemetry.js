@@ -23,6 +23,10 @@
  * @property {number} fbg_unused of them, samples not used (no station left, or a bad temperature grating)
  * @property {number} fbg_resyncs sequence jumps taken up after consistent samples
  * @property {number} fbg_malformed datagrams that did not parse
+ * @property {number} fbg_peaks_missing gratings with no interrogator peak in their window (a dropout)
+ * @property {number} fbg_peaks_extra interrogator peaks in no grating's window
+ * @property {number} fbg_peaks_ambiguous gratings with two or more peaks in their window (dropped)
+ * @property {number} fbg_reconnects the interrogator's stream opened again after a drop
  * @property {number} can_foreign CAN frames from another sender than the bus peer
  */
 
