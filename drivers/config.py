@@ -32,6 +32,7 @@ from core.params import (
 
 __all__ = [
     "AxisSettings",
+    "BusSettings",
     "CanSettings",
     "DeviceSettings",
     "InterrogatorSettings",
@@ -63,6 +64,9 @@ class AxisSettings:
     following_error_timeout_ms: int = 10
     position_window_mm: float = 0.01
     rated_torque_mNm: float = 10.0
+    #: the CAN bus the drive is on: "" the ``[devices.can]`` bus, else a ``[[devices.buses]]``
+    #: entry's ``name``
+    bus: str = ""
 
     def __post_init__(self) -> None:
         if not self.name or not isinstance(self.name, str):
@@ -87,6 +91,8 @@ class AxisSettings:
             v = getattr(self, k)
             if not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
                 raise ParameterError(k, f"must be a positive number, got {v!r}")
+        if not isinstance(self.bus, str):
+            raise ParameterError("bus", f"must name a bus (a string), got {self.bus!r}")
         if not isinstance(self.following_error_timeout_ms, int) or not (
             0 <= self.following_error_timeout_ms <= 65535
         ):
@@ -114,6 +120,31 @@ class AxisSettings:
         out_mNm = self.direction * tension_N * self.spool_radius_mm
         permille = out_mNm / (self.rated_torque_mNm * self.gear_ratio) * 1000.0
         return int(max(-32768, min(32767, round(permille))))
+
+
+@dataclass(frozen=True)
+class BusSettings:
+    """A further CAN bus (``[[devices.buses]]``): its name (what an axis's ``bus`` says), its
+    python-can interface and channel, its bit rate (0: ``can.bitrate``). The timing (SYNC
+    cycle, heartbeats, time-outs, ``max_load``) is ``[devices.can]``'s, for every bus; each bus
+    has its own SYNC and its own budget."""
+
+    name: str
+    channel: str
+    interface: str = ""  # "": can.interface
+    bitrate: int = 0  # 0: can.bitrate
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ParameterError("name", "must be a non-empty string")
+        if not isinstance(self.channel, str) or not self.channel:
+            raise ParameterError("channel", "must name the interface's channel, e.g. can1")
+        if not isinstance(self.interface, str):
+            raise ParameterError("interface", "must name a python-can interface")
+        if not isinstance(self.bitrate, int) or not (
+            self.bitrate == 0 or 10_000 <= self.bitrate <= 1_000_000
+        ):
+            raise ParameterError("bitrate", "must be 0 (can.bitrate) or 10000 … 1000000")
 
 
 @dataclass(frozen=True)
@@ -261,6 +292,8 @@ class DeviceSettings:
     interrogator: InterrogatorSettings = field(default_factory=InterrogatorSettings)
     can: CanSettings = field(default_factory=CanSettings)
     axes: tuple[AxisSettings, ...] = ()
+    #: further CAN buses beside ``can`` (an axis names its bus)
+    buses: tuple[BusSettings, ...] = ()
     sim_process: bool = True  # simulated devices in their own process (CAN over UdpPairBus)
     physics_rate_hz: float = 100.0  # simulated testbed: true-shape solves per second at most
     seed: int = 0  # simulated testbed: noise seed
@@ -293,11 +326,40 @@ class DeviceSettings:
             raise ParameterError(
                 "drives", f"unknown backend {self.drives!r} (known: canopen, ideal)"
             )
-        ids = [a.node_id for a in self.axes]
-        if len(set(ids)) != len(ids):
-            raise ParameterError("axes", f"node ids must be unique, got {ids}")
+        names = [b.name for b in self.buses]
+        if len(set(names)) != len(names):
+            raise ParameterError("buses", f"names must be unique, got {names}")
+        for i, a in enumerate(self.axes):
+            if a.bus and a.bus not in names:
+                known = ", ".join(names) if names else "none: only [devices.can]"
+                raise ParameterError(
+                    f"axes[{i}].bus", f"no bus {a.bus!r} in [[devices.buses]] (known: {known})"
+                )
+        for bus in ["", *names]:
+            ids = [a.node_id for a in self.axes if a.bus == bus]
+            if len(set(ids)) != len(ids):
+                on = f" on bus {bus!r}" if bus else ""
+                raise ParameterError("axes", f"node ids must be unique{on}, got {ids}")
         if sum(a.role == "insertion" for a in self.axes) > 1:
             raise ParameterError("axes", "at most one insertion axis")
+
+    def bus_settings(self, name: str) -> CanSettings:
+        """The ``CanSettings`` of bus ``name`` ("": ``can`` itself): its interface, channel and
+        bit rate, the timing of ``can``."""
+        if not name:
+            return self.can
+        b = next(x for x in self.buses if x.name == name)
+        return replace(
+            self.can,
+            interface=b.interface or self.can.interface,
+            channel=b.channel,
+            bitrate=b.bitrate or self.can.bitrate,
+        )
+
+    def bus_names(self, manip: Manipulator) -> list[str]:
+        """The buses with axes on them, ``can`` ("") first, then in ``buses`` order."""
+        used = {a.bus for a in self.axes_for(manip)}
+        return [n for n in ["", *(b.name for b in self.buses)] if n in used]
 
     def stall_allowance_ms(self) -> int:
         """What the bounds that time the devices get added: ``sim_stall_allowance_ms`` with
@@ -366,6 +428,9 @@ def devices_from_dict(data: Mapping[str, Any], path: str = "devices") -> DeviceS
             ),
             "can": lambda p, v: dataclass_from_table(p, v, CanSettings),
             "axes": lambda p, v: tuple_from_list(p, v, axis),
+            "buses": lambda p, v: tuple_from_list(
+                p, v, lambda q, w: dataclass_from_table(q, w, BusSettings)
+            ),
         },
     )
 

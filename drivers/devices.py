@@ -18,6 +18,7 @@ from core.errors import ParameterError
 from core.params import Manipulator
 from drivers.canbus import UdpPairBus
 from drivers.canbus.budget import BusLoad, bus_load
+from drivers.cia402.buses import DriveBuses
 from drivers.cia402.master import DriveNetwork
 from drivers.cia402.roles import CanopenAxes
 from drivers.config import (
@@ -60,36 +61,48 @@ SIM_START_ATTEMPTS = 3
 
 def _start_sim_process(
     manip: Manipulator, settings: DeviceSettings, rx: UdpInterrogator | None, trust_fbg: bool
-) -> tuple[UdpPairBus, SimProcess]:
-    """The simulated devices' process and this end of the CAN pair bus to it. The two ports
-    it sends from (the only senders the receivers trust) are picked free here and bound
-    there; another socket can take one in between (seen on CI: 'Address already in use',
-    the process ended), so such a start is tried again with new ports."""
+) -> tuple[dict[str, UdpPairBus], SimProcess]:
+    """The simulated devices' process and this end of each CAN bus to it (a pair bus per
+    configured bus). The ports it sends from (the only senders the receivers trust) are
+    picked free here and bound there; another socket can take one in between (seen on CI:
+    'Address already in use', the process ended), so such a start is tried again with new
+    ports."""
     ic = settings.interrogator
     trusting = rx if trust_fbg else None  # the receiver that takes the sim's port as its source
     failed: SimStartError | None = None
+    names = settings.bus_names(manip)
     for _ in range(SIM_START_ATTEMPTS):
         fbg_port = _free_udp_port(ic.host) if trusting is not None else 0
-        can_port = _free_udp_port("127.0.0.1")
+        can_ports = {n: _free_udp_port("127.0.0.1") for n in names}
         if trusting is not None:
             trusting.accept_from(ic.host, fbg_port)
-        # frames from the simulated drives alone, at the configured bit rate
-        pair = UdpPairBus(expect_peer_port=can_port, bitrate=settings.can.bitrate)
+        # frames from the simulated drives alone, at each bus's bit rate
+        pairs = {
+            n: UdpPairBus(expect_peer_port=can_ports[n], bitrate=settings.bus_settings(n).bitrate)
+            for n in names
+        }
         try:
             proc = SimProcess(
-                manip, settings, pair.address[1], rx.address[1] if rx else 0, fbg_port, can_port
+                manip,
+                settings,
+                {n: p.address[1] for n, p in pairs.items()},
+                rx.address[1] if rx else 0,
+                fbg_port,
+                can_ports,
             )
         except SimStartError as e:
-            pair.shutdown()
+            for p in pairs.values():
+                p.shutdown()
             if trusting is not None:
                 trusting.stop_accepting(ic.host, fbg_port)
             log.warning("simulated devices: %s; starting again with new ports", e)
             failed = e
             continue
         except BaseException:
-            pair.shutdown()
+            for p in pairs.values():
+                p.shutdown()
             raise
-        return pair, proc
+        return pairs, proc
     assert failed is not None
     raise failed
 
@@ -119,7 +132,8 @@ class Devices:
     tendons: TendonDrives
     stage: InsertionStage
     rig: SimRig | SimProcess | None
-    bus: can.BusABC | None = None
+    #: the CAN buses by name ("": ``[devices.can]``)
+    buses: dict[str, can.BusABC] = field(default_factory=dict)
     #: set-points (RPDOs + SYNC) every this many loop ticks (``can.cycle_divider``)
     cycle_every: int = 1
 
@@ -171,7 +185,7 @@ class Devices:
                 fbg_peaks_ambiguous=int(st.get("peaks_ambiguous", 0)),
                 fbg_reconnects=int(st.get("reconnects", 0)),
             )
-        out["can_foreign"] = int(getattr(self.bus, "foreign", 0))
+        out["can_foreign"] = sum(int(getattr(b, "foreign", 0)) for b in self.buses.values())
         return out
 
     def info(self) -> dict[str, Any]:
@@ -207,29 +221,42 @@ class Devices:
         self.close()
 
 
-def bus_budget(manip: Manipulator, settings: DeviceSettings) -> BusLoad:
-    """The CAN load the configured axes need at the loop's rate."""
+def bus_budgets(manip: Manipulator, settings: DeviceSettings) -> dict[str, BusLoad]:
+    """The CAN load each bus's axes need at the loop's rate, by bus name ("": ``can``)."""
     c = settings.can
     cycle_hz = manip.control.rate_hz / c.cycle_divider  # the drives' cycle
-    return bus_load(len(settings.axes_for(manip)), cycle_hz, c.bitrate, c.heartbeat_ms)
+    axes = settings.axes_for(manip)
+    out = {}
+    for name in settings.bus_names(manip):
+        n = sum(a.bus == name for a in axes)
+        out[name] = bus_load(n, cycle_hz, settings.bus_settings(name).bitrate, c.heartbeat_ms)
+    return out
+
+
+def bus_budget(manip: Manipulator, settings: DeviceSettings) -> BusLoad:
+    """The load of the busiest bus (the one the budget refuses first)."""
+    return max(bus_budgets(manip, settings).values(), key=lambda b: b.fraction)
 
 
 def check_bus_budget(manip: Manipulator, settings: DeviceSettings) -> None:
-    """Refuse (``ParameterError`` on ``can``) a configuration whose cyclic traffic would take
-    more than ``can.max_load`` of the bus: on hardware its frames would not fit the tick."""
+    """Refuse (``ParameterError`` on ``can``, or the bus by name) a configuration whose cyclic
+    traffic would take more than ``can.max_load`` of a bus: on hardware its frames would not
+    fit the tick. Each bus has its own budget."""
     if settings.drives != "canopen":
         return
-    load = bus_budget(manip, settings)
     limit = settings.can.max_load
-    if load.fraction > limit:
+    for name, load in bus_budgets(manip, settings).items():
+        if load.fraction <= limit:
+            continue
         top = load.max_rate_hz(limit, settings.can.heartbeat_ms)
         div = settings.can.cycle_divider
         cycle = f" (the drives' cycle: the loop's {manip.control.rate_hz:g} Hz / {div})"
+        where = f"bus {name!r}: " if name else ""
         raise ParameterError(
             "can",
-            f"{load.describe()}{cycle if div > 1 else ''} (limit {100 * limit:.0f} %, "
+            f"{where}{load.describe()}{cycle if div > 1 else ''} (limit {100 * limit:.0f} %, "
             f"can.max_load): at most {top:.0f} Hz of drive cycle with these axes on this bus; "
-            "fewer axes per bus, a lower rate, or a can.cycle_divider",
+            "fewer axes per bus (devices.buses), a lower rate, or a can.cycle_divider",
         )
 
 
@@ -248,7 +275,7 @@ class _Opening:
     #: the simulated interrogator's source port: 0 any, -1 picked with the simulated devices
     sim_source_port: int = 0
     rig: SimRig | SimProcess | None = None
-    bus: can.BusABC | None = None
+    buses: dict[str, can.BusABC] = field(default_factory=dict)
     opened: list[Any] = field(default_factory=list)
     #: the interrogator is a Hyperion (TCP, connected to after the drives)
     hyperion: bool = False
@@ -258,34 +285,55 @@ def _canopen_drives(o: _Opening) -> tuple[TendonDrives, InsertionStage]:
     """CiA 402 drives on a CAN bus (python-can + canopen): real ones, or the simulated
     testbed's, in its own process (``sim_process``) or in this one."""
     settings, manip = o.settings, o.manip
+    names = settings.bus_names(manip)
     if settings.simulate and settings.sim_process:
-        pair, proc = _start_sim_process(manip, settings, o.rx, o.sim_source_port < 0)
+        pairs, proc = _start_sim_process(manip, settings, o.rx, o.sim_source_port < 0)
         o.sim_source_port = 0
-        o.bus = pair
+        o.buses = dict(pairs)
         o.opened.append(proc)
         o.rig = proc
-        if not pair.wait_for_peer(5.0):
-            raise DeviceFaultError("can bus", "the simulated drives did not connect")
+        for name, pair in pairs.items():
+            if not pair.wait_for_peer(5.0):
+                raise DeviceFaultError(
+                    "can bus", f"the simulated drives did not connect{_on_bus(name)}"
+                )
     else:
-        channel = settings.can.channel
-        if settings.simulate and settings.can.interface == "virtual":
-            channel = f"{channel}-{uuid.uuid4().hex[:8]}"  # one private in-process bus
+        channels = {n: settings.bus_settings(n).channel for n in names}
         if settings.simulate:
+            for n in names:
+                if settings.bus_settings(n).interface == "virtual":  # a private in-process bus
+                    channels[n] = f"{channels[n]}-{uuid.uuid4().hex[:8]}"
+            sim_buses = {n: make_bus(settings.bus_settings(n), channels[n]) for n in names}
             o.rig = SimRig(
                 manip,
                 list(o.axes),
-                bus=make_bus(settings.can, channel),
+                bus=sim_buses,
                 seed=settings.seed,
                 physics_rate_hz=settings.physics_rate_hz,
             )
             o.opened.append(o.rig)
-        o.bus = make_bus(settings.can, channel)
-    net = DriveNetwork(o.bus, o.axes, settings.drive_timing())
-    o.opened.append(net)
+        for n in names:
+            o.buses[n] = make_bus(settings.bus_settings(n), channels[n])
+    timing = settings.drive_timing()
+    members = [[i for i, a in enumerate(o.axes) if a.bus == n] for n in names]
+    nets = []
+    for n, m in zip(names, members, strict=True):
+        # each network owns its bus from here on (closed with it)
+        nets.append(DriveNetwork(o.buses[n], [o.axes[i] for i in m], timing, name=_net_name(n)))
+        o.opened.append(nets[-1])
+    net: DriveNetwork | DriveBuses = nets[0] if len(nets) == 1 else DriveBuses(nets, members)
     net.configure()
     return CanopenAxes(net, o.tendon_idx, "tendon drives"), CanopenAxes(
         net, o.stage_idx, "insertion stage"
     )
+
+
+def _on_bus(name: str) -> str:
+    return f" on bus {name!r}" if name else ""
+
+
+def _net_name(name: str) -> str:
+    return f"drives ({name})" if name else "drives"
 
 
 def _ideal_drives(o: _Opening) -> tuple[TendonDrives, InsertionStage]:
@@ -442,4 +490,4 @@ def open_devices(manip: Manipulator, settings: DeviceSettings) -> Devices:
             dev.close()
         raise
     every = settings.can.cycle_divider if settings.drives == "canopen" else 1
-    return Devices(strain, tendons, stage, o.rig, o.bus, every)
+    return Devices(strain, tendons, stage, o.rig, o.buses, every)

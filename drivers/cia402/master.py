@@ -93,9 +93,13 @@ class DriveNetwork(Device):
     """The drives on one python-can bus. ``bus`` is owned (shut down on close)."""
 
     def __init__(
-        self, bus: can.BusABC, axes: Sequence[AxisSettings], settings: CanSettings | None = None
+        self,
+        bus: can.BusABC,
+        axes: Sequence[AxisSettings],
+        settings: CanSettings | None = None,
+        name: str = "drives",
     ) -> None:
-        super().__init__("drives")
+        super().__init__(name)
         self.settings = settings or CanSettings()
         self.mode = MODE_CSP if self.settings.operation_mode == "csp" else MODE_IP
         self.axes = [_Axis(a) for a in axes]

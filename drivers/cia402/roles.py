@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from drivers.cia402.buses import DriveBuses
 from drivers.cia402.master import DriveNetwork
 from drivers.roles import InsertionStage, TendonDrives
 from drivers.types import AxisFeedback
@@ -23,7 +24,9 @@ __all__ = ["CanopenAxes"]
 class CanopenAxes(TendonDrives, InsertionStage):
     """The axes ``indices`` of ``network``. The last view closed closes the network."""
 
-    def __init__(self, network: DriveNetwork, indices: Sequence[int], name: str) -> None:
+    def __init__(
+        self, network: DriveNetwork | DriveBuses, indices: Sequence[int], name: str
+    ) -> None:
         super().__init__(name)
         self.network = network
         self.indices = tuple(indices)

@@ -7,7 +7,8 @@ the way real devices are: CAN frames over :class:`~drivers.canbus.UdpPairBus`, F
 over UDP, both on 127.0.0.1.
 
 Protocol with the parent, one JSON object per line: the parent writes the set-up on stdin
-(``{"manipulator": …, "devices": …, "can_port": A, "fbg_port": P}``); the child answers
+(``{"manipulator": …, "devices": …, "can_ports": {bus: A}, "fbg_port": P}``: a pair bus
+per configured CAN bus); the child answers
 ``{"ready": true}`` once its drives listen, then takes commands (``{"inject_drive": name,
 "fault": f, "code": c}``, ``{"inject_fbg": f}``, ``{"loads": {environment, tip_loads,
 obstacles}}`` (what the shaft can touch: core.scenario.loads_from_dict), ``{"status": true}``)
@@ -59,10 +60,10 @@ class SimProcess(Device):
         self,
         manip: Manipulator,
         settings: DeviceSettings,
-        can_port: int,
+        can_ports: dict[str, int],
         fbg_port: int,
         fbg_source_port: int = 0,
-        can_source_port: int = 0,
+        can_source_ports: dict[str, int] | None = None,
     ) -> None:
         super().__init__("sim-testbed")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -77,10 +78,10 @@ class SimProcess(Device):
         setup = {
             "manipulator": manip.to_dict(),
             "devices": _settings_dict(settings),
-            "can_port": can_port,
+            "can_ports": can_ports,
             "fbg_port": fbg_port,
             "fbg_source_port": fbg_source_port,
-            "can_source_port": can_source_port,
+            "can_source_ports": can_source_ports or {},
         }
         try:
             reply = self._call(setup, timeout_s=30.0)
@@ -184,12 +185,18 @@ def main() -> int:
     manip = manipulator_from_dict(setup["manipulator"])
     settings = devices_from_dict(setup["devices"])
     axes = settings.axes_for(manip)
-    bus = UdpPairBus(
-        peer_port=int(setup["can_port"]),
-        port=int(setup.get("can_source_port") or 0),
-        bitrate=settings.can.bitrate,
+    sources = setup.get("can_source_ports") or {}
+    buses: dict[str, Any] = {
+        name: UdpPairBus(
+            peer_port=int(port),
+            port=int(sources.get(name) or 0),
+            bitrate=settings.bus_settings(name).bitrate,
+        )
+        for name, port in setup["can_ports"].items()
+    }
+    rig = SimRig(
+        manip, axes, bus=buses, seed=settings.seed, physics_rate_hz=settings.physics_rate_hz
     )
-    rig = SimRig(manip, axes, bus=bus, seed=settings.seed, physics_rate_hz=settings.physics_rate_hz)
     ready: dict[str, Any] = {"ready": True}
     if settings.interrogator.protocol == "hyperion" and settings.strain_source == "udp":
         sim = rig.start_hyperion(

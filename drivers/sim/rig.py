@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import can
 import canopen
@@ -37,14 +37,15 @@ log = logging.getLogger(__name__)
 
 
 class SimRig(Device):
-    """``axes`` in the configured order; ``bus`` (owned) carries the simulated drives, or None
+    """``axes`` in the configured order; ``bus`` (owned) carries the simulated drives (a bus,
+    or the buses by name, each axis on its ``bus``), or None
     with ``shafts_mm`` giving the axis positions (mm, ``axes`` order) directly."""
 
     def __init__(
         self,
         manip: Manipulator,
         axes: Sequence[AxisSettings],
-        bus: can.BusABC | None = None,
+        bus: can.BusABC | Mapping[str, can.BusABC] | None = None,
         shafts_mm: Callable[[], Array] | None = None,
         seed: int = 0,
         physics_rate_hz: float = 500.0,
@@ -59,30 +60,18 @@ class SimRig(Device):
         self.tendon_axes = [i for i, a in enumerate(self.axes) if a.role == "tendon"]
         self.tendon_axes.sort(key=lambda i: self.axes[i].tendon)
         self.stage_axis = next(i for i, a in enumerate(self.axes) if a.role == "insertion")
-        self.network: canopen.Network | None = None
+        self.networks: list[canopen.Network] = []
         self.drives: list[SimDrive] = []
         if bus is not None:
-            self.network = canopen.Network(bus)
-            self.network.NOTIFIER_CYCLE = 0.1  # prompt shutdown
-            self.network.connect()
-            batch = getattr(bus, "send_batch", None)
-            self._tpdos: list[can.Message] = []
-            send = None
-            if batch is not None:  # all answers to one SYNC in one datagram (UdpPairBus)
-
-                def send(cob: int, data: bytes) -> None:
-                    self._tpdos.append(
-                        can.Message(arbitration_id=cob, data=data, is_extended_id=False)
-                    )
-
-                def flush(can_id: int, data: bytearray, timestamp: float) -> None:
-                    if self._tpdos:
-                        frames, self._tpdos = self._tpdos, []
-                        batch(frames)
-
-            self.drives = [SimDrive(self.network, a.node_id, send_tpdo=send) for a in self.axes]
-            if batch is not None:
-                self.network.subscribe(0x080, flush)  # after every drive's SYNC handler
+            buses = bus if isinstance(bus, Mapping) else {"": bus}
+            by_axis: dict[int, SimDrive] = {}
+            for name, b in buses.items():
+                mine = [i for i, a in enumerate(self.axes) if a.bus == name]
+                for i, d in zip(
+                    mine, self._drives_on(b, [self.axes[i] for i in mine]), strict=True
+                ):
+                    by_axis[i] = d
+            self.drives = [by_axis[i] for i in range(len(self.axes))]
         self._shafts = shafts_mm
         self.interrogator: SimInterrogator | SimHyperion | None = None
         self.physics_period_s = 1.0 / physics_rate_hz
@@ -92,6 +81,31 @@ class SimRig(Device):
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"{name}-physics", daemon=True)
         self._thread.start()
+
+    def _drives_on(self, bus: can.BusABC, axes: Sequence[AxisSettings]) -> list[SimDrive]:
+        """Simulated drives for ``axes`` on one bus (its own canopen network)."""
+        network = canopen.Network(bus)
+        network.NOTIFIER_CYCLE = 0.1  # prompt shutdown
+        network.connect()
+        self.networks.append(network)
+        batch = getattr(bus, "send_batch", None)
+        tpdos: list[can.Message] = []
+        send = None
+        if batch is not None:  # all answers to one SYNC in one datagram (UdpPairBus)
+
+            def send(cob: int, data: bytes) -> None:
+                tpdos.append(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+
+            def flush(can_id: int, data: bytearray, timestamp: float) -> None:
+                if tpdos:
+                    frames = list(tpdos)
+                    tpdos.clear()
+                    batch(frames)
+
+        drives = [SimDrive(network, a.node_id, send_tpdo=send) for a in axes]
+        if batch is not None:
+            network.subscribe(0x080, flush)  # after every drive's SYNC handler
+        return drives
 
     def drive(self, name: str) -> SimDrive:
         """The simulated drive of the axis called ``name`` (for fault injection)."""
@@ -228,5 +242,5 @@ class SimRig(Device):
             self.interrogator.close()
         for d in self.drives:
             d.stop()
-        if self.network is not None:
-            self.network.disconnect()
+        for network in self.networks:
+            network.disconnect()
