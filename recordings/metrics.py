@@ -11,15 +11,20 @@ import numpy as np
 __all__ = ["table2_metrics"]
 
 
+def _tip(t: dict[str, Any]) -> Any:
+    """The measured tip (x, z) of a ``/loop/stats`` row or a ``/loop/tick`` snapshot."""
+    if t.get("measured_tip_mm"):
+        return t["measured_tip_mm"]
+    xz = t.get("measured_xz")
+    return xz[-1] if xz else None
+
+
 def table2_metrics(ticks: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """From ``/loop/tick`` messages: over the ticks where the loop was running, the mean and
+    """From ``/loop/stats`` rows (every tick) or ``/loop/tick`` snapshots (every tick up to
+    100 Hz, decimated above): over the ticks where the loop was running, the mean and
     max ‖reference − measured tip‖ in x–z (mm), the smallest obstacle distance (mm, None
     without obstacles) and whether it went below zero, plus the run's length and timing."""
-    run = [
-        t
-        for t in ticks
-        if t.get("state") == "running" and t.get("reference_mm") and t.get("measured_xz")
-    ]
+    run = [t for t in ticks if t.get("state") == "running" and t.get("reference_mm") and _tip(t)]
     out: dict[str, Any] = {
         "ticks": len(ticks),
         "running_ticks": len(run),
@@ -33,7 +38,7 @@ def table2_metrics(ticks: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "collided": False,
         }
     ref = np.array([t["reference_mm"] for t in run], dtype=float)
-    tip = np.array([t["measured_xz"][-1] for t in run], dtype=float)
+    tip = np.array([_tip(t) for t in run], dtype=float)
     err = np.linalg.norm(ref - tip, axis=1)
     dist = [t["obstacle_distance_mm"] for t in run if t.get("obstacle_distance_mm") is not None]
     periods = np.array([t["period_ms"] for t in ticks], dtype=float)

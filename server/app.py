@@ -185,7 +185,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
         s = console.latest or {}
         rec = console.store.recorder
         # the newest tick's loop statistics, the fields /loop/stats records (one definition)
-        return {k: s.get(k) for k in STATS_KEYS} | {
+        return {k: s.get(k) for k in STATS_KEYS if k in s} | {
             "recording_drops": rec.drops if rec else 0,
             "trust": console.trust,
             "devices": getattr(console.loop, "device_info", {}),

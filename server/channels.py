@@ -48,7 +48,12 @@ def _tick(snap: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _stats(snap: Mapping[str, Any]) -> dict[str, Any]:
-    return {k: snap[k] for k in STATS_KEYS}
+    """A StatsRow as it came, or a whole snapshot's share of it (≤ 100 Hz)."""
+    out = {k: snap[k] for k in STATS_KEYS if snap.get(k) is not None}
+    xz = snap.get("measured_xz")
+    if xz and "measured_tip_mm" not in out:
+        out["measured_tip_mm"] = xz[-1]
+    return out
 
 
 def _fbg(raw: Mapping[str, Any]) -> dict[str, Any]:

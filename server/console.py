@@ -212,10 +212,15 @@ class Console:
             self._on_tick,
             self._on_event,
             on_fbg=self._on_fbg,
+            on_stats=self._on_stats,
         )
 
     def _on_fbg(self, raw: dict[str, Any]) -> None:
         self.store.record("/fbg/raw", raw["stamp_ns"], raw)
+
+    def _on_stats(self, rows: list[dict[str, Any]]) -> None:
+        """Every tick's StatsRow, above 100 Hz (the snapshots come decimated)."""
+        self.store.record_stats(rows)
 
     def _on_tick(self, snap: dict[str, Any]) -> None:
         self.latest = snap

@@ -116,7 +116,8 @@ class CommandReply(BaseModel):
 
 
 class LoopStats(BaseModel):
-    """One per tick (channel ``/loop/stats``)."""
+    """One per tick (channel ``/loop/stats``), at any rate (``/loop/tick``'s snapshots are
+    decimated above 100 Hz): the timing, the state, and what Table II is computed from."""
 
     tick: int
     stamp_ns: int
@@ -124,6 +125,16 @@ class LoopStats(BaseModel):
     exec_ms: PhaseTimes
     overruns: int
     fbg_age_ms: float
+    state: str | None = None
+    mode: str | None = None
+    t_run_s: float | None = None
+    busy_ms: float | None = None
+    reference_mm: list[float] | None = Field(None, description="the path's point (x, z), mm")
+    measured_tip_mm: list[float] | None = Field(None, description="the FBG-measured tip (x, z), mm")
+    obstacle_distance_mm: float | None = None
+    dropped_messages: int | None = Field(
+        None, description="messages to the server the loop dropped so far (its pipe full)"
+    )
 
 
 class FbgSample(BaseModel):

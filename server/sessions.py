@@ -14,7 +14,7 @@ import re
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict
 from datetime import UTC, datetime
 from pathlib import Path
@@ -55,6 +55,7 @@ class SessionStore:
         self._replay_cache: tuple[Any, Replay] | None = None
         self._scene_period_ns = int(1e9 / scene_hz)
         self._last_scene_ns = 0
+        self._reset_counts()
 
     def recover_unfinished(self) -> list[str]:
         """Finish every session a crash left open (its side file still ``active``, or its file
@@ -105,6 +106,7 @@ class SessionStore:
                 self.dir / f"{uid}.mcap", CHANNELS, meta, attachments(uid)
             )
             self.uid = uid
+            self._reset_counts()
             (self.dir / f"{uid}.json").write_text(json.dumps({**meta, "active": True}))
         self._say("session", f"recording session {uid}")
         return uid
@@ -115,6 +117,11 @@ class SessionStore:
             if rec is None or uid is None:
                 return
             self.recorder, self.uid = None, None
+        rec.metadata.update(
+            ticks_recorded=str(self.ticks_recorded),
+            ticks_missing=str(self.ticks_missing),
+            loop_messages_dropped=str(self._dropped_last - (self._dropped_first or 0)),
+        )
         meta = rec.finish(exit_status, reason)
         meta.pop("config", None)
         (self.dir / f"{uid}.json").write_text(json.dumps({**meta, "active": False}))
@@ -204,6 +211,36 @@ class SessionStore:
             rec.put("/events", ev["stamp_ns"], ev)
             rec.put("/log", ev["stamp_ns"], ev)
 
+    def record_stats(self, rows: Sequence[dict[str, Any]]) -> None:
+        """Every tick's StatsRow into the open session (``/loop/stats``, full rate)."""
+        rec = self.recorder
+        if rec is None:
+            return
+        for row in rows:
+            self._count_ticks(row["tick"], row.get("dropped_messages"))
+            rec.put("/loop/stats", row["stamp_ns"], row)
+
+    def _reset_counts(self) -> None:
+        self._last_tick: int | None = None
+        self.ticks_recorded = 0
+        self.ticks_missing = 0
+        self._dropped_first: int | None = None
+        self._dropped_last = 0
+
+    def _count_ticks(self, tick: int, dropped: int | None) -> None:
+        """The ticks the session has on /loop/stats, and those it misses (a gap in the tick
+        numbers: the loop's pipe to the server was full); both go into the closing
+        metadata."""
+        last = self._last_tick
+        if last is not None and tick > last + 1:
+            self.ticks_missing += tick - last - 1
+        self._last_tick = tick
+        self.ticks_recorded += 1
+        if dropped is not None:
+            if self._dropped_first is None:
+                self._dropped_first = dropped
+            self._dropped_last = dropped
+
     def record_tick(self, snap: dict[str, Any], obstacles: dict[str, Any]) -> None:
         """A tick into the open session (if any): the snapshot, its timing, and at the
         scene's rate the 3-D scene, the backbones and the tip."""
@@ -212,7 +249,9 @@ class SessionStore:
             return
         t = snap["stamp_ns"]
         rec.put("/loop/tick", t, snap)
-        rec.put("/loop/stats", t, snap)
+        if snap.get("decimation", 1) == 1:  # else its rows come on their own (record_stats)
+            self._count_ticks(snap["tick"], snap.get("dropped_messages"))
+            rec.put("/loop/stats", t, snap)
         if t - self._last_scene_ns >= self._scene_period_ns:
             self._last_scene_ns = t
             obs = [(o["center_mm"], o["radius_mm"]) for o in obstacles.values()]

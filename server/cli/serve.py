@@ -167,12 +167,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
     path = Path(args.file)
     if not path.is_file():
         raise ServeError(f"FILE: {path} does not exist")
-    s = read_session(path, topics={"/loop/tick"})
+    s = read_session(path, topics={"/loop/tick", "/loop/stats"})
     if "/loop/tick" not in s.messages:
         raise ServeError(
             f"FILE: {path} is not a Tendril session (no /loop/tick channel; {s.error or 'empty'})"
         )
-    m = table2_metrics(s.topic("/loop/tick"))
+    # every tick's row where the recording has them (this version's), else the snapshots
+    stats = s.topic("/loop/stats") if "/loop/stats" in s.messages else []
+    full = bool(stats) and any("reference_mm" in r for r in stats)
+    m = table2_metrics(stats if full else s.topic("/loop/tick"))
     m["complete"] = s.complete
     meta = s.metadata.get("session") or s.metadata.get("session_start", {})
     m["session"] = meta.get("uid")

@@ -52,6 +52,7 @@ from server.rt.checks import (
 from server.rt.protocol import (
     COMMANDS,
     OP_STATES,
+    SNAPSHOT_HZ_MAX,
     TRANSITIONS,
     Arm,
     Command,
@@ -76,6 +77,7 @@ from server.rt.protocol import (
     SetTrajectory,
     Snapshot,
     Start,
+    StatsRow,
     Stop,
     Straighten,
     Tare,
@@ -167,6 +169,9 @@ class RealtimeLoop(LoopTelemetry):
         self.phase_ns = dict.fromkeys(PHASES, 0)
         self._busy_ns = 0
         self._model_every = max(1, round(self.rate_hz / 100.0))
+        #: the whole snapshot every this many ticks (SNAPSHOT_HZ_MAX); each tick's StatsRow
+        self._snap_every = max(1, round(self.rate_hz / SNAPSHOT_HZ_MAX))
+        self._rows: list[StatsRow] = []
         self._model: ReducedModel | None = None
         self._dropped: dict[int, int] = {}  # station → reason, dropped within this second
         self._dropped_said: dict[int, int] = {}  # what the last ``sensing`` event said
@@ -694,8 +699,7 @@ class RealtimeLoop(LoopTelemetry):
             snap["strain_ue"] = strain.tolist()  # per grating, µε (tared λ₀)
         snap["busy_ms"] = self._busy_ns / 1e6  # the previous tick, start to after its emit
         self.tick_count += 1
-        self.emit("tick", snap)
-        self._last_snap = snap
+        self._publish(snap)
         self._busy_ns = time.monotonic_ns() - now_ns
 
     #: each command's handler (the loop's one dispatch: by the command's type)

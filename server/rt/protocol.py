@@ -30,6 +30,7 @@ __all__ = [
     "COMMANDS",
     "OP_STATES",
     "RATE_RANGE_HZ",
+    "SNAPSHOT_HZ_MAX",
     "TRANSITIONS",
     "Arm",
     "Command",
@@ -42,6 +43,7 @@ __all__ = [
     "Refusal",
     "Reply",
     "Snapshot",
+    "StatsRow",
     "Straighten",
     "TrustCounters",
     "command_for",
@@ -443,11 +445,48 @@ class Snapshot(TypedDict):
     contact_s_mm: NotRequired[
         Annotated[float, _d("arc length of the estimated load's point (the tip, or a side)")]
     ]
-    strain_ue: NotRequired[list[float]]
-    wavelengths_nm: NotRequired[list[float]]
+    strain_ue: NotRequired[list[float | None]]
+    wavelengths_nm: NotRequired[
+        Annotated[list[float | None], _d("this sample's, per grating; null: held back")]
+    ]
     critical_mm: NotRequired[list[float]]
     d0_mm: NotRequired[list[float]]
     trust: NotRequired[TrustCounters]
+    decimation: NotRequired[
+        Annotated[
+            int,
+            _d(
+                "above 100 Hz the whole snapshot is sent (and recorded on /loop/tick) every "
+                "N-th tick and at every change of state; every tick is on /loop/stats"
+            ),
+        ]
+    ]
+
+
+class StatsRow(TypedDict):
+    """One tick's record on ``/loop/stats`` (every tick, whatever the rate): its timing, its
+    state, and what Table II is computed from."""
+
+    tick: int
+    stamp_ns: int
+    period_ms: float
+    exec_ms: PhaseTimes
+    overruns: int
+    fbg_age_ms: float
+    state: LoopState
+    mode: Mode
+    t_run_s: float
+    busy_ms: NotRequired[float]
+    reference_mm: NotRequired[list[float]]
+    measured_tip_mm: NotRequired[list[float]]
+    obstacle_distance_mm: NotRequired[float]
+    #: messages to the server the loop dropped so far (its pipe full)
+    dropped_messages: NotRequired[int]
+
+
+#: the snapshot sent whole at most this often (a tick's snapshot pickles to 2–4 kB: at 1 kHz
+#: that took the server's CPU and its pipe overflowed); every tick's StatsRow goes regardless
+SNAPSHOT_HZ_MAX = 100.0
 
 
 class LoopRefused(Exception):  # noqa: N818 - a command refused, with its code

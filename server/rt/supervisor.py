@@ -33,8 +33,9 @@ class CommandError(Exception):
 
 
 class LoopProcess:
-    """Starts the worker; ``on_tick(snapshot)``, ``on_event(event)`` and ``on_fbg(raw
-    samples)`` are called from the pump thread for everything the loop sends (keep them
+    """Starts the worker; ``on_tick(snapshot)``, ``on_event(event)``, ``on_fbg(raw
+    samples)`` and ``on_stats(rows)`` (every tick's StatsRow when the snapshots come
+    decimated) are called from the pump thread for everything the loop sends (keep them
     quick)."""
 
     def __init__(
@@ -46,11 +47,13 @@ class LoopProcess:
         on_event: Callable[[dict[str, Any]], None],
         start_timeout_s: float = 60.0,
         on_fbg: Callable[[dict[str, Any]], None] | None = None,
+        on_stats: Callable[[list[dict[str, Any]]], None] | None = None,
     ) -> None:
         ctx = mp.get_context("spawn")
         self.cmd_q = ctx.Queue()
         self._out_r, self._out_w = ctx.Pipe(duplex=False)
         self.on_tick, self.on_event, self.on_fbg = on_tick, on_event, on_fbg
+        self.on_stats = on_stats
         #: what the worker was started with (manipulator, devices, interlock limits; plain data)
         self.setup = setup_message(manip, devices, limits)
         self.proc = ctx.Process(
@@ -94,6 +97,9 @@ class LoopProcess:
                 break
             if kind == "tick":
                 self.on_tick(payload)
+            elif kind == "stats":
+                if self.on_stats is not None:
+                    self.on_stats(payload["rows"])
             elif kind == "fbg":
                 if self.on_fbg is not None:
                     self.on_fbg(payload)

@@ -19,7 +19,7 @@ from core.params import Manipulator
 from core.trajectory import TimedPath
 from drivers.devices import Devices
 from server.rt.checks import run_phase
-from server.rt.protocol import LoopState, Mode, PhaseTimes, Snapshot, TrustCounters
+from server.rt.protocol import LoopState, Mode, PhaseTimes, Snapshot, StatsRow, TrustCounters
 
 __all__ = ["FBG_RAW_BYTES", "LoopTelemetry"]
 
@@ -62,6 +62,8 @@ class LoopTelemetry:
     pull_in_mm: np.ndarray
     insertion_mm: float
     _last_snap: Snapshot | None
+    _snap_every: int
+    _rows: list[StatsRow]
     _model_every: int
     _near: set[str]
     _dropped: dict[int, int]
@@ -75,6 +77,53 @@ class LoopTelemetry:
 
     def _ramp_gap_mm(self) -> float:
         raise NotImplementedError
+
+    def _publish(self, snap: Snapshot) -> None:
+        """This tick to the server: its :class:`StatsRow` always; the whole snapshot every
+        tick up to :data:`SNAPSHOT_HZ_MAX`, above every n-th tick and at every change of state,
+        reason, mode or phase (so the lifecycle the server sees is complete). Above, the
+        rows go in columns every n ticks, before the snapshot that follows them."""
+        every = self._snap_every
+        last = self._last_snap
+        changed = last is None or any(
+            snap.get(k) != last.get(k) for k in ("state", "reason", "mode", "phase")
+        )
+        if every == 1:
+            self.emit("tick", snap)
+        else:
+            self._rows.append(self._stats_row(snap))
+            whole = changed or self.tick_count % every == 0
+            if whole or len(self._rows) >= every:
+                rows, self._rows = self._rows, []
+                self.emit("stats", {"rows": rows})
+            if whole:
+                snap["decimation"] = every
+                self.emit("tick", snap)
+        self._last_snap = snap
+
+    def _stats_row(self, snap: Snapshot) -> StatsRow:
+        row: StatsRow = {
+            "tick": snap["tick"],
+            "stamp_ns": snap["stamp_ns"],
+            "period_ms": snap["period_ms"],
+            "exec_ms": snap["exec_ms"],
+            "overruns": snap["overruns"],
+            "fbg_age_ms": snap["fbg_age_ms"],
+            "state": snap["state"],
+            "mode": snap["mode"],
+            "t_run_s": snap["t_run_s"],
+            "dropped_messages": int(getattr(self.emit, "drops", 0)),
+        }
+        if "busy_ms" in snap:
+            row["busy_ms"] = snap["busy_ms"]
+        if "reference_mm" in snap:
+            row["reference_mm"] = snap["reference_mm"]
+        xz = snap.get("measured_xz")
+        if xz:
+            row["measured_tip_mm"] = xz[-1]
+        if "obstacle_distance_mm" in snap:
+            row["obstacle_distance_mm"] = snap["obstacle_distance_mm"]
+        return row
 
     def emit_state(self, now_ns: int) -> None:
         """A snapshot of the lifecycle alone (the last whole one with the state, reason and

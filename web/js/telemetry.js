@@ -74,11 +74,12 @@
  * @property {boolean} [contact] the estimate says the manipulator touches
  * @property {number} [contact_s_mm] arc length of the estimated load's point (the tip, or a side)
  * @property {number[]} [strain_ue]
- * @property {number[]} [wavelengths_nm]
+ * @property {number[]} [wavelengths_nm] this sample's, per grating; null: held back
  * @property {number[]} [critical_mm]
  * @property {number[]} [d0_mm]
  * @property {TrustCounters} [trust]
+ * @property {number} [decimation] above 100 Hz the whole snapshot is sent (and recorded on /loop/tick) every N-th tick and at every change of state; every tick is on /loop/stats
  */
 
 /** The fields of a Telemetry message, in the model's order. */
-export const TELEMETRY_FIELDS = Object.freeze(["tick", "stamp_ns", "state", "reason", "mode", "t_run_s", "period_ms", "exec_ms", "overruns", "fbg_age_ms", "pull_in_mm", "insertion_mm", "feedback_mm", "tension_feedback_N", "measured_xz", "model_xz", "bend_deg", "bend_measured_deg", "duration_s", "ramp_mm_to_go", "paused", "phase", "reference_mm", "tip_mm", "error_mm", "tension_N", "avoidance", "obstacle_distance_mm", "fbg_stamp_ns", "busy_ms", "axial_force_N", "tip_force_N", "tip_force_cov_N2", "tip_force_axial_N", "tip_force_axial_sigma_N", "tip_force_lateral_N", "tip_force_lateral_sigma_N", "tendon_compression_N", "contact", "contact_s_mm", "strain_ue", "wavelengths_nm", "critical_mm", "d0_mm", "trust"]);
+export const TELEMETRY_FIELDS = Object.freeze(["tick", "stamp_ns", "state", "reason", "mode", "t_run_s", "period_ms", "exec_ms", "overruns", "fbg_age_ms", "pull_in_mm", "insertion_mm", "feedback_mm", "tension_feedback_N", "measured_xz", "model_xz", "bend_deg", "bend_measured_deg", "duration_s", "ramp_mm_to_go", "paused", "phase", "reference_mm", "tip_mm", "error_mm", "tension_N", "avoidance", "obstacle_distance_mm", "fbg_stamp_ns", "busy_ms", "axial_force_N", "tip_force_N", "tip_force_cov_N2", "tip_force_axial_N", "tip_force_axial_sigma_N", "tip_force_lateral_N", "tip_force_lateral_sigma_N", "tendon_compression_N", "contact", "contact_s_mm", "strain_ue", "wavelengths_nm", "critical_mm", "d0_mm", "trust", "decimation"]);
