@@ -67,6 +67,12 @@ class AxisSettings:
     #: the CAN bus the drive is on: "" the ``[devices.can]`` bus, else a ``[[devices.buses]]``
     #: entry's ``name``
     bus: str = ""
+    #: the identity ``tendril doctor`` expects (0x1018 vendor-ID and product code); 0: any
+    vendor_id: int = 0
+    product_code: int = 0
+    #: simulated testbed only: the node id the simulated drive really has (0: ``node_id``),
+    #: to rehearse a rig whose configuration names a wrong node
+    sim_node_id: int = 0
 
     def __post_init__(self) -> None:
         if not self.name or not isinstance(self.name, str):
@@ -91,6 +97,12 @@ class AxisSettings:
             v = getattr(self, k)
             if not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
                 raise ParameterError(k, f"must be a positive number, got {v!r}")
+        for k in ("vendor_id", "product_code"):
+            v = getattr(self, k)
+            if not isinstance(v, int) or not 0 <= v <= 0xFFFF_FFFF:
+                raise ParameterError(k, f"must be an integer 0 … 0xFFFFFFFF (0: any), got {v!r}")
+        if not isinstance(self.sim_node_id, int) or not 0 <= self.sim_node_id <= 127:
+            raise ParameterError("sim_node_id", f"must be 0 … 127, got {self.sim_node_id!r}")
         if not isinstance(self.bus, str):
             raise ParameterError("bus", f"must name a bus (a string), got {self.bus!r}")
         if not isinstance(self.following_error_timeout_ms, int) or not (

@@ -279,6 +279,8 @@ class _Opening:
     opened: list[Any] = field(default_factory=list)
     #: the interrogator is a Hyperion (TCP, connected to after the drives)
     hyperion: bool = False
+    #: configure the drives (SDO, PDO mapping, NMT start); off for ``tendril doctor``
+    configure: bool = True
 
 
 def _canopen_drives(o: _Opening) -> tuple[TendonDrives, InsertionStage]:
@@ -322,7 +324,8 @@ def _canopen_drives(o: _Opening) -> tuple[TendonDrives, InsertionStage]:
         nets.append(DriveNetwork(o.buses[n], [o.axes[i] for i in m], timing, name=_net_name(n)))
         o.opened.append(nets[-1])
     net: DriveNetwork | DriveBuses = nets[0] if len(nets) == 1 else DriveBuses(nets, members)
-    net.configure()
+    if o.configure:
+        net.configure()
     return CanopenAxes(net, o.tendon_idx, "tendon drives"), CanopenAxes(
         net, o.stage_idx, "insertion stage"
     )
@@ -463,10 +466,10 @@ STRAIN_SOURCES: dict[
 assert set(STRAIN_SOURCES) == set(STRAIN_BACKENDS)
 
 
-def open_devices(manip: Manipulator, settings: DeviceSettings) -> Devices:
+def open_devices(manip: Manipulator, settings: DeviceSettings, configure: bool = True) -> Devices:
     """Open the configured backends (:data:`STRAIN_SOURCES`, :data:`DRIVES`). The drives are
-    configured (SDO, PDO mapping, NMT start) but not enabled; the strain source is
-    receiving."""
+    configured (SDO, PDO mapping, NMT start; not with ``configure=False``, for the bring-up
+    check to do step by step) but not enabled; the strain source is receiving."""
     axes = settings.axes_for(manip)
     try:
         check_bus_budget(manip, settings)
@@ -478,7 +481,7 @@ def open_devices(manip: Manipulator, settings: DeviceSettings) -> Devices:
     stage_idx = [i for i, a in enumerate(axes) if a.role == "insertion"]
     if not settings.simulate and settings.strain_source == "synthetic":
         raise DeviceFaultError("interrogator", "the synthetic strain source needs simulate = true")
-    o = _Opening(manip, settings, tuple(axes), tendon_idx, stage_idx)
+    o = _Opening(manip, settings, tuple(axes), tendon_idx, stage_idx, configure=configure)
     before, source = STRAIN_SOURCES[settings.strain_source]
     try:
         if before is not None:

@@ -32,6 +32,7 @@ KINDS = {
     "sim": (
         "test_cia402_protocol",
         "test_devices_closed_loop",
+        "test_doctor",
         "test_drive_faults",
         "test_force",
         "test_hyperion",

@@ -10,9 +10,18 @@ from __future__ import annotations
 from canopen import objectdictionary as odm
 from canopen.objectdictionary import ObjectDictionary, ODRecord, ODVariable
 
-__all__ = ["DEVICE_TYPE_402_SERVO", "make_object_dictionary"]
+__all__ = [
+    "DEVICE_TYPE_402_SERVO",
+    "SIM_PRODUCT_CODE",
+    "SIM_VENDOR_ID",
+    "make_object_dictionary",
+]
 
 DEVICE_TYPE_402_SERVO = 0x0002_0192  # profile 402, servo drive
+#: the simulated drives' identity (0x1018): vendor "TND" (not a CiA-assigned id), product 402
+SIM_VENDOR_ID = 0x0054_4E44
+SIM_PRODUCT_CODE = 0x0000_0402
+SIM_REVISION = 0x0001_0000
 
 _VARS = (
     # index, sub, name, type, access, default
@@ -80,6 +89,19 @@ def make_object_dictionary(node_id: int) -> ObjectDictionary:
         members = [(0, "Number of mapped objects", u8, "rw", 0)]
         members += [(i, f"Mapped object {i}", u32, "rw", 0) for i in range(1, 9)]
         od.add_object(_record(base, f"{label}1 mapping parameter", members))
+    od.add_object(
+        _record(
+            0x1018,
+            "Identity object",
+            [
+                (0, "Highest sub-index", u8, "ro", 4),
+                (1, "Vendor-ID", u32, "ro", SIM_VENDOR_ID),
+                (2, "Product code", u32, "ro", SIM_PRODUCT_CODE),
+                (3, "Revision number", u32, "ro", SIM_REVISION),
+                (4, "Serial number", u32, "ro", 1000 + node_id),
+            ],
+        )
+    )
     od.add_object(
         _record(
             0x60C1,

@@ -102,7 +102,7 @@ class SimRig(Device):
                     tpdos.clear()
                     batch(frames)
 
-        drives = [SimDrive(network, a.node_id, send_tpdo=send) for a in axes]
+        drives = [SimDrive(network, a.sim_node_id or a.node_id, send_tpdo=send) for a in axes]
         if batch is not None:
             network.subscribe(0x080, flush)  # after every drive's SYNC handler
         return drives

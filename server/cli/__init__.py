@@ -3,8 +3,9 @@
 Every command validates its arguments at the edge; bad input prints one line
 ``tendril: error: <field>: <what is wrong>`` and exits with status 2, never a traceback.
 The commands live by area: :mod:`server.cli.model` (the manipulator and its models),
-:mod:`server.cli.fbg` (shape sensing), :mod:`server.cli.lab` (experiments and benchmarks) and
-:mod:`server.cli.serve` (the console, its recordings).
+:mod:`server.cli.fbg` (shape sensing), :mod:`server.cli.lab` (experiments and benchmarks),
+:mod:`server.cli.serve` (the console, its recordings) and :mod:`server.cli.doctor` (a rig's
+bring-up check).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import sys
 from collections.abc import Sequence
 
 from core.errors import TendrilError
-from server.cli import fbg, lab, model, serve
+from server.cli import doctor, fbg, lab, model, serve
 from server.cli.common import EXIT_BAD_INPUT, CliError, Parser
 
 __all__ = ["build_parser", "main"]
@@ -23,7 +24,7 @@ __all__ = ["build_parser", "main"]
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="tendril", description=__doc__.splitlines()[0] if __doc__ else None)
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
-    for area in (model, fbg, lab, serve):
+    for area in (model, fbg, lab, serve, doctor):
         area.add_commands(sub)
     return p
 
