@@ -521,3 +521,27 @@ def test_a_grating_outside_its_window_drops_its_station_and_the_run_goes_on(rig:
     events = [p for kind, p in rig.out if kind == "event" and p["kind"] == "sensing"]
     assert events[-1]["message"] == "every FBG station reads again"
     assert rig.loop.sensor.last_dropped == ()
+
+
+def test_above_100_hz_every_tick_has_its_row_and_snapshots_are_decimated(rig: Any) -> None:
+    """As at 500 Hz (SNAPSHOT_HZ_MAX 100: every 5th snapshot): each tick's StatsRow reaches
+    the server once, in order, before the snapshot that follows it; the whole snapshot goes
+    every 5th tick and at each change of state (the lifecycle the server sees is whole)."""
+    rig.loop._snap_every = 5
+    rig.out.clear()
+    rig.start()  # idle → armed → running: state changes in between
+    rig.tick(37)
+    rows = [r for k, p in rig.out if k == "stats" for r in p["rows"]]
+    ticks = [p for k, p in rig.out if k == "tick"]
+    numbers = [r["tick"] for r in rows]
+    assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))  # none lost, no twice
+    assert len(ticks) < len(rows) / 3  # decimated
+    assert all(p["decimation"] == 5 for p in ticks)
+    states = [p["state"] for p in ticks]
+    assert "armed" in states and "running" in states  # each change has its whole snapshot
+    for k, (kind, p) in enumerate(rig.out):  # a snapshot comes after its own row
+        if kind == "tick":
+            before = [r["tick"] for kk, q in rig.out[:k] if kk == "stats" for r in q["rows"]]
+            assert p["tick"] in before
+    running = [r for r in rows if r["state"] == "running"]
+    assert running and all("reference_mm" in r and "measured_tip_mm" in r for r in running)

@@ -22,6 +22,7 @@ from pydantic import BaseModel
 from core.params import Manipulator
 from drivers.config import load_config
 from recordings.channels import ChannelSpec, json_channel
+from recordings.metrics import table2_metrics
 from recordings.reader import read_session
 from recordings.recover import RecoverError, is_finished, recover
 from recordings.viewer_schema import points_from_objects, points_to_objects, viewer_schema
@@ -279,3 +280,40 @@ def test_recover_leaves_a_file_it_cannot_recover_untouched(tmp_path: Path) -> No
     assert [p.name for p in tmp_path.iterdir()] == ["junk.mcap"]  # no temporary left
     p = run("recover", str(junk), check=False)
     assert p.returncode == 2 and "not a Tendril session" in p.stderr
+
+
+def test_every_tick_row_is_recorded_and_a_gap_is_counted_in_the_metadata(tmp_path: Path) -> None:
+    """Above 100 Hz the session gets every tick's StatsRow apart from the decimated snapshots;
+    a tick that never reached the server (the loop's pipe full) is counted, not silent."""
+    from server.sessions import SessionStore
+
+    store = SessionStore(tmp_path, lambda *a, **k: None)
+    uid = store.start({"operator": "t"}, lambda uid: [])
+
+    def row(k: int) -> dict[str, Any]:
+        ex = {"read": 0.1, "sense": 0.1, "control": 0.1, "write": 0.1}
+        return {
+            "tick": k,
+            "stamp_ns": 1_000_000_000 + k * 1_000_000,
+            "period_ms": 1.0,
+            "exec_ms": ex,
+            "overruns": 0,
+            "fbg_age_ms": 1.0,
+            "state": "running",
+            "mode": "cl",
+            "t_run_s": k / 1000,
+            "reference_mm": [0.0, 160.0],
+            "measured_tip_mm": [0.1, 160.0],
+            "dropped_messages": 3 if k > 20 else 0,
+        }
+
+    store.record_stats([row(k) for k in range(20)])
+    store.record_stats([row(k) for k in range(27, 40)])  # 7 ticks lost on the way
+    store.finish("completed", "")
+    s = read_session(tmp_path / f"{uid}.mcap", topics={"/loop/stats"})
+    assert [m["tick"] for m in s.topic("/loop/stats")] == [*range(20), *range(27, 40)]
+    meta = s.metadata["session"]
+    assert (meta["ticks_recorded"], meta["ticks_missing"]) == ("33", "7")
+    assert meta["loop_messages_dropped"] == "3"
+    m = table2_metrics(s.topic("/loop/stats"))  # Table II from the full-rate rows
+    assert m["running_ticks"] == 33 and m["max_error_mm"] == pytest.approx(0.1)
