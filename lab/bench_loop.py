@@ -36,14 +36,19 @@ def _steal_ticks(cpu: str) -> int:
 
 def _bench_scenario(seconds: float) -> dict[str, Any]:
     """Case I (its gains and obstacle), its path there and back as often as ``seconds`` needs
-    (at 5 mm/s the path is ~60 mm one way: 12 s), without Arm's testbed preview."""
+    (at 5 mm/s the path is ~60 mm one way: 12 s; slower for a run of more than 66 legs),
+    without Arm's testbed preview."""
     from core.params import testbed
     from core.scenario import load_scenario
 
     case1 = load_scenario("case1", testbed())
     assert case1.waypoints_mm is not None
     there = [[float(p[0]), float(p[2])] for p in case1.waypoints_mm]
-    legs = max(1, math.ceil((seconds + 3.0) / 12.0))
+    # a trajectory has at most 200 waypoints: a long run (a soak) goes slower rather than
+    # more often (5 mm/s, 12 s a leg, up to 66 legs; 2.2 mm/s for 30 min)
+    most = 1 + (200 - len(there)) // (len(there) - 1)
+    legs = max(1, min(most, math.ceil((seconds + 3.0) / 12.0)))
+    speed = min(5.0, 5.0 * 12.0 * legs / (seconds + 3.0))
     way = list(there)
     for k in range(1, legs):
         way += (there[::-1] if k % 2 else there)[1:]
@@ -62,7 +67,7 @@ def _bench_scenario(seconds: float) -> dict[str, Any]:
         "trajectory": {
             "type": "spline",
             "waypoints_mm": way,
-            "speed_mm_per_s": 5,
+            "speed_mm_per_s": round(speed, 3),
             "dwell_s": [2, 3],
         },
         "obstacles": [
