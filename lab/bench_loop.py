@@ -48,7 +48,9 @@ def _bench_scenario(seconds: float) -> dict[str, Any]:
     # more often (5 mm/s, 12 s a leg, up to 66 legs; 2.2 mm/s for 30 min)
     most = 1 + (200 - len(there)) // (len(there) - 1)
     legs = max(1, min(most, math.ceil((seconds + 3.0) / 12.0)))
-    speed = min(5.0, 5.0 * 12.0 * legs / (seconds + 3.0))
+    # (10 % slower than the legs' nominal 12 s need: a 30-minute soak at the exact speed ended
+    # its path 94 s early, `done` instead of running at the end)
+    speed = min(5.0, 0.9 * 5.0 * 12.0 * legs / (seconds + 3.0))
     way = list(there)
     for k in range(1, legs):
         way += (there[::-1] if k % 2 else there)[1:]

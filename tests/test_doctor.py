@@ -117,3 +117,34 @@ def test_the_shipped_examples_load_and_fit_their_buses(name: str) -> None:
             "3 axes at 1000 Hz: 81 %",
             "2 axes at 1000 Hz: 56 %",
         ]
+
+
+def test_on_two_buses_each_axis_gets_its_own_set_point_and_each_bus_its_sync() -> None:
+    """The roles see one network: set-points staged by role reach the right drive on the right
+    bus (each bus's RPDOs, then its SYNC), and the feedback comes back in the axes' order."""
+    import time
+
+    from drivers.cia402.buses import DriveBuses
+    from drivers.cia402.roles import CanopenAxes
+
+    manip, devices = load_config(EXAMPLES / "testbed-two-buses.toml")
+    with open_devices(manip, replace(devices, sim_process=False)) as dev:
+        assert isinstance(dev.tendons, CanopenAxes)
+        net = dev.tendons.network
+        assert isinstance(net, DriveBuses) and len(net.networks) == 2
+        dev.tendons.home()
+        dev.stage.home()
+        dev.tendons.enable()
+        goal = [0.3, -0.2, 0.5, -0.4]  # tendons 0, 1 on bus can; 2, 3 on bus b
+        for k in range(1, 101):  # ramped (a jump is a following error)
+            dev.command([g * k / 100 for g in goal], 0.2 * k / 100)
+            time.sleep(0.01)
+        time.sleep(0.2)
+        dev.command(goal, 0.2)
+        time.sleep(0.1)
+        got = [f.position_mm for f in dev.tendons.feedback()]
+        assert got == pytest.approx(goal, abs=0.02)
+        assert dev.stage.feedback()[0].position_mm == pytest.approx(0.2, abs=0.02)
+        assert [f.name for f in dev.tendons.feedback()] == [f"tendon{k}" for k in range(4)]
+        a, b = (n.sync_count for n in net.networks)
+        assert a == b >= 100  # one SYNC per bus per tick

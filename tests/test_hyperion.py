@@ -299,3 +299,25 @@ def test_the_loop_closes_through_a_simulated_hyperion_in_the_devices_process() -
         c = dev.trust_counters()
         assert (c["fbg_peaks_missing"], c["fbg_peaks_extra"]) == (150, 150)
         assert c["fbg_peaks_ambiguous"] == 0 and c["fbg_reconnects"] == 0
+
+
+def test_a_grating_is_tracked_as_it_moves_beyond_its_first_window() -> None:
+    """Case I moved a grating 5 nm from λ₀, out of a window fixed there (its station dropped
+    3 617 times in a served run): the window follows the last assigned peak instead, never
+    farther than plausible_nm from λ₀; a peak inside two tracked windows is neither's."""
+    layout = testbed().fbg
+    a = PeakAssigner(layout)  # ±4.5 nm
+    lam = np.array(LAM0)
+    for shift in np.linspace(0.0, 5.0, 101):  # 0.05 nm a sample, to 5 nm
+        moved = lam.copy()
+        moved[3] += shift  # station 2, fibre a: toward station 3's grating (10 nm above)
+        out = a.assign(by_channel(moved))
+    assert out[3] == pytest.approx(lam[3] + 5.0)
+    assert a.counts.missing == 0 and a.counts.ambiguous == 0
+    # grating 3's window now reaches into grating 6's: a peak between them is in both
+    peaks = by_channel(np.where(np.arange(12) == 3, lam + 5.0, lam))
+    peaks[0] = sorted([*peaks[0], lam[3] + 7.0])
+    out = a.assign(peaks)
+    assert math.isnan(out[3]) and math.isnan(out[6]) and a.counts.ambiguous == 2
+    a.layout = layout  # a tare: the windows start again at λ₀
+    assert a.window_of(3)[1:] == pytest.approx((lam[3] - 4.5, lam[3] + 4.5))

@@ -8,8 +8,10 @@ around its λ₀ on its fibre's channel instead:
 * two or more: ambiguous (NaN, counted apart);
 * a peak in no grating's window: extra (counted, otherwise ignored).
 
-The windows follow the layout (a tare's λ₀). ``window_nm`` 0 picks 0.45 × the smallest spacing
-of two λ₀ on one channel (so windows never overlap), at most the receiver's plausibility bound.
+Each window is centred on the grating's last assigned peak (it follows the grating as the shaft
+bends), λ₀ at first and again after a tare. ``window_nm`` 0 picks 0.45 × the smallest spacing
+of two λ₀ on one channel, at most the receiver's plausibility bound; a peak inside two windows
+is neither grating's.
 """
 
 from __future__ import annotations
@@ -116,50 +118,65 @@ class PeakAssigner:
         self._lo = self._lam0 - self.window_nm
         self._hi = self._lam0 + self.window_nm
         self._n = len(lam0)
-        #: channel → (grating, window low, window high), in wavelength order
-        by: dict[int, list[tuple[int, float, float]]] = {}
+        #: channel → its gratings, in wavelength order
+        by: dict[int, list[int]] = {}
         for k in np.argsort(self._lam0, kind="stable"):
-            by.setdefault(int(self._chan[k]), []).append(
-                (int(k), float(self._lo[k]), float(self._hi[k]))
-            )
+            by.setdefault(int(self._chan[k]), []).append(int(k))
         self._by_channel = by
+        #: each grating's window centre: its last assigned peak (tracking), λ₀ at first
+        self._centre = [float(x) for x in self._lam0]
+        self._lam0_list = [float(x) for x in self._lam0]
         if len(self.counts.per_grating_missing) != len(lam0):
             self.counts.per_grating_missing = [0] * len(lam0)
 
     def window_of(self, k: int) -> tuple[int, float, float]:
-        """Grating ``k``'s channel and window (nm)."""
-        return int(self._chan[k]), float(self._lo[k]), float(self._hi[k])
+        """Grating ``k``'s channel and window now (nm): around its last assigned peak."""
+        c, w = self._centre[k], self.window_nm
+        return int(self._chan[k]), c - w, c + w
 
     def assign(self, peaks_by_channel: Sequence[Sequence[float]]) -> tuple[float, ...]:
         """The gratings' wavelengths (NaN: missing or ambiguous) from the peaks of channels
-        1, 2, … (``peaks_by_channel[0]`` is channel 1). Plain Python over the few gratings of
-        a channel: 10 µs a sample for 12 gratings (numpy's per-call overhead made it 155 µs)."""
+        1, 2, … (``peaks_by_channel[0]`` is channel 1).
+
+        Each window is centred on the grating's last assigned peak (it tracks the grating as
+        the shaft bends: on Case I a grating moved 5 nm from its λ₀, out of a window fixed
+        there, and its station was dropped 3 617 times in a served run), but never farther
+        than ``plausible_nm`` from λ₀. A peak that falls in two gratings' windows (two tracked
+        gratings close together) is neither's: both are ambiguous. A grating missing or
+        ambiguous keeps its centre. Plain Python over the few gratings of a channel: 10 µs a
+        sample for 12 gratings (numpy's per-call overhead made it 155 µs)."""
         out = [math.nan] * self._n
         c = self.counts
         nch = len(peaks_by_channel)
         if nch < self.max_channel:
             c.short += 1
+        w, centre, lam0, bound = self.window_nm, self._centre, self._lam0_list, self.plausible_nm
         for ch in range(1, nch + 1):
             raw = peaks_by_channel[ch - 1]
             pk = sorted(x for x in raw if math.isfinite(x))
-            windows = self._by_channel.get(ch, ())
-            used = 0
-            for k, lo, hi in windows:
-                i = bisect_left(pk, lo)
-                j = bisect_right(pk, hi, i)
-                found = j - i
-                used += found
-                if found == 1:
-                    out[k] = pk[i]
-                elif found == 0:
+            found: dict[int, tuple[int, int]] = {}
+            owners: dict[int, int] = {}
+            for k in self._by_channel.get(ch, ()):
+                i = bisect_left(pk, centre[k] - w)
+                j = bisect_right(pk, centre[k] + w, i)
+                found[k] = (i, j)
+                for m in range(i, j):
+                    owners[m] = owners.get(m, 0) + 1
+            for k, (i, j) in found.items():
+                if j - i == 1 and owners[i] == 1:
+                    x = pk[i]
+                    out[k] = x
+                    if abs(x - lam0[k]) <= bound:
+                        centre[k] = x
+                elif j == i:
                     c.missing += 1
                     c.per_grating_missing[k] += 1
                 else:
                     c.ambiguous += 1
-            c.extra += len(pk) - used
-        for ch, windows in self._by_channel.items():
+            c.extra += len(pk) - len(owners)
+        for ch, ks in self._by_channel.items():
             if ch > nch:
-                for k, _lo, _hi in windows:
+                for k in ks:
                     c.missing += 1
                     c.per_grating_missing[k] += 1
         return tuple(out)

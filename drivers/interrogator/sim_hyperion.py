@@ -13,8 +13,8 @@
 * Each fibre's gratings are on its channel (fibre k on channel k + 1 unless told), as peaks
   sorted by wavelength; the temperature reference grating on channel 1.
 * Faults to inject (:meth:`inject`): ``dropout`` (grating k reflects nothing for n scans),
-  ``spurious`` (an extra peak on channel c for n scans), ``disconnect`` (the stream's clients
-  cut off).
+  ``spurious`` (an extra peak on channel c, 8 nm below its first grating, for n scans),
+  ``disconnect`` (the stream's clients cut off).
 """
 
 from __future__ import annotations
@@ -120,10 +120,10 @@ class SimHyperion(Device):
             ch = self.channels[k % nf] if k < ng else self.channels[0]
             out[ch - 1].append(float(w))
         lam0 = self.layout.reference_wavelengths_nm
-        for c in extra:  # midway between two λ₀ of the channel: in no grating's window
-            mine = sorted(lam0[k] for k in range(ng) if self.channels[k % nf] == c)
-            at = (mine[0] + mine[1]) / 2 if len(mine) > 1 else (mine[0] + 5.0 if mine else 1550.0)
-            out[c - 1].append(float(at))
+        for c in extra:  # 8 nm below the channel's first λ₀: before every grating (a parser
+            # that takes peaks in order would shift them all), in no grating's window
+            mine = [lam0[k] for k in range(ng) if self.channels[k % nf] == c]
+            out[c - 1].append(float(min(mine) - 8.0 if mine else 1500.0))
         return [sorted(p) for p in out]
 
     def _scan(self) -> None:
