@@ -198,7 +198,14 @@ class Devices:
             addr = getattr(self.strain, "address", None)
             if addr is not None:
                 ic["address"] = f"{addr[0]}:{addr[1]}"
-        return {"interrogator": ic, "simulated": self.rig is not None}
+        buses = {
+            name or "can": {
+                "interface": type(bus).__name__,
+                "channel": str(getattr(bus, "channel_info", "")),
+            }
+            for name, bus in self.buses.items()
+        }
+        return {"interrogator": ic, "buses": buses, "simulated": self.rig is not None}
 
     def close(self) -> None:
         """Disable and close everything (safe twice, safe after a fault)."""
@@ -231,11 +238,6 @@ def bus_budgets(manip: Manipulator, settings: DeviceSettings) -> dict[str, BusLo
         n = sum(a.bus == name for a in axes)
         out[name] = bus_load(n, cycle_hz, settings.bus_settings(name).bitrate, c.heartbeat_ms)
     return out
-
-
-def bus_budget(manip: Manipulator, settings: DeviceSettings) -> BusLoad:
-    """The load of the busiest bus (the one the budget refuses first)."""
-    return max(bus_budgets(manip, settings).values(), key=lambda b: b.fraction)
 
 
 def check_bus_budget(manip: Manipulator, settings: DeviceSettings) -> None:

@@ -171,7 +171,6 @@ class HyperionInterrogator(SampleReceiver):
                         self.stats.bad(e.reason)
                     self.last_error = f"malformed frame ({e.reason})"
                 if not self._stop.is_set():
-                    self.reconnects += 1 if self.connects else 0
                     self._stop.wait(self.reconnect_s)
         except BaseException as e:  # stored, raised on the next call: never swallowed
             self._fail(e)
@@ -182,6 +181,8 @@ class HyperionInterrogator(SampleReceiver):
         try:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             sock.settimeout(0.2)  # wake for stop; a silent instrument is the loop's stale
+            if self.connects:
+                self.reconnects += 1  # opened again after a drop
             self.connects += 1
             self._connected.set()
             buf = bytearray()

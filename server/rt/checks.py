@@ -91,7 +91,9 @@ def tared_layout(recent: Any, fbg0: FBGLayout) -> FBGLayout:
 
 
 def _degrees(bends_rad: Any) -> str:
-    return ", ".join(f"{math.degrees(float(b)):.1f}°" for b in bends_rad)
+    """``0.0°, -31.9°``: to 0.1°, a bend that rounds to zero without a sign (a drive homed
+    at a bent pose read "-0.0°", which the operator would take for a direction)."""
+    return ", ".join(f"{round(math.degrees(float(b)), 1) + 0.0:.1f}°" for b in bends_rad)
 
 
 def refuse_unless_straight(what: str, measured_rad: Any, ctl: ControlSettings) -> None:

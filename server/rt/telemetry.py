@@ -134,8 +134,7 @@ class LoopTelemetry:
         snap = base.copy()
         snap["tick"], snap["stamp_ns"] = self.tick_count, now_ns
         snap["state"], snap["reason"] = self.state, self.reason
-        self.emit("tick", snap)
-        self._last_snap = snap
+        self._publish(snap)  # its row too (above 100 Hz): no gap in /loop/stats
 
     def _emit_raw(self, now_ns: int) -> None:
         """Every sample received since the last tick, for the full-rate ``/fbg/raw`` channel,
