@@ -199,6 +199,7 @@ def test_tick_fault_and_heartbeat_frames(one_drive: Any) -> None:
     # fault reset: controlword 0 then 0x80 (rising edge), each with a SYNC
     rec.frames.clear()
     net.reset_faults()
+    time.sleep(0.02)  # the recorder is a listener thread: its last frames may still be coming
     frames = [f for f in without_heartbeats(rec.frames) if f[0] == 0x201]
     assert frames[0][1][:4] == "0000" and frames[1][1][:4] == "8000"
     assert (0x081, "0000000000000000") in rec.frames  # EMCY "error reset"
