@@ -238,12 +238,20 @@ def summarize_steering(
             for r in rows
         ],
         "worst": _worst(ran),
+        "worst_max_error_mm": max((r["max_error_mm"] for r in ran), default=None),
     }
 
 
 def _worst(ran: list[dict[str, Any]]) -> dict[str, Any] | None:
-    """The scenario file of the run with the largest max error (to reproduce it)."""
+    """The scenario file of the run with the largest max error, as it is: saved alone (``jq
+    .worst``) it is what ``tendril experiment FILE`` runs to reproduce it; its description says
+    what the bench measured."""
     if not ran:
         return None
     w = max(ran, key=lambda r: r["max_error_mm"])
-    return {"max_error_mm": w["max_error_mm"], "scenario": w["scenario"]}
+    scenario = dict(w["scenario"])
+    scenario["description"] = (
+        f"the worst run of tendril bench steering: max error {w['max_error_mm']:.3f} mm, "
+        f"mean {w['mean_error_mm']:.3f} mm (closed loop). {scenario.get('description', '')}"
+    ).strip()
+    return scenario

@@ -1,6 +1,7 @@
 """The CLI as a user runs it: a real process, its output and exit code."""
 
 import json
+import re
 import os
 import subprocess
 import sys
@@ -85,6 +86,8 @@ def test_bad_input_is_one_line_and_exit_2(args: Any, needle: Any) -> None:
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1, p.stderr
     assert needle in lines[0]
+    # The README's promise: `tendril: error: <field>: <what is wrong>`, the field first.
+    assert re.match(r"tendril: error: -?-?[\w./\[\]-]+: ", lines[0]), lines[0]
     assert "Traceback" not in p.stderr
 
 
@@ -152,7 +155,10 @@ def test_reconstruct_reads_csv_with_header_and_comments(tmp_path: Path) -> None:
     assert len(out["rows"][1]["points_mm"]) == len(out["s_mm"]) == 81
     text = run("reconstruct", "--strains", str(f), "--method", "paper").stdout
     assert text.startswith("row 3: tip_mm 0.000 0.000 160.000")
-    assert "points_mm" in text
+    # People get the first two points and the tip (the last point), not 81 of them.
+    points_line = text.splitlines()[1]
+    assert "81 points; all with --json" in points_line
+    assert points_line.count(";") == 4 and points_line.endswith("0.000 0.000 160.000")
 
 
 def test_reconstruct_model_prints_tip_force_and_sigma(tmp_path: Path) -> None:
@@ -172,7 +178,7 @@ def test_reconstruct_model_prints_tip_force_and_sigma(tmp_path: Path) -> None:
         ("0,0,0\n", "row 1: expected 12 values, got 3"),
         ("0,0,0,0,0,0,0,0,0,0,0,0\n\n0,0,0,0,0,0,0,0,inf,0,0,0\n", "row 3, station 3, fibre c"),
         ("0,0,0,0,0,0,0,0,0,0,0,0\n0,0,0,0,nan,0,0,0,0,0,0,0\n", "row 2, station 2, fibre b"),
-        ("0,0,0,0,0,0,0,0,0,0,0,x\n", "row 1, value 12: not a number"),
+        ("0,0,0,0,0,0,0,0,0,0,0,x\n", "row 1, station 4, fibre c: not a number: 'x'"),
         ("# nothing\n", "holds no samples"),
     ],
 )

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from pathlib import Path
 from typing import NoReturn
@@ -21,8 +22,22 @@ class CliError(Exception):
 
 
 class Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:  # one line, exit 2
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+    def error(self, message: str) -> NoReturn:
+        """One line, exit 2, in the CLI's one form ``tendril: error: <field>: <what is wrong>``:
+        argparse's ``argument --links: invalid int value`` becomes ``--links: invalid int …``
+        (the sub-command's usage is in ``tendril <command> --help``)."""
+        m = re.match(r"argument ([^:]+): (.*)", message, re.S)
+        unknown = re.match(r"unrecognized arguments: (\S+)", message)
+        required = re.match(r"the following arguments are required: ([^,\s]+)", message)
+        if m:
+            text = f"{m.group(1).split('/')[0]}: {m.group(2)}"
+        elif unknown:
+            text = f"{unknown.group(1)}: not an argument here (see tendril <command> --help)"
+        elif required:
+            text = f"{required.group(1)}: is required ({message})"
+        else:
+            text = message
+        self.exit(EXIT_BAD_INPUT, f"tendril: error: {text}\n")
 
 
 def number(arg: str, what: str, text: str) -> float:

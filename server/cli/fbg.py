@@ -5,18 +5,22 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 from server.cli.common import CliError, Parser, at_least, manipulator_of, steps
 
 
-def _read_strain_csv(path: Path, count: int) -> tuple[list[int], list[list[float]]]:
+def _read_strain_csv(path: Path, order: Sequence[str]) -> tuple[list[int], list[list[float]]]:
     """Rows of a strain CSV (µε): blank lines and ``#`` comments skipped, an optional header of
-    labels (``s1a,s1b,…``). Returns file line numbers and values; the first bad row raises
-    :class:`CliError` naming its line."""
+    labels (``s1a,s1b,…``). ``order`` is the layout's ``strain_order`` (``s<station><fibre>``).
+    Returns file line numbers and values; the first bad row raises :class:`CliError` naming its
+    line (and, for a bad value, its station and fibre)."""
+    count = len(order)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as e:
@@ -44,13 +48,19 @@ def _read_strain_csv(path: Path, count: int) -> tuple[list[int], list[list[float
                 values.append(float(c))
             except ValueError:
                 raise CliError(
-                    f"--strains: row {number}, value {k + 1}: not a number: {c!r}"
+                    f"--strains: row {number}, {_where(order[k])}: not a number: {c!r}"
                 ) from None
         lines.append(number)
         rows.append(values)
     if not rows:
         raise CliError(f"--strains: {path} holds no samples")
     return lines, rows
+
+
+def _where(label: str) -> str:
+    """``s2b`` → ``station 2, fibre b`` (a ``strain_order`` label); any other label as it is."""
+    m = re.fullmatch(r"s(\d+)(\w+)", label)
+    return f"station {m.group(1)}, fibre {m.group(2)}" if m else label
 
 
 def _finite_or_none(x: Any) -> Any:
@@ -67,7 +77,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 
     manip = manipulator_of(args)
     lay = manip.fbg
-    lines, rows = _read_strain_csv(Path(args.strains), lay.grating_count)
+    lines, rows = _read_strain_csv(Path(args.strains), lay.strain_order)
     rec = Reconstructor(manip, args.method, interpolation=args.interp, polish=True)
     try:
         out = rec.reconstruct(np.array(rows))
@@ -115,8 +125,15 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
         if r["dropped_stations"]:
             text += f"  dropped stations {r['dropped_stations']}"
         print(text)
-        pts = "; ".join(fmt(p) for p in r["points_mm"])
-        print(f"  points_mm (s = 0 … {manip.length_mm:g} mm, {len(r['points_mm'])} points): {pts}")
+        pts = r["points_mm"]
+        # A summary for people: the first two points and the tip; --json gives every point.
+        shown = "; ".join(fmt(p) for p in pts[:2]) + (
+            "; …; " + fmt(pts[-1]) if len(pts) > 2 else ""
+        )
+        print(
+            f"  points_mm (s = 0 … {manip.length_mm:g} mm, {len(pts)} points; all with --json): "
+            f"{shown}"
+        )
     return 0
 
 

@@ -50,6 +50,7 @@ def cmd_shape(args: argparse.Namespace) -> int:
     import numpy as np
 
     from core.constant_curvature import constant_curvature_shape
+    from core.errors import SolverError
     from core.cosserat import CosseratRod
     from core.loads import Loads
     from core.rigid_link import Chain
@@ -66,18 +67,27 @@ def cmd_shape(args: argparse.Namespace) -> int:
                 f"(0 < S <= {manip.length_mm:g} mm)"
             )
     t0 = time.perf_counter()
-    if args.model == "rigid":
-        chain = Chain.from_manipulator(manip, links_of(args, manip))
-        sol = RigidLinkStatics(
-            chain, loads, manip.rigid_link.tolerance_rad, manip.rigid_link.max_iterations
-        ).solve()
-        points, R_tip, iterations = sol.state.p, sol.state.R_tip, sol.iterations
-    elif args.model == "cosserat":
-        cs = CosseratRod(manip).solve(loads)
-        points, R_tip, iterations = cs.points_mm, cs.R_tip, cs.iterations
-    else:
-        cc = constant_curvature_shape(manip, loads)
-        points, R_tip, iterations = cc.points_mm, cc.R_tip, 0
+    try:
+        if args.model == "rigid":
+            chain = Chain.from_manipulator(manip, links_of(args, manip))
+            sol = RigidLinkStatics(
+                chain, loads, manip.rigid_link.tolerance_rad, manip.rigid_link.max_iterations
+            ).solve()
+            points, R_tip, iterations = sol.state.p, sol.state.R_tip, sol.iterations
+        elif args.model == "cosserat":
+            cs = CosseratRod(manip).solve(loads)
+            points, R_tip, iterations = cs.points_mm, cs.R_tip, cs.iterations
+        else:
+            cc = constant_curvature_shape(manip, loads)
+            points, R_tip, iterations = cc.points_mm, cc.R_tip, 0
+    except SolverError as e:
+        # The load is what the user gave; the solve failing is the load's fault, not a field's.
+        field = (
+            "--moment/--tip-force"
+            if moments and force is not None
+            else ("--moment" if moments else "--tip-force")
+        )
+        raise CliError(f"{field}: {e}") from None
     out: dict[str, Any] = {
         "points_mm": points.tolist(),
         "tip_mm": points[-1].tolist(),
