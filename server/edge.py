@@ -108,11 +108,11 @@ class ServeSettings:
                 )
         if not loopback and not self.token:
             raise ValueError(
-                f"refusing to bind {self.host} without an access token "
+                f"--host: refusing to bind {self.host} without an access token "
                 "(set --token or TENDRIL_TOKEN)"
             )
         if not 1 <= self.telemetry_hz <= 60:
-            raise ValueError("telemetry_hz must be within 1 … 60")
+            raise ValueError("telemetry_hz: must be within 1 … 60")
         if self.rate_hz is not None and not 10 <= self.rate_hz <= 2000:
             raise ValueError(f"--rate: must be within 10 … 2000 Hz, got {self.rate_hz:g}")
         if self.viser_edits and (self.token or not loopback):

@@ -25,7 +25,8 @@ from server.messages import (
     ObstacleBody,
     TrajectoryBody,
 )
-from server.rt.protocol import COMMANDS, OP_STATES
+from server.errors import Refused
+from server.rt.protocol import COMMANDS, OP_STATES, Refusal
 
 __all__ = ["OPERATIONS", "Operation", "add_command_routes", "allowed", "reply", "run"]
 
@@ -198,7 +199,8 @@ def run(console: Console, client: Caller | None, op: Any, args: dict[str, Any]) 
     they are not right."""
     o = OPERATIONS.get(op) if isinstance(op, str) else None
     if o is None:
-        raise ValueError(f"unknown command {op!r}")
+        # as the loop refuses a command it does not know: 409 with the code, not a bad field
+        raise Refused(f"unknown command {op!r}", refusal=Refusal.UNKNOWN_COMMAND)
     param = ""
     if o.param is not None:
         value = args.pop(o.param, "")

@@ -46,9 +46,9 @@ KINDS = {
     "server": (
         "test_cli",
         "test_console_api",
+        "test_docs",
         "test_fuzz_operations",
         "test_operations_api",
-        "test_readme",
         "test_recordings",
         "test_recovery",
         "test_routes",

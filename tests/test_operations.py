@@ -155,7 +155,7 @@ def test_home_on_a_bent_shaft_is_refused_and_straighten_then_home_works(rig: Any
     assert h.command("reset")["ok"]
     h.tick(20)
     r = h.command("home")
-    assert not r["ok"] and r["error"].startswith("home: the FBG reads the bends")
+    assert not r["ok"] and r["error"].startswith("the FBG reads the bends")
     assert "straighten first" in r["error"]
     assert h.loop.dev.tendons.positions_mm().max() > 1.0  # not zeroed
     assert h.command("straighten")["ok"] and h.loop.state == "armed"

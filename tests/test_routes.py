@@ -90,7 +90,8 @@ def test_rest_and_websocket_answer_an_operation_alike(client: Any) -> None:
         w = _ws_reply(ws, {"type": "command", "op": "arm", "speed": 3})
         assert w["code"] == 422 and "takes no fields" in w["error"], w
         w = _ws_reply(ws, {"type": "command", "op": "launch"})
-        assert w["code"] == 422 and "unknown command 'launch'" in w["error"], w
+        assert w["code"] == 409 and w["refusal"] == "unknown_command", w
+        assert "'launch'" in w["error"], w
         w = _ws_reply(ws, {"type": "command", "op": "scenario", "name": 7})
         assert w["code"] == 422 and "name must be a string" in w["error"], w
 

@@ -103,7 +103,8 @@ def refuse_unless_straight(what: str, measured_rad: Any, ctl: ControlSettings) -
     worst = float(np.degrees(np.max(np.abs(measured_rad))))
     if worst > ctl.straight_bound_deg:
         raise LoopRefused(
-            f"{what}: the FBG reads the bends {_degrees(measured_rad)} (more than "
+            # the op's name is the caller's to add (the supervisor: "home: …")
+            f"the FBG reads the bends {_degrees(measured_rad)} (more than "
             f"±{ctl.straight_bound_deg:g}° from straight, control.straight_bound_deg): "
             f"straighten first, then {what}"
         )

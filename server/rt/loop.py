@@ -368,7 +368,7 @@ class RealtimeLoop(LoopTelemetry):
         is the straight pose's), else refused with the measured bends."""
         self._fresh_or_refuse()
         if self._meas is None:
-            raise LoopRefused("home: no FBG shape yet (home needs the shaft straight on it)")
+            raise LoopRefused("no FBG shape yet (home needs the shaft straight on it)")
         refuse_unless_straight("home", self._measured_bends(), self.manip.control)
         self.dev.tendons.home()
         self.dev.stage.home()
@@ -404,7 +404,7 @@ class RealtimeLoop(LoopTelemetry):
         :meth:`_straighten_step`), the insertion held; back to idle once straight."""
         self._fresh_or_refuse()
         if self._meas is None:
-            raise LoopRefused("straighten: no FBG shape yet")
+            raise LoopRefused("no FBG shape yet (straighten drives the bends it reads)")
         self.dev.tendons.enable()
         self.dev.stage.enable()
         self.pull_in_mm = self.dev.tendons.positions_mm()
