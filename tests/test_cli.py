@@ -287,3 +287,38 @@ def test_bench_control_json() -> None:
     assert out["links"] == 20
     assert 0 < out["tick_p50_ms"] <= out["tick_p99_ms"]
     assert out["baseline_p50_ms"] > 0
+
+
+def test_bench_steering_worst_is_a_scenario_file_experiment_runs(tmp_path: Path) -> None:
+    """The README: `worst` is "the scenario file of the worst run, to reproduce it". Saved alone
+    it was refused (`max_error_mm: unknown field`); now `tendril experiment` runs it."""
+    from collections import Counter
+
+    import numpy as np
+
+    from core.params import testbed
+    from lab.bench_steering import random_scenario, summarize_steering
+
+    rng = np.random.default_rng(0)
+    rows = []
+    for k, mx in enumerate((0.4, 1.1, 0.7)):
+        data = random_scenario(rng, testbed())
+        data["name"] = f"drawn-0-{k}"
+        rows.append(
+            {
+                "scenario": data,
+                "mean_error_mm": mx / 4,
+                "max_error_mm": mx,
+                "preview_max_error_mm": mx,
+                "model_preview_max_error_mm": mx,
+                "min_obstacle_distance_mm": None,
+                "collided": False,
+            }
+        )
+    out = summarize_steering(rows, Counter(), len(rows))
+    assert out["worst"]["name"] == "drawn-0-1" and out["worst_max_error_mm"] == 1.1
+    assert "max error 1.100 mm" in out["worst"]["description"]
+    f = tmp_path / "worst.json"
+    f.write_text(json.dumps(out["worst"]))
+    p = run("experiment", str(f), "--mode", "cl", "--json")
+    assert json.loads(p.stdout)["modes"]["cl"]["max_error_mm"] >= 0
