@@ -17,6 +17,7 @@ from pydantic import BaseModel
 
 from server.console import Caller, Console
 from server.edge import C, Client
+from server.errors import Refused
 from server.messages import (
     CommandReply,
     ControllerBody,
@@ -25,7 +26,6 @@ from server.messages import (
     ObstacleBody,
     TrajectoryBody,
 )
-from server.errors import Refused
 from server.rt.protocol import COMMANDS, OP_STATES, Refusal
 
 __all__ = ["OPERATIONS", "Operation", "add_command_routes", "allowed", "reply", "run"]

@@ -1,8 +1,8 @@
 """The CLI as a user runs it: a real process, its output and exit code."""
 
 import json
-import re
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path

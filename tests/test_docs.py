@@ -154,7 +154,9 @@ def test_the_comparison_catches_a_wrong_number_a_wrong_line_and_a_missing_one() 
 def test_a_deliberately_wrong_readme_example_fails(tmp_path: Path) -> None:
     """The README's shape example with its tip moved by 0.1 mm: run, it is refused."""
     block = next(b for b in CONSOLE if "shape --model rigid" in b.text)
-    wrong = dc.Block(block.path, block.line, "console", block.text.replace("-27.513", "-27.413"), "")
+    wrong = dc.Block(
+        block.path, block.line, "console", block.text.replace("-27.513", "-27.413"), ""
+    )
     assert wrong.text != block.text
     ex = dc.example(wrong)
     _, got = _run(ex, tmp_path)

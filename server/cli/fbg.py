@@ -8,8 +8,8 @@ import math
 import re
 import sys
 import time
-from pathlib import Path
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from server.cli.common import CliError, Parser, at_least, manipulator_of, steps

@@ -50,8 +50,8 @@ def cmd_shape(args: argparse.Namespace) -> int:
     import numpy as np
 
     from core.constant_curvature import constant_curvature_shape
-    from core.errors import SolverError
     from core.cosserat import CosseratRod
+    from core.errors import SolverError
     from core.loads import Loads
     from core.rigid_link import Chain
     from core.statics import RigidLinkStatics
