@@ -7,13 +7,18 @@ dwells. It predicts what the operator will see: the tip path, each joint's small
 its range, where avoidance acts, and the largest tracking error. The model has no tendon
 friction, so the prediction is the closed loop's (which removes the friction's effect), not the
 open loop's. Pure math: no I/O; about 60 µs a tick.
+
+:func:`apply_previews` is what Apply decides by: this preview, then the run on a testbed's
+physics by an injected :class:`TestbedOracle` (the simulated testbed's, which ``core`` does
+not import), and :class:`TestbedPreview` its result.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -23,7 +28,15 @@ from core.params import Manipulator
 from core.planner import JointPlan, PlanError, Planner, joint_names, planner_for
 from core.trajectory import TimedPath
 
-__all__ = ["Preview", "preview_run"]
+__all__ = [
+    "ApplyPreviews",
+    "Preview",
+    "PreviewCancelled",
+    "TestbedOracle",
+    "TestbedPreview",
+    "apply_previews",
+    "preview_run",
+]
 
 
 @dataclass
@@ -156,3 +169,94 @@ def preview_run(
             "control.preview_max_error_mm)"
         )
     return out
+
+
+class PreviewCancelled(Exception):  # noqa: N818 - a preview given up on request
+    """A preview stopped because its ``cancelled`` callback said so (a stop came first)."""
+
+
+@dataclass
+class TestbedPreview:
+    """What :func:`testbed_preview` predicts (errors from the FBG tip, as a run measures them)."""
+
+    ok: bool
+    error: str | None
+    max_error_mm: float
+    mean_error_mm: float
+    #: arc length along the path where the error peaks (or the shaft first touches an obstacle)
+    fail_s_mm: float | None
+    min_obstacle_distance_mm: float | None
+    collided: bool
+    elapsed_ms: float
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "ok": self.ok,
+            "error": self.error,
+            "predicted_max_error_mm": self.max_error_mm,
+            "predicted_mean_error_mm": self.mean_error_mm,
+            "fail_s_mm": self.fail_s_mm,
+            "min_obstacle_distance_mm": self.min_obstacle_distance_mm,
+            "collided": self.collided,
+            "elapsed_ms": round(self.elapsed_ms, 1),
+        }
+
+
+class TestbedOracle(Protocol):
+    """Runs a path on a testbed's physics (with its friction) before it moves: the plan
+    checker's oracle, injected (``drivers/sim/closed_loop.py`` ``testbed_preview``)."""
+
+    def __call__(
+        self,
+        manip: Manipulator,
+        path: TimedPath,
+        insertion_mm: float,
+        obstacles: Sequence[Obstacle] = (),
+        mode: str = "cl",
+        plan: JointPlan | None = None,
+        max_error_mm: float | None = None,
+        cancelled: Callable[[], bool] | None = None,
+    ) -> TestbedPreview: ...
+
+
+@dataclass(frozen=True)
+class ApplyPreviews:
+    """What Apply decides by: the model's preview, the testbed's (None when not made), and
+    the first one's refusal."""
+
+    model: Preview
+    testbed: TestbedPreview | None
+
+    @property
+    def failed(self) -> Preview | TestbedPreview | None:
+        """The first preview that refuses the path (its ``error`` and ``fail_s_mm``)."""
+        for pv in (self.model, self.testbed):
+            if pv is not None and not pv.ok:
+                return pv
+        return None
+
+    @property
+    def predicted_max_error_mm(self) -> float:
+        """The prediction Apply accepts on: the testbed's when made."""
+        return (self.testbed or self.model).max_error_mm
+
+
+def apply_previews(
+    manip: Manipulator,
+    path: TimedPath,
+    insertion_mm: float,
+    obstacles: Sequence[Obstacle],
+    mode: str,
+    plan: JointPlan | None = None,
+    cancelled: Callable[[], bool] | None = None,
+    testbed: TestbedOracle | None = None,
+) -> ApplyPreviews:
+    """The preview on the model (``plan``, the feasibility check's, is not made again), then,
+    when it passed and ``control.preview_on_testbed`` is on, the run on ``testbed``'s physics
+    (an oracle the caller gives: ``drivers/sim/closed_loop.py`` ``testbed_preview``, named in
+    ``drivers/backends.py``; None: the model's preview alone)."""
+    pv = preview_run(manip, path, insertion_mm, obstacles, mode, plan=plan)
+    if not pv.ok or not manip.control.preview_on_testbed or testbed is None:
+        return ApplyPreviews(pv, None)
+    tp = testbed(manip, path, insertion_mm, obstacles, mode, pv.plan, cancelled=cancelled)
+    return ApplyPreviews(pv, tp)

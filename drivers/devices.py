@@ -1,5 +1,6 @@
 """Open every hardware role from the device settings: the backends by name, the CAN bus by
-python-can interface, and (``simulate = true``) the simulated testbed behind them."""
+python-can interface, and (``simulate = true``) the simulated testbed behind them, named in
+``drivers/backends.py`` (this module never imports the simulator: a rig's process loads none)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ import numpy as np
 from core.contact import ExternalLoads
 from core.errors import ParameterError
 from core.params import Manipulator
+from drivers.backends import SIMULATORS, Simulator, backend
 from drivers.canbus import UdpPairBus
 from drivers.canbus.budget import BusLoad, bus_load
 from drivers.cia402.buses import DriveBuses
@@ -28,7 +30,7 @@ from drivers.config import (
     CanSettings,
     DeviceSettings,
 )
-from drivers.errors import DeviceFaultError
+from drivers.errors import DeviceFaultError, SimStartError
 from drivers.interrogator.hyperion import HyperionInterrogator
 from drivers.interrogator.peaks import PeakAssigner
 from drivers.interrogator.udp import UdpInterrogator
@@ -39,8 +41,6 @@ from drivers.roles import (
     SyntheticStrainSource,
     TendonDrives,
 )
-from drivers.sim.process import SimProcess, SimStartError
-from drivers.sim.rig import SimRig
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +61,7 @@ SIM_START_ATTEMPTS = 3
 
 def _start_sim_process(
     manip: Manipulator, settings: DeviceSettings, rx: UdpInterrogator | None, trust_fbg: bool
-) -> tuple[dict[str, UdpPairBus], SimProcess]:
+) -> tuple[dict[str, UdpPairBus], Simulator]:
     """The simulated devices' process and this end of each CAN bus to it (a pair bus per
     configured bus). The ports it sends from (the only senders the receivers trust) are
     picked free here and bound there; another socket can take one in between (seen on CI:
@@ -82,7 +82,7 @@ def _start_sim_process(
             for n in names
         }
         try:
-            proc = SimProcess(
+            proc: Simulator = backend(SIMULATORS, "process")(
                 manip,
                 settings,
                 {n: p.address[1] for n, p in pairs.items()},
@@ -131,7 +131,7 @@ class Devices:
     strain: StrainSource
     tendons: TendonDrives
     stage: InsertionStage
-    rig: SimRig | SimProcess | None
+    rig: Simulator | None
     #: the CAN buses by name ("": ``[devices.can]``)
     buses: dict[str, can.BusABC] = field(default_factory=dict)
     #: set-points (RPDOs + SYNC) every this many loop ticks (``can.cycle_divider``)
@@ -147,13 +147,10 @@ class Devices:
     def set_sim_loads(self, loads: ExternalLoads) -> bool:
         """Put environments and probe loads into the simulated testbed (their time starts
         now); False on hardware (nothing to do: the world is real)."""
-        if isinstance(self.rig, SimRig):
-            self.rig.set_loads(loads)
-            return True
-        if isinstance(self.rig, SimProcess):
-            self.rig.set_loads(loads.to_dict())
-            return True
-        return False
+        if self.rig is None:
+            return False
+        self.rig.set_world(loads)
+        return True
 
     def trust_counters(self) -> dict[str, int]:
         """What the receivers dropped as not to be trusted, since they opened: FBG datagrams
@@ -276,7 +273,7 @@ class _Opening:
     rx: UdpInterrogator | None = None
     #: the simulated interrogator's source port: 0 any, -1 picked with the simulated devices
     sim_source_port: int = 0
-    rig: SimRig | SimProcess | None = None
+    rig: Simulator | None = None
     buses: dict[str, can.BusABC] = field(default_factory=dict)
     opened: list[Any] = field(default_factory=list)
     #: the interrogator is a Hyperion (TCP, connected to after the drives)
@@ -308,7 +305,7 @@ def _canopen_drives(o: _Opening) -> tuple[TendonDrives, InsertionStage]:
                 if settings.bus_settings(n).interface == "virtual":  # a private in-process bus
                     channels[n] = f"{channels[n]}-{uuid.uuid4().hex[:8]}"
             sim_buses = {n: make_bus(settings.bus_settings(n), channels[n]) for n in names}
-            o.rig = SimRig(
+            o.rig = backend(SIMULATORS, "in_process")(
                 manip,
                 list(o.axes),
                 bus=sim_buses,
@@ -361,7 +358,7 @@ def _ideal_drives(o: _Opening) -> tuple[TendonDrives, InsertionStage]:
         def shafts() -> np.ndarray:
             return np.concatenate([t.pos, st.pos])[order]
 
-        o.rig = SimRig(
+        o.rig = backend(SIMULATORS, "in_process")(
             o.manip,
             list(axes),
             shafts_mm=shafts,
@@ -422,12 +419,8 @@ def _hyperion_strain(o: _Opening) -> StrainSource:
     on free ports) or the configured one."""
     ic = o.settings.interrogator
     host, ports = ic.host, (ic.command_port, ic.stream_port)
-    if isinstance(o.rig, SimRig):
-        sim = o.rig.start_hyperion(ic.host, ic.sim_rate_hz, ic.channels)
-        ports = sim.ports
-    elif isinstance(o.rig, SimProcess):
-        assert o.rig.hyperion_ports is not None
-        ports = o.rig.hyperion_ports
+    if o.rig is not None:
+        ports = o.rig.hyperion_ports(ic.host, ic.sim_rate_hz, ic.channels)
     rx = HyperionInterrogator(o.manip.fbg, host, ports[0], ports[1], _assigner(o), ic.plausible_nm)
     o.opened.append(rx)
     return rx
@@ -439,11 +432,11 @@ def _udp_strain(o: _Opening) -> StrainSource:
         return _hyperion_strain(o)
     assert o.rx is not None
     ic = o.settings.interrogator
-    if isinstance(o.rig, SimRig):
+    if o.rig is not None and o.rig.in_process:
         if o.sim_source_port < 0:  # in this process, bound right away (no second process)
             o.sim_source_port = _free_udp_port(ic.host)
             o.rx.accept_from(ic.host, o.sim_source_port)
-        o.rig.start_interrogator(
+        o.rig.serve_interrogator(
             o.rx.address[1], ic.host, ic.sim_rate_hz, source_port=max(o.sim_source_port, 0)
         )
     return o.rx
@@ -451,7 +444,7 @@ def _udp_strain(o: _Opening) -> StrainSource:
 
 def _synthetic_strain(o: _Opening) -> StrainSource:
     """The simulated testbed's strains read directly (no datagrams)."""
-    if not isinstance(o.rig, SimRig):
+    if o.rig is None or not o.rig.in_process:
         raise DeviceFaultError(
             "interrogator", "the synthetic strain source needs in-process simulation"
         )

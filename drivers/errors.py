@@ -5,6 +5,7 @@ Tree::
     TendrilError (core.errors)
     └── DriverError                 a device or its link failed
         ├── DeviceFaultError        a device is in fault (names the device and the reason)
+        │   └── SimStartError       the simulated devices' process ended before it was ready
         └── MalformedDatagramError  a datagram could not be parsed (``reason``: a short key)
 """
 
@@ -12,7 +13,7 @@ from __future__ import annotations
 
 from core.errors import TendrilError
 
-__all__ = ["DeviceFaultError", "DriverError", "MalformedDatagramError"]
+__all__ = ["DeviceFaultError", "DriverError", "MalformedDatagramError", "SimStartError"]
 
 
 class DriverError(TendrilError):
@@ -26,6 +27,15 @@ class DeviceFaultError(DriverError):
         self.device = device
         self.reason = reason
         super().__init__(f"{device}: {reason}")
+
+
+class SimStartError(DeviceFaultError):
+    """The simulated devices' process ended before it was ready (``exit_code``): e.g. a port
+    it was told to bind was taken meanwhile. Starting again may succeed."""
+
+    def __init__(self, device: str, reason: str, exit_code: int | None) -> None:
+        super().__init__(device, reason)
+        self.exit_code = exit_code
 
 
 class MalformedDatagramError(DriverError):

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from server.cli.serve import ServeError, serve_process
+from lab.served import BenchError, serve_process
 
 __all__ = ["cmd_bench_alarms"]
 
@@ -134,11 +134,11 @@ def _indent_delay(http: Any) -> tuple[float | None, float | None]:
 
 def cmd_bench_alarms(args: argparse.Namespace) -> int:
     if not 1 <= args.runs <= 100:
-        raise ServeError(f"--runs: must be within 1 … 100, got {args.runs}")
+        raise BenchError(f"--runs: must be within 1 … 100, got {args.runs}")
     if not 0 <= args.paths <= 100:
-        raise ServeError(f"--paths: must be within 0 … 100, got {args.paths}")
+        raise BenchError(f"--paths: must be within 0 … 100, got {args.paths}")
     if not 0 <= args.busy <= 8:
-        raise ServeError(f"--busy: must be within 0 … 8, got {args.busy}")
+        raise BenchError(f"--busy: must be within 0 … 8, got {args.busy}")
     rng = np.random.default_rng(args.seed)
     data_dir = Path(tempfile.mkdtemp(prefix="tendril-alarms-"))
     busy = _busy(args.busy)

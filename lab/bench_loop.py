@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from server.cli.serve import ServeError, leave_last_cpu_to_the_loop, serve_process
+from drivers.placement import leave_last_cpu_to_the_loop
+from lab.served import BenchError, serve_process
 
 __all__ = ["cmd_bench_loop"]
 
@@ -166,13 +167,13 @@ def cmd_bench_loop(args: argparse.Namespace) -> int:
     import httpx
 
     if not 10 <= args.rate <= 2000:
-        raise ServeError(f"--rate: must be within 10 … 2000 Hz, got {args.rate}")
+        raise BenchError(f"--rate: must be within 10 … 2000 Hz, got {args.rate}")
     if not 1 <= args.seconds <= 3600:
-        raise ServeError(f"--seconds: must be within 1 … 3600, got {args.seconds}")
+        raise BenchError(f"--seconds: must be within 1 … 3600, got {args.seconds}")
     if not 0 <= args.clients <= 16:
-        raise ServeError(f"--clients: must be within 0 … 16, got {args.clients}")
+        raise BenchError(f"--clients: must be within 0 … 16, got {args.clients}")
     if args.config and not Path(args.config).is_file():
-        raise ServeError(f"--config: {args.config} does not exist")
+        raise BenchError(f"--config: {args.config} does not exist")
     run = _Run(args.clients)
     try:
         return _bench(args, run)

@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from server.cli.serve import ServeError, leave_last_cpu_to_the_loop, serve_process
+from drivers.placement import leave_last_cpu_to_the_loop
+from lab.served import BenchError, serve_process
 
 __all__ = ["cmd_bench_page"]
 
@@ -40,13 +41,13 @@ def cmd_bench_page(args: argparse.Namespace) -> int:
     try:
         from playwright.sync_api import sync_playwright
     except ImportError as e:
-        raise ServeError("bench page needs Playwright (the test dependency group)") from e
+        raise BenchError("bench page needs Playwright (the test dependency group)") from e
     if not 1 <= args.clients <= 8:
-        raise ServeError(f"--clients: must be within 1 … 8, got {args.clients}")
+        raise BenchError(f"--clients: must be within 1 … 8, got {args.clients}")
     if not 15 <= args.seconds <= 3600:
-        raise ServeError(f"--seconds: must be within 15 … 3600, got {args.seconds}")
+        raise BenchError(f"--seconds: must be within 15 … 3600, got {args.seconds}")
     if not Path(CHROMIUM).exists():
-        raise ServeError(f"{CHROMIUM} is missing: ./dev browser installs Debian's chromium")
+        raise BenchError(f"{CHROMIUM} is missing: ./dev browser installs Debian's chromium")
     if args.pin_browser:
         leave_last_cpu_to_the_loop()
     query = "" if args.view3d else "?view3d=0"
@@ -55,7 +56,7 @@ def cmd_bench_page(args: argparse.Namespace) -> int:
     samples: list[dict[str, list[float]]] = [{k: [] for k in keys} for _ in range(args.clients)]
     viser_port = 0
     if args.view3d:
-        from server.cli.serve import free_port
+        from lab.served import free_port
 
         viser_port = free_port()
     with (
@@ -76,7 +77,7 @@ def cmd_bench_page(args: argparse.Namespace) -> int:
         r = http.post("/api/scenarios/case1/load")
         if r.status_code != 200:
             st = http.get("/api/state").json()
-            raise ServeError(f"loading Case I: {r.status_code} {r.text}; reason: {st['reason']}")
+            raise BenchError(f"loading Case I: {r.status_code} {r.text}; reason: {st['reason']}")
         runs = 0
         run_s = float(r.json()["data"]["duration_s"]) + 1.0  # the path run, and held for 1 s
         overruns0 = http.get("/api/stats").json().get("overruns") or 0

@@ -29,9 +29,10 @@ import numpy as np
 from core.errors import ParameterError
 from core.params import Manipulator
 from core.planner import planner_for
+from core.preview import apply_previews
 from core.reduced import ReducedModel
 from core.scenario import Scenario, check_feasible, scenario_from_dict
-from drivers.sim.closed_loop import apply_previews
+from drivers.sim.closed_loop import testbed_preview
 from lab.experiment import run_scenario
 
 __all__ = ["OBSTACLE_SETTINGS", "bench_steering", "random_scenario"]
@@ -148,7 +149,9 @@ def bench_steering(
             plan = check_feasible(sc, m)
             assert sc.path is not None
             # as the console's Apply decides: the model's preview, then the testbed's
-            pvs = apply_previews(m, sc.path, sc.insertion_mm, sc.obstacles, "cl", plan)
+            pvs = apply_previews(
+                m, sc.path, sc.insertion_mm, sc.obstacles, "cl", plan, testbed=testbed_preview
+            )
             testbed_ms = pvs.testbed.elapsed_ms if pvs.testbed is not None else 0.0
             row["preview_ms"] = 1000.0 * (time.perf_counter() - t0) - testbed_ms
             if pvs.testbed is not None:

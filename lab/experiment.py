@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -214,8 +214,16 @@ def rest_jitter_mm(manip: Manipulator, samples: int = 2000, seed: int = 0) -> fl
     return float(np.sqrt(np.mean(np.sum((tips - tips.mean(axis=0)) ** 2, axis=1))))
 
 
-def record_run(result: RunResult, path: Path, manip: Manipulator, scenario: Scenario) -> Path:
-    """Write a headless run as a session, with the console's writer and channels.
+def record_run(
+    result: RunResult,
+    path: Path,
+    manip: Manipulator,
+    scenario: Scenario,
+    channels: Mapping[str, Any],
+) -> Path:
+    """Write a headless run as a session, with the console's writer and ``channels`` (the
+    console's channel table, ``server.channels.CHANNELS``: given by the caller, so that the
+    lab depends on no server code).
 
     The timeline is the console's: ``log_time`` in ns since the epoch, anchored at the run's
     start (wall clock), each message at its simulated time after it; ``stamp_ns`` inside the
@@ -229,9 +237,8 @@ def record_run(result: RunResult, path: Path, manip: Manipulator, scenario: Scen
 
     from drivers.config import DeviceSettings, config_toml
     from recordings.foxglove import Scene
+    from recordings.software import software_metadata
     from recordings.writer import SessionRecorder
-    from server.channels import CHANNELS
-    from server.software import software_metadata
 
     dt = 1.0 / manip.control.rate_hz
     meta = {
@@ -251,7 +258,7 @@ def record_run(result: RunResult, path: Path, manip: Manipulator, scenario: Scen
     )
     rec = SessionRecorder(
         path,
-        CHANNELS,
+        channels,
         meta,
         [("config.toml", "application/toml", toml.encode())],
         epoch_offset_ns=result.started_wall_ns,

@@ -23,6 +23,7 @@ from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.background import BackgroundTask
 
+from core.preview import TestbedOracle
 from core.scenario import list_scenarios
 from recordings.jsonenc import json_text
 from recordings.replay import Replay
@@ -56,6 +57,15 @@ log = logging.getLogger(__name__)
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 
 
+def _oracle(name: str) -> TestbedOracle | None:
+    """The plan checker's testbed, chosen by name (``drivers/backends.py``: the server imports
+    no simulator; the oracle is given to the console)."""
+    from drivers.backends import PREVIEW_ORACLES, backend
+
+    oracle: TestbedOracle | None = backend(PREVIEW_ORACLES, name) if name else None
+    return oracle
+
+
 def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) -> FastAPI:
     settings.check()
     from drivers.config import load_config
@@ -76,7 +86,12 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
             Console,
             manip,
             devices,
-            ConsoleSettings(Path(settings.data_dir), settings.operator, config_text=config_text),
+            ConsoleSettings(
+                Path(settings.data_dir),
+                settings.operator,
+                config_text=config_text,
+                testbed=_oracle(settings.preview_oracle),
+            ),
         )
         app.state.console = console
 

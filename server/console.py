@@ -17,6 +17,7 @@ from typing import Any
 
 from core.errors import ParameterError
 from core.params import Manipulator
+from core.preview import TestbedOracle
 from drivers.config import DeviceSettings
 from server.calibration import store_calibration, with_stored_calibration
 from server.errors import Forbidden, Refused
@@ -78,6 +79,8 @@ class ConsoleSettings:
     scene_hz: float = 30.0
     limits: LoopLimits = field(default_factory=LoopLimits)
     config_text: str = ""
+    #: runs a path on the testbed's physics at Apply and Arm (None: the model's preview alone)
+    testbed: TestbedOracle | None = None
 
 
 class Console:
@@ -386,7 +389,9 @@ class Console:
         obstacles, q1 = self.plan["obstacles"], self.plan["insertion_mm"]
         sc, made = checked_scenario(self.manip, traj, obstacles, q1)
         mode = self._mode()
-        pvs = previews_to_apply(self.manip, sc, mode, made, lambda: self._stops != epoch)
+        pvs = previews_to_apply(
+            self.manip, sc, mode, made, lambda: self._stops != epoch, self.settings.testbed
+        )
         self.command(client, "trajectory", epoch, path=sc.path, plan=pvs.model.plan)
         self.plan["trajectory"] = traj
         self._checked = None if pvs.testbed is None else check_key(self.plan, mode)
@@ -402,7 +407,9 @@ class Console:
         key, path = check_key(self.plan, self._mode()), self._path
         if path is not None and self.manip.control.preview_on_testbed and key != self._checked:
             stopped = lambda: self._stops != epoch  # noqa: E731
-            if error := testbed_check(self.manip, path, self.plan, self._mode(), stopped):
+            if error := testbed_check(
+                self.manip, path, self.plan, self._mode(), stopped, self.settings.testbed
+            ):
                 raise Refused(f"arm: {error}")
             self._checked = key
 

@@ -65,6 +65,9 @@ class ServeSettings:
     #: obstacle gizmos in the 3-D view that move obstacles (off: the viser port has no
     #: identity, so an edit there would act with the controlling operator's authority)
     viser_edits: bool = False
+    #: what runs a path on the testbed's physics at Apply and Arm: a name in
+    #: ``drivers.backends.PREVIEW_ORACLES`` ("": none, the model's preview alone)
+    preview_oracle: str = "testbed"
 
     def host_names(self) -> set[str]:
         """What the ``Host`` header may name (lower case, no port): loopback's names and the

@@ -17,7 +17,14 @@ from core.errors import ParameterError
 from core.obstacles import Obstacle
 from core.params import ControlSettings, Manipulator
 from core.planner import JointPlan, PlanError, planner_for
-from core.preview import Preview, preview_run
+from core.preview import (
+    ApplyPreviews,
+    Preview,
+    PreviewCancelled,
+    TestbedOracle,
+    apply_previews,
+    preview_run,
+)
 from core.scenario import (
     Scenario,
     check_feasible,
@@ -27,12 +34,6 @@ from core.scenario import (
 )
 from core.trajectory import TimedPath
 from core.workspace import workspace_xz
-from drivers.sim.closed_loop import (
-    ApplyPreviews,
-    PreviewCancelled,
-    apply_previews,
-    testbed_preview,
-)
 from server.errors import Refused
 from server.sessions import ID_PATTERN
 
@@ -150,16 +151,17 @@ def previews_to_apply(
     mode: str,
     plan: JointPlan | None = None,
     cancelled: Callable[[], bool] | None = None,
+    testbed: TestbedOracle | None = None,
 ) -> ApplyPreviews:
-    """Apply's two previews of ``sc``'s path (drivers/sim/closed_loop.py: the model's, then
-    the testbed's); ``Refused`` (422) with the first one's reason that fails, (409,
+    """Apply's two previews of ``sc``'s path (the model's, then ``testbed``'s: the oracle the
+    console was given); ``Refused`` (422) with the first one's reason that fails, (409,
     ``cancelled``) when ``cancelled()`` turned true meanwhile."""
     path = sc.path
     assert path is not None
     pvs = _cancellable(
         "trajectory",
         lambda: apply_previews(
-            manip, path, sc.insertion_mm, sc.obstacles, mode, plan, cancelled=cancelled
+            manip, path, sc.insertion_mm, sc.obstacles, mode, plan, cancelled, testbed
         ),
     )
     if (failed := pvs.failed) is not None:
@@ -193,20 +195,20 @@ def testbed_check(
     plan: dict[str, Any],
     mode: str,
     cancelled: Callable[[], bool] | None = None,
+    testbed: TestbedOracle | None = None,
 ) -> str | None:
-    """The applied ``path`` previewed again on the testbed for the plan as it stands (the
-    obstacles and start insertion now): why it would fail, or None; ``Refused`` (409,
-    ``cancelled``) when ``cancelled()`` turned true meanwhile."""
+    """The applied ``path`` previewed again on ``testbed`` (the console's oracle; None: no
+    check) for the plan as it stands (the obstacles and start insertion now): why it would
+    fail, or None; ``Refused`` (409, ``cancelled``) when ``cancelled()`` turned true
+    meanwhile."""
     sc = scenario_of(manip, None, plan["obstacles"], plan["insertion_mm"])
     keep_clear = () if mode == "cl-noa" else sc.obstacles
     jp, error = joint_plan(manip, path, sc.insertion_mm, tuple(keep_clear))
-    if error is not None:
+    if error is not None or testbed is None:
         return error
     tp = _cancellable(
         "arm",
-        lambda: testbed_preview(
-            manip, path, sc.insertion_mm, sc.obstacles, mode, jp, cancelled=cancelled
-        ),
+        lambda: testbed(manip, path, sc.insertion_mm, sc.obstacles, mode, jp, cancelled=cancelled),
     )
     return tp.error
 

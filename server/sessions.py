@@ -25,12 +25,12 @@ from drivers.config import DeviceSettings, config_toml
 from recordings.foxglove import Scene
 from recordings.recover import RecoverError, is_finished, recover, snapshot
 from recordings.replay import Replay, replay_frames
+from recordings.software import software_metadata
 from recordings.writer import SessionRecorder
 from server.channels import CHANNELS
 from server.errors import Refused
 from server.messages import SessionInfo
 from server.rt.protocol import LoopLimits
-from server.software import software_metadata
 
 __all__ = ["ID_PATTERN", "SessionStore", "interlock_limits", "session_start"]
 

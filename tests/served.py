@@ -36,7 +36,7 @@ class Served:
             [
                 sys.executable,
                 "-m",
-                "server.cli",
+                "cli",
                 "serve",
                 "--port",
                 str(self.port),

@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def run(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ, MPLBACKEND="Agg")
     p = subprocess.run(
-        [sys.executable, "-m", "server.cli", *args],
+        [sys.executable, "-m", "cli", *args],
         cwd=ROOT,
         env=env,
         capture_output=True,

@@ -28,7 +28,7 @@ from tests import docs_check as dc
 
 CONSOLE = [b for b in dc.all_blocks() if b.lang == "console"]
 TOML = [b for b in dc.all_blocks() if b.lang == "toml"]
-CLI = f"{sys.executable} -m server.cli"
+CLI = f"{sys.executable} -m cli"
 
 
 def _run(ex: dc.Example, cwd: Path) -> tuple[int, list[str]]:

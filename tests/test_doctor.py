@@ -28,7 +28,7 @@ def failing(lines: list[CheckLine]) -> list[CheckLine]:
 
 
 def test_every_line_is_ok_on_the_simulated_testbed_and_the_cli_says_so() -> None:
-    from server.cli import main
+    from cli import main
 
     buf = io.StringIO()
     with redirect_stdout(buf):

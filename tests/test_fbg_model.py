@@ -183,7 +183,8 @@ def test_a_dead_station_widens_the_force_sigma_and_still_beats_interpolation(
     assert not out.stations.valid[0, dead]
     err = np.linalg.norm(out.p_tip_mm[0] - sol.p_tip_mm)
     assert err < 0.7
-    assert err < 0.5 * np.linalg.norm(interp.p_tip_mm[0] - sol.p_tip_mm) or dead == 3
+    # for every station, the distal one too (0.19 against 0.84 mm there)
+    assert err < 0.5 * np.linalg.norm(interp.p_tip_mm[0] - sol.p_tip_mm)
     assert out.tip_force_sigma_N is not None
     assert full.tip_force_sigma_N is not None
     assert out.tip_force_sigma_N[0, 0] > 20 * full.tip_force_sigma_N[0, 0]

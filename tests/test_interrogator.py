@@ -237,7 +237,7 @@ def test_cli_sim_interrogator_sends_to_a_receiver(manip: Manipulator) -> None:
             [
                 sys.executable,
                 "-m",
-                "server.cli",
+                "cli",
                 "sim",
                 "interrogator",
                 "--rate",
@@ -256,7 +256,7 @@ def test_cli_sim_interrogator_sends_to_a_receiver(manip: Manipulator) -> None:
         assert wait_for(lambda: rx.statistics()["received"] >= 300)
         assert rx.statistics()["missing"] == 0
     bad = subprocess.run(
-        [sys.executable, "-m", "server.cli", "sim", "interrogator", "--rate", "50", "--port", "9"],
+        [sys.executable, "-m", "cli", "sim", "interrogator", "--rate", "50", "--port", "9"],
         cwd=root,
         capture_output=True,
         text=True,

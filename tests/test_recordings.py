@@ -175,7 +175,7 @@ def test_experiment_file_carries_its_configuration_as_toml(
     assert loaded == load_scenario("case1", manip).manipulator(manip)  # the run's, whole
     meta = s.metadata["session"]
     assert meta["exit_status"] == "completed"
-    assert len(meta["commit"].split("+")[0]) == 40 or meta["commit"] == "unknown"
+    assert meta["commit"] == _checkout_commit(), meta["commit"]
     assert meta["numpy"] and meta["mcap"] and meta["foxglove-schemas-protobuf"]
     assert int(meta["epoch_offset_ns"]) > 1.7e18  # sim time 0 is the run's wall-clock start
 
@@ -317,3 +317,23 @@ def test_every_tick_row_is_recorded_and_a_gap_is_counted_in_the_metadata(tmp_pat
     assert meta["loop_messages_dropped"] == "3"
     m = table2_metrics(s.topic("/loop/stats"))  # Table II from the full-rate rows
     assert m["running_ticks"] == 33 and m["max_error_mm"] == pytest.approx(0.1)
+
+
+def _checkout_commit() -> str:
+    """What the metadata must say: this checkout's HEAD (``+dirty`` with uncommitted changes
+    to tracked files), or ``unknown`` where there is no git or no repository."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True
+        )
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+        )
+    except OSError:
+        return "unknown"
+    if head.returncode != 0 or len(head.stdout.strip()) != 40:
+        return "unknown"
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")

@@ -32,24 +32,12 @@ from core.force import ForceEstimate, TipForceEstimator
 from core.obstacles import CriticalPoint, Obstacle, critical_point, obstacle_name
 from core.params import Manipulator
 from core.planner import JointPlan
-from core.preview import Preview, preview_run
+from core.preview import PreviewCancelled, TestbedPreview
 from core.so3 import Array
 from core.trajectory import TimedPath
 from drivers.sim.testbed import SimTestbed, TrueShape
 
-__all__ = [
-    "ApplyPreviews",
-    "PreviewCancelled",
-    "TestbedPreview",
-    "Tick",
-    "apply_previews",
-    "testbed_preview",
-    "track",
-]
-
-
-class PreviewCancelled(Exception):  # noqa: N818 - a preview given up on request
-    """A preview stopped because its ``cancelled`` callback said so (a stop came first)."""
+__all__ = ["Tick", "testbed_preview", "track"]
 
 
 #: how often (ticks) a preview asks whether it was cancelled
@@ -136,33 +124,6 @@ def track(
         shape = sim.apply(step.tendons.pull_in_mm, float(step.q[0]), t + dt)
 
 
-@dataclass
-class TestbedPreview:
-    """What :func:`testbed_preview` predicts (errors from the FBG tip, as a run measures them)."""
-
-    ok: bool
-    error: str | None
-    max_error_mm: float
-    mean_error_mm: float
-    #: arc length along the path where the error peaks (or the shaft first touches an obstacle)
-    fail_s_mm: float | None
-    min_obstacle_distance_mm: float | None
-    collided: bool
-    elapsed_ms: float
-
-    def to_dict(self) -> dict[str, object]:
-        return {
-            "ok": self.ok,
-            "error": self.error,
-            "predicted_max_error_mm": self.max_error_mm,
-            "predicted_mean_error_mm": self.mean_error_mm,
-            "fail_s_mm": self.fail_s_mm,
-            "min_obstacle_distance_mm": self.min_obstacle_distance_mm,
-            "collided": self.collided,
-            "elapsed_ms": round(self.elapsed_ms, 1),
-        }
-
-
 def testbed_preview(
     manip: Manipulator,
     path: TimedPath,
@@ -228,44 +189,3 @@ def testbed_preview(
             "control.preview_max_error_mm)"
         )
     return out
-
-
-@dataclass(frozen=True)
-class ApplyPreviews:
-    """What Apply decides by: the model's preview, the testbed's (None when not made), and
-    the first one's refusal."""
-
-    model: Preview
-    testbed: TestbedPreview | None
-
-    @property
-    def failed(self) -> Preview | TestbedPreview | None:
-        """The first preview that refuses the path (its ``error`` and ``fail_s_mm``)."""
-        for pv in (self.model, self.testbed):
-            if pv is not None and not pv.ok:
-                return pv
-        return None
-
-    @property
-    def predicted_max_error_mm(self) -> float:
-        """The prediction Apply accepts on: the testbed's when made."""
-        return (self.testbed or self.model).max_error_mm
-
-
-def apply_previews(
-    manip: Manipulator,
-    path: TimedPath,
-    insertion_mm: float,
-    obstacles: Sequence[Obstacle],
-    mode: str,
-    plan: JointPlan | None = None,
-    cancelled: Callable[[], bool] | None = None,
-) -> ApplyPreviews:
-    """The preview on the model (core/preview.py; ``plan``, the feasibility check's, is not
-    made again), then, when it passed and ``control.preview_on_testbed`` is on, the run on
-    the testbed."""
-    pv = preview_run(manip, path, insertion_mm, obstacles, mode, plan=plan)
-    if not pv.ok or not manip.control.preview_on_testbed:
-        return ApplyPreviews(pv, None)
-    tp = testbed_preview(manip, path, insertion_mm, obstacles, mode, pv.plan, cancelled=cancelled)
-    return ApplyPreviews(pv, tp)

@@ -27,13 +27,17 @@ import signal
 import subprocess
 import sys
 import threading
+from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
+from core.contact import ExternalLoads
 from core.params import Manipulator, manipulator_from_dict
 from drivers.base import Device
 from drivers.canbus import UdpPairBus
 from drivers.config import DeviceSettings, devices_from_dict
-from drivers.errors import DeviceFaultError
+from drivers.errors import DeviceFaultError, SimStartError
 
 __all__ = ["SimProcess", "SimStartError", "main"]
 
@@ -44,17 +48,11 @@ def _settings_dict(settings: DeviceSettings) -> dict[str, Any]:
     return asdict(settings)
 
 
-class SimStartError(DeviceFaultError):
-    """The simulated devices' process ended before it was ready (``exit_code``): e.g. a port
-    it was told to bind was taken meanwhile. Starting again may succeed."""
-
-    def __init__(self, device: str, reason: str, exit_code: int | None) -> None:
-        super().__init__(device, reason)
-        self.exit_code = exit_code
-
-
 class SimProcess(Device):
-    """The parent's handle on the simulated devices' process."""
+    """The parent's handle on the simulated devices' process (a
+    :class:`drivers.backends.Simulator`)."""
+
+    in_process = False
 
     def __init__(
         self,
@@ -99,7 +97,7 @@ class SimProcess(Device):
             raise DeviceFaultError(self.name, f"did not start: {reply}")
         #: the simulated Hyperion's (command, stream) ports, when the interrogator is one
         hp = reply.get("hyperion_ports")
-        self.hyperion_ports: tuple[int, int] | None = (int(hp[0]), int(hp[1])) if hp else None
+        self._hyperion_ports: tuple[int, int] | None = (int(hp[0]), int(hp[1])) if hp else None
 
     def _call(self, msg: dict[str, Any], timeout_s: float = 5.0) -> dict[str, Any]:
         with self._lock:
@@ -134,6 +132,20 @@ class SimProcess(Device):
         """What the shaft can touch (a scenario's ``environment``, ``tip_loads`` and stiff
         ``obstacles``; validated in the child, a bad field refused with its name)."""
         self._call({"loads": loads})
+
+    def set_world(self, loads: ExternalLoads) -> None:
+        self.set_loads(loads.to_dict())
+
+    def strains_ue(self) -> np.ndarray:
+        raise DeviceFaultError(self.name, "the synthetic strain source needs in-process simulation")
+
+    def serve_interrogator(self, port: int, host: str, rate_hz: float, source_port: int) -> None:
+        """Nothing to do: the process sends to the port it was given when it started."""
+
+    def hyperion_ports(self, host: str, rate_hz: float, channels: Sequence[int]) -> tuple[int, int]:
+        if self._hyperion_ports is None:
+            raise DeviceFaultError(self.name, "no simulated Hyperion was started")
+        return self._hyperion_ports
 
     def status(self) -> dict[str, Any]:
         return self._call({"status": True})["ok"]  # type: ignore[no-any-return]

@@ -16,6 +16,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import can
 import canopen
@@ -40,6 +41,8 @@ class SimRig(Device):
     """``axes`` in the configured order; ``bus`` (owned) carries the simulated drives (a bus,
     or the buses by name, each axis on its ``bus``), or None
     with ``shafts_mm`` giving the axis positions (mm, ``axes`` order) directly."""
+
+    in_process = True
 
     def __init__(
         self,
@@ -194,6 +197,16 @@ class SimRig(Device):
         )
         return self.interrogator
 
+    # --- drivers.backends.Simulator -------------------------------------------------------------
+    def set_world(self, loads: ExternalLoads) -> None:
+        self.set_loads(loads)
+
+    def serve_interrogator(self, port: int, host: str, rate_hz: float, source_port: int) -> None:
+        self.start_interrogator(port, host, rate_hz, source_port=source_port)
+
+    def hyperion_ports(self, host: str, rate_hz: float, channels: Sequence[int]) -> tuple[int, int]:
+        return self.start_hyperion(host, rate_hz, channels).ports
+
     # --- the same small control surface as the simulated devices' own process ------------------
     def inject_drive(self, name: str, fault: str, code: int = 0x2310) -> None:
         self.drive(name).inject(fault, code)
@@ -209,7 +222,7 @@ class SimRig(Device):
         else:
             self.interrogator.inject(fault)
 
-    def status(self) -> dict[str, object]:
+    def status(self) -> dict[str, Any]:
         """True tip (mm), physics steps, per-drive RPDO and SYNC counts, FBG injections, and
         the contact forces (the force sensor's truth)."""
         self.check()

@@ -2,10 +2,14 @@
 
 Every command validates its arguments at the edge; bad input prints one line
 ``tendril: error: <field>: <what is wrong>`` and exits with status 2, never a traceback.
-The commands live by area: :mod:`server.cli.model` (the manipulator and its models),
-:mod:`server.cli.fbg` (shape sensing), :mod:`server.cli.lab` (experiments and benchmarks),
-:mod:`server.cli.serve` (the console, its recordings) and :mod:`server.cli.doctor` (a rig's
+The commands live by area: :mod:`cli.model` (the manipulator and its models),
+:mod:`cli.fbg` (shape sensing), :mod:`cli.lab` (experiments and benchmarks),
+:mod:`cli.serve` (the console, its recordings) and :mod:`cli.doctor` (a rig's
 bring-up check).
+
+The command line sits above every other package: it may import all of them, and none imports
+it (``pyproject.toml``'s import-linter contracts). A bench that needs the console starts it
+through this command line as a process (``lab/served.py``), not by an import.
 """
 
 from __future__ import annotations
@@ -15,9 +19,10 @@ import os
 import sys
 from collections.abc import Sequence
 
+from cli import doctor, fbg, lab, model, serve
+from cli.common import EXIT_BAD_INPUT, CliError, Parser
 from core.errors import TendrilError
-from server.cli import doctor, fbg, lab, model, serve
-from server.cli.common import EXIT_BAD_INPUT, CliError, Parser
+from lab.served import BenchError
 
 __all__ = ["build_parser", "main"]
 
@@ -35,7 +40,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except CliError as e:
+    except (CliError, BenchError) as e:
         print(f"tendril: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except TendrilError as e:

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from server.cli.common import CliError, Parser, at_least, manipulator_of, steps
+from cli.common import CliError, Parser, at_least, manipulator_of, steps
 
 
 def _read_strain_csv(path: Path, order: Sequence[str]) -> tuple[list[int], list[list[float]]]:

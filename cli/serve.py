@@ -4,19 +4,17 @@ viser are imported only when a command runs: they cost start-up time)."""
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import signal
 import socket
-import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from server.cli.common import CliError
+from cli.common import CliError
+from drivers.placement import leave_last_cpu_to_the_loop
 
-__all__ = ["ServeError", "add_commands", "cmd_recover", "cmd_replay", "cmd_serve", "serve_process"]
+__all__ = ["ServeError", "add_commands", "cmd_recover", "cmd_replay", "cmd_serve"]
 
 
 class ServeError(CliError):
@@ -92,16 +90,6 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def leave_last_cpu_to_the_loop() -> None:
-    """The server process keeps off the CPU the real-time worker takes (see rt/worker.py);
-    ``TENDRIL_RT_CPU=none`` leaves the placement to the OS."""
-    cpus = sorted(os.sched_getaffinity(0))
-    if len(cpus) >= 2 and os.environ.get("TENDRIL_RT_CPU", "") != "none":
-        os.environ["TENDRIL_RT_CPU"] = str(cpus[-1])  # read by the worker when it starts
-        os.environ["TENDRIL_NON_RT_CPUS"] = ",".join(str(c) for c in cpus[:-1])
-        os.sched_setaffinity(0, set(cpus[:-1]))
-
-
 def _port_free(host: str, port: int) -> bool:
     """Whether a server could listen there now. SO_REUSEADDR as uvicorn and viser set it: the
     TIME_WAIT connections of a console just stopped do not make the port busy."""
@@ -112,12 +100,6 @@ def _port_free(host: str, port: int) -> bool:
         except OSError:
             return False
     return True
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def cmd_recover(args: argparse.Namespace) -> int:
@@ -205,52 +187,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
         if k in m:
             print(f"{k:<28} {f(m[k])}")
     return 0
-
-
-@contextlib.contextmanager
-def serve_process(
-    data_dir: Path, rate_hz: float, config: str | None = None, viser_port: int = 0
-) -> Iterator[tuple[int, Any]]:
-    """``tendril serve`` in a process of its own on a free port, up and answering; yields
-    ``(port, httpx client)`` and ends it with SIGTERM (recording finished, drives disabled).
-    The client's ``server_pid`` attribute is the server's process id."""
-    import subprocess
-    import sys
-
-    import httpx
-
-    port = free_port()
-    cmd = [sys.executable, "-m", "server.cli", "serve", "--port", str(port)]
-    cmd += ["--viser-port", str(viser_port), "--data-dir", str(data_dir), "--rate", str(rate_hz)]
-    cmd += ["--config", config] if config else []
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    http = httpx.Client(
-        base_url=f"http://127.0.0.1:{port}", timeout=30.0, headers={"X-Tendril-Client": "bench"}
-    )
-    http.server_pid = proc.pid  # type: ignore[attr-defined]
-    try:
-        deadline = time.monotonic() + 90
-        while True:
-            if proc.poll() is not None:
-                raise ServeError(f"the server exited: {proc.stderr.read() if proc.stderr else ''}")
-            try:
-                if http.get("/api/state").status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                raise ServeError("the server did not come up in 90 s")
-            time.sleep(0.2)
-        yield port, http
-    finally:
-        http.close()
-        if proc.poll() is None:
-            proc.terminate()
-        try:
-            proc.wait(60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(10)
 
 
 def add_commands(sub: Any) -> None:

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from server.cli.common import CliError, Parser, at_least, bar, json_out, manipulator_of
+from cli.common import CliError, Parser, at_least, bar, json_out, manipulator_of
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -47,6 +47,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     sys.stderr.write("\n")
     if args.record:
         from lab.experiment import record_run
+        from server.channels import CHANNELS  # the console's channels: one file format
 
         target = Path(args.record)
         several = sum(len(r) for r in runs.values()) > 1
@@ -57,7 +58,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
                     if several
                     else target
                 )
-                record_run(r, f, sc.manipulator(manip), sc)
+                record_run(r, f, sc.manipulator(manip), sc, CHANNELS)
                 print(f"session recorded to {f}", file=sys.stderr)
     key = "validation" if sc.kind == "validation" else None
     table = {(key or m): summarize(r) for m, r in runs.items()}

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from server.cli.common import (
+from cli.common import (
     CliError,
     Parser,
     at_least,

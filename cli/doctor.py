@@ -8,9 +8,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from cli.common import CliError
 from core.params import testbed
 from drivers.config import DeviceSettings, load_config
-from server.cli.common import CliError
 
 __all__ = ["add_commands", "cmd_doctor"]
 
