@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from core.errors import ParameterError
+from core.errors import ParameterError, PlanFailure
 from core.obstacles import Obstacle
 from core.params import Manipulator
 from core.reduced import ReducedModel
@@ -46,11 +46,13 @@ __all__ = ["JointPlan", "PlanError", "Planner", "joint_names", "planner_for"]
 
 
 class PlanError(ParameterError):
-    """No continuous joint motion follows the path; ``s_mm``: how far along it the plan broke."""
+    """No continuous joint motion follows the path; ``s_mm``: how far along it the plan broke,
+    ``code`` why (:class:`PlanFailure`: unreachable, joint_limit, collision)."""
 
-    def __init__(self, field: str, message: str, s_mm: float) -> None:
-        super().__init__(field, message)
+    def __init__(self, field: str, message: str, s_mm: float, kind: PlanFailure) -> None:
+        super().__init__(field, message, kind)
         self.s_mm = s_mm
+        self.kind = kind
 
 
 def joint_names(n_seg: int) -> list[str]:
@@ -196,7 +198,7 @@ class Planner:
         try:
             return self._plan(path, q_start, obstacles, clearance_mm, avoid_mm)
         except PlanError as e:
-            if not obstacles or "collision-free" in str(e):
+            if not obstacles or e.kind is PlanFailure.COLLISION:
                 raise
             try:
                 self._plan(path, q_start, (), clearance_mm, avoid_mm)
@@ -207,6 +209,7 @@ class Planner:
                 f"no collision-free motion within the joint limits {e.s_mm:.0f} mm along the "
                 "path: the obstacles leave no way through (without them there is one)",
                 e.s_mm,
+                PlanFailure.COLLISION,
             ) from None
 
     def _plan(
@@ -243,6 +246,7 @@ class Planner:
                     f"{self.miss_mm(*pts[k]):.1f} mm with every bend {self.margin_deg:g}° inside "
                     "its range)",
                     float(s[k]),
+                    PlanFailure.UNREACHABLE,
                 )
             q = np.stack([q1, self.th1[i], th2], axis=1)
             bends = q[:, 1:]
@@ -273,6 +277,7 @@ class Planner:
                         f"no collision-free motion within the joint limits {where} (the "
                         "manipulator's backbone would cross an obstacle)",
                         float(s[k]),
+                        PlanFailure.COLLISION,
                     )
                 last = prev_q[int(np.argmin(prev_cost))]
                 lo, hi = self.ins
@@ -284,6 +289,7 @@ class Planner:
                     "trajectory",
                     f"no continuous motion within the joint limits {where} ({names[j]} at {at})",
                     float(s[k]),
+                    PlanFailure.JOINT_LIMIT,
                 )
             keep = np.isfinite(cost)
             choice.append(np.where(keep, best, -1)[keep])

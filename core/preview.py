@@ -23,6 +23,7 @@ from typing import Protocol
 import numpy as np
 
 from core.controller import Controller
+from core.errors import PlanFailure
 from core.obstacles import Obstacle
 from core.params import Manipulator
 from core.planner import JointPlan, PlanError, Planner, joint_names, planner_for
@@ -57,11 +58,14 @@ class Preview:
     #: arc length where the plan broke (for drawing the failing part red)
     fail_s_mm: float | None = None
     ticks: int = 0
+    #: why it is not ok, for software (a :class:`PlanFailure`; None when ok)
+    code: PlanFailure | None = None
 
     def to_dict(self) -> dict[str, object]:
         return {
             "ok": self.ok,
             "error": self.error,
+            "code": None if self.code is None else str(self.code),
             "predicted_xz_mm": self.tip_xz_mm,
             "predicted_max_error_mm": _num(self.max_error_mm),
             "predicted_mean_error_mm": _num(self.mean_error_mm),
@@ -104,7 +108,7 @@ def preview_run(
             keep_clear = () if mode == "cl-noa" else obstacles  # no avoidance: nor the plan
             plan = planner.plan(path, q0.tolist(), keep_clear, clearance_mm=ctl.min_clearance_mm)
         except PlanError as e:
-            return Preview(False, str(e), None, fail_s_mm=e.s_mm)
+            return Preview(False, str(e), None, fail_s_mm=e.s_mm, code=e.kind)
     c = Controller(
         manip,
         "cl-noa" if mode == "cl-noa" else "cl",
@@ -163,6 +167,7 @@ def preview_run(
         k = int(err.argmax())
         out.ok = False
         out.fail_s_mm = path.s_at(k * dt)
+        out.code = PlanFailure.PREDICTED_ERROR
         out.error = (
             f"trajectory: the predicted tracking error reaches {out.max_error_mm:.1f} mm "
             f"{out.fail_s_mm:.0f} mm along the path (at most {bound:g} mm: "
@@ -188,11 +193,14 @@ class TestbedPreview:
     min_obstacle_distance_mm: float | None
     collided: bool
     elapsed_ms: float
+    #: why it is not ok, for software (``friction`` or ``contact``; None when ok)
+    code: PlanFailure | None = None
 
     def to_dict(self) -> dict[str, object]:
         return {
             "ok": self.ok,
             "error": self.error,
+            "code": None if self.code is None else str(self.code),
             "predicted_max_error_mm": self.max_error_mm,
             "predicted_mean_error_mm": self.mean_error_mm,
             "fail_s_mm": self.fail_s_mm,

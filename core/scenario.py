@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from core.contact import Environment, ExternalLoads, TipLoads
-from core.errors import ParameterError
+from core.errors import ParameterError, PlanFailure
 from core.obstacles import Obstacle, critical_point
 from core.params import ControlSettings, Manipulator
 from core.planner import JointPlan, planner_for
@@ -225,7 +225,7 @@ def _environment(path: str, v: Any) -> Environment:
     except ParameterError as e:
         if e.field.startswith(path):
             raise
-        raise ParameterError(f"{path}.{e.field}", str(e).split(": ", 1)[1]) from e
+        raise e.under(path) from e
 
 
 def _tip_loads(v: Any) -> TipLoads:
@@ -328,7 +328,7 @@ def _obstacle(path: str, v: Any) -> tuple[Obstacle, Environment | None]:
     except ParameterError as e:
         if e.field.startswith(path):
             raise
-        raise ParameterError(f"{path}.{e.field}", str(e).split(": ", 1)[1]) from e
+        raise e.under(path) from e
 
 
 def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
@@ -346,7 +346,7 @@ def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
     try:
         control = replace(manip.control, **ctl_over)
     except ParameterError as e:
-        raise ParameterError(f"controller.{e.field}", str(e).split(": ", 1)[1]) from e
+        raise e.under("controller") from e
     except TypeError as e:
         raise ParameterError("controller", str(e)) from e
     start = _table("start", d.get("start", {}), {"insertion_mm"})
@@ -390,6 +390,7 @@ def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
                 "trajectory.speed_mm_per_s",
                 f"{speed:g} mm/s exceeds the limit {control.max_reference_speed_mm_per_s:g} mm/s "
                 "(control.max_reference_speed_mm_per_s)",
+                PlanFailure.SPEED,
             )
         dwell = tr.get("dwell_s", [2.0, 2.0])
         if not isinstance(dwell, list) or len(dwell) != 2:
@@ -500,6 +501,7 @@ def check_feasible(
                 f"obstacles[{i}]",
                 f"overlaps the manipulator at the start ({cp.distance_mm:.1f} mm from its "
                 "backbone)",
+                PlanFailure.COLLISION,
             )
     if scenario.path is None or scenario.waypoints_mm is None:
         return None
@@ -514,6 +516,7 @@ def check_feasible(
                 f"({wp[0]:g}, {wp[2]:g}) mm is not reachable (the tip gets no closer than "
                 f"{planner.miss_mm(float(wp[0]), float(wp[2])):.1f} mm within the joint limits, "
                 f"every bend {planner.margin_deg:g}° inside its range)",
+                PlanFailure.UNREACHABLE,
             )
     # a continuous joint motion along the whole path (core/planner.py), or where it breaks
     return planner.plan(
@@ -545,6 +548,7 @@ def _check_points(
                 f"trajectory.waypoints_mm[{i}]",
                 f"({wp[0]:g}, {wp[2]:g}) mm is not reachable (the tip gets no closer than "
                 f"{miss:.1f} mm within the joint limits)",
+                PlanFailure.UNREACHABLE,
             )
     P, s = scenario.path.points_mm, scenario.path.s_mm
     for x in np.arange(0.0, s[-1], 5.0):
@@ -555,6 +559,7 @@ def _check_points(
                 "trajectory",
                 f"the path is not reachable {x:.0f} mm along it (the tip gets no closer "
                 f"than {miss:.1f} mm)",
+                PlanFailure.UNREACHABLE,
             )
 
 

@@ -69,9 +69,7 @@ def dataclass_from_table(
     try:
         return cls(**kwargs)
     except ParameterError as e:
-        raise ParameterError(
-            f"{path}.{e.field}" if path else e.field, str(e).split(": ", 1)[1]
-        ) from e
+        raise e.under(path) from e
     except TypeError as e:
         raise ParameterError(path or cls.__name__, str(e)) from e
 

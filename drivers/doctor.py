@@ -33,9 +33,9 @@ import numpy as np
 from core.errors import ParameterError
 from core.params import Manipulator
 from drivers.cia402.buses import DriveBuses
-from drivers.cia402.master import DriveNetwork
+from drivers.cia402.master import DriveNetwork, nmt_label
 from drivers.cia402.od import DEVICE_TYPE_402_SERVO
-from drivers.cia402.protocol import MODE_CSP, cob_rpdo1, cob_tpdo1
+from drivers.cia402.protocol import MODE_CSP, NmtState, cob_rpdo1, cob_tpdo1
 from drivers.cia402.roles import CanopenAxes
 from drivers.config import DeviceSettings
 from drivers.devices import Devices, bus_budgets, open_devices
@@ -292,8 +292,8 @@ def _heartbeats(dev: Devices, settings: DeviceSettings, out: list[CheckLine]) ->
                 out,
                 f"drive {ax.s.name}: heartbeat",
                 f"every {settings.can.heartbeat_ms} ms, operational",
-                f"{ax.nmt or 'none'}, last {age:.0f} ms ago" if ax.heartbeat_ns else "none",
-                age <= limit and ax.nmt == "OPERATIONAL",
+                f"{nmt_label(ax)}, last {age:.0f} ms ago" if ax.heartbeat_ns else "none",
+                age <= limit and ax.nmt is NmtState.OPERATIONAL,
                 "no heartbeat: the drive ignores 0x1017 (set its heartbeat in its own tool) "
                 "or the bus drops frames (termination, bit rate)",
             )

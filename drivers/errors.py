@@ -21,11 +21,14 @@ class DriverError(TendrilError):
 
 
 class DeviceFaultError(DriverError):
-    """``device`` is in fault for ``reason``; motion must stop."""
+    """``device`` is in fault for ``reason`` (for people); ``code`` what kind, for software
+    (a drive's: ``drivers.cia402.protocol.DriveFaultKind``; "" when not classified); motion
+    must stop."""
 
-    def __init__(self, device: str, reason: str) -> None:
+    def __init__(self, device: str, reason: str, code: str = "") -> None:
         self.device = device
         self.reason = reason
+        self.code = code
         super().__init__(f"{device}: {reason}")
 
 

@@ -157,11 +157,13 @@ def bench_steering(
             if pvs.testbed is not None:
                 row["testbed_preview_ms"] = testbed_ms
             if (failed := pvs.failed) is not None:
-                raise ParameterError("trajectory", (failed.error or "").split(": ", 1)[-1])
+                code = failed.code or "invalid"
+                text = (failed.error or "").removeprefix("trajectory: ")
+                raise ParameterError("trajectory", text, code)
             row["model_preview_max_error_mm"] = pvs.model.max_error_mm
         except ParameterError as e:
             row["rejected"] = str(e)
-            reasons[_reason_kind(str(e))] += 1
+            reasons[e.code] += 1  # the kind (core.errors.PlanFailure), not the text
             rows.append(row)
             if progress:
                 progress((k + 1) / paths)
@@ -173,22 +175,6 @@ def bench_steering(
         if progress:
             progress((k + 1) / paths)
     return summarize_steering(rows, reasons, paths)
-
-
-def _reason_kind(msg: str) -> str:
-    """A rejection's reason without its numbers (for counting)."""
-    for key in (
-        "predicted tracking error",
-        "friction model the tracking error",
-        "friction model the shaft touches",
-        "no collision-free motion",
-        "no continuous motion",
-        "not reachable",
-        "overlaps the manipulator",
-    ):
-        if key in msg:
-            return key
-    return msg[:60]
 
 
 def summarize_steering(

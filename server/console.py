@@ -152,7 +152,7 @@ class Console:
             new = manipulator_from_dict(patch, self.manip)
             check_runnable(new, self.devices)
         except ParameterError as e:
-            raise Refused(str(e), 422) from e
+            raise Refused(str(e), 422, kind=e.code) from e
         with self._lock:
             self._still_wanted("config", epoch, client)
             old = self.manip
@@ -365,7 +365,7 @@ class Console:
         try:
             control = replace(self.manip.control, **body)
         except ParameterError as e:
-            raise Refused(str(e), 422) from e
+            raise Refused(str(e), 422, kind=e.code) from e
         data = self.command(client, "control", control=control)
         self.manip = replace(self.manip, control=control)
         return data

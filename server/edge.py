@@ -167,6 +167,12 @@ class _Detail(BaseModel):
     fail_s_mm: float | None = Field(
         None, description="a refused path: how far along it (mm) it fails, the page draws it red"
     )
+    kind: str | None = Field(
+        None,
+        description="a 422's kind, for software: invalid, or why a path cannot be run "
+        "(core.errors.PlanFailure: unreachable, joint_limit, collision, speed, predicted_error, "
+        "friction, contact)",
+    )
 
 
 ERRORS: dict[int | str, dict[str, Any]] = {
@@ -307,6 +313,8 @@ def install_guards(app: FastAPI, api: APIRouter, settings: ServeSettings) -> Non
             body["refusal"] = exc.refusal
         if exc.fail_s_mm is not None:
             body["fail_s_mm"] = exc.fail_s_mm
+        if exc.kind is not None:
+            body["kind"] = exc.kind
         return JSONResponse(body, status_code=exc.status)
 
     @app.exception_handler(Forbidden)

@@ -15,9 +15,13 @@ class Refused(Exception):  # noqa: N818 - maps to HTTP 409 / 422
         status: int = 409,
         fail_s_mm: float | None = None,
         refusal: str | None = None,
+        kind: str | None = None,
     ) -> None:
         super().__init__(message)
         self.status = status
+        #: a 422's kind, for software: the ``ParameterError``'s code (``invalid``, or a path's
+        #: ``core.errors.PlanFailure``: unreachable, joint_limit, collision, speed, …)
+        self.kind = kind
         #: a path's refusal: how far along it the plan broke (the page draws it red from there)
         self.fail_s_mm = fail_s_mm
         #: what kind of refusal, for software (``server.rt.protocol.Refusal``: the loop's

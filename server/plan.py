@@ -122,9 +122,9 @@ def checked_scenario(
             sc = replace(sc, path=None, waypoints_mm=None)
         plan = check_feasible(sc, manip)
     except PlanError as e:
-        raise Refused(str(e), 422, fail_s_mm=e.s_mm) from e
+        raise Refused(str(e), 422, fail_s_mm=e.s_mm, kind=e.code) from e
     except ParameterError as e:
-        raise Refused(str(e), 422) from e
+        raise Refused(str(e), 422, kind=e.code) from e
     return sc, plan
 
 
@@ -165,7 +165,12 @@ def previews_to_apply(
         ),
     )
     if (failed := pvs.failed) is not None:
-        raise Refused(failed.error or "trajectory: the preview failed", 422, failed.fail_s_mm)
+        raise Refused(
+            failed.error or "trajectory: the preview failed",
+            422,
+            failed.fail_s_mm,
+            kind=None if failed.code is None else str(failed.code),
+        )
     return pvs
 
 
@@ -224,16 +229,17 @@ def preview_answer(
     traj = trajectory_table(body)
     error: str | None = None
     fail_s: float | None = None
+    kind: str | None = None
     made: JointPlan | None = None
     try:
         sc, made = checked_scenario(manip, traj, plan["obstacles"], plan["insertion_mm"])
     except Refused as e:
-        sc, error, fail_s = None, str(e), e.fail_s_mm
+        sc, error, fail_s, kind = None, str(e), e.fail_s_mm, e.kind
     if sc is None:
         try:  # draw the path even when it is not feasible
             sc = scenario_from_dict({"name": "preview", "trajectory": traj, "start": {}}, manip)
         except ParameterError as e:
-            return {"ok": False, "error": str(e), "points_mm": []}
+            return {"ok": False, "error": str(e), "code": e.code, "points_mm": []}
     path = sc.path
     assert path is not None  # a trajectory was given
     P, S = path.points_mm, path.s_mm
@@ -251,6 +257,7 @@ def preview_answer(
         out.update(pv.to_dict())
     else:
         out["fail_s_mm"] = fail_s
+        out["code"] = kind
     return out
 
 
@@ -298,7 +305,7 @@ def named_scenario(name: str, data_dir: Path, manip: Manipulator) -> Scenario:
         # by name only: a shipped one, or one of the data dir's (never a path)
         sc = load_scenario(name if name in list_scenarios() else str(own), manip)
     except ParameterError as e:
-        raise Refused(str(e), 422) from e
+        raise Refused(str(e), 422, kind=e.code) from e
     return sc
 
 
@@ -312,7 +319,7 @@ def uploaded_scenario(data: Any, manip: Manipulator) -> Scenario:
         sc = scenario_from_dict(data, manip)
         check_feasible(sc, manip)
     except ParameterError as e:
-        raise Refused(str(e), 422) from e
+        raise Refused(str(e), 422, kind=e.code) from e
     return sc
 
 

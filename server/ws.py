@@ -60,14 +60,16 @@ async def serve_socket(
                 out: dict[str, Any] | None = _ws_error(422, "binary frames are not accepted", "")
             elif len(raw) > MAX_WS_BYTES:
                 out = _ws_error(422, f"message over {MAX_WS_BYTES // 1024} KiB", raw)
-            elif (resumed := _ws_resume(console, me, raw)) is not None:
-                me, out = resumed
+            elif isinstance(msg := _parse(raw), str):  # not a JSON object: why
+                out = _ws_error(422, msg, raw)
+            elif msg.get("type") == "resume":
+                me, out = _ws_resume(console, me, msg, raw)
                 if me.id != cid:  # this socket is the old client again
                     clients.pop(cid, None)
                     cid = me.id
                     clients[cid] = q
             else:
-                out = await asyncio.to_thread(_ws_message, console, me, raw)
+                out = await asyncio.to_thread(_ws_message, console, me, msg, raw)
             if out is not None:
                 offer(q, json_text(out))
     except WebSocketDisconnect:
@@ -129,18 +131,26 @@ def _nesting(raw: str) -> int:
     return deepest
 
 
-def _ws_resume(console: Console, me: Caller, raw: str) -> tuple[Caller, dict[str, Any]] | None:
-    """``{"type": "resume", "client_id", "secret"}``: the socket takes up the identity it had
-    before its connection dropped (within ``RESUME_GRACE_S``; control kept if it held it). The
-    new identity from this socket's ``hello`` is forgotten. None: not a resume message."""
-    if '"resume"' not in raw or _nesting(raw) > MAX_WS_DEPTH:
-        return None
+def _parse(raw: str) -> dict[str, Any] | str:
+    """A client message as a JSON object, or why it is not one (nested too deep, not JSON, not
+    an object): parsed once, then dispatched on its ``type``."""
+    if _nesting(raw) > MAX_WS_DEPTH:
+        return f"message nested deeper than {MAX_WS_DEPTH}"
     try:
         msg = json.loads(raw)
-    except ValueError:
-        return None
-    if not isinstance(msg, dict) or msg.get("type") != "resume":
-        return None
+    except ValueError as e:
+        return str(e)
+    if not isinstance(msg, dict):
+        return "a message must be a JSON object"
+    return msg
+
+
+def _ws_resume(
+    console: Console, me: Caller, msg: dict[str, Any], raw: str
+) -> tuple[Caller, dict[str, Any]]:
+    """``{"type": "resume", "client_id", "secret"}``: the socket takes up the identity it had
+    before its connection dropped (within ``RESUME_GRACE_S``; control kept if it held it). The
+    new identity from this socket's ``hello`` is forgotten."""
     old_id, secret = msg.get("client_id"), msg.get("secret")
     if not (
         isinstance(old_id, str)
@@ -162,14 +172,12 @@ def _ws_resume(console: Console, me: Caller, raw: str) -> tuple[Caller, dict[str
     }
 
 
-def _ws_message(console: Console, cid: Caller, raw: str) -> dict[str, Any] | None:
-    """One client message → a reply (or None). Malformed input gets an error reply."""
-    if _nesting(raw) > MAX_WS_DEPTH:
-        return _ws_error(422, f"message nested deeper than {MAX_WS_DEPTH}", raw)
+def _ws_message(
+    console: Console, cid: Caller, msg: dict[str, Any], raw: str
+) -> dict[str, Any] | None:
+    """One client message (a JSON object) → a reply (or None). Malformed input gets an error
+    reply quoting ``raw``."""
     try:
-        msg = json.loads(raw)
-        if not isinstance(msg, dict):
-            raise ValueError("a message must be a JSON object")
         kind = msg.get("type")
         rid = msg.get("id")
         if kind == "heartbeat":
@@ -197,4 +205,6 @@ def _ws_message(console: Console, cid: Caller, raw: str) -> dict[str, Any] | Non
         out = {"type": "error", "code": code, "error": text, "request": raw[:200]}
         if isinstance(e, Refused) and e.refusal:
             out["refusal"] = e.refusal
+        if isinstance(e, Refused) and e.kind:
+            out["kind"] = e.kind
         return out

@@ -210,7 +210,8 @@ def test_preview_predicts_the_run_and_names_where_a_path_breaks(client: Any) -> 
     )  # interactive (docs/measurements.md's figure is from tendril bench steering)
     down = {"waypoints_mm": [[0, 160], [0, 156], [0, 152]], "kind": "polyline"}
     bad = client.post("/api/trajectory/preview", json=down).json()
-    assert not bad["ok"] and "no continuous motion" in bad["error"]
+    assert not bad["ok"] and bad["code"] == "joint_limit", bad
+    assert "no continuous motion" in bad["error"]  # for people
     assert bad["fail_s_mm"] is not None and bad["fail_s_mm"] < 5.0
 
 

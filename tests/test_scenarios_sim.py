@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from core.errors import ParameterError
+from core.errors import ParameterError, PlanFailure
 from core.params import Manipulator, manipulator_from_config
 from core.scenario import check_feasible, list_scenarios, load_scenario, scenario_from_dict
 from core.tendons import TendonModel
@@ -89,14 +89,31 @@ def test_unreachable_waypoint_is_named_before_any_motion(manip: Manipulator) -> 
     with pytest.raises(ParameterError) as e:
         check_feasible(sc, manip)
     assert e.value.field == "trajectory.waypoints_mm[2]"
-    assert "not reachable" in str(e.value)
+    assert e.value.code == PlanFailure.UNREACHABLE
+    assert "not reachable" in e.value.message  # and says so to people
 
 
 def test_obstacle_over_the_base_is_rejected(manip: Manipulator) -> None:
     sc = scenario_from_dict(edit(obstacles__0__center_mm=[5, 30]), manip)
-    with pytest.raises(ParameterError, match="overlaps the manipulator") as e:
+    with pytest.raises(ParameterError) as e:
         check_feasible(sc, manip)
-    assert e.value.field == "obstacles[0]"
+    assert e.value.field == "obstacles[0]" and e.value.code == PlanFailure.COLLISION
+
+
+def test_a_path_too_fast_is_refused_as_speed(manip: Manipulator) -> None:
+    fast = {"waypoints_mm": [[0, 160], [-10, 170]], "speed_mm_per_s": 90}
+    with pytest.raises(ParameterError) as e:
+        scenario_from_dict({"name": "x", "trajectory": fast}, manip)
+    assert e.value.field == "trajectory.speed_mm_per_s" and e.value.code == PlanFailure.SPEED
+
+
+def test_a_nested_field_error_keeps_its_message_and_code(manip: Manipulator) -> None:
+    """Prefixing a field (``controller.`` + ``gain_per_s``) keeps the message whole: it was
+    cut at the first ': ' of the text."""
+    with pytest.raises(ParameterError) as e:
+        scenario_from_dict({"name": "x", "controller": {"gain_per_s": -1}}, manip)
+    assert e.value.field == "controller.gain_per_s"
+    assert str(e.value) == f"controller.gain_per_s: {e.value.message}"
 
 
 def test_malformed_json_names_line_and_column(tmp_path: Path, manip: Manipulator) -> None:

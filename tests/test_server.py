@@ -159,9 +159,10 @@ def test_bad_input_is_refused_with_a_clear_message(client: Any) -> None:
     c = client
     c.post("/api/control", headers=OP)
     r = c.put("/api/trajectory", json={"waypoints_mm": [[0, 160], [300, 10]]}, headers=OP)
-    assert r.status_code == 422 and "is not reachable" in r.json()["detail"]
+    assert r.status_code == 422 and r.json()["kind"] == "unreachable", r.text
+    assert "is not reachable" in r.json()["detail"]  # for people
     r = c.post("/api/obstacles", json={"center_mm": [0, 40], "radius_mm": 10}, headers=OP)
-    assert r.status_code == 422 and "overlaps the manipulator" in r.json()["detail"]
+    assert r.status_code == 422 and r.json()["kind"] == "collision", r.text
     r = c.post("/api/obstacles", json={"center_mm": [0, "a"], "radius_mm": 10}, headers=OP)
     assert r.status_code == 422
     r = c.post("/api/mode", json={"mode": "fast"}, headers=OP)

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from core.controller import Controller, sns_solve
-from core.errors import ParameterError
+from core.errors import ParameterError, PlanFailure
 from core.params import Manipulator, testbed
 from core.planner import PlanError, planner_for
 from core.preview import preview_run
@@ -141,7 +141,8 @@ def test_a_path_no_continuous_motion_follows_is_refused_where_it_breaks(manip: M
     _check_points(sc, model, q_lo, q_hi, np.zeros(3), 0.5)  # point by point: accepted
     with pytest.raises(PlanError) as e:
         check_feasible(sc, manip)
-    msg = str(e.value)
+    assert e.value.code == PlanFailure.JOINT_LIMIT and e.value.field == "trajectory"
+    msg = str(e.value)  # for people: where and which joint
     assert msg.startswith("trajectory: no continuous motion within the joint limits")
     assert "mm along the path (insertion at 0 mm)" in msg and e.value.s_mm < 5.0
     # with room on the stage the same path is fine
@@ -153,8 +154,9 @@ def test_a_path_no_continuous_motion_follows_is_refused_where_it_breaks(manip: M
 def test_a_path_through_an_obstacle_is_refused_with_a_collision_reason(manip: Manipulator) -> None:
     ob = {"shape": "circle", "center_mm": [-30.0, 150.0], "radius_mm": 8.0, "name": "wall"}
     sc = _scenario(manip, [[0, 160], [-20, 155], [-45, 145]], q1=5.0, obstacles=[ob])
-    with pytest.raises(ParameterError, match=r"no collision-free motion|not reachable"):
+    with pytest.raises(ParameterError) as e:
         check_feasible(sc, manip)
+    assert e.value.code in (PlanFailure.COLLISION, PlanFailure.UNREACHABLE), e.value
 
 
 def test_a_drawn_path_that_needs_a_lead_in_starts_at_the_tip(manip: Manipulator) -> None:

@@ -51,6 +51,9 @@ from drivers.cia402.protocol import (
     MODE_HOMING,
     MODE_IP,
     SW,
+    DriveFault,
+    DriveFaultKind,
+    NmtState,
     State,
     cob_emcy,
     cob_heartbeat,
@@ -71,7 +74,12 @@ __all__ = ["AxisFeedback", "DriveNetwork"]
 
 log = logging.getLogger(__name__)
 
-_NMT_STATES = {0x00: "INITIALISING", 0x04: "STOPPED", 0x05: "OPERATIONAL", 0x7F: "PRE-OPERATIONAL"}
+
+def nmt_label(ax: _Axis) -> str:
+    """An axis's NMT state for people: ``OPERATIONAL``, ``0x12`` (undefined), ``none``."""
+    if ax.nmt is not None:
+        return ax.nmt.label
+    return f"0x{ax.nmt_raw:02X}" if ax.nmt_raw is not None else "none"
 
 
 class _Axis:
@@ -84,8 +92,11 @@ class _Axis:
         self.tpdo_count = 0
         self.heartbeat_ns = 0
         self.heartbeat_away_ns = 0  # the network's away_ns when that heartbeat arrived
-        self.nmt = ""
-        self.fault: str | None = None
+        #: the NMT state of the newest heartbeat (None: none yet, or a value CiA 301 lacks)
+        self.nmt: NmtState | None = None
+        #: its byte as received (None: no heartbeat since the start)
+        self.nmt_raw: int | None = None
+        self.fault: DriveFault | None = None
         self.target_counts = 0
 
 
@@ -134,14 +145,16 @@ class DriveNetwork(Device):
         try:
             sw, pos, torque = decode_tpdo1(bytes(data))
         except ValueError as e:
-            ax.fault = ax.fault or f"malformed TPDO1: {e}"
+            ax.fault = ax.fault or DriveFault(DriveFaultKind.MALFORMED, f"malformed TPDO1: {e}")
             return
         ax.statusword, ax.position_counts, ax.torque = sw, pos, torque
         ax.tpdo_ns = time.monotonic_ns()
         ax.tpdo_count += 1
         if sw & SW.FAULT and ax.fault is None:
             reason = "following error" if sw & SW.FOLLOWING_ERROR else "statusword reports fault"
-            ax.fault = f"drive fault ({reason}, statusword 0x{sw:04X})"
+            ax.fault = DriveFault(
+                DriveFaultKind.STATUSWORD, f"drive fault ({reason}, statusword 0x{sw:04X})"
+            )
 
     def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
         ax = self._by_id[can_id - 0x80]
@@ -149,15 +162,16 @@ class DriveNetwork(Device):
         if code == 0:
             return  # "error reset / no error"
         text = f"{emcy_text(code)} (error register 0x{register:02X})"
-        if ax.fault is None or not ax.fault.startswith("EMCY"):
-            ax.fault = text
+        if ax.fault is None or ax.fault.kind is not DriveFaultKind.EMCY:  # the first EMCY stays
+            ax.fault = DriveFault(DriveFaultKind.EMCY, text, code)
         log.warning("%s: %s", ax.s.name, text)
 
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         ax = self._by_id[can_id - 0x700]
         ax.heartbeat_away_ns = self.away_ns
         ax.heartbeat_ns = time.monotonic_ns()
-        ax.nmt = _NMT_STATES.get(data[0] & 0x7F, f"0x{data[0]:02X}") if data else "?"
+        ax.nmt_raw = data[0] & 0x7F if data else None
+        ax.nmt = NmtState.of(data[0]) if data else None
 
     # --- start-up -----------------------------------------------------------------------------
     def _sdo(self, ax: _Axis, index: int, sub: int, value: int, fmt: str) -> None:
@@ -210,12 +224,12 @@ class DriveNetwork(Device):
         # The heartbeat (every heartbeat_ms) confirms each node is operational.
         deadline = time.monotonic() + 3 * s.heartbeat_timeout_ms / 1000.0
         for ax in self.axes:
-            ax.nmt = ""
-        while not all(ax.nmt == "OPERATIONAL" for ax in self.axes):
+            ax.nmt, ax.nmt_raw = None, None
+        while not all(ax.nmt is NmtState.OPERATIONAL for ax in self.axes):
             if time.monotonic() > deadline:
-                late = next(ax for ax in self.axes if ax.nmt != "OPERATIONAL")
+                late = next(ax for ax in self.axes if ax.nmt is not NmtState.OPERATIONAL)
                 raise DeviceFaultError(
-                    late.s.name, f"did not report operational (heartbeat: {late.nmt or 'none'})"
+                    late.s.name, f"did not report operational (heartbeat: {nmt_label(late)})"
                 )
             time.sleep(0.001)
         # One SYNC so each drive reports where it stands before the first set-point.
@@ -381,9 +395,10 @@ class DriveNetwork(Device):
         self._transmit(self._cw, targets)
 
     # --- supervision --------------------------------------------------------------------------
-    def fault(self) -> tuple[str, str] | None:
-        """(drive name, reason) of the first drive in fault, else None. Checks the heartbeat
-        age and the TPDO1 answers to the SYNCs sent since the last call."""
+    def fault(self) -> tuple[str, DriveFault] | None:
+        """(drive name, its fault: kind and text) of the first drive in fault, else None.
+        Checks the heartbeat age and the TPDO1 answers to the SYNCs sent since the last
+        call."""
         now = time.monotonic_ns()
         period_ns = self.settings.heartbeat_ms * 1_000_000
         feedback_ns = self.settings.feedback_timeout_ms * 1e6
@@ -402,10 +417,13 @@ class DriveNetwork(Device):
         for ax in self.axes:
             away_ns = self.away_ns - ax.heartbeat_away_ns  # since that heartbeat arrived
             if ax.fault is None and ax.heartbeat_ns and now - ax.heartbeat_ns - away_ns > limit_ns:
-                ax.fault = f"heartbeat lost (none for {(now - ax.heartbeat_ns) / 1e6:.0f} ms"
-                ax.fault += f", {away_ns / 1e6:.0f} ms of it the master away)" if away_ns else ")"
-            if ax.fault is None and ax.nmt and ax.nmt != "OPERATIONAL":
-                ax.fault = f"NMT state {ax.nmt} (not operational)"
+                text = f"heartbeat lost (none for {(now - ax.heartbeat_ns) / 1e6:.0f} ms"
+                text += f", {away_ns / 1e6:.0f} ms of it the master away)" if away_ns else ")"
+                ax.fault = DriveFault(DriveFaultKind.HEARTBEAT, text)
+            if ax.fault is None and ax.nmt_raw is not None and ax.nmt is not NmtState.OPERATIONAL:
+                ax.fault = DriveFault(
+                    DriveFaultKind.NMT, f"NMT state {nmt_label(ax)} (not operational)"
+                )
             nid = ax.s.node_id
             waiting = ax.tpdo_count == self._tpdo_at_sync.get(nid, ax.tpdo_count)
             since = self._waiting_since.get(nid)
@@ -419,8 +437,9 @@ class DriveNetwork(Device):
                 and unanswered >= 3  # a stall of this process sends few SYNCs; a dead drive many
                 and now - since > feedback_ns
             ):
-                ax.fault = (
-                    f"no TPDO1 for {(now - since) / 1e6:.0f} ms ({unanswered} SYNCs unanswered)"
+                ax.fault = DriveFault(
+                    DriveFaultKind.FEEDBACK,
+                    f"no TPDO1 for {(now - since) / 1e6:.0f} ms ({unanswered} SYNCs unanswered)",
                 )
             if ax.fault is not None:
                 return ax.s.name, ax.fault
@@ -434,7 +453,8 @@ class DriveNetwork(Device):
         found = self.fault()
         if found is not None:
             self._cw = int(CW.DISABLE_VOLTAGE)
-            raise DeviceFaultError(*found)
+            name, fault = found
+            raise DeviceFaultError(name, fault.text, str(fault.kind))
 
     def feedback(self, indices: Sequence[int] | None = None) -> list[AxisFeedback]:
         """The newest TPDO1 of the drives ``indices`` (default: all, in :attr:`axes` order);

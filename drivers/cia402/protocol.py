@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import enum
 import struct
+from dataclasses import dataclass
 
 from drivers.types import State
 
@@ -68,6 +69,51 @@ def cob_heartbeat(node_id: int) -> int:
 MODE_IP = 7  # interpolated position
 MODE_CSP = 8  # cyclic synchronous position
 MODE_HOMING = 6
+
+
+class NmtState(enum.IntEnum):
+    """A node's NMT state as its heartbeat reports it (CiA 301, the low 7 bits of byte 0)."""
+
+    INITIALISING = 0x00  # the boot-up message
+    STOPPED = 0x04
+    OPERATIONAL = 0x05
+    PRE_OPERATIONAL = 0x7F
+
+    @property
+    def label(self) -> str:
+        """As CiA 301 writes it (``PRE-OPERATIONAL``)."""
+        return self.name.replace("_", "-")
+
+    @classmethod
+    def of(cls, byte: int) -> NmtState | None:
+        """The state a heartbeat byte names, or None for a value CiA 301 does not define."""
+        try:
+            return cls(byte & 0x7F)
+        except ValueError:
+            return None
+
+
+class DriveFaultKind(enum.StrEnum):
+    """What a drive's fault is (decided on by code; the text is for people)."""
+
+    EMCY = "emcy"  # an emergency frame (its error code in ``DriveFault.emcy_code``)
+    STATUSWORD = "statusword"  # the statusword's fault bit
+    HEARTBEAT = "heartbeat"  # no heartbeat within the consumer time
+    NMT = "nmt"  # a heartbeat saying the node is not operational
+    FEEDBACK = "feedback"  # SYNCs unanswered (no TPDO1)
+    MALFORMED = "malformed"  # a TPDO1 that does not decode
+
+
+@dataclass(frozen=True)
+class DriveFault:
+    """A drive's fault: its kind, the text for people, the EMCY code when it was one."""
+
+    kind: DriveFaultKind
+    text: str
+    emcy_code: int | None = None
+
+    def __str__(self) -> str:
+        return self.text
 
 
 class CW(enum.IntEnum):

@@ -27,6 +27,7 @@ import numpy as np
 
 from core.contact import ExternalLoads
 from core.controller import Controller, ControlStep
+from core.errors import PlanFailure
 from core.fbg import LoopSensor
 from core.force import ForceEstimate, TipForceEstimator
 from core.obstacles import CriticalPoint, Obstacle, critical_point, obstacle_name
@@ -176,13 +177,13 @@ def testbed_preview(
         1000.0 * (time.perf_counter() - t0),
     )
     if collided and mode != "cl-noa":
-        out.ok, out.fail_s_mm = False, touch_s
+        out.ok, out.fail_s_mm, out.code = False, touch_s, PlanFailure.CONTACT
         out.error = (
             f"trajectory: on the testbed's friction model the shaft touches the obstacle "
             f"{touched} {touch_s:.0f} mm along the path"
         )
     elif err_max > bound and mode != "ol":
-        out.ok, out.fail_s_mm = False, s_at_max
+        out.ok, out.fail_s_mm, out.code = False, s_at_max, PlanFailure.FRICTION
         out.error = (
             f"trajectory: on the testbed's friction model the tracking error reaches "
             f"{err_max:.1f} mm {s_at_max:.0f} mm along the path (at most {bound:g} mm: "
