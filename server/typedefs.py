@@ -68,6 +68,7 @@ def jsdoc(model: type[BaseModel] = Telemetry) -> str:
     the list of its fields."""
     schema = model.model_json_schema()
     out = [
+        "// @ts-check",
         "// Generated from server/rt/protocol.py (Snapshot) by `python -m server.typedefs`: do not",
         "// edit. tests/test_typedefs.py fails when this file and the model disagree.",
         "",

@@ -1,3 +1,4 @@
+// @ts-check
 // REST and WebSocket access to the Tendril server. Every failed request becomes an ApiError whose
 // message is the server's own words (FastAPI's 422 details are flattened to "field: reason").
 
@@ -40,7 +41,9 @@ export class Api {
     this.secret = null; // issued by the server to this client (its WebSocket hello)
   }
 
+  /** @param {boolean} json @returns {Record<string, string>} */
   headers(json) {
+    /** @type {Record<string, string>} */
     const h = {};
     if (json) h["Content-Type"] = "application/json";
     if (this.clientId) h["X-Tendril-Client"] = this.clientId;
@@ -49,7 +52,9 @@ export class Api {
     return h;
   }
 
+  /** @param {string} method @param {string} path @param {unknown} [body] */
   async call(method, path, body) {
+    /** @type {RequestInit} */
     const init = { method, headers: this.headers(body !== undefined) };
     if (body !== undefined) init.body = JSON.stringify(body);
     let r;

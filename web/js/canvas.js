@@ -1,3 +1,4 @@
+// @ts-check
 // The x–z drawing canvas, at true scale (one scale for both axes), base frame: x right, z up
 // (along the undeflected backbone). Waypoints and obstacles are drawn and edited here; the live
 // (or replayed) measured and model backbones, reference point and critical point are drawn over.
@@ -58,6 +59,7 @@ export class XZCanvas {
     this.dirty = true;
   }
 
+  /** mm (x, z) → canvas px. @param {number[]} p @returns {[number, number]} */
   toPx([x, z]) { return [this.ox + x * this.scale, this.oy - z * this.scale]; }
   toMm(px, py) { return [(px - this.ox) / this.scale, (this.oy - py) / this.scale]; }
   event(e) {

@@ -1,3 +1,4 @@
+// @ts-check
 // The redraw scheduler: one region of the page (plots, x–z canvas, status bar) per animation
 // frame, each at its rate, none starved; the rates the tests and `tendril bench page` read.
 
@@ -46,6 +47,8 @@ function render(now) {
   }
   if (now - lastRate >= 1000) regionRates(now);
 }
+// Each region's draw: whether it drew (a region with nothing new draws nothing and says so).
+/** @param {number} now @returns {boolean} */
 function drawPlots(now) {
   const t0 = performance.now();
   for (const p of Object.values(plots)) p?.draw();
@@ -55,17 +58,21 @@ function drawPlots(now) {
     lastLabels = now;
     for (const p of Object.values(plots)) p?.label();
   }
+  return true;
 }
+/** @returns {boolean} */
 function drawCanvas() {
   const t1 = performance.now();
   if (!canvas.draw()) return false;
   stats.canvasMs = 0.9 * (stats.canvasMs || 0) + 0.1 * (performance.now() - t1);
   return true;
 }
+/** @param {number} now @returns {boolean} */
 function drawStatus(now) {
   page.refreshButtons();
   $("rec").classList.toggle("dim", Math.floor(now / 600) % 2 === 1);
   page.renderStatus();
+  return true;
 }
 // each region's redraws a second, the page's frames and telemetry (shown above the plots; read
 // by the tests and `tendril bench page`)
@@ -86,7 +93,9 @@ function regionRates(now) {
     `plots ${stats.plotHz.toFixed(0)} · x–z ${stats.canvasHz.toFixed(0)} · status ${stats.statusHz.toFixed(0)} · telemetry ${stats.telemetryHz.toFixed(0)} /s`,
   );
   stats.windowSamples = Math.max(...Object.values(plots).filter(Boolean).map((p) => p.size));
-  if (performance.memory) stats.heapMB = performance.memory.usedJSHeapSize / 2 ** 20;
+  // Chromium's non-standard heap figure (absent elsewhere)
+  const memory = /** @type {{memory?: {usedJSHeapSize: number}}} */ (/** @type {unknown} */ (performance)).memory;
+  if (memory) stats.heapMB = memory.usedJSHeapSize / 2 ** 20;
   throttle3d.adapt(stats.frameHz, dt);
 }
 /** Starts the page's redraws. */

@@ -1,3 +1,4 @@
+// @ts-check
 // The live plots: one LivePlot per panel, a telemetry frame's rows for each, and their controls
 // (the window, Pause/Live).
 
@@ -94,7 +95,7 @@ export function clearPlots() {
 }
 
 $("window").onchange = (e) => {
-  windowSetting.s = Number(e.target.value);
+  windowSetting.s = Number(/** @type {HTMLInputElement} */ (e.target).value);
   for (const p of Object.values(plots)) p?.setWindow(windowSetting.s);
   if (ui.replay) page.seek(ui.replay.index);
 };

@@ -1,9 +1,10 @@
+// @ts-check
 // The Tendril console page: wires the server (REST + one WebSocket) to the panels. No build step.
 // Its parts: state.js (what the page knows, messages), liveplots.js, plan.js (the x–z canvas and
 // the plan), replay.js (sessions and replay), frames.js (the redraw scheduler).
 
 import { ApiError, Link, viserUrl } from "./api.js";
-import { $, setClass, setText } from "./dom.js";
+import { $, all, setClass, setText } from "./dom.js";
 import { startFrames } from "./frames.js";
 import { makeShapePlots, plots, pushFrame } from "./liveplots.js";
 import { canvas, syncPlan } from "./plan.js";
@@ -73,11 +74,11 @@ function refreshButtons(stateOverride) {
   };
   for (const [id, on] of Object.entries(enable)) $(id).disabled = !on;
   document.querySelector(".cmd-label").classList.toggle("disabled", !enable["load-file"]);
-  for (const b of document.querySelectorAll("[data-mode]")) {
+  for (const b of all("[data-mode]")) {
     b.disabled = !(can && allows("mode"));
     b.classList.toggle("on", b.dataset.mode === (ui.latest?.mode || "cl"));
   }
-  for (const b of document.querySelectorAll("#presets button")) b.disabled = !enable["load-file"];
+  for (const b of all("#presets button")) b.disabled = !enable["load-file"];
   $("take").disabled = !ui.connected || iControl();
   $("release").disabled = !iControl();
   $("stop").disabled = !ui.connected;
@@ -281,7 +282,7 @@ $("tare").onclick = () => command("calibration/tare");
 $("home").onclick = () => command("calibration/home");
 $("straighten").onclick = () => command("straighten");
 $("stop").onclick = stop;
-for (const b of document.querySelectorAll("[data-mode]")) b.onclick = () => setMode(b.dataset.mode);
+for (const b of all("[data-mode]")) b.onclick = () => setMode(b.dataset.mode);
 $("take").onclick = () =>
   run(async () => {
     const force = !!ui.controller && ui.controller !== ui.me;
@@ -332,8 +333,9 @@ $("save").onclick = () =>
     setTimeout(() => URL.revokeObjectURL(url), 10_000);
   });
 $("load-file").onchange = async (e) => {
-  const file = e.target.files[0];
-  e.target.value = "";
+  const input = /** @type {HTMLInputElement} */ (e.target);
+  const file = input.files[0];
+  input.value = "";
   if (!file) return;
   let data;
   try {
@@ -349,9 +351,9 @@ $("load-file").onchange = async (e) => {
     syncPlan(true);
   }
 };
-for (const b of document.querySelectorAll("[data-tab]")) {
+for (const b of all("[data-tab]")) {
   b.onclick = () => {
-    for (const o of document.querySelectorAll("[data-tab]")) o.classList.toggle("on", o === b);
+    for (const o of all("[data-tab]")) o.classList.toggle("on", o === b);
     $("tab-sessions").hidden = b.dataset.tab !== "sessions";
     $("tab-events").hidden = b.dataset.tab !== "events";
   };
@@ -406,7 +408,7 @@ async function init() {
   const url3d = ui3d.viser_path ? viserUrl(ui3d.viser_path) : null;
   const query3d = new URLSearchParams(location.search).get("view3d");
   let show3d = query3d !== null ? query3d !== "0" : localStorage.getItem("tendril.view3d") !== "off";
-  $("viser").addEventListener("load", () => throttle3d.attach($("viser").contentWindow));
+  $("viser").addEventListener("load", () => throttle3d.attach(/** @type {HTMLIFrameElement} */ (document.getElementById("viser")).contentWindow));
   const apply3d = () => {
     if (throttle3d.suspended) {
       if (!show3d) throttle3d.resume(null); // hidden: no longer paused either

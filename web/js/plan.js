@@ -1,8 +1,9 @@
+// @ts-check
 // The x–z canvas and the plan on it: the drawn path (previewed as it is drawn, applied), the
 // obstacles (added, moved, given a velocity, deleted) and the plan as the server holds it.
 
 import { XZCanvas } from "./canvas.js";
-import { $ } from "./dom.js";
+import { $, all } from "./dom.js";
 import { api, drawMsg, iControl, page, run, ui } from "./state.js";
 
 let previewTimer = null;
@@ -142,10 +143,10 @@ export async function syncPlan(force = false) {
   canvas.dirty = true;
 }
 
-for (const b of document.querySelectorAll("[data-tool]")) {
+for (const b of all("[data-tool]")) {
   b.onclick = () => {
     canvas.tool = b.dataset.tool;
-    for (const o of document.querySelectorAll("[data-tool]")) o.classList.toggle("on", o === b);
+    for (const o of all("[data-tool]")) o.classList.toggle("on", o === b);
   };
 }
 $("kind").onchange = $("speed").onchange = () => preview();

@@ -1,3 +1,4 @@
+// @ts-check
 // Live plots on uPlot with a sliding time window. Each plot keeps a fixed-capacity ring of samples
 // (memory does not grow with the run's length) and redraws only when new samples came in.
 
@@ -7,7 +8,7 @@ import uPlot from "../vendor/uplot/uPlot.esm.js";
 // top rate) plus a margin: memory is bounded by the window, never by the run's length, and a paused
 // plot scrolls back one whole window before the one it shows.
 export const windowSetting = { s: 10 };
-const capacity = (s) => Math.ceil(2 * s * 62);
+export const capacity = (s) => Math.ceil(2 * s * 62);
 
 // All plots follow one view: live (the newest window) or paused at an end time (scrolled back with
 // the wheel, within what the rings hold). The page owns it; the plots read it.
@@ -20,7 +21,7 @@ export function setView(paused, t1 = null) {
 
 // Fixed capacity; each sample is written twice (at i and i + cap) so the newest n samples are always
 // one contiguous slice.
-class Ring {
+export class Ring {
   constructor(cap, columns) {
     this.cap = cap;
     this.cols = Array.from({ length: columns }, () => new Array(2 * cap).fill(null));
@@ -69,15 +70,16 @@ class Ring {
   }
   /** Samples [a, b) (offsets from the oldest held), oldest first; with ``stride`` k > 1 only those
    * whose global index is a multiple of k, and the last: the kept samples do not change as the
-   * window slides, so a decimated line does not shimmer. */
+   * window slides, so a decimated line does not shimmer.
+   * @returns {uPlot.AlignedData} the x column, then one column per series */
   view(stride = 1, a = 0, b = this.n) {
     const start = this.start + a, n = b - a;
-    if (stride <= 1) return this.cols.map((c) => c.slice(start, start + n));
+    if (stride <= 1) return /** @type {uPlot.AlignedData} */ (this.cols.map((c) => c.slice(start, start + n)));
     const first = this.total - this.n + a;
     const idx = [];
     for (let j = (stride - (first % stride)) % stride; j < n; j += stride) idx.push(start + j);
     if (n > 0 && idx[idx.length - 1] !== start + n - 1) idx.push(start + n - 1);
-    return this.cols.map((c) => idx.map((i) => c[i]));
+    return /** @type {uPlot.AlignedData} */ (this.cols.map((c) => idx.map((i) => c[i])));
   }
 }
 
@@ -85,15 +87,25 @@ class Ring {
 const yAxisSize = (u, values) => (values ? Math.max(44, Math.ceil(Math.max(...values.map((v) => String(v).length)) * 6.6 + 16)) : 44);
 const AXIS = { stroke: "#8a9bb0", grid: { stroke: "#223041", width: 1 }, ticks: { stroke: "#263241" }, size: 36, font: "11px system-ui" };
 
+/**
+ * A plot's description.
+ * ``limits``: values drawn as red dashed lines (a bound the loop enforces) when in view;
+ * ``bands``: [upper, lower, fill] series pairs (1-based) shaded between (a ±2σ band);
+ * ``rangeWith``: values the y range always includes (0 and a limit, say); ``hideValues`` /
+ * ``hideValuesAfter``: no live value in the title (for every series / from that index on).
+ * @typedef {{
+ *   title: string, unit: string,
+ *   series: {label: string, color: string, dash?: number[], width?: number}[],
+ *   minSpan?: number, band?: () => number|null, decimals?: number,
+ *   limits?: () => number[], rangeWith?: () => number[],
+ *   bands?: [number, number, string][], hideValues?: boolean, hideValuesAfter?: number,
+ * }} PlotSpec
+ */
+
 export class LivePlot {
   /**
    * @param {HTMLElement} el
-   * @param {{title: string, unit: string, series: {label: string, color: string, dash?: number[]}[],
-   *          minSpan?: number, band?: () => number|null, decimals?: number,
-   *          limits?: () => number[], rangeWith?: () => number[]}} spec
-   *   ``limits``: values drawn as red dashed lines (a bound the loop enforces) when in view;
-   *   ``bands``: [upper, lower, fill] series pairs (1-based) shaded between (a ±2σ band);
-   *   ``rangeWith``: values the y range always includes (0 and a limit, say).
+   * @param {PlotSpec} spec
    */
   constructor(el, spec) {
     this.spec = spec;
@@ -162,7 +174,7 @@ export class LivePlot {
         setCursor: [(u) => this.hover(u)],
       },
     };
-    this.u = new uPlot(opts, this.ring.view(), area);
+    this.u = new uPlot(/** @type {uPlot.Options} */ (/** @type {unknown} */ (opts)), this.ring.view(), area);
     this.hovering = false;
     // the wheel scrolls all plots back (or forward) through what the rings hold; it pauses them
     area.addEventListener("wheel", (e) => {
@@ -261,7 +273,8 @@ export class LivePlot {
     const px = Math.max(this.u.bbox.width, 50);
     const n = b - a;
     const stride = n > px ? Math.ceil(n / px) : 1;
-    this.u.batch(() => this.u.setData(this.ring.view(stride, a, b))); // drawn now, not in a microtask
+    // drawn now, not in a microtask
+    this.u.batch(() => this.u.setData(this.ring.view(stride, a, b)));
     return true;
   }
 

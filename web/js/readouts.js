@@ -1,3 +1,4 @@
+// @ts-check
 // The readouts under the run controls: insertion, bends and the top tension against their
 // ranges, as bars (written at the status bar's rate, only what changed).
 

@@ -1,3 +1,4 @@
+// @ts-check
 // The recorded sessions and their replay: the list (download, delete, replay), the scrubber
 // with the session's events on it, playback, and the frame shown in the 3-D view.
 
@@ -20,7 +21,7 @@ export function startReplay(rep) {
   ui.replay = { ...rep, index: rep.frames.length - 1, playing: false, sentAt: 0 };
   $("replay-bar").hidden = false;
   const s = $("scrub");
-  s.max = rep.frames.length - 1;
+  s.max = String(rep.frames.length - 1);
   s.value = s.max;
   scrubMarks(rep);
   if (rep.plan) {
@@ -94,7 +95,7 @@ export function exitReplay() {
   page.refreshButtons();
 }
 
-$("scrub").oninput = (e) => seek(Number(e.target.value));
+$("scrub").oninput = (e) => seek(Number(/** @type {HTMLInputElement} */ (e.target).value));
 $("replay-exit").onclick = exitReplay;
 $("replay-play").onclick = () => {
   const r = ui.replay;

@@ -1,3 +1,4 @@
+// @ts-check
 // The sessions table: every recorded session with its metadata, download (.mcap), replay, delete.
 
 const size = (b) => (b > 2 ** 20 ? `${(b / 2 ** 20).toFixed(1)} MB` : `${(b / 1024).toFixed(0)} kB`);

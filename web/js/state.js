@@ -1,3 +1,4 @@
+// @ts-check
 // The page's shared state: the API client, what the page knows (ui), the numbers the tests read
 // (stats), its messages and alarms, and `page`, the parts the other modules provide.
 
@@ -53,6 +54,12 @@ export function drawMsg(text, kind = "") {
   m.title = text; // the whole of it (the box holds two lines)
   m.className = `msg ${kind}`;
 }
+/**
+ * Run ``fn`` (an API call), keep the commands the answer says are taken now, and show a
+ * refusal (a toast, or ``where``: the panel's message line).
+ * @param {() => Promise<any>} fn
+ * @param {(text: string, kind?: string) => void} [where]
+ */
 export async function run(fn, where = toast) {
   try {
     const res = await fn();
@@ -82,7 +89,7 @@ export function renderAlarms() {
     el.title = a.message;
     el.innerHTML = `<b>${a.severity}</b><span></span><button title="acknowledge">ack</button>`;
     el.children[1].textContent = `${utcTime(a.at)} ${a.message}`;
-    el.lastChild.onclick = () => {
+    /** @type {HTMLElement} */ (el.lastChild).onclick = () => {
       ui.alarms = ui.alarms.filter((x) => x.id !== a.id);
       renderAlarms();
     };

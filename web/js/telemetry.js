@@ -1,3 +1,4 @@
+// @ts-check
 // Generated from server/rt/protocol.py (Snapshot) by `python -m server.typedefs`: do not
 // edit. tests/test_typedefs.py fails when this file and the model disagree.
 

@@ -1,3 +1,4 @@
+// @ts-check
 // The embedded 3-D view's pacing (same origin: it comes through /viser/), and its pause on a
 // starved page. The page gives it its stats, the Space handler and the event log.
 
