@@ -46,6 +46,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -57,9 +58,11 @@ from core.reduced import ReducedModel
 from core.so3 import Array, CArray
 from core.tendons import TendonModel, TendonSolution
 
-__all__ = ["MODES", "ControlStep", "Controller", "damping_sq", "dls_inverse", "sns_solve"]
+__all__ = ["MODES", "ControlStep", "Controller", "Mode", "damping_sq", "dls_inverse", "sns_solve"]
 
-MODES = ("ol", "cl", "cl-noa")
+#: open loop, closed loop, closed loop without avoidance (§VI-C's three runs)
+Mode = Literal["ol", "cl", "cl-noa"]
+MODES: tuple[Mode, ...] = get_args(Mode)
 
 
 @dataclass(frozen=True)

@@ -44,14 +44,17 @@ from server.plan import (
 from server.rt.protocol import (
     OP_STATES,
     RATE_RANGE_HZ,
+    EventKind,
     Heartbeat,
+    InterlockCause,
     LoopLimits,
+    LoopState,
     Refusal,
     SetPlan,
     Stop,
     command_for,
 )
-from server.rt.supervisor import LOOP_EXIT, CommandError, LoopProcess
+from server.rt.supervisor import LoopProcess
 from server.sessions import SessionStore, interlock_limits, session_start
 
 __all__ = ["Caller", "Console", "ConsoleSettings", "Forbidden", "Refused", "check_runnable"]
@@ -168,17 +171,17 @@ class Console:
                     self.loop = self._start_loop()
                 except RuntimeError as e2:
                     self.loop_error = f"{why}; nor with the last good one: {e2}"
-                    self._event("fault", self.loop_error, "error")
+                    self._event(EventKind.FAULT, self.loop_error, "error")
                     raise Refused(f"configuration refused: {self.loop_error}; reset") from e2
                 self.loop_error = None
-                self._event("config", f"{why}; rolled back to the last good one", "warning")
+                self._event(EventKind.CONFIG, f"{why}; rolled back to the last good one", "warning")
                 raise Refused(
                     f"configuration refused: {why}; the last good configuration runs again"
                 ) from e
             self.loop_error = None
             self.plan = empty_plan(new)
             self._path, self.plan_error, self._checked = None, None, None
-        self._event("config", "configuration applied; loop restarted; plan cleared")
+        self._event(EventKind.CONFIG, "configuration applied; loop restarted; plan cleared")
         return {"manipulator": new.to_dict()}
 
     # --- the loop --------------------------------------------------------------------------------
@@ -199,7 +202,7 @@ class Console:
             self.plan = empty_plan(self.manip)
             self._path, self.plan_error = None, None
         self.store.finish("fault", "the real-time loop process ended")
-        self._event("reset", "a new real-time loop started; plan cleared (load it again)")
+        self._event(EventKind.RESET, "a new real-time loop started; plan cleared (load it again)")
         return {"state": "idle"}
 
     def limits(self) -> LoopLimits:
@@ -239,14 +242,18 @@ class Console:
         # still in it (the closing thread below raced it and won, seen in a replay)
         self.events.append(ev)
         self.store.record_event(ev)
-        if ev.get("kind") in ("stopped", "fault") or ev.get("cause") == LOOP_EXIT:
+        kind = ev.get("kind")
+        if (
+            kind in (LoopState.STOPPED, LoopState.FAULT)
+            or ev.get("cause") == InterlockCause.LOOP_EXIT
+        ):
             self._stops += 1  # motion stopped: whatever was in flight applies nothing
-        if ev.get("kind") == "completed":
+        if kind == EventKind.COMPLETED:
             # the run is done (the pose held): its session closes as completed
             threading.Thread(
                 target=self.store.finish, args=("completed", ev["message"]), daemon=True
             ).start()
-        if ev.get("cause") == LOOP_EXIT:
+        if ev.get("cause") == InterlockCause.LOOP_EXIT:
             # the loop is gone: motion has stopped with it; the state says so (not the last
             # tick's "running"), with this cause (not an older one), the session closes as a
             # fault, reset starts a new loop
@@ -259,8 +266,8 @@ class Console:
         for fn in list(self.listeners):
             fn("event", ev)
 
-    def _event(self, kind: str, message: str, severity: str = "info") -> None:
-        self._on_event({"kind": kind, "message": message, "severity": severity})
+    def _event(self, kind: EventKind, message: str, severity: str = "info") -> None:
+        self._on_event({"kind": str(kind), "message": message, "severity": severity})
 
     # --- control (server.lease) ------------------------------------------------------------------
 
@@ -332,22 +339,22 @@ class Console:
             try:
                 answer = self.loop.command(command)
                 break
-            except CommandError as e:
+            except Refused as e:
                 # armed, the drives first ramp to the start pose: start waits for it
-                moving = e.code == Refusal.STILL_MOVING
+                moving = e.refusal == Refusal.STILL_MOVING
                 if op == "start" and moving and time.monotonic() < deadline:
                     time.sleep(0.05)
                     continue
-                raise Refused(str(e), refusal=e.code) from e
+                raise
         data = {**answer.data, "state": str(answer.state)}
         if op == "tare":
             store_calibration(self.calibration_file, answer.data)
             # the console's manipulator takes the tare too: a later configuration change
             # (the loop restarted with self.manip) and every session's metadata keep it
             self.manip = with_stored_calibration(self.manip, self.calibration_file)
-            self._event("calibration", "FBG reference wavelengths tared and stored")
+            self._event(EventKind.CALIBRATION, "FBG reference wavelengths tared and stored")
         elif op == "home":
-            self._event("calibration", "drives homed: positions zeroed")
+            self._event(EventKind.CALIBRATION, "drives homed: positions zeroed")
         if op == "insertion":
             self.plan["insertion_mm"] = float(args["insertion_mm"])
         if op in ("insertion", "mode"):
@@ -429,9 +436,9 @@ class Console:
             return
         plan, error = joint_plan(self.manip, self._path, self.plan["insertion_mm"], obstacles)
         if error is not None and error != self.plan_error:
-            self._event("plan", f"the applied path cannot be run: {error}", "warning")
+            self._event(EventKind.PLAN, f"the applied path cannot be run: {error}", "warning")
         self.plan_error = error
-        with contextlib.suppress(CommandError):
+        with contextlib.suppress(Refused):
             self.loop.command(SetPlan(plan))
 
     def _obstacles(self) -> tuple[Any, ...]:
@@ -579,7 +586,7 @@ class Console:
     def close(self) -> None:
         state = self.latest["state"] if self.latest else "idle"
         if self.loop.alive and state in ("armed", "running"):
-            with contextlib.suppress(CommandError):
+            with contextlib.suppress(Refused):
                 self.loop.command(Stop("server shutdown"))
         self.loop.close()
         self.store.finish("shutdown", f"server shut down while {state}")

@@ -1,7 +1,11 @@
-"""The console's refusals, as the edge maps them: :class:`Refused` (409 / 422 / 404, with the
-loop's refusal code when it was the loop's) and :class:`Forbidden` (403)."""
+"""The server's refusals, as the edge maps them: :class:`Refused` (409 / 422 / 404, with its
+code) and :class:`Forbidden` (403). One refusal for the loop, its supervisor and the console:
+the loop raises it with its :class:`~server.rt.protocol.Refusal` code, the reply carries the
+code across the pipe, the supervisor raises it again, the edge answers it."""
 
 from __future__ import annotations
+
+from server.rt.protocol import Refusal
 
 __all__ = ["Forbidden", "Refused"]
 
@@ -14,7 +18,7 @@ class Refused(Exception):  # noqa: N818 - maps to HTTP 409 / 422
         message: str,
         status: int = 409,
         fail_s_mm: float | None = None,
-        refusal: str | None = None,
+        refusal: Refusal | str | None = None,
         kind: str | None = None,
     ) -> None:
         super().__init__(message)
@@ -27,7 +31,15 @@ class Refused(Exception):  # noqa: N818 - maps to HTTP 409 / 422
         #: what kind of refusal, for software (``server.rt.protocol.Refusal``: the loop's
         #: codes, ``no_loop`` / ``no_answer``, and ``not_found`` for every 404), in the
         #: answer's ``refusal``
-        self.refusal = refusal or ("not_found" if status == 404 else None)
+        self.refusal: Refusal | None = (
+            Refusal(refusal)
+            if refusal
+            else Refusal.NOT_FOUND
+            if status == 404
+            else Refusal.REFUSED
+            if status == 409
+            else None
+        )
 
 
 class Forbidden(Exception):  # noqa: N818 - maps to HTTP 403

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from server.errors import Forbidden, Refused
+from server.rt.protocol import EventKind
 
 __all__ = ["Caller", "ControlLease", "Forbidden"]
 
@@ -126,14 +127,14 @@ class ControlLease:
         taken = (
             f" (taken from {self.display_name(before)})" if before not in (None, client.id) else ""
         )
-        self._say("control", f"{self.display_name(client.id)} holds control{taken}")
+        self._say(EventKind.CONTROL, f"{self.display_name(client.id)} holds control{taken}")
         return client
 
     def release(self, client: Caller) -> None:
         with self._lock:
             if self.controller == client.id and self.authentic(client):
                 self.controller = None
-                self._say("control", f"{self.display_name(client.id)} released control")
+                self._say(EventKind.CONTROL, f"{self.display_name(client.id)} released control")
 
     def drop(self, client: Caller, grace_s: float) -> None:
         """A client went away (its socket closed): it is kept ``grace_s`` for a reconnect to
@@ -146,7 +147,7 @@ class ControlLease:
             held = self.controller == client.id
         if held:
             self._say(
-                "control",
+                EventKind.CONTROL,
                 f"{self.display_name(client.id)}'s connection dropped: control kept for "
                 f"{grace_s:g} s for it to reconnect",
                 "warning",
@@ -165,7 +166,7 @@ class ControlLease:
                 self.controller = None
         if held:
             self._say(
-                "control",
+                EventKind.CONTROL,
                 f"{self.display_name(client.id)} did not reconnect in time: control released",
                 "warning",
             )
@@ -184,5 +185,5 @@ class ControlLease:
             held = self.controller == old.id
         self.forget(fresh.id)
         if held:
-            self._say("control", f"{self.display_name(old.id)} reconnected: control kept")
+            self._say(EventKind.CONTROL, f"{self.display_name(old.id)} reconnected: control kept")
         return old

@@ -30,7 +30,7 @@ from recordings.writer import SessionRecorder
 from server.channels import CHANNELS
 from server.errors import Refused
 from server.messages import SessionInfo
-from server.rt.protocol import LoopLimits
+from server.rt.protocol import EventKind, LoopLimits
 
 __all__ = ["ID_PATTERN", "SessionStore", "interlock_limits", "session_start"]
 
@@ -108,7 +108,7 @@ class SessionStore:
             self.uid = uid
             self._reset_counts()
             (self.dir / f"{uid}.json").write_text(json.dumps({**meta, "active": True}))
-        self._say("session", f"recording session {uid}")
+        self._say(EventKind.SESSION, f"recording session {uid}")
         return uid
 
     def finish(self, exit_status: str, reason: str) -> None:
@@ -125,7 +125,7 @@ class SessionStore:
         meta = rec.finish(exit_status, reason)
         meta.pop("config", None)
         (self.dir / f"{uid}.json").write_text(json.dumps({**meta, "active": False}))
-        self._say("session", f"session {uid} finished ({exit_status})")
+        self._say(EventKind.SESSION, f"session {uid} finished ({exit_status})")
 
     def list(self) -> list[SessionInfo]:
         out = []

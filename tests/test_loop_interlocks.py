@@ -18,8 +18,16 @@ from drivers.cia402.roles import CanopenAxes
 from drivers.config import DeviceSettings
 from drivers.devices import open_devices
 from drivers.sim.rig import SimRig
+from server.rt.envelope import kind_of, payload_of
 from server.rt.loop import RealtimeLoop
-from server.rt.protocol import Command, Heartbeat, LoopLimits, command_for
+from server.rt.protocol import (
+    Command,
+    EventKind,
+    Heartbeat,
+    LoopLimits,
+    LoopState,
+    command_for,
+)
 from tests.loop_helpers import wave_path
 
 RATE_HZ = 100.0
@@ -37,7 +45,7 @@ class Harness:
         self.dev.tendons.home()
         self.out: list[tuple[str, Any]] = []
         self.loop = RealtimeLoop(
-            self.manip, self.dev, lambda kind, p: self.out.append((kind, p)), limits
+            self.manip, self.dev, lambda m: self.out.append((kind_of(m), payload_of(m))), limits
         )
         self.t_next = time.monotonic_ns()
         self._cid = 0
@@ -255,7 +263,11 @@ def test_a_run_ends_in_done_holding_its_pose(rig: Any) -> None:
         if rig.loop.state != "running":
             break
     assert rig.loop.state == "done", rig.loop.reason
-    assert [p for k, p in rig.out if k == "event" and p["kind"] == "completed"]
+    assert [p for k, p in rig.out if k == "event" and p["kind"] == EventKind.COMPLETED]
+    # every event the loop sent is of a kind software can decide on (an EventKind, or a
+    # state's name for a state change), never free text
+    kinds = {p["kind"] for k, p in rig.out if k == "event"}
+    assert kinds <= {str(e) for e in EventKind} | {str(s) for s in LoopState}, kinds
     t_end = rig.loop.t_run_s
     assert t_end == pytest.approx(path.duration_s, abs=1.5 / RATE_HZ)
     rig.tick(30)

@@ -14,7 +14,8 @@ from core.obstacles import Obstacle, critical_point_xz, obstacle_name
 from core.params import ControlSettings, FBGLayout, Manipulator
 from core.reduced import ReducedModel
 from core.trajectory import TimedPath
-from server.rt.protocol import Interlock, LoopLimits, LoopRefused, Phase, Refusal
+from server.errors import Refused
+from server.rt.protocol import Interlock, LoopLimits, Phase, Refusal
 from server.rt.protocol import InterlockCause as C
 
 __all__ = [
@@ -46,11 +47,11 @@ _RAMP_SLACK_MM = 0.25
 
 def tared_layout(recent: Any, fbg0: FBGLayout) -> FBGLayout:
     """The layout with reference wavelengths λ₀ := the mean of the ``recent`` samples (the
-    manipulator straight), or :class:`LoopRefused` naming why the window cannot be trusted."""
+    manipulator straight), or :class:`Refused` naming why the window cannot be trusted."""
     samples = np.array(recent)
     gone = np.flatnonzero(np.isnan(samples).any(axis=0))
     if gone.size:
-        raise LoopRefused(
+        raise Refused(
             f"grating {int(gone[0])} has readings held back as implausible (outside its "
             "window around λ₀): a tare needs every grating"
         )
@@ -63,25 +64,25 @@ def tared_layout(recent: Any, fbg0: FBGLayout) -> FBGLayout:
         shift = np.abs(lam[: len(old)] - old)
         k = int(np.argmax(shift))
         if shift[k] > TARE_MAX_SHIFT_NM:
-            raise LoopRefused(
+            raise Refused(
                 f"grating {k} reads {lam[k]:.3f} nm, {shift[k]:.2f} nm from its λ₀ "
                 f"{old[k]:.3f} (more than {TARE_MAX_SHIFT_NM:g} nm: not straight, or not "
                 "this fibre)"
             )
     spread = float(np.max(np.std(samples, axis=0)))
     if spread > TARE_MAX_SPREAD_NM:
-        raise LoopRefused(
+        raise Refused(
             f"the samples scatter by {spread * 1000:.0f} pm (more than "
             f"{TARE_MAX_SPREAD_NM * 1000:.0f} pm): the shaft is moving"
         )
     drift = _trend_nm(samples)
     k = int(np.argmax(np.abs(drift)))
     if abs(drift[k]) > TARE_MAX_DRIFT_NM:
-        raise LoopRefused(
+        raise Refused(
             f"grating {k} drifts by {drift[k] * 1000:+.0f} pm over the last "
             f"{len(samples)} samples (more than {TARE_MAX_DRIFT_NM * 1000:.0f} pm): the "
             "shaft is still settling; tare when it is at rest",
-            Refusal.SETTLING,
+            refusal=Refusal.SETTLING,
         )
     n = fbg.grating_count
     new = fbg.with_reference(tuple(float(x) for x in lam[:n]))
@@ -102,7 +103,7 @@ def refuse_unless_straight(what: str, measured_rad: Any, ctl: ControlSettings) -
     command inherits (homed bent, the straight set-points pulled the old bend back in)."""
     worst = float(np.degrees(np.max(np.abs(measured_rad))))
     if worst > ctl.straight_bound_deg:
-        raise LoopRefused(
+        raise Refused(
             # the op's name is the caller's to add (the supervisor: "home: …")
             f"the FBG reads the bends {_degrees(measured_rad)} (more than "
             f"±{ctl.straight_bound_deg:g}° from straight, control.straight_bound_deg): "
@@ -119,7 +120,7 @@ def refuse_disagreeing_drives(drives_rad: Any, measured_rad: Any, ctl: ControlSe
     diff = np.degrees(np.abs(np.asarray(drives_rad) - np.asarray(measured_rad)))
     bound = ctl.max_command_offset_deg + ctl.straight_bound_deg
     if float(np.max(diff)) > bound:
-        raise LoopRefused(
+        raise Refused(
             f"the drives' positions give the bends {_degrees(drives_rad)} and the FBG reads "
             f"{_degrees(measured_rad)} (more than {bound:g}° apart): the drives' zero is not "
             "the shaft's; straighten, then home"
@@ -156,7 +157,7 @@ def refuse_sweeping_ramp(
         if f == 0.0:
             start_mm = cp.distance_mm
         if cp.distance_mm < min(clearance, start_mm - _RAMP_SLACK_MM):
-            raise LoopRefused(
+            raise Refused(
                 f"the ramp to the start pose would sweep the backbone through obstacle "
                 f"{obstacle_name(obstacles, cp)} ({-cp.distance_mm:.1f} mm deep, {100 * f:.0f} % "
                 "of the way): move the obstacle first"

@@ -26,11 +26,11 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any, ClassVar, cast
+from typing import Any, ClassVar
 
 import numpy as np
 
-from core.controller import MODES, Controller
+from core.controller import MODES, Controller, Mode
 from core.errors import TendrilError
 from core.fbg import LoopSensor
 from core.force import CONTACT_SAMPLES, Z_CONTACT, ForceEstimate, TipForceEstimator
@@ -42,6 +42,7 @@ from core.tendons import TendonModel
 from core.trajectory import TimedPath
 from drivers.devices import Devices
 from drivers.errors import DeviceFaultError
+from server.errors import Refused
 from server.rt.checks import (
     interlock,
     refuse_disagreeing_drives,
@@ -49,6 +50,7 @@ from server.rt.checks import (
     refuse_unless_straight,
     tared_layout,
 )
+from server.rt.envelope import DevicesOut, Event, EventOut, LoopMessage
 from server.rt.protocol import (
     COMMANDS,
     OP_STATES,
@@ -56,14 +58,13 @@ from server.rt.protocol import (
     TRANSITIONS,
     Arm,
     Command,
+    EventKind,
     Heartbeat,
     Home,
     Interlock,
     InterlockCause,
     LoopLimits,
-    LoopRefused,
     LoopState,
-    Mode,
     Pause,
     Refusal,
     Reply,
@@ -116,7 +117,7 @@ class RealtimeLoop(LoopTelemetry):
         self,
         manip: Manipulator,
         devices: Devices,
-        emit: Callable[[str, Any], None],
+        emit: Callable[[LoopMessage], None],
         limits: LoopLimits | None = None,
         reopen: Callable[[], Devices] | None = None,
     ) -> None:
@@ -186,11 +187,20 @@ class RealtimeLoop(LoopTelemetry):
         """Queue ``cmd``; the loop answers with a :class:`Reply` for ``cid``."""
         self.commands.append((cid, cmd))
 
-    def _event(self, kind: str, message: str, severity: str = "info", cause: str = "") -> None:
-        ev = {"kind": kind, "message": message, "severity": severity}
+    def _event(
+        self, kind: EventKind | LoopState, message: str, severity: str = "info", cause: str = ""
+    ) -> None:
+        """An event to the server: ``kind`` what it is about (a state's event has the state's
+        name), ``message`` for people, ``cause`` a stop's code."""
+        ev: Event = {
+            "kind": str(kind),
+            "message": message,
+            "severity": severity,
+            "stamp_ns": time.monotonic_ns(),
+        }
         if cause:
             ev["cause"] = str(cause)
-        self.emit("event", {**ev, "stamp_ns": time.monotonic_ns()})
+        self.emit(EventOut(ev))
 
     def _go(self, state: LoopState, reason: str = "") -> None:
         """The lifecycle's one way to change state (checked against ``TRANSITIONS``)."""
@@ -203,18 +213,18 @@ class RealtimeLoop(LoopTelemetry):
         try:
             handler = self._HANDLERS.get(type(cmd))
             if handler is None:
-                raise LoopRefused(f"unknown command {op!r}", Refusal.UNKNOWN_COMMAND)
+                raise Refused(f"unknown command {op!r}", refusal=Refusal.UNKNOWN_COMMAND)
             if op in OP_STATES and self.state not in OP_STATES[op]:
                 need = " or ".join(OP_STATES[op])
-                raise LoopRefused(f"needs state {need} (now {self.state})", Refusal.WRONG_STATE)
+                raise Refused(f"needs state {need} (now {self.state})", refusal=Refusal.WRONG_STATE)
             data = handler(self, cmd) or {}
-        except (LoopRefused, TendrilError, ValueError) as e:
-            code = e.code if isinstance(e, LoopRefused) else Refusal.REFUSED
-            self.emit("reply", Reply(cid, False, self.state, code, str(e)))
+        except (Refused, TendrilError, ValueError) as e:
+            code = (e.refusal or Refusal.REFUSED) if isinstance(e, Refused) else Refusal.REFUSED
+            self.emit(Reply(cid, False, self.state, code, str(e)))
             return
-        self.emit("reply", Reply(cid, True, self.state, data=data))
+        self.emit(Reply(cid, True, self.state, data=data))
         if op != "heartbeat":
-            self._event("command", f"{op} applied")
+            self._event(EventKind.COMMAND, f"{op} applied")
 
     def _cmd_heartbeat(self, cmd: Heartbeat) -> None:
         stamp = cmd.stamp_ns if 0 < cmd.stamp_ns <= self.now_ns else self.now_ns
@@ -222,8 +232,8 @@ class RealtimeLoop(LoopTelemetry):
 
     def _cmd_mode(self, cmd: SetMode) -> None:
         if cmd.mode not in MODES:
-            raise LoopRefused(f"mode must be one of {', '.join(MODES)}")
-        self.mode = cast(Mode, cmd.mode)
+            raise Refused(f"mode must be one of {', '.join(MODES)}")
+        self.mode = cmd.mode
         self.ctl = None
 
     def _cmd_trajectory(self, cmd: SetTrajectory) -> None:
@@ -245,7 +255,7 @@ class RealtimeLoop(LoopTelemetry):
     def _cmd_control(self, cmd: SetControl) -> None:
         new = cmd.control
         if new.rate_hz != self.manip.control.rate_hz:
-            raise LoopRefused("the loop rate is fixed while the loop runs (edit the configuration)")
+            raise Refused("the loop rate is fixed while the loop runs (edit the configuration)")
         self.manip = replace(self.manip, control=new)
         self._tendon_model = TendonModel(self.manip)
         self._model = None  # the links may have changed
@@ -255,12 +265,12 @@ class RealtimeLoop(LoopTelemetry):
         ins = self.manip.insertion
         q1 = float(cmd.insertion_mm)
         if not ins.min_mm <= q1 <= ins.max_mm:
-            raise LoopRefused(f"insertion_mm must be within {ins.min_mm} … {ins.max_mm}")
+            raise Refused(f"insertion_mm must be within {ins.min_mm} … {ins.max_mm}")
         self.insertion_mm = self._start_insertion_mm = q1
 
     def _cmd_arm(self, cmd: Arm) -> None:
         if self.path is None:
-            raise LoopRefused("no trajectory: send one before arming")
+            raise Refused("no trajectory: send one before arming")
         self._fresh_or_refuse()
         if self._meas is not None:
             refuse_disagreeing_drives(
@@ -303,12 +313,13 @@ class RealtimeLoop(LoopTelemetry):
 
     def _cmd_start(self, cmd: Start) -> None:
         if self._straight is not None:
-            raise LoopRefused("straightening: the loop returns to idle when straight")
+            raise Refused("straightening: the loop returns to idle when straight")
         if self.ctl is None:
             gap = self._ramp_gap_mm()
             if gap > AT_START_MM:
-                raise LoopRefused(
-                    f"still moving to the start pose ({gap:.2f} mm to go)", Refusal.STILL_MOVING
+                raise Refused(
+                    f"still moving to the start pose ({gap:.2f} mm to go)",
+                    refusal=Refusal.STILL_MOVING,
                 )
             assert self.path is not None
             self.ctl = Controller(self.manip, self.mode, self.obstacles, plan=self.plan)
@@ -348,8 +359,8 @@ class RealtimeLoop(LoopTelemetry):
             self.force_estimator.reset()
             self.force, self._force_over = None, 0
             self._last_sample_ns = self.now_ns
-            self._event("devices", f"devices reopened after: {e}", "warning")
-            self.emit("devices", self.dev.info())
+            self._event(EventKind.DEVICES, f"devices reopened after: {e}", "warning")
+            self.emit(DevicesOut(self.dev.info()))
         self.ctl = None
         self._straight = None
         self.t_run_s = 0.0
@@ -360,7 +371,7 @@ class RealtimeLoop(LoopTelemetry):
         try:
             simulated = self.dev.set_sim_loads(cmd.loads)
         except DeviceFaultError as e:
-            raise LoopRefused(f"environment: {e}") from e
+            raise Refused(f"environment: {e}") from e
         return {"simulated": simulated, "environments": len(cmd.loads.environments)}
 
     def _cmd_home(self, cmd: Home) -> dict[str, Any]:
@@ -368,7 +379,7 @@ class RealtimeLoop(LoopTelemetry):
         is the straight pose's), else refused with the measured bends."""
         self._fresh_or_refuse()
         if self._meas is None:
-            raise LoopRefused("no FBG shape yet (home needs the shaft straight on it)")
+            raise Refused("no FBG shape yet (home needs the shaft straight on it)")
         refuse_unless_straight("home", self._measured_bends(), self.manip.control)
         self.dev.tendons.home()
         self.dev.stage.home()
@@ -378,7 +389,7 @@ class RealtimeLoop(LoopTelemetry):
     def _cmd_tare(self, cmd: Tare) -> dict[str, Any]:
         """Reference wavelengths λ₀ := the mean of the last samples (manipulator straight)."""
         if len(self.recent_wavelengths) < 10:
-            raise LoopRefused("tare needs at least 10 recent FBG samples")
+            raise Refused("tare needs at least 10 recent FBG samples")
         self._fresh_or_refuse()
         new = tared_layout(self.recent_wavelengths, self.manip.fbg)
         self.manip = replace(self.manip, fbg=new)
@@ -404,7 +415,7 @@ class RealtimeLoop(LoopTelemetry):
         :meth:`_straighten_step`), the insertion held; back to idle once straight."""
         self._fresh_or_refuse()
         if self._meas is None:
-            raise LoopRefused("no FBG shape yet (straighten drives the bends it reads)")
+            raise Refused("no FBG shape yet (straighten drives the bends it reads)")
         self.dev.tendons.enable()
         self.dev.stage.enable()
         self.pull_in_mm = self.dev.tendons.positions_mm()
@@ -439,7 +450,9 @@ class RealtimeLoop(LoopTelemetry):
                 role.disable()
             self._go(LoopState.IDLE)
             bends = ", ".join(f"{b:.2f}°" for b in np.degrees(q_m))
-            self._event("straightened", f"straight on the FBG (bends {bends}): home may be taken")
+            self._event(
+                EventKind.STRAIGHTENED, f"straight on the FBG (bends {bends}): home may be taken"
+            )
         elif (self.now_ns - st.started_ns) / 1e9 > self.limits.straighten_timeout_s:
             self._straight = None
             self._stop(
@@ -485,7 +498,7 @@ class RealtimeLoop(LoopTelemetry):
             if t > limit + margin and not self._tension_said:
                 self._tension_said = True
                 self._event(
-                    "tension",
+                    EventKind.TENSION,
                     f"tendon T{k + 1} reads {t:.1f} N above {limit:g} N with the drives off: "
                     "straighten relaxes it",
                     "warning",
@@ -510,14 +523,14 @@ class RealtimeLoop(LoopTelemetry):
         if over - self._relaxing:
             names = ", ".join(f"T{i + 1} {tension_fb[i]:.1f} N" for i in sorted(over))
             self._event(
-                "tension",
+                EventKind.TENSION,
                 f"{names} above {limit:g} N with the pose held ({self.state}): relaxing toward "
                 "pretension",
                 "warning",
             )
         elif self._relaxing and not over:
             names = ", ".join(f"T{i + 1} {tension_fb[i]:.1f} N" for i in sorted(self._relaxing))
-            self._event("tension", f"tendons relaxed: {names} (limit {limit:g} N)")
+            self._event(EventKind.TENSION, f"tendons relaxed: {names} (limit {limit:g} N)")
         self._relaxing = over
 
     def _check_model(self) -> ReducedModel:
@@ -529,7 +542,7 @@ class RealtimeLoop(LoopTelemetry):
     def _fresh_or_refuse(self) -> None:
         age_ms = (self.now_ns - self._last_sample_ns) / 1e6
         if age_ms > self.limits.stale_ms:
-            raise LoopRefused(f"FBG data stale ({age_ms:.0f} ms old)")
+            raise Refused(f"FBG data stale ({age_ms:.0f} ms old)")
 
     # --- lifecycle -----------------------------------------------------------------------------
     def _stop(self, why: Interlock) -> None:
@@ -632,7 +645,7 @@ class RealtimeLoop(LoopTelemetry):
                     # the obstacles' timed motion, stops here)
                     self._go(LoopState.DONE)
                     self._event(
-                        "completed",
+                        EventKind.COMPLETED,
                         f"run completed: {self.path.length_mm:.0f} mm in {self.t_run_s:.1f} s",
                     )
                 else:
@@ -679,7 +692,9 @@ class RealtimeLoop(LoopTelemetry):
             except (ArithmeticError, ValueError) as e:
                 # the estimate is a monitor: its failure loses the estimate, not the loop
                 if self.force is not None:
-                    self._event("force", f"tip-force estimate failed: {e!r}; reset", "warning")
+                    self._event(
+                        EventKind.FORCE, f"tip-force estimate failed: {e!r}; reset", "warning"
+                    )
                 self.force_estimator.reset()
                 self.force, self._force_over = None, 0
             else:

@@ -21,6 +21,7 @@ from pydantic import Field
 from typing_extensions import TypedDict
 
 from core.contact import ExternalLoads
+from core.controller import Mode
 from core.obstacles import Obstacle
 from core.params import ControlSettings
 from core.planner import JointPlan
@@ -34,6 +35,7 @@ __all__ = [
     "TRANSITIONS",
     "Arm",
     "Command",
+    "EventKind",
     "Home",
     "Interlock",
     "InterlockCause",
@@ -94,6 +96,30 @@ class Refusal(StrEnum):
     CANCELLED = "cancelled"  # a stop (or a fault) came while it was in flight (the console's)
 
 
+class EventKind(StrEnum):
+    """What an event is about (its ``kind``, decided on by software; the message is for
+    people). A state change's event has the state's name instead (``stopped``, ``fault``)."""
+
+    COMMAND = "command"  # a command applied
+    COMPLETED = "completed"  # the run's path and dwell are done: the pose is held
+    CONTACT = "contact"  # the tip-force estimate says contact (and, info, released)
+    PROXIMITY = "proximity"  # the backbone within ε of an obstacle
+    OVERLAP = "overlap"  # idle: an obstacle lies over the shaft (move it before arming)
+    SENSING = "sensing"  # FBG stations dropped (and back)
+    TENSION = "tension"  # a tendon over its limit with the pose held or the drives off
+    STRAIGHTENED = "straightened"  # Straighten reached straight on the FBG
+    FORCE = "force"  # the tip-force estimate failed and was reset
+    DEVICES = "devices"  # the devices reopened after a fault
+    SHUTDOWN = "shutdown"  # closing the devices failed at shutdown
+    FAULT = "fault"  # the console's: the loop is gone or would not start
+    CONFIG = "config"  # a configuration applied or rolled back
+    RESET = "reset"  # a new loop started
+    CALIBRATION = "calibration"  # a tare or a home stored
+    PLAN = "plan"  # the applied path cannot be run any more
+    SESSION = "session"  # a recording started or finished
+    CONTROL = "control"  # who holds control
+
+
 class InterlockCause(StrEnum):
     """Why the loop stopped motion (the stop event's ``cause``)."""
 
@@ -108,6 +134,7 @@ class InterlockCause(StrEnum):
     STALE_FBG = "stale_fbg"
     DEVICE = "device"  # a drive, the bus or the interrogator in fault
     INTERNAL = "internal"  # a tick that failed (a bug, not input)
+    LOOP_EXIT = "loop_exit"  # the loop's process ended (the supervisor's event)
 
 
 #: the causes that leave the drives on with the set-points held (the operator's stop, a lost
@@ -177,7 +204,7 @@ class Heartbeat(Command):
 @dataclass(frozen=True)
 class SetMode(Command):
     op: ClassVar[str] = "mode"
-    mode: str
+    mode: Mode
 
 
 @dataclass(frozen=True)
@@ -365,7 +392,6 @@ class TrustCounters(TypedDict):
     can_foreign: Annotated[int, _d("CAN frames from another sender than the bus peer")]
 
 
-Mode = Literal["ol", "cl", "cl-noa"]
 Phase = Literal["ramp", "ready", "paused", "dwell", "path", "done", "straighten"]
 
 
@@ -487,11 +513,3 @@ class StatsRow(TypedDict):
 #: the snapshot sent whole at most this often (a tick's snapshot pickles to 2–4 kB: at 1 kHz
 #: that took the server's CPU and its pipe overflowed); every tick's StatsRow goes regardless
 SNAPSHOT_HZ_MAX = 100.0
-
-
-class LoopRefused(Exception):  # noqa: N818 - a command refused, with its code
-    """A command the loop does not apply: ``str(e)`` for people, :attr:`code` decided on."""
-
-    def __init__(self, message: str, code: Refusal = Refusal.REFUSED) -> None:
-        super().__init__(message)
-        self.code = Refusal(code)

@@ -9,27 +9,37 @@ import pickle
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
-from server.rt.protocol import Command, LoopLimits, Refusal, Reply, Shutdown
+from server.errors import Refused
+from server.rt.envelope import (
+    DevicesOut,
+    EventOut,
+    ExitOut,
+    FatalOut,
+    FbgOut,
+    LoopMessage,
+    ReadyOut,
+    StatsOut,
+    TickOut,
+    payload_of,
+)
+from server.rt.protocol import (
+    Command,
+    EventKind,
+    InterlockCause,
+    LoopLimits,
+    Refusal,
+    Reply,
+    Shutdown,
+)
 from server.rt.worker import main as worker_main
 from server.rt.worker import setup_message
 
-__all__ = ["LOOP_EXIT", "CommandError", "LoopProcess"]
+__all__ = ["LoopProcess"]
 
-#: the ``cause`` of the event the pump sends when the worker process is gone
-LOOP_EXIT = "loop_exit"
 
 log = logging.getLogger(__name__)
-
-
-class CommandError(Exception):
-    """The loop refused a command (``str(e)`` says why, :attr:`code` what kind) or did not
-    answer (``no_loop`` / ``no_answer``)."""
-
-    def __init__(self, message: str, code: Refusal = Refusal.REFUSED) -> None:
-        super().__init__(message)
-        self.code = Refusal(code)
 
 
 class LoopProcess:
@@ -85,6 +95,39 @@ class LoopProcess:
             raise RuntimeError(self.fatal or f"the real-time loop process ended (exit code {code})")
         self.alive = True
 
+    def _dispatch(self, msg: LoopMessage) -> None:
+        """One message from the worker, by its type (server/rt/envelope.py)."""
+        match msg:
+            # typed up to here; the console, the recorder and the scene still take plain
+            # dicts (issue 28: the typed envelope after the pipe is the next step)
+            case TickOut(snapshot=snap):
+                self.on_tick(cast(dict[str, Any], snap))
+            case StatsOut(rows=rows):
+                if self.on_stats is not None:
+                    self.on_stats(cast(list[dict[str, Any]], rows))
+            case FbgOut():
+                if self.on_fbg is not None:
+                    self.on_fbg(payload_of(msg))
+            case Reply():
+                with self._lock:
+                    waiter = self._replies.get(msg.id)
+                if waiter is not None:
+                    waiter[1].append(msg)
+                    waiter[0].set()
+            case EventOut(event=ev):
+                self.on_event(dict(ev))
+            case DevicesOut(info=info):
+                self.device_info = info
+            case ReadyOut(devices=info):
+                self.device_info = info
+                self._got_ready = True
+                self._ready.set()
+            case FatalOut(error=error):
+                self.fatal = error
+                self._ready.set()
+            case ExitOut():
+                self.exit_info = payload_of(msg)
+
     def _run(self) -> None:
         while True:
             try:
@@ -92,56 +135,31 @@ class LoopProcess:
                     if not self.proc.is_alive():
                         break
                     continue
-                kind, payload = pickle.loads(self._out_r.recv_bytes())
+                msg: LoopMessage = pickle.loads(self._out_r.recv_bytes())
             except (EOFError, OSError):
                 break
-            if kind == "tick":
-                self.on_tick(payload)
-            elif kind == "stats":
-                if self.on_stats is not None:
-                    self.on_stats(payload["rows"])
-            elif kind == "fbg":
-                if self.on_fbg is not None:
-                    self.on_fbg(payload)
-            elif kind == "reply":
-                with self._lock:
-                    waiter = self._replies.get(payload.id)
-                if waiter is not None:
-                    waiter[1].append(payload)
-                    waiter[0].set()
-            elif kind == "event":
-                self.on_event(payload)
-            elif kind == "devices":
-                self.device_info = payload
-            elif kind == "ready":
-                self.device_info = payload.get("devices", {})
-                self._got_ready = True
-                self._ready.set()
-            elif kind == "fatal":
-                self.fatal = payload["error"]
-                self._ready.set()
-            elif kind == "exit":
-                self.exit_info = payload
+            self._dispatch(msg)
         was_alive, self.alive = self.alive, False
         if was_alive:
             code = self.proc.exitcode
             self.on_event(
                 {
-                    "kind": "fault",
+                    "kind": str(EventKind.FAULT),
                     "severity": "error",
                     "message": f"real-time loop process ended (exit code {code}): motion "
                     "stopped; reset starts a new one",
-                    "cause": LOOP_EXIT,
+                    "cause": str(InterlockCause.LOOP_EXIT),
                     "stamp_ns": time.monotonic_ns(),
                 }
             )
         self._ready.set()
 
     def command(self, cmd: Command, timeout_s: float = 5.0) -> Reply:
-        """Send a command; return the loop's (applied) reply or raise :class:`CommandError`."""
+        """Send a command; return the loop's (applied) reply, or raise
+        :class:`~server.errors.Refused` with the loop's code (or ``no_loop`` / ``no_answer``)."""
         op = cmd.op
         if not self.alive:
-            raise CommandError("the real-time loop is not running", Refusal.NO_LOOP)
+            raise Refused("the real-time loop is not running", refusal=Refusal.NO_LOOP)
         cid = next(self._ids)
         ev, box = threading.Event(), list[Reply]()
         with self._lock:
@@ -149,15 +167,15 @@ class LoopProcess:
         try:
             self.cmd_q.put((cid, cmd))
             if not ev.wait(timeout_s):
-                raise CommandError(
-                    f"{op}: no answer from the loop in {timeout_s} s", Refusal.NO_ANSWER
+                raise Refused(
+                    f"{op}: no answer from the loop in {timeout_s} s", refusal=Refusal.NO_ANSWER
                 )
         finally:
             with self._lock:
                 self._replies.pop(cid, None)
         reply = box[0]
         if not reply.ok:
-            raise CommandError(f"{op}: {reply.message}", reply.code or Refusal.REFUSED)
+            raise Refused(f"{op}: {reply.message}", refusal=reply.code or Refusal.REFUSED)
         return reply
 
     def send(self, cmd: Command) -> None:

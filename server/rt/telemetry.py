@@ -10,7 +10,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from core.controller import Controller
+from core.controller import Controller, Mode
 from core.fbg import LoopSensor
 from core.fbg.stations import REASON_TEXT
 from core.force import ForceEstimate
@@ -19,7 +19,8 @@ from core.params import Manipulator
 from core.trajectory import TimedPath
 from drivers.devices import Devices
 from server.rt.checks import run_phase
-from server.rt.protocol import LoopState, Mode, PhaseTimes, Snapshot, StatsRow, TrustCounters
+from server.rt.envelope import FbgOut, LoopMessage, StatsOut, TickOut
+from server.rt.protocol import EventKind, LoopState, PhaseTimes, Snapshot, StatsRow, TrustCounters
 
 __all__ = ["FBG_RAW_BYTES", "LoopTelemetry"]
 
@@ -43,7 +44,7 @@ def _ms(phase_ns: dict[str, int]) -> PhaseTimes:
 class LoopTelemetry:
     """What the loop reports, over the loop's state (declared here, set by the loop)."""
 
-    emit: Callable[[str, Any], None]
+    emit: Callable[[LoopMessage], None]
     manip: Manipulator
     dev: Devices
     sensor: LoopSensor
@@ -72,7 +73,9 @@ class LoopTelemetry:
     _contact_said: bool
     _straight: Any
 
-    def _event(self, kind: str, message: str, severity: str = "info", cause: str = "") -> None:
+    def _event(
+        self, kind: EventKind | LoopState, message: str, severity: str = "info", cause: str = ""
+    ) -> None:
         raise NotImplementedError
 
     def _ramp_gap_mm(self) -> float:
@@ -89,16 +92,16 @@ class LoopTelemetry:
             snap.get(k) != last.get(k) for k in ("state", "reason", "mode", "phase")
         )
         if every == 1:
-            self.emit("tick", snap)
+            self.emit(TickOut(snap))
         else:
             self._rows.append(self._stats_row(snap))
             whole = changed or self.tick_count % every == 0
             if whole or len(self._rows) >= every:
                 rows, self._rows = self._rows, []
-                self.emit("stats", {"rows": rows})
+                self.emit(StatsOut(rows))
             if whole:
                 snap["decimation"] = every
-                self.emit("tick", snap)
+                self.emit(TickOut(snap))
         self._last_snap = snap
 
     def _stats_row(self, snap: Snapshot) -> StatsRow:
@@ -156,14 +159,7 @@ class LoopTelemetry:
         n = max(1, FBG_RAW_BYTES // (8 * (len(raw[0].wavelengths_nm) + 2)))  # per message
         for k in range(0, len(raw), n):
             self.emit(
-                "fbg",
-                {
-                    "tick": self.tick_count,
-                    "stamp_ns": now_ns,
-                    "sequence": seq[k : k + n],
-                    "sample_stamp_ns": stamps[k : k + n],
-                    "wavelengths_nm": lam[k : k + n],
-                },
+                FbgOut(self.tick_count, now_ns, seq[k : k + n], stamps[k : k + n], lam[k : k + n])
             )
 
     def _required(
@@ -276,14 +272,16 @@ class LoopTelemetry:
             return
         self._dropped_said = now
         if not now:
-            self._event("sensing", "every FBG station reads again")
+            self._event(EventKind.SENSING, "every FBG station reads again")
             return
         st = self.manip.fbg.stations_mm
         text = "; ".join(
             f"station {k + 1} ({st[k]:g} mm): {REASON_TEXT.get(r, 'dropped')}"
             for k, r in sorted(now.items())
         )
-        self._event("sensing", f"FBG stations dropped (shape from the others): {text}", "warning")
+        self._event(
+            EventKind.SENSING, f"FBG stations dropped (shape from the others): {text}", "warning"
+        )
 
     def _say_contact(self, fe: ForceEstimate) -> None:
         """An event when the tip-force estimate's contact alarm rises or clears."""
@@ -291,13 +289,15 @@ class LoopTelemetry:
             return
         self._contact_said = fe.in_contact
         if not fe.in_contact:
-            self._event("contact", "contact released: the tip-force estimate reads free space")
+            self._event(
+                EventKind.CONTACT, "contact released: the tip-force estimate reads free space"
+            )
             return
         at_tip = fe.load_s_mm >= self.manip.length_mm - 1e-6
         where = "at the tip" if at_tip else f"{fe.load_s_mm:.0f} mm along the shaft"
         two_sigma = 2.0 * max(fe.axial_sigma_N, fe.lateral_sigma_N)
         self._event(
-            "contact",
+            EventKind.CONTACT,
             f"contact: {fe.magnitude_N:.2f} N {where} (±{two_sigma:.2f} N at 2σ)",
             "warning",
         )
@@ -313,7 +313,7 @@ class LoopTelemetry:
             if d < 0.0 and key not in self._near:
                 self._near.add(key)
                 self._event(
-                    "overlap",
+                    EventKind.OVERLAP,
                     f"obstacle {name} lies over the shaft ({-d:.1f} mm deep): move it before "
                     "arming",
                     "warning",
@@ -324,7 +324,9 @@ class LoopTelemetry:
         if d < eps and name not in self._near:
             self._near.add(name)
             self._event(
-                "proximity", f"backbone {d:.1f} mm from obstacle {name} (ε {eps:g} mm)", "warning"
+                EventKind.PROXIMITY,
+                f"backbone {d:.1f} mm from obstacle {name} (ε {eps:g} mm)",
+                "warning",
             )
         elif d > eps + 1.0:
             self._near.discard(name)

@@ -33,8 +33,9 @@ from typing import Any
 from core.params import manipulator_from_dict
 from drivers.config import devices_from_dict
 from drivers.devices import open_devices
+from server.rt.envelope import Event, EventOut, ExitOut, FatalOut, LoopMessage, ReadyOut
 from server.rt.loop import RealtimeLoop
-from server.rt.protocol import LoopLimits, Shutdown
+from server.rt.protocol import EventKind, LoopLimits, Shutdown
 
 __all__ = ["main", "setup_message"]
 
@@ -102,8 +103,8 @@ class PipeEmitter:
             fcntl.fcntl(self.fd, 1031, 1 << 20)
         self.drops = 0
 
-    def __call__(self, kind: str, payload: dict[str, Any]) -> None:
-        data = pickle.dumps((kind, payload), protocol=pickle.HIGHEST_PROTOCOL)
+    def __call__(self, msg: LoopMessage) -> None:
+        data = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
         frame = struct.pack("!i", len(data)) + data
         if len(frame) <= select.PIPE_BUF:
             try:
@@ -136,7 +137,7 @@ def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
         settings = devices_from_dict(setup["devices"])
         devices = open_devices(manip, settings)
     except Exception as e:
-        emit("fatal", {"error": f"devices did not open: {e}"})
+        emit(FatalOut(f"devices did not open: {e}"))
         return
     limits = LoopLimits(**setup["limits"])
     limits = replace(limits, stale_ms=limits.stale_ms + settings.stall_allowance_ms())
@@ -151,7 +152,7 @@ def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
 
     loop = RealtimeLoop(manip, devices, emit, limits, reopen=reopen)
     _helpers_realtime()
-    emit("ready", {"rate_hz": loop.rate_hz, "devices": devices.info()})
+    emit(ReadyOut(loop.rate_hz, devices.info()))
     # Background threads (UDP receiver, CAN notifier) get the GIL within the switch interval.
     sys.setswitchinterval(float(os.environ.get("TENDRIL_SWITCH_S", "0.0005")))
     gc.collect()
@@ -203,8 +204,11 @@ def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
         try:
             loop.dev.close()  # the devices in use (a reset may have opened them anew)
         except Exception as e:  # report; the process ends anyway
-            emit(
-                "event",
-                {"kind": "shutdown", "message": f"closing devices: {e}", "severity": "error"},
-            )
-        emit("exit", {"drops": emit.drops, "ticks": loop.tick_count})
+            event: Event = {
+                "kind": str(EventKind.SHUTDOWN),
+                "message": f"closing devices: {e}",
+                "severity": "error",
+                "stamp_ns": time.monotonic_ns(),
+            }
+            emit(EventOut(event))
+        emit(ExitOut(emit.drops, loop.tick_count))
