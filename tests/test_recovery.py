@@ -90,7 +90,7 @@ def test_device_death_is_a_fault_and_reset_brings_the_devices_back(client: Any) 
         os.kill(pid, signal.SIGKILL)
     s = _wait(c, "fault", 5)
     # says why, by its code: the drives' or the interrogator's silence, not a failed tick
-    faults = [e for e in c.get("/api/events").json()["events"] if e["kind"] == "fault"]
+    faults = [e for e in c.get("/api/events").json() if e["kind"] == "fault"]
     assert faults and faults[-1]["cause"] in ("device", "stale_fbg"), faults[-1:]
     assert faults[-1]["message"] and s["reason"]
     t0 = time.monotonic()
