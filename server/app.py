@@ -10,44 +10,29 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import gc
-import json
 import logging
 import secrets
 from collections.abc import AsyncIterator
 from dataclasses import replace
 from pathlib import Path
-from typing import Annotated, Any, cast
+from typing import Any
 
-from fastapi import FastAPI, HTTPException, Query, WebSocket
-from fastapi.responses import FileResponse
+from fastapi import FastAPI, WebSocket
 from fastapi.staticfiles import StaticFiles
-from starlette.background import BackgroundTask
 
 from core.preview import TestbedOracle
-from core.scenario import list_scenarios
 from recordings.jsonenc import json_text
-from recordings.replay import Replay
-from server.channels import STATS_KEYS
+from server.api_plan import add_plan_routes
+from server.api_sessions import add_session_routes
+from server.api_state import add_state_routes
 from server.console import Console, ConsoleSettings, check_runnable
 from server.edge import (
-    NAME_PATTERN,
-    C,
-    Client,
     ServeSettings,
     api_router,
     install_guards,
     origin_problem,
 )
-from server.messages import (
-    REPLAY_HZ_MIN,
-    CommandReply,
-    ReplayFrameBody,
-    SessionInfo,
-    StateResponse,
-    TrajectoryBody,
-)
-from server.routes import add_command_routes, allowed, reply
-from server.rt.protocol import OP_STATES, Snapshot
+from server.routes import add_command_routes
 from server.viser_proxy import ViserBridge
 from server.ws import broadcast, offer, serve_socket
 
@@ -159,211 +144,9 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
     api = api_router(settings)
     install_guards(app, api, settings)
 
-    @api.get("/state", response_model=StateResponse)
-    def get_state(console: C) -> StateResponse:
-        snap = console.latest
-        down = (
-            (console.loop_error or "the real-time loop is not running")
-            if not console.loop.alive
-            else None
-        )
-        return StateResponse(
-            state="fault" if down else snap["state"] if snap else "idle",
-            reason=down or (snap.get("reason", "") if snap else ""),
-            mode=snap["mode"] if snap else "cl",
-            loop_alive=console.loop.alive,
-            controller=console.controller,
-            controller_name=console.lease.display_name(console.controller)
-            if console.controller
-            else None,
-            session=console.session_uid,
-            rate_hz=console.manip.control.rate_hz,
-            # the loop gone: reset starts a new one (and stop is always taken)
-            allowed_ops=allowed(console, "fault" if down else snap["state"] if snap else "idle"),
-            telemetry=cast(Snapshot, snap) if snap else None,
-        )
-
-    @api.get("/config")
-    def get_config(console: C) -> dict[str, Any]:
-        from dataclasses import asdict
-
-        return {"manipulator": console.manip.to_dict(), "devices": asdict(console.devices)}
-
-    @api.put("/config")
-    def put_config(patch: dict[str, Any], console: C, client: Client) -> dict[str, Any]:
-        """A partial manipulator configuration (the tables of the TOML, as JSON); applied
-        only when idle (the loop restarts with it)."""
-        return console.apply_config(client, patch)
-
-    @api.get("/stats")
-    def get_stats(console: C) -> dict[str, Any]:
-        s = console.latest or {}
-        rec = console.store.recorder
-        # the newest tick's loop statistics, the fields /loop/stats records (one definition)
-        return {k: s.get(k) for k in STATS_KEYS if k in s} | {
-            "recording_drops": rec.drops if rec else 0,
-            "trust": console.trust,
-            "devices": getattr(console.loop, "device_info", {}),
-        }
-
-    @api.post("/control")
-    def take_control(
-        console: C,
-        client: Client,
-        force: Annotated[bool, Query(description="take it from whoever holds it")] = False,
-        name: Annotated[str, Query(max_length=64, pattern=NAME_PATTERN)] = "",
-    ) -> dict[str, Any]:
-        """Take control. A client id used for the first time (``X-Tendril-Client``, no
-        ``X-Tendril-Secret``) is registered and its secret returned: send it with every
-        command. ``name``: the operator's name, shown to the others."""
-        if client is None:
-            raise HTTPException(422, "X-Tendril-Client header required")
-        who = console.take_control(client, force, name)
-        return {"controller": console.controller, "secret": who.secret}
-
-    @api.delete("/control")
-    def release_control(console: C, client: Client) -> dict[str, Any]:
-        if client is not None:
-            console.lease.release(client)
-        return {"controller": console.controller}
-
-    @api.post("/heartbeat")
-    def heartbeat(console: C, client: Client) -> dict[str, Any]:
-        console.lease.require(client)
-        assert client is not None
-        console.heartbeat(client)
-        return {"ok": True}
-
-    @api.get("/trajectory")
-    def get_trajectory(console: C) -> dict[str, Any]:
-        return {
-            "trajectory": console.plan["trajectory"],
-            "insertion_mm": console.plan["insertion_mm"],
-        }
-
-    @api.get("/controller")
-    def get_controller(console: C) -> dict[str, Any]:
-        return console.controller_settings()
-
-    @api.get("/obstacles")
-    def get_obstacles(console: C) -> dict[str, Any]:
-        """The plan's obstacles, and the compliant bodies a loaded scenario put in the
-        simulated testbed's world (``environment``: planes and circles, core/contact.py)."""
-        env = (console.plan.get("environment") or {}).get("environment", [])
-        return {"obstacles": console.plan["obstacles"], "environment": env}
-
-    @api.get("/scenarios")
-    def scenarios() -> dict[str, list[str]]:
-        return {"scenarios": list_scenarios()}
-
-    @api.post("/scenarios/upload", response_model=CommandReply)
-    def upload(body: dict[str, Any], console: C, client: Client) -> CommandReply:
-        """A scenario file's content (JSON, the format of ``core/scenarios``), validated and
-        checked for feasibility like a shipped one."""
-        return reply(console, console.load_scenario_data(client, body))
-
-    @api.get("/scenario")
-    def current_scenario(console: C) -> dict[str, Any]:
-        """The plan as a scenario file (loads back through ``/scenarios/upload``)."""
-        return console.scenario_data()
-
-    @api.post("/trajectory/preview")
-    def preview(body: TrajectoryBody, console: C) -> dict[str, Any]:
-        """The sampled path of a trajectory and whether it is feasible; applies nothing."""
-        return console.preview_trajectory(body.model_dump())
-
-    @api.get("/ui")
-    def ui_settings() -> dict[str, Any]:
-        """What the page needs to know about this server: where the 3-D view is (``viser_path``
-        on this port; null: no 3-D view), viser's own port (on loopback), and the states the
-        loop takes each command in (``op_states``; a command not listed: every state)."""
-        return {
-            "viser_port": settings.viser_port,
-            "viser_path": "/viser/" if settings.viser_port else None,
-            "telemetry_hz": settings.telemetry_hz,
-            "op_states": {op: list(states) for op, states in OP_STATES.items()},
-        }
-
-    @api.get("/workspace")
-    def workspace(console: C) -> dict[str, Any]:
-        """Reachable tip points in x–z (mm) and the figures the drawing canvas needs."""
-        return console.workspace()
-
-    @api.get("/sessions/{uid}/replay")
-    def replay(
-        uid: str,
-        console: C,
-        hz: Annotated[float, Query(ge=REPLAY_HZ_MIN, le=100, description="frames a second")] = 30.0,
-    ) -> dict[str, Any]:
-        """The session's snapshots thinned to ``hz`` frames a second, with its plan."""
-        rep = console.store.replay(uid, hz)
-        plan = _recorded_plan(rep)
-        return {
-            "uid": uid,
-            "ticks": rep.ticks,
-            "complete": rep.complete,
-            "error": rep.error,
-            "plan": plan,
-            "frames": rep.frames,
-            "events": rep.events,
-        }
-
-    @api.put("/replay/frame")
-    def replay_frame(body: ReplayFrameBody, console: C) -> dict[str, Any]:
-        """Show a frame of a loaded replay in the 3-D view (``index`` null: back to live)."""
-        if body.index is None:
-            console.show_replay_frame(None)
-            return {"showing": "live"}
-        rep = console.store.replay(body.uid, body.hz)
-        if not 0 <= body.index < len(rep.frames):
-            raise HTTPException(422, f"index must be within 0 … {len(rep.frames) - 1}")
-        frame = rep.frames[body.index]
-        # the session's time, as the page's replay bar shows it (one clock for both)
-        session_t_s = (frame["stamp_ns"] - rep.frames[0]["stamp_ns"]) / 1e9
-        # the recorded obstacles, drawn where they were at the frame's run time
-        obstacles = (_recorded_plan(rep) or {}).get("obstacles") or {}
-        console.show_replay_frame({**frame, "session_t_s": session_t_s, "obstacles": obstacles})
-        return {"showing": body.index}
-
-    @api.get("/sessions", response_model=list[SessionInfo])
-    def sessions(console: C) -> list[SessionInfo]:
-        return console.store.list()
-
-    @api.get(
-        "/sessions/{uid}/download",
-        response_class=FileResponse,
-        responses={
-            200: {
-                "description": "the session's MCAP file",
-                "content": {
-                    "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}
-                },
-            }
-        },
-    )
-    def download(uid: str, console: C) -> FileResponse:
-        """The session's MCAP file, always finished and indexed (the session still
-        recording: a snapshot of what it holds so far)."""
-        f, temporary = console.store.download_file(uid)
-        cleanup = BackgroundTask(f.unlink, missing_ok=True) if temporary else None
-        return FileResponse(
-            f,
-            media_type="application/octet-stream",
-            filename=f"{uid}.mcap",
-            background=cleanup,
-        )
-
-    @api.delete("/sessions/{uid}")
-    def delete(uid: str, console: C, client: Client) -> dict[str, Any]:
-        console.delete_session(client, uid)
-        return {"deleted": uid}
-
-    @api.get("/events")
-    def events(
-        console: C, limit: Annotated[int, Query(ge=1, le=500)] = 100
-    ) -> list[dict[str, Any]]:
-        return list(console.events)[-limit:]
-
+    add_state_routes(api)
+    add_plan_routes(api, settings)
+    add_session_routes(api)
     add_command_routes(api)
     app.include_router(api)
 
@@ -377,14 +160,3 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
     if WEB_DIR.is_dir() and (WEB_DIR / "index.html").exists():
         app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
     return app
-
-
-def _recorded_plan(rep: Replay) -> dict[str, Any] | None:
-    """The plan a session recorded: in its closing metadata, or (a session still open, or one a
-    crash ended before its recovery) the opening one; None if neither holds one that parses."""
-    session = rep.metadata.get("session") or rep.metadata.get("session_start", {})
-    try:
-        plan = json.loads(session.get("plan", "null"))
-    except json.JSONDecodeError:
-        return None
-    return plan if isinstance(plan, dict) else None

@@ -1,0 +1,109 @@
+"""The recorded sessions over REST: the list, a download, a deletion, a replay and the replay's
+frame shown in the 3-D view.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException, Query
+from fastapi.responses import FileResponse
+from starlette.background import BackgroundTask
+
+from recordings.replay import Replay
+from server.edge import (
+    C,
+    Client,
+)
+from server.messages import (
+    REPLAY_HZ_MIN,
+    ReplayFrameBody,
+    SessionInfo,
+)
+
+__all__ = ["add_session_routes"]
+
+
+def add_session_routes(api: APIRouter) -> None:
+    """Register this area's routes on ``api`` (the guarded ``/api`` router)."""
+
+    @api.get("/sessions/{uid}/replay")
+    def replay(
+        uid: str,
+        console: C,
+        hz: Annotated[float, Query(ge=REPLAY_HZ_MIN, le=100, description="frames a second")] = 30.0,
+    ) -> dict[str, Any]:
+        """The session's snapshots thinned to ``hz`` frames a second, with its plan."""
+        rep = console.store.replay(uid, hz)
+        plan = _recorded_plan(rep)
+        return {
+            "uid": uid,
+            "ticks": rep.ticks,
+            "complete": rep.complete,
+            "error": rep.error,
+            "plan": plan,
+            "frames": rep.frames,
+            "events": rep.events,
+        }
+
+    @api.put("/replay/frame")
+    def replay_frame(body: ReplayFrameBody, console: C) -> dict[str, Any]:
+        """Show a frame of a loaded replay in the 3-D view (``index`` null: back to live)."""
+        if body.index is None:
+            console.show_replay_frame(None)
+            return {"showing": "live"}
+        rep = console.store.replay(body.uid, body.hz)
+        if not 0 <= body.index < len(rep.frames):
+            raise HTTPException(422, f"index must be within 0 … {len(rep.frames) - 1}")
+        frame = rep.frames[body.index]
+        # the session's time, as the page's replay bar shows it (one clock for both)
+        session_t_s = (frame["stamp_ns"] - rep.frames[0]["stamp_ns"]) / 1e9
+        # the recorded obstacles, drawn where they were at the frame's run time
+        obstacles = (_recorded_plan(rep) or {}).get("obstacles") or {}
+        console.show_replay_frame({**frame, "session_t_s": session_t_s, "obstacles": obstacles})
+        return {"showing": body.index}
+
+    @api.get("/sessions", response_model=list[SessionInfo])
+    def sessions(console: C) -> list[SessionInfo]:
+        return console.store.list()
+
+    @api.get(
+        "/sessions/{uid}/download",
+        response_class=FileResponse,
+        responses={
+            200: {
+                "description": "the session's MCAP file",
+                "content": {
+                    "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}
+                },
+            }
+        },
+    )
+    def download(uid: str, console: C) -> FileResponse:
+        """The session's MCAP file, always finished and indexed (the session still
+        recording: a snapshot of what it holds so far)."""
+        f, temporary = console.store.download_file(uid)
+        cleanup = BackgroundTask(f.unlink, missing_ok=True) if temporary else None
+        return FileResponse(
+            f,
+            media_type="application/octet-stream",
+            filename=f"{uid}.mcap",
+            background=cleanup,
+        )
+
+    @api.delete("/sessions/{uid}")
+    def delete(uid: str, console: C, client: Client) -> dict[str, Any]:
+        console.delete_session(client, uid)
+        return {"deleted": uid}
+
+
+def _recorded_plan(rep: Replay) -> dict[str, Any] | None:
+    """The plan a session recorded: in its closing metadata, or (a session still open, or one a
+    crash ended before its recovery) the opening one; None if neither holds one that parses."""
+    session = rep.metadata.get("session") or rep.metadata.get("session_start", {})
+    try:
+        plan = json.loads(session.get("plan", "null"))
+    except json.JSONDecodeError:
+        return None
+    return plan if isinstance(plan, dict) else None
