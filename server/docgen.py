@@ -76,7 +76,12 @@ def _render(name: str) -> tuple[Path, str, str]:
 
 def stale() -> list[str]:
     """The sections whose text is not what the program makes now."""
-    return [name for name in SECTIONS if (lambda r: r[1] != r[2])(_render(name))]
+    out = []
+    for name in SECTIONS:
+        _, now, current = _render(name)
+        if now != current:
+            out.append(name)
+    return out
 
 
 def write() -> list[str]:

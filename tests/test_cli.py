@@ -321,4 +321,7 @@ def test_bench_steering_worst_is_a_scenario_file_experiment_runs(tmp_path: Path)
     f = tmp_path / "worst.json"
     f.write_text(json.dumps(out["worst"]))
     p = run("experiment", str(f), "--mode", "cl", "--json")
-    assert json.loads(p.stdout)["modes"]["cl"]["max_error_mm"] >= 0
+    ran = json.loads(p.stdout)
+    # the worst path itself ran (not a shipped scenario, not refused), closed loop, to its end
+    assert ran["scenario"] == "drawn-0-1" and set(ran["modes"]) == {"cl"}
+    assert ran["modes"]["cl"]["repeats"] == 1 and not ran["modes"]["cl"]["collided"]
