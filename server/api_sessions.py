@@ -5,13 +5,14 @@ frame shown in the 3-D view.
 from __future__ import annotations
 
 import json
-from typing import Annotated, Any
+from typing import Annotated, cast
 
 from fastapi import APIRouter, HTTPException, Query
 from fastapi.responses import FileResponse
 from starlette.background import BackgroundTask
 
 from recordings.replay import Replay
+from server.console import ReplayFrame
 from server.edge import (
     C,
     Client,
@@ -21,6 +22,8 @@ from server.messages import (
     ReplayFrameBody,
     SessionInfo,
 )
+from server.plan_tables import Plan
+from server.rt.protocol import JsonObject, Snapshot
 
 __all__ = ["add_session_routes"]
 
@@ -33,7 +36,7 @@ def add_session_routes(api: APIRouter) -> None:
         uid: str,
         console: C,
         hz: Annotated[float, Query(ge=REPLAY_HZ_MIN, le=100, description="frames a second")] = 30.0,
-    ) -> dict[str, Any]:
+    ) -> JsonObject:
         """The session's snapshots thinned to ``hz`` frames a second, with its plan."""
         rep = console.store.replay(uid, hz)
         plan = _recorded_plan(rep)
@@ -48,7 +51,7 @@ def add_session_routes(api: APIRouter) -> None:
         }
 
     @api.put("/replay/frame")
-    def replay_frame(body: ReplayFrameBody, console: C) -> dict[str, Any]:
+    def replay_frame(body: ReplayFrameBody, console: C) -> JsonObject:
         """Show a frame of a loaded replay in the 3-D view (``index`` null: back to live)."""
         if body.index is None:
             console.show_replay_frame(None)
@@ -60,8 +63,14 @@ def add_session_routes(api: APIRouter) -> None:
         # the session's time, as the page's replay bar shows it (one clock for both)
         session_t_s = (frame["stamp_ns"] - rep.frames[0]["stamp_ns"]) / 1e9
         # the recorded obstacles, drawn where they were at the frame's run time
-        obstacles = (_recorded_plan(rep) or {}).get("obstacles") or {}
-        console.show_replay_frame({**frame, "session_t_s": session_t_s, "obstacles": obstacles})
+        plan = _recorded_plan(rep)
+        console.show_replay_frame(
+            ReplayFrame(
+                frame=cast(Snapshot, frame),  # recorded through the Telemetry model
+                session_t_s=session_t_s,
+                obstacles=plan["obstacles"] if plan is not None else {},
+            )
+        )
         return {"showing": body.index}
 
     @api.get("/sessions", response_model=list[SessionInfo])
@@ -93,12 +102,12 @@ def add_session_routes(api: APIRouter) -> None:
         )
 
     @api.delete("/sessions/{uid}")
-    def delete(uid: str, console: C, client: Client) -> dict[str, Any]:
+    def delete(uid: str, console: C, client: Client) -> JsonObject:
         console.delete_session(client, uid)
         return {"deleted": uid}
 
 
-def _recorded_plan(rep: Replay) -> dict[str, Any] | None:
+def _recorded_plan(rep: Replay) -> Plan | None:
     """The plan a session recorded: in its closing metadata, or (a session still open, or one a
     crash ended before its recovery) the opening one; None if neither holds one that parses."""
     session = rep.metadata.get("session") or rep.metadata.get("session_start", {})
@@ -106,4 +115,6 @@ def _recorded_plan(rep: Replay) -> dict[str, Any] | None:
         plan = json.loads(session.get("plan", "null"))
     except json.JSONDecodeError:
         return None
-    return plan if isinstance(plan, dict) else None
+    # as the console recorded it (server.plan_tables.Plan, through json.dumps)
+    ok = isinstance(plan, dict) and isinstance(plan.get("obstacles"), dict)
+    return cast(Plan, plan) if ok else None

@@ -5,7 +5,8 @@ heartbeat, the event log (``/api/state``, ``/config``, ``/stats``, ``/control``,
 
 from __future__ import annotations
 
-from typing import Annotated, Any, cast
+from collections.abc import Mapping
+from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query
 
@@ -19,7 +20,8 @@ from server.messages import (
     StateResponse,
 )
 from server.routes import allowed
-from server.rt.protocol import Snapshot
+from server.rt.envelope import Event
+from server.rt.protocol import JsonObject
 
 __all__ = ["add_state_routes"]
 
@@ -48,29 +50,29 @@ def add_state_routes(api: APIRouter) -> None:
             rate_hz=console.manip.control.rate_hz,
             # the loop gone: reset starts a new one (and stop is always taken)
             allowed_ops=allowed(console, "fault" if down else snap["state"] if snap else "idle"),
-            telemetry=cast(Snapshot, snap) if snap else None,
+            telemetry=snap,
         )
 
     @api.get("/config")
-    def get_config(console: C) -> dict[str, Any]:
+    def get_config(console: C) -> JsonObject:
         from dataclasses import asdict
 
         return {"manipulator": console.manip.to_dict(), "devices": asdict(console.devices)}
 
     @api.put("/config")
-    def put_config(patch: dict[str, Any], console: C, client: Client) -> dict[str, Any]:
+    def put_config(patch: JsonObject, console: C, client: Client) -> JsonObject:
         """A partial manipulator configuration (the tables of the TOML, as JSON); applied
         only when idle (the loop restarts with it)."""
         return console.apply_config(client, patch)
 
     @api.get("/stats")
-    def get_stats(console: C) -> dict[str, Any]:
-        s = console.latest or {}
+    def get_stats(console: C) -> JsonObject:
+        s: Mapping[str, object] = console.latest or {}
         rec = console.store.recorder
         # the newest tick's loop statistics, the fields /loop/stats records (one definition)
-        return {k: s.get(k) for k in STATS_KEYS if k in s} | {
+        return {k: s[k] for k in STATS_KEYS if k in s} | {
             "recording_drops": rec.drops if rec else 0,
-            "trust": console.trust,
+            "trust": console.trust or {},
             "devices": getattr(console.loop, "device_info", {}),
         }
 
@@ -80,7 +82,7 @@ def add_state_routes(api: APIRouter) -> None:
         client: Client,
         force: Annotated[bool, Query(description="take it from whoever holds it")] = False,
         name: Annotated[str, Query(max_length=64, pattern=NAME_PATTERN)] = "",
-    ) -> dict[str, Any]:
+    ) -> JsonObject:
         """Take control. A client id used for the first time (``X-Tendril-Client``, no
         ``X-Tendril-Secret``) is registered and its secret returned: send it with every
         command. ``name``: the operator's name, shown to the others."""
@@ -90,20 +92,18 @@ def add_state_routes(api: APIRouter) -> None:
         return {"controller": console.controller, "secret": who.secret}
 
     @api.delete("/control")
-    def release_control(console: C, client: Client) -> dict[str, Any]:
+    def release_control(console: C, client: Client) -> JsonObject:
         if client is not None:
             console.lease.release(client)
         return {"controller": console.controller}
 
     @api.post("/heartbeat")
-    def heartbeat(console: C, client: Client) -> dict[str, Any]:
+    def heartbeat(console: C, client: Client) -> JsonObject:
         console.lease.require(client)
         assert client is not None
         console.heartbeat(client)
         return {"ok": True}
 
     @api.get("/events")
-    def events(
-        console: C, limit: Annotated[int, Query(ge=1, le=500)] = 100
-    ) -> list[dict[str, Any]]:
+    def events(console: C, limit: Annotated[int, Query(ge=1, le=500)] = 100) -> list[Event]:
         return list(console.events)[-limit:]

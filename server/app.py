@@ -33,6 +33,7 @@ from server.edge import (
     origin_problem,
 )
 from server.routes import add_command_routes
+from server.rt.envelope import Event
 from server.viser_proxy import ViserBridge
 from server.ws import broadcast, offer, serve_socket
 
@@ -80,8 +81,8 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
         )
         app.state.console = console
 
-        def push(kind: str, payload: dict[str, Any]) -> None:
-            msg = json_text({"type": kind, **payload})
+        def push(ev: Event) -> None:
+            msg = json_text({"type": "event", **ev})
             for q in list(clients.values()):
                 loop.call_soon_threadsafe(offer, q, msg)
 

@@ -9,9 +9,9 @@ import json
 from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
 
 from core.params import Manipulator
+from server.rt.protocol import JsonObject
 
 __all__ = ["store_calibration", "with_stored_calibration"]
 
@@ -35,6 +35,6 @@ def with_stored_calibration(manip: Manipulator, path: Path) -> Manipulator:
     return replace(manip, fbg=fbg, sensing=sensing)
 
 
-def store_calibration(path: Path, tare: dict[str, Any]) -> None:
+def store_calibration(path: Path, tare: JsonObject) -> None:
     """The loop's answer to a tare (λ₀), stamped, as the calibration from now on."""
     path.write_text(json.dumps({**tare, "stamp": datetime.now(UTC).isoformat()}))

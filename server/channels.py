@@ -22,7 +22,6 @@ the forms Lichtblick's and Foxglove's parsers read (:mod:`recordings.viewer_sche
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
 
 from recordings.channels import ChannelSpec, json_channel
 from recordings.foxglove import (
@@ -34,6 +33,8 @@ from recordings.foxglove import (
 from recordings.jsonenc import json_text
 from recordings.viewer_schema import drop_none, points_to_objects
 from server.messages import CommandRecord, EventMessage, FbgRaw, LoopStats, Telemetry
+from server.rt.envelope import FbgOut
+from server.rt.protocol import JsonObject, Snapshot, StatsRow
 
 __all__ = ["CHANNELS", "POINT_FIELDS", "STATS_KEYS"]
 
@@ -43,30 +44,29 @@ POINT_FIELDS = ("measured_xz", "model_xz")
 STATS_KEYS = tuple(LoopStats.model_fields)
 
 
-def _tick(snap: Mapping[str, Any]) -> dict[str, Any]:
+def _tick(snap: Snapshot) -> JsonObject:
     return points_to_objects(drop_none(snap), POINT_FIELDS)
 
 
-def _stats(snap: Mapping[str, Any]) -> dict[str, Any]:
+def _stats(snap: StatsRow | Snapshot) -> JsonObject:
     """A StatsRow as it came, or a whole snapshot's share of it (≤ 100 Hz)."""
-    out = {k: snap[k] for k in STATS_KEYS if snap.get(k) is not None}
-    xz = snap.get("measured_xz")
-    if xz and "measured_tip_mm" not in out:
+    row: Mapping[str, object] = snap
+    out = {k: row[k] for k in STATS_KEYS if row.get(k) is not None}
+    xz = row.get("measured_xz")
+    if isinstance(xz, list) and xz and "measured_tip_mm" not in out:
         out["measured_tip_mm"] = xz[-1]
     return out
 
 
-def _fbg(raw: Mapping[str, Any]) -> dict[str, Any]:
+def _fbg(raw: FbgOut) -> JsonObject:
     samples = [
         {"sequence": q, "stamp_ns": t, "wavelengths_nm": lam}
-        for q, t, lam in zip(
-            raw["sequence"], raw["sample_stamp_ns"], raw["wavelengths_nm"], strict=True
-        )
+        for q, t, lam in zip(raw.sequence, raw.sample_stamp_ns, raw.wavelengths_nm, strict=True)
     ]
-    return {"tick": raw["tick"], "stamp_ns": raw["stamp_ns"], "samples": samples}
+    return {"tick": raw.tick, "stamp_ns": raw.stamp_ns, "samples": samples}
 
 
-def _command(cmd: tuple[str, str, Mapping[str, Any]]) -> dict[str, Any]:
+def _command(cmd: tuple[str, str, Mapping[str, object]]) -> JsonObject:
     op, client, args = cmd
     return {"op": op, "client": client, "args": json_text(args)}
 

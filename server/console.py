@@ -9,15 +9,19 @@ import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from typing_extensions import TypedDict
+
+from core.controller import Mode
 from core.errors import ParameterError
 from core.params import Manipulator
 from core.preview import TestbedOracle
+from core.scenario import Scenario
 from drivers.config import DeviceSettings
 from server.calibration import store_calibration, with_stored_calibration
 from server.errors import Forbidden, Refused
@@ -41,23 +45,37 @@ from server.plan import (
     uploaded_scenario,
     workspace_answer,
 )
+from server.plan_tables import ObstacleTable, Plan
+from server.rt.envelope import Event, FbgOut
 from server.rt.protocol import (
     OP_STATES,
     RATE_RANGE_HZ,
     EventKind,
     Heartbeat,
     InterlockCause,
+    JsonObject,
     LoopLimits,
     LoopState,
     Refusal,
     SetPlan,
+    Snapshot,
+    StatsRow,
     Stop,
+    TrustCounters,
     command_for,
 )
 from server.rt.supervisor import LoopProcess
 from server.sessions import SessionStore, interlock_limits, session_start
 
-__all__ = ["Caller", "Console", "ConsoleSettings", "Forbidden", "Refused", "check_runnable"]
+__all__ = [
+    "Caller",
+    "Console",
+    "ConsoleSettings",
+    "Forbidden",
+    "Refused",
+    "ReplayFrame",
+    "check_runnable",
+]
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +91,14 @@ def check_runnable(manip: Manipulator, devices: DeviceSettings) -> None:
     if not lo <= rate <= hi:
         raise ParameterError("control.rate_hz", f"must be within {lo:g} … {hi:g} Hz, got {rate:g}")
     check_bus_budget(manip, devices)
+
+
+class ReplayFrame(TypedDict):
+    """A recorded tick shown in the 3-D view instead of the live one (``PUT /api/replay/frame``)."""
+
+    frame: Snapshot  # as recorded on /loop/tick (the replay's keys, backbones as [x, z])
+    session_t_s: float  # the session's time, as the page's replay bar shows it
+    obstacles: dict[str, ObstacleTable]  # the session's own, as recorded in its plan
 
 
 @dataclass(frozen=True)
@@ -101,21 +127,21 @@ class Console:
             Path(settings.data_dir) / "sessions", self._event, settings.scene_hz
         )
         self.lease = ControlLease(self._event)
-        self.latest: dict[str, Any] | None = None
+        self.latest: Snapshot | None = None
         #: the receivers' drops (FBG, CAN), as the loop last reported them
-        self.trust: dict[str, int] = {}
-        self.events: deque[dict[str, Any]] = deque(maxlen=500)
-        self.listeners: list[Callable[[str, dict[str, Any]], None]] = []
-        self.plan: dict[str, Any] = empty_plan(manip)
+        self.trust: TrustCounters | None = None
+        self.events: deque[Event] = deque(maxlen=500)
+        self.listeners: list[Callable[[Event], None]] = []
+        self.plan: Plan = empty_plan(manip)
         self._next_obstacle = 1
         self._path: Any = None  # the applied TimedPath
         self._checked: str | None = None  # what the last testbed preview passed (check_key)
         #: why no continuous (collision-free) joint motion follows the applied path from the
         #: start with the present obstacles; arm is refused while it is set
         self.plan_error: str | None = None
-        self._workspace: tuple[Manipulator, dict[str, Any]] | None = None
+        self._workspace: tuple[Manipulator, JsonObject] | None = None
         # shown in the 3-D view while set and refreshed (a page that went away leaves it)
-        self.replay_frame: dict[str, Any] | None = None
+        self.replay_frame: ReplayFrame | None = None
         self.replay_frame_at = 0.0
         self._lock = threading.RLock()
         self.calibration_file = Path(settings.data_dir) / "calibration.json"
@@ -133,6 +159,10 @@ class Console:
         """The client holding control (its public id), or None."""
         return self.lease.controller
 
+    def state(self) -> LoopState:
+        """The loop's state as its newest snapshot says (idle before the first)."""
+        return self.latest["state"] if self.latest else LoopState.IDLE
+
     @property
     def session_uid(self) -> str | None:
         """The session being recorded, or None."""
@@ -140,7 +170,7 @@ class Console:
 
     # --- configuration and calibration -----------------------------------------------------------
 
-    def apply_config(self, client: Caller | None, patch: dict[str, Any]) -> dict[str, Any]:
+    def apply_config(self, client: Caller | None, patch: JsonObject) -> JsonObject:
         """Validate a partial manipulator configuration against the current one, whole, as
         start-up does (:func:`check_runnable`: 422 naming the field), and, only when idle,
         restart the loop with it (devices reopened). A configuration whose loop still fails to
@@ -149,7 +179,7 @@ class Console:
 
         self.lease.require(client)
         epoch = self._epoch()
-        if (self.latest or {}).get("state", "idle") != "idle":
+        if self.state() != LoopState.IDLE:
             raise Refused("the configuration can change only when idle", refusal="wrong_state")
         try:
             new = manipulator_from_dict(patch, self.manip)
@@ -186,7 +216,7 @@ class Console:
 
     # --- the loop --------------------------------------------------------------------------------
 
-    def _restart_loop(self) -> dict[str, Any]:
+    def _restart_loop(self) -> JsonObject:
         """Reset with the worker gone: a new worker (devices opened anew), state idle; the
         plan is cleared (the new loop has none of it: load or draw it again)."""
         with self._lock:
@@ -221,20 +251,20 @@ class Console:
             on_stats=self._on_stats,
         )
 
-    def _on_fbg(self, raw: dict[str, Any]) -> None:
-        self.store.record("/fbg/raw", raw["stamp_ns"], raw)
+    def _on_fbg(self, raw: FbgOut) -> None:
+        self.store.record("/fbg/raw", raw.stamp_ns, raw)
 
-    def _on_stats(self, rows: list[dict[str, Any]]) -> None:
+    def _on_stats(self, rows: list[StatsRow]) -> None:
         """Every tick's StatsRow, above 100 Hz (the snapshots come decimated)."""
         self.store.record_stats(rows)
 
-    def _on_tick(self, snap: dict[str, Any]) -> None:
+    def _on_tick(self, snap: Snapshot) -> None:
         self.latest = snap
         if "trust" in snap:
             self.trust = snap["trust"]
         self.store.record_tick(snap, self.plan["obstacles"])
 
-    def _on_event(self, ev: dict[str, Any]) -> None:
+    def _on_event(self, ev: Event) -> None:
         ev.setdefault("stamp_ns", time.monotonic_ns())
         # wall-clock time in UTC, the one convention of the page and the session ids
         ev.setdefault("utc", datetime.now(UTC).isoformat(timespec="milliseconds")[:23] + "Z")
@@ -259,15 +289,19 @@ class Console:
             # fault, reset starts a new loop
             self.loop_error = str(ev["message"])
             if self.latest is not None:
-                self.latest = {**self.latest, "state": "fault", "reason": ev["message"]}
+                latest = self.latest.copy()
+                latest["state"], latest["reason"] = LoopState.FAULT, ev["message"]
+                self.latest = latest
             threading.Thread(
                 target=self.store.finish, args=("fault", ev["message"]), daemon=True
             ).start()
         for fn in list(self.listeners):
-            fn("event", ev)
+            fn(ev)
 
     def _event(self, kind: EventKind, message: str, severity: str = "info") -> None:
-        self._on_event({"kind": str(kind), "message": message, "severity": severity})
+        self._on_event(
+            Event(kind=str(kind), message=message, severity=severity, stamp_ns=time.monotonic_ns())
+        )
 
     # --- control (server.lease) ------------------------------------------------------------------
 
@@ -305,7 +339,7 @@ class Console:
 
     def command(
         self, client: Caller | None, op: str, epoch: int | None = None, **args: Any
-    ) -> dict[str, Any]:
+    ) -> JsonObject:
         """A lifecycle command from ``client``. Stop is accepted from anyone (a safety command)
         and cancels every command in flight; ``epoch``: the outer operation's mark (a scenario
         load's), else taken now."""
@@ -328,7 +362,7 @@ class Console:
         if op == "stop" and not self.loop.alive:
             # no loop, no motion (its drives were disabled as it ended): a stop is never refused
             return {"state": "fault", "stopped": "the real-time loop is not running"}
-        before = self.latest["state"] if self.latest else "idle"
+        before = self.state()
         reason_before = self._last_reason()
         try:
             command = command_for(op, **args)
@@ -366,7 +400,7 @@ class Console:
             self.store.finish("completed" if before == "done" else before, reason_before)
         return data
 
-    def set_controller(self, client: Caller | None, body: dict[str, Any]) -> dict[str, Any]:
+    def set_controller(self, client: Caller | None, body: Mapping[str, Any]) -> JsonObject:
         """New gain K, v_m and ε for the loop's controller (idle or stopped only)."""
         self.lease.require(client)
         try:
@@ -377,7 +411,7 @@ class Console:
         self.manip = replace(self.manip, control=control)
         return data
 
-    def controller_settings(self) -> dict[str, Any]:
+    def controller_settings(self) -> JsonObject:
         """K, v_m and ε (``GET /api/controller``), as a scenario file gives them."""
         return controller_table(self.manip.control)
 
@@ -386,7 +420,7 @@ class Console:
 
     # --- the plan (server.plan) ------------------------------------------------------------------
 
-    def set_trajectory(self, client: Caller | None, body: dict[str, Any]) -> dict[str, Any]:
+    def set_trajectory(self, client: Caller | None, body: Mapping[str, Any]) -> JsonObject:
         """Apply a path: checked (a continuous joint motion within the limits, clear of the
         obstacles) and previewed on the model; refused when the predicted max tracking error
         exceeds ``control.preview_max_error_mm``."""
@@ -420,14 +454,14 @@ class Console:
                 raise Refused(f"arm: {error}")
             self._checked = key
 
-    def _mode(self) -> str:
-        return str((self.latest or {}).get("mode", "cl"))
+    def _mode(self) -> Mode:
+        return self.latest["mode"] if self.latest else "cl"
 
     def _replan(self, client: Caller | None) -> None:
         """Plan the applied path again for the present obstacles, start insertion and mode,
         and hand the plan to the loop (not while running: the run keeps the plan it started
         with). A path no continuous motion follows any more is flagged, and arm refused."""
-        if self._path is None or (self.latest or {}).get("state") == "running":
+        if self._path is None or self.state() == LoopState.RUNNING:
             return
         try:
             obstacles = () if self._mode() == "cl-noa" else self._obstacles()
@@ -449,28 +483,28 @@ class Console:
         )
 
     def _send_obstacles(
-        self, client: Caller | None, obstacles: dict[str, Any], epoch: int | None = None
+        self, client: Caller | None, obstacles: dict[str, ObstacleTable], epoch: int | None = None
     ) -> None:
         sc = scenario_of(self.manip, None, obstacles, self.plan["insertion_mm"])
         self.command(client, "obstacles", epoch, obstacles=list(sc.obstacles))
         self.plan["obstacles"] = obstacles
         self._replan(client)
 
-    def add_obstacle(self, client: Caller | None, body: dict[str, Any]) -> str:
+    def add_obstacle(self, client: Caller | None, body: ObstacleTable) -> str:
         self.lease.require(client)
         with self._lock:
             oid = f"ob{self._next_obstacle}"
-            new = {**self.plan["obstacles"], oid: dict(body)}
+            new = {**self.plan["obstacles"], oid: body.copy()}
             self._send_obstacles(client, new)
             self._next_obstacle += 1
         return oid
 
-    def move_obstacle(self, client: Caller | None, oid: str, body: dict[str, Any]) -> None:
+    def move_obstacle(self, client: Caller | None, oid: str, body: ObstacleTable) -> None:
         self.lease.require(client)
         with self._lock:
             if oid not in self.plan["obstacles"]:
                 raise Refused(f"no obstacle {oid[:64]!r}", 404)
-            self._send_obstacles(client, {**self.plan["obstacles"], oid: dict(body)})
+            self._send_obstacles(client, {**self.plan["obstacles"], oid: body.copy()})
 
     def delete_obstacle(self, client: Caller | None, oid: str) -> None:
         self.lease.require(client)
@@ -480,36 +514,36 @@ class Console:
             rest = {k: v for k, v in self.plan["obstacles"].items() if k != oid}
             self._send_obstacles(client, rest)
 
-    def load_scenario(self, client: Caller | None, name: str) -> dict[str, Any]:
+    def load_scenario(self, client: Caller | None, name: str) -> JsonObject:
         """A shipped scenario by name (``case1``, ``case2``, …), or the data dir's."""
         self.lease.require(client)
         return self._load(
             client, named_scenario(name, Path(self.settings.data_dir), self.manip), name
         )
 
-    def load_scenario_data(self, client: Caller | None, data: Any) -> dict[str, Any]:
+    def load_scenario_data(self, client: Caller | None, data: object) -> JsonObject:
         """A scenario file's content (parsed JSON, as a browser uploads it)."""
         self.lease.require(client)
         sc = uploaded_scenario(data, self.manip)
         return self._load(client, sc, sc.name)
 
-    def scenario_data(self) -> dict[str, Any]:
+    def scenario_data(self) -> JsonObject:
         """The plan as a scenario file (the format :meth:`load_scenario_data` reads)."""
         return scenario_file(self.plan, self.manip.control)
 
-    def preview_trajectory(self, body: dict[str, Any]) -> dict[str, Any]:
+    def preview_trajectory(self, body: Mapping[str, Any]) -> JsonObject:
         """What applying a trajectory body would give, applying nothing (any client may ask):
         :func:`server.plan.preview_answer`."""
         return preview_answer(self.manip, self.plan, body, self._mode())
 
-    def _load(self, client: Caller | None, sc: Any, name: str) -> dict[str, Any]:
+    def _load(self, client: Caller | None, sc: Scenario, name: str) -> JsonObject:
         if sc.kind != "tracking" or sc.path is None or sc.waypoints_mm is None:
             raise Refused(
                 f"{name} is a {sc.kind} scenario; the console runs tracking scenarios", 422
             )
         # a scenario sets the controller and the start insertion: checked against the loop's
         # table before either is sent, so a refusal leaves nothing half-applied
-        state = self.latest["state"] if self.latest else "idle"
+        state = self.state()
         needs = [s for s in OP_STATES["control"] if s in OP_STATES["insertion"]]
         if state not in needs:
             raise Refused(
@@ -542,7 +576,7 @@ class Console:
 
     # --- sessions (server.sessions) --------------------------------------------------------------
 
-    def interlock_limits(self) -> dict[str, Any]:
+    def interlock_limits(self) -> JsonObject:
         """Every bound the loop stops motion at (recorded with each session)."""
         return interlock_limits(self.manip, self.limits())
 
@@ -565,17 +599,17 @@ class Console:
 
     # --- the 3-D view ----------------------------------------------------------------------------
 
-    def show_replay_frame(self, frame: dict[str, Any] | None) -> None:
+    def show_replay_frame(self, frame: ReplayFrame | None) -> None:
         """Show ``frame`` in the 3-D view (None: back to live); a page refreshes it to keep it."""
         self.replay_frame, self.replay_frame_at = frame, time.monotonic()
 
-    def shown_replay_frame(self, max_age_s: float = 30.0) -> dict[str, Any] | None:
+    def shown_replay_frame(self, max_age_s: float = 30.0) -> ReplayFrame | None:
         """The replay frame for the 3-D view, if a page set it in the last ``max_age_s``."""
         if self.replay_frame is None or time.monotonic() - self.replay_frame_at > max_age_s:
             return None
         return self.replay_frame
 
-    def workspace(self) -> dict[str, Any]:
+    def workspace(self) -> JsonObject:
         """The tip's reachable x–z points and the figures the canvas needs (cached)."""
         if self._workspace is None or self._workspace[0] is not self.manip:
             self._workspace = (self.manip, workspace_answer(self.manip))
@@ -584,7 +618,7 @@ class Console:
     # --- shutdown --------------------------------------------------------------------------------
 
     def close(self) -> None:
-        state = self.latest["state"] if self.latest else "idle"
+        state = self.state()
         if self.loop.alive and state in ("armed", "running"):
             with contextlib.suppress(Refused):
                 self.loop.command(Stop("server shutdown"))

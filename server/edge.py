@@ -17,7 +17,7 @@ from __future__ import annotations
 import ipaddress
 import re
 import secrets
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -31,6 +31,7 @@ from starlette.routing import Match
 from recordings.jsonenc import json_text
 from server.console import Caller, Console, Forbidden, Refused
 from server.hostnames import machine_names
+from server.rt.protocol import JsonObject
 
 __all__ = [
     "CLIENT_ID_PATTERN",
@@ -57,7 +58,6 @@ class ServeSettings:
     operator: str = "operator"
     telemetry_hz: float = 60.0
     rate_hz: float | None = None  # the loop's rate, over the config's
-    extra: dict[str, Any] = field(default_factory=dict)
     #: more names the ``Host`` header may carry (besides the bound host and loopback's)
     hosts: tuple[str, ...] = ()
     #: more origins a browser may command from (besides the console's own)
@@ -308,7 +308,7 @@ def install_guards(app: FastAPI, api: APIRouter, settings: ServeSettings) -> Non
 
     @app.exception_handler(Refused)
     async def _refused(request: Request, exc: Refused) -> JSONResponse:
-        body: dict[str, Any] = {"detail": str(exc)}
+        body: JsonObject = {"detail": str(exc)}
         if exc.refusal:
             body["refusal"] = exc.refusal
         if exc.fail_s_mm is not None:

@@ -5,7 +5,7 @@ and the preview of a drawn path. Pure functions over plain data (the console hol
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -35,6 +35,8 @@ from core.scenario import (
 from core.trajectory import TimedPath
 from core.workspace import workspace_xz
 from server.errors import Refused
+from server.plan_tables import ObstacleTable, Plan, TrajectoryTable
+from server.rt.protocol import JsonObject
 from server.sessions import ID_PATTERN
 
 T = TypeVar("T")
@@ -65,22 +67,22 @@ __all__ = [
 MAX_WAYPOINTS = 200
 
 
-def empty_plan(manip: Manipulator) -> dict[str, Any]:
+def empty_plan(manip: Manipulator) -> Plan:
     """No trajectory, no obstacles, the stage at its start (a new console, a new loop)."""
     return {"trajectory": None, "obstacles": {}, "insertion_mm": manip.insertion.min_mm}
 
 
-def trajectory_table(body: dict[str, Any]) -> dict[str, Any]:
+def trajectory_table(body: Mapping[str, Any]) -> TrajectoryTable:
     """A trajectory body (the API's ``TrajectoryBody``) as a scenario file's table."""
-    return {
-        "type": body["kind"],
-        "waypoints_mm": body["waypoints_mm"],
-        "speed_mm_per_s": body["speed_mm_per_s"],
-        "dwell_s": list(body["dwell_s"]),
-    }
+    return TrajectoryTable(
+        type=str(body["kind"]),
+        waypoints_mm=[[float(v) for v in p] for p in body["waypoints_mm"]],
+        speed_mm_per_s=float(body["speed_mm_per_s"]),
+        dwell_s=[float(v) for v in body["dwell_s"]],
+    )
 
 
-def scenario_obstacle(oid: str, o: dict[str, Any]) -> dict[str, Any]:
+def scenario_obstacle(oid: str, o: ObstacleTable) -> JsonObject:
     """A plan's obstacle (x–z, by id) as a scenario file's obstacle entry."""
     return {
         "shape": "circle",
@@ -93,8 +95,8 @@ def scenario_obstacle(oid: str, o: dict[str, Any]) -> dict[str, Any]:
 
 def scenario_of(
     manip: Manipulator,
-    trajectory: dict[str, Any] | None,
-    obstacles: dict[str, Any],
+    trajectory: TrajectoryTable | None,
+    obstacles: Mapping[str, ObstacleTable],
     insertion_mm: float,
 ) -> Scenario:
     """The plan's parts as a checked scenario (a continuous joint motion within the limits,
@@ -104,12 +106,12 @@ def scenario_of(
 
 def checked_scenario(
     manip: Manipulator,
-    trajectory: dict[str, Any] | None,
-    obstacles: dict[str, Any],
+    trajectory: TrajectoryTable | None,
+    obstacles: Mapping[str, ObstacleTable],
     insertion_mm: float,
 ) -> tuple[Scenario, JointPlan | None]:
     """:func:`scenario_of`, with the joint plan its check made (clear of the obstacles)."""
-    data: dict[str, Any] = {
+    data: JsonObject = {
         "name": "console",
         "kind": "tracking",
         "start": {"insertion_mm": insertion_mm},
@@ -174,9 +176,9 @@ def previews_to_apply(
     return pvs
 
 
-def apply_answer(path: TimedPath, pvs: ApplyPreviews) -> dict[str, Any]:
+def apply_answer(path: TimedPath, pvs: ApplyPreviews) -> JsonObject:
     """Apply's answer: the path's length and duration, the predictions it was accepted on."""
-    out: dict[str, Any] = {
+    out: JsonObject = {
         "duration_s": path.duration_s,
         "length_mm": path.length_mm,
         "predicted_max_error_mm": pvs.predicted_max_error_mm,
@@ -187,7 +189,7 @@ def apply_answer(path: TimedPath, pvs: ApplyPreviews) -> dict[str, Any]:
     return out
 
 
-def check_key(plan: dict[str, Any], mode: str) -> str:
+def check_key(plan: Plan, mode: str) -> str:
     """What a testbed preview was made for: the path, the obstacles, the start insertion, the
     mode (a change of any makes the last one stale)."""
     parts = (plan["trajectory"], plan["obstacles"], plan["insertion_mm"], mode)
@@ -197,7 +199,7 @@ def check_key(plan: dict[str, Any], mode: str) -> str:
 def testbed_check(
     manip: Manipulator,
     path: TimedPath,
-    plan: dict[str, Any],
+    plan: Plan,
     mode: str,
     cancelled: Callable[[], bool] | None = None,
     testbed: TestbedOracle | None = None,
@@ -219,8 +221,8 @@ def testbed_check(
 
 
 def preview_answer(
-    manip: Manipulator, plan: dict[str, Any], body: dict[str, Any], mode: str
-) -> dict[str, Any]:
+    manip: Manipulator, plan: Plan, body: Mapping[str, Any], mode: str
+) -> JsonObject:
     """What applying a trajectory body would give, applying nothing (any client may ask):
     the sampled path (≤ 400 points), whether a continuous joint motion follows it within
     the limits and clear of the present obstacles (and where it breaks), and the run
@@ -244,7 +246,7 @@ def preview_answer(
     assert path is not None  # a trajectory was given
     P, S = path.points_mm, path.s_mm
     idx = np.unique(np.linspace(0, len(P) - 1, min(len(P), 400)).astype(int))
-    out: dict[str, Any] = {
+    out: JsonObject = {
         "ok": error is None,
         "error": error,
         "points_mm": [[float(P[i][0]), float(P[i][2])] for i in idx],
@@ -261,7 +263,7 @@ def preview_answer(
     return out
 
 
-def controller_table(ctl: ControlSettings) -> dict[str, Any]:
+def controller_table(ctl: ControlSettings) -> JsonObject:
     """K, v_m and ε as a scenario file's ``controller`` table (``GET /api/controller``)."""
     return {
         "gain_per_s": ctl.gain_per_s,
@@ -270,7 +272,7 @@ def controller_table(ctl: ControlSettings) -> dict[str, Any]:
     }
 
 
-def scenario_file(plan: dict[str, Any], ctl: ControlSettings) -> dict[str, Any]:
+def scenario_file(plan: Plan, ctl: ControlSettings) -> JsonObject:
     """The plan as a scenario file (the format an upload reads)."""
     traj = plan["trajectory"]
     return {
@@ -323,21 +325,21 @@ def uploaded_scenario(data: Any, manip: Manipulator) -> Scenario:
     return sc
 
 
-def obstacle_tables(sc: Scenario, first_id: int) -> dict[str, dict[str, Any]]:
+def obstacle_tables(sc: Scenario, first_id: int) -> dict[str, ObstacleTable]:
     """A scenario's obstacles as the plan's (x–z, by id ``ob<first_id>``, …)."""
-    out = {}
+    out: dict[str, ObstacleTable] = {}
     for k, ob in enumerate(sc.obstacles):
-        out[f"ob{first_id + k}"] = {
-            "shape": "circle",
-            "center_mm": [ob.center_mm[0], ob.center_mm[2]],
-            "radius_mm": ob.radius_mm,
-            "velocity_mm_per_s": [ob.velocity_mm_per_s[0], ob.velocity_mm_per_s[2]],
-            "name": ob.name,
-        }
+        out[f"ob{first_id + k}"] = ObstacleTable(
+            shape="circle",
+            center_mm=[float(ob.center_mm[0]), float(ob.center_mm[2])],
+            radius_mm=float(ob.radius_mm),
+            velocity_mm_per_s=[float(ob.velocity_mm_per_s[0]), float(ob.velocity_mm_per_s[2])],
+            name=ob.name,
+        )
     return out
 
 
-def trajectory_of(sc: Scenario) -> dict[str, Any]:
+def trajectory_of(sc: Scenario) -> TrajectoryTable:
     """A scenario's trajectory as the plan's table (an arc: a spline through its three points,
     as the page draws it; the run follows the arc itself)."""
     assert sc.path is not None and sc.waypoints_mm is not None
@@ -351,7 +353,7 @@ def trajectory_of(sc: Scenario) -> dict[str, Any]:
     )
 
 
-def workspace_answer(manip: Manipulator) -> dict[str, Any]:
+def workspace_answer(manip: Manipulator) -> JsonObject:
     """The tip's reachable x–z points under the controller's joint limits (``GET
     /api/workspace``) and the figures the drawing canvas needs."""
     pts = workspace_xz(manip)

@@ -26,13 +26,14 @@ from server.messages import (
     ObstacleBody,
     TrajectoryBody,
 )
-from server.rt.protocol import COMMANDS, OP_STATES, Refusal
+from server.plan_tables import ObstacleTable
+from server.rt.protocol import COMMANDS, OP_STATES, JsonObject, Refusal
 
 __all__ = ["OPERATIONS", "Operation", "add_command_routes", "allowed", "reply", "run"]
 
 #: a command's console call: (console, client, the validated body or None, the path
 #: parameter or "") → its reply's data
-Run = Callable[[Console, Caller | None, Any, str], dict[str, Any]]
+Run = Callable[[Console, Caller | None, Any, str], JsonObject]
 
 
 @dataclass(frozen=True)
@@ -63,41 +64,57 @@ def _loop(op: str) -> Run:
     return lambda console, client, body, param: console.command(client, op)
 
 
-def _mode(console: Console, client: Caller | None, body: Any, param: str) -> dict[str, Any]:
+def _mode(console: Console, client: Caller | None, body: ModeBody, param: str) -> JsonObject:
     return console.command(client, "mode", mode=body.mode)
 
 
-def _insertion(console: Console, client: Caller | None, body: Any, param: str) -> dict[str, Any]:
+def _insertion(
+    console: Console, client: Caller | None, body: InsertionBody, param: str
+) -> JsonObject:
     return console.command(client, "insertion", insertion_mm=body.insertion_mm)
 
 
-def _trajectory(console: Console, client: Caller | None, body: Any, param: str) -> dict[str, Any]:
+def _trajectory(
+    console: Console, client: Caller | None, body: TrajectoryBody, param: str
+) -> JsonObject:
     return console.set_trajectory(client, body.model_dump())
 
 
-def _controller(console: Console, client: Caller | None, body: Any, param: str) -> dict[str, Any]:
+def _controller(
+    console: Console, client: Caller | None, body: ControllerBody, param: str
+) -> JsonObject:
     return console.set_controller(client, body.model_dump())
 
 
-def _add_obstacle(console: Console, client: Caller | None, body: Any, param: str) -> dict[str, Any]:
-    return {"id": console.add_obstacle(client, body.model_dump())}
+def _add_obstacle(
+    console: Console, client: Caller | None, body: ObstacleBody, param: str
+) -> JsonObject:
+    return {"id": console.add_obstacle(client, _obstacle(body))}
+
+
+def _obstacle(body: ObstacleBody) -> ObstacleTable:
+    return ObstacleTable(
+        shape=body.shape,
+        center_mm=list(body.center_mm),
+        radius_mm=body.radius_mm,
+        velocity_mm_per_s=list(body.velocity_mm_per_s),
+        name=body.name,
+    )
 
 
 def _move_obstacle(
-    console: Console, client: Caller | None, body: Any, param: str
-) -> dict[str, Any]:
-    console.move_obstacle(client, param, body.model_dump())
+    console: Console, client: Caller | None, body: ObstacleBody, param: str
+) -> JsonObject:
+    console.move_obstacle(client, param, _obstacle(body))
     return {"id": param}
 
 
-def _delete_obstacle(
-    console: Console, client: Caller | None, body: Any, param: str
-) -> dict[str, Any]:
+def _delete_obstacle(console: Console, client: Caller | None, body: None, param: str) -> JsonObject:
     console.delete_obstacle(client, param)
     return {"deleted": param}
 
 
-def _scenario(console: Console, client: Caller | None, body: Any, param: str) -> dict[str, Any]:
+def _scenario(console: Console, client: Caller | None, body: None, param: str) -> JsonObject:
     return console.load_scenario(client, param)
 
 
@@ -186,14 +203,14 @@ def _allowed(state: str, can_arm: bool) -> tuple[str, ...]:
     return tuple(out)
 
 
-def reply(console: Console, data: dict[str, Any] | None = None) -> CommandReply:
+def reply(console: Console, data: JsonObject | None = None) -> CommandReply:
     """A command's answer: the loop's state after it, and its data."""
     data = dict(data or {})
-    st = data.pop("state", None) or (console.latest["state"] if console.latest else "idle")
+    st = str(data.pop("state", None) or console.state())
     return CommandReply(ok=True, state=st, data=data, allowed_ops=allowed(console, st))
 
 
-def run(console: Console, client: Caller | None, op: Any, args: dict[str, Any]) -> dict[str, Any]:
+def run(console: Console, client: Caller | None, op: object, args: JsonObject) -> JsonObject:
     """A WebSocket command: ``args`` validated by the operation's body model (a path
     parameter is a string field of the message); ``ValueError`` / ``ValidationError`` when
     they are not right."""
@@ -232,7 +249,7 @@ def _endpoint(o: Operation) -> Callable[..., Any]:
         params.insert(
             0, inspect.Parameter("body", inspect.Parameter.KEYWORD_ONLY, annotation=o.body)
         )
-    ret = CommandReply if o.command_reply else dict[str, Any]
+    ret = CommandReply if o.command_reply else JsonObject
     endpoint.__signature__ = inspect.Signature(params, return_annotation=ret)  # type: ignore[attr-defined]
     endpoint.__name__ = o.op
     endpoint.__doc__ = o.doc or None

@@ -12,12 +12,14 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 
 from server.console import Console, Forbidden, Refused
+from server.plan_tables import ObstacleTable
+from server.rt.protocol import JsonObject, LoopState, Snapshot
 from server.sessions import FORCE_MM_PER_N, force_arrow
 
 __all__ = ["Scene3D"]
@@ -149,7 +151,7 @@ class Scene3D:
         self._thread = threading.Thread(target=self._run, name="viser-scene", daemon=True)
         self._thread.start()
 
-    def _sync_obstacles(self, plan: dict[str, Any], t_s: float, replay: bool) -> None:
+    def _sync_obstacles(self, plan: Mapping[str, ObstacleTable], t_s: float, replay: bool) -> None:
         """The obstacles of ``plan`` where they are at run time ``t_s`` (centre + v·t, as the
         loop moves them); a replay's are its recorded ones, without gizmos."""
         s = self.server.scene
@@ -225,24 +227,20 @@ class Scene3D:
         while not self._stop.wait(1.0 / self.hz):
             try:
                 replay = self.console.shown_replay_frame()
-                snap = replay or self.console.latest
-                self.replay_label.text = (
-                    f"REPLAY t = {replay.get('session_t_s') or 0:.2f} s "
-                    f"(run t {replay.get('t_run_s') or 0:.2f} s)"
-                    if replay
-                    else ""
-                )
                 live = self.console.latest
+                snap = replay["frame"] if replay is not None else live
                 if replay is not None:
-                    self._sync_obstacles(
-                        replay.get("obstacles") or {}, replay.get("t_run_s") or 0.0, True
+                    t_run = replay["frame"].get("t_run_s") or 0.0
+                    self.replay_label.text = (
+                        f"REPLAY t = {replay['session_t_s']:.2f} s (run t {t_run:.2f} s)"
                     )
+                    self._sync_obstacles(replay["obstacles"], t_run, True)
                 else:
-                    t = (live or {}).get("t_run_s") or 0.0
-                    if (live or {}).get("state") == "idle":
-                        t = 0.0  # idle: the plan's positions (a reset puts them back)
+                    self.replay_label.text = ""
+                    # idle: the plan's positions (a reset puts them back)
+                    t = live["t_run_s"] if live and live["state"] != LoopState.IDLE else 0.0
                     self._sync_obstacles(self.console.plan["obstacles"], t, False)
-                self._environment(self.console.plan.get("environment") or {})
+                self._environment(self.console.plan.get("environment", {}))
                 traj = self.console.plan["trajectory"]
                 if traj is not None and traj is not last_traj and len(traj["waypoints_mm"]) >= 2:
                     self.path.points = _strip(_xz3(traj["waypoints_mm"]))
@@ -272,7 +270,7 @@ class Scene3D:
             except Exception:  # the view must never take the server down
                 log.exception("viser scene update failed")
 
-    def _critical(self, snap: dict[str, Any]) -> None:
+    def _critical(self, snap: Snapshot) -> None:
         """The critical point and d₀ (eq. 41): from the nearest obstacle surface to it."""
         cp, d0 = snap.get("critical_mm"), snap.get("d0_mm")
         d = snap.get("obstacle_distance_mm")
@@ -299,9 +297,12 @@ class Scene3D:
             else ""
         )
 
-    def _environment(self, env: dict[str, Any]) -> None:
-        """A loaded scenario's compliant bodies (a spring's face, a disc) as green outlines."""
-        bodies = env.get("environment", [])
+    def _environment(self, env: JsonObject) -> None:
+        """A loaded scenario's compliant bodies (a spring's face, a disc) as green outlines
+        (``env``: ``core.contact.ExternalLoads.to_dict``'s tables)."""
+        bodies = env.get("environment")
+        if not isinstance(bodies, list):
+            bodies = []
         if bodies is self._env_drawn:
             return
         self._env_drawn = bodies
@@ -324,7 +325,7 @@ class Scene3D:
         )
         self.env.visible = bool(segs)
 
-    def _tip_force(self, snap: dict[str, Any]) -> None:
+    def _tip_force(self, snap: Snapshot) -> None:
         """The tip-force estimate (core/force.py) as an arrow ending at its load's point (the
         tip, or where on the shaft it was located; :func:`server.sessions.force_arrow`, as the
         recording's), ``FORCE_MM_PER_N`` long per N, with its

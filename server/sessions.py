@@ -14,7 +14,7 @@ import re
 import threading
 import time
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict
 from datetime import UTC, datetime
 from pathlib import Path
@@ -30,7 +30,9 @@ from recordings.writer import SessionRecorder
 from server.channels import CHANNELS
 from server.errors import Refused
 from server.messages import SessionInfo
-from server.rt.protocol import EventKind, LoopLimits
+from server.plan_tables import ObstacleTable, Plan
+from server.rt.envelope import Event
+from server.rt.protocol import EventKind, JsonObject, LoopLimits, Snapshot, StatsRow
 
 __all__ = ["ID_PATTERN", "SessionStore", "interlock_limits", "session_start"]
 
@@ -92,7 +94,7 @@ class SessionStore:
         return done
 
     def start(
-        self, meta: dict[str, Any], attachments: Callable[[str], list[tuple[str, str, bytes]]]
+        self, meta: Mapping[str, str], attachments: Callable[[str], list[tuple[str, str, bytes]]]
     ) -> str:
         """Open a session (none open yet) with its metadata; returns its uid (new, or the
         open one's)."""
@@ -197,21 +199,21 @@ class SessionStore:
         if rec is not None:
             rec.put(topic, stamp_ns, message)
 
-    def record_command(self, op: str, client_id: str, args: dict[str, Any]) -> None:
+    def record_command(self, op: str, client_id: str, args: Mapping[str, object]) -> None:
         """An operator command into the open session (its plain-data arguments)."""
         plain = {
             k: v for k, v in args.items() if isinstance(v, str | int | float | bool | list | dict)
         }
         self.record("/commands", time.monotonic_ns(), (op, client_id, plain))
 
-    def record_event(self, ev: dict[str, Any]) -> None:
+    def record_event(self, ev: Event) -> None:
         """An event into the open session: on ``/events`` and as Foxglove's log."""
         rec = self.recorder
         if rec is not None:
             rec.put("/events", ev["stamp_ns"], ev)
             rec.put("/log", ev["stamp_ns"], ev)
 
-    def record_stats(self, rows: Sequence[dict[str, Any]]) -> None:
+    def record_stats(self, rows: Sequence[StatsRow]) -> None:
         """Every tick's StatsRow into the open session (``/loop/stats``, full rate)."""
         rec = self.recorder
         if rec is None:
@@ -241,7 +243,7 @@ class SessionStore:
                 self._dropped_first = dropped
             self._dropped_last = dropped
 
-    def record_tick(self, snap: dict[str, Any], obstacles: dict[str, Any]) -> None:
+    def record_tick(self, snap: Snapshot, obstacles: Mapping[str, ObstacleTable]) -> None:
         """A tick into the open session (if any): the snapshot, its timing, and at the
         scene's rate the 3-D scene, the backbones and the tip."""
         rec = self.recorder
@@ -250,7 +252,7 @@ class SessionStore:
         t = snap["stamp_ns"]
         rec.put("/loop/tick", t, snap)
         if snap.get("decimation", 1) == 1:  # else its rows come on their own (record_stats)
-            self._count_ticks(snap["tick"], snap.get("dropped_messages"))
+            self._count_ticks(snap["tick"], None)  # the pipe's drops come on the stats rows
             rec.put("/loop/stats", t, snap)
         if t - self._last_scene_ns >= self._scene_period_ns:
             self._last_scene_ns = t
@@ -280,7 +282,7 @@ class SessionStore:
 FORCE_MM_PER_N = 50.0
 
 
-def force_arrow(snap: dict[str, Any]) -> tuple[list[float], list[float], bool] | None:
+def force_arrow(snap: Snapshot) -> tuple[list[float], list[float], bool] | None:
     """The tip-force estimate of a snapshot as an arrow (tail, head at the load's point on the
     measured backbone: the tip, or the located side contact; x–z mm) and whether the contact
     alarm is up; ``FORCE_MM_PER_N`` long. The recording's ``/scene`` and the 3-D view draw it."""
@@ -301,7 +303,7 @@ def _backbone_length(pts: list[list[float]]) -> float:
     return float(sum(math.dist(a, b) for a, b in itertools.pairwise(pts)))
 
 
-def interlock_limits(manip: Manipulator, limits: LoopLimits) -> dict[str, Any]:
+def interlock_limits(manip: Manipulator, limits: LoopLimits) -> JsonObject:
     """Every bound the loop stops motion at (recorded with each session)."""
     c, ins = manip.control, manip.insertion
     return {
@@ -317,11 +319,11 @@ def session_start(
     manip: Manipulator,
     devices: DeviceSettings,
     limits: LoopLimits,
-    plan: dict[str, Any],
+    plan: Plan,
     operator: str,
     config_text: str,
-    device_info: dict[str, Any] | None = None,
-) -> tuple[dict[str, Any], Callable[[str], _Attachments]]:
+    device_info: JsonObject | None = None,
+) -> tuple[dict[str, str], Callable[[str], _Attachments]]:
     """A session's opening metadata (the whole configuration, the loop's limits, the plan, the
     software) and its attachments (the configuration as TOML, and the file given, if any)."""
     meta = {

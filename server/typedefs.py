@@ -1,5 +1,6 @@
-"""The page's type of a telemetry message, generated from :class:`server.rt.protocol.Snapshot`
-(through its model, :data:`server.messages.Telemetry`).
+"""The page's types of the WebSocket's messages, generated: the telemetry message from
+:class:`server.rt.protocol.Snapshot` (through its model, :data:`server.messages.Telemetry`),
+every message ``/ws`` sends from ``server/ws_messages.py`` (``ServerMessage``, their union).
 
 ``Snapshot`` is the one definition of a tick snapshot's fields: the loop builds it (mypy
 checks the keys), its model validates every recorded message (the recording tests), the
@@ -18,9 +19,12 @@ import json
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel
+from pydantic import BaseModel, TypeAdapter
 
 from server.messages import Telemetry
+from server.rt.envelope import Event
+from server.rt.protocol import Snapshot
+from server.ws_messages import WS_MESSAGES, ws_type
 
 __all__ = ["TYPEDEF_PATH", "jsdoc", "main"]
 
@@ -32,6 +36,8 @@ def _type(node: dict[str, Any]) -> str:
     added by the caller)."""
     if "$ref" in node:
         return str(node["$ref"]).rsplit("/", 1)[-1]
+    if "const" in node:
+        return json.dumps(node["const"])
     if "enum" in node:
         return " | ".join(json.dumps(v) for v in node["enum"])
     if "anyOf" in node:
@@ -41,9 +47,13 @@ def _type(node: dict[str, Any]) -> str:
     if kind == "array":
         inner = _type(node.get("items", {}))
         return f"{inner}[]" if " " not in inner else f"Array<{inner}>"
-    return {"number": "number", "integer": "number", "string": "string", "boolean": "boolean"}.get(
-        str(kind), "*"
-    )
+    return {
+        "number": "number",
+        "integer": "number",
+        "string": "string",
+        "boolean": "boolean",
+        "object": "Object<string, *>",
+    }.get(str(kind), "*")
 
 
 def _typedef(name: str, schema: dict[str, Any]) -> list[str]:
@@ -63,14 +73,45 @@ def _typedef(name: str, schema: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _ws_typedef(td: type) -> list[str]:
+    """A WebSocket message's typedef: its own fields, over its base's (``Telemetry`` for the
+    snapshot's, ``Event`` for an event's) as an intersection."""
+    base = next((b for b in td.__orig_bases__ if b in _WS_BASES), None)  # type: ignore[attr-defined]
+    schema = TypeAdapter(td).json_schema()
+    inherited = base.__required_keys__ | base.__optional_keys__ if base is not None else set()
+    own = {
+        "description": schema.get("description", ""),
+        "properties": {k: v for k, v in schema["properties"].items() if k not in inherited},
+        "required": [k for k in schema.get("required", []) if k not in inherited],
+    }
+    if base is None:
+        return _typedef(td.__name__, own)
+    lines = _typedef(f"{td.__name__}Own", own)
+    doc = " ".join(str(own["description"]).split())
+    return [
+        *lines,
+        "",
+        "/**",
+        f" * {doc}",
+        f" * @typedef {{{_WS_BASES[base]} & {td.__name__}Own}} {td.__name__}",
+        " */",
+    ]
+
+
+#: the TypedDicts a WebSocket message extends, by their typedef's name
+_WS_BASES: dict[type, str] = {Snapshot: "Telemetry", Event: "LoopEvent"}
+
+
 def jsdoc(model: type[BaseModel] = Telemetry) -> str:
-    """The generated module's text: the typedefs of ``model`` and of the models it uses, and
-    the list of its fields."""
+    """The generated module's text: the typedefs of ``model`` and of the models it uses, the
+    list of its fields, and the WebSocket's messages (``server/ws_messages.py``) with their
+    union ``ServerMessage``."""
     schema = model.model_json_schema()
     out = [
         "// @ts-check",
-        "// Generated from server/rt/protocol.py (Snapshot) by `python -m server.typedefs`: do not",
-        "// edit. tests/test_typedefs.py fails when this file and the model disagree.",
+        "// Generated from server/rt/protocol.py (Snapshot) and server/ws_messages.py by",
+        "// `python -m server.typedefs`: do not edit. tests/test_typedefs.py fails when this",
+        "// file and the models disagree.",
         "",
     ]
     for name, sub in sorted(schema.get("$defs", {}).items()):
@@ -81,6 +122,23 @@ def jsdoc(model: type[BaseModel] = Telemetry) -> str:
         "",
         f"/** The fields of a {model.__name__} message, in the model's order. */",
         f"export const TELEMETRY_FIELDS = Object.freeze([{fields}]);",
+        "",
+    ]
+    event = TypeAdapter(Event).json_schema()
+    out += [*_typedef("LoopEvent", event), ""]
+    for td in WS_MESSAGES:
+        out += [*_ws_typedef(td), ""]
+    union = " | ".join(td.__name__ for td in WS_MESSAGES)
+    out += [
+        "/**",
+        " * Every message the WebSocket /ws sends, told apart by its `type`.",
+        f" * @typedef {{{union}}} ServerMessage",
+        " */",
+        "",
+        "/** The `type` of every message the WebSocket sends. */",
+        "export const SERVER_MESSAGE_TYPES = Object.freeze(["
+        + ", ".join(json.dumps(ws_type(td)) for td in WS_MESSAGES)
+        + "]);",
         "",
     ]
     return "\n".join(out)

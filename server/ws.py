@@ -9,7 +9,6 @@ import contextlib
 import json
 import re
 import secrets
-from typing import Any
 
 from fastapi import WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
@@ -18,6 +17,8 @@ from recordings.jsonenc import json_text
 from server.console import Caller, Console, Forbidden, Refused
 from server.edge import CLIENT_ID_PATTERN, MAX_WS_BYTES, MAX_WS_DEPTH, NAME_PATTERN, RESUME_GRACE_S
 from server.routes import allowed, run
+from server.rt.protocol import JsonObject
+from server.ws_messages import WsError, WsHello, WsReply, WsResumed, WsTelemetry
 
 __all__ = ["broadcast", "offer", "serve_socket"]
 
@@ -34,16 +35,9 @@ async def serve_socket(
     cid = me.id
     q: asyncio.Queue[str] = asyncio.Queue(maxsize=8)
     clients[cid] = q
-    await websocket.send_text(
-        json.dumps(
-            {
-                "type": "hello",
-                "client_id": cid,
-                "secret": me.secret,
-                "controller": console.controller,
-            }
-        )
-    )
+    assert me.secret is not None  # registered: it has one
+    hello = WsHello(type="hello", client_id=cid, secret=me.secret, controller=console.controller)
+    await websocket.send_text(json.dumps(hello))
 
     async def sender() -> None:
         while True:
@@ -57,7 +51,9 @@ async def serve_socket(
                 break
             raw = frame.get("text")
             if raw is None:
-                out: dict[str, Any] | None = _ws_error(422, "binary frames are not accepted", "")
+                out: WsReply | WsError | WsResumed | None = _ws_error(
+                    422, "binary frames are not accepted", ""
+                )
             elif len(raw) > MAX_WS_BYTES:
                 out = _ws_error(422, f"message over {MAX_WS_BYTES // 1024} KiB", raw)
             elif isinstance(msg := _parse(raw), str):  # not a JSON object: why
@@ -101,21 +97,20 @@ async def broadcast(console: Console, clients: dict[str, asyncio.Queue[str]], hz
             continue
         last = snap["tick"]
         who = console.controller
-        msg = json_text(
-            {
-                "type": "telemetry",
-                "controller": who,
-                "controller_name": console.lease.display_name(who) if who else None,
-                "allowed_ops": allowed(console, snap["state"]),
-                **snap,
-            }
+        out = WsTelemetry(
+            **snap,
+            type="telemetry",
+            controller=who,
+            controller_name=console.lease.display_name(who) if who else None,
+            allowed_ops=list(allowed(console, snap["state"])),
         )
+        msg = json_text(out)
         for q in list(clients.values()):
             offer(q, msg)
 
 
-def _ws_error(code: int, text: str, raw: str) -> dict[str, Any]:
-    return {"type": "error", "code": code, "error": text, "request": raw[:200]}
+def _ws_error(code: int, text: str, raw: str) -> WsError:
+    return WsError(type="error", code=code, error=text, request=raw[:200])
 
 
 def _nesting(raw: str) -> int:
@@ -131,7 +126,7 @@ def _nesting(raw: str) -> int:
     return deepest
 
 
-def _parse(raw: str) -> dict[str, Any] | str:
+def _parse(raw: str) -> JsonObject | str:
     """A client message as a JSON object, or why it is not one (nested too deep, not JSON, not
     an object): parsed once, then dispatched on its ``type``."""
     if _nesting(raw) > MAX_WS_DEPTH:
@@ -146,8 +141,8 @@ def _parse(raw: str) -> dict[str, Any] | str:
 
 
 def _ws_resume(
-    console: Console, me: Caller, msg: dict[str, Any], raw: str
-) -> tuple[Caller, dict[str, Any]]:
+    console: Console, me: Caller, msg: JsonObject, raw: str
+) -> tuple[Caller, WsResumed | WsError]:
     """``{"type": "resume", "client_id", "secret"}``: the socket takes up the identity it had
     before its connection dropped (within ``RESUME_GRACE_S``; control kept if it held it). The
     new identity from this socket's ``hello`` is forgotten."""
@@ -163,18 +158,16 @@ def _ws_resume(
     try:
         old = console.lease.resume(me, Caller(old_id, secret))
     except Forbidden as e:
-        return me, {"type": "error", "code": 403, "error": str(e), "request": "resume"}
-    return old, {
-        "type": "resumed",
-        "client_id": old.id,
-        "secret": old.secret,
-        "controller": console.controller,
-    }
+        return me, WsError(type="error", code=403, error=str(e), request="resume")
+    assert old.secret is not None  # resumed with it
+    return old, WsResumed(
+        type="resumed", client_id=old.id, secret=old.secret, controller=console.controller
+    )
 
 
 def _ws_message(
-    console: Console, cid: Caller, msg: dict[str, Any], raw: str
-) -> dict[str, Any] | None:
+    console: Console, cid: Caller, msg: JsonObject, raw: str
+) -> WsReply | WsError | None:
     """One client message (a JSON object) → a reply (or None). Malformed input gets an error
     reply quoting ``raw``."""
     try:
@@ -188,21 +181,21 @@ def _ws_message(
             if not isinstance(force, bool):
                 raise ValueError(f"force: must be true or false, got {force!r}")
             console.take_control(cid, force)
-            return {"type": "reply", "id": rid, "ok": True, "controller": console.controller}
+            return WsReply(type="reply", id=rid, ok=True, controller=console.controller)
         if kind == "release_control":
             console.lease.release(cid)
-            return {"type": "reply", "id": rid, "ok": True, "controller": console.controller}
+            return WsReply(type="reply", id=rid, ok=True, controller=console.controller)
         if kind == "command":
             args = {k: v for k, v in msg.items() if k not in ("type", "id", "op")}
             data = run(console, cid, msg.get("op"), args)
-            return {"type": "reply", "id": rid, "ok": True, "data": data}
+            return WsReply(type="reply", id=rid, ok=True, data=data)
         raise ValueError(f"unknown message type {kind!r}")
     except (ValueError, ValidationError, Refused, Forbidden) as e:
         code = 403 if isinstance(e, Forbidden) else 409 if isinstance(e, Refused) else 422
         text = (
             str(e) if not isinstance(e, ValidationError) else e.errors(include_url=False).__repr__()
         )
-        out = {"type": "error", "code": code, "error": text, "request": raw[:200]}
+        out = _ws_error(code, text, raw)
         if isinstance(e, Refused) and e.refusal:
             out["refusal"] = e.refusal
         if isinstance(e, Refused) and e.kind:

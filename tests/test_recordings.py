@@ -285,13 +285,14 @@ def test_recover_leaves_a_file_it_cannot_recover_untouched(tmp_path: Path) -> No
 def test_every_tick_row_is_recorded_and_a_gap_is_counted_in_the_metadata(tmp_path: Path) -> None:
     """Above 100 Hz the session gets every tick's StatsRow apart from the decimated snapshots;
     a tick that never reached the server (the loop's pipe full) is counted, not silent."""
+    from server.rt.protocol import LoopState, PhaseTimes, StatsRow
     from server.sessions import SessionStore
 
     store = SessionStore(tmp_path, lambda *a, **k: None)
     uid = store.start({"operator": "t"}, lambda uid: [])
 
-    def row(k: int) -> dict[str, Any]:
-        ex = {"read": 0.1, "sense": 0.1, "control": 0.1, "write": 0.1}
+    def row(k: int) -> StatsRow:
+        ex = PhaseTimes(read=0.1, sense=0.1, control=0.1, write=0.1)
         return {
             "tick": k,
             "stamp_ns": 1_000_000_000 + k * 1_000_000,
@@ -299,7 +300,7 @@ def test_every_tick_row_is_recorded_and_a_gap_is_counted_in_the_metadata(tmp_pat
             "exec_ms": ex,
             "overruns": 0,
             "fbg_age_ms": 1.0,
-            "state": "running",
+            "state": LoopState.RUNNING,
             "mode": "cl",
             "t_run_s": k / 1000,
             "reference_mm": [0.0, 160.0],

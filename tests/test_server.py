@@ -246,6 +246,68 @@ def test_websocket_telemetry_control_and_malformed_messages(client: Any) -> None
     c.post("/api/mode", json={"mode": "cl"}, headers=OP)
 
 
+def _check_ws_message(m: dict[str, Any]) -> str:
+    """``m`` is the message its ``type`` names in server/ws_messages.py: its keys (no more, the
+    required ones all there) and their values (validated by the TypedDict)."""
+    from pydantic import TypeAdapter
+
+    from server.ws_messages import WS_BY_TYPE
+
+    td: Any = WS_BY_TYPE[m["type"]]  # a TypedDict class
+    keys = td.__required_keys__ | td.__optional_keys__
+    assert set(m) <= keys, (m["type"], sorted(set(m) - keys))
+    assert td.__required_keys__ <= set(m), (m["type"], sorted(td.__required_keys__ - set(m)))
+    TypeAdapter(td).validate_python(m)
+    return str(m["type"])
+
+
+def test_every_websocket_message_is_its_typed_envelope(client: Any) -> None:
+    """What /ws sends, message by message, is the TypedDict of its type (the page's generated
+    ``ServerMessage``): hello, telemetry, an event, replies, errors of every kind, resumed."""
+    c = client
+    c.delete("/api/control", headers=OP)
+    seen: set[str] = set()
+    with c.websocket_connect("ws://127.0.0.1:8000/ws") as ws:
+        hello = ws.receive_json()
+        seen.add(_check_ws_message(hello))
+        ws.send_text(json.dumps({"type": "request_control", "id": 1}))
+        ws.send_text(json.dumps({"type": "command", "op": "mode", "mode": "ol", "id": 2}))
+        ws.send_text(json.dumps({"type": "command", "op": "start", "id": 3}))  # 409
+        ws.send_text(json.dumps({"type": "command", "op": "mode", "mode": "x", "id": 4}))  # 422
+        ws.send_text(json.dumps({"type": "command", "op": "mode", "mode": "cl", "id": 5}))
+        t0 = time.monotonic()
+        while not {"reply", "error", "telemetry", "event"} <= seen and time.monotonic() - t0 < 10:
+            seen.add(_check_ws_message(ws.receive_json()))
+    with c.websocket_connect("ws://127.0.0.1:8000/ws") as ws2:
+        _check_ws_message(ws2.receive_json())
+        ws2.send_text(
+            json.dumps(
+                {"type": "resume", "client_id": hello["client_id"], "secret": hello["secret"]}
+            )
+        )
+        while (m := ws2.receive_json())["type"] == "telemetry":
+            _check_ws_message(m)
+        seen.add(_check_ws_message(m))
+    assert seen == {"hello", "reply", "error", "telemetry", "event", "resumed"}, seen
+    c.post("/api/control", headers=OP, params={"force": "true"})
+
+
+def test_the_pages_socket_handlers_are_the_server_messages() -> None:
+    """The page's Link handlers (main.js) name the server's message types, and every type but
+    ``reply`` (the page sends commands over REST; on its socket only heartbeats and resume,
+    which get no reply)."""
+    import re
+
+    from server.ws_messages import WS_BY_TYPE
+
+    types = set(WS_BY_TYPE)
+    js = (Path(__file__).resolve().parents[1] / "web" / "js" / "main.js").read_text()
+    body = re.search(r"new Link\(\{(.*?)\n\}\);", js, re.S)
+    assert body, "new Link({...}) not found in web/js/main.js"
+    named = set(re.findall(r"^  ([a-z_]+):", body.group(1), re.M)) - {"open", "close"}
+    assert named == types - {"reply"}, (sorted(named - types), sorted(types - named))
+
+
 def test_a_token_is_required_off_loopback_and_checked(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="without an access token"):
         create_app(ServeSettings(host="0.0.0.0", viser_port=None, data_dir=tmp_path))

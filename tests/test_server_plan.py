@@ -272,7 +272,7 @@ def test_the_interrogators_stale_bound_is_the_loops(tmp_path: Path) -> None:
         console = app.state.console
         assert console.limits().stale_ms == 120.0
         assert console.interlock_limits()["stale_ms"] == 120.0
-        assert console.loop.setup["limits"]["stale_ms"] == 120.0  # what the worker got
+        assert console.loop.setup["limits"].stale_ms == 120.0  # what the worker got
 
 
 def test_a_scenario_is_loaded_whole_or_not_at_all(client: Any) -> None:

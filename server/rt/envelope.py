@@ -20,15 +20,13 @@ message           what
 ================  ===========================================================================
 """
 
-from __future__ import annotations
-
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, ClassVar, NotRequired
 
 from typing_extensions import TypedDict
 
-from server.rt.protocol import Reply, Snapshot, StatsRow
+from server.rt.protocol import JsonObject, Reply, Snapshot, StatsRow
 
 __all__ = [
     "DevicesOut",
@@ -69,6 +67,7 @@ class Event(TypedDict):
     severity: str  # info | warning | error
     stamp_ns: int
     cause: NotRequired[str]  # a stop's or fault's InterlockCause
+    utc: NotRequired[str]  # the console's wall-clock stamp (ISO 8601, ms, Z), added on receipt
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,14 +104,14 @@ class EventOut:
 @dataclass(frozen=True, slots=True)
 class DevicesOut:
     kind: ClassVar[OutKind] = OutKind.DEVICES
-    info: dict[str, Any]
+    info: JsonObject
 
 
 @dataclass(frozen=True, slots=True)
 class ReadyOut:
     kind: ClassVar[OutKind] = OutKind.READY
     rate_hz: float
-    devices: dict[str, Any]
+    devices: JsonObject
 
 
 @dataclass(frozen=True, slots=True)

@@ -63,6 +63,7 @@ from server.rt.protocol import (
     Home,
     Interlock,
     InterlockCause,
+    JsonObject,
     LoopLimits,
     LoopState,
     Pause,
@@ -106,7 +107,7 @@ class _Straightening:
 
 
 #: a command handler: the loop, the command → its reply's data
-_Handler = Callable[["RealtimeLoop", Any], dict[str, Any] | None]
+_Handler = Callable[["RealtimeLoop", Any], JsonObject | None]
 
 
 class RealtimeLoop(LoopTelemetry):
@@ -366,7 +367,7 @@ class RealtimeLoop(LoopTelemetry):
         self.t_run_s = 0.0
         self._go(LoopState.IDLE)
 
-    def _cmd_environment(self, cmd: SetEnvironment) -> dict[str, Any]:
+    def _cmd_environment(self, cmd: SetEnvironment) -> JsonObject:
         """The simulated world's environments and probe loads (core/contact.py)."""
         try:
             simulated = self.dev.set_sim_loads(cmd.loads)
@@ -374,7 +375,7 @@ class RealtimeLoop(LoopTelemetry):
             raise Refused(f"environment: {e}") from e
         return {"simulated": simulated, "environments": len(cmd.loads.environments)}
 
-    def _cmd_home(self, cmd: Home) -> dict[str, Any]:
+    def _cmd_home(self, cmd: Home) -> JsonObject:
         """Zero the drives where they stand: only with the shaft straight on the FBG (its zero
         is the straight pose's), else refused with the measured bends."""
         self._fresh_or_refuse()
@@ -386,7 +387,7 @@ class RealtimeLoop(LoopTelemetry):
         self.force_estimator.rehome()  # the positions jump to 0: no travel of the motors
         return {"positions_mm": self.dev.tendons.positions_mm().tolist()}
 
-    def _cmd_tare(self, cmd: Tare) -> dict[str, Any]:
+    def _cmd_tare(self, cmd: Tare) -> JsonObject:
         """Reference wavelengths λ₀ := the mean of the last samples (manipulator straight)."""
         if len(self.recent_wavelengths) < 10:
             raise Refused("tare needs at least 10 recent FBG samples")

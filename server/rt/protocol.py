@@ -27,6 +27,12 @@ from core.params import ControlSettings
 from core.planner import JointPlan
 from core.trajectory import TimedPath
 
+#: a JSON object whose fields its producer documents (a command's answer, a request body
+#: before its model checks it, a device's self-description): values are ``object``, so a
+#: reader narrows what it reads; the structured data after the pipe are TypedDicts
+#: (:class:`Snapshot`, :class:`StatsRow`, ``envelope.Event``), never this
+JsonObject = dict[str, object]
+
 __all__ = [
     "COMMANDS",
     "OP_STATES",
@@ -39,6 +45,7 @@ __all__ = [
     "Home",
     "Interlock",
     "InterlockCause",
+    "JsonObject",
     "LoopLimits",
     "LoopState",
     "PhaseTimes",
@@ -351,7 +358,7 @@ class Reply:
     state: LoopState
     code: Refusal | None = None
     message: str = ""
-    data: dict[str, Any] = field(default_factory=dict)
+    data: JsonObject = field(default_factory=dict)
 
 
 # --- the snapshot of one tick ------------------------------------------------------------------

@@ -9,11 +9,13 @@ import pickle
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, cast
 
+from core.params import Manipulator
+from drivers.config import DeviceSettings
 from server.errors import Refused
 from server.rt.envelope import (
     DevicesOut,
+    Event,
     EventOut,
     ExitOut,
     FatalOut,
@@ -22,16 +24,18 @@ from server.rt.envelope import (
     ReadyOut,
     StatsOut,
     TickOut,
-    payload_of,
 )
 from server.rt.protocol import (
     Command,
     EventKind,
     InterlockCause,
+    JsonObject,
     LoopLimits,
     Refusal,
     Reply,
     Shutdown,
+    Snapshot,
+    StatsRow,
 )
 from server.rt.worker import main as worker_main
 from server.rt.worker import setup_message
@@ -50,14 +54,14 @@ class LoopProcess:
 
     def __init__(
         self,
-        manip: Any,
-        devices: Any,
+        manip: Manipulator,
+        devices: DeviceSettings,
         limits: LoopLimits,
-        on_tick: Callable[[dict[str, Any]], None],
-        on_event: Callable[[dict[str, Any]], None],
+        on_tick: Callable[[Snapshot], None],
+        on_event: Callable[[Event], None],
         start_timeout_s: float = 60.0,
-        on_fbg: Callable[[dict[str, Any]], None] | None = None,
-        on_stats: Callable[[list[dict[str, Any]]], None] | None = None,
+        on_fbg: Callable[[FbgOut], None] | None = None,
+        on_stats: Callable[[list[StatsRow]], None] | None = None,
     ) -> None:
         ctx = mp.get_context("spawn")
         self.cmd_q = ctx.Queue()
@@ -76,9 +80,9 @@ class LoopProcess:
         self._replies: dict[int, tuple[threading.Event, list[Reply]]] = {}
         self._lock = threading.Lock()
         self.alive = False
-        self.exit_info: dict[str, Any] = {}
+        self.exit_info: ExitOut | None = None
         #: what the devices said of themselves at open (``Devices.info``)
-        self.device_info: dict[str, Any] = {}
+        self.device_info: JsonObject = {}
         self.fatal: str | None = None
         self._ready = threading.Event()
         self._got_ready = False
@@ -98,16 +102,14 @@ class LoopProcess:
     def _dispatch(self, msg: LoopMessage) -> None:
         """One message from the worker, by its type (server/rt/envelope.py)."""
         match msg:
-            # typed up to here; the console, the recorder and the scene still take plain
-            # dicts (issue 28: the typed envelope after the pipe is the next step)
             case TickOut(snapshot=snap):
-                self.on_tick(cast(dict[str, Any], snap))
+                self.on_tick(snap)
             case StatsOut(rows=rows):
                 if self.on_stats is not None:
-                    self.on_stats(cast(list[dict[str, Any]], rows))
+                    self.on_stats(rows)
             case FbgOut():
                 if self.on_fbg is not None:
-                    self.on_fbg(payload_of(msg))
+                    self.on_fbg(msg)
             case Reply():
                 with self._lock:
                     waiter = self._replies.get(msg.id)
@@ -115,7 +117,7 @@ class LoopProcess:
                     waiter[1].append(msg)
                     waiter[0].set()
             case EventOut(event=ev):
-                self.on_event(dict(ev))
+                self.on_event(ev.copy())  # a copy: the console stamps it
             case DevicesOut(info=info):
                 self.device_info = info
             case ReadyOut(devices=info):
@@ -126,7 +128,7 @@ class LoopProcess:
                 self.fatal = error
                 self._ready.set()
             case ExitOut():
-                self.exit_info = payload_of(msg)
+                self.exit_info = msg
 
     def _run(self) -> None:
         while True:
@@ -143,14 +145,14 @@ class LoopProcess:
         if was_alive:
             code = self.proc.exitcode
             self.on_event(
-                {
-                    "kind": str(EventKind.FAULT),
-                    "severity": "error",
-                    "message": f"real-time loop process ended (exit code {code}): motion "
+                Event(
+                    kind=str(EventKind.FAULT),
+                    severity="error",
+                    message=f"real-time loop process ended (exit code {code}): motion "
                     "stopped; reset starts a new one",
-                    "cause": str(InterlockCause.LOOP_EXIT),
-                    "stamp_ns": time.monotonic_ns(),
-                }
+                    cause=str(InterlockCause.LOOP_EXIT),
+                    stamp_ns=time.monotonic_ns(),
+                )
             )
         self._ready.set()
 

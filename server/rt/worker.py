@@ -30,21 +30,33 @@ import traceback
 from dataclasses import asdict, replace
 from typing import Any
 
-from core.params import manipulator_from_dict
-from drivers.config import devices_from_dict
+from typing_extensions import TypedDict
+
+from core.params import Manipulator, manipulator_from_dict
+from drivers.config import DeviceSettings, devices_from_dict
 from drivers.devices import open_devices
 from server.rt.envelope import Event, EventOut, ExitOut, FatalOut, LoopMessage, ReadyOut
 from server.rt.loop import RealtimeLoop
-from server.rt.protocol import EventKind, LoopLimits, Shutdown
+from server.rt.protocol import EventKind, JsonObject, LoopLimits, Shutdown
 
-__all__ = ["main", "setup_message"]
+__all__ = ["WorkerSetup", "main", "setup_message"]
 
 log = logging.getLogger(__name__)
 
 
-def setup_message(manip: Any, devices: Any, limits: LoopLimits) -> dict[str, Any]:
-    """What the worker needs, as plain data (it is pickled into the spawned process)."""
-    return {"manipulator": manip.to_dict(), "devices": asdict(devices), "limits": asdict(limits)}
+class WorkerSetup(TypedDict):
+    """What the worker needs, as plain data (pickled into the spawned process): the tables
+    of ``core.params.manipulator_from_dict`` and ``drivers.config.devices_from_dict``, and
+    the interlock bounds."""
+
+    manipulator: JsonObject
+    devices: JsonObject
+    limits: LoopLimits
+
+
+def setup_message(manip: Manipulator, devices: DeviceSettings, limits: LoopLimits) -> WorkerSetup:
+    """What the worker needs (:class:`WorkerSetup`)."""
+    return WorkerSetup(manipulator=manip.to_dict(), devices=asdict(devices), limits=limits)
 
 
 def _raise_priority() -> None:
@@ -125,7 +137,7 @@ class PipeEmitter:
                 return
 
 
-def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
+def main(setup: WorkerSetup, cmd_q: Any, out_conn: Any) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _raise_priority()
     stopping = {"flag": False}
@@ -139,7 +151,7 @@ def main(setup: dict[str, Any], cmd_q: Any, out_conn: Any) -> None:
     except Exception as e:
         emit(FatalOut(f"devices did not open: {e}"))
         return
-    limits = LoopLimits(**setup["limits"])
+    limits = setup["limits"]
     limits = replace(limits, stale_ms=limits.stale_ms + settings.stall_allowance_ms())
 
     def reopen() -> Any:

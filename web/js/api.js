@@ -93,8 +93,17 @@ export class Api {
   }
 }
 
-// One WebSocket, reconnecting with back-off. Handlers: hello, telemetry, event, reply, error, open, close.
+/** @typedef {import("./telemetry.js").ServerMessage} ServerMessage */
+/**
+ * A handler per message type (each gets that type's message), and the socket's open and close.
+ * @typedef {{ [K in ServerMessage["type"]]?: (m: Extract<ServerMessage, { type: K }>) => void }
+ *   & { open?: () => void, close?: (ev: CloseEvent) => void }} LinkHandlers
+ */
+
+// One WebSocket, reconnecting with back-off. Handlers: hello, resumed, telemetry, event, reply,
+// error (the server's messages, server/ws_messages.py), open, close.
 export class Link {
+  /** @param {LinkHandlers} handlers */
   constructor(handlers) {
     this.handlers = handlers;
     this.ws = null;
@@ -115,13 +124,15 @@ export class Link {
       this.handlers.open?.();
     };
     ws.onmessage = (ev) => {
+      /** @type {ServerMessage} */
       let m;
       try {
         m = JSON.parse(ev.data);
       } catch {
         return;
       }
-      this.handlers[m.type]?.(m);
+      const handle = /** @type {((m: ServerMessage) => void) | undefined} */ (this.handlers[m.type]);
+      handle?.(m);
     };
     ws.onclose = (ev) => {
       this.handlers.close?.(ev);

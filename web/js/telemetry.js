@@ -1,6 +1,7 @@
 // @ts-check
-// Generated from server/rt/protocol.py (Snapshot) by `python -m server.typedefs`: do not
-// edit. tests/test_typedefs.py fails when this file and the model disagree.
+// Generated from server/rt/protocol.py (Snapshot) and server/ws_messages.py by
+// `python -m server.typedefs`: do not edit. tests/test_typedefs.py fails when this
+// file and the models disagree.
 
 /**
  * The loop's lifecycle (as ros2_control's): see :data:`TRANSITIONS`.
@@ -84,3 +85,86 @@
 
 /** The fields of a Telemetry message, in the model's order. */
 export const TELEMETRY_FIELDS = Object.freeze(["tick", "stamp_ns", "state", "reason", "mode", "t_run_s", "period_ms", "exec_ms", "overruns", "fbg_age_ms", "pull_in_mm", "insertion_mm", "feedback_mm", "tension_feedback_N", "measured_xz", "model_xz", "bend_deg", "bend_measured_deg", "duration_s", "ramp_mm_to_go", "paused", "phase", "reference_mm", "tip_mm", "error_mm", "tension_N", "avoidance", "obstacle_distance_mm", "fbg_stamp_ns", "busy_ms", "axial_force_N", "tip_force_N", "tip_force_cov_N2", "tip_force_axial_N", "tip_force_axial_sigma_N", "tip_force_lateral_N", "tip_force_lateral_sigma_N", "tendon_compression_N", "contact", "contact_s_mm", "strain_ue", "wavelengths_nm", "critical_mm", "d0_mm", "trust", "decimation"]);
+
+/**
+ * An event as the loop sends it (and ``server.messages.EventMessage`` records it).
+ * @typedef {object} LoopEvent
+ * @property {string} kind
+ * @property {string} message
+ * @property {string} severity
+ * @property {number} stamp_ns
+ * @property {string} [cause]
+ * @property {string} [utc]
+ */
+
+/**
+ * The socket opened: this page's identity (send ``secret`` with every command).
+ * @typedef {object} WsHello
+ * @property {"hello"} type
+ * @property {string} client_id
+ * @property {string} secret
+ * @property {string} controller
+ */
+
+/**
+ * A ``resume`` took: the page is its old client again (control kept if it held it).
+ * @typedef {object} WsResumed
+ * @property {"resumed"} type
+ * @property {string} client_id
+ * @property {string} secret
+ * @property {string} controller
+ */
+
+/**
+ * The newest snapshot (``Telemetry``), with who holds control and what is taken now.
+ * @typedef {object} WsTelemetryOwn
+ * @property {"telemetry"} type
+ * @property {string} controller
+ * @property {string} controller_name
+ * @property {string[]} allowed_ops
+ */
+
+/**
+ * The newest snapshot (``Telemetry``), with who holds control and what is taken now.
+ * @typedef {Telemetry & WsTelemetryOwn} WsTelemetry
+ */
+
+/**
+ * An event as the log keeps it (``GET /api/events``).
+ * @typedef {object} WsEventOwn
+ * @property {"event"} type
+ */
+
+/**
+ * An event as the log keeps it (``GET /api/events``).
+ * @typedef {LoopEvent & WsEventOwn} WsEvent
+ */
+
+/**
+ * A command's (``data``) or a control request's (``controller``) answer to ``id``.
+ * @typedef {object} WsReply
+ * @property {"reply"} type
+ * @property {*} id
+ * @property {boolean} ok
+ * @property {string} [controller]
+ * @property {Object<string, *>} [data]
+ */
+
+/**
+ * A message refused: 403 not allowed, 409 refused by the loop or the console (``refusal``: its code; ``kind``: a plan failure's or a bad field's), 422 malformed.
+ * @typedef {object} WsError
+ * @property {"error"} type
+ * @property {number} code
+ * @property {string} error
+ * @property {string} request
+ * @property {string} [refusal]
+ * @property {string} [kind]
+ */
+
+/**
+ * Every message the WebSocket /ws sends, told apart by its `type`.
+ * @typedef {WsHello | WsResumed | WsTelemetry | WsEvent | WsReply | WsError} ServerMessage
+ */
+
+/** The `type` of every message the WebSocket sends. */
+export const SERVER_MESSAGE_TYPES = Object.freeze(["hello", "resumed", "telemetry", "event", "reply", "error"]);
