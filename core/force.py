@@ -89,6 +89,20 @@ class ForceEstimate:
         return float(math.hypot(self.force_N[0], self.force_N[2]))
 
 
+@dataclass(frozen=True, slots=True)
+class _Nodes:
+    """The reconstructed backbone's nodes as plain floats (x, z; mm), for the per-sample path."""
+
+    X: list[float]
+    Z: list[float]
+
+    def at(self, where: tuple[int, int, float]) -> tuple[float, float]:
+        """The point between two nodes (:meth:`TipForceEstimator._at`'s (below, above, w))."""
+        a, b, w = where
+        X, Z = self.X, self.Z
+        return X[a] + w * (X[b] - X[a]), Z[a] + w * (Z[b] - Z[a])
+
+
 class TipForceEstimator:
     """Per-sample tip force for one manipulator; keeps the friction state and the filter."""
 
@@ -252,43 +266,122 @@ class TipForceEstimator:
     ) -> ForceEstimate:
         """One sample: station κ_y (S,) and ε₀ (S,) from eq. 37, which stations are valid, the
         reconstructed backbone (x + i z nodes at ``s_nodes_mm``, base frame), the drives'
-        motor-side tensions and pull-ins. Plain floats on the per-sample path (≈ 0.1 ms)."""
+        motor-side tensions and pull-ins. Plain floats on the per-sample path (≈ 0.1 ms).
+
+        In steps: the tendons' slip (:meth:`_friction_state`); the last estimate's moment
+        along the shaft (:meth:`_load_moments`); each tendon's tension profile through the
+        guides (:meth:`_profile`) and the tension feedback's lag (:meth:`_lag_variance`); what
+        the load leaves at each valid station (:meth:`_station_rows`); the least-squares force
+        at the tip or at the located side contact (:meth:`_fit_load`); the Kalman filter
+        (:meth:`_filter`); the debounced contact alarm (:meth:`_contact_alarm`)."""
         self._friction_state(pull_in_mm)
         nodes = np.asarray(nodes_xz, dtype=complex)
         s = np.asarray(s_nodes_mm, dtype=float)
         self._grid(s)
-        X, Z = nodes.real.tolist(), nodes.imag.tolist()
+        bb = _Nodes(nodes.real.tolist(), nodes.imag.tolist())
+        Tm, g_st = self._profile(tension_motor_N, self._load_moments(bb, s))
+        v_lag = self._lag_variance(Tm)
+        st, paper, compression_distal = self._station_rows(
+            bb,
+            Tm,
+            g_st,
+            v_lag,
+            np.asarray(valid, dtype=bool).tolist(),
+            np.asarray(kappa_y_per_mm, dtype=float).tolist(),
+            np.asarray(axial_ue, dtype=float).tolist(),
+        )
+        # predict (random walk), then update with this sample's least squares
+        q = self.q2 * self.dt
+        p11, p12, p22 = self._P[0] + q, self._P[1], self._P[2] + q
+        raw = (math.nan, math.nan)
+        chi2 = math.nan
+        if len(st) >= 2:
+            fit = self._fit_load(nodes, s, bb, st)
+            raw, chi2 = fit[0], fit[4]
+            self._Rb = fit[2]
+            p11, p12, p22 = self._filter(raw, fit[1], (p11, p12, p22))
+        self._P = (p11, p12, p22)
+        fx, fz = float(self.F[0]), float(self.F[1])
+        rb = self._Rb
+        c11, c12, c22 = p11 + rb[0], p12 + rb[1], p22 + rb[2]
+        mag = math.hypot(fx, fz)
+        # significance along the force's own direction (a vector test would let a tiny but
+        # sharply known lateral part carry a noisy axial one over the floor)
+        if mag > 0.0:
+            ux, uz = fx / mag, fz / mag
+            z_dir = mag / math.sqrt(ux * ux * c11 + 2 * ux * uz * c12 + uz * uz * c22)
+        else:
+            z_dir = 0.0
+        self._contact_alarm(mag, z_dir)
+        # the tip's frame: tangent from the last step, normal toward +x
+        X, Z = bb.X, bb.Z
+        ttx, ttz = X[-1] - X[-2], Z[-1] - Z[-2]
+        nt = math.hypot(ttx, ttz)
+        ttx, ttz = ttx / nt, ttz / nt
+        nnx, nnz = ttz, -ttx
+        cov3 = np.zeros((3, 3))
+        cov3[0, 0], cov3[0, 2], cov3[2, 0], cov3[2, 2] = c11, c12, c12, c22
+        va = ttx * ttx * c11 + 2 * ttx * ttz * c12 + ttz * ttz * c22
+        vl = nnx * nnx * c11 + 2 * nnx * nnz * c12 + nnz * nnz * c22
+        return ForceEstimate(
+            np.array([fx, 0.0, fz]),
+            cov3,
+            np.array([raw[0], 0.0, raw[1]]),
+            -(fx * ttx + fz * ttz),
+            math.sqrt(va),
+            fx * nnx + fz * nnz,
+            math.sqrt(vl),
+            paper,
+            compression_distal,
+            self._contact,
+            z_dir,
+            chi2,
+            self._load_s,
+        )
 
-        def pos(at: tuple[int, int, float]) -> tuple[float, float]:
-            a, b, w = at
-            return X[a] + w * (X[b] - X[a]), Z[a] + w * (Z[b] - Z[a])
-
-        # the last estimate's moment about y at each interval's middle (planar: M = Δz Fx − Δx
-        # Fz, from the load's point; none beyond it)
+    def _load_moments(self, bb: _Nodes, s: Array) -> list[float]:
+        """The last estimate's moment about y at each guide interval's middle (planar:
+        M = Δz F_x − Δx F_z, from the load's point; none beyond it), N·mm: the load's part in
+        the curvature the tension profile is marched with."""
         load_s = min(self._load_s, float(s[-1]))
-        lx, lz = pos(self._at(s, load_s))
+        lx, lz = bb.at(self._at(s, load_s))
         fx, fz = float(self.F[0]), float(self.F[1])
         ext = []
         for q, at in zip(self.mid_mm.tolist(), self._mid_at, strict=True):
             if q < load_s:
-                px, pz = pos(at)
+                px, pz = bb.at(at)
                 ext.append((lz - pz) * fx - (lx - px) * fz)
             else:
                 ext.append(0.0)
-        Tm, g_st = self._profile(tension_motor_N, ext)
-        # the tension feedback lags the strains (a drive's torque comes with the next SYNC's
-        # answer): while a tension changes, its value now is uncertain by its rate × the lag
+        return ext
+
+    def _lag_variance(self, Tm: list[float]) -> list[float]:
+        """Each tension's variance from the feedback's lag behind the strains (a drive's torque
+        comes with the next SYNC's answer): its rate over the last samples × the lag, squared
+        (N²)."""
         hist = self._T_hist
         hist.append(Tm)
         if len(hist) > 4:
             del hist[0]
         span = (len(hist) - 1) * self.dt
         rate = [(hist[-1][t] - hist[0][t]) / span if span > 0 else 0.0 for t in range(self.p)]
-        v_lag = [(r * self.lag_s) ** 2 for r in rate]
-        ok = np.asarray(valid, dtype=bool).tolist()
-        kap = np.asarray(kappa_y_per_mm, dtype=float).tolist()
-        eps = np.asarray(axial_ue, dtype=float).tolist()
-        # per valid station: s, x, z, tangent, the two y's, their white and bias variances
+        return [(r * self.lag_s) ** 2 for r in rate]
+
+    def _station_rows(
+        self,
+        bb: _Nodes,
+        Tm: list[float],
+        g_st: list[list[float]],
+        v_lag: list[float],
+        ok: list[bool],
+        kap: list[float],
+        eps: list[float],
+    ) -> tuple[list[tuple[float, ...]], float, float]:
+        """Per valid station, what the load leaves there and how well it is known: (s, x, z,
+        tangent x, z, the moment EI κ_y − Σ a T (N·mm), the axial force EA ε₀ + Σ T − the
+        tare's (N), their white and bias variances). Also the distal station's uncorrected
+        axial force (the paper's EA ε₀) and its tendons' compression, N."""
+        X, Z = bb.X, bb.Z
         st: list[tuple[float, ...]] = []
         compression_distal = paper = math.nan
         sT2 = self.sigma_T**2
@@ -300,7 +393,7 @@ class TipForceEstimator:
             j = self._st_tan[k]
             tx, tz = X[j] - X[j - 1], Z[j] - Z[j - 1]
             nt = math.hypot(tx, tz)
-            xk, zk = pos(self._st_at[k])
+            xk, zk = bb.at(self._st_at[k])
             EI = self.EI_station[k]
             N_meas = self.EA_N * eps[k] * 1e-6
             c_t = m_t = v_t = v_m = 0.0
@@ -328,71 +421,73 @@ class TipForceEstimator:
             )
             self._last_ct[k] = c_t
             compression_distal, paper = c_t - self._ct_tare[k], N_meas
-        # the tip's frame: tangent from the last step, normal toward +x
-        ttx, ttz = X[-1] - X[-2], Z[-1] - Z[-2]
-        nt = math.hypot(ttx, ttz)
-        ttx, ttz = ttx / nt, ttz / nt
-        # predict (random walk), then update with this sample's least squares
-        q = self.q2 * self.dt
-        p11, p12, p22 = self._P[0] + q, self._P[1], self._P[2] + q
-        raw = (math.nan, math.nan)
-        chi2 = math.nan
-        if len(st) >= 2:
-            fit = self._fit_at(st, X[-1], Z[-1], self.L)
-            if fit[3] <= LOCATE_CHI2:
-                self._load_s = self.L  # the tip explains it: no search
-            elif self._search_in <= 0:
-                fit = self._locate(nodes, s, st, fit)
-                self._search_in = LOCATE_EVERY
-            else:
-                # between searches: the last point found, if it still fits clearly better
-                self._search_in -= 1
-                if self._load_s < self.L:
-                    j = int(np.clip(np.searchsorted(s, self._load_s), 0, s.size - 1))
-                    side = self._fit_at(st, X[j], Z[j], float(s[j]))
-                    if fit[3] - side[3] > LOCATE_CHI2:
-                        fit = side
-                    else:
-                        self._load_s = self.L
-            raw, Rw, Rb, chi2 = fit[0], fit[1], fit[2], fit[4]
-            self._Rb = Rb
-            # K = P (P + R)⁻¹; F += K (raw − F); P = (I − K) P
-            e1, e2 = raw[0] - fx, raw[1] - fz
+        return st, paper, compression_distal
+
+    def _fit_load(
+        self, nodes: CArray, s: Array, bb: _Nodes, st: list[tuple[float, ...]]
+    ) -> tuple[Any, ...]:
+        """This sample's least-squares force (:meth:`_fit_at`): at the tip when the tip
+        explains the stations; else at the point :meth:`_locate` finds along the shaft (every
+        ``LOCATE_EVERY`` samples), and between searches at the last point found while it still
+        fits clearly better."""
+        X, Z = bb.X, bb.Z
+        fit = self._fit_at(st, X[-1], Z[-1], self.L)
+        if fit[3] <= LOCATE_CHI2:
+            self._load_s = self.L  # the tip explains it: no search
+        elif self._search_in <= 0:
+            fit = self._locate(nodes, s, st, fit)
+            self._search_in = LOCATE_EVERY
+        else:
+            self._search_in -= 1
+            if self._load_s < self.L:
+                j = int(np.clip(np.searchsorted(s, self._load_s), 0, s.size - 1))
+                side = self._fit_at(st, X[j], Z[j], float(s[j]))
+                if fit[3] - side[3] > LOCATE_CHI2:
+                    fit = side
+                else:
+                    self._load_s = self.L
+        return fit
+
+    def _filter(
+        self,
+        raw: tuple[float, float],
+        Rw: tuple[float, float, float],
+        P: tuple[float, float, float],
+    ) -> tuple[float, float, float]:
+        """The Kalman update of the force (``self.F``) with this sample's least squares
+        ``raw`` (white covariance ``Rw``) from the predicted covariance ``P`` (11, 12, 22):
+        K = P (P + R)⁻¹; F += K (raw − F); P = (I − K) P. A force that changes faster than the
+        random walk allows (a contact's onset): innovations beyond ``NIS_JUMP`` for
+        ``JUMP_SAMPLES`` samples in a row open the filter. Returns the new P."""
+        p11, p12, p22 = P
+        fx, fz = float(self.F[0]), float(self.F[1])
+        e1, e2 = raw[0] - fx, raw[1] - fz
+        a11, a12, a22 = p11 + Rw[0], p12 + Rw[1], p22 + Rw[2]
+        det = a11 * a22 - a12 * a12
+        i11, i12, i22 = a22 / det, -a12 / det, a11 / det
+        nis = i11 * e1 * e1 + 2 * i12 * e1 * e2 + i22 * e2 * e2
+        self._jumps = self._jumps + 1 if nis > NIS_JUMP else 0
+        if self._jumps >= JUMP_SAMPLES:
+            p11, p12, p22 = p11 + 9 * Rw[0], p12 + 9 * Rw[1], p22 + 9 * Rw[2]
             a11, a12, a22 = p11 + Rw[0], p12 + Rw[1], p22 + Rw[2]
             det = a11 * a22 - a12 * a12
             i11, i12, i22 = a22 / det, -a12 / det, a11 / det
-            # a force that changes faster than the random walk allows (a contact's onset):
-            # innovations beyond NIS_JUMP for JUMP_SAMPLES samples in a row open the filter
-            nis = i11 * e1 * e1 + 2 * i12 * e1 * e2 + i22 * e2 * e2
-            self._jumps = self._jumps + 1 if nis > NIS_JUMP else 0
-            if self._jumps >= JUMP_SAMPLES:
-                p11, p12, p22 = p11 + 9 * Rw[0], p12 + 9 * Rw[1], p22 + 9 * Rw[2]
-                a11, a12, a22 = p11 + Rw[0], p12 + Rw[1], p22 + Rw[2]
-                det = a11 * a22 - a12 * a12
-                i11, i12, i22 = a22 / det, -a12 / det, a11 / det
-            k11 = p11 * i11 + p12 * i12
-            k12 = p11 * i12 + p12 * i22
-            k21 = p12 * i11 + p22 * i12
-            k22 = p12 * i12 + p22 * i22
-            fx += k11 * e1 + k12 * e2
-            fz += k21 * e1 + k22 * e2
-            n11 = (1 - k11) * p11 - k12 * p12
-            n12 = (1 - k11) * p12 - k12 * p22
-            n22 = -k21 * p12 + (1 - k22) * p22
-            p11, p12, p22 = n11, n12, n22
-        self._P = (p11, p12, p22)
+        k11 = p11 * i11 + p12 * i12
+        k12 = p11 * i12 + p12 * i22
+        k21 = p12 * i11 + p22 * i12
+        k22 = p12 * i12 + p22 * i22
+        fx += k11 * e1 + k12 * e2
+        fz += k21 * e1 + k22 * e2
         self.F = np.array([fx, fz])
-        rb = self._Rb
-        c11, c12, c22 = p11 + rb[0], p12 + rb[1], p22 + rb[2]
-        mag = math.hypot(fx, fz)
-        # significance along the force's own direction (a vector test would let a tiny but
-        # sharply known lateral part carry a noisy axial one over the floor)
-        if mag > 0.0:
-            ux, uz = fx / mag, fz / mag
-            z_dir = mag / math.sqrt(ux * ux * c11 + 2 * ux * uz * c12 + uz * uz * c22)
-        else:
-            z_dir = 0.0
-        # debounced: CONTACT_SAMPLES samples in a row to raise the alarm, or to clear it
+        n11 = (1 - k11) * p11 - k12 * p12
+        n12 = (1 - k11) * p12 - k12 * p22
+        n22 = -k21 * p12 + (1 - k22) * p22
+        return n11, n12, n22
+
+    def _contact_alarm(self, mag: float, z_dir: float) -> None:
+        """The contact alarm, debounced: ``CONTACT_SAMPLES`` samples in a row over the
+        threshold (``Z_CONTACT`` σ and ``force_contact_N``) to raise it, under the release
+        threshold (``Z_RELEASE`` σ, half the force) to clear it."""
         if self._contact:
             flip = not (z_dir > Z_RELEASE and mag > 0.5 * self.contact_N)
         else:
@@ -400,26 +495,6 @@ class TipForceEstimator:
         self._flips = self._flips + 1 if flip else 0
         if self._flips >= CONTACT_SAMPLES:
             self._contact, self._flips = not self._contact, 0
-        nnx, nnz = ttz, -ttx
-        cov3 = np.zeros((3, 3))
-        cov3[0, 0], cov3[0, 2], cov3[2, 0], cov3[2, 2] = c11, c12, c12, c22
-        va = ttx * ttx * c11 + 2 * ttx * ttz * c12 + ttz * ttz * c22
-        vl = nnx * nnx * c11 + 2 * nnx * nnz * c12 + nnz * nnz * c22
-        return ForceEstimate(
-            np.array([fx, 0.0, fz]),
-            cov3,
-            np.array([raw[0], 0.0, raw[1]]),
-            -(fx * ttx + fz * ttz),
-            math.sqrt(va),
-            fx * nnx + fz * nnz,
-            math.sqrt(vl),
-            paper,
-            compression_distal,
-            self._contact,
-            z_dir,
-            chi2,
-            self._load_s,
-        )
 
     @staticmethod
     def _fit_at(

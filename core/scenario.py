@@ -57,6 +57,7 @@ from core.params import ControlSettings, Manipulator
 from core.planner import JointPlan, planner_for
 from core.reduced import ReducedModel
 from core.so3 import Array
+from core.tables import finite, non_negative, positive, table
 from core.trajectory import KINDS, TimedPath, arc_points, timed_path, with_lead_in
 
 __all__ = [
@@ -134,43 +135,21 @@ class Scenario:
         return replace(manip, control=self.control)
 
 
-def _num(path: str, v: Any, positive: bool = False, non_negative: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
-        raise ParameterError(path, f"must be a finite number, got {v!r}")
-    if positive and v <= 0:
-        raise ParameterError(path, f"must be > 0, got {v!r}")
-    if non_negative and v < 0:
-        raise ParameterError(path, f"must be >= 0, got {v!r}")
-    return float(v)
-
-
 def _point(path: str, v: Any) -> tuple[float, float, float]:
     if not isinstance(v, list | tuple) or len(v) not in (2, 3):
         raise ParameterError(path, f"must be [x, z] or [x, y, z] in mm, got {v!r}")
-    xs = [_num(f"{path}[{i}]", x) for i, x in enumerate(v)]
+    xs = [finite(f"{path}[{i}]", x) for i, x in enumerate(v)]
     return (xs[0], 0.0, xs[1]) if len(xs) == 2 else (xs[0], xs[1], xs[2])
-
-
-def _table(path: str, v: Any, known: set[str]) -> dict[str, Any]:
-    if not isinstance(v, dict):
-        raise ParameterError(path, f"must be an object, got {type(v).__name__}")
-    unknown = set(v) - known
-    if unknown:
-        raise ParameterError(
-            f"{path}.{sorted(unknown)[0]}" if path else sorted(unknown)[0],
-            f"unknown field (known: {', '.join(sorted(known))})",
-        )
-    return v
 
 
 def _xz(path: str, v: Any) -> tuple[float, float]:
     if not isinstance(v, list | tuple) or len(v) != 2:
         raise ParameterError(path, f"must be [x, z], got {v!r}")
-    return (_num(f"{path}[0]", v[0]), _num(f"{path}[1]", v[1]))
+    return (finite(f"{path}[0]", v[0]), finite(f"{path}[1]", v[1]))
 
 
 def _environment(path: str, v: Any) -> Environment:
-    d = _table(
+    d = table(
         path,
         v,
         {
@@ -206,21 +185,17 @@ def _environment(path: str, v: Any) -> Environment:
         return Environment(
             shape,
             _xz(f"{path}.{need[0]}", d[need[0]]),
-            _num(f"{path}.stiffness_N_per_mm", d["stiffness_N_per_mm"], positive=True),
+            positive(f"{path}.stiffness_N_per_mm", d["stiffness_N_per_mm"]),
             normal=_xz(f"{path}.normal", d["normal"]) if shape == "plane" else (0.0, -1.0),
-            radius_mm=_num(f"{path}.radius_mm", d["radius_mm"], positive=True)
-            if shape == "circle"
-            else 0.0,
-            damping_N_s_per_mm=_num(
-                f"{path}.damping_N_s_per_mm", d.get("damping_N_s_per_mm", 0.0), non_negative=True
+            radius_mm=positive(f"{path}.radius_mm", d["radius_mm"]) if shape == "circle" else 0.0,
+            damping_N_s_per_mm=non_negative(
+                f"{path}.damping_N_s_per_mm", d.get("damping_N_s_per_mm", 0.0)
             ),
             velocity_mm_per_s=_xz(f"{path}.velocity_mm_per_s", d["velocity_mm_per_s"])
             if "velocity_mm_per_s" in d
             else (0.0, 0.0),
             name=str(d.get("name", "")),
-            half_width_mm=_num(
-                f"{path}.half_width_mm", d.get("half_width_mm", 0.0), non_negative=True
-            ),
+            half_width_mm=non_negative(f"{path}.half_width_mm", d.get("half_width_mm", 0.0)),
         )
     except ParameterError as e:
         if e.field.startswith(path):
@@ -233,13 +208,13 @@ def _tip_loads(v: Any) -> TipLoads:
         raise ParameterError("tip_loads", "must be a list of {t_s, force_N}")
     knots = []
     for i, k in enumerate(v):
-        kk = _table(f"tip_loads[{i}]", k, {"t_s", "force_N"})
+        kk = table(f"tip_loads[{i}]", k, {"t_s", "force_N"})
         for req in ("t_s", "force_N"):
             if req not in kk:
                 raise ParameterError(f"tip_loads[{i}].{req}", "is required")
         knots.append(
             (
-                _num(f"tip_loads[{i}].t_s", kk["t_s"], non_negative=True),
+                non_negative(f"tip_loads[{i}].t_s", kk["t_s"]),
                 _xz(f"tip_loads[{i}].force_N", kk["force_N"]),
             )
         )
@@ -267,7 +242,7 @@ def loads_from_dict(data: Any) -> ExternalLoads:
     """What the simulated testbed's shaft can touch, from a scenario's ``environment``,
     ``tip_loads`` and the ``obstacles`` that carry a stiffness (the rest of a scenario is not
     read; every bad field is named as in a scenario)."""
-    d = _table("", data, {"environment", "tip_loads", "obstacles"})
+    d = table("", data, {"environment", "tip_loads", "obstacles"})
     raw = d.get("obstacles", [])
     if not isinstance(raw, list):
         raise ParameterError("obstacles", "must be a list")
@@ -276,7 +251,7 @@ def loads_from_dict(data: Any) -> ExternalLoads:
 
 
 def _obstacle(path: str, v: Any) -> tuple[Obstacle, Environment | None]:
-    d = _table(
+    d = table(
         path,
         v,
         {
@@ -299,10 +274,10 @@ def _obstacle(path: str, v: Any) -> tuple[Obstacle, Environment | None]:
         if not isinstance(d["path"], list) or not d["path"]:
             raise ParameterError(f"{path}.path", "must be a non-empty list of {t_s, center_mm}")
         for i, k in enumerate(d["path"]):
-            kk = _table(f"{path}.path[{i}]", k, {"t_s", "center_mm"})
+            kk = table(f"{path}.path[{i}]", k, {"t_s", "center_mm"})
             traj.append(
                 (
-                    _num(f"{path}.path[{i}].t_s", kk.get("t_s"), non_negative=True),
+                    non_negative(f"{path}.path[{i}].t_s", kk.get("t_s")),
                     _point(f"{path}.path[{i}].center_mm", kk.get("center_mm")),
                 )
             )
@@ -310,7 +285,7 @@ def _obstacle(path: str, v: Any) -> tuple[Obstacle, Environment | None]:
         o = Obstacle(
             shape=str(d["shape"]),
             center_mm=_point(f"{path}.center_mm", d["center_mm"]),
-            radius_mm=_num(f"{path}.radius_mm", d["radius_mm"], positive=True),
+            radius_mm=positive(f"{path}.radius_mm", d["radius_mm"]),
             end_mm=_point(f"{path}.end_mm", d["end_mm"]) if "end_mm" in d else None,
             velocity_mm_per_s=_point(f"{path}.velocity_mm_per_s", d["velocity_mm_per_s"])
             if "velocity_mm_per_s" in d
@@ -322,8 +297,8 @@ def _obstacle(path: str, v: Any) -> tuple[Obstacle, Environment | None]:
             if "damping_N_s_per_mm" in d:
                 raise ParameterError("damping_N_s_per_mm", "needs stiffness_N_per_mm")
             return o, None
-        k = _num(f"{path}.stiffness_N_per_mm", d["stiffness_N_per_mm"], positive=True)
-        c = _num(f"{path}.damping_N_s_per_mm", d.get("damping_N_s_per_mm", 0.0), non_negative=True)
+        k = positive(f"{path}.stiffness_N_per_mm", d["stiffness_N_per_mm"])
+        c = non_negative(f"{path}.damping_N_s_per_mm", d.get("damping_N_s_per_mm", 0.0))
         return o, Environment.from_obstacle(o, k, c)
     except ParameterError as e:
         if e.field.startswith(path):
@@ -333,14 +308,14 @@ def _obstacle(path: str, v: Any) -> tuple[Obstacle, Environment | None]:
 
 def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
     """Validate plain data (parsed JSON) into a :class:`Scenario` for ``manip``."""
-    d = _table("", data, _TOP)
+    d = table("", data, _TOP)
     name = d.get("name")
     if not isinstance(name, str) or not name:
         raise ParameterError("name", "must be a non-empty string")
     kind = d.get("kind", "tracking")
     if kind not in ("tracking", "validation"):
         raise ParameterError("kind", f"must be tracking or validation, got {kind!r}")
-    ctl_over = _table(
+    ctl_over = table(
         "controller", d.get("controller", {}), {f for f in ControlSettings.__dataclass_fields__}
     )
     try:
@@ -349,8 +324,8 @@ def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
         raise e.under("controller") from e
     except TypeError as e:
         raise ParameterError("controller", str(e)) from e
-    start = _table("start", d.get("start", {}), {"insertion_mm"})
-    q1 = _num("start.insertion_mm", start.get("insertion_mm", manip.insertion.min_mm))
+    start = table("start", d.get("start", {}), {"insertion_mm"})
+    q1 = finite("start.insertion_mm", start.get("insertion_mm", manip.insertion.min_mm))
     if not manip.insertion.min_mm <= q1 <= manip.insertion.max_mm:
         raise ParameterError("start.insertion_mm", f"{q1:g} mm is outside the stage's range")
     obstacles_raw = d.get("obstacles", [])
@@ -365,7 +340,7 @@ def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
     if kind == "tracking":
         if "trajectory" not in d:
             raise ParameterError("trajectory", "is required for a tracking scenario")
-        tr = _table(
+        tr = table(
             "trajectory",
             d["trajectory"],
             {
@@ -384,7 +359,7 @@ def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
             raise ParameterError(
                 "trajectory.type", f"must be one of {', '.join(KINDS)}, got {ttype!r}"
             )
-        speed = _num("trajectory.speed_mm_per_s", tr.get("speed_mm_per_s", 5.0), positive=True)
+        speed = positive("trajectory.speed_mm_per_s", tr.get("speed_mm_per_s", 5.0))
         if speed > control.max_reference_speed_mm_per_s:
             raise ParameterError(
                 "trajectory.speed_mm_per_s",
@@ -396,8 +371,8 @@ def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
         if not isinstance(dwell, list) or len(dwell) != 2:
             raise ParameterError("trajectory.dwell_s", f"must be [start, end] in s, got {dwell!r}")
         dw = (
-            _num("trajectory.dwell_s[0]", dwell[0], non_negative=True),
-            _num("trajectory.dwell_s[1]", dwell[1], non_negative=True),
+            non_negative("trajectory.dwell_s[0]", dwell[0]),
+            non_negative("trajectory.dwell_s[1]", dwell[1]),
         )
         if ttype == "arc":
             for f in ("center_mm", "radius_mm", "start_deg", "end_deg"):
@@ -405,9 +380,9 @@ def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
                     raise ParameterError(f"trajectory.{f}", "is required for an arc")
             pts = arc_points(
                 _point("trajectory.center_mm", tr["center_mm"]),
-                _num("trajectory.radius_mm", tr["radius_mm"], positive=True),
-                _num("trajectory.start_deg", tr["start_deg"]),
-                _num("trajectory.end_deg", tr["end_deg"]),
+                positive("trajectory.radius_mm", tr["radius_mm"]),
+                finite("trajectory.start_deg", tr["start_deg"]),
+                finite("trajectory.end_deg", tr["end_deg"]),
             )
             waypoints = pts[[0, len(pts) // 2, -1]]
         else:
@@ -419,7 +394,7 @@ def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
         start_tip = np.array([0.0, 0.0, manip.segment_ends_mm[-1] + q1])
         path = with_lead_in(timed_path(ttype, pts, speed, dw), start_tip)
     else:
-        v = _table(
+        v = table(
             "validation",
             d.get("validation", {}),
             {"pattern", "amplitude_deg", "frequency_hz", "cycles"},
@@ -429,9 +404,9 @@ def scenario_from_dict(data: Any, manip: Manipulator) -> Scenario:
             raise ParameterError("validation.pattern", f"must be single or double, got {pattern!r}")
         validation = ValidationMotion(
             pattern,
-            _num("validation.amplitude_deg", v.get("amplitude_deg", 25.0), positive=True),
-            _num("validation.frequency_hz", v.get("frequency_hz", 0.1), positive=True),
-            _num("validation.cycles", v.get("cycles", 2.0), positive=True),
+            positive("validation.amplitude_deg", v.get("amplitude_deg", 25.0)),
+            positive("validation.frequency_hz", v.get("frequency_hz", 0.1)),
+            positive("validation.cycles", v.get("cycles", 2.0)),
         )
         if validation.amplitude_deg > control.max_bend_deg:
             raise ParameterError(

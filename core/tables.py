@@ -1,12 +1,15 @@
-"""Plain data (TOML, JSON) into typed, validated dataclasses: the one loader of the
-manipulator's configuration (:mod:`core.params`) and the devices' (``drivers/config.py``).
-Every unknown key and bad value is named by its dotted path."""
+"""Plain data (TOML, JSON) into typed, validated values: the one loader of the manipulator's
+configuration (:mod:`core.params`), the devices' (``drivers/config.py``) and the scenario
+files (:mod:`core.scenario`). Every unknown key and bad value is a
+:class:`~core.errors.ParameterError` naming its dotted path, in one form
+(``trajectory.speed_mm_per_s: must be > 0, got -1``). The wire's bodies are pydantic's
+(``server/messages.py``), and the edge gives their errors the same ``field: message`` form."""
 
 from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -20,6 +23,7 @@ __all__ = [
     "non_negative",
     "positive",
     "read_toml",
+    "table",
     "tuple_from_list",
 ]
 
@@ -47,20 +51,27 @@ def non_negative(path: str, value: Any) -> float:
     return v
 
 
-def dataclass_from_table(
-    path: str, data: Any, cls: type, converters: Mapping[str, Any] | None = None
-) -> Any:
-    """``cls(**data)`` with every unknown key and bad value named by its dotted ``path``;
-    ``converters`` build nested fields (``converters[key](path.key, value)``)."""
+def table(path: str, data: Any, known: Iterable[str]) -> dict[str, Any]:
+    """``data`` as a table whose every key is one of ``known``: a :class:`ParameterError`
+    naming its dotted ``path`` when it is no table, or naming the first unknown key."""
     if not isinstance(data, Mapping):
         raise ParameterError(path, f"must be a table, got {type(data).__name__}")
-    names = {f.name for f in fields(cls)}
+    names = set(known)
     unknown = set(data) - names
     if unknown:
         raise ParameterError(
             f"{path}.{sorted(unknown)[0]}" if path else sorted(unknown)[0],
             f"unknown field (known: {', '.join(sorted(names))})",
         )
+    return dict(data)
+
+
+def dataclass_from_table(
+    path: str, data: Any, cls: type, converters: Mapping[str, Any] | None = None
+) -> Any:
+    """``cls(**data)`` with every unknown key and bad value named by its dotted ``path``;
+    ``converters`` build nested fields (``converters[key](path.key, value)``)."""
+    data = table(path, data, (f.name for f in fields(cls)))
     kwargs: dict[str, Any] = {}
     for k, v in data.items():
         sub = f"{path}.{k}" if path else k

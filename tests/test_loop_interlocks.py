@@ -539,7 +539,7 @@ def test_above_100_hz_every_tick_has_its_row_and_snapshots_are_decimated(rig: An
     """As at 500 Hz (SNAPSHOT_HZ_MAX 100: every 5th snapshot): each tick's StatsRow reaches
     the server once, in order, before the snapshot that follows it; the whole snapshot goes
     every 5th tick and at each change of state (the lifecycle the server sees is whole)."""
-    rig.loop._snap_every = 5
+    rig.loop.telemetry.snap_every = 5
     rig.out.clear()
     rig.start()  # idle → armed → running: state changes in between
     rig.tick(37)

@@ -55,7 +55,7 @@ def _run_case1_to_done(h: Any) -> float:
     while h.loop.state == "running":
         h.command("heartbeat")
         h.tick(5)
-        t_max = max(t_max, max(h.loop._last_snap["tension_feedback_N"]))
+        t_max = max(t_max, max(h.loop.telemetry.last_snap["tension_feedback_N"]))
     assert h.loop.state == "done", h.loop.reason
     return t_max
 
@@ -69,7 +69,10 @@ def test_case1_keeps_its_measured_tensions_within_the_limit_and_ends_bent(rig: A
     t_max = _run_case1_to_done(h)
     assert t_max <= ctl.max_tension_N + ctl.tension_margin_N
     h.tick(100)  # held at done: nothing above the limit stays there
-    assert max(h.loop._last_snap["tension_feedback_N"]) <= ctl.max_tension_N + ctl.tension_margin_N
+    assert (
+        max(h.loop.telemetry.last_snap["tension_feedback_N"])
+        <= ctl.max_tension_N + ctl.tension_margin_N
+    )
     for ev in _events(h, "tension"):
         assert ev["severity"] in ("warning", "info") and "T" in ev["message"]
 
@@ -163,7 +166,7 @@ def test_home_on_a_bent_shaft_is_refused_and_straighten_then_home_works(rig: Any
     t0 = time.monotonic()
     while h.loop.state == "armed" and time.monotonic() - t0 < 30:
         h.tick(10)
-        assert h.loop._last_snap.get("phase") in ("straighten", None)
+        assert h.loop.telemetry.last_snap.get("phase") in ("straighten", None)
     assert h.loop.state == "idle", h.loop.reason
     bends = np.degrees(h.loop._measured_bends())
     assert np.abs(bends).max() <= ctl.straight_bound_deg / 2 + 0.1
@@ -242,7 +245,7 @@ def test_the_tip_force_zero_survives_a_reset_that_reopens_the_devices(rig: Any) 
     assert h.command("reset")["ok"]
     h.dev = h.loop.dev
     h.tick(200)
-    s = h.loop._last_snap
+    s = h.loop.telemetry.last_snap
     assert abs(s["tip_force_axial_N"]) <= 3 * s["tip_force_axial_sigma_N"] + 0.02, s
     assert not s["contact"]
     assert h.command("trajectory", path=wave_path(20.0))["ok"]

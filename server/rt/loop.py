@@ -25,12 +25,12 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
 import numpy as np
 
-from core.controller import MODES, Controller, Mode
+from core.controller import MODES, Controller, ControlStep, Mode
 from core.errors import TendrilError
 from core.fbg import LoopSensor
 from core.force import CONTACT_SAMPLES, Z_CONTACT, ForceEstimate, TipForceEstimator
@@ -42,6 +42,7 @@ from core.tendons import TendonModel
 from core.trajectory import TimedPath
 from drivers.devices import Devices
 from drivers.errors import DeviceFaultError
+from drivers.interrogator import Sample
 from server.errors import Refused
 from server.rt.checks import (
     interlock,
@@ -54,7 +55,6 @@ from server.rt.envelope import DevicesOut, Event, EventOut, LoopMessage
 from server.rt.protocol import (
     COMMANDS,
     OP_STATES,
-    SNAPSHOT_HZ_MAX,
     TRANSITIONS,
     Arm,
     Command,
@@ -77,9 +77,7 @@ from server.rt.protocol import (
     SetObstacles,
     SetPlan,
     SetTrajectory,
-    Snapshot,
     Start,
-    StatsRow,
     Stop,
     Straighten,
     Tare,
@@ -106,11 +104,26 @@ class _Straightening:
     straight_ticks: int = 0
 
 
+@dataclass
+class _Inputs:
+    """What a tick read (:meth:`RealtimeLoop.read`): the drives' positions (tendons, then the
+    stage; mm) and tensions (N), the newest strains (µε, per grating) and the sample they came
+    from when it is new this tick, how old the newest sample is and how much of that the loop
+    was away (ms)."""
+
+    feedback_mm: list[float] = field(default_factory=list)
+    tension_fb: list[float] = field(default_factory=list)
+    strain: np.ndarray | None = None
+    new_sample: Sample | None = None
+    stale_ms: float = 0.0
+    away_ms: float = 0.0
+
+
 #: a command handler: the loop, the command → its reply's data
 _Handler = Callable[["RealtimeLoop", Any], JsonObject | None]
 
 
-class RealtimeLoop(LoopTelemetry):
+class RealtimeLoop:
     """One loop over ``devices``. ``emit(kind, payload)`` sends a snapshot (``"tick"``), an
     ``"event"`` or a command ``"reply"`` to the server side; it must not block."""
 
@@ -126,7 +139,6 @@ class RealtimeLoop(LoopTelemetry):
         self.dev = devices
         #: opens the devices anew (the worker's): a reset after a device died uses it
         self._reopen = reopen
-        self._last_snap: Snapshot | None = None
         self.emit = emit
         self.limits = limits or LoopLimits()
         self.rate_hz = manip.control.rate_hz
@@ -139,7 +151,6 @@ class RealtimeLoop(LoopTelemetry):
         self.force: ForceEstimate | None = None
         #: estimates in a row whose force exceeds control.max_tip_force_N by Z_CONTACT σ
         self._force_over = 0
-        self._contact_said = False
         self._n_tendons = TendonModel(manip).arm.shape[0]
         self.state = LoopState.IDLE
         self.reason = ""
@@ -150,7 +161,6 @@ class RealtimeLoop(LoopTelemetry):
         self.plan: JointPlan | None = None  # planned joints (the console plans, off the loop)
         self.t_run_s = 0.0
         self._meas: Any = None  # the newest measured backbone (x + i z)
-        self._near: set[str] = set()  # obstacles within ε (proximity warned once per approach)
         self.insertion_mm = self._start_insertion_mm = manip.insertion.min_mm
         self._tendon_model = TendonModel(manip)
         self._start_pull: tuple[TendonModel, np.ndarray] | None = None
@@ -170,25 +180,32 @@ class RealtimeLoop(LoopTelemetry):
         self._away_at_sample_ns = 0  # away_ns when the last new FBG sample was taken
         self.phase_ns = dict.fromkeys(PHASES, 0)
         self._busy_ns = 0
-        self._model_every = max(1, round(self.rate_hz / 100.0))
-        #: the whole snapshot every this many ticks (SNAPSHOT_HZ_MAX); each tick's StatsRow
-        self._snap_every = max(1, round(self.rate_hz / SNAPSHOT_HZ_MAX))
-        self._rows: list[StatsRow] = []
         self._model: ReducedModel | None = None
-        self._dropped: dict[int, int] = {}  # station → reason, dropped within this second
-        self._dropped_said: dict[int, int] = {}  # what the last ``sensing`` event said
         #: tendons being relaxed toward pretension (measured over the limit, pose held)
         self._relaxing: set[int] = set()
         self._tension_said = False  # drives off: the over-tension alarm raised once
         #: straighten in progress: the commanded bends (rad), when it began, straight ticks
         self._straight: _Straightening | None = None
+        #: what the loop reports (snapshots, raw samples, warnings): a part, reading this loop
+        self.telemetry = LoopTelemetry(self, emit)
 
     # --- commands (applied at tick boundaries) -------------------------------------------------
+    @property
+    def straightening(self) -> bool:
+        """Straighten is in progress (armed, bends driven toward straight on the FBG)."""
+        return self._straight is not None
+
+    def emit_state(self, now_ns: int) -> None:
+        """A snapshot of the lifecycle alone, counted as a tick (:meth:`LoopTelemetry.emit_state`):
+        what the worker sends when a tick itself failed."""
+        self.tick_count += 1
+        self.telemetry.emit_state(now_ns)
+
     def submit(self, cmd: Command, cid: int = 0) -> None:
         """Queue ``cmd``; the loop answers with a :class:`Reply` for ``cid``."""
         self.commands.append((cid, cmd))
 
-    def _event(
+    def event(
         self, kind: EventKind | LoopState, message: str, severity: str = "info", cause: str = ""
     ) -> None:
         """An event to the server: ``kind`` what it is about (a state's event has the state's
@@ -225,7 +242,7 @@ class RealtimeLoop(LoopTelemetry):
             return
         self.emit(Reply(cid, True, self.state, data=data))
         if op != "heartbeat":
-            self._event(EventKind.COMMAND, f"{op} applied")
+            self.event(EventKind.COMMAND, f"{op} applied")
 
     def _cmd_heartbeat(self, cmd: Heartbeat) -> None:
         stamp = cmd.stamp_ns if 0 < cmd.stamp_ns <= self.now_ns else self.now_ns
@@ -307,7 +324,7 @@ class RealtimeLoop(LoopTelemetry):
             cached = self._start_pull = (self._tendon_model, np.asarray(pull, dtype=float))
         return cached[1], self._start_insertion_mm
 
-    def _ramp_gap_mm(self) -> float:
+    def ramp_gap_mm(self) -> float:
         """The set-points' largest distance (mm) to the start pose (the arm ramp's to-go)."""
         pull, q1 = self._start_pose()
         return max(float(np.max(np.abs(self.pull_in_mm - pull))), abs(self.insertion_mm - q1))
@@ -316,7 +333,7 @@ class RealtimeLoop(LoopTelemetry):
         if self._straight is not None:
             raise Refused("straightening: the loop returns to idle when straight")
         if self.ctl is None:
-            gap = self._ramp_gap_mm()
+            gap = self.ramp_gap_mm()
             if gap > AT_START_MM:
                 raise Refused(
                     f"still moving to the start pose ({gap:.2f} mm to go)",
@@ -360,7 +377,7 @@ class RealtimeLoop(LoopTelemetry):
             self.force_estimator.reset()
             self.force, self._force_over = None, 0
             self._last_sample_ns = self.now_ns
-            self._event(EventKind.DEVICES, f"devices reopened after: {e}", "warning")
+            self.event(EventKind.DEVICES, f"devices reopened after: {e}", "warning")
             self.emit(DevicesOut(self.dev.info()))
         self.ctl = None
         self._straight = None
@@ -451,7 +468,7 @@ class RealtimeLoop(LoopTelemetry):
                 role.disable()
             self._go(LoopState.IDLE)
             bends = ", ".join(f"{b:.2f}°" for b in np.degrees(q_m))
-            self._event(
+            self.event(
                 EventKind.STRAIGHTENED, f"straight on the FBG (bends {bends}): home may be taken"
             )
         elif (self.now_ns - st.started_ns) / 1e9 > self.limits.straighten_timeout_s:
@@ -498,7 +515,7 @@ class RealtimeLoop(LoopTelemetry):
             self._relaxing.clear()
             if t > limit + margin and not self._tension_said:
                 self._tension_said = True
-                self._event(
+                self.event(
                     EventKind.TENSION,
                     f"tendon T{k + 1} reads {t:.1f} N above {limit:g} N with the drives off: "
                     "straighten relaxes it",
@@ -523,7 +540,7 @@ class RealtimeLoop(LoopTelemetry):
             self.pull_in_mm = u
         if over - self._relaxing:
             names = ", ".join(f"T{i + 1} {tension_fb[i]:.1f} N" for i in sorted(over))
-            self._event(
+            self.event(
                 EventKind.TENSION,
                 f"{names} above {limit:g} N with the pose held ({self.state}): relaxing toward "
                 "pretension",
@@ -531,7 +548,7 @@ class RealtimeLoop(LoopTelemetry):
             )
         elif self._relaxing and not over:
             names = ", ".join(f"T{i + 1} {tension_fb[i]:.1f} N" for i in sorted(self._relaxing))
-            self._event(EventKind.TENSION, f"tendons relaxed: {names} (limit {limit:g} N)")
+            self.event(EventKind.TENSION, f"tendons relaxed: {names} (limit {limit:g} N)")
         self._relaxing = over
 
     def _check_model(self) -> ReducedModel:
@@ -553,7 +570,7 @@ class RealtimeLoop(LoopTelemetry):
         self._straight = None
         self._go(state, reason)
         severity = "warning" if state == LoopState.STOPPED else "error"
-        self._event(state, reason, severity, cause=why.cause)
+        self.event(state, reason, severity, cause=why.cause)
         if state == LoopState.FAULT:
             for role in (self.dev.tendons, self.dev.stage):
                 with contextlib.suppress(DeviceFaultError):  # already off; the fault is reported
@@ -571,93 +588,135 @@ class RealtimeLoop(LoopTelemetry):
         self.pull_in_mm = self.pull_in_mm + np.clip(pull - self.pull_in_mm, -step, step)
         self.insertion_mm += float(np.clip(q1 - self.insertion_mm, -step, step))
 
-    # --- one tick --------------------------------------------------------------------------------
+    # --- one tick (read → sense → update → write, as ros2_control's controller manager) -----------
     def tick(self, now_ns: int) -> None:
+        """One tick: the commands queued since the last (at the boundary), then :meth:`read`
+        (the devices in), :meth:`sense` (strains → shape), :meth:`update` (interlocks, the
+        controller), :meth:`write` (the set-points out), each timed (``exec_ms``: read, sense,
+        control, write); after them the tip-force estimate (off the read → write path) and the
+        snapshot (:meth:`_publish_tick`)."""
         self.now_ns = now_ns
         while self.commands:
             self._apply(*self.commands.popleft())
         t0 = time.monotonic_ns()
         if self._last_start_ns and now_ns - self._last_start_ns > 2 * self.period_ns:
             self.away_ns += now_ns - self._last_start_ns - self.period_ns
-        new_sample = None
-        strain = None
-        feedback_mm: list[float] = []
-        tension_fb: list[float] = []
+        inputs = self.read(now_ns)
+        t1 = time.monotonic_ns()
+        meas = self.sense(inputs)
+        t2 = time.monotonic_ns()
+        step = self.update(inputs, meas)
+        t3 = time.monotonic_ns()
+        self.write()
+        t4 = time.monotonic_ns()
+        self.phase_ns = {"read": t1 - t0, "sense": t2 - t1, "control": t3 - t2, "write": t4 - t3}
+        self._estimate_force(inputs, meas)
+        self._publish_tick(now_ns, inputs, meas, step)
+
+    def read(self, now_ns: int) -> _Inputs:
+        """The devices in: the drives' positions and tensions, the interrogator's samples since
+        the last tick (to the recording) and its newest as strains; a device's fault stops
+        motion. Never blocks: the receivers' threads hold the newest."""
+        inputs = _Inputs()
         try:
             fb = self.dev.tendons.feedback() + self.dev.stage.feedback()
-            feedback_mm = [f.position_mm for f in fb]
-            tension_fb = [f.tension_N for f in fb[:-1]]
-            self._emit_raw(now_ns)
+            inputs.feedback_mm = [f.position_mm for f in fb]
+            inputs.tension_fb = [f.tension_N for f in fb[:-1]]
+            self.telemetry.emit_raw(now_ns)
             got = self.dev.strain.latest_strain_ue()
             if got is not None:
-                sample, strain = got
+                sample, inputs.strain = got
                 if sample.sequence != self._last_sample_seq:
                     self._last_sample_seq = sample.sequence
                     self._last_sample_ns = now_ns
                     self._away_at_sample_ns = self.away_ns
-                    new_sample = sample
+                    inputs.new_sample = sample
                 self.recent_wavelengths.append(sample.wavelengths_nm)
         except DeviceFaultError as e:
             if self.state != LoopState.FAULT:
                 self._stop(Interlock(InterlockCause.DEVICE, str(e)))
-        t1 = time.monotonic_ns()
+        inputs.stale_ms = (now_ns - self._last_sample_ns) / 1e6
+        inputs.away_ms = (self.away_ns - self._away_at_sample_ns) / 1e6  # of it, the loop away
+        return inputs
+
+    def sense(self, inputs: _Inputs) -> Any:
+        """Strains → the measured backbone (eqs. 37–40; x + i z, mm), or None without a sample;
+        once a second, the stations dropped said."""
         meas = None
-        if strain is not None:
+        if inputs.strain is not None:
             meas = self.sensor.points_xz(
-                strain, self.insertion_mm if self.ctl is None else float(self.ctl.q[0])
+                inputs.strain, self.insertion_mm if self.ctl is None else float(self.ctl.q[0])
             )
             self._meas = meas
             sensor = self.sensor
             if sensor.last_dropped:
-                self._dropped.update(zip(sensor.last_dropped, sensor.last_reasons, strict=True))
+                self.telemetry.dropped.update(
+                    zip(sensor.last_dropped, sensor.last_reasons, strict=True)
+                )
         if self.tick_count % max(1, round(self.rate_hz)) == 0:
-            self._say_dropped()
-        t2 = time.monotonic_ns()
-        stale_ms = (now_ns - self._last_sample_ns) / 1e6
-        away_ms = (self.away_ns - self._away_at_sample_ns) / 1e6  # of it, the loop away
+            self.telemetry.say_dropped()
+        return meas
+
+    def update(self, inputs: _Inputs, meas: Any) -> ControlStep | None:
+        """The interlocks on what was read (stale FBG data while moving, the tensions in every
+        state), then the state's motion: running, one controller step along the path (and its
+        interlocks); armed, a step of straighten or of the ramp to the start pose."""
         moving = self.state in (LoopState.ARMED, LoopState.RUNNING)
-        if moving and stale_ms - away_ms > self.limits.stale_ms:
-            stale = f"FBG data stale ({stale_ms:.0f} ms without a new sample"
-            stale += f", {away_ms:.0f} ms of it the loop away)" if away_ms else ")"
+        if moving and inputs.stale_ms - inputs.away_ms > self.limits.stale_ms:
+            stale = f"FBG data stale ({inputs.stale_ms:.0f} ms without a new sample"
+            stale += f", {inputs.away_ms:.0f} ms of it the loop away)" if inputs.away_ms else ")"
             self._stop(Interlock(InterlockCause.STALE_FBG, stale))
-        if len(tension_fb) == self._n_tendons:
-            self._tension_invariant(tension_fb)
+        if len(inputs.tension_fb) == self._n_tendons:
+            self._tension_invariant(inputs.tension_fb)
         step = None
         if self.state == LoopState.RUNNING and self.ctl is not None and self.path is not None:
-            x, v = self.path.at(self.t_run_s)
-            feed = None if self.mode == "ol" else meas
-            self.ctl.measured_tension_N = tension_fb or None
-            step = self.ctl.step_xz(self.t_run_s, x, v, feed, self.sensor.s_nodes_mm)
-            hb_s = (self.now_ns - self.last_heartbeat_ns) / 1e9
-            # the tip-force interlock on a force the estimate is sure exceeds the bound (by
-            # Z_CONTACT σ along its own direction, the σ with the tensions' lag in it, for
-            # CONTACT_SAMPLES estimates in a row), not on a bare estimate over it
-            fe = self.force
-            confirmed = fe is not None and self._force_over >= CONTACT_SAMPLES
-            f_tip = fe.magnitude_N if confirmed and fe is not None else None
-            why = interlock(step, self.limits, self.manip, self.obstacles, hb_s, f_tip)
-            if why is not None:
-                self._stop(why)
-            else:
-                self.pull_in_mm = step.tendons.pull_in_mm
-                self.insertion_mm = float(step.q[0])
-                if self.t_run_s + 0.5 / self.rate_hz >= self.path.duration_s:
-                    # the path and its last dwell are done: hold the pose (t, and with it
-                    # the obstacles' timed motion, stops here)
-                    self._go(LoopState.DONE)
-                    self._event(
-                        EventKind.COMPLETED,
-                        f"run completed: {self.path.length_mm:.0f} mm in {self.t_run_s:.1f} s",
-                    )
-                else:
-                    self.t_run_s += 1.0 / self.rate_hz
+            step = self._run_step(self.ctl, self.path, meas, inputs.tension_fb)
         if self.state == LoopState.ARMED and self._straight is not None:
             if meas is not None:
                 self._straighten_step()
         elif self.state == LoopState.ARMED and self.ctl is None:
             self._approach()
-        t3 = time.monotonic_ns()
-        # the drives' cycle (can.cycle_divider): set-points every cycle_every ticks
+        return step
+
+    def _run_step(
+        self, ctl: Controller, path: TimedPath, meas: Any, tension_fb: list[float]
+    ) -> ControlStep:
+        """Running: the controller's step at the path's point of now (eqs. 15–36; the measured
+        backbone fed back but in open loop), its interlocks, the set-points taken, the run
+        done at the path's end (the pose held)."""
+        x, v = path.at(self.t_run_s)
+        feed = None if self.mode == "ol" else meas
+        ctl.measured_tension_N = tension_fb or None
+        step = ctl.step_xz(self.t_run_s, x, v, feed, self.sensor.s_nodes_mm)
+        hb_s = (self.now_ns - self.last_heartbeat_ns) / 1e9
+        # the tip-force interlock on a force the estimate is sure exceeds the bound (by
+        # Z_CONTACT σ along its own direction, the σ with the tensions' lag in it, for
+        # CONTACT_SAMPLES estimates in a row), not on a bare estimate over it
+        fe = self.force
+        confirmed = fe is not None and self._force_over >= CONTACT_SAMPLES
+        f_tip = fe.magnitude_N if confirmed and fe is not None else None
+        why = interlock(step, self.limits, self.manip, self.obstacles, hb_s, f_tip)
+        if why is not None:
+            self._stop(why)
+            return step
+        self.pull_in_mm = step.tendons.pull_in_mm
+        self.insertion_mm = float(step.q[0])
+        if self.t_run_s + 0.5 / self.rate_hz >= path.duration_s:
+            # the path and its last dwell are done: hold the pose (t, and with it the
+            # obstacles' timed motion, stops here)
+            self._go(LoopState.DONE)
+            self.event(
+                EventKind.COMPLETED,
+                f"run completed: {path.length_mm:.0f} mm in {self.t_run_s:.1f} s",
+            )
+        else:
+            self.t_run_s += 1.0 / self.rate_hz
+        return step
+
+    def write(self) -> None:
+        """The set-points out to the drives, on the drives' cycle (``can.cycle_divider``:
+        every ``cycle_every`` ticks), in every state with the drives enabled; a fault stops
+        motion."""
         if (
             self.state not in (LoopState.IDLE, LoopState.FAULT)
             and self.tick_count % self.dev.cycle_every == 0
@@ -666,56 +725,62 @@ class RealtimeLoop(LoopTelemetry):
                 self.dev.command(self.pull_in_mm.tolist(), self.insertion_mm)
             except DeviceFaultError as e:
                 self._stop(Interlock(InterlockCause.DEVICE, str(e)))
-        t4 = time.monotonic_ns()
-        self.phase_ns = {"read": t1 - t0, "sense": t2 - t1, "control": t3 - t2, "write": t4 - t3}
-        # the tip-force estimate after the set-points went out: off the read → write path (the
-        # interlock reads the last estimate, ≤ one estimate period old), in the tick's busy
-        # time; every tick up to 100 Hz, every n-th above
-        # only on a new FBG sample: a held one (the receiver behind) says nothing new, and
-        # against moving tensions it would read their change as a force
+
+    def _estimate_force(self, inputs: _Inputs, meas: Any) -> None:
+        """The tip-force estimate (core/force.py), after the set-points went out: off the
+        read → write path (the interlock reads the last estimate, ≤ one estimate period old),
+        in the tick's busy time; every tick up to 100 Hz, every n-th above. Only on a new FBG
+        sample: a held one (the receiver behind) says nothing new, and against moving tensions
+        it would read their change as a force."""
         if (
-            meas is not None
-            and new_sample is not None
-            and self.tick_count % self._force_every == 0
-            and len(tension_fb) == self._n_tendons
+            meas is None
+            or inputs.new_sample is None
+            or self.tick_count % self._force_every != 0
+            or len(inputs.tension_fb) != self._n_tendons
         ):
-            sensor = self.sensor
-            try:
-                self.force = fe = self.force_estimator.update(
-                    sensor.last_kappa_y,
-                    sensor.last_station_axial_ue,
-                    sensor.last_valid,
-                    meas,
-                    sensor.s_nodes_mm,
-                    np.asarray(tension_fb),
-                    np.asarray(feedback_mm[:-1]),
-                )
-            except (ArithmeticError, ValueError) as e:
-                # the estimate is a monitor: its failure loses the estimate, not the loop
-                if self.force is not None:
-                    self._event(
-                        EventKind.FORCE, f"tip-force estimate failed: {e!r}; reset", "warning"
-                    )
-                self.force_estimator.reset()
-                self.force, self._force_over = None, 0
-            else:
-                mag = fe.magnitude_N
-                sigma = mag / fe.z_score if fe.z_score > 0.0 else math.inf
-                over = mag - Z_CONTACT * sigma > self.manip.control.max_tip_force_N
-                self._force_over = self._force_over + 1 if over else 0
+            return
+        sensor = self.sensor
+        try:
+            self.force = fe = self.force_estimator.update(
+                sensor.last_kappa_y,
+                sensor.last_station_axial_ue,
+                sensor.last_valid,
+                meas,
+                sensor.s_nodes_mm,
+                np.asarray(inputs.tension_fb),
+                np.asarray(inputs.feedback_mm[:-1]),
+            )
+        except (ArithmeticError, ValueError) as e:
+            # the estimate is a monitor: its failure loses the estimate, not the loop
+            if self.force is not None:
+                self.event(EventKind.FORCE, f"tip-force estimate failed: {e!r}; reset", "warning")
+            self.force_estimator.reset()
+            self.force, self._force_over = None, 0
+            return
+        mag = fe.magnitude_N
+        sigma = mag / fe.z_score if fe.z_score > 0.0 else math.inf
+        over = mag - Z_CONTACT * sigma > self.manip.control.max_tip_force_N
+        self._force_over = self._force_over + 1 if over else 0
+
+    def _publish_tick(
+        self, now_ns: int, inputs: _Inputs, meas: Any, step: ControlStep | None
+    ) -> None:
+        """The tick's period and overrun counted, its snapshot to the server."""
         period = now_ns - self._last_start_ns if self._last_start_ns else self.period_ns
         self._last_start_ns = now_ns
         if period > 1.5 * self.period_ns:
             self.overruns += 1
-        snap = self._snapshot(now_ns, meas, step, feedback_mm, tension_fb, period, stale_ms)
-        if new_sample is not None:
-            snap["fbg_stamp_ns"] = new_sample.stamp_ns
-            snap["wavelengths_nm"] = list(new_sample.wavelengths_nm)  # raw, this sample
-        if strain is not None:
-            snap["strain_ue"] = strain.tolist()  # per grating, µε (tared λ₀)
+        snap = self.telemetry.snapshot(
+            now_ns, meas, step, inputs.feedback_mm, inputs.tension_fb, period, inputs.stale_ms
+        )
+        if inputs.new_sample is not None:
+            snap["fbg_stamp_ns"] = inputs.new_sample.stamp_ns
+            snap["wavelengths_nm"] = list(inputs.new_sample.wavelengths_nm)  # raw, this sample
+        if inputs.strain is not None:
+            snap["strain_ue"] = inputs.strain.tolist()  # per grating, µε (tared λ₀)
         snap["busy_ms"] = self._busy_ns / 1e6  # the previous tick, start to after its emit
         self.tick_count += 1
-        self._publish(snap)
+        self.telemetry.publish(snap)
         self._busy_ns = time.monotonic_ns() - now_ns
 
     #: each command's handler (the loop's one dispatch: by the command's type)

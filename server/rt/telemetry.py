@@ -1,12 +1,15 @@
 """The loop's telemetry: the snapshot of one tick (:class:`~server.rt.protocol.Snapshot`),
-the full-rate FBG samples, the proximity and overlap warnings. A part of
-:class:`~server.rt.loop.RealtimeLoop` (its mixin), apart from the lifecycle and the tick."""
+the full-rate FBG samples, the proximity, overlap, contact and dropped-station warnings.
+
+:class:`LoopTelemetry` is a part the loop holds (``loop.telemetry``), not a base class: it
+reads the loop through :class:`LoopView` (what it may read, typed; ``RealtimeLoop`` is one)
+and keeps its own state (the last snapshot, the decimation, the warnings said)."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any, cast
+from typing import Any, Protocol, cast
 
 import numpy as np
 
@@ -20,7 +23,15 @@ from core.trajectory import TimedPath
 from drivers.devices import Devices
 from server.rt.checks import run_phase
 from server.rt.envelope import FbgOut, LoopMessage, StatsOut, TickOut
-from server.rt.protocol import EventKind, LoopState, PhaseTimes, Snapshot, StatsRow, TrustCounters
+from server.rt.protocol import (
+    SNAPSHOT_HZ_MAX,
+    EventKind,
+    LoopState,
+    PhaseTimes,
+    Snapshot,
+    StatsRow,
+    TrustCounters,
+)
 
 __all__ = ["FBG_RAW_BYTES", "LoopTelemetry"]
 
@@ -41,10 +52,9 @@ def _ms(phase_ns: dict[str, int]) -> PhaseTimes:
     }
 
 
-class LoopTelemetry:
-    """What the loop reports, over the loop's state (declared here, set by the loop)."""
+class LoopView(Protocol):
+    """What the telemetry reads of the loop (and the two things it asks of it)."""
 
-    emit: Callable[[LoopMessage], None]
     manip: Manipulator
     dev: Devices
     sensor: LoopSensor
@@ -62,32 +72,45 @@ class LoopTelemetry:
     tick_count: int
     pull_in_mm: np.ndarray
     insertion_mm: float
-    _last_snap: Snapshot | None
-    _snap_every: int
-    _rows: list[StatsRow]
-    _model_every: int
-    _near: set[str]
-    _dropped: dict[int, int]
-    _dropped_said: dict[int, int]
     force: ForceEstimate | None
-    _contact_said: bool
-    _straight: Any
 
-    def _event(
+    @property
+    def straightening(self) -> bool: ...
+
+    def ramp_gap_mm(self) -> float: ...
+
+    def event(
         self, kind: EventKind | LoopState, message: str, severity: str = "info", cause: str = ""
-    ) -> None:
-        raise NotImplementedError
+    ) -> None: ...
 
-    def _ramp_gap_mm(self) -> float:
-        raise NotImplementedError
 
-    def _publish(self, snap: Snapshot) -> None:
+class LoopTelemetry:
+    """What the loop reports: built with the loop it reports on (``view``) and the pipe's
+    ``emit``."""
+
+    def __init__(self, view: LoopView, emit: Callable[[LoopMessage], None]) -> None:
+        self.loop = view
+        self.emit = emit
+        #: the last snapshot published (the lifecycle a failed tick publishes again)
+        self.last_snap: Snapshot | None = None
+        #: the model backbone every this many ticks (≤ 100 Hz)
+        self.model_every = max(1, round(view.rate_hz / 100.0))
+        #: the whole snapshot every this many ticks (SNAPSHOT_HZ_MAX); each tick's StatsRow
+        self.snap_every = max(1, round(view.rate_hz / SNAPSHOT_HZ_MAX))
+        self._rows: list[StatsRow] = []
+        self._near: set[str] = set()  # obstacles within ε (proximity warned once per approach)
+        #: station → reason, dropped within this second (the loop adds, a second's end says)
+        self.dropped: dict[int, int] = {}
+        self._dropped_said: dict[int, int] = {}  # what the last ``sensing`` event said
+        self._contact_said = False
+
+    def publish(self, snap: Snapshot) -> None:
         """This tick to the server: its :class:`StatsRow` always; the whole snapshot every
         tick up to :data:`SNAPSHOT_HZ_MAX`, above every n-th tick and at every change of state,
         reason, mode or phase (so the lifecycle the server sees is complete). Above, the
         rows go in columns every n ticks, before the snapshot that follows them."""
-        every = self._snap_every
-        last = self._last_snap
+        every = self.snap_every
+        last = self.last_snap
         changed = last is None or any(
             snap.get(k) != last.get(k) for k in ("state", "reason", "mode", "phase")
         )
@@ -95,14 +118,14 @@ class LoopTelemetry:
             self.emit(TickOut(snap))
         else:
             self._rows.append(self._stats_row(snap))
-            whole = changed or self.tick_count % every == 0
+            whole = changed or self.loop.tick_count % every == 0
             if whole or len(self._rows) >= every:
                 rows, self._rows = self._rows, []
                 self.emit(StatsOut(rows))
             if whole:
                 snap["decimation"] = every
                 self.emit(TickOut(snap))
-        self._last_snap = snap
+        self.last_snap = snap
 
     def _stats_row(self, snap: Snapshot) -> StatsRow:
         row: StatsRow = {
@@ -132,21 +155,21 @@ class LoopTelemetry:
         """A snapshot of the lifecycle alone (the last whole one with the state, reason and
         stamp of now): what the worker sends when a tick itself failed, so that the server
         never shows a state the loop has left."""
-        base = self._last_snap or self._required(now_ns, self.period_ns, 0.0, [], [])
-        self.tick_count += 1
+        base = self.last_snap or self._required(now_ns, self.loop.period_ns, 0.0, [], [])
         snap = base.copy()
-        snap["tick"], snap["stamp_ns"] = self.tick_count, now_ns
-        snap["state"], snap["reason"] = self.state, self.reason
-        self._publish(snap)  # its row too (above 100 Hz): no gap in /loop/stats
+        snap["tick"], snap["stamp_ns"] = self.loop.tick_count, now_ns
+        snap["state"], snap["reason"] = self.loop.state, self.loop.reason
+        self.publish(snap)  # its row too (above 100 Hz): no gap in /loop/stats
 
-    def _emit_raw(self, now_ns: int) -> None:
+    def emit_raw(self, now_ns: int) -> None:
         """Every sample received since the last tick, for the full-rate ``/fbg/raw`` channel,
         in chunks whose frames stay under the pipe's atomic write (``FBG_RAW_BYTES``). A few
         samples go as lists (3.5 µs to pickle one, against 39 µs as numpy); many as numpy
         columns, which pickle as flat buffers and unpickle in the server in half the time
         (17 against 38 µs for 50), where a 5 kHz interrogator's samples competed with the
         telemetry for the server's core. orjson writes both as the same JSON."""
-        raw = self.dev.strain.drain()
+        loop = self.loop
+        raw = loop.dev.strain.drain()
         if not raw:
             return
         seq: Any = [x.sequence for x in raw]
@@ -159,7 +182,7 @@ class LoopTelemetry:
         n = max(1, FBG_RAW_BYTES // (8 * (len(raw[0].wavelengths_nm) + 2)))  # per message
         for k in range(0, len(raw), n):
             self.emit(
-                FbgOut(self.tick_count, now_ns, seq[k : k + n], stamps[k : k + n], lam[k : k + n])
+                FbgOut(loop.tick_count, now_ns, seq[k : k + n], stamps[k : k + n], lam[k : k + n])
             )
 
     def _required(
@@ -172,23 +195,23 @@ class LoopTelemetry:
     ) -> Snapshot:
         """The snapshot's required fields: the lifecycle, the timing, the set-points."""
         return {
-            "tick": self.tick_count,
+            "tick": self.loop.tick_count,
             "stamp_ns": now_ns,
-            "state": self.state,
-            "reason": self.reason,
-            "mode": self.mode,
-            "t_run_s": self.t_run_s,
+            "state": self.loop.state,
+            "reason": self.loop.reason,
+            "mode": self.loop.mode,
+            "t_run_s": self.loop.t_run_s,
             "period_ms": period_ns / 1e6,
-            "exec_ms": _ms(self.phase_ns),
-            "overruns": self.overruns,
+            "exec_ms": _ms(self.loop.phase_ns),
+            "overruns": self.loop.overruns,
             "fbg_age_ms": stale_ms,
-            "pull_in_mm": [float(x) for x in self.pull_in_mm],
-            "insertion_mm": self.insertion_mm,
+            "pull_in_mm": [float(x) for x in self.loop.pull_in_mm],
+            "insertion_mm": self.loop.insertion_mm,
             "feedback_mm": feedback_mm,
             "tension_feedback_N": tension_fb,
         }
 
-    def _snapshot(
+    def snapshot(
         self,
         now_ns: int,
         meas: Any,
@@ -199,13 +222,14 @@ class LoopTelemetry:
         stale_ms: float,
     ) -> Snapshot:
         """The tick's snapshot (the fields and their units: :class:`Snapshot`)."""
-        ctl = self.ctl
+        loop = self.loop
+        ctl = loop.ctl
         out = self._required(now_ns, period_ns, stale_ms, feedback_mm, tension_fb)
         if meas is not None:
             out["measured_xz"] = np.column_stack([meas.real, meas.imag]).tolist()
-            force = self.sensor.axial_force_N()  # E·A·ε₀ at the distal station (§VI-D)
+            force = loop.sensor.axial_force_N()  # E·A·ε₀ at the distal station (§VI-D)
             out["axial_force_N"] = force if math.isfinite(force) else None
-        fe = self.force
+        fe = loop.force
         if fe is not None:
             c = fe.covariance_N2
             out["tip_force_N"] = [float(fe.force_N[0]), float(fe.force_N[2])]
@@ -222,29 +246,29 @@ class LoopTelemetry:
         if ctl is not None:
             out["bend_deg"] = np.degrees(ctl.q[1:]).tolist()
             # the model backbone at ≤ 100 Hz (one more forward kinematics per tick otherwise)
-            if self.tick_count % self._model_every == 0:
+            if loop.tick_count % self.model_every == 0:
                 Z = ctl.model.planar_xz(ctl.q)
                 out["model_xz"] = np.column_stack([Z.real, Z.imag]).tolist()
-        if self.path is not None:
-            out["duration_s"] = self.path.duration_s
-        if self.state == LoopState.ARMED:
-            if self._straight is not None:
+        if loop.path is not None:
+            out["duration_s"] = loop.path.duration_s
+        if loop.state == LoopState.ARMED:
+            if loop.straightening:
                 out["phase"] = "straighten"
-            elif self.ctl is None:  # the arm ramp: how far the set-points are from the start pose
-                out["ramp_mm_to_go"] = togo = self._ramp_gap_mm()
+            elif loop.ctl is None:  # the arm ramp: how far the set-points are from the start pose
+                out["ramp_mm_to_go"] = togo = loop.ramp_gap_mm()
                 out["phase"] = "ramp" if togo > AT_START_MM else "ready"
             else:
                 out["paused"] = True
                 out["phase"] = "paused"
-        elif self.state == LoopState.RUNNING and self.path is not None:
-            out["phase"] = run_phase(self.path, self.t_run_s)
-        elif self.state == LoopState.DONE:
+        elif loop.state == LoopState.RUNNING and loop.path is not None:
+            out["phase"] = run_phase(loop.path, loop.t_run_s)
+        elif loop.state == LoopState.DONE:
             out["phase"] = "done"
-        if self.tick_count % max(1, round(self.rate_hz)) == 0:
+        if loop.tick_count % max(1, round(loop.rate_hz)) == 0:
             out["trust"] = cast(
-                TrustCounters, self.dev.trust_counters()
+                TrustCounters, loop.dev.trust_counters()
             )  # once a second: the receivers' drops
-        if step is not None and step.q_measured is not None and self.mode != "ol":
+        if step is not None and step.q_measured is not None and loop.mode != "ol":
             out["bend_measured_deg"] = np.degrees(step.q_measured[1:]).tolist()
         if step is not None:
             out["reference_mm"] = [float(step.reference_mm[0]), float(step.reference_mm[2])]
@@ -253,10 +277,10 @@ class LoopTelemetry:
             out["tension_N"] = [float(t) for t in step.tendons.tension_N]
             out["avoidance"] = bool(step.avoidance_active)
         cp = None
-        if step is not None and step.critical is not None and self.mode != "ol":
+        if step is not None and step.critical is not None and loop.mode != "ol":
             cp = step.critical  # on the measured backbone
-        elif meas is not None and self.obstacles:
-            cp = critical_point_xz(meas, self.sensor.s_nodes_mm, self.obstacles, self.t_run_s)
+        elif meas is not None and loop.obstacles:
+            cp = critical_point_xz(meas, loop.sensor.s_nodes_mm, loop.obstacles, loop.t_run_s)
         if cp is not None:
             self._warn_proximity(cp)
             out["obstacle_distance_mm"] = float(cp.distance_mm)
@@ -264,22 +288,22 @@ class LoopTelemetry:
             out["d0_mm"] = [float(cp.d0_mm[0]), float(cp.d0_mm[2])]  # surface → backbone
         return out
 
-    def _say_dropped(self) -> None:
+    def say_dropped(self) -> None:
         """Once a second: an event when the FBG stations dropped within it (a grating held
         back, out of range, a misfit) differ from what the last one said."""
-        now, self._dropped = self._dropped, {}
+        now, self.dropped = self.dropped, {}
         if now == self._dropped_said:
             return
         self._dropped_said = now
         if not now:
-            self._event(EventKind.SENSING, "every FBG station reads again")
+            self.loop.event(EventKind.SENSING, "every FBG station reads again")
             return
-        st = self.manip.fbg.stations_mm
+        st = self.loop.manip.fbg.stations_mm
         text = "; ".join(
             f"station {k + 1} ({st[k]:g} mm): {REASON_TEXT.get(r, 'dropped')}"
             for k, r in sorted(now.items())
         )
-        self._event(
+        self.loop.event(
             EventKind.SENSING, f"FBG stations dropped (shape from the others): {text}", "warning"
         )
 
@@ -289,14 +313,14 @@ class LoopTelemetry:
             return
         self._contact_said = fe.in_contact
         if not fe.in_contact:
-            self._event(
+            self.loop.event(
                 EventKind.CONTACT, "contact released: the tip-force estimate reads free space"
             )
             return
-        at_tip = fe.load_s_mm >= self.manip.length_mm - 1e-6
+        at_tip = fe.load_s_mm >= self.loop.manip.length_mm - 1e-6
         where = "at the tip" if at_tip else f"{fe.load_s_mm:.0f} mm along the shaft"
         two_sigma = 2.0 * max(fe.axial_sigma_N, fe.lateral_sigma_N)
-        self._event(
+        self.loop.event(
             EventKind.CONTACT,
             f"contact: {fe.magnitude_N:.2f} N {where} (±{two_sigma:.2f} N at 2σ)",
             "warning",
@@ -305,14 +329,14 @@ class LoopTelemetry:
     def _warn_proximity(self, cp: CriticalPoint) -> None:
         """A warning once per approach closer than ε (armed, running, done), and once per
         obstacle lying over the shaft while idle."""
-        eps = self.manip.control.avoidance_distance_mm
-        name = obstacle_name(self.obstacles, cp)
+        eps = self.loop.manip.control.avoidance_distance_mm
+        name = obstacle_name(self.loop.obstacles, cp)
         d = float(cp.distance_mm)
-        if self.state == LoopState.IDLE:
+        if self.loop.state == LoopState.IDLE:
             key = f"overlap {name}"
             if d < 0.0 and key not in self._near:
                 self._near.add(key)
-                self._event(
+                self.loop.event(
                     EventKind.OVERLAP,
                     f"obstacle {name} lies over the shaft ({-d:.1f} mm deep): move it before "
                     "arming",
@@ -323,7 +347,7 @@ class LoopTelemetry:
             return
         if d < eps and name not in self._near:
             self._near.add(name)
-            self._event(
+            self.loop.event(
                 EventKind.PROXIMITY,
                 f"backbone {d:.1f} mm from obstacle {name} (ε {eps:g} mm)",
                 "warning",
