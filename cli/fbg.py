@@ -84,7 +84,7 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     except StrainInputError as e:
         row = lines[e.row] if e.row is not None else None
         where = f"row {row}" + (f", station {e.station}, fibre {e.fibre}" if e.station else "")
-        raise CliError(f"--strains: {where}: {str(e).split(': ', 1)[1]}") from None
+        raise CliError(f"--strains: {where}: {e.message}") from None
     for w in out.warnings:
         print(f"tendril: warning: {w}", file=sys.stderr)
     records = []

@@ -22,13 +22,16 @@ class DriverError(TendrilError):
 
 class DeviceFaultError(DriverError):
     """``device`` is in fault for ``reason`` (for people); ``code`` what kind, for software
-    (a drive's: ``drivers.cia402.protocol.DriveFaultKind``; "" when not classified); motion
-    must stop."""
+    (a drive's: ``drivers.cia402.protocol.DriveFaultKind``; "" when not classified), with the
+    drive's EMCY error code when it was one; motion must stop."""
 
-    def __init__(self, device: str, reason: str, code: str = "") -> None:
+    def __init__(
+        self, device: str, reason: str, code: str = "", emcy_code: int | None = None
+    ) -> None:
         self.device = device
         self.reason = reason
         self.code = code
+        self.emcy_code = emcy_code
         super().__init__(f"{device}: {reason}")
 
 

@@ -176,7 +176,7 @@ class IdealAxes(TendonDrives, InsertionStage):
         self.target = np.zeros(len(self.names))
         self.tension_N = np.zeros(len(self.names))
         self.enabled = False
-        self._fault: tuple[str, str] | None = None
+        self._fault: tuple[str, str, str] | None = None  # (axis, reason, kind)
         self._t = time.monotonic()
         self._lock = threading.Lock()
 
@@ -192,9 +192,11 @@ class IdealAxes(TendonDrives, InsertionStage):
         if self._fault is not None:
             raise DeviceFaultError(*self._fault)
 
-    def inject(self, axis: int, reason: str) -> None:
+    def inject(self, axis: int, reason: str, code: str = "") -> None:
+        """Put ``axis`` in fault for ``reason`` (for people), of kind ``code`` (a
+        ``DriveFaultKind``'s value, as the CiA 402 backend reports it)."""
         with self._lock:
-            self._fault = (self.names[axis], reason)
+            self._fault = (self.names[axis], reason, code)
             self.enabled = False
 
     def enable(self) -> None:

@@ -21,7 +21,7 @@ from server.messages import (
 )
 from server.routes import allowed
 from server.rt.envelope import Event
-from server.rt.protocol import JsonObject
+from server.rt.protocol import InterlockCause, JsonObject
 
 __all__ = ["add_state_routes"]
 
@@ -40,6 +40,7 @@ def add_state_routes(api: APIRouter) -> None:
         return StateResponse(
             state="fault" if down else snap["state"] if snap else "idle",
             reason=down or (snap.get("reason", "") if snap else ""),
+            cause=InterlockCause.LOOP_EXIT if down else snap.get("cause") if snap else None,
             mode=snap["mode"] if snap else "cl",
             loop_alive=console.loop.alive,
             controller=console.controller,

@@ -138,7 +138,7 @@ class Console:
         self._checked: str | None = None  # what the last testbed preview passed (check_key)
         #: why no continuous (collision-free) joint motion follows the applied path from the
         #: start with the present obstacles; arm is refused while it is set
-        self.plan_error: str | None = None
+        self.plan_error: Refused | None = None
         self._workspace: tuple[Manipulator, JsonObject] | None = None
         # shown in the 3-D view while set and refreshed (a page that went away leaves it)
         self.replay_frame: ReplayFrame | None = None
@@ -291,6 +291,7 @@ class Console:
             if self.latest is not None:
                 latest = self.latest.copy()
                 latest["state"], latest["reason"] = LoopState.FAULT, ev["message"]
+                latest["cause"] = InterlockCause.LOOP_EXIT
                 self.latest = latest
             threading.Thread(
                 target=self.store.finish, args=("fault", ev["message"]), daemon=True
@@ -351,8 +352,8 @@ class Console:
         self.store.record_command(op, client.id if client is not None else "", args)
         if op == "stop" and "reason" not in args:
             args = {**args, "reason": self.lease.stop_reason(client)}
-        if op == "arm" and self.plan_error is not None:
-            raise Refused(f"arm: {self.plan_error}")
+        if op == "arm" and (why := self.plan_error) is not None:
+            raise Refused(f"arm: {why}", kind=why.kind)
         if op == "arm":
             self._testbed_check(epoch)
         if op != "stop":
@@ -448,10 +449,10 @@ class Console:
         key, path = check_key(self.plan, self._mode()), self._path
         if path is not None and self.manip.control.preview_on_testbed and key != self._checked:
             stopped = lambda: self._stops != epoch  # noqa: E731
-            if error := testbed_check(
+            if why := testbed_check(
                 self.manip, path, self.plan, self._mode(), stopped, self.settings.testbed
             ):
-                raise Refused(f"arm: {error}")
+                raise Refused(f"arm: {why}", kind=why.kind)
             self._checked = key
 
     def _mode(self) -> Mode:
@@ -466,10 +467,10 @@ class Console:
         try:
             obstacles = () if self._mode() == "cl-noa" else self._obstacles()
         except Refused as e:  # e.g. a new start insertion puts an obstacle over the shaft
-            self.plan_error = str(e)
+            self.plan_error = e
             return
         plan, error = joint_plan(self.manip, self._path, self.plan["insertion_mm"], obstacles)
-        if error is not None and error != self.plan_error:
+        if error is not None and str(error) != str(self.plan_error):
             self._event(EventKind.PLAN, f"the applied path cannot be run: {error}", "warning")
         self.plan_error = error
         with contextlib.suppress(Refused):

@@ -222,6 +222,11 @@ class SessionInfo(BaseModel):
 class StateResponse(BaseModel):
     state: str
     reason: str
+    cause: str | None = Field(
+        None,
+        description="stopped or fault: why, for software (server.rt.protocol.InterlockCause; "
+        "loop_exit: the loop process is gone)",
+    )
     mode: str
     loop_alive: bool
     controller: str | None

@@ -203,11 +203,11 @@ def testbed_check(
     mode: str,
     cancelled: Callable[[], bool] | None = None,
     testbed: TestbedOracle | None = None,
-) -> str | None:
+) -> Refused | None:
     """The applied ``path`` previewed again on ``testbed`` (the console's oracle; None: no
     check) for the plan as it stands (the obstacles and start insertion now): why it would
-    fail, or None; ``Refused`` (409, ``cancelled``) when ``cancelled()`` turned true
-    meanwhile."""
+    fail (a 409 with the failure's ``kind``), or None; ``Refused`` (409, ``cancelled``)
+    raised when ``cancelled()`` turned true meanwhile."""
     sc = scenario_of(manip, None, plan["obstacles"], plan["insertion_mm"])
     keep_clear = () if mode == "cl-noa" else sc.obstacles
     jp, error = joint_plan(manip, path, sc.insertion_mm, tuple(keep_clear))
@@ -217,7 +217,9 @@ def testbed_check(
         "arm",
         lambda: testbed(manip, path, sc.insertion_mm, sc.obstacles, mode, jp, cancelled=cancelled),
     )
-    return tp.error
+    if tp.error is None:
+        return None
+    return Refused(tp.error, kind=None if tp.code is None else str(tp.code))
 
 
 def preview_answer(
@@ -378,7 +380,7 @@ def workspace_answer(manip: Manipulator) -> JsonObject:
 
 def joint_plan(
     manip: Manipulator, path: TimedPath, insertion_mm: float, obstacles: tuple[Obstacle, ...]
-) -> tuple[JointPlan | None, str | None]:
+) -> tuple[JointPlan | None, Refused | None]:
     """The planned joints of ``path`` from the straight start at ``insertion_mm`` clear of
     ``obstacles`` (core/planner.py), or why no continuous motion follows it; (None, None)
     where the planner does not apply (not the planar testbed)."""
@@ -392,4 +394,4 @@ def joint_plan(
             None,
         )
     except ParameterError as e:
-        return None, str(e)
+        return None, Refused(str(e), kind=e.code)

@@ -26,6 +26,7 @@ from drivers.cia402.protocol import (
 )
 from drivers.cia402.sim_drive import SimDrive
 from drivers.config import AxisSettings, CanSettings
+from drivers.errors import DeviceFaultError
 
 # Statuswords as CiA 402 Table 30 defines them (bit 9 "remote" and bit 4 "voltage enabled"
 # set as a drive under fieldbus control reports them).
@@ -189,11 +190,15 @@ def test_tick_fault_and_heartbeat_frames(one_drive: Any) -> None:
     drive.inject("emcy", 0x2310)
     time.sleep(0.02)
     assert (0x081, "1023010000000000") in rec.frames  # EMCY: over-current, register 0x01
-    with pytest.raises(Exception, match=r"tendon0: EMCY 0x2310 continuous over-current"):
+    with pytest.raises(
+        DeviceFaultError, match=r"tendon0: EMCY 0x2310 continuous over-current"
+    ) as e:
         net.feedback()
+    assert (e.value.device, e.value.code, e.value.emcy_code) == ("tendon0", "emcy", 0x2310)
     before = len(without_heartbeats(rec.frames))
-    with pytest.raises(Exception, match="tendon0"):
+    with pytest.raises(DeviceFaultError) as again:
         net.stage([0], [2.0])
+    assert (again.value.device, again.value.code) == ("tendon0", "emcy")
     time.sleep(0.01)
     assert len(without_heartbeats(rec.frames)) == before  # no set-point left in fault
     # fault reset: controlword 0 then 0x80 (rising edge), each with a SYNC

@@ -70,7 +70,8 @@ def test_preview_is_feasibility_without_applying(client: Any) -> None:
         json={"waypoints_mm": [[0, 160], [-40, 20]], "kind": "polyline"},
         headers=OBS,  # any client may preview
     ).json()
-    assert not bad["ok"] and "waypoints_mm[1]" in bad["error"] and "not reachable" in bad["error"]
+    assert not bad["ok"] and bad["code"] == "unreachable", bad
+    assert "waypoints_mm[1]" in bad["error"]  # for people: which waypoint
     assert len(bad["points_mm"]) >= 2  # the path is still drawn
     assert client.get("/api/trajectory").json() == before  # nothing applied
     r = client.post("/api/trajectory/preview", json={"waypoints_mm": [[0, 1]]})
@@ -272,7 +273,7 @@ def test_arm_previews_a_loaded_scenario_on_the_testbed(client: Any) -> None:
     }
     assert client.post("/api/scenarios/upload", json=sc, headers=OP).status_code == 200
     r = client.post("/api/arm", headers=OP)
-    assert r.status_code == 409, r.text
+    assert r.status_code == 409 and r.json()["kind"] == "friction", r.text
     assert r.json()["detail"].startswith("arm: trajectory: on the testbed's friction model")
     assert client.get("/api/state").json()["state"] == "idle"
 

@@ -82,8 +82,9 @@ def test_config_file_with_a_devices_table(tmp_path: Path) -> None:
     assert manip.control.rate_hz == 1000.0
     assert dev.simulate is False and dev.can.interface == "pcan"
     f.write_text("[devices]\ndrives = 3\n")
-    with pytest.raises(ParameterError, match=r"devices.drives: unknown backend 3"):
+    with pytest.raises(ParameterError, match="unknown backend 3") as e:
         load_config(f)
+    assert e.value.field == "devices.drives"
 
 
 def test_an_unavailable_can_interface_is_a_clear_error() -> None:

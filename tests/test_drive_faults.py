@@ -12,6 +12,7 @@ from typing import Any
 import pytest
 
 from core.params import testbed
+from drivers.cia402.protocol import DriveFaultKind
 from drivers.config import CanSettings, DeviceSettings
 from drivers.devices import open_devices
 from drivers.errors import DeviceFaultError
@@ -183,7 +184,7 @@ def test_a_heartbeat_lost_while_the_master_was_away_is_found_within_a_consumer_t
     stall.release()
     with pytest.raises(DeviceFaultError, match=r"heartbeat lost .* ms of it the master away") as e:
         ticks(tight, 1000)
-    assert e.value.device == "insertion"
+    assert e.value.device == "insertion" and e.value.code == DriveFaultKind.HEARTBEAT
     assert (time.monotonic() - back) * 1e3 <= limit_ms + 5
 
 
@@ -198,7 +199,7 @@ def test_a_silent_node_is_a_fault_and_named(dev: Any) -> None:
         ticks(dev, 1000)
     elapsed_ms = (time.monotonic() - t0) * 1e3
     assert elapsed_ms < timeout_ms + 10
-    assert err.value.device == "tendon3"
+    assert err.value.device == "tendon3" and err.value.code == DriveFaultKind.FEEDBACK
 
 
 def test_fault_through_the_simulated_devices_process() -> None:
@@ -209,10 +210,13 @@ def test_fault_through_the_simulated_devices_process() -> None:
             time.sleep(TICK_S)
         assert d.rig is not None
         d.rig.inject_drive("tendon0", "emcy", 0x3210)
-        with pytest.raises(DeviceFaultError, match=r"tendon0: EMCY 0x3210 DC link over-voltage"):
+        with pytest.raises(
+            DeviceFaultError, match=r"tendon0: EMCY 0x3210 DC link over-voltage"
+        ) as e:
             for _ in range(100):
                 tick(d, [0.0] * 4)
                 time.sleep(TICK_S)
+        assert (e.value.device, e.value.code, e.value.emcy_code) == ("tendon0", "emcy", 0x3210)
         assert d.rig is not None
         status: dict[str, Any] = d.rig.status()
         assert status["drives"]["tendon0"]["state"] == "fault"

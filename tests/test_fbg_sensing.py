@@ -85,8 +85,9 @@ def test_common_mode_removes_temperature_and_the_axial_force_signal(manip: Manip
 
 
 def test_reference_mode_needs_a_reference_grating(manip: Manipulator) -> None:
-    with pytest.raises(ParameterError, match="temperature_reference_nm"):
+    with pytest.raises(ParameterError, match="temperature_reference_nm") as e:  # what to set
         with_fbg(manip, temperature_compensation="reference")
+    assert e.value.field.endswith("temperature_compensation"), e.value.field
 
 
 def test_no_reference_wavelengths_asks_for_a_tare(manip: Manipulator) -> None:
@@ -102,8 +103,9 @@ def test_bad_wavelengths_name_row_station_fibre(manip: Manipulator) -> None:
         wavelengths_to_strain_ue(lam, manip.fbg)
     assert (e.value.row, e.value.station, e.value.fibre) == (2, 2, "b")
     lam[2, 4] = -1.0
-    with pytest.raises(StrainInputError, match="row 3, station 2, fibre b"):
+    with pytest.raises(StrainInputError, match="row 3, station 2, fibre b") as e:  # people's
         wavelengths_to_strain_ue(lam, manip.fbg)
+    assert (e.value.row, e.value.station, e.value.fibre) == (2, 2, "b")
 
 
 # -- stations (eq. 37) -------------------------------------------------------------------------
@@ -203,8 +205,9 @@ def test_a_missing_grating_drops_its_station_only_where_missing_is_allowed(
     rec = Reconstructor(manip, "interp", missing_ok=True)
     good = Reconstructor(manip, "interp").reconstruct(eps).p_tip_mm[0]
     assert np.linalg.norm(rec.reconstruct(gone).p_tip_mm[0] - good) < 1e-9
-    with pytest.raises(StrainInputError, match="station 1, fibre b"):
+    with pytest.raises(StrainInputError) as e:
         StationFit(manip.fbg).fit(gone)
+    assert (e.value.station, e.value.fibre) == (1, "b")
     lam = strain_to_wavelengths_nm(eps, manip.fbg)
     lam[0, 1] = np.nan
     with pytest.raises(StrainInputError):

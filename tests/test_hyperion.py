@@ -129,10 +129,12 @@ def test_the_windows_follow_a_tare_and_overlapping_windows_are_refused() -> None
     a.layout = replace(layout, reference_wavelengths_nm=tuple(float(x) for x in far))
     assert a.window_of(0)[1:] == pytest.approx((far[0] - 4.5, far[0] + 4.5))
     assert a.assign(by_channel(far + 4.0)) == pytest.approx(tuple(far + 4.0))
-    with pytest.raises(ParameterError, match=r"peak_window_nm.*overlap.*at most 5"):
+    with pytest.raises(ParameterError, match=r"overlap.*at most 5") as e:
         PeakAssigner(layout, window_nm=6.0)
-    with pytest.raises(ParameterError, match="channels: need one channel per fibre"):
+    assert e.value.field.endswith("peak_window_nm"), e.value.field
+    with pytest.raises(ParameterError, match="need one channel per fibre") as e:
         PeakAssigner(layout, channels=(1, 2))
+    assert e.value.field.endswith("channels"), e.value.field
 
 
 def test_tendrils_datagram_with_peaks_takes_the_same_assignment() -> None:

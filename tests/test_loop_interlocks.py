@@ -364,7 +364,8 @@ def test_arm_refuses_a_ramp_that_would_sweep_through_an_obstacle(rig: Any) -> No
     ob = _obstacle(x_bent / 2, 120.0, min(3.0, abs(x_bent) / 2 - 2.0), name="between")
     rig.command("obstacles", obstacles=[ob])
     reply = rig.command("arm")
-    assert not reply["ok"] and "sweep the backbone through obstacle 'between'" in reply["error"]
+    assert not reply["ok"] and reply["code"] == "collision", reply
+    assert "obstacle 'between'" in reply["error"]  # for people: which one
     assert rig.loop.state == "idle"
     rig.command("obstacles", obstacles=[_obstacle(60.0, 60.0, 5.0, name="away")])
     assert rig.command("arm")["ok"]
@@ -407,7 +408,7 @@ def test_a_tare_refuses_stale_scattered_drifting_or_far_shifted_samples() -> Non
         h.loop._last_sample_ns = time.monotonic_ns() - int(1e9)
         h.loop.dev.strain.latest_strain_ue = lambda: None  # type: ignore[method-assign]
         r = h.command("tare")
-        assert not r["ok"] and "stale" in r["error"]
+        assert not r["ok"] and r["code"] == "no_fbg", r
         del h.loop.dev.strain.latest_strain_ue
         h.tick(30)
         # far shifted: a sample stream 3 nm off λ₀ (another fibre, a spoofed sender)
@@ -416,22 +417,22 @@ def test_a_tare_refuses_stale_scattered_drifting_or_far_shifted_samples() -> Non
             h.loop.recent_wavelengths.append(tuple(x + 3.0 for x in lam0))
         h.loop._last_sample_ns = time.monotonic_ns()
         r = h.command("tare")
-        assert not r["ok"] and "from its λ₀" in r["error"]
+        assert not r["ok"] and r["code"] == "far_from_reference", r
         # scattered: the shaft moving while the tare averages
         h.loop.recent_wavelengths.clear()
         for k in range(50):
             h.loop.recent_wavelengths.append(tuple(x + 0.2 * (k % 2) for x in lam0))
         h.loop._last_sample_ns = time.monotonic_ns()
         r = h.command("tare")
-        assert not r["ok"] and "scatter" in r["error"]
+        assert not r["ok"] and r["code"] == "unsteady", r
         # drifting: a shaft still settling, 30 pm over the window, inside the scatter bound
         h.loop.recent_wavelengths.clear()
         for k in range(50):
             h.loop.recent_wavelengths.append(tuple(x + 0.03 * k / 49 for x in lam0))
         h.loop._last_sample_ns = time.monotonic_ns()
         r = h.command("tare")
-        assert not r["ok"] and "drifts by +30 pm" in r["error"], r
-        assert r["code"] == "settling"
+        assert not r["ok"] and r["code"] == "settling", r
+        assert "drifts by +30 pm" in r["error"]  # for people: by how much
         assert h.loop.manip.fbg.reference_wavelengths_nm == lam0  # nothing stored
         h.loop.recent_wavelengths.clear()
         h.tick(30)
@@ -464,7 +465,7 @@ def test_a_tick_that_keeps_failing_publishes_the_fault_not_the_last_good_state()
         h.loop.fault("internal error in the loop: ValueError('x')")
         h.loop.emit_state(time.monotonic_ns())  # what the worker does when tick() raised
         last = [p for k, p in h.out if k == "tick"][-1]
-        assert last["state"] == "fault" and "internal error" in last["reason"]
+        assert last["state"] == "fault" and last["cause"] == "internal", last
     finally:
         h.close()
 

@@ -158,8 +158,8 @@ def test_home_on_a_bent_shaft_is_refused_and_straighten_then_home_works(rig: Any
     assert h.command("reset")["ok"]
     h.tick(20)
     r = h.command("home")
-    assert not r["ok"] and r["error"].startswith("the FBG reads the bends")
-    assert "straighten first" in r["error"]
+    assert not r["ok"] and r["code"] == "not_straight", r
+    assert "straighten first" in r["error"]  # for people: what to do
     assert h.loop.dev.tendons.positions_mm().max() > 1.0  # not zeroed
     assert h.command("straighten")["ok"] and h.loop.state == "armed"
     assert not h.command("start")["ok"]  # straighten is not a run
@@ -220,11 +220,8 @@ def test_arm_refuses_drives_whose_zero_is_not_the_shafts(rig: Any) -> None:
     h.dev.tendons.home()  # (disabled, as homing needs)
     h.tick(20)
     r = h.command("arm")
-    assert not r["ok"], r
-    assert r["error"].startswith(
-        "the drives' positions give the bends 0.0°, 0.0° and the FBG reads"
-    )
-    assert "straighten, then home" in r["error"]
+    assert not r["ok"] and r["code"] == "zero_mismatch", r
+    assert "straighten, then home" in r["error"]  # for people: what to do
     assert h.loop.state == "idle" and not any(h.drives_enabled())
 
 

@@ -171,7 +171,7 @@ def test_home_on_a_bent_shaft_is_refused_through_the_api(client: Any) -> None:
     assert r.status_code == 409 and "straighten first" in r.json()["detail"], r.text
     # the op named once (the loop's text had it too: "home: home: the FBG reads …")
     assert r.json()["detail"].startswith("home: the FBG reads the bends"), r.text
-    assert r.json()["refusal"] == "refused"
+    assert r.json()["refusal"] == "not_straight"
     assert "straighten" in state(c)["allowed_ops"]
     r = c.post("/api/straighten", headers=c.op)
     assert r.status_code == 200, r.text

@@ -125,7 +125,7 @@ def test_worker_death_is_a_fault_and_reset_starts_a_new_worker(client: Any) -> N
     while time.monotonic() - t0 < 5 and _state(c)["loop_alive"]:
         time.sleep(0.05)
     s = _state(c)
-    assert not s["loop_alive"] and s["state"] == "fault" and "process ended" in s["reason"]
+    assert not s["loop_alive"] and s["state"] == "fault" and s["cause"] == "loop_exit", s
     r = c.post("/api/arm", headers=c.op)
     assert r.status_code == 409  # nothing but reset
     t0 = time.monotonic()
@@ -210,5 +210,5 @@ def test_the_state_reason_is_the_present_cause(client: Any) -> None:
     while time.monotonic() - t0 < 5 and _state(c)["loop_alive"]:
         time.sleep(0.05)
     s = _state(c)
-    assert s["state"] == "fault" and "process ended" in s["reason"], s
+    assert s["state"] == "fault" and s["cause"] == "loop_exit", s
     assert "OLD REASON" not in s["reason"]

@@ -211,12 +211,15 @@ def test_warm_start_reaches_same_solution_faster(manip: Manipulator) -> None:
 
 def test_bad_loads_are_rejected_with_their_field(manip: Manipulator) -> None:
     chain = Chain.from_manipulator(manip, 20)
-    with pytest.raises(ParameterError, match=r"moments\[0\]\.s_mm"):
+    with pytest.raises(ParameterError) as e:
         RigidLinkStatics(chain, Loads((PointMoment(170.0, (0, 1, 0)),)))
-    with pytest.raises(ParameterError, match=r"forces\[0\]\.base_N"):
+    assert e.value.field == "moments[0].s_mm"
+    with pytest.raises(ParameterError) as e:
         RigidLinkStatics(chain, Loads((), (PointForce(160.0, (0, float("inf"), 0)),)))
-    with pytest.raises(ParameterError, match="links"):
+    assert e.value.field == "forces[0].base_N"
+    with pytest.raises(ParameterError) as e:
         Chain.from_manipulator(manip, 0)
+    assert e.value.field == "links"
 
 
 def test_loads_beyond_the_model_raise(manip: Manipulator) -> None:

@@ -44,7 +44,9 @@ def devices(request: Any) -> Any:
 def inject(backend: Any, dev: Any, axis_name: Any) -> None:
     if backend == "ideal":
         tendons: IdealAxes = dev.tendons
-        tendons.inject(tendons.names.index(axis_name), "EMCY 0x2310 continuous over-current")
+        tendons.inject(
+            tendons.names.index(axis_name), "EMCY 0x2310 continuous over-current", "emcy"
+        )
     else:
         dev.rig.inject_drive(axis_name, "emcy", 0x2310)
 
@@ -125,8 +127,10 @@ def test_a_drive_fault_names_the_drive_and_stops_set_points(devices: Any) -> Non
             dev.tendons.feedback()
             time.sleep(0.002)
     assert err.value.device == "tendon2"
-    with pytest.raises(DeviceFaultError, match="tendon2"):
+    assert err.value.code == "emcy", err.value.code
+    with pytest.raises(DeviceFaultError) as again:
         dev.tendons.command([0.3, 0, 0, 0])
+    assert again.value.device == "tendon2"
     dev.tendons.disable()
     dev.tendons.reset_faults()
     dev.stage.reset_faults()

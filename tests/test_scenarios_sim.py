@@ -246,13 +246,15 @@ def test_fbg_noise_calibration_gives_the_papers_rest_jitter(manip: Manipulator) 
 
 
 def test_an_unknown_friction_model_is_named() -> None:
-    with pytest.raises(ParameterError, match="friction_model") as e:
+    with pytest.raises(ParameterError) as e:
         manipulator_from_config({"sim": {"friction_model": "wet"}})
+    assert e.value.field == "sim.friction_model"
     assert "distributed" in str(e.value) and "lumped" in str(e.value)
 
 
 def test_the_testbed_preview_is_a_setting_true_or_false() -> None:
     off = manipulator_from_config({"control": {"preview_on_testbed": False}})
     assert off.control.preview_on_testbed is False
-    with pytest.raises(ParameterError, match=r"control\.preview_on_testbed: must be true or false"):
+    with pytest.raises(ParameterError, match="must be true or false") as e:
         manipulator_from_config({"control": {"preview_on_testbed": "no"}})
+    assert e.value.field == "control.preview_on_testbed"

@@ -55,8 +55,8 @@ def test_a_closed_loop_session_from_arm_to_stop_is_recorded(client: Any) -> None
     # stop is latched: start is refused until reset
     assert c.post("/api/stop", headers=OP).json()["state"] == "stopped"
     r = c.post("/api/start", headers=OP)
-    assert r.status_code == 409 and "needs state armed" in r.json()["detail"]
-    assert r.json()["refusal"] == "wrong_state"  # the kind, for software
+    assert r.status_code == 409 and r.json()["refusal"] == "wrong_state", r.text
+    assert "needs state armed" in r.json()["detail"]  # for people: which state
     time.sleep(0.3)
     assert state(c)["state"] == "stopped"
     assert c.post("/api/reset", headers=OP).json()["state"] == "idle"
@@ -151,7 +151,7 @@ def test_losing_the_operators_heartbeat_stops_motion(client: Any) -> None:
     c.post("/api/arm", headers=OP)
     c.post("/api/start", headers=OP)
     s = wait_state(c, "stopped", timeout=6.0, beat=False)
-    assert "operator heartbeat lost" in s["reason"]
+    assert s["cause"] == "heartbeat", s
     to_idle(c)
 
 

@@ -124,7 +124,7 @@ def test_configuration_edits_are_validated_and_applied_only_when_idle(client: An
     c.post("/api/scenarios/case1/load", headers=OP)
     c.post("/api/arm", headers=OP)
     r = c.put("/api/config", json={"control": {"gain_per_s": 10.0}}, headers=OP)
-    assert r.status_code == 409 and "only when idle" in r.json()["detail"]
+    assert r.status_code == 409 and r.json()["refusal"] == "wrong_state", r.text
     to_idle(c)
 
 
@@ -293,8 +293,8 @@ def test_a_scenario_is_loaded_whole_or_not_at_all(client: Any) -> None:
         "trajectory": {"type": "polyline", "waypoints_mm": [[0, 165], [-10, 163]]},
     }
     r = c.post("/api/scenarios/upload", json=other, headers=OP)
-    assert r.status_code == 409, r.text
-    assert "loading a scenario needs state idle (now stopped)" in r.json()["detail"]
+    assert r.status_code == 409 and r.json()["refusal"] == "wrong_state", r.text
+    assert "(now stopped)" in r.json()["detail"]  # for people
     assert c.get("/api/config").json()["manipulator"]["control"] == before  # nothing applied
     to_idle(c)
     r = c.post("/api/scenarios/upload", json=other, headers=OP)

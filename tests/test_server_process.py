@@ -187,7 +187,7 @@ def test_a_spring_in_an_uploaded_scenario_is_felt_stops_the_run_and_is_recorded(
                 break
             time.sleep(0.1)
         assert state["state"] == "stopped", state
-        assert state["reason"].startswith("tip force "), state["reason"]
+        assert state["cause"] == "tip_force", state
         assert h.post("/api/reset").status_code == 200  # the session is finished
         blob = h.get(f"/api/sessions/{uid}/download")
         got = tmp_path / "spring.mcap"

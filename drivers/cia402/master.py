@@ -454,7 +454,7 @@ class DriveNetwork(Device):
         if found is not None:
             self._cw = int(CW.DISABLE_VOLTAGE)
             name, fault = found
-            raise DeviceFaultError(name, fault.text, str(fault.kind))
+            raise DeviceFaultError(name, fault.text, str(fault.kind), fault.emcy_code)
 
     def feedback(self, indices: Sequence[int] | None = None) -> list[AxisFeedback]:
         """The newest TPDO1 of the drives ``indices`` (default: all, in :attr:`axes` order);

@@ -53,7 +53,8 @@ def tared_layout(recent: Any, fbg0: FBGLayout) -> FBGLayout:
     if gone.size:
         raise Refused(
             f"grating {int(gone[0])} has readings held back as implausible (outside its "
-            "window around λ₀): a tare needs every grating"
+            "window around λ₀): a tare needs every grating",
+            refusal=Refusal.FAR_FROM_REFERENCE,
         )
     lam = np.mean(samples, axis=0)
     fbg = fbg0
@@ -67,13 +68,15 @@ def tared_layout(recent: Any, fbg0: FBGLayout) -> FBGLayout:
             raise Refused(
                 f"grating {k} reads {lam[k]:.3f} nm, {shift[k]:.2f} nm from its λ₀ "
                 f"{old[k]:.3f} (more than {TARE_MAX_SHIFT_NM:g} nm: not straight, or not "
-                "this fibre)"
+                "this fibre)",
+                refusal=Refusal.FAR_FROM_REFERENCE,
             )
     spread = float(np.max(np.std(samples, axis=0)))
     if spread > TARE_MAX_SPREAD_NM:
         raise Refused(
             f"the samples scatter by {spread * 1000:.0f} pm (more than "
-            f"{TARE_MAX_SPREAD_NM * 1000:.0f} pm): the shaft is moving"
+            f"{TARE_MAX_SPREAD_NM * 1000:.0f} pm): the shaft is moving",
+            refusal=Refusal.UNSTEADY,
         )
     drift = _trend_nm(samples)
     k = int(np.argmax(np.abs(drift)))
@@ -107,7 +110,8 @@ def refuse_unless_straight(what: str, measured_rad: Any, ctl: ControlSettings) -
             # the op's name is the caller's to add (the supervisor: "home: …")
             f"the FBG reads the bends {_degrees(measured_rad)} (more than "
             f"±{ctl.straight_bound_deg:g}° from straight, control.straight_bound_deg): "
-            f"straighten first, then {what}"
+            f"straighten first, then {what}",
+            refusal=Refusal.NOT_STRAIGHT,
         )
 
 
@@ -123,7 +127,8 @@ def refuse_disagreeing_drives(drives_rad: Any, measured_rad: Any, ctl: ControlSe
         raise Refused(
             f"the drives' positions give the bends {_degrees(drives_rad)} and the FBG reads "
             f"{_degrees(measured_rad)} (more than {bound:g}° apart): the drives' zero is not "
-            "the shaft's; straighten, then home"
+            "the shaft's; straighten, then home",
+            refusal=Refusal.ZERO_MISMATCH,
         )
 
 
@@ -160,7 +165,8 @@ def refuse_sweeping_ramp(
             raise Refused(
                 f"the ramp to the start pose would sweep the backbone through obstacle "
                 f"{obstacle_name(obstacles, cp)} ({-cp.distance_mm:.1f} mm deep, {100 * f:.0f} % "
-                "of the way): move the obstacle first"
+                "of the way): move the obstacle first",
+                refusal=Refusal.COLLISION,
             )
 
 

@@ -225,6 +225,7 @@ class RealtimeLoop:
         if state != self.state and state not in TRANSITIONS[self.state]:
             raise RuntimeError(f"no transition {self.state} → {state}")
         self.state, self.reason = state, reason
+        self.cause: InterlockCause | None = None  # set by _stop: the interlock's
 
     def _apply(self, cid: int, cmd: Command) -> None:
         op = cmd.op
@@ -250,7 +251,7 @@ class RealtimeLoop:
 
     def _cmd_mode(self, cmd: SetMode) -> None:
         if cmd.mode not in MODES:
-            raise Refused(f"mode must be one of {', '.join(MODES)}")
+            raise Refused(f"mode must be one of {', '.join(MODES)}", refusal=Refusal.INVALID)
         self.mode = cmd.mode
         self.ctl = None
 
@@ -273,7 +274,10 @@ class RealtimeLoop:
     def _cmd_control(self, cmd: SetControl) -> None:
         new = cmd.control
         if new.rate_hz != self.manip.control.rate_hz:
-            raise Refused("the loop rate is fixed while the loop runs (edit the configuration)")
+            raise Refused(
+                "the loop rate is fixed while the loop runs (edit the configuration)",
+                refusal=Refusal.INVALID,
+            )
         self.manip = replace(self.manip, control=new)
         self._tendon_model = TendonModel(self.manip)
         self._model = None  # the links may have changed
@@ -283,12 +287,15 @@ class RealtimeLoop:
         ins = self.manip.insertion
         q1 = float(cmd.insertion_mm)
         if not ins.min_mm <= q1 <= ins.max_mm:
-            raise Refused(f"insertion_mm must be within {ins.min_mm} … {ins.max_mm}")
+            raise Refused(
+                f"insertion_mm must be within {ins.min_mm} … {ins.max_mm}",
+                refusal=Refusal.OUT_OF_RANGE,
+            )
         self.insertion_mm = self._start_insertion_mm = q1
 
     def _cmd_arm(self, cmd: Arm) -> None:
         if self.path is None:
-            raise Refused("no trajectory: send one before arming")
+            raise Refused("no trajectory: send one before arming", refusal=Refusal.NO_TRAJECTORY)
         self._fresh_or_refuse()
         if self._meas is not None:
             refuse_disagreeing_drives(
@@ -397,7 +404,9 @@ class RealtimeLoop:
         is the straight pose's), else refused with the measured bends."""
         self._fresh_or_refuse()
         if self._meas is None:
-            raise Refused("no FBG shape yet (home needs the shaft straight on it)")
+            raise Refused(
+                "no FBG shape yet (home needs the shaft straight on it)", refusal=Refusal.NO_FBG
+            )
         refuse_unless_straight("home", self._measured_bends(), self.manip.control)
         self.dev.tendons.home()
         self.dev.stage.home()
@@ -407,7 +416,7 @@ class RealtimeLoop:
     def _cmd_tare(self, cmd: Tare) -> JsonObject:
         """Reference wavelengths λ₀ := the mean of the last samples (manipulator straight)."""
         if len(self.recent_wavelengths) < 10:
-            raise Refused("tare needs at least 10 recent FBG samples")
+            raise Refused("tare needs at least 10 recent FBG samples", refusal=Refusal.NO_FBG)
         self._fresh_or_refuse()
         new = tared_layout(self.recent_wavelengths, self.manip.fbg)
         self.manip = replace(self.manip, fbg=new)
@@ -433,7 +442,9 @@ class RealtimeLoop:
         :meth:`_straighten_step`), the insertion held; back to idle once straight."""
         self._fresh_or_refuse()
         if self._meas is None:
-            raise Refused("no FBG shape yet (straighten drives the bends it reads)")
+            raise Refused(
+                "no FBG shape yet (straighten drives the bends it reads)", refusal=Refusal.NO_FBG
+            )
         self.dev.tendons.enable()
         self.dev.stage.enable()
         self.pull_in_mm = self.dev.tendons.positions_mm()
@@ -560,7 +571,7 @@ class RealtimeLoop:
     def _fresh_or_refuse(self) -> None:
         age_ms = (self.now_ns - self._last_sample_ns) / 1e6
         if age_ms > self.limits.stale_ms:
-            raise Refused(f"FBG data stale ({age_ms:.0f} ms old)")
+            raise Refused(f"FBG data stale ({age_ms:.0f} ms old)", refusal=Refusal.NO_FBG)
 
     # --- lifecycle -----------------------------------------------------------------------------
     def _stop(self, why: Interlock) -> None:
@@ -569,6 +580,7 @@ class RealtimeLoop:
         state, reason = why.state, why.message
         self._straight = None
         self._go(state, reason)
+        self.cause = why.cause
         severity = "warning" if state == LoopState.STOPPED else "error"
         self.event(state, reason, severity, cause=why.cause)
         if state == LoopState.FAULT:

@@ -95,6 +95,15 @@ class Refusal(StrEnum):
     WRONG_STATE = "wrong_state"  # not taken in this state (OP_STATES)
     STILL_MOVING = "still_moving"  # start while the arm ramp is on its way
     SETTLING = "settling"  # a tare over drifting samples
+    UNSTEADY = "unsteady"  # a tare over scattered samples (the shaft moving)
+    FAR_FROM_REFERENCE = "far_from_reference"  # a tare's samples far from λ₀, or held back
+    NO_FBG = "no_fbg"  # no FBG shape, too few samples, or the data stale
+    NOT_STRAIGHT = "not_straight"  # home (a zero) on a shaft the FBG reads bent
+    ZERO_MISMATCH = "zero_mismatch"  # arm: the drives' positions and the FBG's bends disagree
+    COLLISION = "collision"  # arm: the ramp to the start pose would sweep through an obstacle
+    NO_TRAJECTORY = "no_trajectory"  # arm before a path was sent
+    OUT_OF_RANGE = "out_of_range"  # a value outside the manipulator's range (insertion)
+    INVALID = "invalid"  # a command's value the loop does not take (a mode, the rate)
     REFUSED = "refused"  # any other reason the loop gives
     UNKNOWN_COMMAND = "unknown_command"
     NO_LOOP = "no_loop"  # the loop process is not running (the server's own)
@@ -477,6 +486,12 @@ class Snapshot(TypedDict):
     contact: NotRequired[Annotated[bool, _d("the estimate says the manipulator touches")]]
     contact_s_mm: NotRequired[
         Annotated[float, _d("arc length of the estimated load's point (the tip, or a side)")]
+    ]
+    cause: NotRequired[
+        Annotated[
+            InterlockCause,
+            _d("stopped or fault: why the loop stopped motion, for software (reason: for people)"),
+        ]
     ]
     strain_ue: NotRequired[list[float | None]]
     wavelengths_nm: NotRequired[

@@ -26,6 +26,7 @@ from server.rt.envelope import FbgOut, LoopMessage, StatsOut, TickOut
 from server.rt.protocol import (
     SNAPSHOT_HZ_MAX,
     EventKind,
+    InterlockCause,
     LoopState,
     PhaseTimes,
     Snapshot,
@@ -73,6 +74,7 @@ class LoopView(Protocol):
     pull_in_mm: np.ndarray
     insertion_mm: float
     force: ForceEstimate | None
+    cause: InterlockCause | None
 
     @property
     def straightening(self) -> bool: ...
@@ -159,6 +161,9 @@ class LoopTelemetry:
         snap = base.copy()
         snap["tick"], snap["stamp_ns"] = self.loop.tick_count, now_ns
         snap["state"], snap["reason"] = self.loop.state, self.loop.reason
+        snap.pop("cause", None)
+        if self.loop.cause is not None:
+            snap["cause"] = self.loop.cause
         self.publish(snap)  # its row too (above 100 Hz): no gap in /loop/stats
 
     def emit_raw(self, now_ns: int) -> None:
@@ -225,6 +230,8 @@ class LoopTelemetry:
         loop = self.loop
         ctl = loop.ctl
         out = self._required(now_ns, period_ns, stale_ms, feedback_mm, tension_fb)
+        if loop.cause is not None:
+            out["cause"] = loop.cause
         if meas is not None:
             out["measured_xz"] = np.column_stack([meas.real, meas.imag]).tolist()
             force = loop.sensor.axial_force_N()  # E·A·ε₀ at the distal station (§VI-D)

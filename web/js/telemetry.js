@@ -4,6 +4,11 @@
 // file and the models disagree.
 
 /**
+ * Why the loop stopped motion (the stop event's ``cause``).
+ * @typedef {"operator" | "tracking_error" | "tension" | "bend_range" | "insertion_range" | "contact" | "tip_force" | "heartbeat" | "stale_fbg" | "device" | "internal" | "loop_exit"} InterlockCause
+ */
+
+/**
  * The loop's lifecycle (as ros2_control's): see :data:`TRANSITIONS`.
  * @typedef {"idle" | "armed" | "running" | "done" | "stopped" | "fault"} LoopState
  */
@@ -75,6 +80,7 @@
  * @property {number} [tendon_compression_N] the tendons' compression at the distal station, taken out, N
  * @property {boolean} [contact] the estimate says the manipulator touches
  * @property {number} [contact_s_mm] arc length of the estimated load's point (the tip, or a side)
+ * @property {InterlockCause} [cause] stopped or fault: why the loop stopped motion, for software (reason: for people)
  * @property {number[]} [strain_ue]
  * @property {number[]} [wavelengths_nm] this sample's, per grating; null: held back
  * @property {number[]} [critical_mm]
@@ -84,7 +90,7 @@
  */
 
 /** The fields of a Telemetry message, in the model's order. */
-export const TELEMETRY_FIELDS = Object.freeze(["tick", "stamp_ns", "state", "reason", "mode", "t_run_s", "period_ms", "exec_ms", "overruns", "fbg_age_ms", "pull_in_mm", "insertion_mm", "feedback_mm", "tension_feedback_N", "measured_xz", "model_xz", "bend_deg", "bend_measured_deg", "duration_s", "ramp_mm_to_go", "paused", "phase", "reference_mm", "tip_mm", "error_mm", "tension_N", "avoidance", "obstacle_distance_mm", "fbg_stamp_ns", "busy_ms", "axial_force_N", "tip_force_N", "tip_force_cov_N2", "tip_force_axial_N", "tip_force_axial_sigma_N", "tip_force_lateral_N", "tip_force_lateral_sigma_N", "tendon_compression_N", "contact", "contact_s_mm", "strain_ue", "wavelengths_nm", "critical_mm", "d0_mm", "trust", "decimation"]);
+export const TELEMETRY_FIELDS = Object.freeze(["tick", "stamp_ns", "state", "reason", "mode", "t_run_s", "period_ms", "exec_ms", "overruns", "fbg_age_ms", "pull_in_mm", "insertion_mm", "feedback_mm", "tension_feedback_N", "measured_xz", "model_xz", "bend_deg", "bend_measured_deg", "duration_s", "ramp_mm_to_go", "paused", "phase", "reference_mm", "tip_mm", "error_mm", "tension_N", "avoidance", "obstacle_distance_mm", "fbg_stamp_ns", "busy_ms", "axial_force_N", "tip_force_N", "tip_force_cov_N2", "tip_force_axial_N", "tip_force_axial_sigma_N", "tip_force_lateral_N", "tip_force_lateral_sigma_N", "tendon_compression_N", "contact", "contact_s_mm", "cause", "strain_ue", "wavelengths_nm", "critical_mm", "d0_mm", "trust", "decimation"]);
 
 /**
  * An event as the loop sends it (and ``server.messages.EventMessage`` records it).
