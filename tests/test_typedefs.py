@@ -48,9 +48,9 @@ def test_the_replay_keeps_only_telemetry_fields() -> None:
 
 
 def test_the_pages_plots_read_only_telemetry_fields() -> None:
-    js = (ROOT / "web" / "js" / "liveplots.js").read_text(encoding="utf-8")
+    js = (ROOT / "web" / "js" / "rows.js").read_text(encoding="utf-8")
     for fn in ("plotRows", "forceRows"):
         body = re.search(rf"function {fn}\(f\) \{{(.*?)\n\}}", js, re.S)
-        assert body, f"{fn}(f) not found in web/js/liveplots.js"
+        assert body, f"{fn}(f) not found in web/js/rows.js"
         used = set(re.findall(r"\bf\.([A-Za-z_]\w*)", body.group(1)))
         assert used and used <= FIELDS, (fn, sorted(used - FIELDS))

@@ -154,6 +154,8 @@ class RealtimeLoop:
         self._n_tendons = TendonModel(manip).arm.shape[0]
         self.state = LoopState.IDLE
         self.reason = ""
+        #: stopped or fault: why (the interlock's cause, for software; reason is for people)
+        self.cause: InterlockCause | None = None
         self.mode: Mode = "cl"
         self.path: TimedPath | None = None
         self.obstacles: tuple[Obstacle, ...] = ()
@@ -225,7 +227,7 @@ class RealtimeLoop:
         if state != self.state and state not in TRANSITIONS[self.state]:
             raise RuntimeError(f"no transition {self.state} → {state}")
         self.state, self.reason = state, reason
-        self.cause: InterlockCause | None = None  # set by _stop: the interlock's
+        self.cause = None  # _stop sets the interlock's
 
     def _apply(self, cid: int, cmd: Command) -> None:
         op = cmd.op

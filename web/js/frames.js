@@ -2,11 +2,13 @@
 // The redraw scheduler: one region of the page (plots, x–z canvas, status bar) per animation
 // frame, each at its rate, none starved; the rates the tests and `tendril bench page` read.
 
+import { refreshButtons, renderStatus } from "./controls.js";
 import { $, setText } from "./dom.js";
 import { plots } from "./liveplots.js";
-import { canvas } from "./plan.js";
+import { pickRegion, schedule } from "./schedule.js";
 import { playStep } from "./replay.js";
-import { page, stats } from "./state.js";
+import { canvas } from "./sheet.js";
+import { stats } from "./state.js";
 import { throttle3d } from "./view3d.js";
 
 // One region of the page per animation frame. A software-rendered page (no GPU)
@@ -23,26 +25,18 @@ import { throttle3d } from "./view3d.js";
 // pauses: see throttle3d).
 const STARVED_SHARE = 0.6; // of its floor waited: the region goes first
 const PLOT_HZ = Math.min(Math.max(Number(new URLSearchParams(location.search).get("plot_hz")) || 40, 5), 60);
+const at0 = { last: 0, next: 0, count: 0, count0: 0 }; // when drawn, when due, draws counted
 const REGIONS = {
-  plots: { period: 1000 / PLOT_HZ, floor: 1000 / 15, dirty: () => Object.values(plots).some((p) => p?.dirty), draw: drawPlots },
-  canvas: { period: 1000 / 30, floor: 1000 / 10, dirty: () => canvas.dirty, draw: drawCanvas },
-  status: { period: 125, floor: 1000 / 6, dirty: () => true, draw: drawStatus }, // 5 Hz promised: a margin
+  plots: { period: 1000 / PLOT_HZ, floor: 1000 / 15, dirty: () => Object.values(plots).some((p) => p?.dirty), draw: drawPlots, ...at0 },
+  canvas: { period: 1000 / 30, floor: 1000 / 10, dirty: () => canvas.dirty, draw: drawCanvas, ...at0 },
+  status: { period: 125, floor: 1000 / 6, dirty: () => true, draw: drawStatus, ...at0 }, // 5 Hz promised: a margin
 };
-for (const r of Object.values(REGIONS)) Object.assign(r, { last: 0, next: 0, count: 0, count0: 0 });
 let lastRate = performance.now(), lastLabels = 0, telem0 = 0, frames = 0, frames0 = 0;
 function render(now) {
   frames++;
-  let pick = null, starved = null, worst = STARVED_SHARE;
-  for (const r of Object.values(REGIONS)) {
-    if (now < r.next - 2 || !r.dirty()) continue;
-    const waited = (now - r.last) / r.floor;
-    if (waited >= worst) [starved, worst] = [r, waited];
-    pick ??= r; // the first due in the order above
-  }
-  pick = starved ?? pick;
+  const pick = pickRegion(Object.values(REGIONS), now, STARVED_SHARE);
   if (pick) {
-    pick.last = now;
-    pick.next = Math.max(pick.next + pick.period, now - pick.period);
+    schedule(pick, now);
     if (pick.draw(now) !== false) pick.count++;
   }
   if (now - lastRate >= 1000) regionRates(now);
@@ -69,9 +63,9 @@ function drawCanvas() {
 }
 /** @param {number} now @returns {boolean} */
 function drawStatus(now) {
-  page.refreshButtons();
+  refreshButtons();
   $("rec").classList.toggle("dim", Math.floor(now / 600) % 2 === 1);
-  page.renderStatus();
+  renderStatus();
   return true;
 }
 // each region's redraws a second, the page's frames and telemetry (shown above the plots; read

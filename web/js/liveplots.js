@@ -4,7 +4,8 @@
 
 import { $, setText } from "./dom.js";
 import { COLORS, LivePlot, setView, view, windowSetting } from "./plots.js";
-import { page, ui } from "./state.js";
+import { plotRows } from "./rows.js";
+import { ui } from "./state.js";
 
 export const plots = {
   error: new LivePlot($("p-error"), {
@@ -67,25 +68,6 @@ export function makeShapePlots(ws) {
     minSpan: 50, decimals: 0, hideValues: true,
   });
 }
-/** A frame's rows for each plot. @param {import("./telemetry.js").Telemetry} f */
-export function plotRows(f) {
-  return {
-    error: f.error_mm ? f.error_mm : [null, null],
-    dist: [f.obstacle_distance_mm ?? null],
-    bend: f.bend_deg || [],
-    tension: [...(f.tension_feedback_N || []), ...(f.tension_N || [])],
-    force: forceRows(f),
-    strain: f.strain_ue || [],
-    loop: [f.period_ms ?? null, f.busy_ms ?? null],
-  };
-}
-/** The force panel's row: axial, lateral, then each one's ±2σ (null where there is none). */
-function forceRows(f) {
-  const a = f.tip_force_axial_N, l = f.tip_force_lateral_N;
-  if (a == null || l == null) return [null, null, null, null, null, null];
-  const sa = 2 * (f.tip_force_axial_sigma_N ?? 0), sl = 2 * (f.tip_force_lateral_sigma_N ?? 0);
-  return [a, l, a + sa, a - sa, l + sl, l - sl];
-}
 export function pushFrame(f, t_s) {
   const rows = plotRows(f);
   for (const [k, p] of Object.entries(plots)) if (p) p.push(t_s, rows[k]);
@@ -97,7 +79,7 @@ export function clearPlots() {
 $("window").onchange = (e) => {
   windowSetting.s = Number(/** @type {HTMLInputElement} */ (e.target).value);
   for (const p of Object.values(plots)) p?.setWindow(windowSetting.s);
-  if (ui.replay) page.seek(ui.replay.index);
+  // (while replaying, replay.js draws the plots again around its frame)
 };
 // Pause holds every plot where it is (the rings keep filling); the wheel over a plot scrolls back;
 // Live follows the newest samples again.

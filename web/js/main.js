@@ -1,16 +1,18 @@
 // @ts-check
 // The Tendril console page: wires the server (REST + one WebSocket) to the panels. No build step.
-// Its parts: state.js (what the page knows, messages), liveplots.js, plan.js (the x–z canvas and
-// the plan), replay.js (sessions and replay), frames.js (the redraw scheduler).
+// Its parts: state.js (what the page knows, messages), controls.js (what is enabled, the status
+// bar), liveplots.js, sheet.js (the x–z canvas) and plan.js (the plan on it), replay.js (sessions
+// and replay), frames.js (the redraw scheduler). Imports point one way: no cycle, no registry.
 
 import { ApiError, Link, viserUrl } from "./api.js";
+import { command, refreshButtons, renderStatus, setMode, stop } from "./controls.js";
 import { $, all, setClass, setText } from "./dom.js";
 import { startFrames } from "./frames.js";
 import { makeShapePlots, plots, pushFrame } from "./liveplots.js";
-import { canvas, syncPlan } from "./plan.js";
-import { PHASES, renderReadouts } from "./readouts.js";
+import { syncPlan } from "./plan.js";
 import { exitReplay, sessions, startReplay } from "./replay.js";
-import { api, drawMsg, iControl, page, raise, run, stats, toast, toastOk, ui, utcTime } from "./state.js";
+import { canvas } from "./sheet.js";
+import { api, drawMsg, iControl, raise, run, stats, toast, toastOk, ui, utcTime } from "./state.js";
 import { throttle3d } from "./view3d.js";
 
 // for tests and scripts: the page's parts and a mm → client-pixel mapping of the canvas
@@ -23,106 +25,6 @@ Object.assign(window.tendril, {
     return [r.left + px, r.top + py];
   },
 });
-
-// --- control and commands -------------------------------------------------------------------------
-function whyNot() {
-  if (!ui.connected) return "not connected to the server";
-  if (ui.replay) return "replaying a session: go back to live to command";
-  if (!iControl()) {
-    return ui.controller
-      ? `observing: control is held by ${ui.controllerName || ui.controller} (Take control to hand it over to you)`
-      : "observing: nobody holds control (Take control to command)";
-  }
-  return "";
-}
-async function command(op) {
-  const res = await run(() => api.post(`/${op}`));
-  if (res) refreshButtons(res.state);
-}
-async function setMode(mode) {
-  await run(() => api.post("/mode", { mode }));
-}
-async function stop() {
-  // a safety command: accepted from every client, even an observer
-  await run(() => api.post("/stop"));
-}
-
-/** Whether the server takes command ``op`` now: its ``allowed_ops`` (the page keeps no copy
- * of the rules); none known yet (before the first telemetry), nothing is enabled. */
-const allows = (op) => !!ui.allowed && ui.allowed.includes(op);
-
-function refreshButtons(stateOverride) {
-  const st = stateOverride || ui.latest?.state || "idle";
-  const why = whyNot();
-  const can = !why;
-  const hasPath = !!canvas.applied;
-  const enable = {
-    arm: can && allows("arm") && hasPath,
-    start: can && allows("start"),
-    pause: can && allows("pause"),
-    reset: can && allows("reset"),
-    tare: can && allows("tare"),
-    home: can && allows("home"),
-    straighten: can && allows("straighten"),
-    apply: can && allows("trajectory"),
-    clear: can,
-    "ob-apply": can,
-    "ob-delete": can,
-    // a scenario (file or preset) sets the start insertion too, and the controller
-    "load-file": can && allows("scenario"),
-    "set-ctl": can && allows("controller"),
-  };
-  for (const [id, on] of Object.entries(enable)) $(id).disabled = !on;
-  document.querySelector(".cmd-label").classList.toggle("disabled", !enable["load-file"]);
-  for (const b of all("[data-mode]")) {
-    b.disabled = !(can && allows("mode"));
-    b.classList.toggle("on", b.dataset.mode === (ui.latest?.mode || "cl"));
-  }
-  for (const b of all("#presets button")) b.disabled = !enable["load-file"];
-  $("take").disabled = !ui.connected || iControl();
-  $("release").disabled = !iControl();
-  $("stop").disabled = !ui.connected;
-  canvas.enabled = can;
-  let hint = why;
-  if (!why && !hasPath && st === "idle") hint = "draw a path and Apply it (or load a preset), then Arm";
-  else if (!why && st === "armed") hint = armedHint(ui.latest);
-  else if (!why && (st === "stopped" || st === "fault")) hint = `${st}: ${ui.latest?.reason || ""} — Reset to continue`;
-  else if (!why && st === "done") hint = "done: the run completed and its session is closed; the pose is held — Reset to run again";
-  setText($("why"), hint);
-  if ($("why").title !== hint) $("why").title = hint; // the whole of it (the box is one line)
-}
-
-// armed: ramping to the start pose (how far to go), at it, or paused within the run
-function armedHint(m) {
-  if (m?.paused) return `paused at t = ${(m.t_run_s || 0).toFixed(1)} s: the pose is held — Start resumes the run`;
-  const togo = m?.ramp_mm_to_go;
-  if (m?.phase === "ramp") return `armed: the drives ramp to the start pose (${togo.toFixed(1)} mm to go); Start waits for it`;
-  return "armed: at the start pose — Start when ready";
-}
-
-// --- status bar -------------------------------------------------------------------------------------
-function renderStatus() {
-  const m = ui.latest;
-  setText($("conn"), ui.connected ? (ui.me ? `connected as ${ui.me}` : "connected") : "disconnected");
-  setClass($("conn-dot"), `dot ${ui.connected ? "ok" : "bad"}`);
-  if (m) {
-    const st = $("state");
-    setText(st, m.state);
-    setClass(st, `pill ${m.state}`);
-    setText($("mode-now"), { ol: "open loop", cl: "closed loop", "cl-noa": "closed loop, no avoidance" }[m.mode] ?? m.mode);
-    setText($("rate"), `${(1000 / (ui.workspace?.period_ms || m.period_ms)).toFixed(0)} Hz · ${m.period_ms.toFixed(2)} ms · ${m.overruns} overruns`);
-    const dur = m.duration_s;
-    const runs = ["armed", "running", "done", "stopped"].includes(m.state);
-    const phase = PHASES[m.phase] ?? "";
-    setText($("progress"), dur && runs ? `${(m.t_run_s || 0).toFixed(1)} / ${dur.toFixed(1)} s${phase ? ` · ${phase}` : ""}` : "—");
-    // the replayed frame's while replaying (the status bar itself stays live)
-    renderReadouts(ui.replay ? ui.replay.frames[ui.replay.index] : m, ui.workspace);
-  }
-  setText(
-    $("controller"),
-    ui.controller ? (ui.controller === ui.me ? `you (${ui.me})` : ui.controllerName || ui.controller) : "nobody",
-  );
-}
 
 // The controller as the server says (telemetry, a control event): a page that held control and
 // lost it (taken over, released when its connection dropped) raises an alarm saying who has it.
@@ -453,7 +355,6 @@ async function init() {
   refreshButtons();
   ui.ready = true;
 }
-Object.assign(page, { refreshButtons, whyNot, stop, renderStatus, loadController });
 init().catch((e) => toast(`start-up failed: ${e.message}`));
 startFrames();
 setInterval(() => syncPlan(), 1500);

@@ -2,14 +2,17 @@
 // The x–z canvas and the plan on it: the drawn path (previewed as it is drawn, applied), the
 // obstacles (added, moved, given a velocity, deleted) and the plan as the server holds it.
 
-import { XZCanvas } from "./canvas.js";
+import { refreshButtons, whyNot } from "./controls.js";
 import { $, all } from "./dom.js";
-import { api, drawMsg, iControl, page, run, ui } from "./state.js";
+import { Newest, pathBody, round2 } from "./pathbody.js";
+import { canvas } from "./sheet.js";
+import { api, drawMsg, iControl, run, ui } from "./state.js";
 
 let previewTimer = null;
-export const canvas = new XZCanvas($("xz"), {
+// what the canvas's gestures do (the plan's: previews, obstacles)
+canvas.cb = {
   cursor: ([x, z]) => ($("cursor").textContent = `x ${x.toFixed(1)}  z ${z.toFixed(1)} mm`),
-  refused: () => drawMsg(page.whyNot() || "drawing is disabled", "error"),
+  refused: () => drawMsg(whyNot() || "drawing is disabled", "error"),
   message: (text, bad) => drawMsg(text, bad ? "error" : ""),
   draft: () => {
     clearTimeout(previewTimer);
@@ -19,31 +22,24 @@ export const canvas = new XZCanvas($("xz"), {
   moveObstacle: (id, ob) => moveObstacle(id, ob),
   deleteObstacle: (id) => deleteObstacle(id),
   select: (h) => showObstacleEditor(h),
-});
+};
 
-function trajectoryBody() {
-  return {
-    waypoints_mm: canvas.waypoints.map(([x, z]) => [round(x), round(z)]),
-    kind: $("kind").value,
-    speed_mm_per_s: Number($("speed").value),
-  };
-}
-const round = (v) => Math.round(v * 100) / 100;
+const trajectoryBody = () => pathBody(canvas.waypoints, $("kind").value, $("speed").value);
 
 // Previews and Apply answer out of order on a busy server: only the answer to the newest
 // request speaks (a late preview must not say "Apply to send" over "path applied").
-let drawSeq = 0;
+const requests = new Newest();
 
 async function preview() {
-  const seq = ++drawSeq;
+  const seq = requests.next();
   if (canvas.waypoints.length < 2) {
     canvas.preview = null;
     canvas.dirty = true;
     drawMsg(canvas.waypoints.length ? "add a second waypoint for a path" : "click to add waypoints");
     return;
   }
-  const res = await run(() => api.post("/trajectory/preview", trajectoryBody()), (text) => seq === drawSeq && drawMsg(text, "error"));
-  if (!res || seq !== drawSeq) return;
+  const res = await run(() => api.post("/trajectory/preview", trajectoryBody()), (text) => requests.isNewest(seq) && drawMsg(text, "error"));
+  if (!res || !requests.isNewest(seq)) return;
   canvas.preview = res;
   canvas.dirty = true;
   const pred = res.predicted_max_error_mm;
@@ -54,7 +50,7 @@ async function preview() {
 
 async function applyPath() {
   if (canvas.waypoints.length < 2) return drawMsg("draw at least two waypoints first", "error");
-  const seq = ++drawSeq;
+  const seq = requests.next();
   // Apply runs the path once on the testbed's friction model (1–3 s): say so while it does
   drawMsg("checking the run on the testbed's friction model…");
   const res = await run(async () => {
@@ -63,16 +59,16 @@ async function applyPath() {
     } catch (e) {
       // refused where along the path: draw it red from there, as a failed preview is
       const failS = e?.data?.fail_s_mm;
-      if (seq === drawSeq && failS != null && canvas.preview) {
+      if (requests.isNewest(seq) && failS != null && canvas.preview) {
         canvas.preview = { ...canvas.preview, ok: false, fail_s_mm: failS };
         canvas.dirty = true;
       }
       throw e;
     }
-  }, (text) => seq === drawSeq && drawMsg(text, "error"));
-  if (!res || seq !== drawSeq) return;
+  }, (text) => requests.isNewest(seq) && drawMsg(text, "error"));
+  if (!res || !requests.isNewest(seq)) return;
   canvas.applied = canvas.preview?.points_mm ?? canvas.waypoints.slice();
-  page.refreshButtons(); // Arm is possible now
+  refreshButtons(); // Arm is possible now
   const pred = res.data.predicted_max_error_mm;
   const predText = pred == null ? "" : `, predicted max error ${pred.toFixed(2)} mm`;
   drawMsg(`path applied: ${res.data.length_mm.toFixed(1)} mm, ${res.data.duration_s.toFixed(1)} s${predText}`, "ok");
@@ -80,13 +76,13 @@ async function applyPath() {
 }
 
 async function addObstacle(center, r) {
-  const body = { center_mm: center.map(round), radius_mm: round(r), velocity_mm_per_s: [0, 0] };
+  const body = { center_mm: center.map(round2), radius_mm: round2(r), velocity_mm_per_s: [0, 0] };
   const res = await run(() => api.post("/obstacles", body), drawMsg);
   if (res) drawMsg(`obstacle ${res.id} added (r = ${r.toFixed(1)} mm)`, "ok");
   syncPlan();
 }
 async function moveObstacle(id, ob, what = "moved") {
-  const body = { ...ob, center_mm: ob.center_mm.map(round) };
+  const body = { ...ob, center_mm: ob.center_mm.map(round2) };
   const res = await run(() => api.put(`/obstacles/${id}`, body), drawMsg);
   if (res && what === "moved") drawMsg(`obstacle ${id} moved to (${body.center_mm.join(", ")}) mm`, "ok");
   else if (res) drawMsg(`obstacle ${id}: velocity (${body.velocity_mm_per_s.join(", ")}) mm/s`, "ok");
@@ -164,4 +160,3 @@ $("ob-apply").onclick = () => {
 };
 $("ob-delete").onclick = () => deleteObstacle($("obstacle-edit").dataset.id);
 
-page.syncPlan = syncPlan;

@@ -4,10 +4,12 @@
 
 import { $ } from "./dom.js";
 import { clearPlots, pushFrame } from "./liveplots.js";
-import { canvas } from "./plan.js";
+import { refreshButtons } from "./controls.js";
+import { syncPlan } from "./plan.js";
 import { setView, windowSetting } from "./plots.js";
 import { Sessions } from "./sessions.js";
-import { api, iControl, page, toast, ui } from "./state.js";
+import { canvas } from "./sheet.js";
+import { api, iControl, toast, ui } from "./state.js";
 
 export const sessions = new Sessions($("sessions"), api, {
   canDelete: () => iControl(),
@@ -28,7 +30,7 @@ export function startReplay(rep) {
     canvas.obstacles = structuredClone(rep.plan.obstacles || {});
     canvas.applied = rep.plan.trajectory ? rep.plan.trajectory.waypoints_mm : null;
   }
-  page.refreshButtons();
+  refreshButtons();
   seek(rep.frames.length - 1);
 }
 // The session's events on the scrubber: state changes (green), warnings (yellow), errors (red),
@@ -91,8 +93,8 @@ export function exitReplay() {
   if (r) api.put("/replay/frame", { uid: r.uid, index: null }).catch(() => {});
   clearPlots();
   ui.planKey = "";
-  page.syncPlan(true);
-  page.refreshButtons();
+  syncPlan(true);
+  refreshButtons();
 }
 
 $("scrub").oninput = (e) => seek(Number(/** @type {HTMLInputElement} */ (e.target).value));
@@ -127,4 +129,7 @@ export function playStep(now) {
   }
 }
 
-page.seek = seek;
+// a new plot window while replaying: the plots drawn again around the frame
+$("window").addEventListener("change", () => {
+  if (ui.replay) seek(ui.replay.index);
+});

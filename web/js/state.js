@@ -1,13 +1,38 @@
 // @ts-check
-// The page's shared state: the API client, what the page knows (ui), the numbers the tests read
-// (stats), its messages and alarms, and `page`, the parts the other modules provide.
+// The page's shared state: the API client, what the page knows (ui, declared and sealed), the
+// numbers the tests read (stats), its messages and alarms.
 
 import { Api, ApiError } from "./api.js";
 import { $ } from "./dom.js";
 
 export const api = new Api();
 
-export const ui = {
+/**
+ * What the page knows: one declared, sealed object (tsc checks every field's use; no field is
+ * added at run time). Modules read it; the ones named beside a field write it.
+ * @typedef {object} UiState
+ * @property {string | null} me this page's client id (main.js: hello, resumed)
+ * @property {string | null} controller who holds control (main.js)
+ * @property {string | null} controllerName the controller's operator name, if it gave one
+ * @property {boolean} connected the socket is open (main.js)
+ * @property {import("./telemetry.js").WsTelemetry | null} latest the newest telemetry (main.js)
+ * @property {string | null} lastState its state, as last rendered
+ * @property {number | null} t0_ns the plots' time origin (main.js)
+ * @property {any} workspace GET /api/workspace, with the loop's period (main.js: init)
+ * @property {boolean} ready init() done: plan, controller and sessions loaded (tests wait for it)
+ * @property {string} planKey the applied trajectory as last drawn (plan.js)
+ * @property {any} replay the session being replayed: frames, index, playing (replay.js)
+ * @property {{id: number, severity: string, message: string, at: Date}[]} alarms latched alarms
+ * @property {number} nextAlarm the next alarm's id
+ * @property {string[] | null} allowed the commands the server takes now (allowed_ops)
+ * @property {{client_id: string, secret: string} | null} resuming the identity a resume asks back
+ * @property {boolean} heldBeforeDrop this page held control when its connection dropped
+ * @property {boolean} releasing a release of control in flight (no lost-control alarm)
+ * @property {boolean} backfilled the events missed while disconnected were fetched
+ */
+
+/** @type {UiState} */
+export const ui = Object.seal({
   me: null,
   controller: null,
   controllerName: null,
@@ -16,22 +41,21 @@ export const ui = {
   lastState: null,
   t0_ns: null,
   workspace: null,
-  ready: false, // init() done: plan, controller and sessions loaded (tests wait for it)
+  ready: false,
   planKey: "",
-  replay: null, // {frames, index} while replaying
+  replay: null,
   alarms: [],
   nextAlarm: 1,
-  allowed: null, // the commands the server takes now (allowed_ops of telemetry and replies)
-};
+  allowed: null,
+  resuming: null,
+  heldBeforeDrop: false,
+  releasing: false,
+  backfilled: false,
+});
 
 // numbers the tests read (measured in the page)
 export const stats = { telemetry: 0, draws: 0, telemetryHz: 0, plotHz: 0, canvasHz: 0, statusHz: 0, frameHz: 0, view3dHz: null, view3dSuspended: false, heapMB: null, windowSamples: 0 };
 window.tendril = { stats, ui, api };
-
-/** The page's parts by name, filled in as their modules load (main.js: refreshButtons, whyNot,
- * stop, renderStatus, loadController; plan.js: syncPlan; replay.js: seek). Called at run
- * time only, never while the modules load: no module imports another in a cycle. */
-export const page = {};
 
 /** Whether this page holds control. */
 export const iControl = () => ui.me !== null && ui.controller === ui.me;
