@@ -41,6 +41,7 @@ from drivers.roles import (
     SyntheticStrainSource,
     TendonDrives,
 )
+from drivers.types import TrustCounters
 
 log = logging.getLogger(__name__)
 
@@ -152,38 +153,30 @@ class Devices:
         self.rig.set_world(loads)
         return True
 
-    def trust_counters(self) -> dict[str, int]:
+    def trust_counters(self) -> TrustCounters:
         """What the receivers dropped as not to be trusted, since they opened: FBG datagrams
         from another sender, samples with implausible gratings (and of them those not used at
-        all), sequence resynchronisations, malformed
-        datagrams; CAN frames from another sender than the bus's peer."""
-        out = {
-            "fbg_foreign": 0,
-            "fbg_implausible": 0,
-            "fbg_unused": 0,
-            "fbg_resyncs": 0,
-            "fbg_malformed": 0,
-            "fbg_peaks_missing": 0,
-            "fbg_peaks_extra": 0,
-            "fbg_peaks_ambiguous": 0,
-            "fbg_reconnects": 0,
-        }
-        stats = getattr(self.strain, "statistics", None)
-        if stats is not None:
-            st = stats()
-            out.update(
-                fbg_foreign=int(st.get("foreign", 0)),
-                fbg_implausible=int(st.get("implausible", 0)),
-                fbg_unused=int(st.get("unused", 0)),
-                fbg_resyncs=int(st.get("resyncs", 0)),
-                fbg_malformed=int(st.get("malformed_total", 0)),
-                fbg_peaks_missing=int(st.get("peaks_missing", 0)),
-                fbg_peaks_extra=int(st.get("peaks_extra", 0)),
-                fbg_peaks_ambiguous=int(st.get("peaks_ambiguous", 0)),
-                fbg_reconnects=int(st.get("reconnects", 0)),
-            )
-        out["can_foreign"] = sum(int(getattr(b, "foreign", 0)) for b in self.buses.values())
-        return out
+        all), sequence resynchronisations, malformed datagrams, a Hyperion's peaks missing,
+        extra or ambiguous and its reconnections (the strain source's ``statistics``; a
+        source without a counter reports 0); CAN frames from another sender than the bus's
+        peer."""
+        st = self.strain.statistics()
+
+        def n(key: str) -> int:
+            return int(st.get(key, 0))
+
+        return TrustCounters(
+            fbg_foreign=n("foreign"),
+            fbg_implausible=n("implausible"),
+            fbg_unused=n("unused"),
+            fbg_resyncs=n("resyncs"),
+            fbg_malformed=n("malformed_total"),
+            fbg_peaks_missing=n("peaks_missing"),
+            fbg_peaks_extra=n("peaks_extra"),
+            fbg_peaks_ambiguous=n("peaks_ambiguous"),
+            fbg_reconnects=n("reconnects"),
+            can_foreign=sum(int(getattr(b, "foreign", 0)) for b in self.buses.values()),
+        )
 
     def info(self) -> dict[str, Any]:
         """What the devices said of themselves at open (plain data, for the status and the

@@ -42,7 +42,7 @@ from core.tendons import TendonModel
 from core.trajectory import TimedPath
 from drivers.devices import Devices
 from drivers.errors import DeviceFaultError
-from drivers.interrogator import Sample
+from drivers.interrogator.datagram import Sample
 from server.errors import Refused
 from server.rt.checks import (
     interlock,

@@ -26,6 +26,7 @@ from core.obstacles import Obstacle
 from core.params import ControlSettings
 from core.planner import JointPlan
 from core.trajectory import TimedPath
+from drivers.types import TrustCounters
 
 #: a JSON object whose fields its producer documents (a command's answer, a request body
 #: before its model checks it, a device's self-description): values are ``object``, so a
@@ -382,30 +383,6 @@ class PhaseTimes(TypedDict):
 
 def _d(text: str) -> Any:
     return Field(description=text)
-
-
-class TrustCounters(TypedDict):
-    """What the receivers dropped as not to be trusted, since the devices opened (once a
-    second in the telemetry; ``GET /api/stats``)."""
-
-    fbg_foreign: Annotated[int, _d("FBG datagrams from another sender than the set one")]
-    fbg_implausible: Annotated[
-        int, _d("samples with a grating outside its window (that station dropped)")
-    ]
-    fbg_unused: Annotated[
-        int, _d("of them, samples not used (no station left, or a bad temperature grating)")
-    ]
-    fbg_resyncs: Annotated[int, _d("sequence jumps taken up after consistent samples")]
-    fbg_malformed: Annotated[int, _d("datagrams that did not parse")]
-    fbg_peaks_missing: Annotated[
-        int, _d("gratings with no interrogator peak in their window (a dropout)")
-    ]
-    fbg_peaks_extra: Annotated[int, _d("interrogator peaks in no grating's window")]
-    fbg_peaks_ambiguous: Annotated[
-        int, _d("gratings with two or more peaks in their window (dropped)")
-    ]
-    fbg_reconnects: Annotated[int, _d("the interrogator's stream opened again after a drop")]
-    can_foreign: Annotated[int, _d("CAN frames from another sender than the bus peer")]
 
 
 Phase = Literal["ramp", "ready", "paused", "dwell", "path", "done", "straighten"]

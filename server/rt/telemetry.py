@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any, Protocol, cast
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -31,7 +31,6 @@ from server.rt.protocol import (
     PhaseTimes,
     Snapshot,
     StatsRow,
-    TrustCounters,
 )
 
 __all__ = ["FBG_RAW_BYTES", "LoopTelemetry"]
@@ -272,9 +271,7 @@ class LoopTelemetry:
         elif loop.state == LoopState.DONE:
             out["phase"] = "done"
         if loop.tick_count % max(1, round(loop.rate_hz)) == 0:
-            out["trust"] = cast(
-                TrustCounters, loop.dev.trust_counters()
-            )  # once a second: the receivers' drops
+            out["trust"] = loop.dev.trust_counters()  # once a second: the receivers' drops
         if step is not None and step.q_measured is not None and loop.mode != "ol":
             out["bend_measured_deg"] = np.degrees(step.q_measured[1:]).tolist()
         if step is not None:
