@@ -123,6 +123,29 @@ def cmd_bench_statics(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_pdo(args: argparse.Namespace) -> int:
+    from lab.bench_pdo import bench_pdo
+
+    at_least(args, "frames", 100)
+    at_least(args, "repeats", 1)
+    res = bench_pdo(frames=args.frames, repeats=args.repeats)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(
+        f"CiA 402 PDOs per frame, Tendril's codec vs canopen's PdoMap (medians of "
+        f"{res['repeats']} × {res['frames']} frames, python-can virtual bus)"
+    )
+    for what, key in (("RPDO1 encode + send", "rpdo"), ("TPDO1 decode", "tpdo")):
+        ours, base, ratio = res[f"{key}_us"], res[f"{key}_canopen_us"], res[f"ratio_{key}"]
+        print(f"  {what:<20} {ours:7.2f} µs   canopen {base:7.2f} µs   ratio {ratio:5.2f}x")
+    print(
+        f"  canopen's extra per 1 kHz tick, 5 drives: {res['extra_us_per_tick_5_drives']:.0f} µs; "
+        f"same bytes: {'yes' if res['same_bytes'] else 'NO'}"
+    )
+    return 0 if res["same_bytes"] else 1
+
+
 def cmd_bench_fbg(args: argparse.Namespace) -> int:
     from lab.bench import bench_fbg
 
@@ -251,6 +274,11 @@ def add_commands(sub: Any) -> None:
     bf.add_argument("--json", action="store_true")
     bf.add_argument("--repeats", type=int, default=3)
     bf.set_defaults(func=cmd_bench_fbg)
+    bpd = be_sub.add_parser("pdo", help="the drives' PDO codec vs canopen's PdoMap")
+    bpd.add_argument("--json", action="store_true")
+    bpd.add_argument("--frames", type=int, default=20_000)
+    bpd.add_argument("--repeats", type=int, default=5)
+    bpd.set_defaults(func=cmd_bench_pdo)
     bc = be_sub.add_parser("control", help="per-tick sense + control + tendon model")
     bc.add_argument("--json", action="store_true")
     bc.add_argument("--ticks", type=int, default=3000)

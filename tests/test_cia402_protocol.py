@@ -5,6 +5,7 @@ machine's statuswords, PDO payloads, EMCY, and every frame of the master's start
 from __future__ import annotations
 
 import math
+import struct
 import time
 from typing import Any
 
@@ -278,3 +279,33 @@ def test_udp_pair_bus_waiting_for_a_known_peer_ignores_anyone_else() -> None:
         a.shutdown()
         peer.close()
         stranger.close()
+
+
+def test_the_pdo_codec_is_canopens_pdomap_byte_for_byte() -> None:
+    """RPDO1 and TPDO1 as canopen's PdoMap encodes and decodes them (the mapping the master
+    configures): the same bytes as drivers/cia402/protocol.py's struct codec, over the range."""
+    from drivers.cia402.protocol import decode_tpdo1, encode_rpdo1
+    from lab.bench_pdo import canopen_pdo_maps
+
+    bus, peer, rp, tp = canopen_pdo_maps()
+    try:
+        for cw, target in (
+            (0x0F, 0),
+            (0x1F, -1),
+            (0x80, 2**31 - 1),
+            (0x06, -(2**31)),
+            (0x0F, 123456),
+        ):
+            rp.map[0].raw, rp.map[1].raw = cw, target
+            assert bytes(rp.data) == encode_rpdo1(cw, target), (cw, target)
+        for sw, pos, torque in (
+            (0x0237, 0, 0),
+            (0x0008, -(2**31), -1000),
+            (0x1637, 2**31 - 1, 32767),
+        ):
+            frame = struct.pack("<Hih", sw, pos, torque)
+            tp.on_message(tp.cob_id, frame, 0.0)
+            assert (tp.map[0].raw, tp.map[1].raw, tp.map[2].raw) == decode_tpdo1(frame)
+    finally:
+        bus.shutdown()
+        peer.shutdown()
