@@ -40,11 +40,12 @@ def _bench_scenario(seconds: float) -> dict[str, Any]:
     (at 5 mm/s the path is ~60 mm one way: 12 s; slower for a run of more than 66 legs),
     without Arm's testbed preview."""
     from core.params import testbed
+    from core.planar import xz_points
     from core.scenario import load_scenario
 
     case1 = load_scenario("case1", testbed())
     assert case1.waypoints_mm is not None
-    there = [[float(p[0]), float(p[2])] for p in case1.waypoints_mm]
+    there = xz_points(case1.waypoints_mm)
     # a trajectory has at most 200 waypoints: a long run (a soak) goes slower rather than
     # more often (5 mm/s, 12 s a leg, up to 66 legs; 2.2 mm/s for 30 min)
     most = 1 + (200 - len(there)) // (len(there) - 1)

@@ -19,6 +19,7 @@ import numpy as np
 
 from core.fbg import LoopSensor, Reconstructor
 from core.params import Manipulator
+from core.planar import xz, xz_points
 from core.planner import JointPlan, planner_for
 from core.reduced import ReducedModel
 from core.scenario import Scenario
@@ -291,9 +292,9 @@ def record_run(
             "insertion_mm": float(q[0]),
             "feedback_mm": [],
             "tension_feedback_N": [],
-            "measured_xz": [[float(tip[0]), float(tip[2])]],
-            "reference_mm": [float(ref[0]), float(ref[2])],
-            "tip_mm": [float(tip[0]), float(tip[2])],
+            "measured_xz": [xz(tip)],
+            "reference_mm": xz(ref),
+            "tip_mm": xz(tip),
             "error_mm": [float(ref[0] - tip[0]), float(ref[2] - tip[2])],
             "bend_deg": np.degrees(q[1:]).tolist(),
             "obstacle_distance_mm": d if math.isfinite(d) else None,
@@ -305,7 +306,7 @@ def record_run(
             rec.put("/tip", stamp, snap["tip_mm"])
         shape = shapes.get(round(float(t), 9))
         if shape is not None:
-            pts = [[float(p[0]), float(p[2])] for p in shape]
+            pts = xz_points(shape)
             rec.put("/scene", stamp, Scene(pts, None, obstacles, snap["reference_mm"]))
             rec.put("/backbone/measured", stamp, pts)
     reason = f"{scenario.name} {result.mode} seed {result.seed}"

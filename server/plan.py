@@ -16,6 +16,7 @@ import numpy as np
 from core.errors import ParameterError
 from core.obstacles import Obstacle
 from core.params import ControlSettings, Manipulator
+from core.planar import xz, xz_points
 from core.planner import JointPlan, PlanError, planner_for
 from core.preview import (
     ApplyPreviews,
@@ -251,7 +252,7 @@ def preview_answer(
     out: JsonObject = {
         "ok": error is None,
         "error": error,
-        "points_mm": [[float(P[i][0]), float(P[i][2])] for i in idx],
+        "points_mm": xz_points(P[i] for i in idx),
         "s_mm": [round(float(S[i]), 2) for i in idx],
         "length_mm": path.length_mm,
         "duration_s": path.duration_s,
@@ -333,9 +334,9 @@ def obstacle_tables(sc: Scenario, first_id: int) -> dict[str, ObstacleTable]:
     for k, ob in enumerate(sc.obstacles):
         out[f"ob{first_id + k}"] = ObstacleTable(
             shape="circle",
-            center_mm=[float(ob.center_mm[0]), float(ob.center_mm[2])],
+            center_mm=xz(ob.center_mm),
             radius_mm=float(ob.radius_mm),
-            velocity_mm_per_s=[float(ob.velocity_mm_per_s[0]), float(ob.velocity_mm_per_s[2])],
+            velocity_mm_per_s=xz(ob.velocity_mm_per_s),
             name=ob.name,
         )
     return out
@@ -348,7 +349,7 @@ def trajectory_of(sc: Scenario) -> TrajectoryTable:
     return trajectory_table(
         {
             "kind": "polyline" if sc.trajectory_type == "polyline" else "spline",
-            "waypoints_mm": [[float(p[0]), float(p[2])] for p in sc.waypoints_mm],
+            "waypoints_mm": xz_points(sc.waypoints_mm),
             "speed_mm_per_s": sc.path.speed_mm_per_s,
             "dwell_s": (sc.path.dwell_start_s, sc.path.dwell_end_s),
         }

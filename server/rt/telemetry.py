@@ -19,6 +19,7 @@ from core.fbg.stations import REASON_TEXT
 from core.force import ForceEstimate
 from core.obstacles import CriticalPoint, Obstacle, critical_point_xz, obstacle_name
 from core.params import Manipulator
+from core.planar import xz, xz_points
 from core.trajectory import TimedPath
 from drivers.devices import Devices
 from server.rt.checks import run_phase
@@ -232,13 +233,13 @@ class LoopTelemetry:
         if loop.cause is not None:
             out["cause"] = loop.cause
         if meas is not None:
-            out["measured_xz"] = np.column_stack([meas.real, meas.imag]).tolist()
+            out["measured_xz"] = xz_points(meas)
             force = loop.sensor.axial_force_N()  # E·A·ε₀ at the distal station (§VI-D)
             out["axial_force_N"] = force if math.isfinite(force) else None
         fe = loop.force
         if fe is not None:
             c = fe.covariance_N2
-            out["tip_force_N"] = [float(fe.force_N[0]), float(fe.force_N[2])]
+            out["tip_force_N"] = xz(fe.force_N)
             out["tip_force_cov_N2"] = [float(c[0, 0]), float(c[0, 2]), float(c[2, 2])]
             out["tip_force_axial_N"] = fe.axial_N
             out["tip_force_axial_sigma_N"] = fe.axial_sigma_N
@@ -254,7 +255,7 @@ class LoopTelemetry:
             # the model backbone at ≤ 100 Hz (one more forward kinematics per tick otherwise)
             if loop.tick_count % self.model_every == 0:
                 Z = ctl.model.planar_xz(ctl.q)
-                out["model_xz"] = np.column_stack([Z.real, Z.imag]).tolist()
+                out["model_xz"] = xz_points(Z)
         if loop.path is not None:
             out["duration_s"] = loop.path.duration_s
         if loop.state == LoopState.ARMED:
@@ -275,9 +276,9 @@ class LoopTelemetry:
         if step is not None and step.q_measured is not None and loop.mode != "ol":
             out["bend_measured_deg"] = np.degrees(step.q_measured[1:]).tolist()
         if step is not None:
-            out["reference_mm"] = [float(step.reference_mm[0]), float(step.reference_mm[2])]
-            out["tip_mm"] = [float(step.tip_mm[0]), float(step.tip_mm[2])]
-            out["error_mm"] = [float(step.error_mm[0]), float(step.error_mm[2])]
+            out["reference_mm"] = xz(step.reference_mm)
+            out["tip_mm"] = xz(step.tip_mm)
+            out["error_mm"] = xz(step.error_mm)
             out["tension_N"] = [float(t) for t in step.tendons.tension_N]
             out["avoidance"] = bool(step.avoidance_active)
         cp = None
@@ -288,8 +289,8 @@ class LoopTelemetry:
         if cp is not None:
             self._warn_proximity(cp)
             out["obstacle_distance_mm"] = float(cp.distance_mm)
-            out["critical_mm"] = [float(cp.point_mm[0]), float(cp.point_mm[2])]
-            out["d0_mm"] = [float(cp.d0_mm[0]), float(cp.d0_mm[2])]  # surface → backbone
+            out["critical_mm"] = xz(cp.point_mm)
+            out["d0_mm"] = xz(cp.d0_mm)  # surface → backbone
         return out
 
     def say_dropped(self) -> None:
