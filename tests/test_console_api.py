@@ -171,7 +171,13 @@ def test_a_run_replays_at_display_rate_with_its_plan(client: Any) -> None:
     # the 3-D view shows a frame, then goes back to live
     r = c.put("/api/replay/frame", json={"uid": uid, "index": 3, "hz": 20})
     console = c.app.state.console
-    assert r.status_code == 200 and console.shown_replay_frame()["tick"] == frames[3]["tick"]
+    shown = console.shown_replay_frame()
+    assert (
+        r.status_code == 200 and shown is not None and shown["frame"]["tick"] == frames[3]["tick"]
+    )
+    # the session's own obstacles (its recorded plan), at the session's time of the frame
+    assert shown["obstacles"] == (rep["plan"] or {}).get("obstacles", {})
+    assert shown["session_t_s"] == (frames[3]["stamp_ns"] - frames[0]["stamp_ns"]) / 1e9
     assert console.shown_replay_frame(max_age_s=0.0) is None  # a page that went away lets go
     r = c.put("/api/replay/frame", json={"uid": uid, "index": 10**6, "hz": 20})
     assert r.status_code == 422 and "index" in r.text
