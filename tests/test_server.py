@@ -285,9 +285,11 @@ def test_every_websocket_message_is_its_typed_envelope(client: Any) -> None:
                 {"type": "resume", "client_id": hello["client_id"], "secret": hello["secret"]}
             )
         )
-        while (m := ws2.receive_json())["type"] == "telemetry":
-            _check_ws_message(m)
-        seen.add(_check_ws_message(m))
+        # telemetry and events may come first (the first socket's control event): each checked
+        while (kind := _check_ws_message(m := ws2.receive_json())) not in ("resumed", "error"):
+            pass
+        assert kind == "resumed", m
+        seen.add(kind)
     assert seen == {"hello", "reply", "error", "telemetry", "event", "resumed"}, seen
     c.post("/api/control", headers=OP, params={"force": "true"})
 

@@ -3,6 +3,7 @@
 // (memory does not grow with the run's length) and redraws only when new samples came in.
 
 import uPlot from "../vendor/uplot/uPlot.esm.js";
+import { tickLabels, yTicks } from "./ticks.js";
 
 // The sliding window (s), chosen in the page; the rings hold two windows at 60 Hz (the telemetry's
 // top rate) plus a margin: memory is bounded by the window, never by the run's length, and a paused
@@ -164,7 +165,19 @@ export class LivePlot {
         },
       },
       // times relative to the newest sample (at the redraw): a plot scrolled back reads −12 s … −2 s
-      axes: [{ ...AXIS, size: 22, values: (u, v) => v.map((x) => `${Math.round(x - this.tDrawn) || 0}s`) }, { ...AXIS, size: yAxisSize }],
+      // the y scale: round values, three ticks or one every ~28 px, labels never closer than 15 px
+      axes: [
+        { ...AXIS, size: 22, values: (u, v) => v.map((x) => `${Math.round(x - this.tDrawn) || 0}s`) },
+        {
+          ...AXIS,
+          size: yAxisSize,
+          splits: (u, _axis, lo, hi) => {
+            const px = u.bbox.height / uPlot.pxRatio;
+            return yTicks(lo, hi, Math.max(3, Math.floor(px / 28)), Math.floor(px / 15));
+          },
+          values: (u, ticks) => tickLabels(ticks),
+        },
+      ],
       series: [{}, ...spec.series.map((s) => ({ label: s.label, stroke: s.color, width: s.width ?? 1, dash: s.dash, points: { show: false } }))],
       // ``bands``: [upper, lower, fill] series (1-based) shaded between (a ±2σ band)
       bands: (spec.bands ?? []).map(([hi, lo, fill]) => ({ series: [hi, lo], fill })),
