@@ -343,7 +343,18 @@ class Console:
     ) -> JsonObject:
         """A lifecycle command from ``client``. Stop is accepted from anyone (a safety command)
         and cancels every command in flight; ``epoch``: the outer operation's mark (a scenario
-        load's), else taken now."""
+        load's), else taken now. Arm's refusal is also a warning event (``refused``): the
+        operator finds why in the event log and the alarms, not only in the answer."""
+        try:
+            return self._command(client, op, epoch, **args)
+        except Refused as e:
+            if op == "arm":
+                self._event(EventKind.REFUSED, str(e), "warning")
+            raise
+
+    def _command(
+        self, client: Caller | None, op: str, epoch: int | None, **args: Any
+    ) -> JsonObject:
         if op == "stop":
             self._stops += 1
         else:

@@ -330,6 +330,10 @@ def test_08_an_observer_sees_everything_and_cannot_command(
         assert me != op and obs.js("window.tendril.ui.controller") == op
         for sel in ("#arm", "#apply", "#tare", "[data-mode=ol]", "#presets button"):
             assert obs.page.locator(sel).first.is_disabled(), sel
+        # nor can it type into the fields of what it cannot send (K, v_m, ε; the path's speed)
+        for sel in ("#gain", "#vm", "#eps", "#speed", "#kind"):
+            assert obs.page.locator(sel).is_disabled(), sel
+        assert operator.page.locator("#gain").is_enabled()  # the operator's are live
         assert f"control is held by {op}" in obs.page.locator("#why").inner_text()
         # the plan is shown to the observer too
         obs.page.wait_for_function("window.tendril.canvas.applied !== null")

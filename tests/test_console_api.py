@@ -282,6 +282,11 @@ def test_arm_previews_a_loaded_scenario_on_the_testbed(client: Any) -> None:
     assert r.status_code == 409 and r.json()["kind"] == "friction", r.text
     assert r.json()["detail"].startswith("arm: trajectory: on the testbed's friction model")
     assert client.get("/api/state").json()["state"] == "idle"
+    # the refusal is in the event log (and so the page's Events tab and a latched alarm)
+    refused = [e for e in client.get("/api/events").json() if e["kind"] == "refused"]
+    assert refused, "no refused event"
+    ev = refused[-1]
+    assert (ev["severity"], ev["message"]) == ("warning", r.json()["detail"])
 
 
 def test_a_scenario_keeps_its_trajectory_type(client: Any) -> None:

@@ -133,6 +133,7 @@ class EventKind(StrEnum):
     RESET = "reset"  # a new loop started
     CALIBRATION = "calibration"  # a tare or a home stored
     PLAN = "plan"  # the applied path cannot be run any more
+    REFUSED = "refused"  # the console's: Arm refused (why the run cannot start), kept in the log
     SESSION = "session"  # a recording started or finished
     CONTROL = "control"  # who holds control
 

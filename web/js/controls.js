@@ -57,6 +57,9 @@ export function refreshButtons(stateOverride) {
     "set-ctl": can && allows("controller"),
   };
   for (const [id, on] of Object.entries(enable)) $(id).disabled = !on;
+  // the fields go with their command: an observer cannot type into what it cannot send
+  for (const id of ["gain", "vm", "eps"]) $(id).disabled = !enable["set-ctl"];
+  for (const id of ["speed", "kind"]) $(id).disabled = !can; // as the drawing itself
   document.querySelector(".cmd-label").classList.toggle("disabled", !enable["load-file"]);
   for (const b of all("[data-mode]")) {
     b.disabled = !(can && allows("mode"));
