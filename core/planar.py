@@ -4,8 +4,7 @@ the y of the bending plane left out). The conversions live here, once:
 
 * ``x + i z`` nodes (the reconstruction's and the model's backbones, :mod:`core.fbg`) and
   ``(x, y, z)`` points → :func:`xz_points`;
-* a base-frame 3-vector (a reference, a tip, an error, a force) → :func:`xz`;
-* back, ``[x, z]`` → ``(x, 0, z)`` → :func:`from_xz`.
+* a base-frame 3-vector (a reference, a tip, an error, a force) → :func:`xz`.
 
 Beyond the wire, the recording stores a backbone as Foxglove's points (``[{"x", "z"}]``, its
 ``[:].x`` plots) in its encoder (``server/channels.py``), and its reader gives ``[x, z]`` back.
@@ -18,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["from_xz", "xz", "xz_points"]
+__all__ = ["xz", "xz_points"]
 
 
 def xz(v: Sequence[float] | np.ndarray) -> list[float]:
@@ -32,8 +31,3 @@ def xz_points(points: np.ndarray | Iterable[Any]) -> list[list[float]]:
     if isinstance(points, np.ndarray) and np.iscomplexobj(points):
         return np.column_stack([points.real, points.imag]).tolist()  # type: ignore[no-any-return]
     return [xz(p) for p in points]
-
-
-def from_xz(p: Sequence[float]) -> tuple[float, float, float]:
-    """``[x, z]`` as the base-frame point ``(x, 0, z)``."""
-    return (float(p[0]), 0.0, float(p[1]))

@@ -63,8 +63,8 @@ def test_cumulative_product_is_prefix_product() -> None:
 
 def test_the_planar_form_is_one_conversion_both_ways() -> None:
     """core/planar.py: complex nodes and 3-vectors give the same [x, z] (the wire's, the
-    recording's), and from_xz is its inverse on the bending plane."""
-    from core.planar import from_xz, xz, xz_points
+    recording's)."""
+    from core.planar import xz, xz_points
 
     rng = np.random.default_rng(3)
     p3 = rng.normal(size=(7, 3)) * 50.0
@@ -73,4 +73,3 @@ def test_the_planar_form_is_one_conversion_both_ways() -> None:
     assert xz_points(nodes) == xz_points(p3) == [[float(x), float(z)] for x, _, z in p3]
     assert all(isinstance(v, float) for p in xz_points(nodes) for v in p)
     assert xz(p3[2]) == [float(p3[2, 0]), float(p3[2, 2])]
-    assert [from_xz(p) for p in xz_points(p3)] == [tuple(map(float, p)) for p in p3]
