@@ -173,39 +173,59 @@ def test_14_with_the_3d_view_on_every_region_draws_and_space_in_it_stops(
 def test_14b_a_starved_page_pauses_its_3d_view_and_a_click_brings_it_back(
     served: Any, browser: Any
 ) -> None:
-    """The page starved (below 28 frames a second) with the view's cap at its 4 Hz floor for
-    8 s: the view is unloaded (its viser client gone), its last frame stays as a still, the
-    page says why; Resume 3-D loads it again. Not starved, or starved with the cap above its
-    floor, it stays."""
+    """The page starved over a whole 8 s window (below 28 frames a second on average, a region
+    below its floor) with the view's cap at its 4 Hz floor: the view is unloaded (its viser
+    client gone), its last frame stays as a still (a readable one, not the black of a cleared
+    buffer), the page says what it measured; Resume 3-D loads it again. A stall (a hidden or
+    frozen tab: a "second" of 9 s) is not starvation and resets the window (issue 29's item 9:
+    a tab back from the background paused the view, saying "0 frames a second for 8 s")."""
     p = Page(browser, served.url, size=(1440, 900), query="")
     try:
         p.page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=30_000)
         p.page.wait_for_function("window.tendril.view3d.win !== null", timeout=15_000)
         p.page.wait_for_timeout(1500)  # a few frames drawn
         # the trigger, fed measured rates as regionRates() does each second; the page's own
-        # measurement is held meanwhile (its adapt() a no-op): it raced the fed rates, and a
-        # second of it above 28 frames took half a second off the starved time (seen on CI)
+        # measurement is held meanwhile (its adapt() a no-op): it raced the fed rates
         p.js(
             "(() => { const v = window.tendril.view3d; window.__adapt3d = v.adapt.bind(v);"
-            " v.adapt = () => {}; v.graceUntil = 0; v.capHz = 30; v.starvedS = 0; })()"
+            " v.adapt = () => {}; v.graceUntil = 0; v.capHz = 30; v.judge.reset(); })()"
         )
+        fine = "{plots: 30, canvas: 20, status: 6}"
+        starved = "{plots: 6, canvas: 4, status: 2}"
         for _ in range(12):
-            p.js("window.__adapt3d(60, 1)")  # not starved
+            p.js(f"window.__adapt3d(60, 1, {fine})")  # not starved
         assert not p.js("window.tendril.stats.view3dSuspended")
         p.js("window.tendril.view3d.capHz = 4")
+        for _ in range(5):
+            p.js(f"window.__adapt3d(12, 1, {starved})")
+        p.js(f"window.__adapt3d(0, 9, {starved})")  # frozen 9 s, then back
         for _ in range(7):
-            p.js("window.__adapt3d(12, 1)")  # starved 7 s: not yet
+            p.js(f"window.__adapt3d(12, 1, {starved})")  # starved 7 s since: not yet
         assert not p.js("window.tendril.stats.view3dSuspended")
-        p.js("window.__adapt3d(12, 1)")  # 8 s
+        p.js(f"window.__adapt3d(12, 1, {starved})")  # 8 s
         p.page.wait_for_function("window.tendril.stats.view3dSuspended === true", timeout=5000)
         p.js("window.tendril.view3d.adapt = window.__adapt3d")  # the page measures again
         assert p.js("document.querySelector('#viser').getAttribute('src')") is None
         assert p.page.locator("#paused3d").is_visible()
-        # why, with the rate that tripped it (the 12 fed here)
+        # why: the window's average, the regions below their floors, the cap
         why = p.page.locator("#paused3d-why").inner_text()
-        assert "the page had 12 frames a second for 8 s with the 3-D view at 4 Hz" in why, why
+        assert "over the last 8 s the page averaged 12 frames a second" in why, why
+        assert "plots 6/s (floor 15)" in why and "lowest cap, 4 Hz" in why, why
         still = p.js("document.querySelector('#still3d').src")
         assert still.startswith("data:image/jpeg"), still[:40]
+        # the still is the scene (its grid and shaft drawn light on the dark background), not
+        # a cleared buffer's uniform black
+        lit = p.js(
+            """(async () => { const img = document.querySelector('#still3d');
+                await img.decode(); const c = document.createElement('canvas');
+                c.width = img.naturalWidth; c.height = img.naturalHeight;
+                const g = c.getContext('2d'); g.drawImage(img, 0, 0);
+                const d = g.getImageData(0, 0, c.width, c.height).data;
+                let n = 0; for (let i = 0; i < d.length; i += 4)
+                  if (d[i] + d[i + 1] + d[i + 2] > 240) n++;
+                return n / (d.length / 4); })()"""
+        )
+        assert lit > 0.005, f"the still is black ({lit:.2%} of its pixels lit)"
         p.shot("14b-3d-view-paused")
         p.page.click("#resume3d")
         p.page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=30_000)

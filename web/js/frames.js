@@ -90,7 +90,7 @@ function regionRates(now) {
   // Chromium's non-standard heap figure (absent elsewhere)
   const memory = /** @type {{memory?: {usedJSHeapSize: number}}} */ (/** @type {unknown} */ (performance)).memory;
   if (memory) stats.heapMB = memory.usedJSHeapSize / 2 ** 20;
-  throttle3d.adapt(stats.frameHz, dt);
+  throttle3d.adapt(stats.frameHz, dt, { plots: stats.plotHz, canvas: stats.canvasHz, status: stats.statusHz });
 }
 /** Starts the page's redraws. */
 export function startFrames() {
