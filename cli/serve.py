@@ -162,6 +162,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     meta = s.metadata.get("session") or s.metadata.get("session_start", {})
     m["session"] = meta.get("uid")
     m["exit_status"] = meta.get("exit_status", "unfinished" if not s.complete else None)
+    # the console's run summary (at done or stopped): the prediction Apply made beside it
+    try:
+        m["run_summary"] = json.loads(meta["run_summary"]) if meta.get("run_summary") else None
+    except json.JSONDecodeError:
+        m["run_summary"] = None
     if args.json:
         print(json.dumps(m))
         return 0
@@ -186,6 +191,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     ):
         if k in m:
             print(f"{k:<28} {f(m[k])}")
+    rs = m["run_summary"]
+    if isinstance(rs, dict):
+        pred = rs.get("predicted_max_error_mm")
+        print(f"{'predicted_max_error_mm':<28} {f(pred)} (Apply's, for this run)")
+        for name, d in sorted((rs.get("closest_mm") or {}).items()):
+            print(f"{'closest ' + name + ' mm':<28} {f(d)}")
+        print(f"{'alarms':<28} {rs.get('alarm_count', 0)}")
     return 0
 
 

@@ -179,9 +179,26 @@ class Planner:
 
     def miss_mm(self, x_mm: float, z_mm: float) -> float:
         """How close the tip gets to (x, z) within the limits (over the grid), mm."""
-        dz = z_mm - self.F.imag
-        dz = dz - np.clip(dz, self.ins[0], self.ins[1])
-        return float(np.sqrt(np.min((self.F.real - x_mm) ** 2 + dz**2)))
+        nx, nz = self.nearest_mm(x_mm, z_mm)
+        return math.hypot(nx - x_mm, nz - z_mm)
+
+    def nearest_mm(self, x_mm: float, z_mm: float) -> tuple[float, float]:
+        """The reachable tip position nearest (x, z) (over the grid, within the limits): every
+        bend pair's tip offset with the insertion that brings it closest, mm."""
+        q1 = np.clip(z_mm - self.F.imag, self.ins[0], self.ins[1])
+        d2 = (self.F.real - x_mm) ** 2 + (self.F.imag + q1 - z_mm) ** 2
+        i, j = np.unravel_index(int(np.argmin(d2)), d2.shape)
+        return float(self.F.real[i, j]), float(self.F.imag[i, j] + q1[i, j])
+
+    def backbone_of(self, q: Array) -> CArray:
+        """The planar backbone (joints, x + i z, mm) of joints ``q`` = (q1, θ1, θ2)."""
+        W = self.model.W
+        a = q[1] * W[:, 0] + q[2] * W[:, 1]
+        phi = np.cumsum(a[:-1])
+        back = np.zeros(phi.shape[0] + 1, dtype=complex)
+        np.cumsum(1j * self.model.link_mm * np.exp(-1j * phi), out=back[1:])
+        out: CArray = (back + 1j * q[0])[None, :]
+        return out
 
     # -- the plan ------------------------------------------------------------------------------
     def plan(
@@ -201,16 +218,37 @@ class Planner:
             if not obstacles or e.kind is PlanFailure.COLLISION:
                 raise
             try:
-                self._plan(path, q_start, (), clearance_mm, avoid_mm)
+                free = self._plan(path, q_start, (), clearance_mm, avoid_mm)
             except PlanError:
                 raise e from None
             raise PlanError(
                 "trajectory",
                 f"no collision-free motion within the joint limits {e.s_mm:.0f} mm along the "
-                "path: the obstacles leave no way through (without them there is one)",
+                f"path: {self._nearest_obstacles(free, obstacles, e.s_mm)} leave no way "
+                "through (without the obstacles there is one: move them, or the path away)",
                 e.s_mm,
                 PlanFailure.COLLISION,
             ) from None
+
+    def _nearest_obstacles(
+        self, free: JointPlan, obstacles: Sequence[Obstacle], s_mm: float
+    ) -> str:
+        """The (at most two) obstacles the obstacle-free motion ``free`` comes nearest within
+        20 mm of the arc length ``s_mm`` where the way closed, as a message names them."""
+        near = np.flatnonzero(np.abs(free.s_mm - s_mm) <= 20.0)
+        if near.size == 0:
+            near = np.array([int(np.argmin(np.abs(free.s_mm - s_mm)))])
+        path = free.path
+        t = path.dwell_start_s + free.s_mm[near] / path.speed_mm_per_s
+        close = [
+            min(
+                float(_clearance(self.backbone_of(free.q[k]), [ob], float(tk))[0])
+                for k, tk in zip(near, t, strict=True)
+            )
+            for ob in obstacles
+        ]
+        order = sorted(range(len(obstacles)), key=lambda i: close[i])
+        return _names([obstacles[i] for i in order[:2]])
 
     def _plan(
         self,
@@ -239,12 +277,13 @@ class Planner:
         for k in range(m):
             i, th2, q1, back = self.solutions(float(pts[k, 0]), float(pts[k, 1]))
             if i.size == 0:
+                nx, nz = self.nearest_mm(*pts[k])
                 raise PlanError(
                     "trajectory",
                     f"the path is not reachable {s[k]:.0f} mm along it, at ({pts[k, 0]:.1f}, "
-                    f"{pts[k, 1]:.1f}) mm (the tip gets no closer than "
-                    f"{self.miss_mm(*pts[k]):.1f} mm with every bend {self.margin_deg:g}° inside "
-                    "its range)",
+                    f"{pts[k, 1]:.1f}) mm: the nearest point the tip reaches is ({nx:.1f}, "
+                    f"{nz:.1f}) mm, {math.hypot(nx - pts[k, 0], nz - pts[k, 1]):.1f} mm away "
+                    f"(every bend {self.margin_deg:g}° inside its range; move the path inward)",
                     float(s[k]),
                     PlanFailure.UNREACHABLE,
                 )
@@ -258,7 +297,10 @@ class Planner:
                 node = node + 0.05 * np.maximum(avoid_mm - d, 0.0) ** 2
                 hit = d < clearance_mm
                 if hit.all():
-                    blocked_by = "collision"
+                    crossed = _blocking(
+                        back + 1j * q1[:, None], obstacles, float(t[k]), clearance_mm
+                    )
+                    blocked_by = _names(crossed)
                 node = np.where(hit, np.inf, node)
             step = self.rate * (0.8 * dt[k - 1] if k else 0.0) + np.array([0.05, 0.02, 0.02])
             if k == 0:
@@ -274,8 +316,9 @@ class Planner:
                 if blocked_by:
                     raise PlanError(
                         "trajectory",
-                        f"no collision-free motion within the joint limits {where} (the "
-                        "manipulator's backbone would cross an obstacle)",
+                        f"no collision-free motion within the joint limits {where}: the "
+                        f"manipulator's backbone would cross {blocked_by} (move it, or the "
+                        "path away from it)",
                         float(s[k]),
                         PlanFailure.COLLISION,
                     )
@@ -316,7 +359,26 @@ def planner_for(manip: Manipulator) -> Planner:
     return Planner(manip)
 
 
-def _clearance(back_xz: Array, obstacles: Sequence[Obstacle], t_s: float) -> Array:
+def _blocking(
+    back_xz: CArray, obstacles: Sequence[Obstacle], t_s: float, clearance_mm: float
+) -> list[Obstacle]:
+    """The obstacles that some of the backbones ``back_xz`` (k, n) would cross, most first."""
+    hits = [
+        (int(np.sum(_clearance(back_xz, [ob], t_s) < clearance_mm)), i)
+        for i, ob in enumerate(obstacles)
+    ]
+    return [obstacles[i] for n, i in sorted(hits, reverse=True) if n > 0]
+
+
+def _names(obstacles: Sequence[Obstacle]) -> str:
+    """Obstacles as a message names them: "obstacle 'ob1'", "obstacles 'ob1' and 'ob2'"."""
+    names = [repr(ob.name) if ob.name else "an unnamed obstacle" for ob in obstacles]
+    if not names:
+        return "an obstacle"
+    return ("obstacle " if len(names) == 1 else "obstacles ") + " and ".join(names)
+
+
+def _clearance(back_xz: CArray, obstacles: Sequence[Obstacle], t_s: float) -> Array:
     """Smallest distance (mm; < 0 inside) of each backbone's joints (k, n), x + i z, to any
     obstacle's surface at ``t_s`` (its core segment: a point for circles and spheres)."""
     d = np.full(back_xz.shape[0], np.inf)
@@ -326,3 +388,38 @@ def _clearance(back_xz: Array, obstacles: Sequence[Obstacle], t_s: float) -> Arr
         u = np.clip(((back_xz - a) * np.conj(ab)).real / max(abs(ab) ** 2, 1e-12), 0.0, 1.0)
         d = np.minimum(d, np.min(np.abs(back_xz - (a + u * ab)), axis=1) - ob.radius_mm)
     return d
+
+
+def bend_reversal(plan: JointPlan, s_mm: float, before_mm: float = 25.0) -> tuple[int, float]:
+    """Which segment's bend turns back most in the ``before_mm`` of the path up to ``s_mm``
+    (plus 5 mm after), and by how much (deg): at each turn of its planned bend (a dead band of
+    0.2°) the smaller of the swings into and out of it; 0 when no bend turns there. Where a
+    bend reverses, its tendons' friction sticks and then slips (the simulated testbed's tendon
+    friction): where a run's tracking error jumps. Segments are numbered from 1, as the page
+    and the tables do."""
+    best = (1, 0.0)
+    for j in range(1, plan.q.shape[1]):
+        b = plan.q[:, j]
+        turns = _turning_points(b, math.radians(0.2))
+        for a, t, c in zip(turns, turns[1:], turns[2:], strict=False):
+            if s_mm - before_mm <= plan.s_mm[t] <= s_mm + 5.0:
+                swing = math.degrees(min(abs(b[t] - b[a]), abs(b[c] - b[t])))
+                if swing > best[1]:
+                    best = (j, swing)
+    return best
+
+
+def _turning_points(b: Array, dead: float) -> list[int]:
+    """Indices of ``b``'s first sample, its turns (extremes left by more than ``dead``) and its
+    last sample."""
+    turns, cand, trend = [0], 0, 0.0
+    for k in range(1, len(b)):
+        if trend == 0.0:
+            if abs(b[k] - b[0]) > dead:
+                trend, cand = math.copysign(1.0, b[k] - b[0]), k
+        elif (b[k] - b[cand]) * trend > 0.0:
+            cand = k
+        elif (b[cand] - b[k]) * trend > dead:
+            turns.append(cand)
+            trend, cand = -trend, k
+    return [*turns, len(b) - 1]

@@ -43,6 +43,7 @@ gain beyond the configured limits.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -486,10 +487,12 @@ def check_feasible(
         return None
     for i, wp in enumerate(scenario.waypoints_mm):
         if planner.solutions(float(wp[0]), float(wp[2]))[0].size == 0:
+            nx, nz = planner.nearest_mm(float(wp[0]), float(wp[2]))
             raise ParameterError(
                 f"trajectory.waypoints_mm[{i}]",
-                f"({wp[0]:g}, {wp[2]:g}) mm is not reachable (the tip gets no closer than "
-                f"{planner.miss_mm(float(wp[0]), float(wp[2])):.1f} mm within the joint limits, "
+                f"waypoint {i + 1} at ({wp[0]:g}, {wp[2]:g}) mm is not reachable: the nearest "
+                f"point the tip reaches is ({nx:.1f}, {nz:.1f}) mm, "
+                f"{math.hypot(nx - wp[0], nz - wp[2]):.1f} mm away (within the joint limits, "
                 f"every bend {planner.margin_deg:g}° inside its range)",
                 PlanFailure.UNREACHABLE,
             )
@@ -521,7 +524,8 @@ def _check_points(
         if miss > tolerance_mm:
             raise ParameterError(
                 f"trajectory.waypoints_mm[{i}]",
-                f"({wp[0]:g}, {wp[2]:g}) mm is not reachable (the tip gets no closer than "
+                f"waypoint {i + 1} at ({wp[0]:g}, {wp[2]:g}) mm is not reachable (the tip gets "
+                "no closer than "
                 f"{miss:.1f} mm within the joint limits)",
                 PlanFailure.UNREACHABLE,
             )

@@ -65,6 +65,7 @@ from server.rt.protocol import (
     command_for,
 )
 from server.rt.supervisor import LoopProcess
+from server.run_summary import RunSummary, RunTally, summary_line
 from server.sessions import SessionStore, interlock_limits, session_start
 
 __all__ = [
@@ -139,6 +140,11 @@ class Console:
         #: why no continuous (collision-free) joint motion follows the applied path from the
         #: start with the present obstacles; arm is refused while it is set
         self.plan_error: Refused | None = None
+        #: Apply's answer for the applied path (its predictions), and the run being tallied
+        #: from arm to done or stopped (server.run_summary), with the last run's summary
+        self._prediction: JsonObject | None = None
+        self._tally: RunTally | None = None
+        self.last_summary: RunSummary | None = None
         self._workspace: tuple[Manipulator, JsonObject] | None = None
         # shown in the 3-D view while set and refreshed (a page that went away leaves it)
         self.replay_frame: ReplayFrame | None = None
@@ -263,16 +269,53 @@ class Console:
         if "trust" in snap:
             self.trust = snap["trust"]
         self.store.record_tick(snap, self.plan["obstacles"])
+        if (tally := self._tally) is not None and tally.closed is None:
+            self._tally_tick(tally, snap)
+
+    def _tally_tick(self, tally: RunTally, snap: Snapshot) -> None:
+        """The run's summary (server.run_summary): tallied while running; at done, stopped or
+        a fault, closed, kept in the recording's metadata and said as an event."""
+        state = snap["state"]
+        if state == LoopState.RUNNING:
+            tally.add(snap, self.plan["obstacles"])
+        elif state in (LoopState.DONE, LoopState.STOPPED, LoopState.FAULT):
+            self._close_tally(str(state))
+
+    def _close_tally(self, end: str) -> None:
+        """The run ended (``end``: done, stopped, fault): its summary closed (once), into the
+        open session before it finishes, and said as an event. A run that never ran (armed,
+        then stopped) has none."""
+        tally = self._tally
+        if tally is None or tally.closed is not None or tally.n == 0:
+            return
+        t_run = self.latest.get("t_run_s") if self.latest else None
+        summary = tally.close(end, t_run)
+        self.last_summary = summary
+        self.store.set_run_summary(summary)
+        self._event(EventKind.SUMMARY, f"run summary: {summary_line(summary)}")
 
     def _on_event(self, ev: Event) -> None:
         ev.setdefault("stamp_ns", time.monotonic_ns())
         # wall-clock time in UTC, the one convention of the page and the session ids
         ev.setdefault("utc", datetime.now(UTC).isoformat(timespec="milliseconds")[:23] + "Z")
+        # who held control then (their name, as the others see it): every event says it
+        if (holder := self.lease.controller) is not None and "operator" not in ev:
+            ev["operator"] = self.lease.display_name(holder)
         # recorded first: an event that closes the session (completed, the loop gone) is
         # still in it (the closing thread below raced it and won, seen in a replay)
         self.events.append(ev)
         self.store.record_event(ev)
         kind = ev.get("kind")
+        tally = self._tally
+        if tally is not None and tally.n > 0 and ev.get("severity") in ("warning", "error"):
+            tally.alarm(f"{kind}: {ev.get('message', '')}")
+        # the run's end: its summary before its session closes (the threads below)
+        if kind == EventKind.COMPLETED:
+            self._close_tally(str(LoopState.DONE))
+        elif kind in (LoopState.STOPPED, LoopState.FAULT):
+            self._close_tally(str(kind))
+        elif ev.get("cause") == InterlockCause.LOOP_EXIT:
+            self._close_tally(str(LoopState.FAULT))
         if (
             kind in (LoopState.STOPPED, LoopState.FAULT)
             or ev.get("cause") == InterlockCause.LOOP_EXIT
@@ -408,6 +451,7 @@ class Console:
         if op == "arm":
             self._start_session()
             data["session"] = self.store.uid
+            self._tally = RunTally(self._mode(), self._prediction)
         elif op == "reset":
             self.store.finish("completed" if before == "done" else before, reason_before)
         return data
@@ -435,7 +479,16 @@ class Console:
     def set_trajectory(self, client: Caller | None, body: Mapping[str, Any]) -> JsonObject:
         """Apply a path: checked (a continuous joint motion within the limits, clear of the
         obstacles) and previewed on the model; refused when the predicted max tracking error
-        exceeds ``control.preview_max_error_mm``."""
+        exceeds ``control.preview_max_error_mm``. A refusal is also a warning event
+        (``refused``), as Arm's are: the operator finds it in the event log."""
+        try:
+            return self._set_trajectory(client, body)
+        except Refused as e:
+            if e.refusal != Refusal.CANCELLED:
+                self._event(EventKind.REFUSED, f"apply: {e}", "warning")
+            raise
+
+    def _set_trajectory(self, client: Caller | None, body: Mapping[str, Any]) -> JsonObject:
         self.lease.require(client)
         epoch = self._epoch()
         traj = trajectory_table(body)
@@ -451,7 +504,8 @@ class Console:
         path = sc.path
         assert path is not None  # a trajectory was given
         self._path, self.plan_error = path, None
-        return apply_answer(path, pvs)
+        self._prediction = apply_answer(path, pvs)
+        return self._prediction
 
     def _testbed_check(self, epoch: int) -> None:
         """Arm after a change since Apply's testbed preview (obstacles, start insertion, mode,

@@ -23,6 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, create_model
 from pydantic.fields import FieldInfo
 
 from server.rt.protocol import PhaseTimes, Snapshot, TrustCounters
+from server.run_summary import RunSummary
 
 __all__ = [
     "REPLAY_HZ_MIN",
@@ -200,6 +201,9 @@ class EventMessage(BaseModel):
     severity: Literal["info", "warning", "error"] = "info"
     stamp_ns: int = 0
     utc: str = Field("", description="when, UTC (ISO 8601, ms)")
+    operator: str = Field(
+        "", description="who held control when it came: the operator's name and client id"
+    )
     cause: str = Field(
         "",
         description="a stop's or fault's cause, for software (server.rt.protocol.InterlockCause;"
@@ -217,6 +221,9 @@ class SessionInfo(BaseModel):
     reason: str | None = None
     size_bytes: int = 0
     active: bool = False
+    run_summary: RunSummary | None = Field(
+        None, description="the run's summary at done or stopped (server.run_summary)"
+    )
 
 
 class StateResponse(BaseModel):

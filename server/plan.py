@@ -13,7 +13,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from core.errors import ParameterError
+from core.errors import ParameterError, PlanFailure
 from core.obstacles import Obstacle
 from core.params import ControlSettings, Manipulator
 from core.planar import xz, xz_points
@@ -120,15 +120,69 @@ def checked_scenario(
         "trajectory": trajectory or {"type": "polyline", "waypoints_mm": [[0, 1], [0, 2]]},
     }
     try:
-        sc = scenario_from_dict(data, manip)
-        if trajectory is None:
-            sc = replace(sc, path=None, waypoints_mm=None)
-        plan = check_feasible(sc, manip)
+        return _checked(data, manip, trajectory is None)
     except PlanError as e:
-        raise Refused(str(e), 422, fail_s_mm=e.s_mm, kind=e.code) from e
+        text = str(e)
+        if e.code == PlanFailure.JOINT_LIMIT and trajectory is not None:
+            text += _slower(data, manip, float(trajectory["speed_mm_per_s"]), e)
+        raise Refused(text, 422, fail_s_mm=e.s_mm, kind=e.code) from e
     except ParameterError as e:
-        raise Refused(str(e), 422, kind=e.code) from e
-    return sc, plan
+        # a waypoint's message names it as the canvas does ("waypoint 4"): the 0-based field
+        # would only confuse people (software reads the code)
+        text = e.message if e.field.startswith("trajectory.waypoints_mm[") else str(e)
+        raise Refused(text, 422, kind=e.code) from e
+
+
+def _checked(
+    data: JsonObject, manip: Manipulator, no_path: bool
+) -> tuple[Scenario, JointPlan | None]:
+    sc = scenario_from_dict(data, manip)
+    if no_path:
+        sc = replace(sc, path=None, waypoints_mm=None)
+    return sc, check_feasible(sc, manip)
+
+
+def _slower(data: JsonObject, manip: Manipulator, speed: float, why: PlanError) -> str:
+    """What a path refused for the joints' limits at ``speed`` (mm/s) does slower: the fastest
+    speed that passes (a ladder of halvings, then two bisections: at most five plans), or what
+    refuses it there, or that no slower speed helps (the joints' ranges, not their rates)."""
+
+    def at(v: float) -> PlanError | ParameterError | None:
+        traj = dict(data["trajectory"])  # type: ignore[call-overload]
+        try:
+            _checked({**data, "trajectory": {**traj, "speed_mm_per_s": v}}, manip, False)
+        except (PlanError, ParameterError) as e:
+            return e
+        return None
+
+    fail, v = speed, speed
+    for _ in range(3):
+        v /= 2.0
+        e = at(v)
+        if e is None:
+            break
+        if not (isinstance(e, PlanError) and e.code == PlanFailure.JOINT_LIMIT):
+            return f". Slower, at {v:g} mm/s, the joints keep up, and then: {e.message}"
+        fail = v
+    else:
+        return (
+            f". No slower speed helps (at {v:g} mm/s it fails there too): the joints' ranges end "
+            "there, not their rates; move the path there inward"
+        )
+    ok = v
+    for _ in range(2):
+        mid = 0.5 * (ok + fail)
+        e = at(mid)
+        if e is None:
+            ok = mid
+        elif isinstance(e, PlanError) and e.code == PlanFailure.JOINT_LIMIT:
+            fail = mid
+        else:
+            break
+    return (
+        f": too fast for the joints' rates (control.max_bend_rate_deg_per_s, the stage's "
+        f"speed). At {ok:g} mm/s it passes: set the speed to that or slower"
+    )
 
 
 def preview_of(

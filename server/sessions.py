@@ -20,6 +20,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from pydantic import TypeAdapter, ValidationError
+
 from core.params import Manipulator
 from drivers.config import DeviceSettings, config_toml
 from recordings.foxglove import Scene
@@ -33,6 +35,7 @@ from server.messages import SessionInfo
 from server.plan_tables import ObstacleTable, Plan
 from server.rt.envelope import Event
 from server.rt.protocol import EventKind, JsonObject, LoopLimits, Snapshot, StatsRow
+from server.run_summary import RunSummary
 
 __all__ = ["ID_PATTERN", "SessionStore", "interlock_limits", "session_start"]
 
@@ -58,6 +61,7 @@ class SessionStore:
         self._scene_period_ns = int(1e9 / scene_hz)
         self._last_scene_ns = 0
         self._reset_counts()
+        self._open_summary: RunSummary | None = None  # the open session's run, once ended
 
     def recover_unfinished(self) -> list[str]:
         """Finish every session a crash left open (its side file still ``active``, or its file
@@ -104,6 +108,7 @@ class SessionStore:
                 return self.uid
             uid = datetime.now(UTC).strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6]
             meta = {"uid": uid, **meta}
+            self._open_summary = None
             self.recorder = SessionRecorder(
                 self.dir / f"{uid}.mcap", CHANNELS, meta, attachments(uid)
             )
@@ -112,6 +117,16 @@ class SessionStore:
             (self.dir / f"{uid}.json").write_text(json.dumps({**meta, "active": True}))
         self._say(EventKind.SESSION, f"recording session {uid}")
         return uid
+
+    def set_run_summary(self, summary: RunSummary) -> None:
+        """The open session's run summary, into its metadata (``run_summary``, JSON) and its
+        index (the sessions table) now, before it closes."""
+        with self._lock:
+            rec, uid = self.recorder, self.uid
+        if rec is None or uid is None:
+            return
+        rec.metadata["run_summary"] = json.dumps(summary)
+        self._open_summary = summary
 
     def finish(self, exit_status: str, reason: str) -> None:
         with self._lock:
@@ -150,6 +165,7 @@ class SessionStore:
                     reason=meta.get("reason"),
                     size_bytes=f.stat().st_size if f.exists() else 0,
                     active=uid == self.uid,
+                    run_summary=self._open_summary if uid == self.uid else _summary(meta),
                 )
             )
         return out
@@ -351,3 +367,17 @@ def session_start(
         return out
 
     return meta, attachments
+
+
+def _summary(meta: Mapping[str, Any]) -> RunSummary | None:
+    """A finished session's run summary from its index (None: no run, or unreadable)."""
+    text = meta.get("run_summary")
+    if not text:
+        return None
+    try:
+        return _SUMMARY.validate_json(text)
+    except ValidationError:
+        return None
+
+
+_SUMMARY = TypeAdapter(RunSummary)

@@ -69,6 +69,20 @@ class Page:
             m.move(ax + (bx - ax) * k / 8, ay + (by - ay) * k / 8)
         m.up()
 
+    def take_control(self, name: str = "Ana Operator") -> None:
+        """Take control as an operator does: the page asks for a name the first time (the
+        dialog), remembers it in the tab after."""
+        self.page.click("#take")
+        dlg = self.page.locator("#name-dlg")
+        try:
+            dlg.wait_for(state="visible", timeout=1500)
+        except playwright_api.TimeoutError:
+            pass  # the tab knows its name already
+        else:
+            self.page.fill("#opname", name)
+            self.page.click("#name-ok")
+        self.page.wait_for_function("window.tendril.ui.controller === window.tendril.ui.me")
+
     def state(self) -> str:
         return str(self.js("window.tendril.ui.latest?.state"))
 

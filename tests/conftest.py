@@ -24,6 +24,8 @@ KINDS = {
         "test_fbg_model",
         "test_fbg_sensing",
         "test_params",
+        "test_refusals",
+        "test_run_summary",
         "test_replay",
         "test_rigid_link",
         "test_so3",

@@ -39,8 +39,26 @@ def test_01_page_loads_connected_and_observing(operator: Any) -> None:
 
 def test_02_draw_a_trajectory_by_clicks(served: Any, operator: Any) -> None:
     p = operator
+    # Take control asks for a name (issue 29's item 10: operators were "c-087143d1" unless a
+    # ?name= was typed into the URL); cancelled, nothing is taken
     p.page.click("#take")
-    p.page.wait_for_function("window.tendril.ui.controller === window.tendril.ui.me")
+    p.page.locator("#name-dlg").wait_for(state="visible")
+    p.shot("02a-name-asked")
+    p.page.click("#name-cancel")
+    p.page.wait_for_timeout(300)
+    assert p.js("window.tendril.ui.controller") is None
+    p.take_control("Ana Operator")
+    me = p.js("window.tendril.ui.me")
+    p.page.wait_for_function(  # the status bar, at its next redraw
+        "(t) => document.querySelector('#conn').textContent === t",
+        arg=f"connected as Ana Operator ({me})",
+        timeout=3000,
+    )
+    # every event says who held control: the take itself, and what follows
+    p.page.locator("#events li", has_text="holds control").first.wait_for(state="attached")
+    li = p.page.locator("#events li", has_text="holds control").first.inner_text()
+    assert f"Ana Operator ({me}) holds control · Ana Operator ({me})" in li, li
+    assert p.js("sessionStorage.getItem('tendril.name')") == "Ana Operator"  # remembered
     assert p.page.locator("#arm").is_disabled()  # no path yet
     for x, z in ((0, 160), (-12, 168), (-25, 165)):  # from the tip's start pose
         p.click_mm(x, z)
@@ -136,14 +154,25 @@ def test_04_rejected_input_is_explained_not_silent(served: Any, operator: Any) -
     p.click_mm(-40, 20)  # beside the base: outside the workspace (no bend reaches it)
     p.page.wait_for_function("window.tendril.canvas.preview && !window.tendril.canvas.preview.ok")
     text = p.page.locator("#draw-msg").inner_text()
-    assert "waypoints_mm[3]" in text and "not reachable" in text
+    # numbered as the canvas numbers (from 1), with what would do: the nearest reachable point
+    assert "waypoint 4 at (-40, 20) mm is not reachable" in text, text
+    assert "the nearest point the tip reaches is (" in text, text
     p.page.click("#apply")
-    p.page.wait_for_timeout(500)
-    assert "not reachable" in p.page.locator("#draw-msg").inner_text()
+    # Apply's refusal: whole (not cut) on the panel, and in the Events tab
+    p.page.locator("#refusal").wait_for(state="visible")
+    kept = p.page.locator("#refusal").inner_text()
+    assert kept.startswith("apply refused:") and "mm away" in kept, kept
+    box = p.page.locator("#refusal-text").evaluate("(el) => [el.scrollHeight, el.clientHeight]")
+    assert box[0] <= box[1] + 1, box  # nothing hidden
+    ev = p.page.locator("#events li", has_text="apply: waypoint 4 at (-40, 20) mm")
+    ev.first.wait_for(state="attached", timeout=5000)
+    assert "refused" in ev.first.inner_text()
     assert len(api(served, "/trajectory")["trajectory"]["waypoints_mm"]) == 3  # unchanged
     p.shot("04b-unreachable-waypoint")
     p.click_mm(-40, 20, button="right")  # right-click deletes the waypoint
     p.page.wait_for_function("window.tendril.canvas.waypoints.length === 3")
+    # the refusal stays while the draft changes (until the next Apply or a run)
+    assert p.page.locator("#refusal").is_visible()
 
 
 def test_05_closed_loop_run_updates_the_error_plot(served: Any, operator: Any) -> None:
@@ -155,13 +184,15 @@ def test_05_closed_loop_run_updates_the_error_plot(served: Any, operator: Any) -
     p.page.click("[data-mode=cl]")
     p.page.click("#arm")
     p.wait_state("armed")
+    # armed: the run's path is on the canvas; the refused draft and its refusal are gone
+    p.page.wait_for_function("document.querySelector('#refusal').hidden === true")
     p.page.wait_for_function("document.querySelector('#rec').classList.contains('on')")
     p.page.click("#start")
     p.wait_state("running", 40)
     count = "window.tendril.plots.error.ring.view()[1].filter((v) => v !== null).length"
     draws = "window.tendril.stats.draws"
     n0, d0 = p.js(count), p.js(draws)
-    live = "#sessions tr.active td:nth-child(3)"
+    live = "#sessions tr.active td:nth-child(4)"
     size0 = p.page.locator(live).inner_text()
     p.page.wait_for_timeout(8000)
     assert p.state() == "running", p.js("window.tendril.ui.latest.reason")
@@ -248,6 +279,16 @@ def test_06_space_stops_and_stop_stays_latched_until_reset(served: Any, operator
     assert abs(tip1[0] - tip0[0]) < 0.3 and abs(tip1[1] - tip0[1]) < 0.3  # motion stopped
     assert p.page.locator("#start").is_disabled() and p.page.locator("#arm").is_disabled()
     assert "Reset" in p.page.locator("#why").inner_text()
+    # the run's summary (issue 29's item 3): on the panel, against Apply's prediction, and in
+    # the sessions table's run column
+    p.page.locator("#run-summary").wait_for(state="visible", timeout=5000)
+    summary = p.page.locator("#run-summary").inner_text()
+    assert "tracking error mean" in summary and "Apply predicted max" in summary, summary
+    assert "closest approach" in summary, summary  # the obstacle drawn in test 03
+    p.page.wait_for_function(
+        "document.querySelector('#sessions tbody tr td.run')?.textContent.includes(' mm')",
+        timeout=5000,
+    )
     assert p.page.locator(".alarm.warning").count() >= 1  # the stop is an alarm until acked
     p.shot("06-stopped")
     p.page.locator(".alarm.warning button").first.click()
@@ -334,7 +375,7 @@ def test_08_an_observer_sees_everything_and_cannot_command(
         for sel in ("#gain", "#vm", "#eps", "#speed", "#kind"):
             assert obs.page.locator(sel).is_disabled(), sel
         assert operator.page.locator("#gain").is_enabled()  # the operator's are live
-        assert f"control is held by {op}" in obs.page.locator("#why").inner_text()
+        assert f"control is held by Ana Operator ({op})" in obs.page.locator("#why").inner_text()
         # the plan is shown to the observer too
         obs.page.wait_for_function("window.tendril.canvas.applied !== null")
         assert len(obs.js("window.tendril.canvas.waypoints")) == 3

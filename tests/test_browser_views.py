@@ -103,8 +103,7 @@ def test_12_no_growth_beyond_the_window(served: Any, operator: Any) -> None:
 def test_13_save_and_load_a_scenario_file(served: Any, operator: Any, tmp_path: Path) -> None:
     p = operator
     if p.js("window.tendril.ui.controller !== window.tendril.ui.me"):
-        p.page.click("#take")
-        p.page.wait_for_function("window.tendril.ui.controller === window.tendril.ui.me")
+        p.take_control()
     for x, z in ((0, 160), (-12, 168), (-25, 165)):  # a path of three waypoints, applied
         p.click_mm(x, z)
     p.page.wait_for_function("window.tendril.canvas.preview?.ok === true")
@@ -245,8 +244,7 @@ def test_15_a_dropped_socket_resumes_control_and_a_lost_one_raises_an_alarm(
     p = Page(browser, served.url)
     try:
         p.page.on("dialog", lambda d: d.accept())  # "… holds control. Take it over?"
-        p.page.click("#take")
-        p.page.wait_for_function("window.tendril.ui.controller === window.tendril.ui.me")
+        p.take_control("Ben")
         me = p.js("window.tendril.ui.me")
         p.js("window.tendril.link.ws.close()")
         p.page.wait_for_function(

@@ -4,8 +4,12 @@ at display rate, and what the telemetry carries for the plots (strains, critical
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -71,7 +75,7 @@ def test_preview_is_feasibility_without_applying(client: Any) -> None:
         headers=OBS,  # any client may preview
     ).json()
     assert not bad["ok"] and bad["code"] == "unreachable", bad
-    assert "waypoints_mm[1]" in bad["error"]  # for people: which waypoint
+    assert bad["error"].startswith("waypoint 2 at (-40, 20) mm")  # numbered as the canvas does
     assert len(bad["points_mm"]) >= 2  # the path is still drawn
     assert client.get("/api/trajectory").json() == before  # nothing applied
     r = client.post("/api/trajectory/preview", json={"waypoints_mm": [[0, 1]]})
@@ -222,7 +226,7 @@ def test_preview_predicts_the_run_and_names_where_a_path_breaks(client: Any) -> 
     assert bad["fail_s_mm"] is not None and bad["fail_s_mm"] < 5.0
 
 
-def test_a_completed_run_closes_its_session_as_completed(client: Any) -> None:
+def test_a_completed_run_closes_its_session_as_completed(client: Any, tmp_path: Path) -> None:
     r = client.put(
         "/api/trajectory",
         json={
@@ -234,10 +238,19 @@ def test_a_completed_run_closes_its_session_as_completed(client: Any) -> None:
         headers=OP,
     )
     assert r.status_code == 200, r.text
-    assert r.json()["data"]["predicted_max_error_mm"] < 0.5
+    predicted = r.json()["data"]["predicted_max_error_mm"]
+    assert predicted < 0.5
     assert client.post("/api/arm", headers=OP).status_code == 200
     wait(client, lambda s: s["state"] == "armed")
     assert client.post("/api/start", headers=OP).status_code == 200
+    errors: list[float] = []  # the run's tracking error, as a client samples it
+    t0 = time.monotonic()
+    while (s := client.get("/api/state").json())["state"] in ("armed", "running"):
+        if s["state"] == "running" and "error_mm" in s["telemetry"]:
+            errors.append(float(np.linalg.norm(s["telemetry"]["error_mm"])))
+        client.post("/api/heartbeat", headers=OP)
+        assert time.monotonic() - t0 < 15.0, s["state"]
+        time.sleep(0.02)
     s = wait(client, lambda s: s["state"] == "done")
     assert s["telemetry"]["t_run_s"] == pytest.approx(s["telemetry"]["duration_s"], abs=0.02)
     t0 = time.monotonic()
@@ -246,7 +259,29 @@ def test_a_completed_run_closes_its_session_as_completed(client: Any) -> None:
     newest = client.get("/api/sessions").json()[0]
     assert newest["exit_status"] == "completed" and newest["reason"].startswith("run completed")
     events = [e["kind"] for e in client.get("/api/events").json()]
-    assert "completed" in events
+    assert "completed" in events and "summary" in events
+    # the run's summary (issue 29's item 3): beside Apply's prediction, in the sessions table,
+    # the recording's metadata and `tendril replay --json`
+    rs = newest["run_summary"]
+    assert rs["end"] == "done" and rs["predicted_max_error_mm"] == predicted, rs
+    assert rs["duration_s"] == pytest.approx(s["telemetry"]["duration_s"], abs=0.1)
+    assert rs["samples"] > 20 and len(errors) > 5
+    assert rs["mean_error_mm"] <= rs["max_error_mm"]
+    assert rs["max_error_mm"] >= max(errors) - 1e-6  # it saw at least what a client saw
+    assert rs["mean_error_mm"] == pytest.approx(float(np.mean(errors)), abs=0.1)
+    assert rs["alarm_count"] == 0 and rs["closest_mm"] == {}
+    mcap = tmp_path / "run.mcap"
+    mcap.write_bytes(client.get(f"/api/sessions/{newest['uid']}/download").content)
+    meta = read_session(mcap).metadata["session"]
+    assert json.loads(meta["run_summary"]) == rs
+    out = subprocess.run(
+        [sys.executable, "-m", "cli", "replay", str(mcap), "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=60,
+    )
+    assert json.loads(out.stdout)["run_summary"] == rs
     assert client.post("/api/reset", headers=OP).status_code == 200
     wait(client, lambda s: s["state"] == "idle")
 
@@ -264,6 +299,7 @@ def test_apply_refuses_a_path_the_testbed_preview_sees_jolt(client: Any) -> None
     assert r.status_code == 422, r.text
     detail = r.json()["detail"]
     assert "friction model" in detail and "mm along the path" in detail
+    assert "would help" in detail  # and what the operator can change (issue 29's item 1)
     assert 0.0 < r.json()["fail_s_mm"] <= body_length_mm(client, body)  # the page draws it red
     assert client.get("/api/trajectory").json() == before  # nothing applied
 

@@ -75,8 +75,13 @@ def test_a_copied_client_id_cannot_command(client: Any) -> None:
     op = _take(client, "op-a", name="Alice")
     st = client.get("/api/state").json()
     assert st["controller"] == "op-a" and st["controller_name"] == "Alice (op-a)"  # public
-    events = [e["message"] for e in client.get("/api/events").json()]
-    assert any(m.startswith("Alice (op-a) holds control") for m in events)
+    events = client.get("/api/events").json()
+    assert any(e["message"].startswith("Alice (op-a) holds control") for e in events)
+    # every event while she holds control says so (the take, and a command's after it)
+    client.post("/api/mode", json={"mode": "ol"}, headers={"X-Tendril-Client": "op-a", **op})
+    after = client.get("/api/events").json()
+    took = next(i for i, e in enumerate(after) if e["message"].startswith("Alice (op-a) holds"))
+    assert all(e["operator"] == "Alice (op-a)" for e in after[took:]), after[took:]
     copied = {"X-Tendril-Client": "op-a"}
     assert client.post("/api/mode", json={"mode": "ol"}, headers=copied).status_code == 403
     wrong = {**copied, "X-Tendril-Secret": "guess"}

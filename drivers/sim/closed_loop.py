@@ -32,7 +32,7 @@ from core.fbg import LoopSensor
 from core.force import ForceEstimate, TipForceEstimator
 from core.obstacles import CriticalPoint, Obstacle, critical_point, obstacle_name
 from core.params import Manipulator
-from core.planner import JointPlan
+from core.planner import JointPlan, bend_reversal
 from core.preview import PreviewCancelled, TestbedPreview
 from core.so3 import Array
 from core.trajectory import TimedPath
@@ -187,6 +187,21 @@ def testbed_preview(
         out.error = (
             f"trajectory: on the testbed's friction model the tracking error reaches "
             f"{err_max:.1f} mm {s_at_max:.0f} mm along the path (at most {bound:g} mm: "
-            "control.preview_max_error_mm)"
+            f"control.preview_max_error_mm){_friction_advice(plan, s_at_max)}"
         )
     return out
+
+
+def _friction_advice(plan: JointPlan | None, s_mm: float) -> str:
+    """What an operator can change about a path the friction model refuses: the segment whose
+    bend reverses there (its tendons stick, then slip) and what would help."""
+    if plan is None:
+        return ": a slower path would help"
+    seg, back_deg = bend_reversal(plan, s_mm)
+    if back_deg < 1.0:
+        return ": a slower path would help (no segment's bend reverses there)"
+    return (
+        f", where segment {seg}'s bend turns back by {back_deg:.0f}° (its tendons' friction "
+        f"sticks, then slips): a slower path, or one that reverses segment {seg} less there, "
+        "would help"
+    )

@@ -68,6 +68,7 @@ class Event(TypedDict):
     stamp_ns: int
     cause: NotRequired[str]  # a stop's or fault's InterlockCause
     utc: NotRequired[str]  # the console's wall-clock stamp (ISO 8601, ms, Z), added on receipt
+    operator: NotRequired[str]  # who held control when it came (name and id), added on receipt
 
 
 @dataclass(frozen=True, slots=True)

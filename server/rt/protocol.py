@@ -133,7 +133,8 @@ class EventKind(StrEnum):
     RESET = "reset"  # a new loop started
     CALIBRATION = "calibration"  # a tare or a home stored
     PLAN = "plan"  # the applied path cannot be run any more
-    REFUSED = "refused"  # the console's: Arm refused (why the run cannot start), kept in the log
+    REFUSED = "refused"  # the console's: Apply or Arm refused (why), kept in the log
+    SUMMARY = "summary"  # the console's: a run's summary at done or stopped (server.run_summary)
     SESSION = "session"  # a recording started or finished
     CONTROL = "control"  # who holds control
 

@@ -115,7 +115,9 @@ export class Link {
     const proto = location.protocol === "https:" ? "wss" : "ws";
     const q = new URLSearchParams();
     if (token) q.set("token", token);
-    if (params.get("name")) q.set("name", params.get("name")); // the operator's name, shown to others
+    // the operator's name (given at Take control, remembered in the tab; or ?name=), shown to others
+    const name = sessionStorage.getItem("tendril.name") || params.get("name");
+    if (name) q.set("name", name);
     const qs = q.toString() ? `?${q}` : "";
     const ws = new WebSocket(`${proto}://${location.host}/ws${qs}`);
     this.ws = ws;

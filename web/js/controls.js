@@ -6,7 +6,7 @@
 import { $, all, setClass, setText } from "./dom.js";
 import { PHASES, renderReadouts } from "./readouts.js";
 import { canvas } from "./sheet.js";
-import { api, iControl, run, ui } from "./state.js";
+import { api, iControl, run, showRefusal, ui } from "./state.js";
 
 // --- control and commands -------------------------------------------------------------------------
 export function whyNot() {
@@ -20,8 +20,12 @@ export function whyNot() {
   return "";
 }
 export async function command(op) {
-  const res = await run(() => api.post(`/${op}`));
+  // Arm's refusal stays on the path panel (a toast vanished before it was read)
+  const where = op === "arm" ? (text) => showRefusal("arm", text) : undefined;
+  const res = await run(() => api.post(`/${op}`), where);
   if (res) refreshButtons(res.state);
+  // armed: the applied path runs; a refused draft and its refusal are stale now
+  if (res && op === "arm") document.dispatchEvent(new CustomEvent("tendril:armed"));
 }
 export async function setMode(mode) {
   await run(() => api.post("/mode", { mode }));
@@ -90,7 +94,8 @@ function armedHint(m) {
 // --- status bar -------------------------------------------------------------------------------------
 export function renderStatus() {
   const m = ui.latest;
-  setText($("conn"), ui.connected ? (ui.me ? `connected as ${ui.me}` : "connected") : "disconnected");
+  const me = ui.myName ? `${ui.myName} (${ui.me})` : ui.me;
+  setText($("conn"), ui.connected ? (ui.me ? `connected as ${me}` : "connected") : "disconnected");
   setClass($("conn-dot"), `dot ${ui.connected ? "ok" : "bad"}`);
   if (m) {
     const st = $("state");

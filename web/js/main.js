@@ -12,7 +12,7 @@ import { makeShapePlots, plots, pushFrame } from "./liveplots.js";
 import { syncPlan } from "./plan.js";
 import { exitReplay, sessions, startReplay } from "./replay.js";
 import { canvas } from "./sheet.js";
-import { api, drawMsg, iControl, raise, run, stats, toast, toastOk, ui, utcTime } from "./state.js";
+import { api, drawMsg, iControl, operatorNameKnown, raise, run, showSummary, stats, toast, toastOk, ui, utcTime } from "./state.js";
 import { throttle3d } from "./view3d.js";
 
 // for tests and scripts: the page's parts and a mm → client-pixel mapping of the canvas
@@ -52,6 +52,7 @@ function onTelemetry(m) {
     if (m.state === "done") drawMsg(`run completed in ${(m.t_run_s || 0).toFixed(1)} s; the pose is held — Reset to run again`, "ok");
     refreshButtons();
     if (m.state === "armed" || m.state === "idle") sessions.refresh();
+    if (m.state === "armed") showSummary(null); // a new run: the last one's summary goes
   }
   if (ui.replay) return;
   if (ui.t0_ns === null) ui.t0_ns = m.stamp_ns;
@@ -96,6 +97,11 @@ const link = new Link({
     if (ev.kind === "session") {
       sessions.refresh();
       setRecording();
+    }
+    if (ev.kind === "summary") {
+      // the run's summary at done or stopped: on the panel until the next Arm, in the table
+      showSummary(ev.message.replace(/^run summary: /, ""));
+      sessions.refresh();
     }
     if (ev.kind === "control") {
       api.get("/state").then((s) => {
@@ -159,6 +165,12 @@ function addEvent(ev) {
   li.className = ev.severity;
   const at = ev.utc ? new Date(ev.utc) : new Date();
   li.textContent = `${utcTime(at)}  ${ev.kind}: ${ev.message}`;
+  if (ev.operator) {
+    const who = document.createElement("span");
+    who.className = "who";
+    who.textContent = ` · ${ev.operator}`;
+    li.append(who);
+  }
   const ol = $("events");
   ol.prepend(li);
   while (ol.children.length > 200) ol.lastChild.remove();
@@ -185,12 +197,37 @@ $("home").onclick = () => command("calibration/home");
 $("straighten").onclick = () => command("straighten");
 $("stop").onclick = stop;
 for (const b of all("[data-mode]")) b.onclick = () => setMode(b.dataset.mode);
+// Take control asks for the operator's name (shown with every event; remembered in the tab, or
+// given as ?name=): a page is never just "c-087143d1" to the others.
+const NAME_KEY = "tendril.name";
+/** @returns {Promise<string | null>} the name, asked for when this tab has none */
+function operatorName() {
+  const known = operatorNameKnown();
+  if (known) return Promise.resolve(known);
+  const dlg = /** @type {HTMLDialogElement} */ (document.getElementById("name-dlg"));
+  const input = $("opname");
+  return new Promise((resolve) => {
+    dlg.onclose = () => {
+      const name = dlg.returnValue === "ok" ? input.value.trim() : "";
+      if (name) sessionStorage.setItem(NAME_KEY, name);
+      resolve(name || null);
+    };
+    dlg.returnValue = "";
+    dlg.showModal();
+    input.focus();
+  });
+}
 $("take").onclick = () =>
   run(async () => {
     const force = !!ui.controller && ui.controller !== ui.me;
     if (force && !confirm(`${ui.controllerName || ui.controller} holds control. Take it over?`)) return;
-    await api.post(`/control${force ? "?force=true" : ""}`);
+    const name = await operatorName();
+    if (name === null) return; // cancelled: nothing taken
+    const q = new URLSearchParams({ name });
+    if (force) q.set("force", "true");
+    await api.post(`/control?${q}`);
     ui.controller = ui.me;
+    ui.myName = name;
     refreshButtons();
   });
 $("release").onclick = () =>

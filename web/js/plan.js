@@ -6,7 +6,7 @@ import { refreshButtons, whyNot } from "./controls.js";
 import { $, all } from "./dom.js";
 import { Newest, pathBody, round2 } from "./pathbody.js";
 import { canvas } from "./sheet.js";
-import { api, drawMsg, iControl, run, ui } from "./state.js";
+import { api, drawMsg, iControl, run, showRefusal, ui } from "./state.js";
 
 let previewTimer = null;
 // what the canvas's gestures do (the plan's: previews, obstacles)
@@ -51,6 +51,7 @@ async function preview() {
 async function applyPath() {
   if (canvas.waypoints.length < 2) return drawMsg("draw at least two waypoints first", "error");
   const seq = requests.next();
+  showRefusal(null); // the next Apply: the last refusal is answered by this one
   // Apply runs the path once on the testbed's friction model (1–3 s): say so while it does
   drawMsg("checking the run on the testbed's friction model…");
   const res = await run(async () => {
@@ -65,7 +66,11 @@ async function applyPath() {
       }
       throw e;
     }
-  }, (text) => requests.isNewest(seq) && drawMsg(text, "error"));
+  }, (text) => {
+    if (!requests.isNewest(seq)) return;
+    drawMsg(text, "error");
+    showRefusal("apply", text);
+  });
   if (!res || !requests.isNewest(seq)) return;
   canvas.applied = canvas.preview?.points_mm ?? canvas.waypoints.slice();
   refreshButtons(); // Arm is possible now
@@ -109,8 +114,17 @@ function showObstacleEditor(h) {
   $("ob-vz").value = ob.velocity_mm_per_s[1];
 }
 
-// The plan as the server holds it (every client sees the controller's trajectory and obstacles).
-export async function syncPlan(force = false) {
+// Armed: the applied path is what runs, so a draft drawn since (refused, or not applied) and a
+// refusal go; the canvas shows the path that runs.
+document.addEventListener("tendril:armed", () => {
+  showRefusal(null);
+  syncPlan(true, true);
+});
+$("refusal-close").onclick = () => showRefusal(null);
+
+// The plan as the server holds it (every client sees the controller's trajectory and obstacles);
+// ``revert``: the draft goes back to the applied path even for the controller.
+export async function syncPlan(force = false, revert = false) {
   const [traj, obs] = await Promise.all([api.get("/trajectory").catch(() => null), api.get("/obstacles").catch(() => null)]);
   if (!traj || !obs) return;
   if (!canvas.drag) canvas.obstacles = structuredClone(obs.obstacles);
@@ -126,7 +140,7 @@ export async function syncPlan(force = false) {
         .post("/trajectory/preview", { waypoints_mm: t.waypoints_mm, kind: t.type, speed_mm_per_s: t.speed_mm_per_s, dwell_s: t.dwell_s })
         .catch(() => null);
       canvas.applied = res ? res.points_mm : t.waypoints_mm;
-      if (!iControl() || canvas.waypoints.length === 0) {
+      if (!iControl() || canvas.waypoints.length === 0 || revert) {
         canvas.waypoints = t.waypoints_mm.map((p) => p.slice());
         canvas.preview = null;
         $("kind").value = t.type;

@@ -23,7 +23,7 @@ export class Sessions {
     if (!list.length) {
       const tr = this.body.insertRow();
       tr.insertCell().textContent = "no sessions yet: every armed run is recorded";
-      tr.cells[0].colSpan = 4;
+      tr.cells[0].colSpan = 5;
       tr.cells[0].className = "muted";
       return;
     }
@@ -37,6 +37,16 @@ export class Sessions {
       const st = tr.insertCell();
       st.textContent = s.active ? "● recording" : s.exit_status || "";
       st.title = s.reason || "";
+      const run = tr.insertCell();
+      run.className = "run";
+      const r = s.run_summary;
+      if (r) {
+        const pred = r.predicted_max_error_mm == null ? "" : ` (pred ${r.predicted_max_error_mm.toFixed(2)})`;
+        const err = r.max_error_mm == null ? "—" : `${r.mean_error_mm.toFixed(2)} / ${r.max_error_mm.toFixed(2)} mm${pred}`;
+        run.textContent = `${err} · ${r.duration_s.toFixed(1)} s${r.alarm_count ? ` · ${r.alarm_count} alarm${r.alarm_count > 1 ? "s" : ""}` : ""}`;
+        const near = Object.entries(r.closest_mm || {}).map(([k, d]) => `${k} ${d.toFixed(1)} mm`).join(", ");
+        run.title = `${r.end} (${r.mode}): tracking error mean / max${pred ? " (Apply's predicted max)" : ""}${near ? `\nclosest approach: ${near}` : ""}${r.alarms.length ? `\nalarms:\n${r.alarms.join("\n")}` : ""}`;
+      }
       tr.insertCell().textContent = size(s.size_bytes);
       const act = tr.insertCell();
       act.append(
@@ -62,7 +72,7 @@ export class Sessions {
     for (const r of rows) {
       const s = by.get(r.dataset.uid);
       if (!s || !s.active) return this.refresh(); // it ended meanwhile: the whole table
-      r.cells[2].textContent = size(s.size_bytes);
+      r.cells[3].textContent = size(s.size_bytes);
     }
   }
 

@@ -14,6 +14,7 @@ export const api = new Api();
  * @property {string | null} me this page's client id (main.js: hello, resumed)
  * @property {string | null} controller who holds control (main.js)
  * @property {string | null} controllerName the controller's operator name, if it gave one
+ * @property {string | null} myName this tab's operator name (main.js: Take control asks for it)
  * @property {boolean} connected the socket is open (main.js)
  * @property {import("./telemetry.js").WsTelemetry | null} latest the newest telemetry (main.js)
  * @property {string | null} lastState its state, as last rendered
@@ -31,11 +32,17 @@ export const api = new Api();
  * @property {boolean} backfilled the events missed while disconnected were fetched
  */
 
+/** This tab's operator name: given at Take control (remembered in the tab) or as ``?name=``. */
+export function operatorNameKnown() {
+  return sessionStorage.getItem("tendril.name") || new URLSearchParams(location.search).get("name");
+}
+
 /** @type {UiState} */
 export const ui = Object.seal({
   me: null,
   controller: null,
   controllerName: null,
+  myName: operatorNameKnown(),
   connected: false,
   latest: null,
   lastState: null,
@@ -77,6 +84,24 @@ export function drawMsg(text, kind = "") {
   m.textContent = text;
   m.title = text; // the whole of it (the box holds two lines)
   m.className = `msg ${kind}`;
+}
+/**
+ * The last refusal of Apply or Arm, whole (wrapped, not cut), on the path panel until the next
+ * Apply, a run of the applied path, or a dismissal (null: clear it).
+ * @param {string | null} op @param {string} [text]
+ */
+export function showRefusal(op, text = "") {
+  $("refusal").hidden = op === null;
+  $("refusal-op").textContent = op ? `${op} refused:` : "";
+  $("refusal-text").textContent = text;
+}
+/**
+ * The last run's summary (server.run_summary) on the panel, until the next run is armed (null).
+ * @param {string | null} text
+ */
+export function showSummary(text) {
+  $("run-summary").hidden = text === null;
+  $("run-summary-text").textContent = text || "";
 }
 /**
  * Run ``fn`` (an API call), keep the commands the answer says are taken now, and show a

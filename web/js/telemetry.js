@@ -101,6 +101,7 @@ export const TELEMETRY_FIELDS = Object.freeze(["tick", "stamp_ns", "state", "rea
  * @property {number} stamp_ns
  * @property {string} [cause]
  * @property {string} [utc]
+ * @property {string} [operator]
  */
 
 /**
