@@ -195,6 +195,9 @@ class TestbedPreview:
     elapsed_ms: float
     #: why it is not ok, for software (``friction`` or ``contact``; None when ok)
     code: PlanFailure | None = None
+    #: the simulated loop's step (ms): the loop's period, or a multiple of it (a coarser step,
+    #: faster; its accuracy against the runs is `tendril bench steering`'s)
+    step_ms: float | None = None
 
     def to_dict(self) -> dict[str, object]:
         return {
@@ -206,6 +209,7 @@ class TestbedPreview:
             "fail_s_mm": self.fail_s_mm,
             "min_obstacle_distance_mm": self.min_obstacle_distance_mm,
             "collided": self.collided,
+            "step_ms": self.step_ms,
             "elapsed_ms": round(self.elapsed_ms, 1),
         }
 
@@ -224,6 +228,7 @@ class TestbedOracle(Protocol):
         plan: JointPlan | None = None,
         max_error_mm: float | None = None,
         cancelled: Callable[[], bool] | None = None,
+        progress: Callable[[float, float], None] | None = None,
     ) -> TestbedPreview: ...
 
 
@@ -258,13 +263,19 @@ def apply_previews(
     plan: JointPlan | None = None,
     cancelled: Callable[[], bool] | None = None,
     testbed: TestbedOracle | None = None,
+    progress: Callable[[float, float], None] | None = None,
+    model: Preview | None = None,
 ) -> ApplyPreviews:
     """The preview on the model (``plan``, the feasibility check's, is not made again), then,
     when it passed and ``control.preview_on_testbed`` is on, the run on ``testbed``'s physics
     (an oracle the caller gives: ``drivers/sim/closed_loop.py`` ``testbed_preview``, named in
-    ``drivers/backends.py``; None: the model's preview alone)."""
-    pv = preview_run(manip, path, insertion_mm, obstacles, mode, plan=plan)
+    ``drivers/backends.py``; None: the model's preview alone); ``progress(done_s, of_s)``: the
+    testbed's run time so far against the path's, as it goes; ``model``: the model's preview
+    of this very path, plan and mode when already made (the interactive preview's)."""
+    pv = model or preview_run(manip, path, insertion_mm, obstacles, mode, plan=plan)
     if not pv.ok or not manip.control.preview_on_testbed or testbed is None:
         return ApplyPreviews(pv, None)
-    tp = testbed(manip, path, insertion_mm, obstacles, mode, pv.plan, cancelled=cancelled)
+    tp = testbed(
+        manip, path, insertion_mm, obstacles, mode, pv.plan, cancelled=cancelled, progress=progress
+    )
     return ApplyPreviews(pv, tp)

@@ -63,6 +63,12 @@ def add_plan_routes(api: APIRouter, settings: ServeSettings) -> None:
         """The sampled path of a trajectory and whether it is feasible; applies nothing."""
         return console.preview_trajectory(body.model_dump())
 
+    @api.get("/trajectory/check")
+    def check_progress(console: C) -> JsonObject:
+        """The testbed preview under way (Apply's, or Arm's after a change): the path's run
+        time simulated so far and the whole (s), and since when; ``active`` false when none."""
+        return console.check_progress()
+
     @api.get("/ui")
     def ui_settings() -> JsonObject:
         """What the page needs to know about this server: where the 3-D view is (``viser_path``

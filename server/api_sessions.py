@@ -51,10 +51,15 @@ def add_session_routes(api: APIRouter) -> None:
         }
 
     @api.put("/replay/frame")
-    def replay_frame(body: ReplayFrameBody, console: C) -> JsonObject:
-        """Show a frame of a loaded replay in the 3-D view (``index`` null: back to live)."""
+    def replay_frame(body: ReplayFrameBody, console: C, client: Client) -> JsonObject:
+        """Show a frame of a loaded replay in the asking page's own 3-D view (its
+        ``X-Tendril-Client``; ``index`` null: back to live). The other pages stay live."""
+        if client is None:
+            raise HTTPException(
+                422, "X-Tendril-Client header required: the page whose 3-D view shows the frame"
+            )
         if body.index is None:
-            console.show_replay_frame(None)
+            console.show_replay_frame(client.id, None)
             return {"showing": "live"}
         rep = console.store.replay(body.uid, body.hz)
         if not 0 <= body.index < len(rep.frames):
@@ -65,11 +70,12 @@ def add_session_routes(api: APIRouter) -> None:
         # the recorded obstacles, drawn where they were at the frame's run time
         plan = _recorded_plan(rep)
         console.show_replay_frame(
+            client.id,
             ReplayFrame(
                 frame=cast(Snapshot, frame),  # recorded through the Telemetry model
                 session_t_s=session_t_s,
                 obstacles=plan["obstacles"] if plan is not None else {},
-            )
+            ),
         )
         return {"showing": body.index}
 

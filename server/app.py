@@ -68,6 +68,12 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         loop = asyncio.get_running_loop()
+        oracle = _oracle(settings.preview_oracle)
+        worker = None
+        if oracle is not None and settings.preview_process:
+            from server.preview_worker import ProcessOracle
+
+            oracle = worker = ProcessOracle(oracle)
         console = await asyncio.to_thread(
             Console,
             manip,
@@ -76,7 +82,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
                 Path(settings.data_dir),
                 settings.operator,
                 config_text=config_text,
-                testbed=_oracle(settings.preview_oracle),
+                testbed=oracle,
             ),
         )
         app.state.console = console
@@ -100,6 +106,7 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
                 settings.viser_port,
                 edits=settings.viser_edits,
                 bridged=bridge.open_count,
+                page_at=bridge.page_at,
             )
         app.state.scene = scene
         task = asyncio.create_task(broadcast(console, clients, settings.telemetry_hz))
@@ -115,6 +122,8 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
             if scene is not None:
                 scene.close()
             await asyncio.to_thread(console.close)
+            if worker is not None:
+                await asyncio.to_thread(worker.close)
 
     app = FastAPI(
         title="Tendril",

@@ -9,7 +9,7 @@ import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -33,6 +33,7 @@ from server.plan import (
     controller_table,
     empty_plan,
     joint_plan,
+    model_key,
     named_scenario,
     obstacle_tables,
     preview_answer,
@@ -102,6 +103,32 @@ class ReplayFrame(TypedDict):
     obstacles: dict[str, ObstacleTable]  # the session's own, as recorded in its plan
 
 
+@dataclass
+class TestbedCheck:
+    """A testbed preview under way (Apply's, or Arm's after a change): the path's run time
+    it has simulated so far and the whole (s), since when (monotonic s), and whether the
+    operator cancelled it."""
+
+    what: str  # apply | arm
+    of_s: float
+    done_s: float = 0.0
+    started_s: float = field(default_factory=time.monotonic)
+    cancel: bool = False
+
+    def at(self, done_s: float, of_s: float) -> None:
+        self.done_s, self.of_s = done_s, of_s
+
+    def view(self) -> JsonObject:
+        return {
+            "active": True,
+            "what": self.what,
+            "done_s": round(self.done_s, 2),
+            "of_s": round(self.of_s, 2),
+            "elapsed_s": round(time.monotonic() - self.started_s, 2),
+            "cancelling": self.cancel,
+        }
+
+
 @dataclass(frozen=True)
 class ConsoleSettings:
     data_dir: Path
@@ -143,12 +170,15 @@ class Console:
         #: Apply's answer for the applied path (its predictions), and the run being tallied
         #: from arm to done or stopped (server.run_summary), with the last run's summary
         self._prediction: JsonObject | None = None
+        #: the testbed preview under way (one at a time: a second Apply is refused meanwhile)
+        self.checking: TestbedCheck | None = None
+        self._check_lock = threading.Lock()
         self._tally: RunTally | None = None
         self.last_summary: RunSummary | None = None
         self._workspace: tuple[Manipulator, JsonObject] | None = None
-        # shown in the 3-D view while set and refreshed (a page that went away leaves it)
-        self.replay_frame: ReplayFrame | None = None
-        self.replay_frame_at = 0.0
+        #: each replaying page's frame (by its client id), shown in that page's own 3-D view
+        #: while set and refreshed (a page that went away leaves it), and when it was set
+        self.replay_frames: dict[str, tuple[ReplayFrame, float]] = {}
         self._lock = threading.RLock()
         self.calibration_file = Path(settings.data_dir) / "calibration.json"
         self.manip = with_stored_calibration(self.manip, self.calibration_file)
@@ -495,9 +525,18 @@ class Console:
         obstacles, q1 = self.plan["obstacles"], self.plan["insertion_mm"]
         sc, made = checked_scenario(self.manip, traj, obstacles, q1)
         mode = self._mode()
-        pvs = previews_to_apply(
-            self.manip, sc, mode, made, lambda: self._stops != epoch, self.settings.testbed
-        )
+        assert sc.path is not None  # a trajectory was given
+        with self._testbed_checking("apply", sc.path.duration_s) as chk:
+            pvs = previews_to_apply(
+                self.manip,
+                sc,
+                mode,
+                made,
+                lambda: self._stops != epoch or chk.cancel,
+                self.settings.testbed,
+                progress=chk.at,
+                key=model_key(traj, obstacles, q1, mode),
+            )
         self.command(client, "trajectory", epoch, path=sc.path, plan=pvs.model.plan)
         self.plan["trajectory"] = traj
         self._checked = None if pvs.testbed is None else check_key(self.plan, mode)
@@ -513,12 +552,51 @@ class Console:
         a stop meanwhile cancels it (and the arm)."""
         key, path = check_key(self.plan, self._mode()), self._path
         if path is not None and self.manip.control.preview_on_testbed and key != self._checked:
-            stopped = lambda: self._stops != epoch  # noqa: E731
-            if why := testbed_check(
-                self.manip, path, self.plan, self._mode(), stopped, self.settings.testbed
-            ):
+            with self._testbed_checking("arm", path.duration_s) as chk:
+                why = testbed_check(
+                    self.manip,
+                    path,
+                    self.plan,
+                    self._mode(),
+                    lambda: self._stops != epoch or chk.cancel,
+                    self.settings.testbed,
+                    progress=chk.at,
+                )
+            if why:
                 raise Refused(f"arm: {why}", kind=why.kind)
             self._checked = key
+
+    @contextlib.contextmanager
+    def _testbed_checking(self, what: str, of_s: float) -> Iterator[TestbedCheck]:
+        """A testbed preview under way, seen by :meth:`check_progress` and cancelled by
+        :meth:`cancel_check`; one at a time (a second is refused: 409 ``busy``)."""
+        if not self._check_lock.acquire(blocking=False):
+            busy = self.checking.what if self.checking else "a check"
+            raise Refused(
+                f"{what}: {busy}'s testbed preview is under way (Cancel it, or wait for it)",
+                refusal=Refusal.BUSY,
+            )
+        try:
+            self.checking = chk = TestbedCheck(what, of_s)
+            yield chk
+        finally:
+            self.checking = None
+            self._check_lock.release()
+
+    def check_progress(self) -> JsonObject:
+        """The testbed preview under way (``GET /api/trajectory/check``), or none."""
+        chk = self.checking
+        return chk.view() if chk is not None else {"active": False}
+
+    def cancel_check(self, client: Caller | None) -> JsonObject:
+        """Cancel the testbed preview under way (the controller only): its Apply or Arm
+        answers 409 ``cancelled`` and applies nothing."""
+        self.lease.require(client)
+        chk = self.checking
+        if chk is None:
+            raise Refused("no testbed preview is under way", refusal=Refusal.WRONG_STATE)
+        chk.cancel = True
+        return {"cancelling": chk.what}
 
     def _mode(self) -> Mode:
         return self.latest["mode"] if self.latest else "cl"
@@ -665,15 +743,31 @@ class Console:
 
     # --- the 3-D view ----------------------------------------------------------------------------
 
-    def show_replay_frame(self, frame: ReplayFrame | None) -> None:
-        """Show ``frame`` in the 3-D view (None: back to live); a page refreshes it to keep it."""
-        self.replay_frame, self.replay_frame_at = frame, time.monotonic()
+    def show_replay_frame(self, page: str, frame: ReplayFrame | None) -> None:
+        """Show ``frame`` in page ``page``'s own 3-D view (None: back to live; the other pages
+        stay live); a page refreshes it to keep it."""
+        if frame is None:
+            self.replay_frames.pop(page, None)
+        else:
+            if page not in self.replay_frames and len(self.replay_frames) >= 64:
+                self._drop_stale_replays()
+                while len(self.replay_frames) >= 64:  # bounded: the oldest goes
+                    oldest = min(self.replay_frames, key=lambda k: self.replay_frames[k][1])
+                    self.replay_frames.pop(oldest)
+            self.replay_frames[page] = (frame, time.monotonic())
 
-    def shown_replay_frame(self, max_age_s: float = 30.0) -> ReplayFrame | None:
-        """The replay frame for the 3-D view, if a page set it in the last ``max_age_s``."""
-        if self.replay_frame is None or time.monotonic() - self.replay_frame_at > max_age_s:
+    def shown_replay_frame(self, page: str, max_age_s: float = 30.0) -> ReplayFrame | None:
+        """Page ``page``'s replay frame, if it set it in the last ``max_age_s``."""
+        got = self.replay_frames.get(page)
+        if got is None or time.monotonic() - got[1] > max_age_s:
             return None
-        return self.replay_frame
+        return got[0]
+
+    def _drop_stale_replays(self, max_age_s: float = 30.0) -> None:
+        now = time.monotonic()
+        for page, (_, at) in list(self.replay_frames.items()):
+            if now - at > max_age_s:
+                self.replay_frames.pop(page, None)
 
     def workspace(self) -> JsonObject:
         """The tip's reachable x–z points and the figures the canvas needs (cached)."""

@@ -68,6 +68,9 @@ class ServeSettings:
     #: what runs a path on the testbed's physics at Apply and Arm: a name in
     #: ``drivers.backends.PREVIEW_ORACLES`` ("": none, the model's preview alone)
     preview_oracle: str = "testbed"
+    #: run it in a worker process of its own (server/preview_worker.py; False: in the
+    #: console's process, as before)
+    preview_process: bool = True
 
     def host_names(self) -> set[str]:
         """What the ``Host`` header may name (lower case, no port): loopback's names and the

@@ -5,6 +5,8 @@ and the preview of a drawn path. Pure functions over plain data (the console hol
 from __future__ import annotations
 
 import json
+import threading
+from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import replace
 from datetime import UTC, datetime
@@ -186,12 +188,45 @@ def _slower(data: JsonObject, manip: Manipulator, speed: float, why: PlanError) 
 
 
 def preview_of(
-    manip: Manipulator, sc: Scenario, mode: str, plan: JointPlan | None = None
+    manip: Manipulator,
+    sc: Scenario,
+    mode: str,
+    plan: JointPlan | None = None,
+    key: str | None = None,
 ) -> Preview:
     """The run of ``sc``'s path previewed on the model (plan + controller); ``plan``: the
-    check's, clear of the obstacles."""
+    check's, clear of the obstacles. ``key`` (:func:`model_key`): the preview is kept (the
+    last 16) and given again for the same key: the page previews a path as it is drawn, and
+    Apply then needs that very preview (it cost Apply 0.3–0.5 s again)."""
     assert sc.path is not None
-    return preview_run(manip, sc.path, sc.insertion_mm, sc.obstacles, mode, plan=plan)
+    if key is not None:
+        with _MODEL_LOCK:
+            got = _MODEL_PREVIEWS.get((manip, key))
+            if got is not None:
+                _MODEL_PREVIEWS.move_to_end((manip, key))
+                return got
+    pv = preview_run(manip, sc.path, sc.insertion_mm, sc.obstacles, mode, plan=plan)
+    if key is not None:
+        with _MODEL_LOCK:
+            _MODEL_PREVIEWS[(manip, key)] = pv
+            while len(_MODEL_PREVIEWS) > 16:
+                _MODEL_PREVIEWS.popitem(last=False)
+    return pv
+
+
+def model_key(
+    trajectory: TrajectoryTable,
+    obstacles: Mapping[str, ObstacleTable],
+    insertion_mm: float,
+    mode: str,
+) -> str:
+    """What a model preview is made of, besides the manipulator: the trajectory table (as
+    :func:`trajectory_table` normalises it), the obstacles, the start insertion, the mode."""
+    return json.dumps([trajectory, obstacles, insertion_mm, mode], sort_keys=True, default=str)
+
+
+_MODEL_PREVIEWS: OrderedDict[tuple[Manipulator, str], Preview] = OrderedDict()
+_MODEL_LOCK = threading.Lock()
 
 
 def _cancellable(what: str, run: Callable[[], T]) -> T:
@@ -199,7 +234,7 @@ def _cancellable(what: str, run: Callable[[], T]) -> T:
     try:
         return run()
     except PreviewCancelled as e:
-        raise Refused(f"{what}: cancelled by a stop ({e})", refusal="cancelled") from e
+        raise Refused(f"{what}: cancelled ({e})", refusal="cancelled") from e
 
 
 def previews_to_apply(
@@ -209,16 +244,28 @@ def previews_to_apply(
     plan: JointPlan | None = None,
     cancelled: Callable[[], bool] | None = None,
     testbed: TestbedOracle | None = None,
+    progress: Callable[[float, float], None] | None = None,
+    key: str | None = None,
 ) -> ApplyPreviews:
     """Apply's two previews of ``sc``'s path (the model's, then ``testbed``'s: the oracle the
     console was given); ``Refused`` (422) with the first one's reason that fails, (409,
     ``cancelled``) when ``cancelled()`` turned true meanwhile."""
     path = sc.path
     assert path is not None
+    model = preview_of(manip, sc, mode, plan, key) if key is not None else None
     pvs = _cancellable(
         "trajectory",
         lambda: apply_previews(
-            manip, path, sc.insertion_mm, sc.obstacles, mode, plan, cancelled, testbed
+            manip,
+            path,
+            sc.insertion_mm,
+            sc.obstacles,
+            mode,
+            plan,
+            cancelled,
+            testbed,
+            progress,
+            model=model,
         ),
     )
     if (failed := pvs.failed) is not None:
@@ -258,6 +305,7 @@ def testbed_check(
     mode: str,
     cancelled: Callable[[], bool] | None = None,
     testbed: TestbedOracle | None = None,
+    progress: Callable[[float, float], None] | None = None,
 ) -> Refused | None:
     """The applied ``path`` previewed again on ``testbed`` (the console's oracle; None: no
     check) for the plan as it stands (the obstacles and start insertion now): why it would
@@ -270,7 +318,16 @@ def testbed_check(
         return error
     tp = _cancellable(
         "arm",
-        lambda: testbed(manip, path, sc.insertion_mm, sc.obstacles, mode, jp, cancelled=cancelled),
+        lambda: testbed(
+            manip,
+            path,
+            sc.insertion_mm,
+            sc.obstacles,
+            mode,
+            jp,
+            cancelled=cancelled,
+            progress=progress,
+        ),
     )
     if tp.error is None:
         return None
@@ -312,7 +369,8 @@ def preview_answer(
         "duration_s": path.duration_s,
     }
     if error is None:
-        pv = preview_of(manip, sc, mode, made)
+        key = model_key(traj, plan["obstacles"], plan["insertion_mm"], mode)
+        pv = preview_of(manip, sc, mode, made, key)
         out.update(pv.to_dict())
     else:
         out["fail_s_mm"] = fail_s

@@ -74,6 +74,10 @@ def _insertion(
     return console.command(client, "insertion", insertion_mm=body.insertion_mm)
 
 
+def _jog(console: Console, client: Caller | None, body: InsertionBody, param: str) -> JsonObject:
+    return console.command(client, "jog", insertion_mm=body.insertion_mm)
+
+
 def _trajectory(
     console: Console, client: Caller | None, body: TrajectoryBody, param: str
 ) -> JsonObject:
@@ -112,6 +116,10 @@ def _move_obstacle(
 def _delete_obstacle(console: Console, client: Caller | None, body: None, param: str) -> JsonObject:
     console.delete_obstacle(client, param)
     return {"deleted": param}
+
+
+def _cancel_check(console: Console, client: Caller | None, body: None, param: str) -> JsonObject:
+    return console.cancel_check(client)
 
 
 def _scenario(console: Console, client: Caller | None, body: None, param: str) -> JsonObject:
@@ -168,6 +176,33 @@ _OPS = (
         _loop("straighten"),
         doc="Idle: drives enabled, the bends read off the FBG driven to straight, then idle "
         "again with the drives off (what Home needs first).",
+    ),
+    Operation(
+        "relax",
+        "POST",
+        "/relax",
+        _loop("relax"),
+        doc="Idle, stopped or done: every tendon's set-point to its pretension at the approach "
+        "speed, the insertion held (from idle: the drives on for it, then off again); refused "
+        "when the way back to straight would sweep the backbone through an obstacle.",
+    ),
+    Operation(
+        "jog",
+        "POST",
+        "/jog",
+        _jog,
+        InsertionBody,
+        doc="Idle: the insertion stage to insertion_mm at the approach speed, the tendons "
+        "held, then idle again with the drives off; refused out of range or into an obstacle.",
+    ),
+    Operation(
+        "cancel_check",
+        "DELETE",
+        "/trajectory/check",
+        _cancel_check,
+        command_reply=False,
+        doc="Cancel the testbed preview under way (Apply's, or Arm's): its Apply or Arm "
+        "answers 409 cancelled and applies nothing.",
     ),
     Operation(
         "scenario",

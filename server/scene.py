@@ -47,6 +47,7 @@ class Scene3D:
         hz: float = 15.0,
         edits: bool = False,
         bridged: Callable[[], int] | None = None,
+        page_at: Callable[[int], str | None] | None = None,
     ) -> None:
         import viser
 
@@ -91,34 +92,45 @@ class Scene3D:
             plane="xz",
             position=(0, 0.004, 0.12),  # just behind the bending plane (no z-fighting)
         )
+        # every live node under one frame: a page that replays shadows it (hidden) for its own
+        # viser client, and sees its replay's nodes instead (_ClientReplay); the others stay live
+        self.live = s.add_frame("/live", show_axes=False)
         straight = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.16]])
         self.measured = s.add_line_segments(
-            "/measured", _strip(straight), (30, 140, 255), thickness=0.0025
+            "/live/measured", _strip(straight), (30, 140, 255), thickness=0.0025
         )
         self.model = s.add_line_segments(
-            "/model", _strip(straight), (255, 150, 30), thickness=0.0015
+            "/live/model", _strip(straight), (255, 150, 30), thickness=0.0015
         )
         self.path = s.add_line_segments(
-            "/trajectory", _strip(straight) * 0, (120, 120, 120), thickness=0.0004, visible=False
+            "/live/trajectory",
+            _strip(straight) * 0,
+            (120, 120, 120),
+            thickness=0.0004,
+            visible=False,
         )
-        self.ref = s.add_icosphere("/reference", radius=0.0015, color=(40, 220, 40))
+        self.ref = s.add_icosphere("/live/reference", radius=0.0015, color=(40, 220, 40))
         self.critical = s.add_icosphere(
-            "/critical", radius=0.0012, color=(255, 40, 40), visible=False
+            "/live/critical", radius=0.0012, color=(255, 40, 40), visible=False
         )
         self.d0 = s.add_line_segments(
-            "/d0", np.zeros((1, 2, 3)), (255, 40, 40), thickness=0.0005, visible=False
+            "/live/d0", np.zeros((1, 2, 3)), (255, 40, 40), thickness=0.0005, visible=False
         )
         # the proximity cue: a halo at the critical point once d < ε (yellow), a bigger red
         # one in collision (d < 0), and the distance beside it
         self.near = s.add_icosphere(
-            "/proximity/near", radius=0.004, color=(242, 201, 76), opacity=0.35, visible=False
+            "/live/proximity/near", radius=0.004, color=(242, 201, 76), opacity=0.35, visible=False
         )
         self.hit = s.add_icosphere(
-            "/proximity/collision", radius=0.006, color=(255, 40, 40), opacity=0.4, visible=False
+            "/live/proximity/collision",
+            radius=0.006,
+            color=(255, 40, 40),
+            opacity=0.4,
+            visible=False,
         )
-        self.near_label = s.add_label("/proximity/label", "", position=(0.0, 0.0, 0.0))
+        self.near_label = s.add_label("/live/proximity/label", "", position=(0.0, 0.0, 0.0))
         self.force = s.add_arrows(
-            "/tip_force",
+            "/live/tip_force",
             np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, 0.001]]], dtype=np.float32),
             (250, 220, 40),
             shaft_radius=0.0006,
@@ -127,55 +139,61 @@ class Scene3D:
             visible=False,
         )
         self.force_sigma = s.add_line_segments(
-            "/tip_force/2sigma",
+            "/live/tip_force/2sigma",
             np.zeros((1, 2, 3)),
             (250, 220, 40),
             thickness=0.0005,
             visible=False,
         )
-        self.force_label = s.add_label("/tip_force/label", "", position=(0.0, 0.0, 0.0))
+        self.force_label = s.add_label("/live/tip_force/label", "", position=(0.0, 0.0, 0.0))
         self.env = s.add_line_segments(
-            "/environment", np.zeros((1, 2, 3)), (143, 209, 158), thickness=0.0008, visible=False
+            "/live/environment",
+            np.zeros((1, 2, 3)),
+            (143, 209, 158),
+            thickness=0.0008,
+            visible=False,
         )
         self._env_drawn: Any = None
-        self.replay_label = s.add_label("/replay_label", "", position=(0.0, 0.0, 0.2))
         stations = [st for st in console.manip.fbg.stations_mm]
         self.stations = [
-            s.add_icosphere(f"/fbg/{i}", radius=0.001, color=(255, 255, 255))
+            s.add_icosphere(f"/live/fbg/{i}", radius=0.001, color=(255, 255, 255))
             for i in range(len(stations))
         ]
         self.obstacles: dict[str, tuple[Any, ...]] = {}
-        self._drawn: dict[str, tuple[bool, float]] = {}  # (a replay's?, radius) per obstacle
+        self._drawn: dict[str, float] = {}  # each obstacle's radius as drawn
+        #: the pages that replay: their viser clients' own replay views, by viser client id
+        self.replays: dict[int, _ClientReplay] = {}
+        #: the page (console client id) a bridged viser client came from, by the local port
+        #: of the bridge's socket to viser (server.viser_proxy.ViserBridge.page_at)
+        self.page_at = page_at
         self.hz = hz
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="viser-scene", daemon=True)
         self._thread.start()
 
-    def _sync_obstacles(self, plan: Mapping[str, ObstacleTable], t_s: float, replay: bool) -> None:
+    def _sync_obstacles(self, plan: Mapping[str, ObstacleTable], t_s: float) -> None:
         """The obstacles of ``plan`` where they are at run time ``t_s`` (centre + v·t, as the
-        loop moves them); a replay's are its recorded ones, without gizmos."""
+        loop moves them), with their gizmos when edits are on."""
         s = self.server.scene
         for oid in list(self.obstacles):
             ob = plan.get(oid)
-            if ob is None or self._drawn[oid] != (replay, ob["radius_mm"]):
+            if ob is None or self._drawn[oid] != ob["radius_mm"]:
                 for h in self.obstacles.pop(oid):
                     h.remove()
         for oid, ob in plan.items():
-            v = ob.get("velocity_mm_per_s") or (0.0, 0.0)
-            x, z = (ob["center_mm"][k] + v[k] * t_s for k in (0, 1))
-            pos = (x * M, 0.0, z * M)
+            pos = _obstacle_at(ob, t_s)
             if oid not in self.obstacles:
-                self._drawn[oid] = (replay, ob["radius_mm"])
+                self._drawn[oid] = ob["radius_mm"]
                 sphere = s.add_icosphere(
-                    f"/obstacles/{oid}",
+                    f"/live/obstacles/{oid}",
                     radius=ob["radius_mm"] * M,
                     color=(220, 60, 60),
                     opacity=0.45,
                 )
                 handles: tuple[Any, ...] = (sphere,)
-                if self.edits and not replay:
+                if self.edits:
                     gizmo = s.add_transform_controls(
-                        f"/gizmos/{oid}",
+                        f"/live/gizmos/{oid}",
                         scale=0.03,
                         active_axes=(True, False, True),
                         disable_rotations=True,
@@ -226,49 +244,78 @@ class Scene3D:
         last_traj = None
         while not self._stop.wait(1.0 / self.hz):
             try:
-                replay = self.console.shown_replay_frame()
-                live = self.console.latest
-                snap = replay["frame"] if replay is not None else live
-                if replay is not None:
-                    t_run = replay["frame"].get("t_run_s") or 0.0
-                    self.replay_label.text = (
-                        f"REPLAY t = {replay['session_t_s']:.2f} s (run t {t_run:.2f} s)"
-                    )
-                    self._sync_obstacles(replay["obstacles"], t_run, True)
-                else:
-                    self.replay_label.text = ""
-                    # idle: the plan's positions (a reset puts them back)
-                    t = live["t_run_s"] if live and live["state"] != LoopState.IDLE else 0.0
-                    self._sync_obstacles(self.console.plan["obstacles"], t, False)
-                self._environment(self.console.plan.get("environment", {}))
-                traj = self.console.plan["trajectory"]
-                if traj is not None and traj is not last_traj and len(traj["waypoints_mm"]) >= 2:
-                    self.path.points = _strip(_xz3(traj["waypoints_mm"]))
-                    self.path.visible = True
-                    last_traj = traj
-                if snap is None:
-                    continue
-                if snap.get("measured_xz"):
-                    pts = _xz3(snap["measured_xz"])
-                    self.measured.points = _strip(pts)
-                    L = self.console.manip.segment_ends_mm[-1]
-                    for h, st in zip(
-                        self.stations, self.console.manip.fbg.stations_mm, strict=True
-                    ):
-                        k = round(st / L * (len(pts) - 1))
-                        h.position = tuple(pts[min(k, len(pts) - 1)])
-                # the model backbone while a controller runs (bends given); none before the
-                # run (armed: the ramp), so a stale one is not left standing
-                self.model.visible = snap.get("bend_deg") is not None
-                if snap.get("model_xz"):
-                    self.model.points = _strip(_xz3(snap["model_xz"]))
-                if snap.get("reference_mm"):
-                    r = snap["reference_mm"]
-                    self.ref.position = (r[0] * M, 0.0, r[1] * M)
-                self._critical(snap)
-                self._tip_force(snap)
+                last_traj = self._live(last_traj)
+                self._replays()
             except Exception:  # the view must never take the server down
                 log.exception("viser scene update failed")
+
+    def _live(self, last_traj: Any) -> Any:
+        """The shared scene: the live backbones, obstacles, cues (every page that does not
+        replay sees it)."""
+        live = self.console.latest
+        # idle: the plan's positions (a reset puts them back)
+        t = live["t_run_s"] if live and live["state"] != LoopState.IDLE else 0.0
+        self._sync_obstacles(self.console.plan["obstacles"], t)
+        self._environment(self.console.plan.get("environment", {}))
+        traj = self.console.plan["trajectory"]
+        if traj is not None and traj is not last_traj and len(traj["waypoints_mm"]) >= 2:
+            self.path.points = _strip(_xz3(traj["waypoints_mm"]))
+            self.path.visible = True
+            last_traj = traj
+        snap = live
+        if snap is None:
+            return last_traj
+        if snap.get("measured_xz"):
+            pts = _xz3(snap["measured_xz"])
+            self.measured.points = _strip(pts)
+            L = self.console.manip.segment_ends_mm[-1]
+            for h, st in zip(self.stations, self.console.manip.fbg.stations_mm, strict=True):
+                k = round(st / L * (len(pts) - 1))
+                h.position = tuple(pts[min(k, len(pts) - 1)])
+        # the model backbone while a controller runs (bends given); none before the run
+        # (armed: the ramp), so a stale one is not left standing
+        self.model.visible = snap.get("bend_deg") is not None
+        if snap.get("model_xz"):
+            self.model.points = _strip(_xz3(snap["model_xz"]))
+        if snap.get("reference_mm"):
+            r = snap["reference_mm"]
+            self.ref.position = (r[0] * M, 0.0, r[1] * M)
+        self._critical(snap)
+        self._tip_force(snap)
+        return last_traj
+
+    def page_of(self, client_id: int) -> str | None:
+        """The console page a viser client came from (through the bridge), or None: the
+        bridge's socket to viser is the client's remote end (its local port names the page).
+        Reads viser's connection table (``_websock_server._live_connections``, viser 1.x: a
+        private name, checked by tests/test_viser_bridge.py)."""
+        if self.page_at is None:
+            return None
+        try:
+            conn = self.server._websock_server._live_connections.get(client_id)
+            port = int(conn.remote_address[1]) if conn is not None else None
+        except (AttributeError, TypeError, IndexError, ValueError):
+            return None
+        return self.page_at(port) if port is not None else None
+
+    def _replays(self) -> None:
+        """Each page that replays sees its replay in its own viser client (the live nodes
+        shadowed there); a page that stops (or whose replay goes stale) sees live again."""
+        clients = self.server.get_clients()
+        for cid in list(self.replays):
+            if cid not in clients:
+                self.replays.pop(cid)  # its handles went with its connection
+        for cid, client in clients.items():
+            page = self.page_of(cid)
+            frame = self.console.shown_replay_frame(page) if page is not None else None
+            view = self.replays.get(cid)
+            if frame is None:
+                if view is not None:
+                    self.replays.pop(cid).close()
+                continue
+            if view is None:
+                view = self.replays[cid] = _ClientReplay(client)
+            view.show(frame)
 
     def _critical(self, snap: Snapshot) -> None:
         """The critical point and d₀ (eq. 41): from the nearest obstacle surface to it."""
@@ -355,3 +402,68 @@ class Scene3D:
         self._stop.set()
         self._thread.join(2.0)
         self.server.stop()
+
+
+def _obstacle_at(ob: ObstacleTable, t_s: float) -> tuple[float, float, float]:
+    """An obstacle's centre at run time ``t_s`` (centre + v·t, as the loop moves it), m."""
+    v = ob.get("velocity_mm_per_s") or (0.0, 0.0)
+    x, z = (ob["center_mm"][k] + v[k] * t_s for k in (0, 1))
+    return (x * M, 0.0, z * M)
+
+
+class _ClientReplay:
+    """One page's replay in its own viser client: the shared live frame shadowed (hidden) for
+    that client, and the replayed frame's backbones, reference, critical point and its
+    session's own obstacles (where they were at the frame's run time), with a label."""
+
+    def __init__(self, client: Any) -> None:
+        s = client.scene
+        self.shadow = s.add_frame("/live", show_axes=False, visible=False)
+        self.root = s.add_frame("/replay", show_axes=False)
+        flat = np.zeros((1, 2, 3), np.float32)
+        self.measured = s.add_line_segments(
+            "/replay/measured", flat, (30, 140, 255), thickness=0.0025
+        )
+        self.model = s.add_line_segments("/replay/model", flat, (255, 150, 30), thickness=0.0015)
+        self.ref = s.add_icosphere("/replay/reference", radius=0.0015, color=(40, 220, 40))
+        self.critical = s.add_icosphere(
+            "/replay/critical", radius=0.0012, color=(255, 40, 40), visible=False
+        )
+        self.label = s.add_label("/replay/label", "", position=(0.0, 0.0, 0.2))
+        self.client = client
+        self.obstacles: dict[str, tuple[Any, float]] = {}
+
+    def show(self, shown: Any) -> None:
+        snap, t_run = shown["frame"], shown["frame"].get("t_run_s") or 0.0
+        self.label.text = f"REPLAY t = {shown['session_t_s']:.2f} s (run t {t_run:.2f} s)"
+        if snap.get("measured_xz"):
+            self.measured.points = _strip(_xz3(snap["measured_xz"]))
+        self.model.visible = bool(snap.get("model_xz"))
+        if snap.get("model_xz"):
+            self.model.points = _strip(_xz3(snap["model_xz"]))
+        if snap.get("reference_mm"):
+            r = snap["reference_mm"]
+            self.ref.position = (r[0] * M, 0.0, r[1] * M)
+        cp = snap.get("critical_mm")
+        self.critical.visible = cp is not None
+        if cp is not None:
+            self.critical.position = (cp[0] * M, 0.0, cp[1] * M)
+        plan = shown["obstacles"]
+        for oid in list(self.obstacles):
+            if oid not in plan or self.obstacles[oid][1] != plan[oid]["radius_mm"]:
+                self.obstacles.pop(oid)[0].remove()
+        for oid, ob in plan.items():
+            if oid not in self.obstacles:
+                h = self.client.scene.add_icosphere(
+                    f"/replay/obstacles/{oid}",
+                    radius=ob["radius_mm"] * M,
+                    color=(220, 60, 60),
+                    opacity=0.45,
+                )
+                self.obstacles[oid] = (h, ob["radius_mm"])
+            self.obstacles[oid][0].position = _obstacle_at(ob, t_run)
+
+    def close(self) -> None:
+        """Back to live: the replay's nodes and the shadow go (the shared frame shows again)."""
+        self.root.remove()
+        self.shadow.remove()

@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import re
 import urllib.error
 import urllib.request
 from collections.abc import Awaitable, Callable
@@ -26,6 +27,8 @@ from typing import Any
 from fastapi import FastAPI, HTTPException, WebSocket
 from fastapi.responses import Response
 from starlette.websockets import WebSocketDisconnect
+
+from server.edge import CLIENT_ID_PATTERN
 
 __all__ = ["ViserBridge"]
 
@@ -51,10 +54,18 @@ class ViserBridge:
         #: bridged sockets open now (counted before the upstream connects: never fewer than
         #: the viser clients that came through here)
         self.count = 0
+        #: the console page (its client id, the socket's ``?page=``) of each bridged socket,
+        #: by the local port of its connection to viser (a viser client's remote end: the
+        #: 3-D scene finds which page a viser client belongs to by it)
+        self.pages: dict[int, str] = {}
         self._page: dict[str, tuple[bytes, str]] = {}
         app.add_api_route("/viser/", self.page, methods=["GET"], include_in_schema=False)
         app.add_api_route("/viser/{path:path}", self.page, methods=["GET"], include_in_schema=False)
         app.add_api_websocket_route("/viser/ws", self.socket)
+
+    def page_at(self, port: int) -> str | None:
+        """The page whose bridged socket reaches viser from local ``port`` (None: not one)."""
+        return self.pages.get(port)
 
     def open_count(self) -> int:
         """How many bridged sockets are open (for the 3-D view's edit rule)."""
@@ -83,9 +94,13 @@ class ViserBridge:
         except OSError as e:
             raise HTTPException(502, f"the 3-D view (viser) does not answer: {e}") from e
 
-    async def socket(self, websocket: WebSocket, token: str | None = None) -> None:
+    async def socket(
+        self, websocket: WebSocket, token: str | None = None, page: str | None = None
+    ) -> None:
         if await self.refuse(websocket, token):
             return
+        if page is not None and not re.fullmatch(CLIENT_ID_PATTERN, page):
+            page = None  # not a client id: the view is a live one, as a page without one
         wanted = [p for p in websocket.scope.get("subprotocols", []) if p.startswith("viser-v")]
         if not wanted:
             await websocket.close(code=4400, reason="not a viser client (no viser-v… protocol)")
@@ -102,8 +117,14 @@ class ViserBridge:
                 compression=None,
                 open_timeout=5.0,
             ) as up:
-                await websocket.accept(subprotocol=wanted[0])
-                await _pump(websocket, up)
+                port = int(up.local_address[1])
+                if page is not None:
+                    self.pages[port] = page
+                try:
+                    await websocket.accept(subprotocol=wanted[0])
+                    await _pump(websocket, up)
+                finally:
+                    self.pages.pop(port, None)
         except (OSError, TimeoutError) as e:
             log.warning("3-D view bridge: viser does not answer: %s", e)
             with contextlib.suppress(RuntimeError):

@@ -226,11 +226,15 @@ def test_05b_readouts_while_running_and_plots_held_scrolled_hovered(
     progress = p.page.locator("#progress").inner_text()
     assert " / " in progress and ("on the path" in progress or "dwell" in progress), progress
     rows = p.page.locator("#readouts .k").all_inner_texts()
-    assert rows[0] == "insertion" and rows[-2:] == ["tension", "tip force"], rows
+    # every tendon's row (issue 29's item 4: only the largest was shown), with its segment
+    tendons = [f"T{k + 1} · s{s}" for k, s in enumerate(ws["tendon_segments"])]
+    assert rows[0] == "insertion" and rows[-1] == "tip force", rows
+    assert rows[-1 - len(tendons) : -1] == tendons, rows
     assert len([r for r in rows if r.startswith("θ")]) == ws["segments"]
     vals = p.page.locator("#readouts .val").all_inner_texts()
     assert f"±{ws['max_bend_deg']:g}°" in vals[1] and "FBG" in vals[1], vals  # closed loop
-    assert vals[-2].startswith("max ") and f"/ {ws['max_tension_N']:g} N" in vals[-2], vals
+    for v in vals[-1 - len(tendons) : -1]:  # commanded, measured, the limit
+        assert "(meas. " in v and v.endswith(f"/ {ws['max_tension_N']:g} N"), vals
     # free space: the tip-force estimate, well under its bound, and no contact
     assert vals[-1].endswith(f" N / {ws['max_tip_force_N']:g} N"), vals
     assert "CONTACT" not in vals[-1] and float(vals[-1].split(" N")[0]) < 0.05, vals
@@ -295,6 +299,46 @@ def test_06_space_stops_and_stop_stays_latched_until_reset(served: Any, operator
     p.page.click("#reset")
     p.wait_state("idle", 10)
     assert p.page.locator("#arm").is_enabled()
+    # Arm's refusal stays on the panel and is in the Events tab (issue 29's item 2: a toast
+    # that vanished). The shaft is still bent from the stopped run: an obstacle between it and
+    # the straight start pose, which the ramp back to straight would sweep through
+    # a path to the other side (+x): its planned motion keeps clear of the sweep back
+    p.page.click("#clear")
+    for x, z in ((0, 160), (14, 167), (28, 161)):  # wider apart than the 1× spacing
+        p.click_mm(x, z)
+    assert p.js("window.tendril.canvas.waypoints.length") == 3
+    p.page.wait_for_function("window.tendril.canvas.preview?.ok === true", timeout=20_000)
+    p.page.click("#apply")
+    p.wait_applied()
+    back = p.js("window.tendril.ui.latest.measured_xz")
+    k = max(range(len(back)), key=lambda i: abs(back[i][0]) if back[i][1] < 150 else 0)
+    bx, bz = back[k]
+    assert abs(bx) >= 4.0, back[k]
+    hdr = p.js("window.tendril.api.headers(false)")
+    r = httpx.post(
+        served.url + "/api/obstacles",
+        json={"center_mm": [bx / 2, bz], "radius_mm": round(abs(bx) / 2 - 1.2, 2), "name": "sweep"},
+        headers=hdr,
+        timeout=10,
+    )
+    assert r.status_code == 201, r.text
+    p.page.wait_for_function("!document.querySelector('#arm').disabled", timeout=10_000)
+    p.page.click("#arm")
+    p.page.wait_for_function(
+        "document.querySelector('#refusal-op').textContent === 'arm refused:'", timeout=10_000
+    )
+    text = p.page.locator("#refusal-text").inner_text()
+    assert "would sweep the backbone through obstacle 'sweep'" in text, text
+    p.page.wait_for_timeout(4000)  # longer than a toast lives
+    assert p.page.locator("#refusal").is_visible()
+    p.page.click("[data-tab=events]")
+    p.page.locator("#events li.warning", has_text="refused: arm:").first.wait_for(timeout=5000)
+    p.shot("06b-arm-refused")
+    p.page.click("[data-tab=sessions]")
+    r = httpx.delete(served.url + f"/api/obstacles/{r.json()['id']}", headers=hdr, timeout=10)
+    assert r.is_success, r.text
+    p.page.click("#refusal-close")
+    assert p.page.locator("#refusal").is_hidden()
 
 
 def test_07_download_the_session_as_mcap(served: Any, operator: Any, tmp_path: Path) -> None:

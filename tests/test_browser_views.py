@@ -15,10 +15,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+import httpx
+import numpy as np
 import pytest
 import websockets
 
 from tests.browser_page import SHOTS, Page, api, browser, operator, served  # noqa: F401
+from tests.test_steering import JOLTING
 
 
 def test_10_plots_keep_their_floor_with_three_clients(served: Any, operator: Any) -> None:
@@ -137,6 +140,193 @@ def test_13_save_and_load_a_scenario_file(served: Any, operator: Any, tmp_path: 
     p.page.wait_for_function("document.querySelector('#draw-msg').textContent.includes('not JSON')")
     assert len(api(served, "/trajectory")["trajectory"]["waypoints_mm"]) == 4
     p.shot("13-loaded-file")
+
+
+def test_13b_the_canvas_zooms_pans_and_its_tools_act_on_what_they_name(
+    served: Any, operator: Any
+) -> None:
+    """Issue 29's item 7: at the fit scale (about 1 px/mm) a waypoint 4 mm from another cannot
+    be placed (the click grabs the first: the page says how close they can be); zoomed in with
+    the wheel, it can. A drag on empty canvas pans (it adds nothing), Fit goes back. A
+    right-click with the Obstacles tool deletes the obstacle under it, not the waypoint over it."""
+    p = operator
+    if p.js("window.tendril.ui.controller !== window.tendril.ui.me"):
+        p.take_control()
+    p.page.click("[data-tool=trajectory]")
+    p.page.click("#clear")
+    spacing = "parseFloat(document.querySelector('#zoom').textContent.split('≥ ')[1])"
+    p.page.wait_for_function("document.querySelector('#zoom').textContent.startsWith('1.0×')")
+    assert p.js(spacing) > 4.0  # at 1×: two waypoints 4 mm apart cannot both be placed
+    p.click_mm(-20, 150)
+    p.click_mm(-16, 150)  # grabs the first
+    assert p.js("window.tendril.canvas.waypoints.length") == 1
+    # zoom in about the waypoint with the wheel: it stays under the cursor
+    cx, cy = (round(v) for v in p.js("([x, z]) => window.tendril.clientXY(x, z)", [-20, 150]))
+    under = p.js(  # the point under the cursor (the wheel's position is in whole pixels)
+        """([cx, cy]) => { const r = document.querySelector('#xz').getBoundingClientRect();
+            return window.tendril.canvas.toMm(cx - r.left, cy - r.top); }""",
+        [cx, cy],
+    )
+    p.page.mouse.move(cx, cy)
+    for _ in range(6):
+        p.page.mouse.wheel(0, -300)
+    p.page.wait_for_function("window.tendril.canvas.zoom > 3")
+    cx2, cy2 = p.js("([x, z]) => window.tendril.clientXY(x, z)", under)
+    assert abs(cx2 - cx) < 1.0 and abs(cy2 - cy) < 1.0, (cx, cy, cx2, cy2)
+    assert p.js(spacing) < 4.0
+    p.click_mm(-16, 150)
+    p.page.wait_for_function("window.tendril.canvas.waypoints.length === 2")
+    p.shot("13b-zoomed-canvas")
+    # a drag on empty canvas pans: the same mm point moves with the drag, nothing is added
+    before = p.js("([x, z]) => window.tendril.clientXY(x, z)", [-18, 140])
+    p.drag_mm((-18, 140), (-10, 136))
+    after = p.js("([x, z]) => window.tendril.clientXY(x, z)", [-18, 140])
+    assert p.js("window.tendril.canvas.waypoints.length") == 2
+    assert abs(after[0] - before[0]) > 10, (before, after)
+    p.page.click("#fit")
+    p.page.wait_for_function("window.tendril.canvas.zoom === 1")
+    # a waypoint over an obstacle: the Obstacles tool's right-click deletes the obstacle
+    hdr = p.js("window.tendril.api.headers(false)")
+    r = httpx.post(
+        served.url + "/api/obstacles",
+        json={"center_mm": [-20, 150], "radius_mm": 6},
+        headers=hdr,
+        timeout=10,
+    )
+    assert r.status_code == 201, r.text
+    n_ob = len(api(served, "/obstacles")["obstacles"])
+    p.page.wait_for_function(f"Object.keys(window.tendril.canvas.obstacles).length === {n_ob}")
+    p.page.click("[data-tool=obstacle]")
+    p.click_mm(-20, 150, button="right")
+    p.page.wait_for_function(f"Object.keys(window.tendril.canvas.obstacles).length === {n_ob - 1}")
+    assert p.js("window.tendril.canvas.waypoints.length") == 2  # the waypoint stays
+    p.page.click("[data-tool=trajectory]")
+    p.page.click("#clear")
+
+
+def test_13c_every_tendons_tension_relax_and_the_insertion_jog(served: Any, operator: Any) -> None:
+    """Issue 29's item 4: each tendon's commanded and measured tension against the limit (not
+    only the largest); Relax and the insertion jog, enabled by the server's allowed_ops, each
+    ending in an event in the log."""
+    p = operator
+    if p.js("window.tendril.ui.controller !== window.tendril.ui.me"):
+        p.take_control()
+    p.wait_state("idle", 10)
+    n = len(api(served, "/workspace")["tendon_segments"])
+    labels = p.page.locator("#readouts .k").all_inner_texts()
+    assert [t for t in labels if t.startswith("T")] == [
+        f"T{k + 1} · s{s}" for k, s in enumerate(api(served, "/workspace")["tendon_segments"])
+    ], labels
+    assert n == 4
+    vals = p.page.locator("#readouts .val").all_inner_texts()
+    assert sum(v.endswith(" / 30 N") for v in vals) == n, vals
+    for sel in ("#relax", "#jog-plus", "#jog-minus"):
+        p.page.wait_for_function(f"!document.querySelector('{sel}').disabled", timeout=5000)
+    ins0 = p.js("window.tendril.ui.latest.insertion_mm")
+    p.page.fill("#jog-step", "4")
+    p.page.click("#jog-plus")
+    p.page.locator("#events li", has_text="jogged: insertion at").first.wait_for(
+        state="attached", timeout=20_000
+    )
+    p.wait_state("idle", 10)
+    assert abs(p.js("window.tendril.ui.latest.insertion_mm") - (ins0 + 4)) < 0.3
+    p.page.click("#relax")
+    p.page.locator("#events li", has_text="relaxed: every tendon at pretension").first.wait_for(
+        state="attached", timeout=20_000
+    )
+    p.wait_state("idle", 10)
+    p.shot("13c-tensions-relax-jog")
+    p.page.click("#jog-minus")
+    p.page.locator("#events li", has_text=f"jogged: insertion at {ins0:.1f} mm").first.wait_for(
+        state="attached", timeout=20_000
+    )
+    p.wait_state("idle", 10)
+
+
+def _apply_timed(p: Any, waypoints: list[list[float]], speed: float) -> tuple[float, str]:
+    """Draw ``waypoints`` at ``speed``, press Apply; the wall time (s) to the page's answer
+    (applied or refused) and the answer."""
+    p.page.click("[data-tool=trajectory]")
+    p.page.click("#clear")
+    for x, z in waypoints:
+        p.click_mm(x, z)
+    p.page.fill("#speed", str(speed))
+    p.page.dispatch_event("#speed", "change")
+    p.page.wait_for_function("window.tendril.canvas.preview !== null", timeout=20_000)
+    t0 = time.perf_counter()
+    p.page.click("#apply")
+    p.page.wait_for_function(
+        "(() => { const t = document.querySelector('#draw-msg').textContent;"
+        " return t.startsWith('path applied') || !document.querySelector('#refusal').hidden; })()",
+        timeout=60_000,
+    )
+    took = time.perf_counter() - t0
+    return took, p.page.locator("#draw-msg").inner_text()
+
+
+def test_13d_apply_answers_quickly_shows_its_progress_cancels_and_draws_a_late_refusal(
+    served: Any, operator: Any
+) -> None:
+    """Issue 29's item 6, with the console running and this page open: Apply's wall time over
+    drawn paths (printed; the 3-D view off, as the flows run); the testbed preview's progress
+    shown while it runs and Cancel stopping it (nothing applied); a refusal that comes after a
+    newer preview request still drawn red on the path it was for."""
+    p = operator
+    if p.js("window.tendril.ui.controller !== window.tendril.ui.me"):
+        p.take_control()
+    p.wait_state("idle", 10)
+    paths = [
+        ([[0, 160], [-12, 168], [-25, 165]], 5.0),
+        ([[0, 160], [12, 166], [24, 167], [36, 163]], 1.5),  # 27 s
+        ([[0, 160], [-10, 166], [-20, 168], [-30, 166]], 1.5),  # 23 s
+        ([[0, 160], [-14, 167], [-28, 164]], 2.0),
+        ([[0, 160], [15, 167], [5, 170], [-10, 166]], 4.0),
+    ]
+    times = []
+    for wp, v in paths:
+        took, msg = _apply_timed(p, wp, v)
+        times.append(took)
+        assert msg.startswith("path applied"), msg
+    p95 = float(np.percentile(times, 95))
+    print(
+        f"\nApply wall time in the page over {len(times)} paths: "
+        + ", ".join(f"{t:.2f}" for t in times)
+        + f" s; p95 {p95:.2f} s"
+    )
+    # the progress while the testbed preview runs, and Cancel: nothing applied
+    before = api(served, "/trajectory")["trajectory"]
+    p.page.click("#clear")
+    for x, z in ((0, 160), (-15, 168), (-30, 165), (-20, 150), (-5, 158)):
+        p.click_mm(x, z)
+    p.page.fill("#speed", "0.5")  # a 150 s path: a preview long enough to watch and cancel
+    p.page.dispatch_event("#speed", "change")
+    p.page.wait_for_function("window.tendril.canvas.preview?.ok === true", timeout=20_000)
+    p.page.click("#apply")
+    p.page.locator("#apply-check").wait_for(state="visible", timeout=5000)
+    p.page.wait_for_function("document.querySelector('#apply-progress').value > 0", timeout=20_000)
+    assert "s simulated" in p.page.locator("#apply-progress-text").inner_text()
+    p.shot("13d-apply-progress")
+    p.page.click("#apply-cancel")
+    p.page.locator("#refusal").wait_for(state="visible", timeout=10_000)
+    assert "cancelled" in p.page.locator("#refusal").inner_text()
+    assert p.page.locator("#apply-check").is_hidden()
+    assert api(served, "/trajectory")["trajectory"] == before  # nothing applied
+    # a refusal answered after a newer preview request: still drawn red on its path
+    p.page.click("#clear")
+    for x, z in JOLTING:
+        p.click_mm(x, z)
+    p.page.fill("#speed", "3")
+    p.page.dispatch_event("#speed", "change")
+    p.page.wait_for_function("window.tendril.canvas.preview?.ok === true", timeout=20_000)
+    p.page.click("#apply")
+    p.page.dispatch_event("#kind", "change")  # a preview asked for while Apply waits
+    p.page.locator("#refusal").wait_for(state="visible", timeout=30_000)
+    assert "friction model" in p.page.locator("#refusal").inner_text()
+    p.page.wait_for_function(
+        "window.tendril.canvas.preview && window.tendril.canvas.preview.ok === false"
+        " && window.tendril.canvas.preview.fail_s_mm != null",
+        timeout=5000,
+    )
 
 
 def test_14_with_the_3d_view_on_every_region_draws_and_space_in_it_stops(

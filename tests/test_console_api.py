@@ -173,20 +173,23 @@ def test_a_run_replays_at_display_rate_with_its_plan(client: Any) -> None:
     assert len(raw) >= 0.9 * len(ticks) and all(len(t["wavelengths_nm"]) >= 12 for t in raw)
     assert all(1500 < x < 1600 for x in raw[-1]["wavelengths_nm"])
     # the 3-D view shows a frame, then goes back to live
-    r = c.put("/api/replay/frame", json={"uid": uid, "index": 3, "hz": 20})
+    page = {"X-Tendril-Client": "page-1"}  # the page whose own 3-D view shows it
+    r = c.put("/api/replay/frame", json={"uid": uid, "index": 3, "hz": 20}, headers=page)
     console = c.app.state.console
-    shown = console.shown_replay_frame()
+    shown = console.shown_replay_frame("page-1")
     assert (
         r.status_code == 200 and shown is not None and shown["frame"]["tick"] == frames[3]["tick"]
     )
     # the session's own obstacles (its recorded plan), at the session's time of the frame
     assert shown["obstacles"] == (rep["plan"] or {}).get("obstacles", {})
     assert shown["session_t_s"] == (frames[3]["stamp_ns"] - frames[0]["stamp_ns"]) / 1e9
-    assert console.shown_replay_frame(max_age_s=0.0) is None  # a page that went away lets go
-    r = c.put("/api/replay/frame", json={"uid": uid, "index": 10**6, "hz": 20})
+    # a page that went away lets go
+    assert console.shown_replay_frame("page-1", max_age_s=0.0) is None
+    r = c.put("/api/replay/frame", json={"uid": uid, "index": 10**6, "hz": 20}, headers=page)
     assert r.status_code == 422 and "index" in r.text
-    assert c.put("/api/replay/frame", json={"uid": uid, "index": None}).status_code == 200
-    assert c.app.state.console.replay_frame is None
+    r = c.put("/api/replay/frame", json={"uid": uid, "index": None}, headers=page)
+    assert r.status_code == 200
+    assert c.app.state.console.shown_replay_frame("page-1") is None
     assert c.get("/api/sessions/nope/replay").status_code == 404
     assert c.get(f"/api/sessions/{uid}/replay", params={"hz": 0}).status_code == 422
 
@@ -269,7 +272,11 @@ def test_a_completed_run_closes_its_session_as_completed(client: Any, tmp_path: 
     assert rs["mean_error_mm"] <= rs["max_error_mm"]
     assert rs["max_error_mm"] >= max(errors) - 1e-6  # it saw at least what a client saw
     assert rs["mean_error_mm"] == pytest.approx(float(np.mean(errors)), abs=0.1)
-    assert rs["alarm_count"] == 0 and rs["closest_mm"] == {}
+    assert rs["alarm_count"] == 0
+    # each of the plan's obstacles (an earlier test's may be there), and how close it came
+    obstacles = client.get("/api/obstacles").json()["obstacles"]
+    assert set(rs["closest_mm"]) == {o.get("name") or oid for oid, o in obstacles.items()}
+    assert all(d > 0.0 for d in rs["closest_mm"].values()), rs["closest_mm"]
     mcap = tmp_path / "run.mcap"
     mcap.write_bytes(client.get(f"/api/sessions/{newest['uid']}/download").content)
     meta = read_session(mcap).metadata["session"]
@@ -299,7 +306,9 @@ def test_apply_refuses_a_path_the_testbed_preview_sees_jolt(client: Any) -> None
     assert r.status_code == 422, r.text
     detail = r.json()["detail"]
     assert "friction model" in detail and "mm along the path" in detail
-    assert "would help" in detail  # and what the operator can change (issue 29's item 1)
+    # and what the operator can change (issue 29's item 1): the friction's segment and what
+    # would help, or the obstacle the shaft touches and to move it
+    assert "would help" in detail or "move the obstacle" in detail, detail
     assert 0.0 < r.json()["fail_s_mm"] <= body_length_mm(client, body)  # the page draws it red
     assert client.get("/api/trajectory").json() == before  # nothing applied
 

@@ -282,3 +282,96 @@ def test_the_heartbeat_stop_comes_at_the_first_tick_past_its_timeout(rig: Any) -
     timeout_ns = int(h.loop.limits.heartbeat_timeout_s * 1e9)
     assert seen[-1][0] - beat > timeout_ns  # the stop's tick: past the timeout …
     assert seen[-2][0] - beat <= timeout_ns and seen[-2][1] == "running"  # … the one before not
+
+
+def _until_idle_or(h: Any, state: str, seconds: float = 30.0) -> None:
+    """Tick until the Relax or jog in progress is done (the loop's ``manual_kind`` None)."""
+    t0 = time.monotonic()
+    while h.loop.manual_kind is not None and time.monotonic() - t0 < seconds:
+        h.tick(10)
+    assert h.loop.manual_kind is None and h.loop.state == state, (h.loop.state, h.loop.reason)
+
+
+@pytest.mark.timeout(180)
+def test_relax_takes_every_tendon_to_pretension_from_done_and_from_idle(rig: Any) -> None:
+    """Issue 29's item 4: Relax from a held pose. From done the drives keep holding, at
+    pretension; from idle the drives come on for it and go off again. Refused while running,
+    and when the way back to straight would sweep the backbone through an obstacle."""
+    from core.obstacles import Obstacle
+
+    h, ctl = rig, rig.manip.control
+    _run_case1_to_done(h)
+    assert h.command("obstacles", obstacles=[])["ok"]
+    pull0, _ = h.loop._start_pose()
+    assert np.abs(h.loop.pull_in_mm - pull0).max() > 1.0  # bent: far from pretension
+    # an obstacle on the straight line the shaft would spring back through, clear of it now
+    meas = h.loop._meas
+    q1, L = float(meas[0].imag), h.manip.length_mm
+    tip_x = float(meas[-1].real)
+    assert abs(tip_x) > 8.0, tip_x
+    across = Obstacle("circle", (0.6 * tip_x, 0.0, q1 + 0.97 * L), 2.0, name="across")
+    assert h.command("obstacles", obstacles=[across])["ok"]
+    r = h.command("relax")
+    assert not r["ok"] and r["code"] == "collision", r
+    assert "relaxing the tendons would sweep the backbone through obstacle 'across'" in r["error"]
+    assert h.command("obstacles", obstacles=[])["ok"]
+    r = h.command("relax")
+    assert r["ok"] and r["state"] == "done", r
+    assert h.loop.telemetry.last_snap.get("phase") in ("relax", "done")
+    _until_idle_or(h, "done")
+    assert np.abs(h.loop.pull_in_mm - pull0).max() < 1e-6  # every set-point at pretension
+    assert all(h.drives_enabled())  # held there
+    h.tick(50)
+    fb = h.loop.telemetry.last_snap["tension_feedback_N"]
+    assert max(fb) < ctl.max_tension_N / 2, fb
+    assert any(
+        e["message"].startswith("relaxed: every tendon at pretension") for e in _events(h, "manual")
+    )
+    # from idle: the drives on for it, off again after
+    assert h.command("reset")["ok"] and h.loop.state == "idle"
+    h.tick(20)
+    r = h.command("relax")
+    assert r["ok"] and r["state"] == "armed", r
+    assert not h.command("start")["ok"]  # a Relax is not a run
+    _until_idle_or(h, "idle")
+    assert not any(h.drives_enabled())
+    # not while running
+    h.out.clear()
+    assert h.command("trajectory", path=wave_path(20.0))["ok"]
+    h.start()
+    h.command("heartbeat")
+    r = h.command("relax")
+    assert not r["ok"] and r["code"] == "wrong_state", r
+
+
+@pytest.mark.timeout(120)
+def test_jog_moves_the_stage_while_idle_within_its_range_and_clear_of_obstacles(rig: Any) -> None:
+    """Issue 29's item 4: an insertion jog while idle: the stage moves to the target (the
+    tendons held), then idle with the drives off; out of range, or pushing the shaft into an
+    obstacle, refused with nothing moved."""
+    from core.obstacles import Obstacle
+
+    h = rig
+    h.tick(20)
+    ins = h.manip.insertion
+    r = h.command("jog", insertion_mm=ins.max_mm + 1.0)
+    assert not r["ok"] and r["code"] == "out_of_range", r
+    r = h.command("jog", insertion_mm=20.0)
+    assert r["ok"] and r["state"] == "armed", r
+    h.tick(2)
+    assert h.loop.telemetry.last_snap.get("phase") == "jog"
+    _until_idle_or(h, "idle")
+    assert abs(float(h.loop.dev.stage.positions_mm()[0]) - 20.0) < 0.5
+    assert not any(h.drives_enabled())
+    assert any(e["message"] == "jogged: insertion at 20.0 mm" for e in _events(h, "manual"))
+    # an obstacle just past the tip: a jog further in is refused, nothing moves
+    h.tick(20)
+    tip_z = float(h.loop._meas[-1].imag)
+    ahead = Obstacle("circle", (0.0, 0.0, tip_z + 8.0), 3.0, name="ahead")
+    assert h.command("obstacles", obstacles=[ahead])["ok"]
+    r = h.command("jog", insertion_mm=40.0)
+    assert not r["ok"] and r["code"] == "collision", r
+    assert "into obstacle 'ahead'" in r["error"]
+    assert h.loop.state == "idle"
+    assert h.command("jog", insertion_mm=10.0)["ok"]  # back out is fine
+    _until_idle_or(h, "idle")

@@ -248,16 +248,26 @@ def test_the_run_phase_and_the_3d_view_follow_the_run_and_its_replay(client: Any
     assert x * 1000 == pytest.approx(80, abs=1e-6)
     assert z * 1000 == pytest.approx(200 - 2 * t_run, abs=0.05)
     assert scene.model.visible
-    # a replayed frame (the session finished by reset): its obstacles at that frame's run time
+    # a replayed frame (the session finished by reset), for one page: its recorded obstacles,
+    # kept for that page's own 3-D view; the shared (live) scene stays live (issue 29's item
+    # 5: one page's replay took over everyone's view)
     assert c.post("/api/reset", headers=OP).status_code == 200
     rep = c.get(f"/api/sessions/{uid}/replay").json()
     i = next(k for k, f in enumerate(rep["frames"]) if (f["t_run_s"] or 0) > 5)
-    assert c.put("/api/replay/frame", json={"uid": uid, "index": i}).status_code == 200
+    body = {"uid": uid, "index": i}
+    assert c.put("/api/replay/frame", json=body).status_code == 422  # whose view?
+    page = {"X-Tendril-Client": "page-a"}
+    assert c.put("/api/replay/frame", json=body, headers=page).status_code == 200
+    shown = c.app.state.console.shown_replay_frame("page-a")
+    assert shown["frame"]["t_run_s"] == rep["frames"][i]["t_run_s"]
+    assert oid in shown["obstacles"]
+    assert c.app.state.console.shown_replay_frame("page-b") is None  # the others: live
     time.sleep(3 / scene.hz)
-    x, _, z = scene.obstacles[oid][0].position
-    assert z * 1000 == pytest.approx(200 - 2 * rep["frames"][i]["t_run_s"], abs=0.05)
+    x, _, z = scene.obstacles[oid][0].position  # live: the plan's (idle: its centre)
+    assert z * 1000 == pytest.approx(200, abs=0.05)
     assert {e["kind"] for e in rep["events"]} >= {"session", "command", "completed"}
-    c.put("/api/replay/frame", json={"uid": uid, "index": None})
+    c.put("/api/replay/frame", json={"uid": uid, "index": None}, headers=page)
+    assert c.app.state.console.shown_replay_frame("page-a") is None
     c.delete(f"/api/obstacles/{oid}", headers=OP)
 
 

@@ -87,3 +87,52 @@ def test_viser_itself_listens_on_loopback_only(client: Any) -> None:
         assert s.connect_ex(("127.0.0.1", client.viser_port)) == 0
     addr = client.app.state.scene.server.get_host()
     assert addr in ("127.0.0.1", "localhost")
+
+
+def test_a_replay_shows_in_its_own_pages_view_only(client: Any) -> None:
+    """Issue 29's item 5: each bridged viser client is known by the page it came from (its
+    socket's ``?page=``, found through the bridge's local port: viser's connection table); a
+    page's replay frame gets that page's viser client its own replay view (the live nodes
+    shadowed there), the other page's stays live; back to live, the view goes."""
+    scene = client.app.state.scene
+    console = client.app.state.console
+    frame = {
+        "frame": {"t_run_s": 2.0, "measured_xz": [[0.0, 0.0], [1.0, 80.0], [3.0, 160.0]]},
+        "session_t_s": 3.5,
+        "obstacles": {"ob1": {"center_mm": [20.0, 100.0], "radius_mm": 5.0}},
+    }
+    with (
+        client.websocket_connect(
+            WS + "?token=s3cret&page=page-a", headers={"Origin": BASE}, subprotocols=PROTO
+        ) as a,
+        client.websocket_connect(
+            WS + "?token=s3cret&page=page-b", headers={"Origin": BASE}, subprotocols=PROTO
+        ) as b,
+    ):
+        for ws in (a, b):
+            ws.receive_bytes()
+            ws.send_bytes(camera_message())
+
+        def pages() -> dict[str, int]:  # a previous test's client may still be leaving
+            return {pg: c for c in scene.server.get_clients() if (pg := scene.page_of(c))}
+
+        t0 = time.monotonic()
+        while len(pages()) < 2 and time.monotonic() - t0 < 10:
+            time.sleep(0.05)
+        by_page = pages()
+        assert set(by_page) == {"page-a", "page-b"}, by_page
+        console.show_replay_frame("page-a", frame)
+        t0 = time.monotonic()
+        while not scene.replays and time.monotonic() - t0 < 10:
+            time.sleep(0.05)
+        assert set(scene.replays) == {by_page["page-a"]}  # page b's view stays live
+        view = scene.replays[by_page["page-a"]]
+        assert view.label.text == "REPLAY t = 3.50 s (run t 2.00 s)"
+        assert set(view.obstacles) == {"ob1"}
+        x, _, z = view.obstacles["ob1"][0].position
+        assert (x, z) == pytest.approx((0.020, 0.100))
+        console.show_replay_frame("page-a", None)
+        t0 = time.monotonic()
+        while scene.replays and time.monotonic() - t0 < 10:
+            time.sleep(0.05)
+        assert scene.replays == {}

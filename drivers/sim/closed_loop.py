@@ -44,6 +44,15 @@ __all__ = ["Tick", "testbed_preview", "track"]
 #: how often (ticks) a preview asks whether it was cancelled
 _CANCEL_EVERY = 50
 
+#: the testbed preview's step, in the loop's periods (where the gain allows it), and its
+#: tension solve's tolerance (mm of pull-in; the runs' is 1e-8: a prediction to within 1 mm
+#: needs no more, and it saves a fifth of the solve's iterations). Measured on the first 40
+#: accepted drawn paths of `tendril bench steering` (seed 0, 22 December 2026; 21.5 s long at
+#: the median): the predicted max error within 0.13 mm of the 1-period, 1e-8 preview's at p95
+#: (0.15 mm at most), every accept/refuse decision the same, at 33.6× real time against 13.5×
+PREVIEW_STEP_TICKS = 2
+PREVIEW_SOLVE_TOL_MM: float | None = 1e-5
+
 
 @dataclass(frozen=True)
 class Tick:
@@ -71,15 +80,20 @@ def track(
     loads: ExternalLoads | None = None,
     force: bool = False,
     cancelled: Callable[[], bool] | None = None,
+    progress: Callable[[float, float], None] | None = None,
+    solve_tol_mm: float | None = None,
 ) -> Iterator[Tick]:
     """The closed (or open) loop over the whole path and its dwells, tick by tick.
 
     ``loads``: what the simulated shaft touches (core/contact.py); ``force``: run the loop's
     tip-force estimate (core/force.py) on the drives' tension feedback as the console's loop
     does (rounded to a torque count of the shipped drives); ``cancelled``: asked every
-    ``_CANCEL_EVERY`` ticks, :class:`PreviewCancelled` when it answers true."""
+    ``_CANCEL_EVERY`` ticks, :class:`PreviewCancelled` when it answers true; ``progress``,
+    told the run time so far and the whole (s) as often."""
     dt = 1.0 / manip.control.rate_hz
     sim = SimTestbed(manip, seed=seed, loads=loads)
+    if solve_tol_mm is not None:
+        sim.tol_mm = solve_tol_mm
     sensor = LoopSensor(manip, planar=True)  # the loop's sense phase
     estimator = TipForceEstimator(manip) if force else None
     if estimator is not None:
@@ -95,8 +109,11 @@ def track(
     shape = sim.apply(np.zeros(sim.p), insertion_mm, 0.0)
     n = round(path.duration_s / dt) + 1
     for k in range(n):
-        if cancelled is not None and k % _CANCEL_EVERY == 0 and cancelled():
-            raise PreviewCancelled(f"cancelled at t = {k * dt:.1f} s of {path.duration_s:.1f} s")
+        if k % _CANCEL_EVERY == 0:
+            if cancelled is not None and cancelled():
+                raise PreviewCancelled(f"at t = {k * dt:.1f} s of {path.duration_s:.1f} s")
+            if progress is not None:
+                progress(k * dt, path.duration_s)
         t = k * dt
         x_ref, v_ref = path.at(t)
         meas_xz = sensor.points_xz(sim.strains_ue(), shape.q1_mm)
@@ -134,6 +151,7 @@ def testbed_preview(
     plan: JointPlan | None = None,
     max_error_mm: float | None = None,
     cancelled: Callable[[], bool] | None = None,
+    progress: Callable[[float, float], None] | None = None,
 ) -> TestbedPreview:
     """The run of ``path`` predicted on the testbed's friction model, without FBG noise.
 
@@ -143,15 +161,33 @@ def testbed_preview(
     Open loop's error is the friction's by definition (Table II): predicted, not refused."""
     t0 = time.perf_counter()
     bound = manip.control.preview_max_error_mm if max_error_mm is None else max_error_mm
+    ctl = manip.control
+    # a coarser step than the loop's, where the gain allows it (K·Δt ≤ 1): half the ticks for
+    # half the time; its predictions against the runs at the loop's own rate are `tendril bench
+    # steering`'s (|testbed preview − run| max p95), the step is in the answer (step_ms)
+    k = PREVIEW_STEP_TICKS if ctl.gain_per_s * PREVIEW_STEP_TICKS <= ctl.rate_hz else 1
     quiet = dataclasses.replace(
-        manip, sim=dataclasses.replace(manip.sim, fbg_noise_ue=0.0, fbg_bias_ue=0.0)
+        manip,
+        sim=dataclasses.replace(manip.sim, fbg_noise_ue=0.0, fbg_bias_ue=0.0),
+        control=dataclasses.replace(ctl, rate_hz=ctl.rate_hz / k) if k > 1 else ctl,
     )
     err_max, err_sum, n = 0.0, 0.0, 0
     s_at_max = 0.0
     d_min = math.inf
     touch_s: float | None = None
     touched = ""
-    for tick in track(quiet, path, insertion_mm, obstacles, mode, plan, cancelled=cancelled):
+    ticks = track(
+        quiet,
+        path,
+        insertion_mm,
+        obstacles,
+        mode,
+        plan,
+        cancelled=cancelled,
+        progress=progress,
+        solve_tol_mm=PREVIEW_SOLVE_TOL_MM,
+    )
+    for tick in ticks:
         e = math.hypot(
             tick.reference_mm[0] - tick.measured_tip_xz.real,
             tick.reference_mm[2] - tick.measured_tip_xz.imag,
@@ -175,12 +211,14 @@ def testbed_preview(
         d_min if math.isfinite(d_min) else None,
         collided,
         1000.0 * (time.perf_counter() - t0),
+        step_ms=1000.0 * k / ctl.rate_hz,
     )
     if collided and mode != "cl-noa":
         out.ok, out.fail_s_mm, out.code = False, touch_s, PlanFailure.CONTACT
         out.error = (
             f"trajectory: on the testbed's friction model the shaft touches the obstacle "
-            f"{touched} {touch_s:.0f} mm along the path"
+            f"{touched} {touch_s:.0f} mm along the path: move the obstacle, or the path away "
+            "from it"
         )
     elif err_max > bound and mode != "ol":
         out.ok, out.fail_s_mm, out.code = False, s_at_max, PlanFailure.FRICTION

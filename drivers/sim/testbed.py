@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -159,6 +160,13 @@ class SimTestbed:
         self.unconverged = False
         self.worst_misfit_mm = 0.0  # largest pull-in misfit left by the solver so far
         self._loaded: LoadedSolver | None = None
+        #: reuse the solve's last march (exact; False marches again, as it did: the tests
+        #: compare the two bit for bit)
+        self.reuse_marches = True
+        #: the tension solve's tolerance on each tendon's pull-in, mm (10 nm: the runs'; the
+        #: testbed preview takes a looser one, drivers/sim/closed_loop.py)
+        self.tol_mm = 1e-8
+        self._start: tuple[Array, Array] | None = None
         self.set_loads(loads, solve=False)
         self.shape = self._solve()
 
@@ -186,11 +194,10 @@ class SimTestbed:
         ``keep``: also keep Σ tension through each interval (``_tsum``: the shaft's compression)."""
         mu = self.mu
         T_mot = [max(float(x), 0.0) for x in T_motor]
-        ax, ay = self._arm_x, self._arm_y
         p = self.p
         bend = [0.0] * p
         stretch = [0.0] * p
-        kap = []
+        kap: list[tuple[float, float]] = []
         distributed = self.distributed
         old = self._profile
         z = self.z.tolist()
@@ -203,25 +210,90 @@ class SimTestbed:
             T = [x * math.exp(-mu * self.entry_wrap_rad * z[t]) for t, x in enumerate(T_mot)]
         profile = [T.copy()] if distributed else old
         tsum: list[float] = []
-        for i, (h, EI, act, guide) in enumerate(self._intervals):
-            if keep:
-                tsum.append(sum(T[t] for t in act))
-            mx = my = 0.0
-            for t in act:
-                mx += ax[t] * T[t]
-                my += ay[t] * T[t]
-            kx, ky = mx / EI, my / EI
-            kap.append((kx, ky))
-            beta = math.hypot(kx, ky) * h  # wrap angle over this guide spacing
-            for t in act:
-                bend[t] += h * (ax[t] * kx + ay[t] * ky)
-                stretch[t] += h * T[t]
-            self._past_guide(i, act, guide, T, beta, z, profile)
+        # the interval loop, inlined (the same operations in the same order)
+        self._march_intervals(T, bend, stretch, kap, tsum, profile, keep, z)
         self._march_profile = profile
         if keep:
             self._tsum = tsum
         kappa = np.array(kap)
         return self._pull_in(bend, stretch, T_mot), kappa, np.array(T)
+
+    def _march_intervals(
+        self,
+        T: list[float],
+        bend: list[float],
+        stretch: list[float],
+        kap: list[tuple[float, float]],
+        tsum: list[float],
+        profile: list[list[float]],
+        keep: bool,
+        z: list[float],
+    ) -> None:
+        """:meth:`_march`'s interval loop with :meth:`_past_guide` inlined (slip or stick,
+        distributed; the Dahl-weighted capstan ratio, lumped): the same arithmetic in the same
+        order (bit for bit: tests/test_fbg_sensing.py), without a call per interval (the
+        preview marches ~5 times a tick, 10–20 intervals each)."""
+        if not self.distributed:
+            self._march_lumped(T, bend, stretch, kap, tsum, keep, z)
+            return
+        mu, old = self.mu, self._profile
+        ax, ay = self._arm_x, self._arm_y
+        n_old = len(old)
+        exp, hypot = math.exp, math.hypot
+        for i, (h, EI, act, guide) in enumerate(self._intervals):
+            mx = my = ts = 0.0
+            for t in act:
+                Tt = T[t]
+                ts += Tt
+                mx += ax[t] * Tt
+                my += ay[t] * Tt
+            if keep:
+                tsum.append(ts)
+            kx, ky = mx / EI, my / EI
+            kap.append((kx, ky))
+            beta = hypot(kx, ky) * h  # wrap angle over this guide spacing
+            for t in act:
+                bend[t] += h * (ax[t] * kx + ay[t] * ky)
+                stretch[t] += h * T[t]
+            g = exp(mu * beta)  # capstan ratio over this guide
+            for t in act:
+                if guide[t]:  # else the tendon's end, not a guide
+                    Tt = T[t]
+                    T[t] = min(max(old[i + 1][t], Tt / g), Tt * g)
+            if i + 1 < n_old:
+                profile.append(T.copy())
+
+    def _march_lumped(
+        self,
+        T: list[float],
+        bend: list[float],
+        stretch: list[float],
+        kap: list[tuple[float, float]],
+        tsum: list[float],
+        keep: bool,
+        z: list[float],
+    ) -> None:
+        mu = self.mu
+        ax, ay = self._arm_x, self._arm_y
+        exp, hypot = math.exp, math.hypot
+        for h, EI, act, guide in self._intervals:
+            mx = my = ts = 0.0
+            for t in act:
+                Tt = T[t]
+                ts += Tt
+                mx += ax[t] * Tt
+                my += ay[t] * Tt
+            if keep:
+                tsum.append(ts)
+            kx, ky = mx / EI, my / EI
+            kap.append((kx, ky))
+            beta = hypot(kx, ky) * h  # wrap angle over this guide spacing
+            for t in act:
+                bend[t] += h * (ax[t] * kx + ay[t] * ky)
+                stretch[t] += h * T[t]
+            for t in act:
+                if guide[t]:
+                    T[t] *= exp(-mu * beta * z[t])
 
     def _past_guide(
         self,
@@ -278,16 +350,28 @@ class SimTestbed:
         if self._loaded is not None:
             return self._solve_loaded()
         T = self._T_motor.copy()
+        # the march of the point last evaluated (its inputs and all it gives): the solve's end
+        # takes it instead of marching its answer again, and the next tick's solve starts from
+        # it (exact: with the guides' profile it left, a distributed march of the same tensions
+        # gives the same, bit for bit: each guide's tension is already within its bounds)
+        last: list[Any] = []
 
         def phi(x: Array) -> tuple[Array, Array]:
-            g = self._march(x)[0] - self.u
+            pull, kappa, T_tip = self._march(x, keep=True)
+            last[:] = [np.maximum(x, 0.0), pull, kappa, T_tip, self._march_profile, self._tsum]
+            g = pull - self.u
             return np.minimum(x, g), g
 
-        f, g = phi(T)
+        start = self._start if self.reuse_marches else None
+        if start is not None and np.array_equal(start[0], np.maximum(T, 0.0)):
+            g = start[1] - self.u
+            f = np.minimum(T, g)
+        else:
+            f, g = phi(T)
         norm = float(np.max(np.abs(f)))
         Jg = self._Jg
         for _ in range(50):
-            if norm < 1e-8:  # mm of pull-in: 10 nm
+            if norm < self.tol_mm:  # mm of pull-in (10 nm by default)
                 break
             fresh = Jg is None
             if Jg is None:
@@ -324,17 +408,24 @@ class SimTestbed:
             T, f, g, norm = T_new, f_new, g_new, n_new
         self._Jg = Jg
         T = np.maximum(T, 0.0)
-        self.unconverged = norm >= 1e-6
+        self.unconverged = norm >= max(1e-6, 10.0 * self.tol_mm)
         self.worst_misfit_mm = max(self.worst_misfit_mm, norm)
         self._T_motor = T
-        _, kappa, T_tip = self._march(T, keep=True)
+        if self.reuse_marches and last and np.array_equal(last[0], T):
+            _, pull, kappa, T_tip, self._march_profile, self._tsum = last
+        else:
+            pull, kappa, T_tip = self._march(T, keep=True)
         self._profile = self._march_profile  # what the guides hold until the next tick
+        # the next solve's first point: valid while nothing but the commands changes (a
+        # distributed march does not read the Dahl state; the loaded solver marches its own)
+        self._start = (T.copy(), pull) if self.distributed else None
         return self._shape(kappa, T, T_tip)
 
     def _solve_loaded(self) -> TrueShape:
         """The equilibrium under the external loads (drivers/sim/loaded.py)."""
         assert self._loaded is not None
         T, m = self._loaded.solve(self._T_motor, self.t_s)
+        self._start = None  # its profile is the loaded solver's
         self._T_motor = T
         self._profile = self._march_profile
         pts = np.zeros((m.x_mm.size, 3))

@@ -139,8 +139,10 @@ def refuse_sweeping_ramp(
     start_insertion_mm: float,
     obstacles: tuple[Obstacle, ...],
     clearance_mm: float,
+    what: str = "the ramp to the start pose",
 ) -> None:
-    """Refuse to arm when the ramp to the start pose would sweep the backbone through an
+    """Refuse to arm (or, ``what``, to relax: the same way back to straight with the
+    insertion held) when the ramp to the start pose would sweep the backbone through an
     obstacle: the bends read off the measured backbone, interpolated to straight with the
     insertion to its start (as the ramp moves the set-points), checked at 21 points.
 
@@ -163,9 +165,38 @@ def refuse_sweeping_ramp(
             start_mm = cp.distance_mm
         if cp.distance_mm < min(clearance, start_mm - _RAMP_SLACK_MM):
             raise Refused(
-                f"the ramp to the start pose would sweep the backbone through obstacle "
+                f"{what} would sweep the backbone through obstacle "
                 f"{obstacle_name(obstacles, cp)} ({-cp.distance_mm:.1f} mm deep, {100 * f:.0f} % "
                 "of the way): move the obstacle first",
+                refusal=Refusal.COLLISION,
+            )
+
+
+def refuse_pushing_jog(
+    measured_xz: np.ndarray,
+    s_nodes_mm: np.ndarray,
+    to_insertion_mm: float,
+    obstacles: tuple[Obstacle, ...],
+    clearance_mm: float,
+) -> None:
+    """Refuse a jog of the insertion stage that would push the measured backbone (translated
+    along z with the stage, its bends held) into an obstacle: checked at 21 points of the way,
+    refused as :func:`refuse_sweeping_ramp` refuses (closer than the clearance and than where
+    it starts)."""
+    q1_now = float(measured_xz[0].imag)
+    start_mm = math.inf
+    for f in np.linspace(0.0, 1.0, 21):
+        Z = measured_xz + 1j * f * (to_insertion_mm - q1_now)
+        cp = critical_point_xz(Z, s_nodes_mm, obstacles, 0.0)
+        if cp is None:
+            continue
+        if f == 0.0:
+            start_mm = cp.distance_mm
+        if cp.distance_mm < min(clearance_mm, start_mm - _RAMP_SLACK_MM):
+            raise Refused(
+                f"the jog to {to_insertion_mm:g} mm would push the backbone into obstacle "
+                f"{obstacle_name(obstacles, cp)} ({-cp.distance_mm:.1f} mm deep, {100 * f:.0f} % "
+                "of the way): move the obstacle first, or jog less",
                 refusal=Refusal.COLLISION,
             )
 

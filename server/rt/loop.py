@@ -47,6 +47,7 @@ from server.errors import Refused
 from server.rt.checks import (
     interlock,
     refuse_disagreeing_drives,
+    refuse_pushing_jog,
     refuse_sweeping_ramp,
     refuse_unless_straight,
     tared_layout,
@@ -63,11 +64,13 @@ from server.rt.protocol import (
     Home,
     Interlock,
     InterlockCause,
+    Jog,
     JsonObject,
     LoopLimits,
     LoopState,
     Pause,
     Refusal,
+    Relax,
     Reply,
     Reset,
     SetControl,
@@ -93,6 +96,18 @@ PHASES = ("read", "sense", "control", "write")
 
 #: straighten's gain: the commanded bends move toward straight at this × the measured bend, 1/s
 _STRAIGHTEN_GAIN_PER_S = 2.0
+
+
+@dataclass
+class _Manual:
+    """A Relax or a jog in progress: the set-points' targets (tendon pull-ins, mm; the
+    insertion, mm), and whether the loop goes back to idle with the drives off once there
+    (from idle: yes; a Relax from stopped or done stays in that state, holding)."""
+
+    kind: str  # relax | jog
+    pull_mm: np.ndarray
+    insertion_mm: float
+    back_to_idle: bool
 
 
 @dataclass
@@ -188,6 +203,8 @@ class RealtimeLoop:
         self._tension_said = False  # drives off: the over-tension alarm raised once
         #: straighten in progress: the commanded bends (rad), when it began, straight ticks
         self._straight: _Straightening | None = None
+        #: a Relax or a jog in progress (server.rt.protocol.Relax, Jog)
+        self._manual: _Manual | None = None
         #: what the loop reports (snapshots, raw samples, warnings): a part, reading this loop
         self.telemetry = LoopTelemetry(self, emit)
 
@@ -196,6 +213,11 @@ class RealtimeLoop:
     def straightening(self) -> bool:
         """Straighten is in progress (armed, bends driven toward straight on the FBG)."""
         return self._straight is not None
+
+    @property
+    def manual_kind(self) -> str | None:
+        """``relax`` or ``jog`` while one is in progress, else None."""
+        return None if self._manual is None else self._manual.kind
 
     def emit_state(self, now_ns: int) -> None:
         """A snapshot of the lifecycle alone, counted as a tick (:meth:`LoopTelemetry.emit_state`):
@@ -341,6 +363,11 @@ class RealtimeLoop:
     def _cmd_start(self, cmd: Start) -> None:
         if self._straight is not None:
             raise Refused("straightening: the loop returns to idle when straight")
+        if self._manual is not None:
+            raise Refused(
+                f"{self._manual.kind}: the loop returns to idle when it is done",
+                refusal=Refusal.STILL_MOVING,
+            )
         if self.ctl is None:
             gap = self.ramp_gap_mm()
             if gap > AT_START_MM:
@@ -390,6 +417,7 @@ class RealtimeLoop:
             self.emit(DevicesOut(self.dev.info()))
         self.ctl = None
         self._straight = None
+        self._manual = None
         self.t_run_s = 0.0
         self._go(LoopState.IDLE)
 
@@ -455,6 +483,87 @@ class RealtimeLoop:
         self._straight = _Straightening(q_cmd, self.now_ns)
         self.ctl = None
         self._go(LoopState.ARMED)
+
+    def _cmd_relax(self, cmd: Relax) -> None:
+        """Every tendon toward its pretension (:class:`~server.rt.protocol.Relax`): the way back
+        to straight checked against the obstacles first (on the measured backbone)."""
+        self._fresh_or_refuse()
+        if self.obstacles and self._meas is not None:
+            refuse_sweeping_ramp(
+                self._check_model(),
+                self._meas,
+                self.sensor.s_nodes_mm,
+                float(self._meas[0].imag),
+                self.obstacles,
+                self.manip.control.min_clearance_mm,
+                what="relaxing the tendons",
+            )
+        pull, _ = self._start_pose()
+        if self.state == LoopState.IDLE:
+            self.dev.tendons.enable()
+            self.dev.stage.enable()
+            self.pull_in_mm = self.dev.tendons.positions_mm()
+            self.insertion_mm = float(self.dev.stage.positions_mm()[0])
+            self._manual = _Manual("relax", pull.copy(), self.insertion_mm, True)
+            self.ctl = None
+            self._go(LoopState.ARMED)
+        else:  # stopped or done: the drives hold the pose; they hold pretension after
+            self._manual = _Manual("relax", pull.copy(), self.insertion_mm, False)
+
+    def _cmd_jog(self, cmd: Jog) -> None:
+        """The insertion stage to ``cmd.insertion_mm`` (:class:`~server.rt.protocol.Jog`),
+        the tendons held; refused out of range or into an obstacle."""
+        ins = self.manip.insertion
+        q1 = float(cmd.insertion_mm)
+        if not (math.isfinite(q1) and ins.min_mm <= q1 <= ins.max_mm):
+            raise Refused(
+                f"jog: insertion_mm must be within {ins.min_mm:g} … {ins.max_mm:g} mm, got {q1:g}",
+                refusal=Refusal.OUT_OF_RANGE,
+            )
+        self._fresh_or_refuse()
+        if self.obstacles and self._meas is not None:
+            refuse_pushing_jog(
+                self._meas,
+                self.sensor.s_nodes_mm,
+                q1,
+                self.obstacles,
+                self.manip.control.min_clearance_mm,
+            )
+        self.dev.tendons.enable()
+        self.dev.stage.enable()
+        self.pull_in_mm = self.dev.tendons.positions_mm()
+        self.insertion_mm = float(self.dev.stage.positions_mm()[0])
+        self._manual = _Manual("jog", self.pull_in_mm.copy(), q1, True)
+        self.ctl = None
+        self._go(LoopState.ARMED)
+
+    def _manual_step(self) -> None:
+        """One tick of a Relax or a jog: the set-points toward their targets at
+        ``approach_mm_per_s``; there, the event, and from idle back to idle, drives off."""
+        mv = self._manual
+        assert mv is not None
+        step = self.limits.approach_mm_per_s / self.rate_hz
+        self.pull_in_mm = self.pull_in_mm + np.clip(mv.pull_mm - self.pull_in_mm, -step, step)
+        self.insertion_mm += float(np.clip(mv.insertion_mm - self.insertion_mm, -step, step))
+        gap = max(
+            float(np.max(np.abs(self.pull_in_mm - mv.pull_mm))),
+            abs(self.insertion_mm - mv.insertion_mm),
+        )
+        if gap > 1e-9:
+            return
+        self._manual = None
+        if mv.back_to_idle:
+            for role in (self.dev.tendons, self.dev.stage):
+                role.disable()
+            self._go(LoopState.IDLE)
+        if mv.kind == "jog":
+            self.event(EventKind.MANUAL, f"jogged: insertion at {mv.insertion_mm:.1f} mm")
+        else:
+            bends = ""
+            if self._meas is not None:
+                read = np.degrees(self._measured_bends())
+                bends = " (the FBG reads " + ", ".join(f"{b:.1f}°" for b in read) + ")"
+            self.event(EventKind.MANUAL, f"relaxed: every tendon at pretension{bends}")
 
     def _straighten_step(self) -> None:
         """One tick of straighten: the commanded bends move toward straight by the measured
@@ -537,8 +646,13 @@ class RealtimeLoop:
             elif t <= limit:
                 self._tension_said = False
             return
-        if self.state == LoopState.ARMED and self.ctl is None and self._straight is None:
-            return  # the arm ramp is taking every tendon to pretension already
+        if (
+            self.state == LoopState.ARMED
+            and self.ctl is None
+            and self._straight is None
+            and (self._manual is None or self._manual.kind == "relax")
+        ):
+            return  # the arm ramp (or Relax) is taking every tendon to pretension already
         over = {
             i
             for i, x in enumerate(tension_fb)
@@ -581,6 +695,7 @@ class RealtimeLoop:
         The event carries the interlock's ``cause`` (for software) beside its message."""
         state, reason = why.state, why.message
         self._straight = None
+        self._manual = None
         self._go(state, reason)
         self.cause = why.cause
         severity = "warning" if state == LoopState.STOPPED else "error"
@@ -685,7 +800,10 @@ class RealtimeLoop:
         step = None
         if self.state == LoopState.RUNNING and self.ctl is not None and self.path is not None:
             step = self._run_step(self.ctl, self.path, meas, inputs.tension_fb)
-        if self.state == LoopState.ARMED and self._straight is not None:
+        manual_states = (LoopState.ARMED, LoopState.STOPPED, LoopState.DONE)
+        if self._manual is not None and self.state in manual_states:
+            self._manual_step()
+        elif self.state == LoopState.ARMED and self._straight is not None:
             if meas is not None:
                 self._straighten_step()
         elif self.state == LoopState.ARMED and self.ctl is None:
@@ -813,6 +931,8 @@ class RealtimeLoop:
         Reset: _cmd_reset,
         Home: _cmd_home,
         Straighten: _cmd_straighten,
+        Relax: _cmd_relax,
+        Jog: _cmd_jog,
         SetEnvironment: _cmd_environment,
         Tare: _cmd_tare,
     }

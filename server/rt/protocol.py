@@ -76,6 +76,7 @@ S = LoopState
 #:
 #:     idle ──arm──► armed ──start──► running ──pause──► armed (trajectory time kept)
 #:     idle ──straighten──► armed (phase straighten) ──the FBG straight──► idle
+#:     idle ──relax or jog──► armed (phase relax, jog) ──there──► idle
 #:     running ──the path and its last dwell done──► done (the final pose held)
 #:     armed / running / done ──stop or a heartbeat/contact interlock──► stopped
 #:     any ──an interlock or a device fault──► fault (drives disabled)
@@ -110,7 +111,8 @@ class Refusal(StrEnum):
     NO_LOOP = "no_loop"  # the loop process is not running (the server's own)
     NO_ANSWER = "no_answer"  # the loop did not answer in time (the server's own)
     NOT_FOUND = "not_found"  # no such session, scenario or obstacle (the console's, 404)
-    CANCELLED = "cancelled"  # a stop (or a fault) came while it was in flight (the console's)
+    CANCELLED = "cancelled"  # a stop, a fault or Cancel came while it was in flight (the console's)
+    BUSY = "busy"  # a testbed preview is under way (the console's: one at a time)
 
 
 class EventKind(StrEnum):
@@ -125,6 +127,7 @@ class EventKind(StrEnum):
     SENSING = "sensing"  # FBG stations dropped (and back)
     TENSION = "tension"  # a tendon over its limit with the pose held or the drives off
     STRAIGHTENED = "straightened"  # Straighten reached straight on the FBG
+    MANUAL = "manual"  # a Relax or a jog done (the tendons at pretension; the stage moved)
     FORCE = "force"  # the tip-force estimate failed and was reset
     DEVICES = "devices"  # the devices reopened after a fault
     SHUTDOWN = "shutdown"  # closing the devices failed at shutdown
@@ -302,6 +305,27 @@ class Straighten(Command):
 
 
 @dataclass(frozen=True)
+class Relax(Command):
+    """Every tendon's set-point to its pretension (the straight pose's pull-in) at
+    ``approach_mm_per_s``, the insertion held: the shaft springs back as far as its friction
+    lets it. Idle: the drives enabled for it (armed, phase ``relax``), then idle again with
+    them off; stopped or done: in that state, the drives holding the tendons at pretension.
+    Refused when the way back to straight would sweep the backbone through an obstacle."""
+
+    op: ClassVar[str] = "relax"
+
+
+@dataclass(frozen=True)
+class Jog(Command):
+    """Idle: the insertion stage to ``insertion_mm`` at ``approach_mm_per_s`` (armed, phase
+    ``jog``; the tendons held where they are), then idle again with the drives off. Refused
+    out of the stage's range, or when the move would push the backbone into an obstacle."""
+
+    op: ClassVar[str] = "jog"
+    insertion_mm: float
+
+
+@dataclass(frozen=True)
 class Tare(Command):
     op: ClassVar[str] = "tare"
 
@@ -355,6 +379,8 @@ OP_STATES: dict[str, tuple[LoopState, ...]] = {
     "reset": (S.STOPPED, S.FAULT, S.DONE),
     "home": (S.IDLE,),
     "straighten": (S.IDLE,),
+    "relax": (S.IDLE, S.STOPPED, S.DONE),
+    "jog": (S.IDLE,),
     "tare": (S.IDLE,),
 }
 assert set(OP_STATES) <= set(COMMANDS), set(OP_STATES) - set(COMMANDS)
@@ -387,7 +413,7 @@ def _d(text: str) -> Any:
     return Field(description=text)
 
 
-Phase = Literal["ramp", "ready", "paused", "dwell", "path", "done", "straighten"]
+Phase = Literal["ramp", "ready", "paused", "dwell", "path", "done", "straighten", "relax", "jog"]
 
 
 class Snapshot(TypedDict):

@@ -78,6 +78,8 @@ class LoopView(Protocol):
 
     @property
     def straightening(self) -> bool: ...
+    @property
+    def manual_kind(self) -> str | None: ...
 
     def ramp_gap_mm(self) -> float: ...
 
@@ -258,7 +260,9 @@ class LoopTelemetry:
                 out["model_xz"] = xz_points(Z)
         if loop.path is not None:
             out["duration_s"] = loop.path.duration_s
-        if loop.state == LoopState.ARMED:
+        if loop.manual_kind is not None:
+            out["phase"] = "relax" if loop.manual_kind == "relax" else "jog"
+        elif loop.state == LoopState.ARMED:
             if loop.straightening:
                 out["phase"] = "straighten"
             elif loop.ctl is None:  # the arm ramp: how far the set-points are from the start pose

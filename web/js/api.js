@@ -6,10 +6,15 @@ const params = new URLSearchParams(location.search);
 export const token = params.get("token");
 
 /** The 3-D view's page on this port: viser's client, told (its ``websocket`` parameter) to
- * connect to the bridged socket ``/viser/ws`` with the console's token. */
-export function viserUrl(path) {
+ * connect to the bridged socket ``/viser/ws`` with the console's token and this page's client
+ * id (``page``: a replay is shown in this page's view only). */
+export function viserUrl(path, page = null) {
   const proto = location.protocol === "https:" ? "wss" : "ws";
-  const ws = `${proto}://${location.host}/viser/ws${token ? `?token=${encodeURIComponent(token)}` : ""}`;
+  const q = new URLSearchParams();
+  if (token) q.set("token", token);
+  if (page) q.set("page", page);
+  const qs = q.toString() ? `?${q}` : "";
+  const ws = `${proto}://${location.host}/viser/ws${qs}`;
   return `${path}?fixedDpr=0.5&websocket=${encodeURIComponent(ws)}`;
 }
 

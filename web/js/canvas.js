@@ -23,6 +23,10 @@ export class XZCanvas {
     this.bounds = { x0: -120, x1: 120, z0: -10, z1: 200 };
     this.selected = null; // {kind: "wp"|"ob", id}
     this.drag = null;
+    // the view: zoom (× the fit scale) about a centre (mm); the wheel zooms about the cursor, a
+    // drag on empty canvas (or with the middle button, or Shift) pans, reset() fits again
+    this.zoom = 1;
+    this.center = null; // [x, z] mm; null: the bounds' centre
     this.dirty = true;
     canvas.tabIndex = 0;
     new ResizeObserver(() => this.resize()).observe(canvas);
@@ -31,6 +35,46 @@ export class XZCanvas {
     canvas.addEventListener("pointerup", (e) => this.up(e));
     canvas.addEventListener("contextmenu", (e) => this.context(e));
     canvas.addEventListener("keydown", (e) => this.key(e));
+    canvas.addEventListener("wheel", (e) => this.wheel(e), { passive: false });
+  }
+
+  /** Zoom by ``factor`` about canvas px (px, py), kept under it; within 1 … 16× the fit. */
+  zoomAt(factor, px, py) {
+    const before = this.toMm(px, py);
+    this.zoom = Math.min(Math.max(this.zoom * factor, 1), 16);
+    if (this.zoom === 1) this.center = null;
+    else {
+      const c = this.center || this.boundsCenter();
+      this.center = c;
+      this.place();
+      const after = this.toMm(px, py);
+      this.center = [c[0] + before[0] - after[0], c[1] + before[1] - after[1]];
+    }
+    this.place();
+  }
+
+  /** Back to the whole workspace (zoom 1). */
+  reset() {
+    this.zoom = 1;
+    this.center = null;
+    this.place();
+  }
+
+  wheel(e) {
+    e.preventDefault();
+    const [px, py] = this.event(e);
+    this.zoomAt(Math.exp(-e.deltaY * 0.0015), px, py);
+  }
+
+  /** The smallest spacing (mm) between waypoints a click can place at this zoom: closer, the
+   * click grabs the waypoint there (its hit radius, HIT_PX). */
+  get minSpacingMm() {
+    return HIT_PX / this.scale;
+  }
+
+  boundsCenter() {
+    const { x0, x1, z0, z1 } = this.bounds;
+    return [(x0 + x1) / 2, (z0 + z1) / 2];
   }
 
   setWorkspace(ws) {
@@ -51,12 +95,21 @@ export class XZCanvas {
     this.c.width = Math.max(1, Math.round(r.width * dpr));
     this.c.height = Math.max(1, Math.round(r.height * dpr));
     this.dpr = dpr;
+    this.place();
+  }
+
+  /** The mm → px mapping for the canvas's size, the fit scale, the zoom and the centre. */
+  place() {
+    const r = this.c.getBoundingClientRect();
     const { x0, x1, z0, z1 } = this.bounds;
-    this.scale = Math.min(r.width / (x1 - x0), r.height / (z1 - z0)); // px per mm, both axes
-    this.ox = r.width / 2 - ((x0 + x1) / 2) * this.scale;
-    this.oy = r.height / 2 + ((z0 + z1) / 2) * this.scale;
-    this.layer = null; // the grid and workspace, drawn once per size
+    const fit = Math.min(r.width / (x1 - x0), r.height / (z1 - z0)); // px per mm, both axes
+    this.scale = fit * this.zoom;
+    const [cx, cz] = this.center || this.boundsCenter();
+    this.ox = r.width / 2 - cx * this.scale;
+    this.oy = r.height / 2 + cz * this.scale;
+    this.layer = null; // the grid and workspace, drawn once per size and view
     this.dirty = true;
+    this.cb?.view?.(this);
   }
 
   /** mm (x, z) → canvas px. @param {number[]} p @returns {[number, number]} */
@@ -67,10 +120,16 @@ export class XZCanvas {
     return [e.clientX - r.left, e.clientY - r.top];
   }
 
-  hit(px, py) {
-    for (let i = this.waypoints.length - 1; i >= 0; i--) {
-      const [wx, wy] = this.toPx(this.waypoints[i]);
-      if (Math.hypot(wx - px, wy - py) <= HIT_PX) return { kind: "wp", id: i };
+  /** What is under canvas px (px, py) of what ``tool`` acts on (the tool in use by default):
+   * the Waypoints tool's waypoints, the Obstacles tool's obstacles (a right-click with the
+   * Obstacles tool deleted a waypoint lying over the obstacle). */
+  hit(px, py, tool = this.tool) {
+    if (tool === "trajectory") {
+      for (let i = this.waypoints.length - 1; i >= 0; i--) {
+        const [wx, wy] = this.toPx(this.waypoints[i]);
+        if (Math.hypot(wx - px, wy - py) <= HIT_PX) return { kind: "wp", id: i };
+      }
+      return null;
     }
     for (const [id, ob] of Object.entries(this.obstacles)) {
       const [cx, cy] = this.toPx(ob.center_mm);
@@ -80,17 +139,26 @@ export class XZCanvas {
   }
 
   down(e) {
+    const [px, py] = this.event(e);
+    if (e.button === 1 || (e.button === 0 && e.shiftKey)) {
+      // pan (anyone may: it changes only this page's view)
+      e.preventDefault();
+      this.c.setPointerCapture(e.pointerId);
+      this.drag = { kind: "pan", at: [px, py], moved: false };
+      return;
+    }
     if (e.button !== 0) return;
     this.c.focus();
-    const [px, py] = this.event(e);
     if (!this.enabled) {
-      this.cb.refused?.();
+      // an observer pans its own view; a click (no drag) is refused with the reason
+      this.c.setPointerCapture(e.pointerId);
+      this.drag = { kind: "add-wp", from: this.toMm(px, py), moved: false, refused: true };
       return;
     }
     const h = this.hit(px, py);
     const p = this.toMm(px, py);
     this.c.setPointerCapture(e.pointerId);
-    if (h && (h.kind === "wp") === (this.tool === "trajectory")) {
+    if (h) {
       this.select(h);
       this.drag = { kind: h.kind === "wp" ? "move-wp" : "move-ob", id: h.id, from: p, moved: false };
     } else if (this.tool === "trajectory") {
@@ -106,6 +174,20 @@ export class XZCanvas {
     this.cb.cursor?.(p);
     const d = this.drag;
     if (!d) return;
+    if (d.kind === "pan" || (d.kind === "add-wp" && d.moved)) {
+      // a drag on empty canvas with the Waypoints tool pans (it added nothing before)
+      const at = d.at || this.toPx(d.from);
+      if (d.kind === "add-wp") {
+        d.kind = "pan";
+        d.at = at;
+      }
+      const c = this.center || this.boundsCenter();
+      this.center = [c[0] - (px - d.at[0]) / this.scale, c[1] + (py - d.at[1]) / this.scale];
+      d.at = [px, py];
+      d.moved = true;
+      this.place();
+      return;
+    }
     if (d.kind === "move-wp") {
       this.waypoints[d.id] = p;
       d.moved = true;
@@ -128,7 +210,9 @@ export class XZCanvas {
     if (!d) return;
     const [px, py] = this.event(e);
     const p = this.toMm(px, py);
-    if (d.kind === "add-wp" && !d.moved) {
+    if (d.kind === "add-wp" && !d.moved && d.refused) {
+      this.cb.refused?.();
+    } else if (d.kind === "add-wp" && !d.moved) {
       this.waypoints.push(p);
       this.select({ kind: "wp", id: this.waypoints.length - 1 });
       this.cb.draft?.(this.waypoints);
@@ -146,7 +230,8 @@ export class XZCanvas {
   context(e) {
     e.preventDefault();
     if (!this.enabled) return;
-    const h = this.hit(...this.event(e));
+    const [px, py] = this.event(e);
+    const h = this.hit(px, py);
     if (h) this.remove(h);
   }
 
@@ -221,13 +306,20 @@ export class XZCanvas {
     }
     this.line(this.applied, "rgba(200, 210, 225, 0.55)", 2);
     if (this.preview) this.previewLines(this.preview);
+    /** @type {number[][]} */
+    const labels = []; // the number labels placed so far (their boxes' centres, px)
     this.waypoints.forEach((p, i) => {
       const sel = this.selected && this.selected.kind === "wp" && this.selected.id === i;
       this.dot(p, sel ? 6 : 5, sel ? "#ffffff" : "#4cc9f0");
       const [x, y] = this.toPx(p);
+      // the first of eight places around the dot whose label clears the others' (they
+      // overlapped where waypoints lie close: "3 2 1" in one blur)
+      const spots = [[7, -6], [7, 14], [-15, -6], [-15, 14], [-4, -10], [-4, 20], [12, 4], [-20, 4]];
+      const [ox, oy] = spots.find(([dx, dy]) => labels.every(([lx, ly]) => Math.abs(lx - (x + dx)) > 11 || Math.abs(ly - (y + dy)) > 11)) || spots[0];
+      labels.push([x + ox, y + oy]);
       g.fillStyle = "#cfe8ff";
       g.font = "11px system-ui";
-      g.fillText(String(i + 1), x + 7, y - 6);
+      g.fillText(String(i + 1), x + ox, y + oy);
     });
     if (f) {
       this.line(f.model_xz, "#ff9a2e", 2);

@@ -52,6 +52,9 @@ export function refreshButtons(stateOverride) {
     tare: can && allows("tare"),
     home: can && allows("home"),
     straighten: can && allows("straighten"),
+    relax: can && allows("relax"),
+    "jog-minus": can && allows("jog"),
+    "jog-plus": can && allows("jog"),
     apply: can && allows("trajectory"),
     clear: can,
     "ob-apply": can,
@@ -63,6 +66,7 @@ export function refreshButtons(stateOverride) {
   for (const [id, on] of Object.entries(enable)) $(id).disabled = !on;
   // the fields go with their command: an observer cannot type into what it cannot send
   for (const id of ["gain", "vm", "eps"]) $(id).disabled = !enable["set-ctl"];
+  $("jog-step").disabled = !enable["jog-plus"];
   for (const id of ["speed", "kind"]) $(id).disabled = !can; // as the drawing itself
   document.querySelector(".cmd-label").classList.toggle("disabled", !enable["load-file"]);
   for (const b of all("[data-mode]")) {

@@ -195,6 +195,16 @@ for (const op of ["arm", "start", "pause", "reset"]) $(op).onclick = () => comma
 $("tare").onclick = () => command("calibration/tare");
 $("home").onclick = () => command("calibration/home");
 $("straighten").onclick = () => command("straighten");
+$("relax").onclick = () => command("relax");
+// the insertion jog: from where the stage is (telemetry), by the step, within the stage's range
+const jog = (sign) => {
+  const [lo, hi] = ui.workspace?.insertion_mm ?? [0, 100];
+  const at = ui.latest?.insertion_mm ?? 0;
+  const to = Math.min(Math.max(at + sign * Number($("jog-step").value || 0), lo), hi);
+  run(() => api.post("/jog", { insertion_mm: Math.round(to * 100) / 100 }));
+};
+$("jog-minus").onclick = () => jog(-1);
+$("jog-plus").onclick = () => jog(1);
 $("stop").onclick = stop;
 for (const b of all("[data-mode]")) b.onclick = () => setMode(b.dataset.mode);
 // Take control asks for the operator's name (shown with every event; remembered in the tab, or
@@ -344,7 +354,10 @@ async function init() {
   // ?view3d=0 or the page's toggle (remembered) turn the embedded viser view off. viser's
   // client comes through this port (/viser/) and connects to the bridged socket /viser/ws,
   // which has the API's checks (Origin, Host, the token); viser's own port is loopback only.
-  const url3d = ui3d.viser_path ? viserUrl(ui3d.viser_path) : null;
+  // this page's id in the view's socket: a replay shows in this page's 3-D view only (the hello
+  // gives the id; the view waits for it)
+  for (let i = 0; i < 50 && !ui.me; i++) await new Promise((r) => setTimeout(r, 100));
+  const url3d = ui3d.viser_path ? viserUrl(ui3d.viser_path, ui.me) : null;
   const query3d = new URLSearchParams(location.search).get("view3d");
   let show3d = query3d !== null ? query3d !== "0" : localStorage.getItem("tendril.view3d") !== "off";
   $("viser").addEventListener("load", () => throttle3d.attach(/** @type {HTMLIFrameElement} */ (document.getElementById("viser")).contentWindow));

@@ -22,7 +22,15 @@ canvas.cb = {
   moveObstacle: (id, ob) => moveObstacle(id, ob),
   deleteObstacle: (id) => deleteObstacle(id),
   select: (h) => showObstacleEditor(h),
+  // the view's zoom and the closest two waypoints can be placed at it (closer, a click grabs
+  // the one there): zoom in to place them closer
+  view: (c) => {
+    $("zoom").textContent = `${c.zoom.toFixed(1)}× · ≥ ${c.minSpacingMm.toFixed(1)} mm`;
+    $("zoom").title = `zoom ${c.zoom.toFixed(1)}×: waypoints can be placed ${c.minSpacingMm.toFixed(1)} mm apart or more (closer, a click grabs the one there: zoom in to place them closer) · wheel: zoom about the cursor · drag on empty canvas (Waypoints), Shift-drag or the middle button: pan`;
+    $("fit").disabled = c.zoom === 1;
+  },
 };
+$("fit").onclick = () => canvas.reset();
 
 const trajectoryBody = () => pathBody(canvas.waypoints, $("kind").value, $("speed").value);
 
@@ -48,30 +56,61 @@ async function preview() {
   else drawMsg(res.error, "error");
 }
 
+// Apply's testbed preview as it goes (GET /api/trajectory/check, polled while Apply waits):
+// how much of the run it has simulated, and Cancel (DELETE: nothing is applied)
+let checkTimer = null;
+const bar = /** @type {HTMLProgressElement} */ (document.getElementById("apply-progress"));
+function watchCheck(on) {
+  clearInterval(checkTimer);
+  $("apply-check").hidden = !on;
+  if (!on) return;
+  bar.value = 0;
+  $("apply-progress-text").textContent = "";
+  checkTimer = setInterval(async () => {
+    const c = await api.get("/trajectory/check").catch(() => null);
+    if (!c || !c.active) return;
+    bar.value = c.of_s > 0 ? c.done_s / c.of_s : 0;
+    $("apply-progress-text").textContent = `${c.what}: ${c.done_s.toFixed(1)} of ${c.of_s.toFixed(1)} s simulated (${c.elapsed_s.toFixed(1)} s)${c.cancelling ? " · cancelling…" : ""}`;
+  }, 250);
+}
+$("apply-cancel").onclick = () => run(() => api.del("/trajectory/check"), drawMsg);
+
 async function applyPath() {
   if (canvas.waypoints.length < 2) return drawMsg("draw at least two waypoints first", "error");
   const seq = requests.next();
+  const body = trajectoryBody();
+  const key = JSON.stringify(body);
+  // the answer belongs to the path sent: drawn on it however late it comes (a preview asked
+  // for meanwhile does not silence it), unless the draft has changed since
+  const same = () => JSON.stringify(trajectoryBody()) === key;
   showRefusal(null); // the next Apply: the last refusal is answered by this one
-  // Apply runs the path once on the testbed's friction model (1–3 s): say so while it does
   drawMsg("checking the run on the testbed's friction model…");
+  watchCheck(true);
   const res = await run(async () => {
     try {
-      return await api.put("/trajectory", trajectoryBody());
+      return await api.put("/trajectory", body);
     } catch (e) {
       // refused where along the path: draw it red from there, as a failed preview is
       const failS = e?.data?.fail_s_mm;
-      if (requests.isNewest(seq) && failS != null && canvas.preview) {
+      if (same() && failS != null && canvas.preview) {
         canvas.preview = { ...canvas.preview, ok: false, fail_s_mm: failS };
         canvas.dirty = true;
       }
       throw e;
+    } finally {
+      watchCheck(false);
     }
   }, (text) => {
-    if (!requests.isNewest(seq)) return;
-    drawMsg(text, "error");
-    showRefusal("apply", text);
+    showRefusal("apply", same() ? text : `${text} (the path as it was when Apply was pressed)`);
+    if (requests.isNewest(seq) || same()) drawMsg(text, "error");
   });
-  if (!res || !requests.isNewest(seq)) return;
+  if (!res) return;
+  if (!same() && !requests.isNewest(seq)) {
+    // applied, but the draft has moved on: the canvas shows the applied path from the plan
+    syncPlan(true);
+    refreshButtons();
+    return drawMsg("the path as it was when Apply was pressed is applied (the draft has changed since)", "ok");
+  }
   canvas.applied = canvas.preview?.points_mm ?? canvas.waypoints.slice();
   refreshButtons(); // Arm is possible now
   const pred = res.data.predicted_max_error_mm;
@@ -127,6 +166,7 @@ $("refusal-close").onclick = () => showRefusal(null);
 export async function syncPlan(force = false, revert = false) {
   const [traj, obs] = await Promise.all([api.get("/trajectory").catch(() => null), api.get("/obstacles").catch(() => null)]);
   if (!traj || !obs) return;
+  if (ui.replay) return; // the canvas shows the replayed session's plan (replay.js); its exit syncs
   if (!canvas.drag) canvas.obstacles = structuredClone(obs.obstacles);
   canvas.environment = obs.environment || [];
   const editing = $("obstacle-edit").dataset.id;

@@ -1,6 +1,6 @@
 // @ts-check
-// The readouts under the run controls: insertion, bends and the top tension against their
-// ranges, as bars (written at the status bar's rate, only what changed).
+// The readouts under the run controls: insertion, bends and every tendon's tension against
+// their ranges, as bars (written at the status bar's rate, only what changed).
 
 import { $, setClass, setText } from "./dom.js";
 
@@ -55,14 +55,18 @@ export function renderReadouts(m, ws) {
     const text = b == null ? "—" : `${b.toFixed(1)}°${meas != null ? ` (FBG ${meas.toFixed(1)}°)` : ""} / ±${maxB}°`;
     setMeter(`bend${i}`, `θ${i + 1}`, b, -maxB, maxB, text, { mark: meas, lims: [-maxB, maxB] });
   }
+  // every tendon: commanded (the bar; the measured one when nothing is commanded) and measured
+  // (the marker), against the limit, with its segment
   const maxT = ws.max_tension_N;
   const T = m.tension_N || m.tension_feedback_N || [];
   const Tfb = m.tension_feedback_N || [];
-  const top = T.length ? Math.max(...T) : null;
-  const k = top == null ? -1 : T.indexOf(top);
-  setMeter("tension", "tension", top, 0, maxT * 1.05,
-    top == null ? "—" : `max ${top.toFixed(1)} N (T${k + 1}${Tfb[k] != null && m.tension_N ? `, measured ${Tfb[k].toFixed(1)}` : ""}) / ${maxT} N`,
-    { lims: [maxT], mark: m.tension_N && Tfb[k] != null ? Tfb[k] : null });
+  const segs = ws.tendon_segments || [];
+  for (let k = 0; k < Math.max(T.length, segs.length); k++) {
+    const cmd = T[k] ?? null;
+    const meas = m.tension_N ? Tfb[k] ?? null : null;
+    const text = cmd == null ? "—" : `${cmd.toFixed(1)}${meas != null ? ` (meas. ${meas.toFixed(1)})` : ""} / ${maxT} N`;
+    setMeter(`tension${k}`, `T${k + 1}${segs[k] ? ` · s${segs[k]}` : ""}`, cmd, 0, maxT * 1.05, text, { lims: [maxT], mark: meas });
+  }
   // the tip-force estimate's magnitude against the interlock's bound; CONTACT while the
   // estimate's alarm is up (and where: the tip, or along the shaft)
   const fa = m.tip_force_axial_N, fl = m.tip_force_lateral_N;

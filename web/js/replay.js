@@ -26,10 +26,10 @@ export function startReplay(rep) {
   s.max = String(rep.frames.length - 1);
   s.value = s.max;
   scrubMarks(rep);
-  if (rep.plan) {
-    canvas.obstacles = structuredClone(rep.plan.obstacles || {});
-    canvas.applied = rep.plan.trajectory ? rep.plan.trajectory.waypoints_mm : null;
-  }
+  // the session's own obstacles and path, none if it had none (not today's: syncPlan leaves
+  // the canvas alone while a replay is shown)
+  canvas.obstacles = structuredClone(rep.plan?.obstacles || {});
+  canvas.applied = rep.plan?.trajectory ? rep.plan.trajectory.waypoints_mm : null;
   refreshButtons();
   seek(rep.frames.length - 1);
 }

@@ -61,7 +61,7 @@
  * @property {number} [duration_s] the run's whole duration (path + dwells)
  * @property {number} [ramp_mm_to_go] armed, before the run: the set-points' largest distance to the start pose
  * @property {boolean} [paused] armed after a pause (the run resumes at t_run_s)
- * @property {"ramp" | "ready" | "paused" | "dwell" | "path" | "done" | "straighten"} [phase] armed: ramping to the start pose, at it, or paused; running: in a dwell or on the path; done
+ * @property {"ramp" | "ready" | "paused" | "dwell" | "path" | "done" | "straighten" | "relax" | "jog"} [phase] armed: ramping to the start pose, at it, or paused; running: in a dwell or on the path; done
  * @property {number[]} [reference_mm]
  * @property {number[]} [tip_mm]
  * @property {number[]} [error_mm]
