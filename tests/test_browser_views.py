@@ -243,7 +243,7 @@ def test_13c_every_tendons_tension_relax_and_the_insertion_jog(served: Any, oper
     p.wait_state("idle", 10)
 
 
-def _apply_timed(p: Any, waypoints: list[list[float]], speed: float) -> tuple[float, str]:
+def _apply_timed(p: Any, waypoints: Any, speed: float) -> tuple[float, str]:
     """Draw ``waypoints`` at ``speed``, press Apply; the wall time (s) to the page's answer
     (applied or refused) and the answer."""
     p.page.click("[data-tool=trajectory]")
@@ -275,7 +275,7 @@ def test_13d_apply_answers_quickly_shows_its_progress_cancels_and_draws_a_late_r
     if p.js("window.tendril.ui.controller !== window.tendril.ui.me"):
         p.take_control()
     p.wait_state("idle", 10)
-    paths = [
+    paths: list[tuple[list[list[float]], float]] = [
         ([[0, 160], [-12, 168], [-25, 165]], 5.0),
         ([[0, 160], [12, 166], [24, 167], [36, 163]], 1.5),  # 27 s
         ([[0, 160], [-10, 166], [-20, 168], [-30, 166]], 1.5),  # 23 s
@@ -313,8 +313,8 @@ def test_13d_apply_answers_quickly_shows_its_progress_cancels_and_draws_a_late_r
     assert api(served, "/trajectory")["trajectory"] == before  # nothing applied
     # a refusal answered after a newer preview request: still drawn red on its path
     p.page.click("#clear")
-    for x, z in JOLTING:
-        p.click_mm(x, z)
+    for xj, zj in JOLTING:
+        p.click_mm(xj, zj)
     p.page.fill("#speed", "3")
     p.page.dispatch_event("#speed", "change")
     p.page.wait_for_function("window.tendril.canvas.preview?.ok === true", timeout=20_000)
