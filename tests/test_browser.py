@@ -481,3 +481,55 @@ def test_09_replay_scrubs_plots_canvas_and_3d_view(served: Any, operator: Any) -
     p.shot("09-replay")
     p.page.click("#replay-exit")
     p.page.locator("#replay-bar").wait_for(state="hidden")
+
+
+def test_09b_a_replay_takes_over_only_its_own_pages_3d_view(served: Any, browser: Any) -> None:
+    """Issue 29's item 5: one page's replay showed in everyone's 3-D view ("REPLAY t = 14.16
+    s" on a live page). Two pages with the 3-D view on: while A replays, A's view follows the
+    frames it seeks (an early one, a late one: the backbone moves), and B's stays as it was
+    (live, idle: nothing moves); A back to live shows what B shows."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    a = Page(browser, served.url, size=(1280, 800), query="?view3d_suspend=0")
+    b = Page(browser, served.url, size=(1280, 800), query="?view3d_suspend=0")
+    try:
+        for p in (a, b):
+            p.page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=30_000)
+        a.page.wait_for_timeout(4000)  # the scene loaded and drawn in both
+
+        def shot(p: Any) -> Any:
+            png = p.page.locator("#viser").screenshot()
+            return np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=float)
+
+        def diff(x: Any, y: Any) -> float:
+            assert x.shape == y.shape, (x.shape, y.shape)
+            return float(np.mean(np.abs(x - y)))
+
+        b0 = shot(b)
+        a.page.locator("#sessions tbody tr").first.locator("button.replay").click()
+        a.page.locator("#replay-bar").wait_for(state="visible")
+        n = int(a.page.locator("#scrub").get_attribute("max"))
+        seen = []
+        for frac in (0.03, 0.97):
+            a.page.locator("#scrub").evaluate(
+                "(el, v) => { el.value = v; el.dispatchEvent(new Event('input')); }", int(n * frac)
+            )
+            a.page.wait_for_timeout(3000)  # the scene's rate, and a few of each view's frames
+            seen.append((shot(a), shot(b)))
+        a.shot("09b-replay-page")
+        b.shot("09b-live-page")
+        (a1, b1), (a2, b2) = seen
+        moved_a = diff(a1, a2)  # A follows its replay
+        moved_b = max(diff(b0, b1), diff(b1, b2))  # B stays live
+        assert moved_a > 0.3 and moved_a > 4 * moved_b, (moved_a, moved_b)
+        a.page.click("#replay-exit")
+        a.page.locator("#replay-bar").wait_for(state="hidden")
+        a.page.wait_for_timeout(3000)
+        back = diff(shot(a), shot(b))  # live again: as B's
+        assert back < moved_a / 3, (back, moved_a)
+    finally:
+        a.close()
+        b.close()

@@ -252,7 +252,12 @@ def _apply_timed(p: Any, waypoints: Any, speed: float) -> tuple[float, str]:
         p.click_mm(x, z)
     p.page.fill("#speed", str(speed))
     p.page.dispatch_event("#speed", "change")
-    p.page.wait_for_function("window.tendril.canvas.preview !== null", timeout=20_000)
+    # the preview of this path at this speed shown (as an operator sees it before Apply)
+    p.page.wait_for_function(
+        "(v) => document.querySelector('#draw-msg').textContent.includes(`at ${v} mm/s`)",
+        arg=str(speed),
+        timeout=20_000,
+    )
     t0 = time.perf_counter()
     p.page.click("#apply")
     p.page.wait_for_function(

@@ -41,8 +41,8 @@ export class Sessions {
       run.className = "run";
       const r = s.run_summary;
       if (r) {
-        const pred = r.predicted_max_error_mm == null ? "" : ` (pred ${r.predicted_max_error_mm.toFixed(2)})`;
-        const err = r.max_error_mm == null ? "—" : `${r.mean_error_mm.toFixed(2)} / ${r.max_error_mm.toFixed(2)} mm${pred}`;
+        const pred = r.predicted_max_error_mm == null ? "" : ` (pred. ${r.predicted_max_error_mm.toFixed(2)})`;
+        const err = r.max_error_mm == null ? "—" : `${r.mean_error_mm.toFixed(2)}/${r.max_error_mm.toFixed(2)} mm${pred}`;
         run.textContent = `${err} · ${r.duration_s.toFixed(1)} s${r.alarm_count ? ` · ${r.alarm_count} alarm${r.alarm_count > 1 ? "s" : ""}` : ""}`;
         const near = Object.entries(r.closest_mm || {}).map(([k, d]) => `${k} ${d.toFixed(1)} mm`).join(", ");
         run.title = `${r.end} (${r.mode}): tracking error mean / max${pred ? " (Apply's predicted max)" : ""}${near ? `\nclosest approach: ${near}` : ""}${r.alarms.length ? `\nalarms:\n${r.alarms.join("\n")}` : ""}`;
