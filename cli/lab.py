@@ -225,6 +225,12 @@ def cmd_bench_steering(args: argparse.Namespace) -> int:
         f"  preview: |predicted − run| max error p95 {fmt(res['preview_max_error_diff_mm_p95'])} "
         f"mm, {fmt(res['preview_ms_p95'])} ms p95"
     )
+    print(
+        f"  testbed preview: {fmt(res['testbed_preview_x_real_time_p50'])}× real time p50 "
+        f"({fmt(res['testbed_preview_x_real_time_p5'])}× p5); "
+        f"{fmt(res['testbed_preview_ms_p95_upto_30s'])} ms p95 for the "
+        f"{res['testbed_preview_paths_upto_30s']} paths up to 30 s"
+    )
     for why, count in res["rejected_reasons"].items():
         print(f"  rejected: {count} × {why}")
     return 0

@@ -156,6 +156,7 @@ def bench_steering(
             row["preview_ms"] = 1000.0 * (time.perf_counter() - t0) - testbed_ms
             if pvs.testbed is not None:
                 row["testbed_preview_ms"] = testbed_ms
+                row["duration_s"] = sc.path.duration_s
             if (failed := pvs.failed) is not None:
                 code = failed.code or "invalid"
                 text = (failed.error or "").removeprefix("trajectory: ")
@@ -187,6 +188,11 @@ def summarize_steering(
     mdiff = np.array([abs(r["model_preview_max_error_mm"] - r["max_error_mm"]) for r in ran])
     pms = np.array([r["preview_ms"] for r in rows if "preview_ms" in r])
     tms = np.array([r["testbed_preview_ms"] for r in rows if "testbed_preview_ms" in r])
+    timed = [r for r in rows if "testbed_preview_ms" in r and "duration_s" in r]
+    # the testbed preview against real time (its baseline: the run it predicts takes the path's
+    # duration), and its wall time for the paths up to 30 s (issue 29: ≤ 1 s at p95)
+    speed = np.array([1000.0 * r["duration_s"] / max(r["testbed_preview_ms"], 1e-9) for r in timed])
+    short = np.array([r["testbed_preview_ms"] for r in timed if r["duration_s"] <= 30.0])
 
     def pct(a: np.ndarray, p: float) -> float | None:
         return float(np.percentile(a, p)) if a.size else None
@@ -206,6 +212,10 @@ def summarize_steering(
         # the preview Apply decides by is the testbed's (when on); the model's alone, to compare
         "model_preview_max_error_diff_mm_p95": pct(mdiff, 95),
         "testbed_preview_ms_p95": pct(tms, 95),
+        "testbed_preview_ms_p95_upto_30s": pct(short, 95),
+        "testbed_preview_paths_upto_30s": int(short.size),
+        "testbed_preview_x_real_time_p50": pct(speed, 50),
+        "testbed_preview_x_real_time_p5": pct(speed, 5),
         "runs": [
             {
                 "scenario": r["scenario"]["name"],

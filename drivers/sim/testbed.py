@@ -188,7 +188,7 @@ class SimTestbed:
 
     # -- physics -------------------------------------------------------------------------------
 
-    def _march(self, T_motor: Array, keep: bool = False) -> tuple[Array, Array, Array]:
+    def _march(self, T_motor: Array, keep: bool = False) -> tuple[Array, Any, Any]:
         """Tension profile and curvature base → tip for motor-side tensions: (pull-in per tendon
         implied by them, curvature per interval (n_int, 2), tension at each termination).
         ``keep``: also keep Σ tension through each interval (``_tsum``: the shaft's compression)."""
@@ -215,8 +215,9 @@ class SimTestbed:
         self._march_profile = profile
         if keep:
             self._tsum = tsum
-        kappa = np.array(kap)
-        return self._pull_in(bend, stretch, T_mot), kappa, np.array(T)
+        # the curvatures and the tip tensions as lists: arrays are made only of the answer's
+        # (the solve marches ~5 times a tick and reads the pull-ins alone)
+        return self._pull_in(bend, stretch, T_mot), kap, T
 
     def _march_intervals(
         self,
@@ -368,7 +369,7 @@ class SimTestbed:
             f = np.minimum(T, g)
         else:
             f, g = phi(T)
-        norm = float(np.max(np.abs(f)))
+        norm = float(np.abs(f).max())
         Jg = self._Jg
         for _ in range(50):
             if norm < self.tol_mm:  # mm of pull-in (10 nm by default)
@@ -395,7 +396,7 @@ class SimTestbed:
             while True:
                 T_new = T + lam * step
                 f_new, g_new = phi(T_new)
-                n_new = float(np.max(np.abs(f_new)))
+                n_new = float(np.abs(f_new).max())
                 if not fresh and n_new > 0.2 * norm:
                     break  # the old Jacobian does not contract well: take a fresh one
                 if n_new < (1 - 1e-4 * lam) * norm or lam < 1e-4:
@@ -419,7 +420,7 @@ class SimTestbed:
         # the next solve's first point: valid while nothing but the commands changes (a
         # distributed march does not read the Dahl state; the loaded solver marches its own)
         self._start = (T.copy(), pull) if self.distributed else None
-        return self._shape(kappa, T, T_tip)
+        return self._shape(np.array(kappa), T, np.array(T_tip))
 
     def _solve_loaded(self) -> TrueShape:
         """The equilibrium under the external loads (drivers/sim/loaded.py)."""
