@@ -86,6 +86,8 @@ def create_app(settings: ServeSettings, manip: Any = None, devices: Any = None) 
             ),
         )
         app.state.console = console
+        if worker is not None:
+            worker.warm(console.manip)
 
         def push(ev: Event) -> None:
             msg = json_text({"type": "event", **ev})

@@ -25,11 +25,13 @@ from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
+import numpy as np
+
 from core.obstacles import Obstacle
 from core.params import Manipulator
 from core.planner import JointPlan
 from core.preview import TestbedOracle, TestbedPreview
-from core.trajectory import TimedPath
+from core.trajectory import TimedPath, timed_path
 
 __all__ = ["ProcessOracle"]
 
@@ -154,6 +156,17 @@ class ProcessOracle:
                 progress(float(self._progress.value), of_s)
             if cancelled is not None and cancelled():
                 self._cancel.set()  # the worker raises PreviewCancelled at its next check
+
+    def warm(self, manip: Manipulator) -> None:
+        """A first preview, of a 1 mm path, in the background: what the first Apply would
+        build otherwise (the manipulator's planner, models and tables, in the worker)."""
+        L = float(manip.length_mm)
+        path = timed_path(
+            "polyline", np.array([[0.0, 0.0, L], [0.0, 0.0, L + 1.0]]), 1.0, (0.1, 0.1)
+        )
+        assert self._pool is not None
+        args: _Args = (manip, path, 0.0, (), "cl", None)
+        self._pool.submit(_run, self.oracle, args, None)
 
     def close(self) -> None:
         """Stop the worker (a preview under way is cancelled)."""

@@ -182,10 +182,14 @@ def test_05_closed_loop_run_updates_the_error_plot(served: Any, operator: Any) -
     p.page.wait_for_function("document.querySelector('#draw-msg').textContent.includes('K 30')")
     assert httpx.get(served.url + "/api/controller").json()["gain_per_s"] == 30
     p.page.click("[data-mode=cl]")
+    p.click_mm(-40, 150)  # a draft waypoint, not applied
+    assert p.js("window.tendril.canvas.waypoints.length") == 4
     p.page.click("#arm")
     p.wait_state("armed")
-    # armed: the run's path is on the canvas; the refused draft and its refusal are gone
+    # armed: the run's path is on the canvas; the stale draft and the refusal are gone (issue
+    # 29's item 7: a refused path's message and draft stayed while another path ran)
     p.page.wait_for_function("document.querySelector('#refusal').hidden === true")
+    p.page.wait_for_function("window.tendril.canvas.waypoints.length === 3", timeout=5000)
     p.page.wait_for_function("document.querySelector('#rec').classList.contains('on')")
     p.page.click("#start")
     p.wait_state("running", 40)
@@ -201,6 +205,17 @@ def test_05_closed_loop_run_updates_the_error_plot(served: Any, operator: Any) -
     # telemetry's is measured by `tendril bench page`, not here)
     assert n1 > n0 + 240 and d1 > d0 + 40, (n0, n1, d0, d1)
     assert p.page.locator(live).inner_text() != size0  # the recording's size, live
+    # every plot's y axis has a value scale (issue 29's item 8: the tracking error's had one
+    # tick, "0"): two round ticks at least, labelled, distinct, in order
+    scales = p.js(
+        """Object.fromEntries(Object.entries(window.tendril.plots).filter(([, q]) => q?.u)
+            .map(([k, q]) => [k, [q.u.axes[1]._splits, q.u.axes[1]._values]]))"""
+    )
+    assert "error" in scales and len(scales) >= 6, scales.keys()
+    for name, (splits, labels) in scales.items():
+        assert len(splits) >= 2 and len(labels) == len(splits), (name, splits, labels)
+        values = [float(v) for v in labels]
+        assert values == sorted(values) and len(set(labels)) == len(labels), (name, labels)
     err = p.js(
         """(() => { const v = window.tendril.plots.error.ring.view();
             const n = v[0].length, t1 = v[0][n - 1];

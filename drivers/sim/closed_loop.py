@@ -46,10 +46,11 @@ _CANCEL_EVERY = 50
 
 #: the testbed preview's step, in the loop's periods (where the gain allows it), and its
 #: tension solve's tolerance (mm of pull-in; the runs' is 1e-8: a prediction to within 1 mm
-#: needs no more, and it saves a fifth of the solve's iterations). Measured on the first 40
-#: accepted drawn paths of `tendril bench steering` (seed 0, 22 December 2026; 21.5 s long at
-#: the median): the predicted max error within 0.13 mm of the 1-period, 1e-8 preview's at p95
-#: (0.15 mm at most), every accept/refuse decision the same, at 33.6× real time against 13.5×
+#: needs no more), each solve started from the last two answers' extrapolation. Measured on the
+#: first 40 accepted drawn paths of `tendril bench steering` (seed 0, 22 December 2026; 21.5 s
+#: long at the median): the predicted max error within 0.13 mm of the 1-period, 1e-8, unstarted
+#: preview's at p95 (0.15 mm at most), every accept/refuse decision the same, at 41× real time
+#: against 14× (the median path)
 PREVIEW_STEP_TICKS = 2
 PREVIEW_SOLVE_TOL_MM: float | None = 1e-5
 
@@ -92,8 +93,9 @@ def track(
     told the run time so far and the whole (s) as often."""
     dt = 1.0 / manip.control.rate_hz
     sim = SimTestbed(manip, seed=seed, loads=loads)
-    if solve_tol_mm is not None:
+    if solve_tol_mm is not None:  # the preview's looser solve, from an extrapolated start
         sim.tol_mm = solve_tol_mm
+        sim.extrapolate = True
     sensor = LoopSensor(manip, planar=True)  # the loop's sense phase
     estimator = TipForceEstimator(manip) if force else None
     if estimator is not None:

@@ -166,6 +166,10 @@ class SimTestbed:
         #: the tension solve's tolerance on each tendon's pull-in, mm (10 nm: the runs'; the
         #: testbed preview takes a looser one, drivers/sim/closed_loop.py)
         self.tol_mm = 1e-8
+        #: start each solve from the last two answers' extrapolation (the testbed preview's;
+        #: the runs start from the last answer, as they always did)
+        self.extrapolate = False
+        self._T_before: Array | None = None
         self._start: tuple[Array, Array] | None = None
         self.set_loads(loads, solve=False)
         self.shape = self._solve()
@@ -351,6 +355,11 @@ class SimTestbed:
         if self._loaded is not None:
             return self._solve_loaded()
         T = self._T_motor.copy()
+        if self.extrapolate and self._T_before is not None:
+            # the preview's: start from the last two answers' line (the solution moves smoothly
+            # from tick to tick: one Newton step fewer, to its looser tolerance)
+            T = np.maximum(2.0 * T - self._T_before, 0.0)
+        self._T_before = self._T_motor
         # the march of the point last evaluated (its inputs and all it gives): the solve's end
         # takes it instead of marching its answer again, and the next tick's solve starts from
         # it (exact: with the guides' profile it left, a distributed march of the same tensions
