@@ -19,12 +19,18 @@ function meter(key, label) {
   const val = document.createElement("span");
   val.className = "val";
   box.append(k, bar, val);
-  return (meters[key] = { bar, val, parts: bar.children });
+  return (meters[key] = { bar, val, parts: bar.children, shown: "" });
 }
 // a value (and a second marker, e.g. the measured bend) on [lo, hi]; ``lims`` drawn red; the bar
 // turns yellow within 10 % of a limit and red beyond it
 function setMeter(key, label, v, lo, hi, text, { mark = null, lims = [], from = 0 } = {}) {
   const m = meters[key] ?? meter(key, label);
+  // nothing that shows changed (the bar to a thousandth of its range, the text): no style
+  // writes (each invalidates the region's paint, and the readouts are redrawn 5–8 times a second)
+  const q = (x) => (x == null ? "" : Math.round((1000 * (x - lo)) / (hi - lo)));
+  const shown = `${q(v)}|${q(mark)}|${lims.map(q).join(",")}|${q(from)}|${text}`;
+  if (m.shown === shown) return;
+  m.shown = shown;
   const pct = (x) => `${(100 * (Math.min(Math.max(x, lo), hi) - lo)) / (hi - lo)}%`;
   const [zero, fill, mk, l1, l2] = m.parts;
   zero.style.left = pct(from);
