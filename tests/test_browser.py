@@ -164,6 +164,10 @@ def test_04_rejected_input_is_explained_not_silent(served: Any, operator: Any) -
     assert kept.startswith("apply refused:") and "mm away" in kept, kept
     box = p.page.locator("#refusal-text").evaluate("(el) => [el.scrollHeight, el.clientHeight]")
     assert box[0] <= box[1] + 1, box  # nothing hidden
+    # over the canvas, as wide as it (it once sat beside it, one letter wide)
+    over, xz = (p.page.locator(s).bounding_box() for s in ("#refusal", "#xz"))
+    assert over["width"] > 0.8 * xz["width"] and xz["x"] <= over["x"] < xz["x"] + 20, (over, xz)
+    assert over["y"] > xz["y"] and over["y"] + over["height"] <= xz["y"] + xz["height"], (over, xz)
     ev = p.page.locator("#events li", has_text="apply: waypoint 4 at (-40, 20) mm")
     ev.first.wait_for(state="attached", timeout=5000)
     assert "refused" in ev.first.inner_text()
