@@ -19,6 +19,7 @@ import logging
 import multiprocessing as mp
 import os
 import threading
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
@@ -45,10 +46,20 @@ _progress: Any = None
 _cancel: Any = None
 
 
-def _init(progress: Any, cancel: Any) -> None:
+def _init(progress: Any, cancel: Any, parent: int) -> None:
     global _progress, _cancel
     _progress, _cancel = progress, cancel
     _onto_the_loops_cpu()
+    threading.Thread(target=_orphaned, args=(parent,), daemon=True).start()
+
+
+def _orphaned(parent: int) -> None:
+    """End this worker once the console that started it (``parent``, its pid) is gone (killed,
+    not closed: its pool never told us; maybe before this worker got here): the worker is then
+    a child of another process."""
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(0)
 
 
 def _onto_the_loops_cpu() -> None:
@@ -109,7 +120,7 @@ class ProcessOracle:
             max_workers=1,
             mp_context=self._ctx,
             initializer=_init,
-            initargs=(self._progress, self._cancel),
+            initargs=(self._progress, self._cancel, os.getpid()),
         )
         self._pool.submit(_ready, self.oracle)
 

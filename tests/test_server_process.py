@@ -212,3 +212,52 @@ def test_a_spring_in_an_uploaded_scenario_is_felt_stops_the_run_and_is_recorded(
         assert arrows and max(a.shaft_length + a.head_length for a in arrows) > 0.01  # m
     finally:
         srv.close()
+
+
+_ORACLE_HOST = """
+import sys, time
+from drivers.sim.closed_loop import testbed_preview
+from server.preview_worker import ProcessOracle
+if __name__ == "__main__":
+    po = ProcessOracle(testbed_preview)
+    t0 = time.monotonic()
+    while not po._pool._processes and time.monotonic() - t0 < 30:
+        time.sleep(0.05)
+    print(*po._pool._processes, flush=True)
+    time.sleep(600)
+"""
+
+
+def test_a_killed_console_leaves_no_preview_worker(tmp_path: Path) -> None:
+    """Apply's preview worker (server/preview_worker.py) ends when the console that started it
+    is killed (kill -9: its pool never closes): it was left behind, one per killed console."""
+    host = tmp_path / "host.py"
+    host.write_text(_ORACLE_HOST)
+    root = Path(__file__).resolve().parent.parent
+    proc = subprocess.Popen(
+        [sys.executable, str(host)],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=root,
+        env={**os.environ, "PYTHONPATH": str(root)},
+    )
+    try:
+        assert proc.stdout is not None
+        (worker,) = (int(p) for p in proc.stdout.readline().split())
+        os.kill(worker, 0)  # alive
+        proc.kill()
+        proc.wait(10)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 10:
+            try:
+                os.kill(worker, 0)
+            except ProcessLookupError:
+                break
+            with open(f"/proc/{worker}/stat") as f:  # a zombie is gone too
+                if f.read().split(") ")[1].startswith("Z"):
+                    break
+            time.sleep(0.2)
+        else:
+            raise AssertionError(f"the preview worker {worker} outlived its console")
+    finally:
+        proc.kill()
