@@ -5,12 +5,13 @@ ramp against the obstacles, and the tare's admission of a sample window (docs/ar
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from core.obstacles import Obstacle, critical_point_xz, obstacle_name
+from core.obstacles import CriticalPoint, Obstacle, critical_point_xz, obstacle_name
 from core.params import ControlSettings, FBGLayout, Manipulator
 from core.reduced import ReducedModel
 from core.trajectory import TimedPath
@@ -150,26 +151,22 @@ def refuse_sweeping_ramp(
     approximation, which is not the measured curve, reads it so) may arm when the ramp
     takes it away: refused is a ramp that comes closer than the clearance *and* closer
     than where it starts (by more than ``_RAMP_SLACK_MM``)."""
-    Zb = measured_xz
-    bends = model.bends_from_xz(Zb, s_nodes_mm)
-    q1_now = float(Zb[0].imag)
-    clearance = clearance_mm
-    start_mm = math.inf
-    for f in np.linspace(0.0, 1.0, 21):
+    bends = model.bends_from_xz(measured_xz, s_nodes_mm)
+    q1_now = float(measured_xz[0].imag)
+
+    def ramp_at(f: float) -> tuple[np.ndarray, np.ndarray]:
         q = np.array([q1_now + f * (start_insertion_mm - q1_now)] + [(1.0 - f) * b for b in bends])
-        Z = model.planar_xz(q)
-        cp = critical_point_xz(Z, model.s_joints, obstacles, 0.0)
-        if cp is None:
-            continue
-        if f == 0.0:
-            start_mm = cp.distance_mm
-        if cp.distance_mm < min(clearance, start_mm - _RAMP_SLACK_MM):
-            raise Refused(
-                f"{what} would sweep the backbone through obstacle "
-                f"{obstacle_name(obstacles, cp)} ({-cp.distance_mm:.1f} mm deep, {100 * f:.0f} % "
-                "of the way): move the obstacle first",
-                refusal=Refusal.COLLISION,
-            )
+        return model.planar_xz(q), model.s_joints
+
+    hit = _sweep_hit(ramp_at, obstacles, clearance_mm)
+    if hit is not None:
+        cp, f = hit
+        raise Refused(
+            f"{what} would sweep the backbone through obstacle "
+            f"{obstacle_name(obstacles, cp)} ({-cp.distance_mm:.1f} mm deep, {100 * f:.0f} % "
+            "of the way): move the obstacle first",
+            refusal=Refusal.COLLISION,
+        )
 
 
 def refuse_pushing_jog(
@@ -184,21 +181,41 @@ def refuse_pushing_jog(
     refused as :func:`refuse_sweeping_ramp` refuses (closer than the clearance and than where
     it starts)."""
     q1_now = float(measured_xz[0].imag)
+
+    def jog_at(f: float) -> tuple[np.ndarray, np.ndarray]:
+        return measured_xz + 1j * f * (to_insertion_mm - q1_now), s_nodes_mm
+
+    hit = _sweep_hit(jog_at, obstacles, clearance_mm)
+    if hit is not None:
+        cp, f = hit
+        raise Refused(
+            f"the jog to {to_insertion_mm:g} mm would push the backbone into obstacle "
+            f"{obstacle_name(obstacles, cp)} ({-cp.distance_mm:.1f} mm deep, {100 * f:.0f} % "
+            "of the way): move the obstacle first, or jog less",
+            refusal=Refusal.COLLISION,
+        )
+
+
+def _sweep_hit(
+    backbone_at: Callable[[float], tuple[np.ndarray, np.ndarray]],
+    obstacles: tuple[Obstacle, ...],
+    clearance_mm: float,
+) -> tuple[CriticalPoint, float] | None:
+    """The first of 21 points of a sweep (``backbone_at(f)``, f from 0 to 1: the backbone
+    there, x + i z, mm, and its nodes' arc lengths) that comes closer to an obstacle than the
+    clearance *and* than where the sweep starts (by more than ``_RAMP_SLACK_MM``): its critical
+    point and f; None when no point does."""
     start_mm = math.inf
     for f in np.linspace(0.0, 1.0, 21):
-        Z = measured_xz + 1j * f * (to_insertion_mm - q1_now)
-        cp = critical_point_xz(Z, s_nodes_mm, obstacles, 0.0)
+        Z, s_mm = backbone_at(float(f))
+        cp = critical_point_xz(Z, s_mm, obstacles, 0.0)
         if cp is None:
             continue
         if f == 0.0:
             start_mm = cp.distance_mm
         if cp.distance_mm < min(clearance_mm, start_mm - _RAMP_SLACK_MM):
-            raise Refused(
-                f"the jog to {to_insertion_mm:g} mm would push the backbone into obstacle "
-                f"{obstacle_name(obstacles, cp)} ({-cp.distance_mm:.1f} mm deep, {100 * f:.0f} % "
-                "of the way): move the obstacle first, or jog less",
-                refusal=Refusal.COLLISION,
-            )
+            return cp, float(f)
+    return None
 
 
 def interlock(

@@ -336,14 +336,18 @@ class RealtimeLoop:
                 self.obstacles,
                 self.manip.control.min_clearance_mm,
             )
-        self.dev.tendons.enable()
-        self.dev.stage.enable()
-        # the ramp to the start pose starts where the drives stand
-        self.pull_in_mm = self.dev.tendons.positions_mm()
-        self.insertion_mm = float(self.dev.stage.positions_mm()[0])
+        self._hold_where_they_stand()  # the ramp to the start pose starts there
         self.last_heartbeat_ns = self.now_ns
         self.ctl = None
         self._go(LoopState.ARMED)
+
+    def _hold_where_they_stand(self) -> None:
+        """The drives enabled, their set-points where they stand (no jump at enable): the start
+        of Arm's ramp, a straightening, a Relax from idle and a jog."""
+        self.dev.tendons.enable()
+        self.dev.stage.enable()
+        self.pull_in_mm = self.dev.tendons.positions_mm()
+        self.insertion_mm = float(self.dev.stage.positions_mm()[0])
 
     def _start_pose(self) -> tuple[np.ndarray, float]:
         """The straight start pose's tendon pull-ins (computed once per tendon model: the arm
@@ -475,10 +479,7 @@ class RealtimeLoop:
             raise Refused(
                 "no FBG shape yet (straighten drives the bends it reads)", refusal=Refusal.NO_FBG
             )
-        self.dev.tendons.enable()
-        self.dev.stage.enable()
-        self.pull_in_mm = self.dev.tendons.positions_mm()
-        self.insertion_mm = float(self.dev.stage.positions_mm()[0])
+        self._hold_where_they_stand()
         q_cmd = self._tendon_model.planar_bends_for_pull_in(self.pull_in_mm)
         self._straight = _Straightening(q_cmd, self.now_ns)
         self.ctl = None
@@ -500,10 +501,7 @@ class RealtimeLoop:
             )
         pull, _ = self._start_pose()
         if self.state == LoopState.IDLE:
-            self.dev.tendons.enable()
-            self.dev.stage.enable()
-            self.pull_in_mm = self.dev.tendons.positions_mm()
-            self.insertion_mm = float(self.dev.stage.positions_mm()[0])
+            self._hold_where_they_stand()
             self._manual = _Manual("relax", pull.copy(), self.insertion_mm, True)
             self.ctl = None
             self._go(LoopState.ARMED)
@@ -529,10 +527,7 @@ class RealtimeLoop:
                 self.obstacles,
                 self.manip.control.min_clearance_mm,
             )
-        self.dev.tendons.enable()
-        self.dev.stage.enable()
-        self.pull_in_mm = self.dev.tendons.positions_mm()
-        self.insertion_mm = float(self.dev.stage.positions_mm()[0])
+        self._hold_where_they_stand()
         self._manual = _Manual("jog", self.pull_in_mm.copy(), q1, True)
         self.ctl = None
         self._go(LoopState.ARMED)
