@@ -248,6 +248,12 @@ def _loop_cli(args: argparse.Namespace) -> int:
     return bench_loop.cmd_bench_loop(args)
 
 
+def _apply_cli(args: argparse.Namespace) -> int:
+    from lab import bench_apply
+
+    return bench_apply.cmd_bench_apply(args)
+
+
 def _alarms_cli(args: argparse.Namespace) -> int:
     from lab import bench_alarms
 
@@ -303,6 +309,14 @@ def add_commands(sub: Any) -> None:
     bl.add_argument("--config", metavar="FILE")
     bl.add_argument("--json", action="store_true")
     bl.set_defaults(func=_loop_cli)
+    bap = be_sub.add_parser(
+        "apply", help="Apply's testbed preview with the console running, against it alone"
+    )
+    bap.add_argument("--paths", type=int, default=10, help="drawn paths applied")
+    bap.add_argument("--seed", type=int, default=0)
+    bap.add_argument("--max-s", type=float, default=30.0, help="the paths' longest run time, s")
+    bap.add_argument("--json", action="store_true")
+    bap.set_defaults(func=_apply_cli)
     ba = be_sub.add_parser(
         "alarms", help="tip-force false alarms in free space on the served console, busy machine"
     )

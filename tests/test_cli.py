@@ -289,6 +289,22 @@ def test_bench_control_json() -> None:
     assert out["baseline_p50_ms"] > 0
 
 
+def test_bench_apply_times_the_served_consoles_previews_against_them_alone() -> None:
+    """`tendril bench apply`: drawn paths applied to a served console, each preview's time
+    from Apply's own answer, against the same previews alone (the baseline, in the run)."""
+    out = json.loads(run("bench", "apply", "--paths", "2", "--max-s", "15", "--json").stdout)
+    assert out["paths"] == 2 and len(out["rows"]) == 2
+    for row in out["rows"]:
+        assert 0 < row["duration_s"] <= 15.0
+        assert 0 < row["preview_ms"] <= row["apply_wall_ms"] + 1.0  # inside Apply's time
+        assert row["alone_ms"] > 0
+    assert out["x_real_time_console_p5"] <= out["x_real_time_console_p50"]
+    assert out["x_real_time_alone_p50"] > 1.0 and out["x_real_time_console_p50"] > 1.0
+    assert out["loop_overruns"] >= 0
+    p = run("bench", "apply", "--paths", "0", check=False)
+    assert p.returncode == 2 and "--paths: must be within 1 … 200, got 0" in p.stderr
+
+
 def test_bench_steering_worst_is_a_scenario_file_experiment_runs(tmp_path: Path) -> None:
     """The README: `worst` is "the scenario file of the worst run, to reproduce it". Saved alone
     it was refused (`max_error_mm: unknown field`); now `tendril experiment` runs it."""

@@ -258,3 +258,33 @@ def test_the_testbed_preview_is_a_setting_true_or_false() -> None:
     with pytest.raises(ParameterError, match="must be true or false") as e:
         manipulator_from_config({"control": {"preview_on_testbed": "no"}})
     assert e.value.field == "control.preview_on_testbed"
+
+
+def test_the_compiled_tension_solve_is_the_python_one(manip: Manipulator) -> None:
+    """The testbed preview's compiled solve (drivers/sim/tension_kernel.py) against this
+    module's Python solve, tick by tick on the same commands, at the preview's tolerance: out
+    to 40° and back (friction reversing), then a tendon paid out until it goes slack (the
+    complementarity's rows). The same shape, to rounding."""
+    from drivers.sim.tension_kernel import lumped_solve
+
+    tm = TendonModel(manip)
+    fast, ref = SimTestbed(manip), SimTestbed(manip)
+    for s in (fast, ref):
+        s.tol_mm, s.extrapolate = 1e-5, True
+    fast.kernel = lumped_solve(fast)
+    bends = list(np.linspace(0, 40, 41)) + list(np.linspace(40, -10, 51))
+    commands = [tm.for_bends(np.radians([b, 0.7 * b])).pull_in_mm for b in bends]
+    slack = commands[-1].copy()
+    for _ in range(30):
+        slack[1] -= 0.2  # paid out: tendon 2 runs slack on the way
+        commands.append(slack.copy())
+    saw_slack = False
+    for k, u in enumerate(commands):
+        a, b = fast.apply(u, 5.0, 0.01 * k), ref.apply(u, 5.0, 0.01 * k)
+        # the same arithmetic but the 4 × 4 linear solve's (measured: 1e-11 mm, 2e-12 N)
+        assert np.max(np.abs(a.points_mm - b.points_mm)) < 1e-8, k  # mm
+        assert np.max(np.abs(a.tension_motor_N - b.tension_motor_N)) < 1e-8, k  # N
+        assert np.allclose(a.station_axial_ue, b.station_axial_ue, atol=1e-6), k  # µε
+        saw_slack |= bool(b.tension_motor_N[1] == 0.0)
+        assert (a.tension_motor_N == 0.0).tolist() == (b.tension_motor_N == 0.0).tolist()
+    assert saw_slack and not fast.unconverged and fast.worst_misfit_mm < 1e-4

@@ -18,7 +18,7 @@ from core.planner import PlanError, planner_for
 from core.preview import preview_run
 from core.reduced import ReducedModel
 from core.scenario import _check_points, check_feasible, scenario_from_dict
-from drivers.sim.closed_loop import testbed_preview
+from drivers.sim.closed_loop import preview_step_ticks, testbed_preview
 from lab.experiment import run_scenario
 
 
@@ -236,6 +236,31 @@ def test_the_testbed_preview_passes_a_path_the_run_tracks(manip: Manipulator) ->
     run = run_scenario(manip, sc, "cl", seed=1).metrics()
     assert tp.ok and tp.error is None and not tp.collided
     assert abs(tp.max_error_mm - run["max_error_mm"]) < 0.5
+
+
+def test_the_testbed_previews_step_is_20_ms_as_the_gain_allows() -> None:
+    """The preview's step in loop periods: 20 ms (2 at 100 Hz, 20 at 1 kHz), never so many
+    that K·Δt > 1 (the loop's discrete gain), never below one period."""
+    assert preview_step_ticks(100.0, 50.0) == 2  # the defaults
+    assert preview_step_ticks(1000.0, 50.0) == 20
+    assert preview_step_ticks(1000.0, 80.0) == 12  # 13 × 1 ms × 80/s = 1.04 > 1
+    assert preview_step_ticks(100.0, 100.0) == 1
+    assert preview_step_ticks(20.0, 10.0) == 1  # 20 ms is less than the 50 ms period
+
+
+def test_the_testbed_preview_predicts_a_1_khz_run(manip: Manipulator) -> None:
+    """At 1 kHz the preview steps 20 periods at a time (it took every one: 10× the ticks of
+    100 Hz): the run at the loop's own 1 kHz is what it must still predict."""
+    from dataclasses import replace
+
+    fast = replace(manip, control=replace(manip.control, rate_hz=1000.0))
+    sc = _scenario(fast, [[0, 165], [20, 166], [35, 158]], q1=5.0)
+    pv = preview_run(fast, sc.path, sc.insertion_mm)
+    tp = testbed_preview(fast, sc.path, sc.insertion_mm, plan=pv.plan)
+    assert tp.step_ms == pytest.approx(20.0)
+    run = run_scenario(fast, sc, "cl", seed=1).metrics()
+    assert tp.ok and abs(tp.max_error_mm - run["max_error_mm"]) < 0.5
+    assert abs(tp.mean_error_mm - run["mean_error_mm"]) < 0.2
 
 
 def test_a_path_the_plant_needs_too_much_tension_for_is_held_at_the_limit_and_refused(

@@ -36,22 +36,24 @@ from core.planner import JointPlan, bend_reversal
 from core.preview import PreviewCancelled, TestbedPreview
 from core.so3 import Array
 from core.trajectory import TimedPath
+from drivers.sim.tension_kernel import lumped_solve
 from drivers.sim.testbed import SimTestbed, TrueShape
 
-__all__ = ["Tick", "testbed_preview", "track"]
+__all__ = ["Tick", "preview_step_ticks", "testbed_preview", "track"]
 
 
 #: how often (ticks) a preview asks whether it was cancelled
 _CANCEL_EVERY = 50
 
-#: the testbed preview's step, in the loop's periods (where the gain allows it), and its
-#: tension solve's tolerance (mm of pull-in; the runs' is 1e-8: a prediction to within 1 mm
-#: needs no more), each solve started from the last two answers' extrapolation. Measured on the
-#: first 40 accepted drawn paths of `tendril bench steering` (seed 0, 22 December 2026; 21.5 s
-#: long at the median): the predicted max error within 0.13 mm of the 1-period, 1e-8, unstarted
-#: preview's at p95 (0.15 mm at most), every accept/refuse decision the same, at 41× real time
-#: against 14× (the median path)
-PREVIEW_STEP_TICKS = 2
+#: the testbed preview's step (s; a whole number of the loop's periods, at most 1/K: K·Δt ≤ 1)
+#: and its tension solve's tolerance (mm of pull-in; the runs' is 1e-8: a prediction to within
+#: 1 mm needs no more), each solve started from the last two answers' extrapolation, by the
+#: compiled solve (drivers/sim/tension_kernel.py). Measured on the first 40 accepted drawn paths
+#: of `tendril bench steering` (seed 0, 22 December 2026): 20 ms (2 periods at 100 Hz) against
+#: the loop's 10 ms, the predicted max error within 0.13 mm at p95, every accept/refuse decision
+#: the same; at 1 kHz (20 periods, 12 paths, 25 December) the predictions within 0.10 mm of the
+#: 1 kHz runs at p95 (docs/measurements.md, "Apply's testbed preview, faster")
+PREVIEW_STEP_S = 0.02
 PREVIEW_SOLVE_TOL_MM: float | None = 1e-5
 
 
@@ -96,6 +98,7 @@ def track(
     if solve_tol_mm is not None:  # the preview's looser solve, from an extrapolated start
         sim.tol_mm = solve_tol_mm
         sim.extrapolate = True
+        sim.kernel = lumped_solve(sim)  # compiled (drivers/sim/tension_kernel.py)
     sensor = LoopSensor(manip, planar=True)  # the loop's sense phase
     estimator = TipForceEstimator(manip) if force else None
     if estimator is not None:
@@ -164,10 +167,10 @@ def testbed_preview(
     t0 = time.perf_counter()
     bound = manip.control.preview_max_error_mm if max_error_mm is None else max_error_mm
     ctl = manip.control
-    # a coarser step than the loop's, where the gain allows it (K·Δt ≤ 1): half the ticks for
-    # half the time; its predictions against the runs at the loop's own rate are `tendril bench
-    # steering`'s (|testbed preview − run| max p95), the step is in the answer (step_ms)
-    k = PREVIEW_STEP_TICKS if ctl.gain_per_s * PREVIEW_STEP_TICKS <= ctl.rate_hz else 1
+    # a coarser step than the loop's, as the gain allows it (K·Δt ≤ 1): half the ticks at
+    # 100 Hz, a twentieth at 1 kHz; its predictions against the runs at the loop's own rate are
+    # `tendril bench steering`'s (|testbed preview − run| max p95), the step is in the answer
+    k = preview_step_ticks(ctl.rate_hz, ctl.gain_per_s)
     quiet = dataclasses.replace(
         manip,
         sim=dataclasses.replace(manip.sim, fbg_noise_ue=0.0, fbg_bias_ue=0.0),
@@ -230,6 +233,13 @@ def testbed_preview(
             f"control.preview_max_error_mm){_friction_advice(plan, s_at_max)}"
         )
     return out
+
+
+def preview_step_ticks(rate_hz: float, gain_per_s: float) -> int:
+    """The testbed preview's step in the loop's periods: ``PREVIEW_STEP_S`` rounded to whole
+    periods, at most as many as keep K·Δt ≤ 1 (the loop's discrete gain, eq. 16), at least 1."""
+    most = math.floor(rate_hz / gain_per_s + 1e-9)
+    return max(1, min(round(PREVIEW_STEP_S * rate_hz), most))
 
 
 def _friction_advice(plan: JointPlan | None, s_mm: float) -> str:

@@ -48,6 +48,7 @@ from core.params import Manipulator
 from core.so3 import Array
 from core.tendons import TendonModel, dahl_slip, guide_bounds_mm
 from drivers.sim.loaded import LoadedSolver
+from drivers.sim.tension_kernel import LumpedSolve
 
 __all__ = ["SimTestbed", "TrueShape"]
 
@@ -142,7 +143,7 @@ class SimTestbed:
         self.station_sub = np.minimum(
             np.searchsorted(self._sub_s, self.stations_mm, side="right") - 1, self._sub_h.size - 1
         )
-        self._tsum: list[float] = []
+        self._tsum: list[float] | Array = []
         self.t_s = 0.0
         self.rng = np.random.default_rng(seed)
         g = manip.fbg.grating_count
@@ -171,6 +172,9 @@ class SimTestbed:
         self.extrapolate = False
         self._T_before: Array | None = None
         self._start: tuple[Array, Array] | None = None
+        #: the compiled tension solve (drivers/sim/tension_kernel.py; the testbed preview's:
+        #: lumped friction, free space); None: this module's Python solve, as the runs take
+        self.kernel: LumpedSolve | None = None
         self.set_loads(loads, solve=False)
         self.shape = self._solve()
 
@@ -360,6 +364,10 @@ class SimTestbed:
             # from tick to tick: one Newton step fewer, to its looser tolerance)
             T = np.maximum(2.0 * T - self._T_before, 0.0)
         self._T_before = self._T_motor
+        if self.kernel is not None and not self.distributed:
+            shape = self._solve_compiled(T)
+            if shape is not None:
+                return shape
         # the march of the point last evaluated (its inputs and all it gives): the solve's end
         # takes it instead of marching its answer again, and the next tick's solve starts from
         # it (exact: with the guides' profile it left, a distributed march of the same tensions
@@ -430,6 +438,21 @@ class SimTestbed:
         # distributed march does not read the Dahl state; the loaded solver marches its own)
         self._start = (T.copy(), pull) if self.distributed else None
         return self._shape(np.array(kappa), T, np.array(T_tip))
+
+    def _solve_compiled(self, T: Array) -> TrueShape | None:
+        """:meth:`_solve` by the compiled kernel from ``T``; None when a fresh Jacobian was
+        singular (the Python solve takes that tick: its least-squares step)."""
+        assert self.kernel is not None
+        out = self.kernel(T, self.u, self.z, self._Jg, self.tol_mm)
+        if out is None:
+            return None
+        T, self._Jg, norm, kappa, T_tip, tsum = out
+        self.unconverged = norm >= max(1e-6, 10.0 * self.tol_mm)
+        self.worst_misfit_mm = max(self.worst_misfit_mm, norm)
+        self._T_motor = T
+        self._tsum = tsum
+        self._start = None
+        return self._shape(kappa, T, T_tip)
 
     def _solve_loaded(self) -> TrueShape:
         """The equilibrium under the external loads (drivers/sim/loaded.py)."""
