@@ -168,6 +168,14 @@ def test_13b_the_canvas_zooms_pans_and_its_tools_act_on_what_they_name(
         [cx, cy],
     )
     p.page.mouse.move(cx, cy)
+    # the pointer's position, whole, over the canvas (in the tool row it was cut to "x -2…")
+    p.page.wait_for_function("document.querySelector('#cursor').textContent.endsWith(' mm')")
+    xy = p.page.locator("#cursor")
+    x_mm, z_mm = (float(v) for v in xy.inner_text().removesuffix(" mm").split()[1::2])
+    assert abs(x_mm - under[0]) < 0.05 and abs(z_mm - under[1]) < 0.05  # the mm under it
+    box, canvas_box = xy.bounding_box(), p.page.locator("#xz").bounding_box()
+    assert box and canvas_box and box["x"] >= canvas_box["x"] and box["y"] >= canvas_box["y"]
+    assert p.js("(e => e.scrollWidth <= e.clientWidth)(document.querySelector('#cursor'))")
     for _ in range(6):
         p.page.mouse.wheel(0, -300)
     p.page.wait_for_function("window.tendril.canvas.zoom > 3")

@@ -32,6 +32,7 @@ export class XZCanvas {
     new ResizeObserver(() => this.resize()).observe(canvas);
     canvas.addEventListener("pointerdown", (e) => this.down(e));
     canvas.addEventListener("pointermove", (e) => this.move(e));
+    canvas.addEventListener("pointerleave", () => this.cb.cursor?.(null));
     canvas.addEventListener("pointerup", (e) => this.up(e));
     canvas.addEventListener("contextmenu", (e) => this.context(e));
     canvas.addEventListener("keydown", (e) => this.key(e));

@@ -4,7 +4,7 @@
 // themselves (Arm, Start, …, Stop) go through ``command`` and ``stop``.
 
 import { $, all, setClass, setText } from "./dom.js";
-import { PHASES, renderReadouts } from "./readouts.js";
+import { PHASES } from "./readouts.js";
 import { canvas } from "./sheet.js";
 import { api, iControl, run, showRefusal, ui } from "./state.js";
 
@@ -111,8 +111,6 @@ export function renderStatus() {
     const runs = ["armed", "running", "done", "stopped"].includes(m.state);
     const phase = PHASES[m.phase] ?? "";
     setText($("progress"), dur && runs ? `${(m.t_run_s || 0).toFixed(1)} / ${dur.toFixed(1)} s${phase ? ` · ${phase}` : ""}` : "—");
-    // the replayed frame's while replaying (the status bar itself stays live)
-    renderReadouts(ui.replay ? ui.replay.frames[ui.replay.index] : m, ui.workspace);
   }
   setText(
     $("controller"),

@@ -8,7 +8,8 @@ import { plots } from "./liveplots.js";
 import { pickRegion, schedule } from "./schedule.js";
 import { playStep } from "./replay.js";
 import { canvas } from "./sheet.js";
-import { stats } from "./state.js";
+import { renderReadouts } from "./readouts.js";
+import { stats, ui } from "./state.js";
 import { throttle3d } from "./view3d.js";
 
 // One region of the page per animation frame. A software-rendered page (no GPU)
@@ -30,7 +31,14 @@ const REGIONS = {
   plots: { period: 1000 / PLOT_HZ, floor: 1000 / 15, dirty: () => Object.values(plots).some((p) => p?.dirty), draw: drawPlots, ...at0 },
   canvas: { period: 1000 / 30, floor: 1000 / 10, dirty: () => canvas.dirty, draw: drawCanvas, ...at0 },
   status: { period: 125, floor: 1000 / 6, dirty: () => true, draw: drawStatus, ...at0 }, // 5 Hz promised: a margin
+  // the readouts (bars under the run controls) in frames of their own: drawn with the status
+  // bar, the two made one damage rectangle from the top of the screen to the readouts' bottom
+  // (a third of the page, the plots' tops in it) 8 times a second
+  readouts: { period: 200, floor: 1000 / 3, dirty: () => readoutsFrame() !== readoutsShown, draw: drawReadouts, ...at0 },
 };
+// what the readouts show: the replayed frame while replaying (the status bar itself stays live)
+const readoutsFrame = () => (ui.replay ? ui.replay.frames[ui.replay.index] : ui.latest);
+let readoutsShown = null;
 let lastRate = performance.now(), lastLabels = 0, telem0 = 0, frames = 0, frames0 = 0;
 function render(now) {
   frames++;
@@ -66,6 +74,13 @@ function drawStatus(now) {
   refreshButtons();
   $("rec").classList.toggle("dim", Math.floor(now / 600) % 2 === 1);
   renderStatus();
+  return true;
+}
+/** @returns {boolean} */
+function drawReadouts() {
+  if (!ui.workspace) return false; // their ranges come with it
+  readoutsShown = readoutsFrame();
+  if (readoutsShown) renderReadouts(readoutsShown, ui.workspace);
   return true;
 }
 // each region's redraws a second, the page's frames and telemetry (shown above the plots; read

@@ -11,7 +11,8 @@ import { api, drawMsg, iControl, run, showRefusal, ui } from "./state.js";
 let previewTimer = null;
 // what the canvas's gestures do (the plan's: previews, obstacles)
 canvas.cb = {
-  cursor: ([x, z]) => ($("cursor").textContent = `x ${x.toFixed(1)}  z ${z.toFixed(1)} mm`),
+  // the pointer's position over the canvas (null: it left)
+  cursor: (p) => ($("cursor").textContent = p ? `x ${p[0].toFixed(1)}  z ${p[1].toFixed(1)} mm` : ""),
   refused: () => drawMsg(whyNot() || "drawing is disabled", "error"),
   message: (text, bad) => drawMsg(text, bad ? "error" : ""),
   draft: () => {
