@@ -6,8 +6,9 @@ algorithm step for step: the march of the tension profile from the motors to the
 capstan ratio exp(−µβz) past each guide, curvature M/EI per guide interval; eqs. (26)–(33) with
 the testbed's friction), each tendon's pull-in implied by it, and the semismooth Newton solve of
 min(T, pull(T) − u) = 0 with a finite-difference Jacobian kept from tick to tick (chord steps),
-backtracking. Compiled with numba: the march and the Newton step's small linear algebra cost
-~47 % of a testbed preview in Python (many tiny numpy calls a tick).
+backtracking. Compiled with numba: in Python it took ~130 µs of the preview's ~420 µs tick
+(many tiny numpy calls), compiled ~15 µs (docs/measurements.md, "Apply's testbed preview,
+faster": the preview 1.25× faster, measured with the two alternated in one process).
 
 The runs keep the Python solve (their figures, Table II and ``tendril bench steering``, stay bit
 for bit); the preview, which already takes a looser tolerance (1e-5 mm of pull-in), takes this
