@@ -418,6 +418,18 @@ def test_07b_a_run_completes_holds_its_pose_and_closes_its_session(
     assert abs(tip1[0] - tip0[0]) < 0.3 and abs(tip1[1] - tip0[1]) < 0.3  # the pose is held
     sessions = httpx.get(served.url + "/api/sessions").json()
     assert sessions[0]["exit_status"] == "completed" and not sessions[0]["active"], sessions[0]
+    # the sessions table fits its panel at 1280 px (it scrolled sideways, the uids cut, once
+    # the run column came), every row's uid and its three actions in view
+    row = p.page.locator(f"#sessions tr[data-uid='{sessions[0]['uid']}']")
+    row.wait_for()
+    fits = "(e => e.scrollWidth <= e.clientWidth + 1)(document.querySelector('#tab-sessions'))"
+    assert p.js(fits)
+    assert row.locator("td.uid").inner_text().replace("\n", "") == sessions[0]["uid"]
+    panel = p.page.locator("#tab-sessions").bounding_box()
+    for b in row.locator("button").all():
+        box = b.bounding_box()
+        assert panel and box and box["x"] + box["width"] <= panel["x"] + panel["width"] + 1
+        assert b.get_attribute("title")  # an icon says what it does
     p.shot("07b-completed")
     p.page.click("#reset")
     p.wait_state("idle", 10)

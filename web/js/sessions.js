@@ -32,7 +32,10 @@ export class Sessions {
       tr.dataset.uid = s.uid;
       tr.className = s.active ? "active" : "";
       const name = tr.insertCell();
-      name.textContent = s.uid;
+      name.className = "uid";
+      // the uid (20261225T125101-f2bc88) breaks after its date and before its suffix: the table
+      // fits its panel at 1280 px, and nothing of it is scrolled out of sight
+      name.append(...s.uid.split(/(?<=T)|(?=-)/).flatMap((part, i) => (i ? [document.createElement("wbr"), part] : [part])));
       name.title = `operator ${s.operator}\nstarted ${s.start_time}\nstopped ${s.stop_time || "—"}\n${s.reason || ""}`;
       const st = tr.insertCell();
       st.textContent = s.active ? "● recording" : s.exit_status || "";
@@ -50,9 +53,9 @@ export class Sessions {
       tr.insertCell().textContent = size(s.size_bytes);
       const act = tr.insertCell();
       act.append(
-        this.button("Download", "download", () => this.api.download(`/sessions/${s.uid}/download`, s.file)),
-        this.button("Replay", "replay", () => this.replay(s.uid), s.active),
-        this.button("Delete", "delete", () => this.remove(s.uid), s.active || !this.hooks.canDelete()),
+        this.button("⤓", "download", () => this.api.download(`/sessions/${s.uid}/download`, s.file), false, "download the recording (MCAP)"),
+        this.button("▶", "replay", () => this.replay(s.uid), s.active, "replay it in this page"),
+        this.button("✕", "delete", () => this.remove(s.uid), s.active || !this.hooks.canDelete(), "delete the recording"),
       );
     }
   }
@@ -76,10 +79,12 @@ export class Sessions {
     }
   }
 
-  button(label, cls, fn, disabled = false) {
+  button(label, cls, fn, disabled = false, what = "") {
     const b = document.createElement("button");
     b.textContent = label;
-    b.className = cls;
+    b.className = `${cls} icon`;
+    b.title = what;
+    b.setAttribute("aria-label", what);
     b.disabled = disabled;
     b.onclick = () => fn().catch((e) => this.hooks.error(e.message));
     return b;
