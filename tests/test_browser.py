@@ -183,7 +183,12 @@ def test_05_closed_loop_run_updates_the_error_plot(served: Any, operator: Any) -
     p = operator
     p.page.fill("#gain", "30")  # the paper's unit gain lags 5 mm at 5 mm/s; K = 30 as Case I
     p.page.click("#set-ctl")
-    p.page.wait_for_function("document.querySelector('#draw-msg').textContent.includes('K 30')")
+    # the draft's prediction is made again with the new K, the confirmation kept in front of it
+    # (a preview asked for before the Set once answered after it and hid the confirmation)
+    p.page.wait_for_function(
+        "(() => { const t = document.querySelector('#draw-msg').textContent;"
+        " return t.startsWith('controller set: K 30') && t.includes('Apply to send'); })()"
+    )
     assert httpx.get(served.url + "/api/controller").json()["gain_per_s"] == 30
     p.page.click("[data-mode=cl]")
     p.click_mm(-40, 150)  # a draft waypoint, not applied
@@ -539,6 +544,23 @@ def test_09b_a_replay_takes_over_only_its_own_pages_3d_view(served: Any, browser
             assert x.shape == y.shape, (x.shape, y.shape)
             return float(np.mean(np.abs(x - y)))
 
+        # the view's socket carries the page's id, and follows it when it changes (a hello later
+        # than the view's load on a busy machine, a failed resume: the view stayed live while
+        # its page replayed, CI of 25 December). A's socket dropped, its identity forgotten:
+        old = a.js("window.tendril.ui.me")
+        assert a.js("document.querySelector('#viser').dataset.page") == old
+        a.js("sessionStorage.removeItem('tendril.identity'); window.tendril.link.ws.close()")
+        a.page.wait_for_function(
+            "(old) => window.tendril.ui.me && window.tendril.ui.me !== old", arg=old
+        )
+        new = a.js("window.tendril.ui.me")
+        a.page.wait_for_function(
+            "(id) => { const f = document.querySelector('#viser');"
+            " return f.src.includes(encodeURIComponent('page=' + id)) && f.dataset.page === id; }",
+            arg=new,
+        )
+        a.page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=30_000)
+        a.page.wait_for_timeout(4000)  # the view loaded again and drawn
         b0 = shot(b)
         a.page.locator("#sessions tbody tr").first.locator("button.replay").click()
         a.page.locator("#replay-bar").wait_for(state="visible")
@@ -549,6 +571,11 @@ def test_09b_a_replay_takes_over_only_its_own_pages_3d_view(served: Any, browser
                 "(el, v) => { el.value = v; el.dispatchEvent(new Event('input')); }", int(n * frac)
             )
             a.page.wait_for_timeout(3000)  # the scene's rate, and a few of each view's frames
+            # on a busy machine the late frame may take longer to reach A's view: up to 20 s
+            for _ in range(8):
+                if not seen or diff(seen[0][0], shot(a)) > 0.3:
+                    break
+                a.page.wait_for_timeout(2500)
             seen.append((shot(a), shot(b)))
         a.shot("09b-replay-page")
         b.shot("09b-live-page")

@@ -9,10 +9,10 @@ import { command, refreshButtons, renderStatus, setMode, stop } from "./controls
 import { $, all, setClass, setText } from "./dom.js";
 import { startFrames } from "./frames.js";
 import { makeShapePlots, plots, pushFrame } from "./liveplots.js";
-import { syncPlan } from "./plan.js";
+import { controllerChanged, syncPlan } from "./plan.js";
 import { exitReplay, sessions, startReplay } from "./replay.js";
 import { canvas } from "./sheet.js";
-import { api, drawMsg, iControl, operatorNameKnown, raise, run, showSummary, stats, toast, toastOk, ui, utcTime } from "./state.js";
+import { api, drawMsg, iControl, operatorNameKnown, raise, run, showSummary, stats, toast, ui, utcTime } from "./state.js";
 import { throttle3d } from "./view3d.js";
 
 // for tests and scripts: the page's parts and a mm → client-pixel mapping of the canvas
@@ -73,6 +73,22 @@ function adopt(m) {
   refreshButtons();
   renderStatus();
 }
+// The 3-D view's socket carries this page's id (a replay shows in this page's view only): loaded
+// with the id the page has then, and loaded again when the page's id changes (the hello came
+// after the view was loaded, on a busy machine; a resume that failed gave a new one), else the
+// view would stay live while the page replays.
+let viserPath = null;
+function load3d() {
+  const frame = /** @type {HTMLIFrameElement} */ (document.getElementById("viser"));
+  if (!viserPath) return;
+  frame.hidden = false;
+  frame.dataset.page = ui.me || "";
+  frame.src = viserUrl(viserPath, ui.me);
+}
+function follow3d() {
+  const frame = $("viser");
+  if (frame.getAttribute("src") && ui.me && frame.dataset.page !== ui.me) load3d();
+}
 const link = new Link({
   hello: (m) => {
     const old = JSON.parse(sessionStorage.getItem(IDENTITY) || "null");
@@ -81,6 +97,7 @@ const link = new Link({
       ui.resuming = old;
       link.send({ type: "resume", client_id: old.client_id, secret: old.secret });
     } else {
+      follow3d();
       backfill();
     }
   },
@@ -88,6 +105,7 @@ const link = new Link({
     ui.resuming = null;
     ui.heldBeforeDrop = false;
     adopt(m);
+    follow3d();
     backfill();
   },
   telemetry: onTelemetry,
@@ -120,6 +138,7 @@ const link = new Link({
       if (ui.heldBeforeDrop) raise("warning", `control lost: the connection dropped and ${ui.resuming.client_id} could not be resumed (${m.error})`);
       ui.resuming = null;
       ui.heldBeforeDrop = false;
+      follow3d();
       backfill();
       return;
     }
@@ -269,7 +288,7 @@ $("set-ctl").onclick = () =>
       avoidance_distance_mm: Number($("eps").value),
     });
     await loadController();
-    toastOk(`controller set: K ${$("gain").value} 1/s, v_m ${$("vm").value} mm/s, ε ${$("eps").value} mm`);
+    controllerChanged(`controller set: K ${$("gain").value} 1/s, v_m ${$("vm").value} mm/s, ε ${$("eps").value} mm`);
   });
 $("save").onclick = () =>
   run(async () => {
@@ -356,8 +375,10 @@ async function init() {
   // which has the API's checks (Origin, Host, the token); viser's own port is loopback only.
   // this page's id in the view's socket: a replay shows in this page's 3-D view only (the hello
   // gives the id; the view waits for it)
-  for (let i = 0; i < 50 && !ui.me; i++) await new Promise((r) => setTimeout(r, 100));
-  const url3d = ui3d.viser_path ? viserUrl(ui3d.viser_path, ui.me) : null;
+  // (and the resume of this tab's old id, if it asked: the id the view keeps)
+  for (let i = 0; i < 50 && (!ui.me || ui.resuming); i++) await new Promise((r) => setTimeout(r, 100));
+  viserPath = ui3d.viser_path;
+  const has3d = !!viserPath;
   const query3d = new URLSearchParams(location.search).get("view3d");
   let show3d = query3d !== null ? query3d !== "0" : localStorage.getItem("tendril.view3d") !== "off";
   $("viser").addEventListener("load", () => throttle3d.attach(/** @type {HTMLIFrameElement} */ (document.getElementById("viser")).contentWindow));
@@ -366,15 +387,15 @@ async function init() {
       if (!show3d) throttle3d.resume(null); // hidden: no longer paused either
       else return;
     }
-    $("viser").hidden = !(url3d && show3d);
-    if (url3d && show3d) {
-      if (!$("viser").getAttribute("src")) $("viser").src = url3d;
+    $("viser").hidden = !(has3d && show3d);
+    if (has3d && show3d) {
+      if (!$("viser").getAttribute("src")) load3d();
     } else {
       $("viser").removeAttribute("src");
     }
-    $("no3d").hidden = !!(url3d && show3d);
-    $("no3d").textContent = !url3d ? "The 3-D view is off (the server runs without viser)." : "The 3-D view is hidden.";
-    $("toggle3d").hidden = !url3d;
+    $("no3d").hidden = !!(has3d && show3d);
+    $("no3d").textContent = !has3d ? "The 3-D view is off (the server runs without viser)." : "The 3-D view is hidden.";
+    $("toggle3d").hidden = !has3d;
     $("toggle3d").textContent = show3d ? "Hide 3-D" : "Show 3-D";
   };
   // viser lays itself out for phones below 576 px (its panel becomes a bottom sheet that
@@ -391,7 +412,10 @@ async function init() {
   };
   new ResizeObserver(fit3d).observe($("view3d"));
   fit3d();
-  $("resume3d").onclick = () => throttle3d.resume(url3d);
+  $("resume3d").onclick = () => {
+    throttle3d.resume(null);
+    load3d();
+  };
   $("toggle3d").onclick = () => {
     show3d = !show3d;
     localStorage.setItem("tendril.view3d", show3d ? "on" : "off");

@@ -16,6 +16,7 @@ canvas.cb = {
   refused: () => drawMsg(whyNot() || "drawing is disabled", "error"),
   message: (text, bad) => drawMsg(text, bad ? "error" : ""),
   draft: () => {
+    notice = "";
     clearTimeout(previewTimer);
     previewTimer = setTimeout(preview, 200);
   },
@@ -38,23 +39,40 @@ const trajectoryBody = () => pathBody(canvas.waypoints, $("kind").value, $("spee
 // Previews and Apply answer out of order on a busy server: only the answer to the newest
 // request speaks (a late preview must not say "Apply to send" over "path applied").
 const requests = new Newest();
+// a confirmation the draft's messages keep in front of them until the draft changes (the
+// controller's Set: a preview asked for before it must not hide that it was set)
+let notice = "";
+const say = (text, kind) => drawMsg(notice ? `${notice} · ${text}` : text, kind);
+
+/**
+ * The controller changed (K, v_m, ε): the draft's prediction was made with the old one, so a
+ * preview still on its way is dropped and the draft is previewed again; the confirmation stays
+ * in front of the draft's message until the draft changes.
+ * @param {string} confirmation
+ */
+export function controllerChanged(confirmation) {
+  notice = confirmation;
+  requests.next();
+  drawMsg(confirmation, "ok");
+  if (canvas.waypoints.length >= 2) preview();
+}
 
 async function preview() {
   const seq = requests.next();
   if (canvas.waypoints.length < 2) {
     canvas.preview = null;
     canvas.dirty = true;
-    drawMsg(canvas.waypoints.length ? "add a second waypoint for a path" : "click to add waypoints");
+    say(canvas.waypoints.length ? "add a second waypoint for a path" : "click to add waypoints");
     return;
   }
-  const res = await run(() => api.post("/trajectory/preview", trajectoryBody()), (text) => requests.isNewest(seq) && drawMsg(text, "error"));
+  const res = await run(() => api.post("/trajectory/preview", trajectoryBody()), (text) => requests.isNewest(seq) && say(text, "error"));
   if (!res || !requests.isNewest(seq)) return;
   canvas.preview = res;
   canvas.dirty = true;
   const pred = res.predicted_max_error_mm;
   const predText = pred == null ? "" : `, predicted max error ${pred.toFixed(2)} mm`;
-  if (res.ok) drawMsg(`path ${res.length_mm.toFixed(1)} mm, ${res.duration_s.toFixed(1)} s at ${$("speed").value} mm/s${predText} — Apply to send`, "ok");
-  else drawMsg(res.error, "error");
+  if (res.ok) say(`path ${res.length_mm.toFixed(1)} mm, ${res.duration_s.toFixed(1)} s at ${$("speed").value} mm/s${predText} — Apply to send`, "ok");
+  else say(res.error, "error");
 }
 
 // Apply's testbed preview as it goes (GET /api/trajectory/check, polled while Apply waits):
@@ -84,6 +102,7 @@ async function applyPath() {
   // the answer belongs to the path sent: drawn on it however late it comes (a preview asked
   // for meanwhile does not silence it), unless the draft has changed since
   const same = () => JSON.stringify(trajectoryBody()) === key;
+  notice = "";
   showRefusal(null); // the next Apply: the last refusal is answered by this one
   drawMsg("checking the run on the testbed's friction model…");
   watchCheck(true);
@@ -200,7 +219,10 @@ for (const b of all("[data-tool]")) {
     for (const o of all("[data-tool]")) o.classList.toggle("on", o === b);
   };
 }
-$("kind").onchange = $("speed").onchange = () => preview();
+$("kind").onchange = $("speed").onchange = () => {
+  notice = "";
+  preview();
+};
 $("apply").onclick = applyPath;
 $("clear").onclick = () => {
   canvas.waypoints = [];

@@ -76,9 +76,6 @@ export function toast(text) {
   clearTimeout(toastTimer);
   toastTimer = setTimeout(() => (t.hidden = true), 7000);
 }
-export function toastOk(text) {
-  drawMsg(text, "ok");
-}
 export function drawMsg(text, kind = "") {
   const m = $("draw-msg");
   m.textContent = text;
