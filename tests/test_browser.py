@@ -537,33 +537,21 @@ def test_09b_a_replay_takes_over_only_its_own_pages_3d_view(served: Any, browser
         a.page.wait_for_timeout(4000)  # the scene loaded and drawn in both
 
         def shot(p: Any) -> Any:
-            png = p.page.locator("#viser").screenshot()
+            # the page's pixels in the view's box (an element's screenshot waits for it to be
+            # "stable" over two animation frames: beside busy loops, longer than its timeout)
+            box = p.page.locator("#viser").bounding_box()
+            png = p.page.screenshot(clip=box, timeout=60_000)
             return np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=float)
 
         def diff(x: Any, y: Any) -> float:
             assert x.shape == y.shape, (x.shape, y.shape)
             return float(np.mean(np.abs(x - y)))
 
-        # the view's socket carries the page's id, and follows it when it changes (a hello later
-        # than the view's load on a busy machine, a failed resume: the view stayed live while
-        # its page replayed, CI of 25 December). A's socket dropped, its identity forgotten:
-        old = a.js("window.tendril.ui.me")
-        assert a.js("document.querySelector('#viser').dataset.page") == old
-        a.js("sessionStorage.removeItem('tendril.identity'); window.tendril.link.ws.close()")
-        a.page.wait_for_function(
-            "(old) => window.tendril.ui.me && window.tendril.ui.me !== old", arg=old
-        )
-        new = a.js("window.tendril.ui.me")
-        a.page.wait_for_function(
-            "(id) => { const f = document.querySelector('#viser');"
-            " return f.src.includes(encodeURIComponent('page=' + id)) && f.dataset.page === id; }",
-            arg=new,
-        )
-        a.page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=30_000)
-        a.page.wait_for_timeout(4000)  # the view loaded again and drawn
         b0 = shot(b)
-        a.page.locator("#sessions tbody tr").first.locator("button.replay").click()
-        a.page.locator("#replay-bar").wait_for(state="visible")
+        # (a script's click: beside busy loops Chromium's input path once took > 30 s to deliver
+        # a pointer click to a page drawing two software-GL views)
+        a.page.locator("#sessions tbody tr").first.locator("button.replay").dispatch_event("click")
+        a.page.locator("#replay-bar").wait_for(state="visible", timeout=60_000)
         n = int(a.page.locator("#scrub").get_attribute("max"))
         seen = []
         for frac in (0.03, 0.97):
@@ -582,12 +570,42 @@ def test_09b_a_replay_takes_over_only_its_own_pages_3d_view(served: Any, browser
         (a1, b1), (a2, b2) = seen
         moved_a = diff(a1, a2)  # A follows its replay
         moved_b = max(diff(b0, b1), diff(b1, b2))  # B stays live
-        assert moved_a > 0.3 and moved_a > 4 * moved_b, (moved_a, moved_b)
+        ids = "[window.tendril.ui.me, document.querySelector('#viser').dataset.page]"
+        why = (moved_a, moved_b, a.js(ids), b.js(ids), b.js("window.tendril.view3d.suspended"))
+        assert moved_a > 0.3 and moved_a > 4 * moved_b, why
         a.page.click("#replay-exit")
         a.page.locator("#replay-bar").wait_for(state="hidden")
         a.page.wait_for_timeout(3000)
         back = diff(shot(a), shot(b))  # live again: as B's
-        assert back < moved_a / 3, (back, moved_a)
+        assert back < moved_a / 3, (back, moved_a, a.js(ids), b.js(ids))
     finally:
         a.close()
         b.close()
+
+
+def test_09c_the_3d_views_socket_follows_the_pages_id(served: Any, browser: Any) -> None:
+    """The 3-D view's socket carries its page's id (a replay shows in that page's view only),
+    and is opened again when the page's id changes: loaded before a late hello (a busy
+    machine) or kept after a resume that failed, the view stayed live while its page replayed
+    (test_09b beside busy loops, 25 December)."""
+    a = Page(browser, served.url, size=(1280, 800), query="?view3d_suspend=0")
+    try:
+        a.page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=30_000)
+        ids = "[window.tendril.ui.me, document.querySelector('#viser').dataset.page]"
+        old, shown = a.js(ids)
+        assert old and shown == old, (old, shown)
+        # the socket drops and the tab's identity is forgotten: the next hello's id is new
+        a.js("sessionStorage.removeItem('tendril.identity'); window.tendril.link.ws.close()")
+        a.page.wait_for_function(
+            "(old) => window.tendril.ui.me && window.tendril.ui.me !== old", arg=old
+        )
+        new = a.js("window.tendril.ui.me")
+        a.page.wait_for_function(
+            "(id) => { const f = document.querySelector('#viser');"
+            " return f.src.includes(encodeURIComponent('page=' + id)) && f.dataset.page === id; }",
+            arg=new,
+            timeout=10_000,
+        )
+        a.page.frame_locator("#viser").locator("canvas").first.wait_for(timeout=30_000)
+    finally:
+        a.close()
