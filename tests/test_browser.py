@@ -368,6 +368,13 @@ def test_06_space_stops_and_stop_stays_latched_until_reset(served: Any, operator
 def test_07_download_the_session_as_mcap(served: Any, operator: Any, tmp_path: Path) -> None:
     p = operator
     row = p.page.locator("#sessions tbody tr").first
+    # the stopped run's session closes at Reset, on a thread of its own: on a busy machine the
+    # table may still show it recording (a download of a recording session is its file so far)
+    p.page.wait_for_function(
+        "(() => { const r = document.querySelector('#sessions tbody tr');"
+        " return r && !r.classList.contains('active'); })()",
+        timeout=30_000,
+    )
     row.locator("button.download").wait_for()
     with p.page.expect_download() as dl:
         row.locator("button.download").click()
@@ -380,12 +387,14 @@ def test_07_download_the_session_as_mcap(served: Any, operator: Any, tmp_path: P
         assert topic in s.messages, topic
     ticks = s.topic("/loop/tick")
     states = [t["state"] for t in ticks]
-    assert "running" in states and "stopped" in states
+    said = [(e.get("kind"), e.get("message")) for e in s.topic("/events")]
+    assert "running" in states and "stopped" in states, (sorted(set(states)), said)
     # it ends stopped, then the reset's first idle ticks if they came before the file closed
     end = len(states) - states[::-1].index("stopped")
-    assert set(states[end:]) <= {"idle"} and states.index("stopped") > states.index("running")
+    after = set(states[end:])
+    assert after <= {"idle"} and states.index("stopped") > states.index("running"), (after, said)
     ops = [c["op"] for c in s.topic("/commands")]
-    assert "start" in ops and "stop" in ops
+    assert "start" in ops and "stop" in ops, (ops, said)
 
 
 def test_07b_a_run_completes_holds_its_pose_and_closes_its_session(
