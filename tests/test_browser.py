@@ -562,7 +562,7 @@ def test_09b_a_replay_takes_over_only_its_own_pages_3d_view(served: Any, browser
         a.page.locator("#sessions tbody tr").first.locator("button.replay").dispatch_event("click")
         a.page.locator("#replay-bar").wait_for(state="visible", timeout=60_000)
         n = int(a.page.locator("#scrub").get_attribute("max"))
-        seen = []
+        seen: list[tuple[Any, Any]] = []
         for frac in (0.03, 0.97):
             a.page.locator("#scrub").evaluate(
                 "(el, v) => { el.value = v; el.dispatchEvent(new Event('input')); }", int(n * frac)
