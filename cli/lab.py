@@ -24,6 +24,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         raise CliError("SCENARIO: give a shipped scenario's name or a file (see --list)")
     at_least(args, "repeat", 1)
     manip = manipulator_of(args)
+    manip.check_steerable()
     sc = load_scenario(args.scenario, manip)
     check_feasible(sc, sc.manipulator(manip))
     if sc.kind == "validation":
@@ -198,8 +199,10 @@ def cmd_bench_steering(args: argparse.Namespace) -> int:
     at_least(args, "paths", 1)
     if args.obstacles not in OBSTACLE_SETTINGS:
         raise CliError(f"--obstacles: must be one of {', '.join(OBSTACLE_SETTINGS)}")
+    manip = manipulator_of(args)
+    manip.check_steerable()
     res = bench_steering(
-        manipulator_of(args),
+        manip,
         args.paths,
         args.seed,
         args.obstacles,

@@ -342,6 +342,41 @@ class Manipulator:
     def with_links_per_segment(self, n: int) -> Manipulator:
         return replace(self, rigid_link=replace(self.rigid_link, links_per_segment=n))
 
+    def check_steerable(self) -> None:
+        """What the loop steers today (its controller's x–z task, the planar FBG fit, the tip
+        force estimate, the simulated testbed's loaded solve): a manipulator that bends in the
+        x–z plane, each segment one antagonistic pair of tendons at 0° and 180° (the paper's
+        testbed, Section V; eqs. 26–29 in closed form). ``ParameterError`` naming the first
+        tendon that is not, with what would do. Other layouts (3 or 4 tendons around the
+        backbone) load, show and solve their statics (``tendril config show``, ``shape``,
+        ``validate``); steering them is not built yet."""
+        for k, seg in enumerate(self.segments):
+            where = f"segments[{k}].tendons"
+            if len(seg.tendons) != 2:
+                raise ParameterError(
+                    where,
+                    f"{len(seg.tendons)} tendons: the loop steers planar manipulators only "
+                    "(one antagonistic pair per segment, at 0° and 180°); spatial layouts "
+                    "(3 or 4 tendons per segment) are not steered yet",
+                )
+            sides = []
+            for i, t in enumerate(seg.tendons):
+                c, sn = math.cos(math.radians(t.angle_deg)), math.sin(math.radians(t.angle_deg))
+                if abs(sn) > 1e-9:
+                    raise ParameterError(
+                        f"{where}[{i}].angle_deg",
+                        f"{t.angle_deg:g}°: the loop steers planar manipulators only (tendons "
+                        "at 0° or 180°, bending in x–z); out-of-plane tendons are not steered yet",
+                    )
+                sides.append(c > 0)
+            if sides[0] == sides[1]:
+                raise ParameterError(
+                    f"{where}[1].angle_deg",
+                    f"{seg.tendons[1].angle_deg:g}°: on the same side as tendons[0] "
+                    f"({seg.tendons[0].angle_deg:g}°): an antagonistic pair is one at 0° and "
+                    "one at 180°",
+                )
+
 
 def testbed() -> Manipulator:
     """The paper's testbed (Table I, Section V); *assumed* values are marked below."""

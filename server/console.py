@@ -84,10 +84,13 @@ log = logging.getLogger(__name__)
 
 def check_runnable(manip: Manipulator, devices: DeviceSettings) -> None:
     """What start-up and every configuration change check before a loop is started with
-    ``manip`` and ``devices``: the loop's rate within :data:`RATE_RANGE_HZ`, the drives'
-    cyclic traffic within the bus budget; ``ParameterError`` naming the field otherwise."""
+    ``manip`` and ``devices``: a manipulator the loop steers (planar:
+    :meth:`~core.params.Manipulator.check_steerable`), the loop's rate within
+    :data:`RATE_RANGE_HZ`, the drives' cyclic traffic within the bus budget;
+    ``ParameterError`` naming the field otherwise."""
     from drivers.devices import check_bus_budget
 
+    manip.check_steerable()
     lo, hi = RATE_RANGE_HZ
     rate = manip.control.rate_hz
     if not lo <= rate <= hi:

@@ -99,6 +99,32 @@ def test_bad_config_file_names_field(tmp_path: Path) -> None:
     assert "segments[0].length_mm" in p.stderr
 
 
+def test_a_spatial_layout_shows_but_is_not_steered(tmp_path: Path) -> None:
+    """Four tendons per segment (0°, 90°, 180°, 270°): `config show` and `shape` take it;
+    `experiment` and `bench steering` refuse it by name (they ended in a traceback from the tip
+    force estimate)."""
+    seg = (
+        "[[segments]]\nlength_mm = 80.0\ntendons = [\n"
+        + "".join(
+            f"  {{ offset_mm = 7.5, angle_deg = {a}.0, stiffness_N_per_mm = 5.0 }},\n"
+            for a in (0, 90, 180, 270)
+        )
+        + "]\n"
+    )
+    f = tmp_path / "spatial.toml"
+    f.write_text(seg + seg)
+    shown = run("config", "show", "--config", str(f)).stdout
+    assert "segment 2 tendon at 7.5 mm, 270°" in shown, shown
+    assert "y=" in run("shape", "--config", str(f), "--moment", "80:20,30,0").stdout
+    for cmd in (["experiment", "case1"], ["bench", "steering", "--paths", "1"]):
+        p = run(*cmd, "--config", str(f), check=False)
+        assert p.returncode == 2, (cmd, p.stderr)
+        assert "Traceback" not in p.stderr, p.stderr
+        said = p.stderr.strip().splitlines()[-1]
+        assert said.startswith("tendril: error: segments[0].tendons: 4 tendons"), said
+        assert "planar" in said, said
+
+
 def test_validate_json_and_plot(tmp_path: Path) -> None:
     png = tmp_path / "fig9b.png"
     p = run("validate", "--json", "--max-links", "24", "--plot", str(png))

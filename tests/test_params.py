@@ -1,11 +1,12 @@
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from core.errors import ParameterError
-from core.params import load_manipulator, manipulator_from_dict, testbed
+from core.params import Manipulator, Tendon, load_manipulator, manipulator_from_dict, testbed
 
 
 def test_testbed_matches_table_1() -> None:
@@ -111,3 +112,30 @@ def test_a_new_array_layout_drops_the_presets_reference_wavelengths() -> None:
     m = manipulator_from_dict({"fbg": {"stations_mm": [30.0, 90.0, 150.0]}}, testbed())
     assert m.fbg.reference_wavelengths_nm == ()  # to be tared, not silently mismatched
     assert m.fbg.strain_order[:4] == ("s1a", "s1b", "s1c", "s2a")
+
+
+def test_the_loop_steers_planar_layouts_and_names_the_tendon_of_others() -> None:
+    """``Manipulator.check_steerable``: the testbed passes; a segment of 4 tendons, a tendon
+    out of the bending plane, a pair on one side are named (field and what would do)."""
+    base = testbed()
+    base.check_steerable()
+    seg = base.segments[1]
+    t0, t1 = seg.tendons
+
+    def with_tendons(*tendons: Tendon) -> Manipulator:
+        return replace(base, segments=(base.segments[0], replace(seg, tendons=tendons)))
+
+    cases = [
+        (
+            (t0, replace(t0, angle_deg=90.0), t1, replace(t1, angle_deg=270.0)),
+            "segments[1].tendons",
+            "4 tendons",
+        ),
+        ((t0, replace(t1, angle_deg=90.0)), "segments[1].tendons[1].angle_deg", "90°"),
+        ((t0, replace(t1, angle_deg=360.0)), "segments[1].tendons[1].angle_deg", "same side"),
+    ]
+    for tendons, field, said in cases:
+        with pytest.raises(ParameterError) as e:
+            with_tendons(*tendons).check_steerable()
+        assert e.value.field == field and said in e.value.message, (field, str(e.value))
+    with_tendons(replace(t0, angle_deg=180.0), replace(t1, angle_deg=0.0)).check_steerable()

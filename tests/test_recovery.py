@@ -190,6 +190,22 @@ def test_a_configuration_the_loop_cannot_run_is_refused_whole(client: Any) -> No
         r = c.put("/api/config", json={"control": {"rate_hz": rate}}, headers=c.op)
         assert r.status_code == 422, r.text
         assert r.json()["detail"].startswith(f"{field}:"), r.text
+    # a spatial layout (4 tendons at 90° in each segment): it loads, but the loop steers planar
+    # ones only (it was tried: "the real-time loop process ended (exit code 1)", rolled back)
+    segs = before["manipulator"]["segments"]
+    spatial = [
+        {
+            **seg,
+            "tendons": [
+                {**t, "angle_deg": t["angle_deg"] + a} for t in seg["tendons"] for a in (0, 90)
+            ],
+        }
+        for seg in segs
+    ]
+    r = c.put("/api/config", json={"segments": spatial}, headers=c.op)
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"].startswith("segments[0].tendons: 4 tendons"), r.text
+    assert "planar" in r.json()["detail"], r.text
     assert c.get("/api/config").json() == before
     s = _state(c)
     assert s["state"] == "idle" and s["loop_alive"] and "arm" not in s["allowed_ops"]
