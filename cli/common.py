@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import NoReturn
 
-from core.params import Manipulator, testbed
+from core.params import PRESETS, Manipulator
 from drivers.config import load_config
 
 EXIT_BAD_INPUT = 2
@@ -66,11 +66,22 @@ def moment(text: str) -> tuple[float, tuple[float, float, float]]:
 
 
 def manipulator_of(args: argparse.Namespace) -> Manipulator:
-    path = getattr(args, "config", None)
-    if path is None:
-        return testbed()
-    manip, _devices = load_config(Path(path))  # the [devices] table is checked too
+    """The manipulator of ``--config FILE`` laid over ``--preset NAME`` (either may be left
+    out: the built-in testbed)."""
+    path, preset = getattr(args, "config", None), getattr(args, "preset", None)
+    # the [devices] table is checked too
+    manip, _devices = load_config(Path(path) if path is not None else None, preset)
     return manip
+
+
+def preset_option(p: argparse.ArgumentParser) -> None:
+    """``--preset NAME``, beside ``--config``: the built-in manipulator (core.params.PRESETS)
+    the configuration is laid over."""
+    p.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        help="built-in manipulator the --config file's tables are laid over (default testbed)",
+    )
 
 
 def links_of(args: argparse.Namespace, manip: Manipulator) -> int:

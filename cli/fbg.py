@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from cli.common import CliError, Parser, at_least, manipulator_of, steps
+from cli.common import CliError, Parser, at_least, manipulator_of, preset_option, steps
 
 
 def _read_strain_csv(path: Path, order: Sequence[str]) -> tuple[list[int], list[list[float]]]:
@@ -278,6 +278,7 @@ def add_commands(sub: Any) -> None:
     )
     rc.add_argument("--json", action="store_true")
     rc.add_argument("--config", metavar="FILE")
+    preset_option(rc)
     rc.set_defaults(func=cmd_reconstruct)
     ft = sub.add_parser("fbg-table", help="tip and force errors of the FBG methods vs references")
     ft.add_argument("--draws", type=int, default=1000, help="noisy draws per case")
@@ -285,6 +286,7 @@ def add_commands(sub: Any) -> None:
     ft.add_argument("--seed", type=int, default=0)
     ft.add_argument("--json", action="store_true")
     ft.add_argument("--config", metavar="FILE")
+    preset_option(ft)
     ft.set_defaults(func=cmd_fbg_table)
     si = sub.add_parser("sim", help="simulated devices, standalone")
     si_sub = si.add_subparsers(dest="device", required=True, parser_class=Parser)

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from cli.common import CliError, Parser, at_least, bar, json_out, manipulator_of
+from cli.common import CliError, Parser, at_least, bar, json_out, manipulator_of, preset_option
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -278,6 +278,7 @@ def add_commands(sub: Any) -> None:
         help="record each run as an MCAP session (-MODE-SEED added for several)",
     )
     ex.add_argument("--config", metavar="FILE")
+    preset_option(ex)
     ex.set_defaults(func=cmd_experiment)
     be = sub.add_parser("bench", help="benchmarks against named baselines")
     be_sub = be.add_subparsers(dest="what", required=True, parser_class=Parser)
@@ -303,6 +304,7 @@ def add_commands(sub: Any) -> None:
     bst.add_argument("--seed", type=int, default=0)
     bst.add_argument("--obstacles", default="none", help="none | static | moving")
     bst.add_argument("--config", metavar="FILE")
+    preset_option(bst)
     bst.add_argument("--json", action="store_true")
     bst.set_defaults(func=cmd_bench_steering)
     bl = be_sub.add_parser("loop", help="the server's loop with clients and recording")

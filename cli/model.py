@@ -15,6 +15,7 @@ from cli.common import (
     links_of,
     manipulator_of,
     moment,
+    preset_option,
     steps,
     vector,
 )
@@ -161,6 +162,7 @@ def add_commands(sub: Any) -> None:
     show = cfg_sub.add_parser("show", help="print the active configuration")
     show.add_argument("--json", action="store_true")
     show.add_argument("--config", metavar="FILE", help="TOML file (default: built-in testbed)")
+    preset_option(show)
     show.set_defaults(func=cmd_config_show)
     sh = sub.add_parser("shape", help="shape of the backbone under load")
     sh.add_argument("--model", choices=("rigid", "cosserat", "cc"), default="rigid")
@@ -174,10 +176,12 @@ def add_commands(sub: Any) -> None:
     sh.add_argument("--tip-force", metavar="FX,FY,FZ", help="base-frame tip force in N")
     sh.add_argument("--json", action="store_true")
     sh.add_argument("--config", metavar="FILE")
+    preset_option(sh)
     sh.set_defaults(func=cmd_shape)
     va = sub.add_parser("validate", help="reproduce Fig. 9b (rigid-link vs Cosserat)")
     va.add_argument("--plot", metavar="FILE.png")
     va.add_argument("--json", action="store_true")
     va.add_argument("--max-links", type=int, default=50)
     va.add_argument("--config", metavar="FILE")
+    preset_option(va)
     va.set_defaults(func=cmd_validate)

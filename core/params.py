@@ -55,7 +55,9 @@ __all__ = [
     "load_manipulator",
     "manipulator_from_config",
     "manipulator_from_dict",
+    "PRESETS",
     "read_toml",
+    "spatial",
     "testbed",
     "tuple_from_list",
 ]
@@ -413,6 +415,33 @@ def testbed() -> Manipulator:
     )
 
 
+def spatial() -> Manipulator:
+    """A spatial manipulator (issue 30's preset): the testbed's two 80 mm segments, backbone,
+    FBG array and insertion stage, with four tendons per segment at 0°, 90°, 180° and 270° at
+    the testbed's offsets (7.5 and 6.0 mm). *Assumed*: the 90° and 270° tendons have the
+    stiffnesses of the 0° and 180° ones (the paper's testbed has one pair per segment).
+    It loads, shows and solves its statics; the loop does not steer it yet
+    (:meth:`Manipulator.check_steerable`)."""
+    base = testbed()
+
+    def four(seg: Segment) -> Segment:
+        t0, t180 = seg.tendons
+        return replace(
+            seg,
+            tendons=(t0, replace(t0, angle_deg=90.0), t180, replace(t180, angle_deg=270.0)),
+        )
+
+    return replace(
+        base,
+        name="spatial (the testbed with four tendons per segment at 90°)",
+        segments=tuple(four(s) for s in base.segments),
+    )
+
+
+#: the built-in manipulators a configuration builds on (its ``preset``; ``--preset``)
+PRESETS = {"testbed": testbed, "spatial": spatial}
+
+
 # ---------------------------------------------------------------------------------------------
 # Loading from plain data (TOML / JSON): every unknown key and bad value is named by its path.
 
@@ -493,17 +522,16 @@ def manipulator_from_dict(data: Mapping[str, Any], base: Manipulator | None = No
 
 
 def manipulator_from_config(data: Mapping[str, Any]) -> Manipulator:
-    """The manipulator of a configuration's tables. ``preset = "testbed"`` (the default)
-    supplies every field not given; ``"none"`` requires them all."""
+    """The manipulator of a configuration's tables. ``preset`` (one of :data:`PRESETS`,
+    ``"testbed"`` by default) supplies every field not given; ``"none"`` requires them all."""
     data = dict(data)
     preset = data.pop("preset", "testbed")
-    if preset == "testbed":
-        base: Manipulator | None = testbed()
-    elif preset == "none":
-        base = None
-    else:
-        raise ParameterError("preset", f"unknown preset {preset!r} (known: testbed, none)")
-    return manipulator_from_dict(data, base)
+    if preset == "none":
+        return manipulator_from_dict(data, None)
+    if not isinstance(preset, str) or preset not in PRESETS:
+        known = ", ".join([*PRESETS, "none"])
+        raise ParameterError("preset", f"unknown preset {preset!r} (known: {known})")
+    return manipulator_from_dict(data, PRESETS[preset]())
 
 
 def load_manipulator(path: str | Path) -> Manipulator:

@@ -26,7 +26,6 @@ from core.params import (
     dataclass_from_table,
     manipulator_from_config,
     read_toml,
-    testbed,
     tuple_from_list,
 )
 
@@ -447,12 +446,22 @@ def devices_from_dict(data: Mapping[str, Any], path: str = "devices") -> DeviceS
     )
 
 
-def load_config(path: str | Path | None) -> tuple[Manipulator, DeviceSettings]:
-    """The manipulator and the device settings of one TOML file (None: the built-in testbed
-    on simulated devices)."""
+def load_config(
+    path: str | Path | None, preset: str | None = None
+) -> tuple[Manipulator, DeviceSettings]:
+    """The manipulator and the device settings of one TOML file (None: the built-in ``preset``,
+    the testbed by default, on simulated devices). ``preset`` (``--preset``): the built-in
+    manipulator the file's tables are laid over, as its ``preset`` key (both given: the same)."""
     if path is None:
-        return testbed(), DeviceSettings()
+        return manipulator_from_config({"preset": preset or "testbed"}), DeviceSettings()
     data = read_toml(path)
+    if preset is not None:
+        said = data.get("preset", preset)
+        if said != preset:
+            raise ParameterError(
+                "preset", f"--preset {preset}, but {Path(path).name} says preset = {said!r}"
+            )
+        data["preset"] = preset
     devices = devices_from_dict(data.pop("devices", {}))
     manip = manipulator_from_config(data)
     devices.axes_for(manip)  # checked against the manipulator now, not at the first tick

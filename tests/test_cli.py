@@ -99,6 +99,12 @@ def test_bad_config_file_names_field(tmp_path: Path) -> None:
     assert "segments[0].length_mm" in p.stderr
 
 
+def _with(tmp_path: Path) -> Path:
+    f = tmp_path / "t.toml"
+    f.write_text('preset = "testbed"\n')
+    return f
+
+
 def test_a_spatial_layout_shows_but_is_not_steered(tmp_path: Path) -> None:
     """Four tendons per segment (0°, 90°, 180°, 270°): `config show` and `shape` take it;
     `experiment` and `bench steering` refuse it by name (they ended in a traceback from the tip
@@ -116,8 +122,17 @@ def test_a_spatial_layout_shows_but_is_not_steered(tmp_path: Path) -> None:
     shown = run("config", "show", "--config", str(f)).stdout
     assert "segment 2 tendon at 7.5 mm, 270°" in shown, shown
     assert "y=" in run("shape", "--config", str(f), "--moment", "80:20,30,0").stdout
-    for cmd in (["experiment", "case1"], ["bench", "steering", "--paths", "1"]):
-        p = run(*cmd, "--config", str(f), check=False)
+    # the shipped preset: the same layout (the testbed's stiffnesses), by name
+    shown = run("config", "show", "--preset", "spatial").stdout
+    assert shown.startswith("spatial") and "segment 2 tendon at 6 mm, 270°" in shown, shown
+    p = run("config", "show", "--preset", "spatial", "--config", str(_with(tmp_path)), check=False)
+    assert p.returncode == 2 and "preset: --preset spatial, but t.toml says" in p.stderr, p.stderr
+    for cmd in (
+        ["experiment", "case1", "--config", str(f)],
+        ["bench", "steering", "--paths", "1", "--config", str(f)],
+        ["experiment", "case1", "--preset", "spatial"],
+    ):
+        p = run(*cmd, check=False)
         assert p.returncode == 2, (cmd, p.stderr)
         assert "Traceback" not in p.stderr, p.stderr
         said = p.stderr.strip().splitlines()[-1]

@@ -6,7 +6,14 @@ from typing import Any
 import pytest
 
 from core.errors import ParameterError
-from core.params import Manipulator, Tendon, load_manipulator, manipulator_from_dict, testbed
+from core.params import (
+    Manipulator,
+    Tendon,
+    load_manipulator,
+    manipulator_from_config,
+    manipulator_from_dict,
+    testbed,
+)
 
 
 def test_testbed_matches_table_1() -> None:
@@ -139,3 +146,25 @@ def test_the_loop_steers_planar_layouts_and_names_the_tendon_of_others() -> None
             with_tendons(*tendons).check_steerable()
         assert e.value.field == field and said in e.value.message, (field, str(e.value))
     with_tendons(replace(t0, angle_deg=180.0), replace(t1, angle_deg=0.0)).check_steerable()
+
+
+def test_the_spatial_preset_is_the_testbed_with_four_tendons_per_segment() -> None:
+    """``preset = "spatial"``: the testbed's segments, backbone and FBG array; four tendons per
+    segment at 90° with the testbed's offsets and stiffnesses; not steered (yet)."""
+    base, sp = testbed(), manipulator_from_config({"preset": "spatial"})
+    assert sp.backbone == base.backbone and sp.fbg == base.fbg
+    assert sp.insertion == base.insertion
+    for seg, ref in zip(sp.segments, base.segments, strict=True):
+        assert seg.length_mm == ref.length_mm
+        assert [t.angle_deg for t in seg.tendons] == [0.0, 90.0, 180.0, 270.0]
+        assert {t.offset_mm for t in seg.tendons} == {ref.tendons[0].offset_mm}
+        k = [t.stiffness_N_per_mm for t in seg.tendons]
+        assert (
+            k == [ref.tendons[0].stiffness_N_per_mm] * 2 + [ref.tendons[1].stiffness_N_per_mm] * 2
+        )
+    with pytest.raises(ParameterError, match=r"segments\[0\]\.tendons"):
+        sp.check_steerable()
+    with pytest.raises(
+        ParameterError, match="unknown preset 'helix' \\(known: testbed, spatial, none\\)"
+    ):
+        manipulator_from_config({"preset": "helix"})
