@@ -270,7 +270,8 @@ def test_a_completed_run_closes_its_session_as_completed(client: Any, tmp_path: 
     assert rs["duration_s"] == pytest.approx(s["telemetry"]["duration_s"], abs=0.1)
     assert rs["samples"] > 20 and len(errors) > 5
     assert rs["mean_error_mm"] <= rs["max_error_mm"]
-    assert rs["max_error_mm"] >= max(errors) - 1e-6  # it saw at least what a client saw
+    # it saw at least what a client saw (the summary rounds to 0.1 µm: 0.21674 reads 0.2167)
+    assert rs["max_error_mm"] >= max(errors) - 0.5e-4 - 1e-9
     assert rs["mean_error_mm"] == pytest.approx(float(np.mean(errors)), abs=0.1)
     assert rs["alarm_count"] == 0
     # each of the plan's obstacles (an earlier test's may be there), and how close it came

@@ -188,6 +188,31 @@ def test_a_heartbeat_lost_while_the_master_was_away_is_found_within_a_consumer_t
     assert (time.monotonic() - back) * 1e3 <= limit_ms + 5
 
 
+def test_a_heartbeat_read_after_the_masters_return_is_as_old_as_it_is(tight: Any) -> None:
+    """The other order (CI of 25 December, a loaded machine): the drive's last heartbeat waits
+    unread while the master is away, and the master checks before it is read. It was stamped
+    when read: as fresh as the return, the master's absence not counted before it ("heartbeat
+    lost (none for 151 ms)"). Stamped by its arrival on the bus, the loss is found within a
+    consumer time of the return and explained."""
+    net = tight.tendons.network
+    limit_ms, period_ms = net.settings.heartbeat_timeout_ms, net.settings.heartbeat_ms
+    stall = ReceiveStall(net)
+    ticks(tight, 20)
+    stall.hold()
+    time.sleep(2 * period_ms / 1e3)  # the drive's heartbeats wait in the queue
+    tight.rig.drive("insertion").inject("heartbeat")  # and then stop
+    time.sleep(2 * limit_ms / 1e3)
+    back = time.monotonic()
+    try:
+        tick(tight, [0.0] * 4)  # back: this tick's check runs before the queued frames are read
+    finally:
+        stall.release()
+    with pytest.raises(DeviceFaultError, match=r"heartbeat lost .* ms of it the master away") as e:
+        ticks(tight, 1000)
+    assert e.value.device == "insertion" and e.value.code == DriveFaultKind.HEARTBEAT
+    assert (time.monotonic() - back) * 1e3 <= limit_ms + 5
+
+
 def test_a_silent_node_is_a_fault_and_named(dev: Any) -> None:
     timeout_ms = dev.tendons.network.settings.feedback_timeout_ms
     allowance = DeviceSettings().sim_stall_allowance_ms  # the simulated drives'

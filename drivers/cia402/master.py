@@ -127,6 +127,10 @@ class DriveNetwork(Device):
         self._waiting_since: dict[int, int] = {}
         self.checked_ns = 0  # when the last supervision call (fault()) ran (monotonic ns)
         self.away_ns = 0  # total time the master was away: gaps between calls beyond heartbeat_ms
+        # the last calls' (checked_ns, away_ns after it), oldest first: a frame that arrived
+        # before a call but was read after it (the receive path had no CPU) is placed by its
+        # own time (_arrival). A tuple replaced whole: the receive thread reads it as it is.
+        self._checks: tuple[tuple[int, int], ...] = ()
         # before the subscriptions: a frame can arrive as soon as the first is made
         self._by_id = {ax.s.node_id: ax for ax in self.axes}
         for ax in self.axes:
@@ -166,10 +170,36 @@ class DriveNetwork(Device):
             ax.fault = DriveFault(DriveFaultKind.EMCY, text, code)
         log.warning("%s: %s", ax.s.name, text)
 
+    def _arrival(self, timestamp: float) -> tuple[int, int]:
+        """(when a frame arrived on the bus, monotonic ns; the master's away time as it stood
+        then). By the frame's own stamp (python-can's, wall clock: the kernel's on SocketCAN,
+        the sender's on the virtual bus), not by when the receive path read it: a heartbeat
+        that waited in the queue while the master had no CPU is as old as it is, and the
+        master's absence before it is not counted after it (it once was, when the queue was
+        read after the master's next check: the drive's loss found late or unexplained). No
+        stamp, or one that is not plausible (ahead, or older than 10 s): read now."""
+        now = time.monotonic_ns()
+        lag_ns = int((time.time() - timestamp) * 1e9) if timestamp else -1
+        at = now - lag_ns if 0 <= lag_ns <= 10_000_000_000 else now
+        checks = self._checks
+        if not checks:
+            return at, self.away_ns
+        if at < checks[0][0]:
+            return checks[0]  # older than the calls kept: as at the oldest of them
+        # the gap around it: a gap's first heartbeat_ms is no absence, the rest is; the part of
+        # that before the frame is the away time as it stood then
+        k = max(i for i, (t, _) in enumerate(checks) if t <= at)
+        prev_ns, away_ns = checks[k]
+        accrued = max(0, at - prev_ns - self.settings.heartbeat_ms * 1_000_000)
+        if k + 1 < len(checks):
+            accrued = min(accrued, checks[k + 1][1] - away_ns)
+        return at, away_ns + accrued
+
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         ax = self._by_id[can_id - 0x700]
-        ax.heartbeat_away_ns = self.away_ns
-        ax.heartbeat_ns = time.monotonic_ns()
+        at_ns, away_ns = self._arrival(timestamp)
+        if at_ns >= ax.heartbeat_ns:  # the newest heartbeat counts (frames come in order)
+            ax.heartbeat_ns, ax.heartbeat_away_ns = at_ns, away_ns
         ax.nmt_raw = data[0] & 0x7F if data else None
         ax.nmt = NmtState.of(data[0]) if data else None
 
@@ -413,6 +443,7 @@ class DriveNetwork(Device):
                 self._waiting_since[nid] = now
                 self._missed[nid] = 0
         self.checked_ns = now
+        self._checks = (*self._checks[-15:], (now, self.away_ns))
         limit_ns = self.settings.heartbeat_timeout_ms * 1_000_000
         for ax in self.axes:
             away_ns = self.away_ns - ax.heartbeat_away_ns  # since that heartbeat arrived
