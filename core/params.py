@@ -40,6 +40,7 @@ from core.tables import (
 )
 
 __all__ = [
+    "PRESETS",
     "ControlSettings",
     "FBGLayout",
     "Fibre",
@@ -55,7 +56,6 @@ __all__ = [
     "load_manipulator",
     "manipulator_from_config",
     "manipulator_from_dict",
-    "PRESETS",
     "read_toml",
     "spatial",
     "testbed",
