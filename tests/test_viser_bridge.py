@@ -122,9 +122,15 @@ def test_a_replay_shows_in_its_own_pages_view_only(client: Any) -> None:
         by_page = pages()
         assert set(by_page) == {"page-a", "page-b"}, by_page
         console.show_replay_frame("page-a", frame)
+
+        def shown() -> bool:  # the scene's thread makes the view, then draws the frame in it
+            views = list(scene.replays.values())
+            return bool(views) and "ob1" in views[0].obstacles
+
         t0 = time.monotonic()
-        while not scene.replays and time.monotonic() - t0 < 10:
+        while not shown() and time.monotonic() - t0 < 10:
             time.sleep(0.05)
+        time.sleep(0.2)  # and the frame's last node set (its obstacle's position)
         assert set(scene.replays) == {by_page["page-a"]}  # page b's view stays live
         view = scene.replays[by_page["page-a"]]
         assert view.label.text == "REPLAY t = 3.50 s (run t 2.00 s)"
