@@ -189,6 +189,7 @@ def test_05_closed_loop_run_updates_the_error_plot(served: Any, operator: Any) -
         "(() => { const t = document.querySelector('#draw-msg').textContent;"
         " return t.startsWith('controller set: K 30') && t.includes('Apply to send'); })()"
     )
+    p.shot("05a-controller-set")
     assert httpx.get(served.url + "/api/controller").json()["gain_per_s"] == 30
     p.page.click("[data-mode=cl]")
     p.click_mm(-40, 150)  # a draft waypoint, not applied
