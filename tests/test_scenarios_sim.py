@@ -288,3 +288,26 @@ def test_the_compiled_tension_solve_is_the_python_one(manip: Manipulator) -> Non
         saw_slack |= bool(b.tension_motor_N[1] == 0.0)
         assert (a.tension_motor_N == 0.0).tolist() == (b.tension_motor_N == 0.0).tolist()
     assert saw_slack and not fast.unconverged and fast.worst_misfit_mm < 1e-4
+
+
+def test_set_up_compiles_the_kernels_the_preview_calls() -> None:
+    """``compile_now`` (``./dev``'s set-up) calls the compiled solve with the types the preview
+    calls it with: a fresh process then loads machine code from the cache, and no console's
+    first Apply waits for the compiler. In a process of its own (this one may have compiled it
+    already): before, nothing is compiled; after, the entry the preview calls is (numba lists
+    the signatures it compiled; the functions it calls are compiled into it)."""
+    import subprocess
+    import sys
+
+    code = (
+        "from drivers.sim import tension_kernel as k\n"
+        "assert not k._solve.signatures\n"
+        "assert k.compile_now() > 0.0\n"
+        "print(len(k._solve.signatures))\n"
+    )
+    root = Path(__file__).resolve().parent.parent
+    p = subprocess.run(
+        [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=120
+    )
+    assert p.returncode == 0, p.stderr
+    assert int(p.stdout.strip()) >= 1, p.stdout

@@ -15,6 +15,7 @@ for bit); the preview, which already takes a looser tolerance (1e-5 mm of pull-i
 one. ``tests/test_scenarios_sim.py`` compares the two tick by tick. numba compiles it at the
 first call and caches the machine code beside this file (``__pycache__``: ~6 s once, then ~0.6 s
 to load in a new process; the console's preview worker does it while it warms up).
+:func:`compile_now` does it at set-up (``./dev``), so that no console compiles.
 """
 
 from __future__ import annotations
@@ -273,3 +274,23 @@ class LumpedSolve:
 def lumped_solve(testbed: Any) -> LumpedSolve:
     """The compiled solve for ``testbed`` (a :class:`~drivers.sim.testbed.SimTestbed`)."""
     return LumpedSolve(testbed)
+
+
+def compile_now() -> float:
+    """Compile the kernels (or load them from the cache) on the built-in testbed, as the
+    preview calls them; the seconds it took. ``./dev``'s set-up runs it once per checkout:
+    left to the first preview, a fresh clone's first console spent 7 s (13 s beside two busy
+    loops) of its first Apply compiling, and a browser test's Apply waited over 30 s for it on
+    a loaded machine."""
+    import time
+
+    from core.params import testbed
+    from drivers.sim.testbed import SimTestbed
+
+    t0 = time.perf_counter()
+    sim = SimTestbed(testbed(), seed=0)
+    sim.tol_mm, sim.extrapolate = 1e-5, True  # as drivers.sim.closed_loop.track's preview
+    sim.kernel = lumped_solve(sim)
+    for k in range(3):
+        sim.apply(np.array([0.3 * k, -0.3 * k, 0.2 * k, -0.2 * k]), 0.0)
+    return time.perf_counter() - t0
